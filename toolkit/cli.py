@@ -11,6 +11,8 @@ from toolkit.errors import ToolkitError
 
 #: Subcommand modules, in the order ``toolkit --help`` lists them. Each has ``register(sub)``.
 COMMANDS = (
+    "list",
+    "build",
     "build_plant",
     "simulate",
     "export_fmu",

@@ -34,6 +34,14 @@ class ScenarioError(ToolkitError):
     """A scenario file is malformed or names unknown keys."""
 
 
+class PackageError(ToolkitError):
+    """A model package cannot be found or loaded, or offers something of the wrong kind."""
+
+
+class ExperimentError(ToolkitError):
+    """An experiment file is malformed or names a parameter, state or input its model lacks."""
+
+
 class FmiError(ToolkitError):
     """FMU export, import or co-simulation failed."""
 

@@ -410,6 +410,18 @@ class InterruptFlag:
 
 
 # ------------------------------------------------------------------------------------- running
+def not_a_flat_diagram(obj) -> str:
+    """What to do instead, when ``simulate`` is given something else than a FlatDiagram."""
+    kind = type(obj).__name__
+    if kind == "FinalizedModel":
+        return ("simulate() runs a flattened diagram, got a FinalizedModel; run a model alone "
+                "with toolkit.open_loop.simulate_model(model, duration=..., sample_time=..., "
+                "inputs={...})")
+    if kind == "Diagram":
+        return "simulate() runs a flattened diagram, got a Diagram; pass diagram.flatten()"
+    return f"simulate() runs a flattened diagram (Diagram.flatten()), got a {kind}"
+
+
 def simulate(flat: FlatDiagram, n_steps: int | None = None, *, duration: float | None = None,
              x0=None, p=None, u=None, t0: float = 0.0, record=None, chunk: int | None = None,
              progress: bool | Callable[[int, int], None] = True,
@@ -432,6 +444,8 @@ def simulate(flat: FlatDiagram, n_steps: int | None = None, *, duration: float |
 
     Raises :class:`SimulationError` when a state becomes non-finite (with ``.partial_result``).
     """
+    if not isinstance(flat, FlatDiagram):
+        raise SimulationError(not_a_flat_diagram(flat))
     if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer))
                               or chunk < 1):
         raise SimulationError(f"chunk must be a positive number of samples, got {chunk!r}")

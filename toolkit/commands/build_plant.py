@@ -16,124 +16,28 @@ Other steps can add artefacts to the same manifest::
 from __future__ import annotations
 
 import argparse
-import hashlib
-import json
-import math
-import os
-import shutil
 import sys
-import tempfile
 import time
-import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping
 
-from toolkit import __version__
-from toolkit.codegen import compile_shared, find_compiler, generate_c
-from toolkit.fmi.export import export_fmu
-from toolkit.errors import CodegenError, ToolkitWarning
-from toolkit.model import FinalizedModel, Variable
+from toolkit.commands.build import (FMI_VERSIONS, MANIFEST_NAME, ModelBuild, build_model,  # noqa: F401
+                                    collect_warnings, describe_model, describe_variable,
+                                    sha256_of, summary_text)
+from toolkit.model import FinalizedModel
 from toolkit.models.wheeled_robot.plant import (DEFAULT_PARAMETER_SET, VARIANTS,
                                                 wheeled_robot_plant)
-from toolkit.paths import atomic_write, build_dir
+from toolkit.paths import build_dir
 
-MANIFEST_NAME = "manifest.json"
-#: The plant is written as an FMU of each of these FMI versions.
-FMI_VERSIONS = (2, 3)
 MANIFEST_FORMAT = "toolkit.PlantBuild/1"
 
 
-def sha256_of(path: Path) -> str:
-    """Hex sha256 of a file's bytes."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def _bound(value: float) -> float | None:
-    # JSON has no infinity: an absent bound is written as null.
-    return None if math.isinf(value) else value
-
-
-def describe_variable(var: Variable, value: float | None = None) -> dict:
-    """A JSON-ready description of one model variable (``value`` for parameters)."""
-    entry = {"name": var.name, "index": var.index, "unit": var.unit,
-             "description": var.description}
-    if var.kind == "parameter":
-        entry["value"] = value
-    elif var.kind in ("state", "input"):
-        entry["start"] = var.start
-    if var.kind != "output":
-        entry["min"], entry["max"] = _bound(var.min), _bound(var.max)
-    return entry
-
-
-def describe_model(plant: FinalizedModel) -> dict:
-    """Variables (states, inputs, outputs, parameters) and Functions of a finalized model."""
-    values = plant.parameter_values()
-    functions = []
-    for kind, fn in plant.functions().items():
-        functions.append({
-            "kind": kind,
-            "name": fn.name(),
-            "inputs": [{"name": fn.name_in(i), "size": [fn.size1_in(i), fn.size2_in(i)]}
-                       for i in range(fn.n_in())],
-            "outputs": [{"name": fn.name_out(i), "size": [fn.size1_out(i), fn.size2_out(i)]}
-                        for i in range(fn.n_out())],
-        })
-    return {
-        "variables": {
-            "states": [describe_variable(v) for v in plant.states],
-            "inputs": [describe_variable(v) for v in plant.inputs],
-            "outputs": [describe_variable(v) for v in plant.outputs],
-            "parameters": [describe_variable(v, values[n]) for n, v in plant.parameters.items()],
-        },
-        "functions": functions,
-    }
-
-
 @dataclass
-class PlantBuild:
-    """The result of :func:`build_plant`: the plant, where its artefacts are, and the manifest.
+class PlantBuild(ModelBuild):
+    """The result of :func:`build_plant`: a :class:`ModelBuild` of one plant ``variant``."""
 
-    ``timings`` holds seconds per stage (model, codegen, compile); they are printed, not put in
-    the manifest, so that two identical builds give manifests that differ only in ``cache_hit``.
-    """
-
-    plant: FinalizedModel
-    variant: str
-    out_dir: Path
-    manifest: dict
-    timings: dict[str, float] = field(default_factory=dict)
-    warnings: list[str] = field(default_factory=list)
-
-    @property
-    def manifest_path(self) -> Path:
-        return self.out_dir / MANIFEST_NAME
-
-    def artefact(self, kind: str) -> dict:
-        """The manifest entry of the first artefact of ``kind`` (e.g. ``"shared_library"``)."""
-        for entry in self.manifest["artefacts"]:
-            if entry["kind"] == kind:
-                return entry
-        raise KeyError(kind)
-
-    def add_artefact(self, kind: str, path: Path, **details) -> dict:
-        """Record a file in the manifest (path relative to ``out_dir`` when inside it)."""
-        path = Path(path)
-        try:
-            shown = str(path.resolve().relative_to(self.out_dir.resolve()))
-        except ValueError:
-            shown = str(path.resolve())
-        entry = {"kind": kind, "path": shown, "sha256": sha256_of(path),
-                 "bytes": path.stat().st_size, **details}
-        self.manifest["artefacts"].append(entry)
-        return entry
-
-    def write_manifest(self) -> Path:
-        """Write ``manifest.json`` atomically; returns its path."""
-        text = json.dumps(self.manifest, indent=2, ensure_ascii=False) + "\n"
-        atomic_write(self.manifest_path, text.encode("utf-8"))
-        return self.manifest_path
+    variant: str = "derived"
 
 
 def default_out_dir(variant: str) -> Path:
@@ -144,16 +48,7 @@ def default_out_dir(variant: str) -> Path:
 def _load_plant(variant: str, params: str | Path | Mapping[str, float]
                 ) -> tuple[FinalizedModel, list[str]]:
     """The plant, with the plausibility warnings it raised collected (not printed)."""
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", ToolkitWarning)
-        plant = wheeled_robot_plant(variant, params)
-    notes = []
-    for w in caught:
-        if issubclass(w.category, ToolkitWarning):
-            notes.append(str(w.message))
-        else:
-            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-    return plant, notes
+    return collect_warnings(lambda: wheeled_robot_plant(variant, params))
 
 
 def build_plant(variant: str = "derived",
@@ -165,86 +60,23 @@ def build_plant(variant: str = "derived",
     set, compiler) before anything is written; files are staged and moved into place only when
     the build succeeded, so a failed build leaves no half-written artefact.
     """
-    timings: dict[str, float] = {}
     t0 = time.perf_counter()
     plant, notes = _load_plant(variant, params)
-    timings["model"] = time.perf_counter() - t0
-    compiler = find_compiler(cc)
-    out = Path(out_dir) if out_dir is not None else default_out_dir(variant)
-    created = not out.exists()
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise CodegenError(f"cannot create output folder {out}: {exc.strerror}; choose another "
-                           "--out") from None
-    staging = Path(tempfile.mkdtemp(dir=out, prefix=".staging-"))
-    try:
-        t0 = time.perf_counter()
-        code = generate_c(list(plant.functions().values()), plant.name, staging)
-        timings["codegen"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        lib = compile_shared([code.c_file], plant.name, cc=cc)
-        timings["compile"] = time.perf_counter() - t0
-        c_file, h_file = out / code.c_file.name, out / code.h_file.name
-        lib_file = out / lib.path.name
-        t0 = time.perf_counter()
-        fmus = {v: export_fmu(plant, v, staging / "fmu", cc=cc) for v in FMI_VERSIONS}
-        timings["fmu"] = time.perf_counter() - t0
-        os.replace(code.c_file, c_file)
-        os.replace(code.h_file, h_file)
-        atomic_write(lib_file, lib.path.read_bytes())
-        fmu_files = {}
-        for v, f in fmus.items():
-            fmu_files[v] = out / f.name
-            os.replace(f, fmu_files[v])
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        if created:
-            shutil.rmtree(out, ignore_errors=True)
-        raise
-    shutil.rmtree(staging, ignore_errors=True)
-
+    timings = {"model": time.perf_counter() - t0}
     if isinstance(params, Mapping):
         source = "overrides of " + DEFAULT_PARAMETER_SET
     else:
         source = str(Path(plant.parameter_sets.get(str(params), params)).resolve())
-    manifest = {
-        "format": MANIFEST_FORMAT,
-        "toolkit_version": __version__,
+    head = {
         "model": {"name": plant.name, "variant": variant, "description": plant.description},
         "parameter_set": {"name": plant.parameter_set_name, "source": source,
                           "values": plant.parameter_values()},
-        "warnings": notes,
-        **describe_model(plant),
-        "compiler": {"command": compiler, "identity": lib.compiler_identity,
-                     "flags": list(lib.flags)},
-        "artefacts": [],
     }
-    build = PlantBuild(plant, variant, out, manifest, timings, notes)
-    build.add_artefact("c_source", c_file, functions=list(code.functions))
-    build.add_artefact("c_header", h_file)
-    build.add_artefact("shared_library", lib_file, cache_hit=lib.cache_hit,
-                       cache_key=lib.digest, cached_copy=str(lib.path))
-    for v, f in fmu_files.items():
-        build.add_artefact("fmu", f, fmi_version=v, interfaces=["ModelExchange", "CoSimulation"])
-    build.write_manifest()
-    return build
-
-
-def summary_text(build: PlantBuild) -> str:
-    """The human summary printed by the command: model table, files, cache, timings."""
-    lib = build.artefact("shared_library")
-    lines = [build.plant.summary(), "", f"files in {build.out_dir}:"]
-    for entry in build.manifest["artefacts"] + [
-            {"path": MANIFEST_NAME, "bytes": build.manifest_path.stat().st_size, "sha256": ""}]:
-        lines.append(f"  {entry['path']:<28} {entry['bytes']:>9} bytes  {entry['sha256'][:16]}")
-    flags = " ".join(build.manifest["compiler"]["flags"])
-    lines.append(f"compile cache: {'hit' if lib['cache_hit'] else 'miss (compiled)'}  "
-                 f"[{' '.join(build.manifest['compiler']['command'])} {flags}]")
-    lines.append("timings: " + ", ".join(f"{k} {v * 1e3:.0f} ms" for k, v in
-                                         build.timings.items())
-                 + f", total {sum(build.timings.values()) * 1e3:.0f} ms")
-    return "\n".join(lines)
+    out = Path(out_dir) if out_dir is not None else default_out_dir(variant)
+    build = build_model(plant, out, cc=cc, head=head, notes=notes, timings=timings,
+                        manifest_format=MANIFEST_FORMAT)
+    return PlantBuild(build.plant, build.out_dir, build.manifest, build.timings,
+                      build.warnings, variant)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -1,0 +1,127 @@
+"""Balancing the cart–pole: an LQR state feedback built from library blocks.
+
+The gain comes from the plant itself: the model is linearized at the upright equilibrium by
+CasADi (``ode_jac``), and K minimises ∫ xᵀQx + RF² dt with Q and R from Bryson's rule — each
+state and the force weighted by one over the square of the excursion the design allows
+(:data:`DESIGN_LIMITS`). The Riccati equation is solved from the stable invariant subspace of
+the Hamiltonian matrix, in numpy.
+
+The diagram ``CartPoleBalance``::
+
+    reference ─► error (+−) ─► state_feedback (K) ─► force_limit ─► plant.F
+                  ▲                                        push ─► plant.F_dist
+                  └──────────── plant.state ◄──────────────┘
+
+``push`` is the experiment's disturbance (``F_dist``: a constant or a table).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from toolkit.blocks import Constant, Gain, PlantBlock, PortSpec, Saturation, Sum
+from toolkit.diagram import Diagram
+from toolkit.errors import ExperimentError, ModelError
+from toolkit.experiment import Experiment
+from toolkit.model import FinalizedModel
+from toolkit.open_loop import input_source
+from toolkit.models.cart_pole.plant import STATES, cart_pole_plant
+
+#: Bryson's rule: the excursion of each state [m, rad, m/s, rad/s] and of the force [N] the
+#: design accepts; the weights are their inverse squares.
+DESIGN_LIMITS = {"x": 0.5, "theta": 0.1, "v": 1.0, "omega": 1.0, "F": 20.0}
+#: The actuator's force limit [N].
+FORCE_LIMIT = 20.0
+#: The band the pole must stay in while balancing [rad]: twice the design's θ excursion.
+POLE_BAND = 2 * DESIGN_LIMITS["theta"]
+SAMPLE_TIME = 1e-3
+
+
+def linearization(model: FinalizedModel) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) of ẋ = A x + B F at the upright equilibrium (x = 0, inputs 0) of ``model``."""
+    a, b = model.ode_jac(0.0, np.zeros(model.nx), np.zeros(model.nu), model.p)
+    return np.array(a, dtype=float), np.array(b, dtype=float)[:, [model.index("F")]]
+
+
+def care(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """The stabilising solution P of AᵀP + PA − PBR⁻¹BᵀP + Q = 0.
+
+    P = X₂X₁⁻¹ from the eigenvectors [X₁; X₂] of the Hamiltonian [[A, −BR⁻¹Bᵀ], [−Q, −Aᵀ]]
+    whose eigenvalues have negative real parts. Raises :class:`ModelError` when (A, B) is not
+    stabilisable (no n stable eigenvalues).
+    """
+    n = a.shape[0]
+    h = np.block([[a, -b @ np.linalg.solve(r, b.T)], [-q, -a.T]])
+    w, v = np.linalg.eig(h)
+    stable = v[:, w.real < 0]
+    if stable.shape[1] != n:
+        raise ModelError(f"the Riccati equation has no stabilising solution: {stable.shape[1]} "
+                         f"stable Hamiltonian eigenvalues for {n} states")
+    p = np.real(stable[n:] @ np.linalg.inv(stable[:n]))
+    return 0.5 * (p + p.T)
+
+
+def lqr_gain(model: FinalizedModel | None = None) -> np.ndarray:
+    """The 1×4 LQR gain K [N/m, N/rad, N.s/m, N.s/rad] of F = −K x for ``model`` (default:
+    the nominal plant), weights from :data:`DESIGN_LIMITS`."""
+    model = model or cart_pole_plant()
+    a, b = linearization(model)
+    q = np.diag([1.0 / DESIGN_LIMITS[name] ** 2 for name, _, _ in STATES])
+    r = np.array([[1.0 / DESIGN_LIMITS["F"] ** 2]])
+    return np.linalg.solve(r, b.T @ care(a, b, q, r))
+
+
+def balance_diagram(experiment: Experiment | None = None) -> Diagram:
+    """The cart–pole balanced by LQR state feedback, set up by an experiment.
+
+    The experiment (checked against the plant) sets the plant's parameters, its start state and
+    the disturbance ``F_dist``; the gain is designed on the nominal plant, so a heavier pole
+    tests the controller's robustness, not a redesign. ``F`` is the controller's: an
+    experiment that drives it is refused.
+    """
+    nominal = cart_pole_plant()
+    plant, start, push = nominal, {}, 0.0
+    dt = SAMPLE_TIME
+    if experiment is not None:
+        experiment.check(nominal)
+        if "F" in experiment.inputs:
+            raise ExperimentError(f"{experiment.where('F', 'inputs')}: experiment "
+                                  f"{experiment.name!r}: input 'F' is driven by the balance "
+                                  "controller; give a disturbance as F_dist")
+        if experiment.parameters:
+            plant = nominal.with_parameters(dict(experiment.parameters))
+        start, push = dict(experiment.start), experiment.inputs.get("F_dist", 0.0)
+        dt = experiment.sample_time
+    names = [name for name, _, _ in STATES]
+    d = Diagram("CartPoleBalance", dt, description="cart–pole balanced by LQR state feedback")
+    d.add(PlantBlock("plant", plant, inputs={"F": ["F"], "F_dist": ["F_dist"]},
+                     outputs={"state": PortSpec(names, description="cart–pole state"),
+                              "tip": ["tip_x", "tip_y"], "energy": ["energy"]}, x0=start),
+          Constant("reference", np.zeros(len(names)), unit=("m", "rad", "m/s", "rad/s"),
+                   labels=names, description="upright at the track's origin, at rest"),
+          Sum("error", "+-", width=len(names), description="reference − state"),
+          Gain("state_feedback", lqr_gain(nominal), unit="N", description="LQR force K e"),
+          Saturation("force_limit", -FORCE_LIMIT, FORCE_LIMIT, unit="N",
+                     description="actuator force"),
+          input_source("push", push, unit="N", what="F_dist"))
+    d.connect("reference.y", "error.u1")
+    d.connect("plant.state", "error.u2")
+    d.connect("error.y", "state_feedback.u")
+    d.connect("state_feedback.y", "force_limit.u")
+    d.connect("force_limit.y", "plant.F")
+    d.connect("push.y", "plant.F_dist")
+    return d
+
+
+def balance_metrics(result) -> dict[str, float]:
+    """Peak |θ| [rad], peak |x| [m], peak |F| [N] and final |θ| [rad] of a balance run."""
+    state = result["plant.state"]
+    return {"max_abs_theta": float(np.max(np.abs(state[:, 1]))),
+            "max_abs_x": float(np.max(np.abs(state[:, 0]))),
+            "max_abs_force": float(np.max(np.abs(result["force_limit.y"]))),
+            "final_abs_theta": float(abs(state[-1, 1])),
+            "pole_band": POLE_BAND}
+
+
+__all__ = ["DESIGN_LIMITS", "FORCE_LIMIT", "POLE_BAND", "linearization", "care", "lqr_gain",
+           "balance_diagram", "balance_metrics"]

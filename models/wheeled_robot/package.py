@@ -1,0 +1,60 @@
+"""What the wheeled-robot package offers the toolkit (its entry point in ``pyproject.toml``).
+
+Registered exactly like a user's package::
+
+    [project.entry-points."toolkit.model_packages"]
+    wheeled_robot = "toolkit.models.wheeled_robot.package:package"
+
+Its experiments are the scenario files of ``scenarios/`` in the robot's own format (read by
+:func:`~toolkit.models.wheeled_robot.scenario.load_scenario`); its diagrams take a scenario.
+"""
+
+from __future__ import annotations
+
+from toolkit.packages import ModelPackage
+
+#: The scenario the diagrams are built for when none is given.
+DEFAULT_SCENARIO = "E4"
+#: The configuration of Fig. 1 the package's diagrams use (the paper's full controller).
+DEFAULT_CONTROLLER = "enn_fpd"
+
+
+def wheeled_robot():
+    """The plant, derived variant ((x, y) = axle midpoint), consistent parameter set."""
+    from toolkit.models.wheeled_robot.plant import wheeled_robot_plant
+
+    return wheeled_robot_plant("derived")
+
+
+def wheeled_robot_paper():
+    """The plant, paper variant ((x, y) = point P_d, eq. 11), consistent parameter set."""
+    from toolkit.models.wheeled_robot.plant import wheeled_robot_plant
+
+    return wheeled_robot_plant("paper")
+
+
+def fig1(scenario=None):
+    """Fig. 1: the closed loop of a scenario under the Elman-fuzzy hybrid controller."""
+    from toolkit.models.wheeled_robot.fig1 import build_diagram
+
+    return build_diagram(scenario or DEFAULT_SCENARIO, DEFAULT_CONTROLLER)
+
+
+def fig1_controller(scenario=None):
+    """Fig. 1 without its plant: inputs Z and wheel_rates, output tau (for co-simulation)."""
+    from toolkit.models.wheeled_robot.cosim import controller_diagram
+    from toolkit.models.wheeled_robot.fig1 import assemble
+
+    return controller_diagram(assemble(scenario or DEFAULT_SCENARIO, DEFAULT_CONTROLLER))
+
+
+def package() -> ModelPackage:
+    """The wheeled robot as a model package."""
+    from toolkit.models.wheeled_robot.scenario import SCENARIO_DIR, load_scenario
+
+    return ModelPackage(
+        "wheeled_robot",
+        "differential-drive robot under Elman-fuzzy hybrid force/position control (the paper)",
+        models={"wheeled_robot": wheeled_robot, "wheeled_robot_paper": wheeled_robot_paper},
+        diagrams={"fig1": fig1, "fig1_controller": fig1_controller},
+        experiments=SCENARIO_DIR, load_experiment=load_scenario)

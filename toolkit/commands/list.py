@@ -1,0 +1,74 @@
+"""``toolkit list``: the installed model packages and what each offers.
+
+::
+
+    toolkit list                 # packages, models, diagrams, experiments (nothing is built)
+    toolkit list --check         # also build every model and check every experiment against it
+    toolkit list --file my.py:make_plant   # the same for a one-file model
+
+A package that fails to load is listed with its one-line error and makes the command exit 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from toolkit.errors import ToolkitError
+from toolkit.packages import ModelPackage, Registry, load_file
+
+
+def package_lines(pkg: ModelPackage, check: bool = False) -> list[str]:
+    """The lines ``toolkit list`` prints for one package; with ``check``, every model is built
+    and every experiment read and checked (a failure raises)."""
+    lines = [f"{pkg.name}: {pkg.description}" if pkg.description else pkg.name,
+             f"  source: {pkg.source}"]
+    for kind, names in (("model", pkg.models), ("diagram", pkg.diagrams),
+                        ("experiment", pkg.experiment_files())):
+        if not names:
+            continue
+        lines.append(f"  {kind}s:")
+        width = max(len(n) for n in names) + 2
+        for name in names:
+            if check and kind == "model":
+                about = pkg.model(name).summary().splitlines()[0]
+            elif check and kind == "experiment":
+                about = getattr(pkg.check_experiment(name), "description", "")
+            else:
+                about = pkg.describe(kind, name)
+            lines.append(f"    {name:<{width}}{about}")
+    return lines
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``toolkit list`` with parsed ``args``."""
+    if args.file:
+        packages, errors = [load_file(args.file)], {}
+    else:
+        registry = Registry()
+        packages, errors = registry.packages(), registry.errors
+        if not packages and not errors:
+            print("no model packages installed (entry-point group toolkit.model_packages)")
+    failed = dict(errors)
+    for pkg in packages:
+        try:
+            print("\n".join(package_lines(pkg, args.check)))
+        except ToolkitError as exc:
+            failed[pkg.name] = exc
+    for exc in failed.values():
+        print(f"toolkit list: error: {exc}", file=sys.stderr)
+    return 1 if failed else 0
+
+
+def register(subparsers) -> None:
+    """Add the ``list`` subcommand."""
+    p = subparsers.add_parser(
+        "list", help="list the installed model packages: models, diagrams, experiments",
+        description="List every model package installed in the entry-point group "
+        "toolkit.model_packages (or the one FILE.py:FACTORY of --file) with its models, "
+        "diagrams and experiments.")
+    p.add_argument("--check", action="store_true",
+                   help="build every model and check every experiment against its model")
+    p.add_argument("--file", default=None, metavar="FILE.py:FACTORY",
+                   help="list a one-file model instead of the installed packages")
+    p.set_defaults(func=run)

@@ -1,0 +1,392 @@
+"""Model packages: what a package offers, and how the toolkit finds it without knowing it.
+
+A model package is any Python package that declares, in its ``pyproject.toml``::
+
+    [project.entry-points."toolkit.model_packages"]
+    my_plants = "my_plants.package:package"
+
+where ``package`` is a :class:`ModelPackage` or a function of no arguments returning one::
+
+    def package() -> ModelPackage:
+        return ModelPackage(
+            "my_plants", "servo plants of the test rig",
+            models={"servo": servo_plant},                 # () -> FinalizedModel
+            diagrams={"servo_pi": servo_pi_loop},          # (Experiment | None) -> Diagram
+            experiments=Path(__file__).parent / "experiments")   # folder of *.toml, or a mapping
+
+``pip install``-ing it makes its models appear in ``toolkit list`` and every command that takes a
+MODEL. A single file works too: ``FILE.py:FACTORY`` names a function of no arguments returning a
+FinalizedModel, a Diagram / FlatDiagram or a ModelPackage. The shipped packages (the wheeled
+robot, the cart–pole) are registered the same way, in the toolkit's own ``pyproject.toml``.
+
+Names: ``NAME`` finds a model or diagram in whichever package offers it (it must be unique),
+``PACKAGE:NAME`` in one package, ``FILE.py:FACTORY`` in a file. Loading failures name the
+package, the entry point or file, the line and the name at fault.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import inspect
+import traceback
+import warnings
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+from toolkit.errors import PackageError, ToolkitError, ToolkitWarning
+from toolkit.experiment import Experiment, load_experiment
+from toolkit.model import FinalizedModel, did_you_mean
+
+#: The entry-point group a model package registers itself in.
+ENTRY_POINT_GROUP = "toolkit.model_packages"
+
+
+def _where_defined(obj) -> str:
+    """``file:line`` where a function (or a class) is defined, or its repr."""
+    target = inspect.unwrap(obj)
+    try:
+        return f"{inspect.getsourcefile(target)}:{inspect.getsourcelines(target)[1]}"
+    except (TypeError, OSError):
+        return repr(obj)
+
+
+def _first_doc_line(obj) -> str:
+    doc = inspect.getdoc(obj) or ""
+    return doc.strip().splitlines()[0] if doc.strip() else ""
+
+
+def _failure_site(exc: BaseException) -> str:
+    """``file:line`` where an exception was raised, skipping the import machinery."""
+    if isinstance(exc, SyntaxError) and exc.filename:
+        return f"{exc.filename}:{exc.lineno}"
+    frames = [f for f in traceback.extract_tb(exc.__traceback__)
+              if "importlib" not in f.filename and not f.filename.endswith(__file__)]
+    return f"{frames[-1].filename}:{frames[-1].lineno}" if frames else "?"
+
+
+@dataclass
+class ModelPackage:
+    """What a model package offers (see the module doc); every mapping is by name.
+
+    * ``models``: ``name -> factory()`` returning a :class:`FinalizedModel` (built on demand);
+    * ``diagrams``: ``name -> factory(experiment)`` returning a ``Diagram`` (or ``FlatDiagram``);
+      ``experiment`` is one of the package's experiments or None for the diagram's default;
+    * ``experiments``: a folder of ``*.toml`` files or ``name -> path``; read with
+      ``load_experiment`` (default :func:`toolkit.experiment.load_experiment`, a package with
+      its own experiment format passes its reader, ``path -> object``);
+    * optional hooks the generic commands call when present: ``metrics(result) -> {name:
+      value}``, ``figures(result, out_dir) -> [paths]``, ``rerun_layout``, ``report(out_dir)``.
+    """
+
+    name: str
+    description: str = ""
+    models: Mapping[str, Callable[[], FinalizedModel]] = field(default_factory=dict)
+    diagrams: Mapping[str, Callable[[Any], Any]] = field(default_factory=dict)
+    experiments: Mapping[str, Path] | Path | str = field(default_factory=dict)
+    load_experiment: Callable[[Path], Any] | None = None
+    metrics: Callable | None = None
+    figures: Callable | None = None
+    rerun_layout: Any = None
+    report: Callable | None = None
+    #: where the package came from (set by discovery): entry point or file, for messages
+    source: str = ""
+
+    # ------------------------------------------------------------------------------ contents
+    def experiment_files(self) -> dict[str, Path]:
+        """Experiment name -> TOML file, in name order."""
+        if isinstance(self.experiments, (str, Path)):
+            folder = Path(self.experiments)
+            if not folder.is_dir():
+                raise PackageError(f"model package {self.name!r} ({self.source}): experiments "
+                                   f"folder {folder} does not exist")
+            return {p.stem: p for p in sorted(folder.glob("*.toml"))}
+        return {n: Path(p) for n, p in sorted(self.experiments.items())}
+
+    def _factory(self, kind: str, name: str) -> Callable:
+        table = self.models if kind == "model" else self.diagrams
+        if name not in table:
+            raise PackageError(f"model package {self.name!r} has no {kind} {name!r}"
+                               + did_you_mean(name, table)
+                               + f"; its {kind}s: {', '.join(table) or '(none)'}")
+        factory = table[name]
+        if not callable(factory):
+            raise PackageError(f"model package {self.name!r} ({self.source}): {kind} {name!r} "
+                               f"is a {type(factory).__name__}, not a factory function")
+        return factory
+
+    def _call(self, kind: str, name: str, *args):
+        factory = self._factory(kind, name)
+        try:
+            return factory(*args)
+        except ToolkitError:
+            raise
+        except Exception as exc:  # the package's code: say where it failed, not our traceback
+            raise PackageError(f"model package {self.name!r}: {kind} {name!r} factory "
+                               f"{getattr(factory, '__qualname__', factory)} failed at "
+                               f"{_failure_site(exc)}: {type(exc).__name__}: {exc}") from exc
+
+    def model(self, name: str) -> FinalizedModel:
+        """Build the model ``name`` (a :class:`FinalizedModel`, checked)."""
+        model = self._call("model", name)
+        if not isinstance(model, FinalizedModel):
+            factory = self._factory("model", name)
+            raise PackageError(
+                f"model package {self.name!r}: model {name!r} factory "
+                f"{getattr(factory, '__qualname__', factory)} ({_where_defined(factory)}) "
+                f"returned a {type(model).__name__}, expected a FinalizedModel "
+                "(Model(...).finalize())")
+        return model
+
+    def diagram(self, name: str, experiment=None):
+        """Build the diagram ``name`` for ``experiment`` (a Diagram or FlatDiagram)."""
+        from toolkit.diagram import Diagram, FlatDiagram
+
+        diagram = self._call("diagram", name, experiment)
+        if not isinstance(diagram, (Diagram, FlatDiagram)):
+            factory = self._factory("diagram", name)
+            raise PackageError(
+                f"model package {self.name!r}: diagram {name!r} factory "
+                f"{getattr(factory, '__qualname__', factory)} ({_where_defined(factory)}) "
+                f"returned a {type(diagram).__name__}, expected a Diagram or FlatDiagram")
+        return diagram
+
+    def experiment(self, name: str):
+        """Read the experiment ``name`` (with the package's reader, if it has one)."""
+        files = self.experiment_files()
+        if name not in files:
+            raise PackageError(f"model package {self.name!r} has no experiment {name!r}"
+                               + did_you_mean(name, files)
+                               + f"; its experiments: {', '.join(files) or '(none)'}")
+        if self.load_experiment is not None:
+            return self.load_experiment(files[name])
+        return load_experiment(files[name], package=self.name, name=name)
+
+    def check_experiment(self, name: str):
+        """Read experiment ``name`` and check it against the model it names (toolkit format
+        only; a package's own reader checks its own files). Returns the experiment."""
+        exp = self.experiment(name)
+        if isinstance(exp, Experiment) and exp.model is not None:
+            if exp.model not in self.models:
+                raise PackageError(f"{exp.where('model')}: experiment {name!r} of package "
+                                   f"{self.name!r} names the model {exp.model!r}, which the "
+                                   "package does not offer" + did_you_mean(exp.model, self.models)
+                                   + f"; its models: {', '.join(self.models) or '(none)'}")
+            exp.check(self.model(exp.model))
+        if isinstance(exp, Experiment) and exp.diagram is not None \
+                and exp.diagram not in self.diagrams:
+            raise PackageError(f"{exp.where('diagram')}: experiment {name!r} of package "
+                               f"{self.name!r} names the diagram {exp.diagram!r}, which the "
+                               "package does not offer" + did_you_mean(exp.diagram, self.diagrams))
+        return exp
+
+    def describe(self, kind: str, name: str) -> str:
+        """One line about a model, diagram or experiment, without building it."""
+        if kind == "experiment":
+            try:
+                return getattr(self.experiment(name), "description", "")
+            except ToolkitError as exc:
+                return f"(unreadable: {exc})"
+        return _first_doc_line(self._factory(kind, name))
+
+
+# ------------------------------------------------------------------------------ discovery
+def _as_package(obj, label: str, site: str) -> ModelPackage:
+    """``obj`` (a ModelPackage or a factory of one) as a ModelPackage."""
+    if callable(obj) and not isinstance(obj, ModelPackage):
+        try:
+            obj = obj()
+        except ToolkitError:
+            raise
+        except Exception as exc:
+            raise PackageError(f"{label}: calling {site} failed at {_failure_site(exc)}: "
+                               f"{type(exc).__name__}: {exc}") from exc
+    if not isinstance(obj, ModelPackage):
+        raise PackageError(f"{label}: {site} gave a {type(obj).__name__}, expected a "
+                           "toolkit.packages.ModelPackage (or a function returning one)")
+    return obj
+
+
+def entry_points() -> list[metadata.EntryPoint]:
+    """The installed entry points of :data:`ENTRY_POINT_GROUP`, by name (not loaded)."""
+    found = {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
+    return [found[n] for n in sorted(found)]
+
+
+def load_entry_point(ep: metadata.EntryPoint) -> ModelPackage:
+    """Import one entry point and return its package; failures raise :class:`PackageError`
+    naming the package, the entry point, the distribution and the file and line."""
+    dist = getattr(ep, "dist", None)
+    dist_text = f", distribution {dist.name} {dist.version}" if dist is not None else ""
+    label = f"model package {ep.name!r} (entry point {ep.name} = {ep.value}{dist_text})"
+    try:
+        obj = ep.load()
+    except Exception as exc:
+        remedy = f"fix it or uninstall it (pip uninstall {dist.name})" if dist is not None \
+            else "fix it"
+        raise PackageError(f"{label}: importing {ep.value} failed at {_failure_site(exc)}: "
+                           f"{type(exc).__name__}: {exc}; {remedy}") from exc
+    package = _as_package(obj, label, ep.value)
+    package.source = package.source or f"entry point {ep.name} = {ep.value}{dist_text}"
+    if package.name != ep.name:
+        raise PackageError(f"{label}: the package calls itself {package.name!r}; name the entry "
+                           f"point after the package ({package.name} = {ep.value})")
+    return package
+
+
+def load_file(spec: str) -> ModelPackage:
+    """The package of ``FILE.py:FACTORY``: the factory's model, diagram or whole package.
+
+    A FinalizedModel becomes model ``FACTORY``, a Diagram / FlatDiagram diagram ``FACTORY``
+    (built once, whatever the experiment) of a package named after the file.
+    """
+    from toolkit.diagram import Diagram, FlatDiagram
+
+    file_part, _, factory_name = spec.rpartition(":")
+    path = Path(file_part)
+    if not file_part.endswith(".py") or not factory_name:
+        raise PackageError(f"{spec!r} is not FILE.py:FACTORY")
+    if not path.is_file():
+        raise PackageError(f"{spec!r}: file {path} does not exist")
+    module_name = f"toolkit_user_file_{abs(hash(str(path.resolve())))}"
+    module_spec = importlib.util.spec_from_file_location(module_name, path)
+    module = importlib.util.module_from_spec(module_spec)
+    label = f"file {path}"
+    try:
+        module_spec.loader.exec_module(module)
+    except Exception as exc:
+        raise PackageError(f"{label}: importing it failed at {_failure_site(exc)}: "
+                           f"{type(exc).__name__}: {exc}") from exc
+    factory = getattr(module, factory_name, None)
+    if not callable(factory):
+        names = [n for n, v in vars(module).items() if callable(v) and not n.startswith("_")]
+        raise PackageError(f"{label} has no function {factory_name!r}"
+                           + did_you_mean(factory_name, names))
+    try:
+        made = factory()
+    except ToolkitError:
+        raise
+    except Exception as exc:
+        raise PackageError(f"{label}: {factory_name}() failed at {_failure_site(exc)}: "
+                           f"{type(exc).__name__}: {exc}") from exc
+    source = f"{path}:{factory_name}"
+    if isinstance(made, ModelPackage):
+        made.source = made.source or source
+        return made
+    if isinstance(made, FinalizedModel):
+        return ModelPackage(path.stem, f"{source}", models={factory_name: lambda: made},
+                            source=source)
+    if isinstance(made, (Diagram, FlatDiagram)):
+        return ModelPackage(path.stem, f"{source}",
+                            diagrams={factory_name: lambda experiment=None: made}, source=source)
+    raise PackageError(f"{label}: {factory_name}() ({_where_defined(factory)}) returned a "
+                       f"{type(made).__name__}, expected a FinalizedModel, a Diagram or a "
+                       "ModelPackage")
+
+
+@dataclass(frozen=True)
+class Found:
+    """A model or diagram found by name: its package, kind (``model``/``diagram``) and name."""
+
+    package: ModelPackage
+    kind: str
+    name: str
+
+    def build(self, experiment=None):
+        """The FinalizedModel, or the diagram for ``experiment``."""
+        if self.kind == "model":
+            return self.package.model(self.name)
+        return self.package.diagram(self.name, experiment)
+
+
+class Registry:
+    """Every installed model package, loaded on first use (one registry per command run)."""
+
+    def __init__(self, eps: list[metadata.EntryPoint] | None = None):
+        self._eps = entry_points() if eps is None else eps
+        self._loaded: dict[str, ModelPackage] = {}
+        self.errors: dict[str, PackageError] = {}
+
+    def names(self) -> list[str]:
+        """Names of the installed packages (entry-point names)."""
+        return [ep.name for ep in self._eps]
+
+    def package(self, name: str) -> ModelPackage:
+        """The installed package ``name`` (loading it raises on failure)."""
+        if name not in self._loaded:
+            eps = {ep.name: ep for ep in self._eps}
+            if name not in eps:
+                raise PackageError(f"no model package {name!r} is installed"
+                                   + did_you_mean(name, eps)
+                                   + f"; installed: {', '.join(eps) or '(none)'}")
+            self._loaded[name] = load_entry_point(eps[name])
+        return self._loaded[name]
+
+    def packages(self) -> list[ModelPackage]:
+        """Every package that loads; the others' errors are kept in :attr:`errors`."""
+        good = []
+        for name in self.names():
+            try:
+                good.append(self.package(name))
+            except PackageError as exc:
+                self.errors[name] = exc
+        return good
+
+    def find(self, ref: str, kinds: tuple[str, ...] = ("model", "diagram")) -> Found:
+        """The model or diagram ``ref`` names: ``NAME``, ``PACKAGE:NAME`` or ``FILE.py:FACTORY``.
+
+        ``NAME`` must be offered by exactly one installed package. A package that fails to
+        load is warned about (:class:`ToolkitWarning`) when the name is found elsewhere, and
+        its error raised when it is not.
+        """
+        head, sep, tail = ref.rpartition(":")
+        if sep and head.endswith(".py"):
+            return self._one(load_file(ref), tail, kinds, ref)
+        if sep:
+            return self._one(self.package(head), tail, kinds, ref)
+        hits = [Found(pkg, kind, ref) for pkg in self.packages() for kind in kinds
+                if ref in (pkg.models if kind == "model" else pkg.diagrams)]
+        if len(hits) > 1:
+            raise PackageError(f"{ref!r} is offered by several packages ("
+                               + ", ".join(f"{h.package.name}:{ref} ({h.kind})" for h in hits)
+                               + "); name one as PACKAGE:NAME")
+        if hits:
+            for name, exc in self.errors.items():
+                warnings.warn(f"skipped model package {name!r}: {exc}", ToolkitWarning,
+                              stacklevel=2)
+            return hits[0]
+        if self.errors:
+            raise next(iter(self.errors.values()))
+        offered = [n for pkg in self._loaded.values() for kind in kinds
+                   for n in (pkg.models if kind == "model" else pkg.diagrams)]
+        what = " or ".join(kinds)
+        raise PackageError(f"no installed package offers a {what} {ref!r}"
+                           + did_you_mean(ref, offered)
+                           + f"; known: {', '.join(sorted(offered)) or '(none)'} (see toolkit "
+                           "list), or give FILE.py:FACTORY")
+
+    @staticmethod
+    def _one(package: ModelPackage, name: str, kinds: tuple[str, ...], ref: str) -> Found:
+        for kind in kinds:
+            if name in (package.models if kind == "model" else package.diagrams):
+                return Found(package, kind, name)
+        offered = [n for kind in kinds
+                   for n in (package.models if kind == "model" else package.diagrams)]
+        raise PackageError(f"{ref!r}: model package {package.name!r} has no "
+                           f"{' or '.join(kinds)} {name!r}" + did_you_mean(name, offered)
+                           + f"; it offers: {', '.join(offered) or '(none)'}")
+
+
+def find(ref: str, kinds: tuple[str, ...] = ("model", "diagram")) -> Found:
+    """:meth:`Registry.find` on the installed packages."""
+    return Registry().find(ref, kinds)
+
+
+def find_model(ref: str) -> FinalizedModel:
+    """The FinalizedModel ``ref`` names (``NAME``, ``PACKAGE:NAME`` or ``FILE.py:FACTORY``)."""
+    return find(ref, ("model",)).build()
+
+
+__all__ = ["ENTRY_POINT_GROUP", "ModelPackage", "Registry", "Found", "entry_points",
+           "load_entry_point", "load_file", "find", "find_model"]
