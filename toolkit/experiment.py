@@ -114,7 +114,7 @@ class Experiment:
                 if key not in names:
                     raise ExperimentError(
                         f"{self.where(key, table)}: {self._owner()}: {key!r} in [{table}] is "
-                        f"not a {kind} of model {model.name}" + did_you_mean(key, names)
+                        f"not {'an' if kind == 'input' else 'a'} {kind} of model {model.name}" + did_you_mean(key, names)
                         + f"; its {kind}s: {', '.join(names) or '(none)'}")
         for key, value in self.parameters.items():
             var = model.parameters[key]

@@ -123,9 +123,16 @@ class ModelPackage:
         except ToolkitError:
             raise
         except Exception as exc:  # the package's code: say where it failed, not our traceback
-            raise PackageError(f"model package {self.name!r}: {kind} {name!r} factory "
-                               f"{getattr(factory, '__qualname__', factory)} failed at "
-                               f"{_failure_site(exc)}: {type(exc).__name__}: {exc}") from exc
+            label = f"{kind} {name!r} factory {getattr(factory, '__qualname__', factory)}"
+            site = _failure_site(exc)
+            if site == "?":  # failed in the call itself: most likely the wrong signature
+                takes = "no arguments" if kind == "model" else "one argument, the experiment " \
+                    "(None for its default)"
+                raise PackageError(f"model package {self.name!r}: calling {label} "
+                                   f"({_where_defined(factory)}) failed: {type(exc).__name__}: "
+                                   f"{exc}; a {kind} factory takes {takes}") from exc
+            raise PackageError(f"model package {self.name!r}: {label} failed at {site}: "
+                               f"{type(exc).__name__}: {exc}") from exc
 
     def model(self, name: str) -> FinalizedModel:
         """Build the model ``name`` (a :class:`FinalizedModel`, checked)."""

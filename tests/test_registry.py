@@ -1,0 +1,403 @@
+"""Model packages: discovery by entry point and by file, what they offer, and bad input."""
+
+import json
+import subprocess
+import sys
+import textwrap
+from importlib.metadata import EntryPoint
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from toolkit.cli import main
+from toolkit.errors import ExperimentError, PackageError, SimulationError
+from toolkit.experiment import InputTable, load_experiment
+from toolkit.model import FinalizedModel, Model
+from toolkit.open_loop import simulate_model
+from toolkit.packages import ENTRY_POINT_GROUP, ModelPackage, Registry, entry_points, load_file
+from toolkit.simulate import simulate
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: Modules of toolkit/ that still import toolkit.models when imported (the robot's commands,
+#: to be moved behind the registry). A module leaving this list must be removed from it.
+STILL_IMPORT_THE_ROBOT = {
+    "toolkit.commands.build_plant", "toolkit.commands.cosim", "toolkit.commands.simulate",
+}
+
+#: Imports each module named on the command line in a fresh fork of one process that has loaded
+#: the third-party libraries only, and prints {module: imported toolkit.models?} as JSON.
+_PROBE = """
+import importlib, json, os, pkgutil, sys
+import casadi, numpy, matplotlib, fmpy  # shared by every child; none of them is ours
+import toolkit as _t
+modules = sorted(m.name for m in pkgutil.walk_packages(_t.__path__, "toolkit.")
+                 if not m.name.startswith("toolkit.models"))
+for name in [n for n in sys.modules if n == "toolkit" or n.startswith("toolkit.")]:
+    del sys.modules[name]
+result = {}
+for name in modules:
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:
+        os.close(r)
+        try:
+            importlib.import_module(name)
+            verdict = b"1" if "toolkit.models" in sys.modules else b"0"
+        except Exception as exc:
+            verdict = ("E" + type(exc).__name__ + ": " + str(exc)).encode()
+        os.write(w, verdict)
+        os._exit(0)
+    os.close(w)
+    data = b""
+    while chunk := os.read(r, 4096):
+        data += chunk
+    os.close(r)
+    os.waitpid(pid, 0)
+    result[name] = data.decode()
+print(json.dumps(result))
+"""
+
+
+def test_no_module_of_toolkit_imports_the_model_packages_when_imported():
+    res = subprocess.run([sys.executable, "-c", _PROBE], capture_output=True, text=True,
+                         check=True, cwd=ROOT)
+    verdicts = json.loads(res.stdout)
+    assert "toolkit.packages" in verdicts and "toolkit.commands.list" in verdicts
+    errors = {m: v for m, v in verdicts.items() if v.startswith("E")}
+    assert not errors
+    importing = {m for m, v in verdicts.items() if v == "1"}
+    assert importing == STILL_IMPORT_THE_ROBOT, (
+        f"new: {sorted(importing - STILL_IMPORT_THE_ROBOT)}, "
+        f"fixed (remove from the list): {sorted(STILL_IMPORT_THE_ROBOT - importing)}")
+
+
+# ------------------------------------------------------------------------------- discovery
+def test_the_shipped_packages_are_found_by_entry_point():
+    eps = {ep.name: ep.value for ep in entry_points()}
+    assert eps["wheeled_robot"] == "toolkit.models.wheeled_robot.package:package"
+    assert eps["cart_pole"] == "toolkit.models.cart_pole.package:package"
+    registry = Registry()
+    cart = registry.package("cart_pole")
+    assert list(cart.models) == ["cart_pole"] and list(cart.diagrams) == ["balance"]
+    assert list(cart.experiment_files()) == ["force_disturbance", "heavy_pole", "initial_tilt"]
+    robot = registry.package("wheeled_robot")
+    assert {"E1", "E4"} <= set(robot.experiment_files())
+    assert robot.experiment("E4").duration > 0   # read by the robot's own scenario reader
+    found = registry.find("balance")
+    assert (found.package.name, found.kind, found.name) == ("cart_pole", "diagram", "balance")
+    assert registry.find("cart_pole:cart_pole").build().name == "CartPole"
+    assert registry.find("wheeled_robot", ("model",)).build().name == "WheeledRobot"
+
+
+def test_unknown_names_get_a_did_you_mean():
+    registry = Registry()
+    with pytest.raises(PackageError, match=r"no installed package offers a model or diagram "
+                       r"'cart_pol' \(did you mean 'cart_pole'\?\)"):
+        registry.find("cart_pol")
+    with pytest.raises(PackageError, match=r"no model package 'cartpole' is installed "
+                       r"\(did you mean 'cart_pole'\?\)"):
+        registry.find("cartpole:balance")
+    with pytest.raises(PackageError, match=r"'cart_pole:balanse': model package 'cart_pole' has "
+                       r"no model or diagram 'balanse' \(did you mean 'balance'\?\)"):
+        registry.find("cart_pole:balanse")
+
+
+def _fake_package(tmp_path, monkeypatch, name: str, source: str,
+                  value: str | None = None) -> EntryPoint:
+    """An entry point ``name`` to a module ``name``_pkg written into tmp_path."""
+    module = f"{name}_pkg"
+    (tmp_path / f"{module}.py").write_text(textwrap.dedent(source))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    return EntryPoint(name, value or f"{module}:package", ENTRY_POINT_GROUP)
+
+
+def test_an_entry_point_that_fails_to_import_names_package_file_line_and_name(tmp_path,
+                                                                            monkeypatch):
+    ep = _fake_package(tmp_path, monkeypatch, "broken", """\
+        from toolkit.packages import ModelPackage
+
+        import no_such_dependency_xyz
+
+        package = ModelPackage("broken")
+        """)
+    with pytest.raises(PackageError) as info:
+        Registry([ep]).package("broken")
+    message = str(info.value)
+    assert "\n" not in message
+    assert message.startswith("model package 'broken' (entry point broken = broken_pkg:package)"
+                              ": importing broken_pkg:package failed at "
+                              f"{tmp_path / 'broken_pkg.py'}:3: ModuleNotFoundError: No module "
+                              "named 'no_such_dependency_xyz'")
+    # The CLI lists what loads and names what does not, exiting 1.
+    good = EntryPoint("cart_pole", "toolkit.models.cart_pole.package:package", ENTRY_POINT_GROUP)
+    monkeypatch.setattr("toolkit.packages.entry_points", lambda: [ep, good])
+    # A name another package offers is still found, with a warning about the broken one.
+    with pytest.warns(UserWarning, match="skipped model package 'broken'"):
+        assert Registry().find("balance").package.name == "cart_pole"
+    with pytest.raises(PackageError, match="importing broken_pkg:package failed"):
+        Registry().find("nothing_offers_this")
+
+
+def test_a_syntax_error_in_a_package_names_its_line(tmp_path, monkeypatch):
+    ep = _fake_package(tmp_path, monkeypatch, "typo", "x = 1\ndef package(:\n    pass\n")
+    with pytest.raises(PackageError, match=rf"typo_pkg.py:2: SyntaxError"):
+        Registry([ep]).package("typo")
+
+
+def test_an_entry_point_of_the_wrong_type_is_named(tmp_path, monkeypatch):
+    ep = _fake_package(tmp_path, monkeypatch, "wrong", """\
+        def package():
+            return 42
+        """)
+    with pytest.raises(PackageError, match=r"^model package 'wrong' \(entry point wrong = "
+                       r"wrong_pkg:package\): wrong_pkg:package gave a int, expected a "
+                       r"toolkit.packages.ModelPackage"):
+        Registry([ep]).package("wrong")
+
+
+def test_a_model_factory_of_the_wrong_type_names_its_file_and_line(tmp_path, monkeypatch):
+    ep = _fake_package(tmp_path, monkeypatch, "odd", """\
+        from toolkit.packages import ModelPackage
+
+
+        def not_a_model():
+            return "a string"
+
+
+        def not_a_diagram(experiment):
+            return 3.0
+
+
+        def package():
+            return ModelPackage("odd", models={"plant": not_a_model},
+                                diagrams={"loop": not_a_diagram, "bad_signature": not_a_model})
+        """)
+    pkg = Registry([ep]).package("odd")
+    file = tmp_path / "odd_pkg.py"
+    with pytest.raises(PackageError, match=rf"^model package 'odd': model 'plant' factory "
+                       rf"not_a_model \({file}:4\) returned a str, expected a FinalizedModel"):
+        pkg.model("plant")
+    with pytest.raises(PackageError, match=rf"diagram 'loop' factory not_a_diagram \({file}:8\) "
+                       r"returned a float, expected a Diagram or FlatDiagram"):
+        pkg.diagram("loop")
+    with pytest.raises(PackageError, match=rf"calling diagram 'bad_signature' factory not_a_model "
+                       rf"\({file}:4\) failed: TypeError: .*; a diagram factory takes one "
+                       r"argument, the experiment"):
+        pkg.diagram("bad_signature")
+
+
+def test_a_failing_factory_names_where_it_failed(tmp_path, monkeypatch):
+    ep = _fake_package(tmp_path, monkeypatch, "fails", """\
+        from toolkit.packages import ModelPackage
+
+
+        def plant():
+            return 1 / 0
+
+
+        package = ModelPackage("fails", models={"plant": plant})
+        """)
+    with pytest.raises(PackageError, match=rf"model 'plant' factory plant failed at "
+                       rf"{tmp_path / 'fails_pkg.py'}:5: ZeroDivisionError"):
+        Registry([ep]).package("fails").model("plant")
+
+
+def test_an_entry_point_must_be_named_after_its_package(tmp_path, monkeypatch):
+    ep = _fake_package(tmp_path, monkeypatch, "alias", """\
+        from toolkit.packages import ModelPackage
+        package = ModelPackage("real_name")
+        """)
+    with pytest.raises(PackageError, match="calls itself 'real_name'"):
+        Registry([ep]).package("alias")
+
+
+def test_a_name_offered_twice_must_be_qualified(tmp_path, monkeypatch):
+    ep = _fake_package(tmp_path, monkeypatch, "twin", """\
+        from toolkit.models.cart_pole.plant import cart_pole_plant
+        from toolkit.packages import ModelPackage
+        package = ModelPackage("twin", models={"cart_pole": cart_pole_plant})
+        """)
+    good = EntryPoint("cart_pole", "toolkit.models.cart_pole.package:package", ENTRY_POINT_GROUP)
+    with pytest.raises(PackageError, match=r"'cart_pole' is offered by several packages "
+                       r"\(cart_pole:cart_pole \(model\), twin:cart_pole \(model\)\)"):
+        Registry([good, ep]).find("cart_pole")
+    assert Registry([good, ep]).find("twin:cart_pole").package.name == "twin"
+
+
+# ------------------------------------------------------------------------------ one file
+def _user_file(tmp_path) -> Path:
+    path = tmp_path / "msd.py"
+    path.write_text(textwrap.dedent("""\
+        from toolkit import Diagram, Model
+        from toolkit.blocks import Constant, PlantBlock
+
+
+        def msd():
+            m = Model("MassSpringDamper")
+            k = m.parameter("k", 4.0, unit="N/m", min=0.0)
+            c = m.parameter("c", 0.5, unit="N.s/m", min=0.0)
+            x, v = m.state("x", start=1.0, unit="m"), m.state("v", unit="m/s")
+            f = m.input("f", unit="N")
+            m.der(x, v)
+            m.der(v, f - k * x - c * v)
+            return m.finalize()
+
+
+        def loop():
+            d = Diagram("msd_loop", 1e-3)
+            d.add(PlantBlock("plant", msd()), Constant("force", 1.0))
+            d.connect("force.y", "plant.u")
+            return d
+
+
+        def nothing():
+            return None
+        """))
+    return path
+
+
+def test_a_file_factory_becomes_a_package(tmp_path):
+    path = _user_file(tmp_path)
+    pkg = load_file(f"{path}:msd")
+    assert pkg.name == "msd" and list(pkg.models) == ["msd"]
+    assert pkg.model("msd").name == "MassSpringDamper"
+    assert Registry([]).find(f"{path}:loop").build().name == "msd_loop"
+    with pytest.raises(PackageError, match=rf"^file {path}: nothing\(\) \({path}:23\) returned "
+                       "a NoneType, expected a FinalizedModel, a Diagram or a ModelPackage"):
+        load_file(f"{path}:nothing")
+    with pytest.raises(PackageError, match=r"has no function 'msdd' \(did you mean 'msd'\?\)"):
+        load_file(f"{path}:msdd")
+
+
+# ---------------------------------------------------------------------------- experiments
+def _plant() -> FinalizedModel:
+    m = Model("FirstOrder")
+    a = m.parameter("a", 2.0, unit="1/s", min=0.0, description="decay rate")
+    x = m.state("x", start=1.0, unit="m")
+    u = m.input("u", unit="m/s")
+    m.der(x, -a * x + u)
+    m.output("double_x", 2 * x, unit="m")
+    return m.finalize()
+
+
+def _experiment(tmp_path, text: str):
+    path = tmp_path / "run.toml"
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+@pytest.mark.parametrize("table, line, message", [
+    ("[parameters]\nb = 1.0\n", 5, r"'b' in \[parameters\] is not a parameter of model "
+     r"FirstOrder; its parameters: a"),
+    ("[parameters]\naa = 1.0\n", 5, r"'aa' in \[parameters\] is not a parameter of model "
+     r"FirstOrder \(did you mean 'a'\?\)"),
+    ("[start]\nxx = 1.0\n", 5, r"'xx' in \[start\] is not a state of model FirstOrder "
+     r"\(did you mean 'x'\?\)"),
+    ("[inputs]\nuu = 1.0\n", 5, r"'uu' in \[inputs\] is not an input of model FirstOrder "
+     r"\(did you mean 'u'\?\)"),
+    ("[parameters]\na = -1.0\n", 5, r"parameter 'a' = -1 is outside its bounds \[0, inf\]"),
+])
+def test_an_experiment_naming_an_unknown_name_gives_file_line_and_name(tmp_path, table, line,
+                                                                       message):
+    path = _experiment(tmp_path, "duration = 1.0\nsample_time = 0.01\n\n" + table)
+    exp = load_experiment(path, package="mine")
+    with pytest.raises(ExperimentError, match=rf"^{path}:{line}: experiment 'run' of package "
+                       rf"'mine': {message}"):
+        exp.check(_plant())
+
+
+@pytest.mark.parametrize("text, message", [
+    ("durration = 1.0\n", r":1: unknown key 'durration' in an experiment \(did you mean "
+     r"'duration'\?\)"),
+    ("duration = 1.0005\nsample_time = 0.001\n", r":1: duration 1.0005 s is not a whole "
+     r"number of samples of 0.001 s"),
+    ("duration = -1.0\n", r":1: duration must be positive"),
+    ("[inputs.u]\ntime = [0.0, 0.0]\nvalue = [1.0, 2.0]\n", r":1: input table 'u': times "
+     r"must increase strictly"),
+    ("[inputs.u]\ntime = [0.0]\nvalue = [1.0]\ninterpolation = 'lin'\n",
+     r":1: input table 'u': interpolation 'lin' is not one of hold, linear"),
+    ("[start]\nx = 'one'\n", r":2: 'x' must be a finite number"),
+])
+def test_a_malformed_experiment_is_refused_with_file_and_line(tmp_path, text, message):
+    path = _experiment(tmp_path, text)
+    with pytest.raises(ExperimentError, match=rf"^{path}{message}"):
+        load_experiment(path)
+
+
+def test_an_experiment_naming_an_unknown_model_is_refused(tmp_path):
+    folder = tmp_path / "experiments"
+    folder.mkdir()
+    (folder / "run.toml").write_text('model = "firstorder"\nduration = 1.0\n')
+    pkg = ModelPackage("mine", models={"first_order": _plant}, experiments=folder)
+    with pytest.raises(PackageError, match=rf"{folder / 'run.toml'}:1: experiment 'run' of "
+                       r"package 'mine' names the model 'firstorder', which the package does "
+                       r"not offer"):
+        pkg.check_experiment("run")
+
+
+# ---------------------------------------------------------------------- a model, simulated
+def test_simulate_refuses_a_model_and_points_at_simulate_model():
+    with pytest.raises(SimulationError, match=r"got a FinalizedModel; run a model alone with "
+                       r"toolkit.open_loop.simulate_model"):
+        simulate(_plant(), duration=1.0)
+
+
+def test_a_model_alone_is_simulated_with_constant_and_table_inputs(tmp_path):
+    plant = _plant()
+    res = simulate_model(plant, duration=2.0, sample_time=1e-3, inputs={"u": 1.0})
+    t = res.time
+    # x' = -2x + 1 from 1: x = 1/2 + exp(-2t)/2; RK4 at 1 ms is exact to ~1e-13 here.
+    assert np.max(np.abs(res["x"][:, 0] - (0.5 + 0.5 * np.exp(-2 * t)))) < 1e-12
+    assert np.array_equal(res["double_x"], 2 * res["x"]) and np.all(res["u"] == 1.0)
+    table = InputTable((0.0, 0.5, 1.0), (0.0, 3.0, -1.0), "hold")
+    res = simulate_model(plant, duration=1.5, sample_time=1e-3, inputs={"u": table},
+                         start={"x": 0.0}, parameters={"a": 0.0})
+    assert np.array_equal(res["u"][:, 0], table.at(res.time))
+    # With a = 0, x integrates the held input exactly: 3 * 0.5 - 1 * 0.5 at t = 1.5.
+    assert abs(res.metadata["x_final"][0] - 1.0) < 1e-12
+    with pytest.raises(SimulationError, match=r"model FirstOrder has no input 'v'; its inputs: u"):
+        simulate_model(plant, duration=1.0, sample_time=1e-3, inputs={"v": 1.0})
+
+
+def test_a_model_alone_is_simulated_from_an_experiment(tmp_path):
+    path = _experiment(tmp_path, """\
+        duration = 0.5
+        sample_time = 0.01
+        [parameters]
+        a = 0.0
+        [start]
+        x = 2.0
+        [inputs.u]
+        time = [0.0, 0.5]
+        value = [0.0, 1.0]
+        interpolation = "linear"
+        """)
+    exp = load_experiment(path)
+    res = simulate_model(_plant(), exp)
+    assert len(res) == 50 and res.metadata["experiment"] == "run"
+    assert np.allclose(res["u"][:, 0], 2 * res.time, rtol=0, atol=1e-15)
+    # x = 2 + ∫ u dt with u held per sample: 2 + Σ_k 0.01 · 2 t_k.
+    assert abs(res.metadata["x_final"][0] - (2 + 0.01 * np.sum(2 * res.time))) < 1e-12
+
+
+# ------------------------------------------------------------------------------- commands
+def test_toolkit_list_shows_the_shipped_packages(capsys):
+    assert main(["list"]) == 0
+    out = capsys.readouterr().out
+    assert "cart_pole: inverted pendulum on a cart" in out
+    assert "wheeled_robot: differential-drive robot" in out
+    for line in ("    cart_pole  The cart–pole plant", "    balance  The cart–pole balanced",
+                 "    heavy_pole         a pole five times heavier", "    fig1  ", "    E4  "):
+        assert line in out, line
+
+
+def test_toolkit_list_check_builds_models_and_checks_experiments(tmp_path, capsys):
+    path = _user_file(tmp_path)
+    assert main(["list", "--check", "--file", f"{path}:msd"]) == 0
+    out = capsys.readouterr().out
+    assert "    msd  model MassSpringDamper: 2 states, 1 inputs, 0 outputs, 2 parameters" in out
+    assert main(["list", "--file", f"{path}:nothing"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("toolkit list: error: file ") and err.count("\n") == 1
