@@ -18,44 +18,51 @@ from toolkit.errors import ToolkitError
 from toolkit.packages import ModelPackage, Registry, load_file
 
 
-def package_lines(pkg: ModelPackage, check: bool = False) -> list[str]:
-    """The lines ``toolkit list`` prints for one package; with ``check``, every model is built
-    and every experiment read and checked (a failure raises)."""
+def package_lines(pkg: ModelPackage, check: bool = False) -> tuple[list[str], list[ToolkitError]]:
+    """The lines ``toolkit list`` prints for one package, and the errors found; with ``check``,
+    every model is built and every experiment read and checked against its model."""
     lines = [f"{pkg.name}: {pkg.description}" if pkg.description else pkg.name,
              f"  source: {pkg.source}"]
+    errors: list[ToolkitError] = []
+    try:
+        experiments = pkg.experiment_files()
+    except ToolkitError as exc:
+        experiments, errors = {}, [exc]
     for kind, names in (("model", pkg.models), ("diagram", pkg.diagrams),
-                        ("experiment", pkg.experiment_files())):
+                        ("experiment", experiments)):
         if not names:
             continue
         lines.append(f"  {kind}s:")
         width = max(len(n) for n in names) + 2
         for name in names:
-            if check and kind == "model":
-                about = pkg.model(name).summary().splitlines()[0]
-            elif check and kind == "experiment":
-                about = getattr(pkg.check_experiment(name), "description", "")
-            else:
-                about = pkg.describe(kind, name)
+            try:
+                if check and kind == "model":
+                    about = pkg.model(name).summary().splitlines()[0]
+                elif check and kind == "experiment":
+                    about = getattr(pkg.check_experiment(name), "description", "")
+                else:
+                    about = pkg.describe(kind, name)
+            except ToolkitError as exc:
+                about = "FAILED (see the error below)"
+                errors.append(exc)
             lines.append(f"    {name:<{width}}{about}")
-    return lines
+    return lines, errors
 
 
 def run(args: argparse.Namespace) -> int:
     """Run ``toolkit list`` with parsed ``args``."""
     if args.file:
-        packages, errors = [load_file(args.file)], {}
+        packages, failed = [load_file(args.file)], []
     else:
         registry = Registry()
-        packages, errors = registry.packages(), registry.errors
-        if not packages and not errors:
+        packages, failed = registry.packages(), list(registry.errors.values())
+        if not packages and not failed:
             print("no model packages installed (entry-point group toolkit.model_packages)")
-    failed = dict(errors)
     for pkg in packages:
-        try:
-            print("\n".join(package_lines(pkg, args.check)))
-        except ToolkitError as exc:
-            failed[pkg.name] = exc
-    for exc in failed.values():
+        lines, errors = package_lines(pkg, args.check)
+        print("\n".join(lines))
+        failed.extend(errors)
+    for exc in failed:
         print(f"toolkit list: error: {exc}", file=sys.stderr)
     return 1 if failed else 0
 
