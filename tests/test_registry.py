@@ -13,6 +13,7 @@ import pytest
 from toolkit.cli import main
 from toolkit.errors import ExperimentError, PackageError, SimulationError
 from toolkit.experiment import InputTable, load_experiment
+from toolkit.diagram import Diagram
 from toolkit.model import FinalizedModel, Model
 from toolkit.open_loop import simulate_model
 from toolkit.packages import ENTRY_POINT_GROUP, ModelPackage, Registry, entry_points, load_file
@@ -89,6 +90,8 @@ def test_the_shipped_packages_are_found_by_entry_point():
     assert (found.package.name, found.kind, found.name) == ("cart_pole", "diagram", "balance")
     assert registry.find("cart_pole:cart_pole").build().name == "CartPole"
     assert registry.find("wheeled_robot", ("model",)).build().name == "WheeledRobot"
+    fig1 = robot.diagram("fig1", robot.experiment("E1"))
+    assert isinstance(fig1, Diagram) and "plant" in fig1.blocks
 
 
 def test_unknown_names_get_a_did_you_mean():
@@ -401,3 +404,44 @@ def test_toolkit_list_check_builds_models_and_checks_experiments(tmp_path, capsy
     assert main(["list", "--file", f"{path}:nothing"]) == 1
     err = capsys.readouterr().err
     assert err.startswith("toolkit list: error: file ") and err.count("\n") == 1
+
+
+def test_toolkit_build_takes_a_file_factory(tmp_path, capsys):
+    path = _user_file(tmp_path)
+    out = tmp_path / "out"
+    assert main(["build", f"{path}:msd", "--out", str(out), "--params",
+                 str(_params(tmp_path))]) == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["model"]["ref"] == "msd:msd" and manifest["model"]["name"] == "MassSpringDamper"
+    assert manifest["parameter_set"]["values"] == {"k": 9.0, "c": 0.5}
+    assert "model MassSpringDamper: 2 states, 1 inputs, 0 outputs, 2 parameters" in \
+        capsys.readouterr().out
+    assert main(["build", f"{path}:loop"]) == 1
+    assert "has no model 'loop'" in capsys.readouterr().err
+
+
+def _params(tmp_path) -> Path:
+    path = tmp_path / "stiff.toml"
+    path.write_text("[parameters]\nk = 9.0\n")
+    return path
+
+
+def test_the_robot_builds_through_its_package_like_build_plant(tmp_path, capsys):
+    assert main(["build", "wheeled_robot", "--params", "paper_tableI", "--out",
+                 str(tmp_path / "generic")]) == 0
+    captured = capsys.readouterr()
+    assert "toolkit build: warning: WheeledRobot parameters (paper_tableI): unphysical" in \
+        captured.err
+    assert main(["build-plant", "--params", "paper_tableI", "--out",
+                 str(tmp_path / "robot")]) == 0
+    capsys.readouterr()
+    generic = json.loads((tmp_path / "generic" / "manifest.json").read_text())
+    robot = json.loads((tmp_path / "robot" / "manifest.json").read_text())
+    assert generic["model"]["ref"] == "wheeled_robot:wheeled_robot"
+    assert generic["parameter_set"]["values"] == robot["parameter_set"]["values"]
+    assert generic["warnings"] == robot["warnings"] != []
+    # The same model, the same generated code and library.
+    assert [(a["kind"], a["sha256"]) for a in generic["artefacts"][:3]] == \
+        [(a["kind"], a["sha256"]) for a in robot["artefacts"][:3]]
+    assert main(["build", "wheeled_robot", "--params", "x.toml", "--experiment", "E4"]) == 1
+    assert "give --params or --experiment, not both" in capsys.readouterr().err
