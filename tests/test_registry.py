@@ -7,6 +7,7 @@ import textwrap
 from importlib.metadata import EntryPoint
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -341,6 +342,17 @@ def test_an_experiment_naming_an_unknown_model_is_refused(tmp_path):
 
 
 # ---------------------------------------------------------------------- a model, simulated
+@pytest.mark.parametrize("interpolation", ["hold", "linear"])
+def test_an_input_table_as_expression_equals_its_numpy_values(interpolation):
+    table = InputTable((0.5, 1.0, 2.0), (1.0, 3.0, -1.0), interpolation)
+    t = ca.SX.sym("t")
+    f = ca.Function("f", [t], [table.expression(t)])
+    times = np.array([-1.0, 0.0, 0.5, 0.7, 1.0, 1.5, 2.0, 3.0])
+    got = np.array([float(f(ti)) for ti in times])
+    assert np.array_equal(got, table.at(times))
+    assert got[0] == 1.0 and got[-1] == -1.0     # held, not extrapolated, beyond the ends
+
+
 def test_simulate_refuses_a_model_and_points_at_simulate_model():
     with pytest.raises(SimulationError, match=r"got a FinalizedModel; run a model alone with "
                        r"toolkit.open_loop.simulate_model"):

@@ -60,7 +60,9 @@ class InputTable:
     def expression(self, t: ca.SX) -> ca.SX:
         """The input as an SX expression of time ``t`` [s]."""
         if self.interpolation == "linear" and len(self.time) > 1:
-            return ca.pw_lin(t, ca.DM(self.time), ca.DM(self.value))
+            # pw_lin extrapolates the end segments; the table holds its end values instead
+            inside = ca.fmin(ca.fmax(t, self.time[0]), self.time[-1])
+            return ca.pw_lin(inside, ca.DM(self.time), ca.DM(self.value))
         y = ca.SX(self.value[0])
         for ti, vi in zip(self.time[1:], self.value[1:]):
             y = ca.if_else(t >= ti, vi, y)
