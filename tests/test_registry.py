@@ -279,8 +279,8 @@ def test_a_file_factory_becomes_a_package(tmp_path):
 def _plant() -> FinalizedModel:
     m = Model("FirstOrder")
     a = m.parameter("a", 2.0, unit="1/s", min=0.0, description="decay rate")
-    x = m.state("x", start=1.0, unit="m")
-    u = m.input("u", unit="m/s")
+    x = m.state("x", start=1.0, unit="m", min=-5.0, max=5.0)
+    u = m.input("u", unit="m/s", min=-2.0, max=2.0)
     m.der(x, -a * x + u)
     m.output("double_x", 2 * x, unit="m")
     return m.finalize()
@@ -302,6 +302,9 @@ def _experiment(tmp_path, text: str):
     ("[inputs]\nuu = 1.0\n", 5, r"'uu' in \[inputs\] is not an input of model FirstOrder "
      r"\(did you mean 'u'\?\)"),
     ("[parameters]\na = -1.0\n", 5, r"parameter 'a' = -1 is outside its bounds \[0, inf\]"),
+    ("[start]\nx = 7.0\n", 5, r"state 'x' = 7 is outside its bounds \[-5, 5\]"),
+    ("[inputs.u]\ntime = [0.0, 1.0]\nvalue = [0.0, -3.0]\n", 4,
+     r"input 'u' = -3 is outside its bounds \[-2, 2\]"),
 ])
 def test_an_experiment_naming_an_unknown_name_gives_file_line_and_name(tmp_path, table, line,
                                                                        message):

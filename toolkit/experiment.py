@@ -99,6 +99,8 @@ class Experiment:
         if self.path is None:
             return f"experiment {self.name!r}"
         line = key_line(self.text, key, table) if key else None
+        if key and table and line is None:  # a sub-table [table.key], e.g. [inputs.F_dist]
+            line = key_line(self.text, f"{table}.{key}")
         return f"{self.path}:{line}" if line else str(self.path)
 
     def _owner(self) -> str:
@@ -107,7 +109,7 @@ class Experiment:
 
     def check(self, model: "FinalizedModel") -> "Experiment":
         """Raise :class:`ExperimentError` unless every name is a parameter, state or input of
-        ``model`` and every parameter value lies within its declared bounds; returns self."""
+        ``model`` and every value lies within the variable's declared bounds; returns self."""
         known = {"parameters": ("parameter", model.parameters),
                  "start": ("state", [v.name for v in model.states]),
                  "inputs": ("input", [v.name for v in model.inputs])}
@@ -118,12 +120,16 @@ class Experiment:
                         f"{self.where(key, table)}: {self._owner()}: {key!r} in [{table}] is "
                         f"not {'an' if kind == 'input' else 'a'} {kind} of model {model.name}" + did_you_mean(key, names)
                         + f"; its {kind}s: {', '.join(names) or '(none)'}")
-        for key, value in self.parameters.items():
-            var = model.parameters[key]
-            if not var.min <= value <= var.max:
-                raise ExperimentError(
-                    f"{self.where(key, 'parameters')}: {self._owner()}: parameter {key!r} = "
-                    f"{value:g} is outside its bounds {var.bounds_text()}")
+        for table, given in (("parameters", self.parameters), ("start", self.start),
+                             ("inputs", self.inputs)):
+            for key, value in given.items():
+                var = model.variables[key]
+                values = value.value if isinstance(value, InputTable) else (value,)
+                bad = [v for v in values if not var.min <= v <= var.max]
+                if bad:
+                    raise ExperimentError(
+                        f"{self.where(key, table)}: {self._owner()}: {var.kind} {key!r} = "
+                        f"{bad[0]:g} is outside its bounds {var.bounds_text()}")
         return self
 
     def n_steps(self) -> int:
