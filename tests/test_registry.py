@@ -118,7 +118,7 @@ def _fake_package(tmp_path, monkeypatch, name: str, source: str,
 
 
 def test_an_entry_point_that_fails_to_import_names_package_file_line_and_name(tmp_path,
-                                                                            monkeypatch):
+                                                                            monkeypatch, capsys):
     ep = _fake_package(tmp_path, monkeypatch, "broken", """\
         from toolkit.packages import ModelPackage
 
@@ -137,6 +137,12 @@ def test_an_entry_point_that_fails_to_import_names_package_file_line_and_name(tm
     # The CLI lists what loads and names what does not, exiting 1.
     good = EntryPoint("cart_pole", "toolkit.models.cart_pole.package:package", ENTRY_POINT_GROUP)
     monkeypatch.setattr("toolkit.packages.entry_points", lambda: [ep, good])
+    capsys.readouterr()
+    assert main(["list"]) == 1
+    out, err = capsys.readouterr()
+    assert "cart_pole: inverted pendulum" in out and "broken" not in out
+    assert err.startswith("toolkit list: error: model package 'broken' (entry point broken")
+    assert err.count("\n") == 1
     # A name another package offers is still found, with a warning about the broken one.
     with pytest.warns(UserWarning, match="skipped model package 'broken'"):
         assert Registry().find("balance").package.name == "cart_pole"

@@ -166,6 +166,7 @@ def test_toolkit_build_builds_the_users_model(installed):
         assert validate_fmu(str(fmu)) == []
     assert (out_dir / "libRigServo.so").is_file()
     assert f"files in {out_dir}" in res.stdout
+    assert res.stdout.endswith("fmpy validation of the FMUs: no problems\n")
 
 
 def test_toolkit_build_names_a_diagram_or_unknown_model(installed):

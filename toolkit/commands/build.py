@@ -10,8 +10,8 @@
 MODEL is ``NAME`` (a model of an installed package, see ``toolkit list``), ``PACKAGE:NAME`` or
 ``FILE.py:FACTORY``. Writes the generated C source and header of every model Function, the
 compiled shared library (from the compile cache), the model as an FMI 2.0 and an FMI 3.0 FMU
-(each with Model Exchange and Co-Simulation) and ``manifest.json`` describing them; files are
-staged and moved into place only when everything succeeded.
+(each with Model Exchange and Co-Simulation, checked by fmpy's validator) and ``manifest.json``
+describing them; files are staged and moved into place only when everything succeeded.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from typing import Callable, Mapping
 
 from toolkit import __version__
 from toolkit.codegen import compile_shared, find_compiler, generate_c
-from toolkit.errors import CodegenError, PackageError, ToolkitWarning
+from toolkit.errors import CodegenError, FmiError, PackageError, ToolkitWarning
 from toolkit.model import FinalizedModel, Variable
 from toolkit.paths import atomic_write, build_dir
 
@@ -299,6 +299,15 @@ def run(args: argparse.Namespace) -> int:
     for note in build.warnings:
         print(f"toolkit build: warning: {note}", file=sys.stderr)
     print(summary_text(build))
+    from toolkit.fmi.export import validate_fmu
+
+    for entry in build.manifest["artefacts"]:
+        if entry["kind"] == "fmu":
+            problems = validate_fmu(build.out_dir / entry["path"])
+            if problems:
+                raise FmiError(f"{build.out_dir / entry['path']} fails fmpy's validation: "
+                               + "; ".join(problems))
+    print("fmpy validation of the FMUs: no problems")
     return 0
 
 
