@@ -17,7 +17,8 @@ from toolkit.experiment import InputTable, load_experiment
 from toolkit.diagram import Diagram
 from toolkit.model import FinalizedModel, Model
 from toolkit.open_loop import simulate_model
-from toolkit.packages import ENTRY_POINT_GROUP, ModelPackage, Registry, entry_points, load_file
+from toolkit.packages import (ENTRY_POINT_GROUP, ModelPackage, Registry, entry_points,
+                              find_model, load_file)
 from toolkit.simulate import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -91,6 +92,7 @@ def test_the_shipped_packages_are_found_by_entry_point():
     assert (found.package.name, found.kind, found.name) == ("cart_pole", "diagram", "balance")
     assert registry.find("cart_pole:cart_pole").build().name == "CartPole"
     assert registry.find("wheeled_robot", ("model",)).build().name == "WheeledRobot"
+    assert find_model("wheeled_robot_paper").name == "WheeledRobotPaper"
     fig1 = robot.diagram("fig1", robot.experiment("E1"))
     assert isinstance(fig1, Diagram) and "plant" in fig1.blocks
 

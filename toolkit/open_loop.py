@@ -17,8 +17,6 @@ from __future__ import annotations
 
 from typing import Mapping
 
-import numpy as np
-
 from toolkit.blocks import Block, Constant, PlantBlock, TimeFunction
 from toolkit.diagram import Diagram
 from toolkit.errors import SimulationError
@@ -111,14 +109,8 @@ def simulate_model(model: FinalizedModel, experiment: Experiment | None = None, 
     meta = {"model": model.name, "parameter_set": model.parameter_set_name}
     if experiment is not None:
         meta["experiment"] = experiment.name
-    res = simulate(d.flatten(), duration=duration, record=record, progress=progress,
-                   metadata=meta, **options)
-    return res
+    return simulate(d.flatten(), duration=duration, record=record, progress=progress,
+                    metadata=meta, **options)
 
 
-def final_state(result: SimResult) -> np.ndarray:
-    """The model's state after the last sample of a :func:`simulate_model` run."""
-    return np.asarray(result.metadata["x_final"], dtype=float)
-
-
-__all__ = ["simulate_model", "open_loop_diagram", "input_source", "final_state", "PLANT"]
+__all__ = ["simulate_model", "open_loop_diagram", "input_source", "PLANT"]
