@@ -17,6 +17,7 @@ COMMANDS = (
     "cosim",
     "view",
     "report",
+    "linearize",
 )
 
 

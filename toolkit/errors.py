@@ -46,5 +46,9 @@ class ReportError(ToolkitError):
     """A report cannot be built or published (bad output folder, broken link, bad table)."""
 
 
+class LinearizationError(ToolkitError):
+    """A linearization or trim cannot be done (unknown name, no equilibrium, missing extra)."""
+
+
 class ToolkitWarning(UserWarning):
     """A legal but suspicious input, e.g. an unphysical parameter set loaded on request."""

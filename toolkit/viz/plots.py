@@ -451,3 +451,120 @@ def sweep_plot(parameter_values: Sequence[float], series: Mapping[str, Sequence[
             ax.set_title(title)
         ax.legend(loc="best")
     return _save(fig, path, formats)
+
+
+# -------------------------------------------------------------------------- linear systems
+def pole_zero_map(poles: Sequence[complex], zeros: Sequence[complex] | None, *,
+                  path: Path | str, discrete: bool = False, title: str | None = None,
+                  formats: Sequence[str] = ("png",)) -> SavedFigure:
+    """Poles (×) and zeros (○) in the complex plane: the s-plane [1/s] with its imaginary axis,
+    or for a sampled system the z-plane with the unit circle. ``zeros=None`` means not computed
+    (said in the legend), an empty list means none."""
+    poles = np.asarray(poles, dtype=complex).ravel()
+    with matplotlib.rc_context(_STYLE):
+        fig = _new_figure((4.8, 4.4))
+        ax = fig.add_subplot()
+        if discrete:
+            angle = np.linspace(0.0, 2.0 * np.pi, 361)
+            ax.plot(np.cos(angle), np.sin(angle), color="0.45", linestyle="--", linewidth=1.0,
+                    label="unit circle")
+            ax.set_aspect("equal", adjustable="datalim")
+        else:
+            ax.axvline(0.0, color="0.45", linestyle="--", linewidth=1.0, label="imaginary axis")
+        ax.plot(poles.real, poles.imag, linestyle="none", marker="x", markersize=9,
+                markeredgewidth=2, color=RUN_COLORS[0], label=f"poles ({poles.size})")
+        if zeros is None:
+            ax.plot([], [], linestyle="none", marker="o", color=RUN_COLORS[1],
+                    label="zeros: not computed (non-square)")
+        else:
+            zeros = np.asarray(zeros, dtype=complex).ravel()
+            ax.plot(zeros.real, zeros.imag, linestyle="none", marker="o", markersize=8,
+                    markerfacecolor="none", markeredgewidth=1.5, color=RUN_COLORS[1],
+                    label=f"zeros ({zeros.size})")
+        ax.set_xlabel("Re z" if discrete else "Re s [1/s]")
+        ax.set_ylabel("Im z" if discrete else "Im s [1/s]")
+        if title:
+            ax.set_title(title)
+        ax.legend(loc="best")
+    return _save(fig, path, formats)
+
+
+def _channel_grid(n_rows: int, n_cols: int, what: str):
+    if n_rows < 1 or n_cols < 1:
+        raise SimulationError(f"{what}: the system needs at least one input and one output")
+    fig = _new_figure((min(max(3.2 * n_cols, PANEL_SIZE[0]), 16.0),
+                       min(2.2 * n_rows + 0.6, 20.0)))
+    return fig, fig.subplots(n_rows, n_cols, squeeze=False, sharex=True)
+
+
+def step_response_grid(t: np.ndarray, y: np.ndarray, output_labels: Sequence[str],
+                       input_labels: Sequence[str], *, path: Path | str,
+                       discrete: bool = False, title: str | None = None,
+                       formats: Sequence[str] = ("png",)) -> SavedFigure:
+    """Unit-step responses, one panel per (output, input) pair: ``y[i, j, k]`` is output ``i``
+    at time ``t[k]`` [s] after a unit step of input ``j``; sampled systems as stairs."""
+    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
+    if y.shape != (len(output_labels), len(input_labels), t.size):
+        raise SimulationError(f"step_response_grid: responses of shape {y.shape}, expected "
+                              f"(outputs, inputs, times) = ({len(output_labels)}, "
+                              f"{len(input_labels)}, {t.size})")
+    with matplotlib.rc_context(_STYLE):
+        fig, axes = _channel_grid(len(output_labels), len(input_labels), "step_response_grid")
+        for i, out in enumerate(output_labels):
+            for j, inp in enumerate(input_labels):
+                ax = axes[i, j]
+                if discrete:
+                    ax.step(t, y[i, j], where="post", color=RUN_COLORS[0])
+                else:
+                    ax.plot(t, y[i, j], color=RUN_COLORS[0])
+                if i == 0:
+                    ax.set_title(f"step of {inp}", fontsize=9)
+                if j == 0:
+                    ax.set_ylabel(out)
+                if i == len(output_labels) - 1:
+                    ax.set_xlabel("time t [s]")
+        if title:
+            fig.suptitle(title)
+    return _save(fig, path, formats)
+
+
+def bode_plot(omega: np.ndarray, magnitude: np.ndarray, phase: np.ndarray,
+              output_names: Sequence[str], input_names: Sequence[str], *, path: Path | str,
+              nyquist: float | None = None, title: str | None = None,
+              formats: Sequence[str] = ("png",)) -> SavedFigure:
+    """Bode plot: magnitude [dB] and phase [deg] against frequency ω [rad/s] of every
+    input → output channel (``magnitude[i, j, k]``: output ``i``, input ``j``, ``omega[k]``;
+    ``phase`` in rad). ``nyquist`` [rad/s], for a sampled system, is drawn as a limit."""
+    omega = np.asarray(omega, dtype=float)
+    magnitude, phase = np.asarray(magnitude, dtype=float), np.asarray(phase, dtype=float)
+    shape = (len(output_names), len(input_names), omega.size)
+    if magnitude.shape != shape or phase.shape != shape:
+        raise SimulationError(f"bode_plot: magnitude {magnitude.shape} and phase {phase.shape}, "
+                              f"expected (outputs, inputs, frequencies) = {shape}")
+    if omega.size == 0 or np.any(omega <= 0.0):
+        raise SimulationError("bode_plot: give positive frequencies ω [rad/s]")
+    with np.errstate(divide="ignore"):
+        db = 20.0 * np.log10(magnitude)
+    with matplotlib.rc_context(_STYLE):
+        fig = _new_figure((6.4, 5.2))
+        ax_mag, ax_phase = fig.subplots(2, 1, sharex=True)
+        k = 0
+        for i, out in enumerate(output_names):
+            for j, inp in enumerate(input_names):
+                color = RUN_COLORS[k % len(RUN_COLORS)]
+                ax_mag.semilogx(omega, db[i, j], color=color, label=f"{inp} → {out}")
+                ax_phase.semilogx(omega, np.degrees(np.unwrap(phase[i, j])), color=color)
+                k += 1
+        for ax in (ax_mag, ax_phase):
+            if nyquist is not None:
+                ax.axvline(nyquist, color=ZONE_COLOR, linestyle="--", linewidth=1.0)
+        if nyquist is not None:
+            ax_mag.plot([], [], color=ZONE_COLOR, linestyle="--", label="Nyquist frequency")
+        ax_mag.set_ylabel("magnitude [dB]")
+        ax_phase.set_ylabel("phase [deg]")
+        ax_phase.set_xlabel("frequency ω [rad/s]")
+        if k <= 12:
+            ax_mag.legend(loc="best")
+        if title:
+            ax_mag.set_title(title)
+    return _save(fig, path, formats)

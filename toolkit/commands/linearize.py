@@ -1,0 +1,154 @@
+"""``toolkit linearize``: (A, B, C, D) of a model or diagram about a point, optionally trimmed.
+
+::
+
+    toolkit linearize cart_pole.py:cart_pole --at theta=0,F=0
+    toolkit linearize cart_pole.py:cart_pole --at theta=0.1 --trim F=0,x=0 --out build/linear
+    toolkit linearize loop.py:first_order --outputs x.y --params gains.toml
+
+MODEL is ``FILE.py:FACTORY``, a function of no arguments in a Python file that returns a
+finalized Model (linearized in continuous time) or a Diagram / FlatDiagram (linearized as the
+sampled system of one step). ``--at NAME=VALUE,...`` sets states and inputs (the rest keep their
+start values); ``--params`` a TOML file with a ``[parameters]`` table (a model's parameter file,
+or a diagram's ``"block.param" = value`` keys). ``--trim NAME[=VALUE],...`` first finds an
+equilibrium holding the named states and inputs (at VALUE, else at their ``--at`` or start
+value) and solving for all others; ``--trim`` alone holds nothing. Prints the operating point,
+A, B, C, D with row and column names and the poles; ``--out DIR`` also writes the pole-zero map,
+step response and Bode plot (python-control extra) and the printed text.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from toolkit.errors import LinearizationError, SimulationError
+from toolkit.parameters import key_line, read_toml
+from toolkit.paths import atomic_write, writable_dir
+
+
+def resolve_model(spec: str):
+    """The model or diagram that MODEL names (the one place a registry lookup plugs in)."""
+    from toolkit.commands.export_fmu import load_factory
+
+    file_part, _, factory = spec.rpartition(":")
+    if not file_part.endswith(".py") or not factory:
+        raise LinearizationError(f"MODEL {spec!r}: give FILE.py:FACTORY, a Python file and a "
+                                 "function in it that returns a finalized Model or a Diagram")
+    return load_factory(spec)
+
+
+def parse_assignments(text: str, option: str, values_required: bool = True) -> dict:
+    """``"a=1,b=0.5"`` -> ``{"a": 1.0, "b": 0.5}``; without ``values_required`` a bare ``name``
+    maps to None."""
+    out: dict[str, float | None] = {}
+    for item in filter(None, (part.strip() for part in text.split(","))):
+        name, sep, raw = item.partition("=")
+        name = name.strip()
+        if not name or (values_required and not sep):
+            raise LinearizationError(f"{option} {text!r}: expected NAME=VALUE[,NAME=VALUE...], "
+                                     f"got {item!r}")
+        if not sep:
+            out[name] = None
+            continue
+        try:
+            out[name] = float(raw)
+        except ValueError:
+            raise LinearizationError(f"{option}: {name} = {raw.strip()!r} is not a number") \
+                from None
+    return out
+
+
+def _flat_keys(table: dict, prefix: str = "") -> dict:
+    """TOML tables to dotted keys: ``k = {k = 2}`` and ``"k.k" = 2`` both give ``{"k.k": 2}``."""
+    out = {}
+    for key, value in table.items():
+        if isinstance(value, dict):
+            out.update(_flat_keys(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def diagram_parameters(path: Path, flat) -> dict:
+    """``{"block.param": value}`` from the ``[parameters]`` table of ``path``, checked against the
+    diagram ``flat``; errors name the file (and line)."""
+    data, text = read_toml(path, LinearizationError)
+    table = data.get("parameters")
+    if not isinstance(table, dict):
+        raise LinearizationError(f"{path}: missing [parameters] table with \"block.param\" = "
+                                 "value lines")
+    values = _flat_keys(table)
+    for key, value in values.items():
+        line = key_line(text, key, "parameters") or key_line(text, key.rsplit(".", 1)[-1],
+                                                             "parameters")
+        where = f"{path}:{line}" if line else str(path)
+        try:
+            flat.parameter_vector({key: value})
+        except (SimulationError, ValueError, TypeError) as exc:  # names the parameter at fault
+            raise LinearizationError(f"{where}: {exc}") from None
+    return values
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``toolkit linearize`` with parsed ``args``."""
+    from toolkit.diagram import Diagram
+    from toolkit.linearize import linearize, split_point, trim, write_figures
+
+    if args.out is not None:
+        writable_dir(args.out, LinearizationError)
+    system = resolve_model(args.model)
+    if isinstance(system, Diagram):
+        system = system.flatten()  # once, not once per call below
+    params = None
+    if args.params is not None:
+        if hasattr(system, "with_parameters"):
+            system = system.with_parameters(args.params)
+        else:
+            params = diagram_parameters(args.params, system)
+    x0, u0 = split_point(system, parse_assignments(args.at or "", "--at"))
+    texts = []
+    if args.trim is not None:
+        point = trim(system, parse_assignments(args.trim, "--trim", values_required=False),
+                     x0, u0, params, t=args.time)
+        texts.append(point.text())
+        x0, u0, params = point.x, point.u, point.p
+    outputs = [o.strip() for o in args.outputs.split(",") if o.strip()] if args.outputs else None
+    lin = linearize(system, x0, u0, params, outputs=outputs, t=args.time)
+    texts.append(lin.text())
+    text = "\n\n".join(texts)
+    print(text)
+    if args.out is not None:
+        paths = write_figures(lin, args.out)
+        report = Path(args.out) / f"{lin.name}_linearization.txt"
+        atomic_write(report, (text + "\n").encode())
+        for path in [report, *paths]:
+            print(f"wrote {path}")
+    return 0
+
+
+def register(subparsers) -> None:
+    """Add the ``linearize`` subcommand."""
+    p = subparsers.add_parser(
+        "linearize", help="A, B, C, D and poles of a model or diagram about a point (or trim)",
+        description="Linearize a finalized model (continuous time) or a diagram (the sampled "
+        "step) about an operating point with CasADi's exact Jacobians; optionally find the "
+        "equilibrium first (--trim). Prints A, B, C, D with names and the poles; --out writes "
+        "pole-zero, step and Bode figures (needs the python-control extra).")
+    p.add_argument("model", metavar="MODEL",
+                   help="FILE.py:FACTORY returning a finalized Model or a Diagram")
+    p.add_argument("--at", default=None, metavar="NAME=VALUE,...",
+                   help="states and inputs of the point (others: their start values)")
+    p.add_argument("--params", type=Path, default=None, metavar="FILE.toml",
+                   help="parameter values: a TOML file with a [parameters] table")
+    p.add_argument("--trim", nargs="?", const="", default=None, metavar="NAME[=VALUE],...",
+                   help="find the equilibrium holding these states/inputs (at VALUE, else "
+                   "their --at value) and solving for the rest; alone: hold nothing")
+    p.add_argument("--outputs", default=None, metavar="NAME,...",
+                   help="rows of C and D: outputs, states or (diagrams) block signals "
+                   "(default: all outputs)")
+    p.add_argument("--time", type=float, default=0.0, metavar="SECONDS",
+                   help="time t of the point (default: 0)")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="write the figures and the printed text into this folder")
+    p.set_defaults(func=run)
