@@ -244,6 +244,11 @@ def test_trim_underdetermined_finds_an_equilibrium_near_the_guess():
     assert np.max(np.abs(point.residual)) <= 1e-9
 
 
+def test_trim_accepts_one_name_as_a_string():
+    point = trim(pendulum(), "theta", x0={"theta": 0.2})
+    assert point.fixed == ("theta",) and point.u[0] == pytest.approx(9.81 * math.sin(0.2))
+
+
 def test_trim_diagram_holds_x_next_equal_x():
     point = trim(servo(), fix={"r": 0.25})
     assert point.method == "newton"

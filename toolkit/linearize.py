@@ -544,6 +544,8 @@ def trim(system, fix: Mapping[str, float | None] | Iterable[str] = (), x0=None, 
     guess = np.concatenate([x, u])
     names = sys.states.names + sys.inputs.names
     held = np.zeros(guess.size, dtype=bool)
+    if isinstance(fix, str):
+        fix = [fix]  # one name, not its letters
     fix_items = fix.items() if isinstance(fix, Mapping) else ((n, None) for n in fix)
     fixed_names: list[str] = []
     for key, value in fix_items:
@@ -587,7 +589,9 @@ def trim(system, fix: Mapping[str, float | None] | Iterable[str] = (), x0=None, 
     if not np.isfinite(worst) or worst > tol:
         eq = "x_next - x" if sys.sample_time is not None else "der"
         k = int(np.nanargmax(np.abs(final))) if np.isfinite(worst) else 0
-        point = ", ".join(f"{n}={v:.6g}" for n, v in zip(names, guess))
+        values = [f"{n}={v:.6g}" for n, v in zip(names, guess)]
+        point = ", ".join(values[:12]) + (f", … ({len(values) - 12} more)" if len(values) > 12
+                                          else "")
         raise LinearizationError(
             f"{sys.owner}: no equilibrium found with {', '.join(fixed_names) or 'nothing'} "
             f"fixed: the smallest residual found is {worst:.3g} > tol {tol:g}, largest in "
