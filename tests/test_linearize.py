@@ -371,3 +371,16 @@ def test_cli_model_argument_must_be_file_and_factory(capsys):
     assert "give FILE.py:FACTORY" in capsys.readouterr().err
     assert main(["linearize", f"{HERE}:cartpole"]) == 1
     assert "has no function 'cartpole' (did you mean 'cart_pole'?)" in capsys.readouterr().err
+
+
+def test_linear_figures_refuse_mismatched_shapes(tmp_path):
+    from toolkit.errors import SimulationError
+    from toolkit.viz import plots
+
+    with pytest.raises(SimulationError, match=r"expected \(outputs, inputs, times\) = \(1, 1, 3\)"):
+        plots.step_response_grid(np.arange(3.0), np.zeros((2, 1, 3)), ["y"], ["u"],
+                                 path=tmp_path / "step")
+    with pytest.raises(SimulationError, match="positive frequencies"):
+        plots.bode_plot(np.array([0.0, 1.0]), np.ones((1, 1, 2)), np.zeros((1, 1, 2)), ["y"],
+                        ["u"], path=tmp_path / "bode")
+    assert not list(tmp_path.iterdir())
