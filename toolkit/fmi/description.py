@@ -529,7 +529,15 @@ _UNIT_SYMBOLS: dict[str, tuple[dict[str, int], float]] = {
     "J": ({"kg": 1, "m": 2, "s": -2}, 1.0), "W": ({"kg": 1, "m": 2, "s": -3}, 1.0),
     "C": ({"A": 1, "s": 1}, 1.0), "V": ({"kg": 1, "m": 2, "s": -3, "A": -1}, 1.0),
     "Ohm": ({"kg": 1, "m": 2, "s": -3, "A": -2}, 1.0), "l": ({"m": 3}, 1e-3),
+    "S": ({"kg": -1, "m": -2, "s": 3, "A": 2}, 1.0), "F": ({"kg": -1, "m": -2, "s": 4, "A": 2}, 1.0),
+    "Wb": ({"kg": 1, "m": 2, "s": -2, "A": -1}, 1.0), "T": ({"kg": 1, "s": -2, "A": -1}, 1.0),
+    "H": ({"kg": 1, "m": 2, "s": -2, "A": -2}, 1.0),
+    # A temperature difference in degC is one in K; the offset of an absolute temperature is
+    # declared by unit_definition for the plain unit "degC" only.
+    "degC": ({"K": 1}, 1.0),
 }
+#: Offset to SI of units that are absolute temperatures (value in K = factor * value + offset).
+_UNIT_OFFSETS = {"degC": 273.15}
 _PREFIXES = {"k": 1e3, "M": 1e6, "G": 1e9, "c": 1e-2, "m": 1e-3, "u": 1e-6, "n": 1e-9,
              "d": 1e-1}
 
@@ -616,7 +624,7 @@ def unit_definition(unit: str, used_by: str = "") -> UnitDefinition:
                       "'kg.m2'", ToolkitWarning, stacklevel=3)
         return UnitDefinition(unit)
     base = tuple((k, exps[k]) for k in _SI_BASE if exps.get(k))
-    return UnitDefinition(unit, base, float(factor))
+    return UnitDefinition(unit, base, float(factor), _UNIT_OFFSETS.get(unit, 0.0))
 
 
 # ---------------------------------------------------------------------------------------- render
@@ -646,6 +654,8 @@ def _unit_xml(md: ModelDescription, indent: str) -> list[str]:
         base = [(k, str(v)) for k, v in u.base]
         if u.factor != 1.0:
             base.append(("factor", _num(u.factor)))
+        if u.offset != 0.0:
+            base.append(("offset", _num(u.offset)))
         lines += [f'{indent}  <Unit name="{_esc(u.name)}">',
                   f"{indent}    <BaseUnit{_attrs(base)}/>", f"{indent}  </Unit>"]
     lines.append(f"{indent}</UnitDefinitions>")
