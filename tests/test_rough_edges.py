@@ -8,6 +8,7 @@ diagram.
 from __future__ import annotations
 
 import warnings
+import zipfile
 
 import pytest
 
@@ -66,3 +67,176 @@ def test_fmu_with_electrical_and_temperature_units_validates(tmp_path):
         build = build_fmu(m.finalize(), 3, tmp_path)
     assert validate_fmu(build.path) == []
     assert '<Unit name="degC">' in build.xml and 'offset="273.15"' in build.xml
+
+
+# ------------------------------------------------------------------ export-fmu options
+PENDULUM_FILE = '''
+import casadi as ca
+from toolkit import Model
+from toolkit.blocks import Constant, Outport, Gain
+from toolkit.diagram import Diagram
+
+
+def pendulum():
+    m = Model("FilePendulum")
+    g = m.parameter("g", 9.81, unit="m/s2", min=0.0)
+    th, om = m.state("theta", start=0.1, unit="rad"), m.state("omega", unit="rad/s")
+    m.der(th, om)
+    m.der(om, -g * ca.sin(th))
+    m.output("theta_out", th, unit="rad")
+    return m.finalize()
+
+
+def loop():
+    d = Diagram("file_loop", sample_time=0.01)
+    d.add(Constant("c", 1.0), Gain("k", 2.0), Outport("y"))
+    d.connect("c.y", "k.u")
+    d.connect("k.y", "y.u")
+    return d
+'''
+
+
+@pytest.fixture()
+def model_file(tmp_path):
+    path = tmp_path / "my_models.py"
+    path.write_text(PENDULUM_FILE)
+    (tmp_path / "moon.toml").write_text("[parameters]\ng = 1.62\n")
+    return path
+
+
+def _export_error(argv, capsys) -> str:
+    from toolkit.cli import main
+
+    assert main(["export-fmu", *argv]) == 1
+    return capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["{file}:pendulum", "--scenario", "E4"], "--scenario does not apply to {file}:pendulum "
+     "(a finalized model): it selects the scenario of the closed loop"),
+    (["{file}:pendulum", "--controller", "pd"], "--controller does not apply to {file}:pendulum"),
+    (["{file}:pendulum", "--variant", "paper"], "--variant does not apply to {file}:pendulum"),
+    (["{file}:loop", "--params", "{dir}/moon.toml"], "--params does not apply to {file}:loop "
+     "(a Diagram)"),
+    (["{file}:loop", "--fixed-step", "0.01"], "--fixed-step does not apply to {file}:loop "
+     "(a Diagram): it is the RK4 step of a continuous-time model's Co-Simulation"),
+    (["wheeled_robot", "--scenario", "E3"], "--scenario does not apply to wheeled_robot"),
+    (["wheeled_robot", "--controller", "pd"], "--controller does not apply to wheeled_robot"),
+    (["fig1", "--fixed-step", "0.01"], "--fixed-step does not apply to fig1"),
+    (["fig1_controller", "--params", "paper_tableI"], "--params does not apply to "
+     "fig1_controller"),
+    (["wheeled_robot", "--fixed-step", "100"], "--fixed-step 100 s is longer than --stop-time "
+     "10 s"),
+    (["wheeled_robot", "--fixed-step", "0"], "--fixed-step must be a finite number of seconds > 0"),
+    (["wheeled_robot", "--fixed-step", "nan"], "--fixed-step must be a finite number of seconds"),
+    (["wheeled_robot", "--stop-time", "-1"], "--stop-time must be a finite number of seconds > 0"),
+])
+def test_export_options_that_do_not_apply_are_refused(argv, message, model_file, tmp_path,
+                                                      capsys):
+    fill = {"file": str(model_file), "dir": str(tmp_path)}
+    argv = [a.format(**fill) for a in argv] + ["--out", str(tmp_path / "fmu")]
+    assert message.format(**fill) in _export_error(argv, capsys)
+    assert not (tmp_path / "fmu").exists() or not list((tmp_path / "fmu").iterdir())
+
+
+def test_params_apply_to_a_model_from_a_file(model_file, tmp_path, capsys):
+    from toolkit.cli import main
+
+    out = tmp_path / "fmu"
+    assert main(["export-fmu", f"{model_file}:pendulum", "--params", str(tmp_path / "moon.toml"),
+                 "--fixed-step", "0.002", "--fmi", "3", "--out", str(out)]) == 0
+    with zipfile.ZipFile(out / "FilePendulum_fmi3.fmu") as zf:
+        xml = zf.read("modelDescription.xml").decode()
+    assert 'name="g" valueReference' in xml and 'start="1.62"' in xml
+    assert 'name="fixed_step"' in xml and 'start="0.002"' in xml
+
+
+def test_params_and_variant_apply_to_the_closed_loop():
+    from toolkit.cli import build_parser
+    from toolkit.commands.export_fmu import resolve_model
+
+    def plant_mass(*options):
+        args = build_parser().parse_args(["export-fmu", "fig1", *options])
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ToolkitWarning)
+            diagram = resolve_model(args)
+        return diagram.blocks["plant"].params["m"].value, type(diagram.blocks["plant"]).__name__
+
+    default, _ = plant_mass()
+    table_i, _ = plant_mass("--params", "paper_tableI")
+    assert default == pytest.approx(169 / 18) and table_i == pytest.approx(0.13)
+    with pytest.warns(ToolkitWarning, match="unphysical"):
+        args = build_parser().parse_args(["export-fmu", "fig1", "--variant", "paper",
+                                          "--params", "paper_tableI"])
+        assert resolve_model(args).blocks["plant"].model.name == "WheeledRobotPaper"
+
+
+def test_describe_refuses_a_step_longer_than_the_stop_time():
+    from fmu_cases import pendulum_model, servo_diagram
+    from toolkit.errors import FmiError
+    from toolkit.fmi.description import describe
+
+    with pytest.raises(FmiError, match="fixed_step 100 s is longer than stop_time 10 s"):
+        describe(pendulum_model(), fixed_step=100.0, stop_time=10.0)
+    with pytest.raises(FmiError, match="the sample time 0.01 s is longer than stop_time 0.005 s"):
+        describe(servo_diagram(), stop_time=0.005)
+
+
+# --------------------------------------------------------------------- scenario geometry
+SCENARIO = """name = "far"
+mode = "hybrid"
+duration = 1.0
+
+[start]
+x = {start_x}
+phi_deg = 0.0
+
+[reference]
+kind = "minjerk"
+goal = [{goal_x}, 2.0, 45.0]
+
+[[obstacle]]
+x = 0.6
+y = 0.65
+radius = 0.2
+
+[[obstacle]]
+x = 1.2
+y = {y2}
+radius = {r2}
+"""
+
+
+@pytest.mark.parametrize("fields, where, message", [
+    ({"y2": "1e308"}, 20, r"\[\[obstacle\]\] #2.y = 1e\+308 m is out of range"),
+    ({"y2": "-2e6"}, 20, r"\[\[obstacle\]\] #2.y = -2e\+06 m is out of range"),
+    ({"r2": "1e300"}, 21, r"\[\[obstacle\]\] #2.radius = 1e\+300 m is out of range"),
+    ({"y2": "inf"}, 20, r"\[\[obstacle\]\] #2.y must be a finite number, got inf"),
+    ({"r2": "nan"}, 21, r"\[\[obstacle\]\] #2.radius must be a finite number"),
+    ({"start_x": "1e308"}, 6, r"\[start\].x = 1e\+308 m is out of range"),
+    ({"goal_x": "1e308"}, 11, r"\[reference\].goal x = 1e\+308 m is out of range"),
+    ({"goal_x": "inf"}, 11, r"\[reference\].goal must be finite numbers"),
+])
+def test_scenario_geometry_must_be_finite_and_sensible(fields, where, message, tmp_path):
+    from toolkit.errors import ScenarioError
+    from toolkit.models.wheeled_robot.scenario import load_scenario
+
+    values = {"start_x": "0.0", "goal_x": "2.0", "y2": "0.65", "r2": "0.2", **fields}
+    path = tmp_path / "far.toml"
+    path.write_text(SCENARIO.format(**values))
+    with pytest.raises(ScenarioError, match=f"^{path}:{where}: {message}"):
+        load_scenario(path)
+    values.update(start_x="0.0", goal_x="2.0", y2="0.65", r2="0.2")
+    path.write_text(SCENARIO.format(**values))
+    assert len(load_scenario(path).obstacles) == 2
+
+
+def test_unphysical_plant_warning_is_given_once(tmp_path):
+    from toolkit.cli import main
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ToolkitWarning)
+        assert main(["simulate", "E1", "--controller", "pd", "--duration", "0.005",
+                     "--no-progress", "--set", "plant_params=paper_tableI",
+                     "--out", str(tmp_path)]) == 0
+    assert [str(w.message).count("unphysical") for w in caught] == [1]

@@ -555,7 +555,8 @@ def _with_contract_info(result: SimResult) -> SimResult:
     return result
 
 
-def run(scenario: Scenario | str | Path, controller: str, *, duration: float | None = None,
+def run(scenario: Scenario | str | Path | Fig1Build, controller: str, *,
+        duration: float | None = None,
         overrides: dict | None = None, progress: bool = True,
         on_chunk: Callable[[SimResult], None] | None = None) -> SimResult:
     """Simulate ``scenario`` (Scenario, shipped name or TOML path) with ``controller``.
@@ -564,9 +565,18 @@ def run(scenario: Scenario | str | Path, controller: str, *, duration: float | N
     (``{"enn_learning_rate": 0.005}``, see :func:`with_overrides`). The task point starts at
     the scenario's start pose, at rest. ``progress`` shows a status line on stderr;
     ``on_chunk(part)`` receives each chunk of new samples (e.g. a Rerun live sink). Returns the
-    :class:`SimResult` of the signal contract (:mod:`.signals`).
+    :class:`SimResult` of the signal contract (:mod:`.signals`). ``scenario`` may also be the
+    :class:`Fig1Build` of an earlier :func:`assemble` (built with this ``controller`` and its
+    overrides), so that a caller who checked the build first does not build (and warn) twice.
     """
-    build = assemble(scenario, controller, overrides)
+    if isinstance(scenario, Fig1Build):
+        build = scenario
+        if build.controller != check_controller(controller) or overrides:
+            raise ScenarioError(f"run(): the given build is for controller {build.controller}; "
+                                "pass the scenario instead to run it with another controller "
+                                "or other overrides")
+    else:
+        build = assemble(scenario, controller, overrides)
     scen = build.scenario if duration is None else build.scenario.with_duration(duration)
     flat = _flat_of(build)
     x0, p = run_vectors(build, flat)

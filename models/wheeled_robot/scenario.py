@@ -85,6 +85,9 @@ _START = {"x", "y", "phi_deg"}
 _REF = {"kind", "goal", "ramp_time"}
 _FORCE = {"stiffness", "influence_width", "desired_normal_force", "setpoint"}
 _OBST = {"x", "y", "radius"}
+#: Largest coordinate or radius a scenario may give [m]: the force field squares distances, and
+#: far beyond any robot's workspace that overflows or loses every digit of a clearance.
+MAX_COORDINATE = 1e6
 
 
 @dataclass(frozen=True)
@@ -166,6 +169,20 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     return _parse(data, text, p)
 
 
+def _array_table_line(text: str, path: Path, table: str, i: int, key: str) -> str:
+    """``file:line`` of ``key`` in the ``i``-th (0-based) ``[[table]]`` of a TOML text."""
+    count, inside = -1, False
+    for n, line in enumerate(text.splitlines(), start=1):
+        stripped = line.strip()
+        if stripped.startswith("["):
+            inside = stripped.replace(" ", "").startswith(f"[[{table}]]")
+            count += inside
+            continue
+        if inside and count == i and stripped.split("=", 1)[0].strip().strip('"') == key:
+            return f"{path}:{n}"
+    return str(path)
+
+
 def _parse(data: dict, text: str, path: Path) -> Scenario:
     def at(key: str, table: str | None = None) -> str:
         line = key_line(text, key, table)
@@ -179,7 +196,7 @@ def _parse(data: dict, text: str, path: Path) -> Scenario:
                     + did_you_mean(key, allowed) + f"; allowed: {', '.join(sorted(allowed))}")
 
     def number(table: dict, key: str, tname: str | None, label: str, *, default=None,
-               positive: bool = False) -> float:
+               positive: bool = False, where: str | None = None, length: bool = False) -> float:
         if key not in table:
             if default is None:
                 raise ScenarioError(f"{path}: {label or 'the scenario'} is missing the required key "
@@ -187,11 +204,19 @@ def _parse(data: dict, text: str, path: Path) -> Scenario:
             return float(default)
         v = table[key]
         what = f"{label}.{key}" if label else key
+        where = where or at(key, tname)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise ScenarioError(f"{at(key, tname)}: {what} must be a finite number, got {v!r}")
+            raise ScenarioError(f"{where}: {what} must be a finite number, got {v!r}")
         if positive and v <= 0:
-            raise ScenarioError(f"{at(key, tname)}: {what} must be > 0, got {v!r}")
+            raise ScenarioError(f"{where}: {what} must be > 0, got {v!r}")
+        if length:
+            check_length(v, what, where)
         return float(v)
+
+    def check_length(v: float, what: str, where: str) -> None:
+        if abs(v) > MAX_COORDINATE:
+            raise ScenarioError(f"{where}: {what} = {v:g} m is out of range: a scenario's "
+                                f"coordinates and radii must lie within +-{MAX_COORDINATE:g} m")
 
     def choice(table: dict, key: str, options: tuple, default: str, tname=None) -> str:
         v = table.get(key, default)
@@ -206,6 +231,11 @@ def _parse(data: dict, text: str, path: Path) -> Scenario:
                 or not all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in v)):
             raise ScenarioError(f"{at(key, tname)}: {label}.{key} must be a list of three numbers "
                                 f"[x, y, phi_deg], got {v!r}")
+        if not all(math.isfinite(c) for c in v):
+            raise ScenarioError(f"{at(key, tname)}: {label}.{key} must be finite numbers, got "
+                                f"{v!r}")
+        for c, axis in zip(v[:2], "xy"):
+            check_length(c, f"{label}.{key} {axis}", at(key, tname))
         return float(v[0]), float(v[1]), math.radians(float(v[2]))
 
     def table(key: str) -> dict:
@@ -231,8 +261,8 @@ def _parse(data: dict, text: str, path: Path) -> Scenario:
     else:
         raise ScenarioError(f"{at('phi_deg', 'start')}: start.phi_deg must be a number [deg] or "
                             f"\"path\", got {sphi!r}")
-    start_pose = (number(start, "x", "start", "[start]", default=0.0),
-                  number(start, "y", "start", "[start]", default=0.0), sphi_rad)
+    start_pose = (number(start, "x", "start", "[start]", default=0.0, length=True),
+                  number(start, "y", "start", "[start]", default=0.0, length=True), sphi_rad)
 
     ref = table("reference")
     check_keys(ref, _REF, "reference", "[reference]")
@@ -269,9 +299,10 @@ def _parse(data: dict, text: str, path: Path) -> Scenario:
     for i, o in enumerate(raw_obst):
         label = f"[[obstacle]] #{i + 1}"
         check_keys(o, _OBST, "obstacle", label)
-        obstacles.append(Obstacle(number(o, "x", "obstacle", label),
-                                  number(o, "y", "obstacle", label),
-                                  number(o, "radius", "obstacle", label, positive=True)))
+        obstacles.append(Obstacle(*(
+            number(o, key, "obstacle", label, positive=key == "radius", length=True,
+                   where=_array_table_line(text, path, "obstacle", i, key))
+            for key in ("x", "y", "radius"))))
     if mode == "force" and not obstacles:
         # Without an obstacle the virtual force is zero everywhere: no contact to regulate.
         # Hybrid mode without obstacles is valid: S ≡ 1, pure position control.

@@ -21,34 +21,79 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import math
 from pathlib import Path
 
 from toolkit.errors import FmiError, ToolkitError
 from toolkit.model import did_you_mean
 
 
+#: Defaults of the options that only some models take (None on the command line: not given).
+OPTION_DEFAULTS = {"variant": "derived", "scenario": "E4", "controller": "enn_fpd",
+                   "fixed_step": 1e-3}
+#: Command-line spelling of each option a model may or may not take.
+OPTION_FLAGS = {"variant": "--variant", "params": "--params", "scenario": "--scenario",
+                "controller": "--controller", "fixed_step": "--fixed-step"}
+
+
+def _option(args: argparse.Namespace, name: str):
+    value = getattr(args, name, None)
+    return OPTION_DEFAULTS.get(name) if value is None else value
+
+
 def _wheeled_robot(args: argparse.Namespace):
     from toolkit.models.wheeled_robot.plant import DEFAULT_PARAMETER_SET, wheeled_robot_plant
 
-    return wheeled_robot_plant(args.variant, args.params or DEFAULT_PARAMETER_SET)
+    return wheeled_robot_plant(_option(args, "variant"), args.params or DEFAULT_PARAMETER_SET)
+
+
+def _fig1_overrides(args: argparse.Namespace) -> dict:
+    """The plant options of a closed loop: --variant and --params become scenario options."""
+    overrides = {}
+    if args.variant is not None:
+        overrides["plant_variant"] = args.variant
+    if args.params is not None:
+        overrides["plant_params"] = str(args.params)
+    return overrides
 
 
 def _fig1(args: argparse.Namespace):
     from toolkit.models.wheeled_robot.fig1 import build_diagram
 
-    return build_diagram(args.scenario, args.controller)
+    return build_diagram(_option(args, "scenario"), _option(args, "controller"),
+                         overrides=_fig1_overrides(args))
 
 
 def _fig1_controller(args: argparse.Namespace):
     from toolkit.models.wheeled_robot.cosim import controller_diagram
     from toolkit.models.wheeled_robot.fig1 import assemble
 
-    return controller_diagram(assemble(args.scenario, args.controller))
+    return controller_diagram(assemble(_option(args, "scenario"), _option(args, "controller")))
 
 
-#: Models known by name; each factory gets the parsed arguments.
-NAMED_MODELS = {"wheeled_robot": _wheeled_robot, "fig1": _fig1,
-                "fig1_controller": _fig1_controller}
+#: Models known by name: (factory of the parsed arguments, the options it takes).
+NAMED_MODELS = {
+    "wheeled_robot": (_wheeled_robot, ("variant", "params", "fixed_step")),
+    "fig1": (_fig1, ("variant", "params", "scenario", "controller")),
+    "fig1_controller": (_fig1_controller, ("scenario", "controller")),
+}
+#: Why an option does not apply, by option (shown when it is given anyway).
+NOT_APPLICABLE = {
+    "variant": "it selects the wheeled robot's plant variant (wheeled_robot, fig1)",
+    "params": "it sets the parameters of a model (wheeled_robot, fig1, or a FILE.py:FACTORY "
+              "returning a finalized model)",
+    "scenario": "it selects the scenario of the closed loop (fig1, fig1_controller)",
+    "controller": "it selects the controller of the closed loop (fig1, fig1_controller)",
+    "fixed_step": "it is the RK4 step of a continuous-time model's Co-Simulation; a sampled "
+                  "diagram steps once per sample time",
+}
+
+
+def _refuse_options(args: argparse.Namespace, takes: tuple[str, ...], what: str) -> None:
+    """FmiError for the first option given on the command line that ``what`` does not take."""
+    for name, flag in OPTION_FLAGS.items():
+        if name not in takes and getattr(args, name, None) is not None:
+            raise FmiError(f"{flag} does not apply to {what}: {NOT_APPLICABLE[name]}; remove it")
 
 
 def load_factory(spec: str):
@@ -82,20 +127,49 @@ def load_factory(spec: str):
 
 
 def resolve_model(args: argparse.Namespace):
-    """The model or diagram named by ``args.model``."""
+    """The model or diagram named by ``args.model``, with the options that apply to it applied.
+
+    An option given for a model that does not take it is an :class:`FmiError` naming the option
+    (never silently ignored). ``--params`` applies to a FILE.py:FACTORY that returns a finalized
+    model (a registered set name or a TOML file, see ``FinalizedModel.with_parameters``).
+    """
+    from toolkit.model import FinalizedModel
+
     if args.model in NAMED_MODELS:
-        return NAMED_MODELS[args.model](args)
-    return load_factory(args.model)
+        factory, takes = NAMED_MODELS[args.model]
+        _refuse_options(args, takes, args.model)
+        return factory(args)
+    source = load_factory(args.model)
+    continuous = isinstance(source, FinalizedModel)
+    kind = "a finalized model" if continuous else f"a {type(source).__name__}"
+    _refuse_options(args, ("params", "fixed_step") if continuous else (),
+                    f"{args.model} ({kind})")
+    if continuous and args.params is not None:
+        source = source.with_parameters(args.params)
+    return source
+
+
+def _check_times(args: argparse.Namespace) -> None:
+    """--fixed-step and --stop-time: finite, > 0, and the step no longer than the stop time."""
+    for flag, value in (("--fixed-step", args.fixed_step), ("--stop-time", args.stop_time)):
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise FmiError(f"{flag} must be a finite number of seconds > 0, got {value!r}")
+    step = _option(args, "fixed_step")
+    if step is not None and step > args.stop_time:
+        raise FmiError(f"--fixed-step {step:g} s is longer than --stop-time {args.stop_time:g} s "
+                       "(the default experiment would not take one step); give a smaller "
+                       "--fixed-step or a larger --stop-time")
 
 
 def run(args: argparse.Namespace) -> int:
     """Run ``toolkit export-fmu`` with parsed ``args``."""
     from toolkit.fmi.export import build_fmu, validate_fmu
 
+    _check_times(args)
     source = resolve_model(args)
     versions = sorted({int(v) for v in (args.fmi or ["2", "3"])})
     for version in versions:
-        build = build_fmu(source, version, args.out, fixed_step=args.fixed_step,
+        build = build_fmu(source, version, args.out, fixed_step=_option(args, "fixed_step"),
                           stop_time=args.stop_time, model_identifier=args.identifier, cc=args.cc)
         problems = validate_fmu(build.path)
         if problems:
@@ -123,17 +197,18 @@ def register(subparsers) -> None:
                    help="FMI version; repeat for both (default: both)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output folder (default: build/fmu)")
-    p.add_argument("--variant", choices=("derived", "paper"), default="derived",
-                   help="wheeled_robot: plant variant (default: derived)")
+    p.add_argument("--variant", choices=("derived", "paper"), default=None,
+                   help="wheeled_robot, fig1: plant variant (default: derived)")
     p.add_argument("--params", default=None, metavar="NAME|FILE.toml",
-                   help="wheeled_robot: parameter set name or TOML file (default: consistent)")
-    p.add_argument("--scenario", default="E4", metavar="NAME|FILE.toml",
+                   help="wheeled_robot, fig1, or a FILE.py:FACTORY returning a model: parameter "
+                   "set name or TOML file (default: the model's own)")
+    p.add_argument("--scenario", default=None, metavar="NAME|FILE.toml",
                    help="fig1, fig1_controller: scenario (E1..E4, ... or a TOML file; default: E4)")
-    p.add_argument("--controller", default="enn_fpd", metavar="NAME",
+    p.add_argument("--controller", default=None, metavar="NAME",
                    help="fig1, fig1_controller: pd, fpd, enn_pd or enn_fpd (default: enn_fpd)")
-    p.add_argument("--fixed-step", type=float, default=1e-3, metavar="SECONDS",
-                   help="default RK4 step of Co-Simulation, a parameter of the FMU "
-                   "(default: 1e-3)")
+    p.add_argument("--fixed-step", type=float, default=None, metavar="SECONDS",
+                   help="continuous-time models: default RK4 step of Co-Simulation, a parameter "
+                   "of the FMU, at most the stop time (default: 1e-3)")
     p.add_argument("--stop-time", type=float, default=10.0, metavar="SECONDS",
                    help="stop time of the default experiment (default: 10)")
     p.add_argument("--identifier", default=None, metavar="NAME",

@@ -106,11 +106,11 @@ def run(args: argparse.Namespace) -> int:
           f"{duration:g} s at {scenario.sample_time * 1e3:g} ms", flush=True)
     sink = sink_from_args(args, stem.with_suffix(".rrd"))
     if sink is None:
-        result = completed(fig1.run(scenario, controller, duration=args.duration,
+        result = completed(fig1.run(build, controller, duration=args.duration,
                                     progress=not args.no_progress))
     else:
         with sink:
-            result = completed(fig1.run(scenario, controller, duration=args.duration,
+            result = completed(fig1.run(build, controller, duration=args.duration,
                                         progress=not args.no_progress,
                                         on_chunk=sink.on_chunk))
     npz = result.save(stem.with_suffix(".npz"))

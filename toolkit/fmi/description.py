@@ -400,6 +400,12 @@ def describe(source, *, fixed_step: float = 1e-3, stop_time: float = 10.0,
         raise FmiError(f"fixed_step must be a positive number of seconds, got {fixed_step!r}")
     if not (math.isfinite(stop_time) and stop_time > 0):
         raise FmiError(f"stop_time must be a positive number of seconds, got {stop_time!r}")
+    step = system.sample_time if system.sampled else fixed_step
+    if step > stop_time:
+        what = "the sample time" if system.sampled else "fixed_step"
+        raise FmiError(f"{what} {step:g} s is longer than stop_time {stop_time:g} s: the default "
+                       "experiment would not take one step; give a smaller step or a later "
+                       "stop_time")
     if not (math.isfinite(tolerance) and tolerance > 0):
         raise FmiError(f"tolerance must be a positive number, got {tolerance!r}")
     _checked_text(system.description, f"description of {system.name}")
