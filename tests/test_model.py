@@ -93,7 +93,7 @@ def test_free_symbol_is_named():
     k = ca.SX.sym("k")
     m.der(x, -k * x)
     with pytest.raises(ModelError, match=r"model Leaky: der\(x\) uses the symbol 'k', which is "
-                                         r"not a parameter, state or input of this model"):
+                                         r"not declared in this model; declare it"):
         m.finalize()
 
 
@@ -103,8 +103,70 @@ def test_foreign_symbol_with_a_declared_name_is_caught():
     m.parameter("k", 1.0)
     m.der(x, 1.0)
     m.output("y", ca.SX.sym("k") * x)
-    with pytest.raises(ModelError, match=r"output y uses the symbol 'k'"):
+    with pytest.raises(ModelError, match=r"output 'y' uses a symbol named 'k' that is not this "
+                                         r"model's parameter 'k' but a different symbol with the "
+                                         r"same name"):
         m.finalize()
+
+
+def test_outputs_are_usable_in_later_outputs_and_in_der():
+    """As in Modelica: an output is a named expression, substituted where it is used."""
+    m = Model("Chain")
+    k = m.parameter("k", 2.0)
+    x = m.state("x", start=1.0)
+    u = m.input("u", start=0.5)
+    y1 = m.output("y1", k * x)
+    y2 = m.output("y2", y1 + u)
+    m.output("y3", y2 * y1)
+    m.der(x, -y2)
+    chain = m.finalize()
+    assert chain.evaluate_out([3.0]).tolist() == [6.0, 6.5, 39.0]
+    assert chain.evaluate_ode([3.0]).tolist() == [-6.5]
+    jac_x, jac_u = chain.ode_jac(0, 3.0, 0.5, chain.p)
+    assert (float(jac_x), float(jac_u)) == (-2.0, -1.0)
+    assert not chain.ode.has_free() and chain.ode.n_in() == 4
+
+
+def test_a_symbol_named_like_an_output_is_not_that_output():
+    m = Model("Alias")
+    x = m.state("x")
+    m.output("y1", x)
+    m.der(x, -ca.SX.sym("y1"))
+    with pytest.raises(ModelError, match=r"der\(x\) uses a symbol named 'y1' that is not this "
+                                         r"model's output 'y1'"):
+        m.finalize()
+
+
+def test_an_undeclared_symbol_gets_a_suggestion():
+    m = Model("Typo")
+    x = m.state("x")
+    m.parameter("gain", 1.0)
+    m.der(x, -ca.SX.sym("gian") * x)
+    with pytest.raises(ModelError, match=r"uses the symbol 'gian', which is not declared in this "
+                                         r"model \(did you mean 'gain'\?\)"):
+        m.finalize()
+
+
+@pytest.mark.parametrize("where", ["der", "output", "state"])
+def test_mx_expressions_are_refused_clearly(where):
+    m = Model("Mixed")
+    x = m.state("x")
+    z = ca.MX.sym("z")
+    with pytest.raises(ModelError, match=r"model Mixed: .*casadi MX expression"):
+        if where == "der":
+            m.der(x, 2 * z)
+        elif where == "output":
+            m.output("y", z)
+        else:
+            m.der(z, 1.0)
+
+
+def test_a_non_expression_is_refused_clearly():
+    m = Model("Wordy")
+    x = m.state("x")
+    with pytest.raises(ModelError, match=r"der\(x\) must be a number or a casadi SX expression"
+                                         r" of the model's symbols, got str 'fast'"):
+        m.der(x, "fast")
 
 
 @pytest.mark.parametrize("bad", ["2x", "a b", "x.y", "th[0]", "class", "", "ü"])

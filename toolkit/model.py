@@ -146,9 +146,27 @@ class Model:
         return self._declare(name, "input", start=float(start), unit=unit, min=min, max=max,
                              description=description)
 
+    def _expression(self, expr, where: str) -> ca.SX:
+        """``expr`` as SX; an MX expression or a non-number is refused with a clear message."""
+        if isinstance(expr, ca.MX):
+            raise ModelError(
+                f"model {self.name}: {where} is a casadi MX expression; a Model is built from SX: "
+                "write it with the SX symbols that parameter(), state(), input() and output() "
+                "return instead of MX symbols")
+        try:
+            return ca.SX(expr)
+        except (NotImplementedError, TypeError, RuntimeError, ValueError):
+            raise ModelError(
+                f"model {self.name}: {where} must be a number or a casadi SX expression of the "
+                f"model's symbols, got {type(expr).__name__} {expr!r:.60}") from None
+
     def output(self, name: str, expr, *, unit: str = "", description: str = "") -> ca.SX:
-        """Declare an output equal to ``expr`` (an SX expression of declared variables)."""
-        expr = ca.SX(expr)
+        """Declare an output equal to ``expr`` (an SX expression of declared variables).
+
+        The returned symbol may be used in later outputs and in ``der()`` equations, as in
+        Modelica; :meth:`finalize` substitutes the output's expression for it.
+        """
+        expr = self._expression(expr, f"output {name!r}")
         if expr.numel() != 1:
             raise ModelError(f"model {self.name}: output {name!r} must be scalar, got {expr.shape}")
         sym = self._declare(name, "output", unit=unit, description=description)
@@ -157,6 +175,9 @@ class Model:
 
     def der(self, state: ca.SX | str, expr) -> None:
         """Set the time derivative of ``state`` (exactly one ``der`` per state)."""
+        if isinstance(state, ca.MX):
+            raise ModelError(f"model {self.name}: der() needs a state symbol returned by "
+                             "state(), got a casadi MX expression")
         name = state if isinstance(state, str) else self._name_of(state)
         if name not in self._vars or self._vars[name].kind != "state":
             raise ModelError(
@@ -165,7 +186,7 @@ class Model:
             )
         if name in self._der:
             raise ModelError(f"model {self.name}: state {name!r} already has a derivative")
-        expr = ca.SX(expr)
+        expr = self._expression(expr, f"der({name})")
         if expr.numel() != 1:
             raise ModelError(f"model {self.name}: der({name}) must be scalar, got {expr.shape}")
         self._der[name] = expr
@@ -193,8 +214,9 @@ class Model:
             ) from None
 
     def _name_of(self, sym) -> str:
+        sym = self._expression(sym, "der()'s state")
         for name, s in self._sym.items():
-            if ca.SX(sym).shape == (1, 1) and ca.is_equal(s, ca.SX(sym)):
+            if sym.shape == (1, 1) and ca.is_equal(s, sym):
                 return name
         raise ModelError(f"model {self.name}: {sym} is not a declared variable of this model")
 
@@ -202,8 +224,9 @@ class Model:
     def finalize(self) -> "FinalizedModel":
         """Check the model and freeze it into casadi Functions.
 
-        Checks: every state has exactly one derivative; every expression uses only declared
-        variables; parameter values and state starts lie within their bounds.
+        Checks: every state has exactly one derivative; every expression uses only this model's
+        variables (outputs used in later outputs and in der() are substituted); parameter values
+        and state starts lie within their bounds.
         """
         states = self._order["state"]
         if not states:
@@ -214,17 +237,8 @@ class Model:
                 f"model {self.name}: derivative missing for state(s): {', '.join(missing)}; "
                 "give each one der(state, expression)"
             )
-        known_names = {n for n in self._sym if self._vars[n].kind != "output"}
-        for where, expr in [(f"der({k})", e) for k, e in self._der.items()] + [
-            (f"output {k}", e) for k, e in self._out_expr.items()
-        ]:
-            for s in ca.symvar(expr):
-                sname = s.name()
-                if sname not in known_names or not ca.is_equal(s, self._sym[sname]):
-                    raise ModelError(
-                        f"model {self.name}: {where} uses the symbol {sname!r}, which is not a "
-                        "parameter, state or input of this model; declare it or substitute it"
-                    )
+        self._check_symbols()
+        self._resolve_outputs()
         for name in self._order["parameter"]:
             v = self._vars[name]
             if not (math.isfinite(v.value) and v.min <= v.value <= v.max):
@@ -241,6 +255,49 @@ class Model:
                 )
         self._finalized = True
         return FinalizedModel._build(self)
+
+    def _equations(self) -> list[tuple[str, ca.SX]]:
+        return [(f"der({k})", e) for k, e in self._der.items()] + [
+            (f"output {k!r}", e) for k, e in self._out_expr.items()]
+
+    def _check_symbols(self) -> None:
+        """Every symbol of every equation is one of this model's (not just named like one)."""
+        for where, expr in self._equations():
+            for s in ca.symvar(expr):
+                sname = s.name()
+                if sname in self._sym and ca.is_equal(s, self._sym[sname]):
+                    continue
+                if sname in self._vars:
+                    kind = self._vars[sname].kind
+                    raise ModelError(
+                        f"model {self.name}: {where} uses a symbol named {sname!r} that is not "
+                        f"this model's {kind} {sname!r} but a different symbol with the same "
+                        f"name (from another Model or casadi.SX.sym); use the symbol that "
+                        f"{kind}({sname!r}, ...) returned, or m.symbol({sname!r})")
+                raise ModelError(
+                    f"model {self.name}: {where} uses the symbol {sname!r}, which is not "
+                    "declared in this model" + did_you_mean(sname, self._vars)
+                    + "; declare it as a parameter, state, input or output, or substitute it")
+
+    def _resolve_outputs(self) -> None:
+        """Substitute outputs used in later outputs and in der() by their expressions.
+
+        An output can only use outputs declared before it (its own symbol does not exist yet
+        when its expression is given), so one pass in declaration order resolves every chain.
+        """
+        resolved: dict[str, ca.SX] = {}
+        syms: list[ca.SX] = []
+        for name in self._order["output"]:
+            expr = self._out_expr[name]
+            if syms:
+                expr = ca.substitute(expr, ca.vertcat(*syms),
+                                     ca.vertcat(*(resolved[n] for n in resolved)))
+            resolved[name] = expr
+            syms.append(self._sym[name])
+        if syms:
+            out_syms, out_exprs = ca.vertcat(*syms), ca.vertcat(*resolved.values())
+            self._der = {k: ca.substitute(e, out_syms, out_exprs) for k, e in self._der.items()}
+        self._out_expr = resolved
 
 
 def _vec(syms: list[ca.SX]) -> ca.SX:
