@@ -7,6 +7,7 @@ diagram.
 
 from __future__ import annotations
 
+import importlib
 import warnings
 import zipfile
 
@@ -240,3 +241,74 @@ def test_unphysical_plant_warning_is_given_once(tmp_path):
                      "--no-progress", "--set", "plant_params=paper_tableI",
                      "--out", str(tmp_path)]) == 0
     assert [str(w.message).count("unphysical") for w in caught] == [1]
+
+
+# ------------------------------------------------------------------------ memory of a run
+def _small_loop():
+    from toolkit.blocks import Constant, Gain, Integrator, Sum
+    from toolkit.diagram import Diagram
+
+    d = Diagram("memory_loop", sample_time=1e-3)
+    d.add(Constant("r", 1.0), Sum("e", "+-", continuous_time=True),
+          Gain("k", 2.0, continuous_time=True), Integrator("x"))
+    d.connect("r.y", "e.u1")
+    d.connect("e.y", "k.u")
+    d.connect("k.y", "x.u")
+    d.connect("x.y", "e.u2")
+    return d.flatten()
+
+
+def test_a_run_too_large_for_memory_is_refused_before_it_starts(monkeypatch):
+    sim = importlib.import_module("toolkit.simulate")
+    from toolkit.errors import SimulationError
+
+    flat = _small_loop()
+    compiled = []
+    monkeypatch.setattr(sim, "compile_step", lambda *a, **k: compiled.append(1))
+    monkeypatch.setattr(sim, "available_memory", lambda: 10 * 2 ** 20)   # 10 MiB
+    with pytest.raises(SimulationError, match=r"diagram memory_loop: a run of 1000000 samples "
+                       r"recording 4 signal columns \(results 38.1 MiB, inputs and buffers "
+                       r"30.5 MiB\) needs 68.7 MiB of memory, but 10.0 MiB are available; "
+                       r"shorten the run \(a shorter duration, fewer samples\) or record fewer"):
+        sim.simulate(flat, duration=1000.0, progress=False)
+    assert compiled == []   # refused before anything was compiled
+
+
+def test_memory_estimate_is_what_a_run_allocates():
+    from toolkit.simulate import run_memory, simulate
+
+    flat = _small_loop()
+    res = simulate(flat, 2000, progress=False)
+    recorded = sum(a.nbytes for a in res.data.values()) + res.time.nbytes
+    assert run_memory(flat, 2000, 4)["results"] == recorded
+
+
+def test_a_huge_duration_is_too_long_not_fractional(capsys):
+    from toolkit.cli import main
+
+    assert main(["simulate", "E1", "--controller", "pd", "--duration", "1e308"]) == 1
+    err = capsys.readouterr().err
+    assert "not a whole number" not in err
+    assert ("duration 1e+308 s is too long: it would be more than 1e308 samples of 0.001 s, and "
+            "a run counts at most 9.01e+15; give a shorter duration") in err
+
+
+def test_a_long_duration_says_how_much_memory_and_what_to_change(capsys, monkeypatch):
+    sim = importlib.import_module("toolkit.simulate")
+    from toolkit.cli import main
+
+    monkeypatch.setattr(sim, "available_memory", lambda: 2 ** 30)
+    assert main(["simulate", "E1", "--controller", "pd", "--duration", "1e5"]) == 1
+    err = capsys.readouterr().err
+    assert "a run of 100000000 samples recording" in err and "Traceback" not in err
+    assert "GiB of memory, but 1.0 GiB are available; shorten the run" in err
+
+
+def test_a_huge_network_is_refused_before_its_weights_are_allocated(capsys):
+    from toolkit.cli import main
+
+    assert main(["simulate", "E1", "--controller", "pd", "--set", "enn_hidden=100000"]) == 1
+    err = capsys.readouterr().err
+    assert "option enn_hidden = 100000: building the two Elman compensators " \
+           "(10,001,000,003 weights each) at least needs 3.8 TiB of memory" in err
+    assert "use fewer hidden neurons (default 8)" in err

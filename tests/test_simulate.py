@@ -229,7 +229,10 @@ def test_step_count_of_a_duration_and_of_a_number_of_steps():
     (dict(n_steps=3, duration=0.3), r"give exactly one of n_steps \(macro steps\) or duration"),
     (dict(), r"give exactly one of n_steps \(macro steps\) or duration"),
     (dict(duration=0.15), r"duration 0.15 s is not a whole number of macro steps of 0.1 s"),
-    (dict(duration=float("inf")), r"duration inf s is not a whole number of macro steps"),
+    (dict(duration=float("inf")), r"duration inf s is too long: it would be more than 1e308 "
+                                  r"macro steps of 0.1 s"),
+    (dict(duration=1e17), r"duration 1e\+17 s is too long: it would be 1e\+18 macro steps of "
+                          r"0.1 s, and a run counts at most 9.01e\+15"),
     (dict(duration=float("nan")), r"duration nan s is not a whole number of macro steps"),
     (dict(n_steps=2.0), r"n_steps must be an integer, got 2.0"),
     (dict(n_steps=True), r"n_steps must be an integer, got True"),

@@ -57,13 +57,13 @@ from toolkit.errors import DiagramError, ScenarioError, ToolkitError, ToolkitWar
 from toolkit.model import did_you_mean
 from toolkit.parameters import key_line
 from toolkit.result import SimResult
-from toolkit.simulate import simulate
+from toolkit.simulate import SX_ELEMENT_BYTES, check_memory, simulate
 
 from .blocks import (FORCE_ERROR_SCALE, POSITION_ERROR_SCALE, POSITION_RATE_SCALE,
                      ElmanCompensator, ForceReference, FuzzyGainScheduler,
                      HybridForcePositionLaw, ReferenceGenerator, SelectionSwitch, TaskErrors,
                      VirtualForceField, force_rate_scale)
-from .elman import OUTPUT_MODES
+from .elman import OUTPUT_MODES, layout_for
 from .path import sample_path
 from .plant import VARIANTS, controller_model, wheeled_robot_plant
 from .scenario import DEFAULT_OPTIONS, SELECTIONS, Scenario, load_scenario
@@ -325,6 +325,7 @@ def assemble(scenario: Scenario | str | Path, controller: str = "enn_fpd",
     controller = check_controller(controller)
     scenario = with_overrides(_scenario(scenario), overrides)
     opt = scenario.options
+    _check_enn_memory(scenario)
     fuzzy_on, enn_on = CONFIGURATIONS[controller]
     notes: list[str] = []
 
@@ -422,6 +423,22 @@ def assemble(scenario: Scenario | str | Path, controller: str = "enn_fpd",
         "sample_time": scenario.sample_time, "plant_warnings": list(notes),
     }
     return Fig1Build(diagram, scenario, controller, structure, metadata, tuple(notes))
+
+
+def _check_enn_memory(scenario: Scenario) -> None:
+    """Refuse an ENN size whose weights alone would not fit in memory, before allocating them.
+
+    A lower bound: each of the two compensators' states (weights, context, filter) is a number
+    in x0 and at least two SX elements (its symbol and its update) in the step being built.
+    """
+    n_hidden = scenario.options["enn_hidden"]
+    layout = layout_for(scenario.options["enn_out"], n_hidden)
+    states = 2 * (layout.n_weights + layout.n_hidden + layout.n_out)
+    check_memory(states * (8 + 2 * SX_ELEMENT_BYTES),
+                 f"{_location(scenario, 'enn_hidden')}: option enn_hidden = {n_hidden}: building "
+                 f"the two Elman compensators ({layout.n_weights:,} weights each) at least",
+                 f"use fewer hidden neurons (default {DEFAULT_OPTIONS['enn_hidden']})",
+                 ScenarioError)
 
 
 def _diagram_name(scenario: Scenario) -> str:
