@@ -138,3 +138,57 @@ def test_unknown_function_in_library_is_named(compiled):
         lib["ode"]
     with pytest.raises(CodegenError, match=r"cannot load function 'nope' from .*\.so"):
         load_functions(lib.library, ["nope"])
+
+
+# ------------------------------------------------------------------- status of slow builds
+def _tiny(name: str) -> ca.Function:
+    x = ca.SX.sym("x", 3)
+    return ca.Function(name, [x], [ca.sin(x) * 2])
+
+
+def test_slow_builds_say_what_they_do_and_how_long_it_took(tmp_path, monkeypatch, capsys):
+    """With a threshold of 0 every step counts as slow: generation and compilation report."""
+    import toolkit.codegen as codegen
+
+    monkeypatch.setattr(codegen, "STATUS_AFTER", 0.0)
+    compile_functions([_tiny("status_tiny")], "status_tiny", out_dir=tmp_path)
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) == 4, lines
+    assert re.fullmatch(r"toolkit: generating C for status_tiny \(1 function, \d+ instructions\) "
+                        r"\.\.\.", lines[0])
+    assert re.fullmatch(r"toolkit: generating C for status_tiny \(.*\): done in \d+\.\d s",
+                        lines[1])
+    assert re.fullmatch(r"toolkit: compiling libstatus_tiny.so \(1 C file, \d+\.\d MB, \S+ -O1\) "
+                        r"\.\.\.", lines[2])
+    assert re.fullmatch(r"toolkit: compiling libstatus_tiny.so \(.*\): done in \d+\.\d s",
+                        lines[3])
+
+
+def test_quick_and_cached_builds_stay_silent(tmp_path, capsys):
+    compile_functions([_tiny("quiet_tiny")], "quiet_tiny", out_dir=tmp_path)
+    capsys.readouterr()
+    compile_functions([_tiny("quiet_tiny")], "quiet_tiny", out_dir=tmp_path)  # a cache hit
+    assert capsys.readouterr().err == ""
+
+
+def test_a_step_still_running_after_the_threshold_reports_while_it_runs():
+    import io
+    import time
+
+    from toolkit.codegen import BuildStatus
+
+    stream = io.StringIO()
+    with BuildStatus("compiling libbig.so", after=0.05, stream=stream):
+        deadline = time.monotonic() + 5.0
+        while not stream.getvalue() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        during = stream.getvalue()
+    assert during == "toolkit: compiling libbig.so ...\n"
+    assert re.fullmatch(r"toolkit: compiling libbig.so: done in \d+\.\d s\n",
+                        stream.getvalue()[len(during):])
+    failed = io.StringIO()
+    with pytest.raises(CodegenError), BuildStatus("compiling libbad.so", after=0.0,
+                                                  stream=failed):
+        raise CodegenError("compiler error")
+    assert failed.getvalue().splitlines()[-1].startswith("toolkit: compiling libbad.so: failed "
+                                                         "after ")

@@ -23,7 +23,10 @@ import os
 import shlex
 import shutil
 import subprocess
+import sys
 import tempfile
+import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Sequence
@@ -37,6 +40,60 @@ from toolkit.paths import build_dir, current_umask, write_if_changed
 DEFAULT_OPT_FLAGS: tuple[str, ...] = ("-O1",)
 #: Flags every shared library needs.
 BASE_FLAGS: tuple[str, ...] = ("-fPIC", "-shared", "-std=c99")
+#: Seconds a code generation or compilation may take before it says on stderr what it is doing
+#: (and, when done, how long it took); quicker ones, e.g. cached builds, stay silent.
+STATUS_AFTER = 2.0
+
+
+class BuildStatus:
+    """Context manager that reports a slow build step on stderr.
+
+    If the step is still running ``after`` seconds (default :data:`STATUS_AFTER`) after it
+    started, ``"toolkit: <what> ..."`` is written; when it ends, ``"toolkit: <what>: done in
+    <s> s"`` follows (or ``failed after``). A step quicker than ``after`` writes nothing.
+    """
+
+    def __init__(self, what: str, after: float | None = None, stream=None):
+        self.what = what
+        self.after = STATUS_AFTER if after is None else after
+        self.stream = stream
+        self._lock = threading.Lock()
+        self._shown = False
+        self._timer: threading.Timer | None = None
+
+    def _write(self, text: str) -> None:
+        stream = self.stream or sys.stderr
+        stream.write(f"toolkit: {text}\n")
+        stream.flush()
+
+    def _show(self) -> None:
+        with self._lock:
+            if not self._shown:
+                self._shown = True
+                self._write(f"{self.what} ...")
+
+    def __enter__(self) -> "BuildStatus":
+        self._start = time.perf_counter()
+        if self.after <= 0:
+            self._show()
+        else:
+            self._timer = threading.Timer(self.after, self._show)
+            self._timer.daemon = True
+            self._timer.start()
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        elapsed = time.perf_counter() - self._start
+        if self._timer is not None:
+            self._timer.cancel()
+        if elapsed >= self.after:
+            self._show()
+        with self._lock:
+            if self._shown:
+                outcome = ("done in" if exc_type is None else "interrupted after"
+                           if issubclass(exc_type, KeyboardInterrupt) else "failed after")
+                self._write(f"{self.what}: {outcome} {elapsed:.1f} s")
+        return False
 
 
 @dataclass(frozen=True)
@@ -82,7 +139,10 @@ def generate_c(functions: Sequence[ca.Function], name: str, out_dir: Path | str)
                 "or substitute values"
             )
     out_dir = Path(out_dir)
-    with tempfile.TemporaryDirectory() as tmp:
+    size = sum(f.n_instructions() for f in functions)
+    with BuildStatus(f"generating C for {name} ({len(functions)} function"
+                     f"{'s' if len(functions) != 1 else ''}, {size:,} instructions)"), \
+            tempfile.TemporaryDirectory() as tmp:
         cg = ca.CodeGenerator(f"{name}.c", {"with_header": True})
         for f in functions:
             cg.add(f)
@@ -130,8 +190,8 @@ def compile_shared(sources: Iterable[Path | str], name: str, *, cc: str | None =
         if not s.is_file():
             raise CodegenError(f"C source {s} does not exist")
     cmd = find_compiler(cc)
-    flags = tuple(opt_flags if opt_flags is not None else DEFAULT_OPT_FLAGS) + BASE_FLAGS + tuple(
-        extra_flags)
+    opt = tuple(opt_flags if opt_flags is not None else DEFAULT_OPT_FLAGS)
+    flags = opt + BASE_FLAGS + tuple(extra_flags)
     incs = [Path(d) for d in include_dirs]
     identity = _compiler_identity(cmd)
     h = hashlib.sha256()
@@ -153,8 +213,12 @@ def compile_shared(sources: Iterable[Path | str], name: str, *, cc: str | None =
     os.close(fd)
     argv = cmd + list(flags) + [f"-I{d}" for d in incs] + [str(s) for s in sources] + [
         "-o", tmp, "-lm"]
+    source_bytes = sum(s.stat().st_size for s in sources)
     try:
-        res = subprocess.run(argv, capture_output=True, text=True)
+        with BuildStatus(f"compiling lib{name}.so ({len(sources)} C file"
+                         f"{'s' if len(sources) != 1 else ''}, {source_bytes / 1e6:.1f} MB, "
+                         f"{' '.join([cmd[0], *opt])})"):
+            res = subprocess.run(argv, capture_output=True, text=True)
     except OSError as exc:
         Path(tmp).unlink(missing_ok=True)
         raise CodegenError(f"C compiler {cmd[0]!r} could not be started: {exc}") from None
