@@ -4,6 +4,7 @@ Exchange, FMI 2.0 and 3.0) and CasADi's FMU import (DaeBuilder calling the binar
 import shutil
 
 import casadi as ca
+import fmpy
 import numpy as np
 import pytest
 from fmpy import simulate_fmu
@@ -170,17 +171,22 @@ def test_fig1_closed_loop_exports_validates_and_cosimulates(tmp_path, capsys):
     from toolkit.cli import main
     from toolkit.models.wheeled_robot.fig1 import build_diagram
 
+    from toolkit.models.wheeled_robot.fig1 import run
+
     assert main(["export-fmu", "fig1", "--scenario", "E4", "--controller", "enn_fpd",
                  "--fmi", "3", "--out", str(tmp_path)]) == 0
-    assert "CoSimulation, 324 states, 0 inputs, 0 outputs" in capsys.readouterr().out
+    # outputs: every recorded signal component (pose, reference, forces, torques, S, ...)
+    assert "CoSimulation, 324 states, 0 inputs, 48 outputs" in capsys.readouterr().out
     path = tmp_path / "fig1_E4_fmi3.fmu"
     assert validate_fmu(str(path)) == []
     flat = build_diagram("E4", "enn_fpd").flatten()
     names = ["plant.x.x", "plant.x.y", "plant.x.phi", "enn_position.w[0]", "enn_force.c[3]"]
     columns = [flat.states.component_names().index(n) for n in names]
     n = 150
+    outputs = [v.name for v in fmpy.read_model_description(str(path)).modelVariables
+               if v.causality == "output"]
     res = simulate_fmu(str(path), stop_time=n * flat.sample_time,
-                       output_interval=flat.sample_time, output=names)
+                       output_interval=flat.sample_time, output=names + outputs)
     x, expected = flat.x0, []
     for k in range(n + 1):
         expected.append(x[columns])
@@ -188,3 +194,10 @@ def test_fig1_closed_loop_exports_validates_and_cosimulates(tmp_path, capsys):
     got = np.column_stack([res[name] for name in names])
     assert np.max(np.abs(got - np.array(expected))) <= 1e-12
     assert np.ptp(got[:, 0]) > 0  # the robot moves
+    # The outputs at t_k are the signals the toolkit's own (compiled) run records at t_k.
+    ran = run("E4", "enn_fpd", duration=n * flat.sample_time, progress=False)
+    want = np.column_stack([ran.data[name] for name in flat.recorded])
+    fmu = np.column_stack([res[name] for name in outputs])[:n]
+    assert outputs[:3] == ["Z.x", "Z.y", "Z.phi"] and "S" in outputs and "clearance.o1" in outputs
+    assert want.shape == fmu.shape == (n, 48)
+    assert np.max(np.abs(fmu - want) / np.maximum(1.0, np.abs(want))) <= 1e-9

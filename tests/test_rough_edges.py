@@ -312,3 +312,80 @@ def test_a_huge_network_is_refused_before_its_weights_are_allocated(capsys):
     assert "option enn_hidden = 100000: building the two Elman compensators " \
            "(10,001,000,003 weights each) at least needs 3.8 TiB of memory" in err
     assert "use fewer hidden neurons (default 8)" in err
+
+
+# ---------------------------------------------------------- FMU outputs of a closed diagram
+def _closed_loop(record: bool = True):
+    """A closed sampled loop (no Inport, no Outport): a P controller driving a pendulum."""
+    from fmu_cases import pendulum_model
+    from toolkit.blocks import Constant, Gain, PlantBlock, Sum, UnitDelay
+    from toolkit.diagram import Diagram
+
+    d = Diagram("closed_servo", sample_time=1e-2, description="P control of a pendulum")
+    d.add(Constant("setpoint", 0.3, unit="rad"), Sum("err", "+-", unit="rad"), Gain("kp", 4.0),
+          UnitDelay("hold", 0.0), PlantBlock("plant", pendulum_model()))
+    d.connect("setpoint.y", "err.u1")
+    d.connect("plant.y", "err.u2")
+    d.connect("err.y", "kp.u")
+    d.connect("kp.y", "hold.u")
+    d.connect("hold.y", "plant.u")
+    if record:
+        d.record("angle", "plant.y").record("error", "err.y").record("torque", "hold.y")
+    return d
+
+
+def test_a_closed_diagram_exports_its_recorded_signals_as_fmu_outputs(tmp_path):
+    import fmpy
+    import numpy as np
+    from fmpy import simulate_fmu
+
+    from toolkit.fmi.export import build_fmu, validate_fmu
+    from toolkit.simulate import simulate
+
+    diagram = _closed_loop()
+    build = build_fmu(diagram, 2, tmp_path)
+    assert validate_fmu(build.path) == []
+    md = fmpy.read_model_description(str(build.path))
+    outputs = {v.name: v for v in md.modelVariables if v.causality == "output"}
+    # a labelled port gives name.label, a scalar the bare name; units from the ports
+    assert list(outputs) == ["angle.theta_deg", "error", "torque"]
+    assert (outputs["angle.theta_deg"].unit, outputs["error"].unit) == ("deg", "rad")
+    assert diagram.blocks["plant"].outputs["y"].description == ""  # so the source is named
+    assert outputs["angle.theta_deg"].description == "recorded plant.y"
+    n = 60
+    res = simulate_fmu(str(build.path), stop_time=n * 1e-2, output_interval=1e-2,
+                       output=list(outputs))
+    ran = simulate(diagram.flatten(), n, progress=False, record=diagram.recorded)
+    for name, recorded in zip(outputs, ("angle", "error", "torque")):
+        assert np.max(np.abs(res[name][:n] - ran.data[recorded][:, 0])) <= 1e-12, name
+    assert np.ptp(res["angle.theta_deg"]) > 1.0
+
+
+def test_a_diagram_without_outputs_gets_a_warning():
+    from toolkit.fmi.description import system_from_diagram
+
+    with pytest.warns(ToolkitWarning, match="diagram closed_servo has no Outports and records no "
+                                            r"signals, so its FMU has no outputs; add Outport"):
+        assert system_from_diagram(_closed_loop(record=False)).ny == 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ToolkitWarning)
+        assert system_from_diagram(_closed_loop()).ny == 3
+
+
+def test_record_errors_name_the_signal():
+    from toolkit.blocks import Outport
+    from toolkit.errors import DiagramError
+
+    d = _closed_loop()
+    with pytest.raises(DiagramError, match=r"record\('angle', 'err.y'\): 'angle' already records "
+                                           r"'plant.y'"):
+        d.record("angle", "err.y")
+    with pytest.raises(DiagramError, match=r"block 'plant' \(Plant\) has no output 'yy' "
+                                           r"\(did you mean 'y'\?\)"):
+        d.record("speed", "plant.yy")
+    with pytest.raises(DiagramError, match="recorded signal name 'a b' is not a legal"):
+        d.record("a b", "plant.y")
+    d.add(Outport("error", unit="rad"))
+    d.connect("err.y", "error.u")
+    with pytest.raises(DiagramError, match="'error' is both an Outport and a recorded signal"):
+        d.flatten()

@@ -30,6 +30,10 @@ Semantics of one sample ``t_k -> t_k+1`` (``dt = sample_time``):
 ``flatten()`` returns a :class:`FlatDiagram`: the step Function, the named layouts of its state
 ``x``, external inputs ``u``, parameters ``p``, external outputs ``y`` and recorded ``signals``,
 and the initial state ``x0`` and default parameters ``p0``.
+
+A closed diagram (no Outports) names the signals a run of it records with
+``d.record("pose", "plant.Z")``: they are ``flat.recorded`` and become the outputs of its FMU,
+with the names, units and descriptions of the ports they come from.
 """
 
 from __future__ import annotations
@@ -300,6 +304,8 @@ class FlatDiagram:
     outport_sources: Mapping[str, tuple[tuple[int, int], ...]]
     description: str = ""
     cache: dict = field(default_factory=dict, repr=False)
+    #: Recorded signals ``{name: "block.port"}`` declared with :meth:`Diagram.record`.
+    recorded: Mapping[str, str] = field(default_factory=dict)
 
     @property
     def nx(self) -> int:
@@ -404,6 +410,7 @@ class Diagram:
         self.description = description
         self.blocks: dict[str, Block] = {}
         self.connections: list[Connection] = []
+        self.recorded: dict[str, str] = {}
 
     # ---------------------------------------------------------------------------- building
     def add(self, *blocks: Block) -> "Diagram":
@@ -482,6 +489,19 @@ class Diagram:
                         f"{c.src}; an input takes exactly one source (remove one connection, "
                         "or add the signals with a Sum block)")
             self.connections.append(Connection(s, d))
+        return self
+
+    def record(self, name: str, source: str) -> "Diagram":
+        """Name the block output ``source`` (``"block.port"``, slices allowed) as a recorded
+        signal ``name`` of the diagram: it is in ``flatten().recorded`` and an output of the
+        diagram's FMU (components ``name.label`` or ``name[i]``). Returns the diagram."""
+        where = f"diagram {self.name!r}: record({name!r}, {source!r})"
+        check_prefix_name(name, "recorded signal", DiagramError)
+        if name in self.recorded:
+            raise DiagramError(f"{where}: {name!r} already records {self.recorded[name]!r}; "
+                               "give each recorded signal its own name")
+        self._endpoint(source, "source", where)
+        self.recorded[name] = source
         return self
 
     # ------------------------------------------------------------------------------ checks
@@ -734,7 +754,8 @@ class _Flattener:
                                             for q in blk.params.values())])),
             u0=_frozen(np.concatenate([[], *(blk.default for blk in blocks.values()
                                             if isinstance(blk, Inport))])),
-            outport_sources=self._outport_sources(), description=d.description)
+            outport_sources=self._outport_sources(), description=d.description,
+            recorded=self._recorded())
 
     def _outputs(self, b: str, outs: list[str], t, lookup, xc_b, xd_b, p_b) -> dict:
         e, blk = self.exprs[b], self.d.blocks[b]
@@ -785,6 +806,13 @@ class _Flattener:
             k4 = rhs(tau + h, big_x + h * k3)
             big_x = big_x + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
         return [big_x[offsets[k]:offsets[k + 1]] for k in range(len(cont))]
+
+    def _recorded(self) -> dict[str, str]:
+        clash = sorted(set(self.d.recorded) & set(self.outputs.names()))
+        if clash:
+            raise DiagramError(f"diagram {self.d.name!r}: {', '.join(map(repr, clash))} is both "
+                               "an Outport and a recorded signal; rename one of them")
+        return dict(self.d.recorded)
 
     def _outport_sources(self) -> dict[str, tuple[tuple[int, int], ...]]:
         sources = {}

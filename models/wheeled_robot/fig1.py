@@ -413,6 +413,8 @@ def assemble(scenario: Scenario | str | Path, controller: str = "enn_fpd",
                       f"{scenario.name} ({scenario.mode}, {scenario.reference} reference)")
     diagram.add(*blocks)
     _wire(diagram, scenario)
+    for name, source in recorded_signals(len(obstacles)).items():
+        diagram.record(name, source)   # what a run records, and the outputs of its FMU
     diagram.check()
 
     structure = _structure(diagram, scenario, reference)

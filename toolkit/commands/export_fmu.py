@@ -163,10 +163,12 @@ def _check_times(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``toolkit export-fmu`` with parsed ``args``."""
+    from toolkit.fmi.description import as_system
     from toolkit.fmi.export import build_fmu, validate_fmu
 
     _check_times(args)
-    source = resolve_model(args)
+    # Converted (a diagram flattened, its warnings given) once for every FMI version.
+    source = as_system(resolve_model(args))
     versions = sorted({int(v) for v in (args.fmi or ["2", "3"])})
     for version in versions:
         build = build_fmu(source, version, args.out, fixed_step=_option(args, "fixed_step"),

@@ -34,7 +34,7 @@ import json
 import math
 import re
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import casadi as ca
@@ -200,11 +200,29 @@ def _layout_variables(layout, kind: str, values) -> tuple[Variable, ...]:
     return tuple(out)
 
 
+def _recorded_variables(flat) -> tuple[list[Variable], list[int]]:
+    """One output Variable per component of each recorded signal, and its column in signals."""
+    variables, columns = [], []
+    for name, ref in flat.recorded.items():
+        cols, info = flat.signal_columns(ref)
+        for i, (comp, col) in enumerate(zip(info.components, cols)):
+            vname = name if comp == "" else f"{name}[{comp}]" if comp.isdigit() else \
+                f"{name}.{comp}"
+            unit = info.units[i] if i < len(info.units) else ""
+            variables.append(Variable(name=vname, kind="output", index=0, unit=unit,
+                                      description=info.description or f"recorded {ref}"))
+            columns.append(int(col))
+    return variables, columns
+
+
 def system_from_diagram(diagram) -> FmuSystem:
     """The sampled :class:`FmuSystem` of a :class:`toolkit.diagram.Diagram` or its FlatDiagram.
 
-    One FMU sample is one ``step``: states, external inputs (Inports), external outputs
-    (Outports) and parameters keep the diagram's names and units.
+    One FMU sample is one ``step``: states, external inputs (Inports) and parameters keep the
+    diagram's names and units. Its outputs are the Outports, then the recorded signals
+    (:meth:`toolkit.diagram.Diagram.record`), each with the unit and description of its port;
+    the value after a step to ``t_k`` is the signal at ``t_k``, as a run records it. A diagram
+    with neither gets a :class:`ToolkitWarning`: its FMU shows an importer nothing.
     """
     from toolkit.diagram import Diagram, FlatDiagram
 
@@ -212,14 +230,28 @@ def system_from_diagram(diagram) -> FmuSystem:
     if not isinstance(flat, FlatDiagram):
         raise FmiError(f"expected a Diagram or FlatDiagram, got {type(diagram).__name__}")
     params = _layout_variables(flat.params, "parameter", flat.p0)
-    # The step already has the runtime's argument order (t, x, u, p); its third output, the
-    # diagram's signals, is not part of the FMU.
+    outputs = list(_layout_variables(flat.outputs, "output", None))
+    recorded, columns = _recorded_variables(flat)
+    outputs += [replace(v, index=len(outputs) + i) for i, v in enumerate(recorded)]
+    if not outputs:
+        warnings.warn(f"diagram {flat.name} has no Outports and records no signals, so its FMU "
+                      "has no outputs; add Outport blocks or name signals with "
+                      "diagram.record(name, 'block.port')", ToolkitWarning, stacklevel=3)
+    step = flat.step
+    if columns:
+        # Outports, then the recorded columns of the step's third output (the diagram's signals).
+        t, x, u, p = (ca.SX.sym("t"), ca.SX.sym("x", flat.nx), ca.SX.sym("u", flat.nu),
+                      ca.SX.sym("p", flat.n_params))
+        x_next, y, signals = flat.step(t, x, u, p)
+        step = ca.Function(f"{flat.name}_with_recorded", [t, x, u, p],
+                           [x_next, ca.vertcat(y, signals[columns])], ["t", "x", "u", "p"],
+                           ["x_next", "y"])
+    # The step already has the runtime's argument order (t, x, u, p).
     return sampled_system(
-        flat.name, flat.step, states=_layout_variables(flat.states, "state", flat.x0),
-        inputs=_layout_variables(flat.inputs, "input", flat.u0),
-        outputs=_layout_variables(flat.outputs, "output", None), parameters=params,
-        parameter_values=[v.value for v in params], sample_time=flat.sample_time,
-        description=flat.description)
+        flat.name, step, states=_layout_variables(flat.states, "state", flat.x0),
+        inputs=_layout_variables(flat.inputs, "input", flat.u0), outputs=outputs,
+        parameters=params, parameter_values=[v.value for v in params],
+        sample_time=flat.sample_time, description=flat.description)
 
 
 def as_system(source) -> FmuSystem:
