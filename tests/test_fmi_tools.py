@@ -200,4 +200,5 @@ def test_fig1_closed_loop_exports_validates_and_cosimulates(tmp_path, capsys):
     fmu = np.column_stack([res[name] for name in outputs])[:n]
     assert outputs[:3] == ["Z.x", "Z.y", "Z.phi"] and "S" in outputs and "clearance.o1" in outputs
     assert want.shape == fmu.shape == (n, 48)
-    assert np.max(np.abs(fmu - want) / np.maximum(1.0, np.abs(want))) <= 1e-9
+    # measured: identical (0.0); the band allows for round-off of another compiler
+    assert np.max(np.abs(fmu - want) / np.maximum(1.0, np.abs(want))) <= 1e-12

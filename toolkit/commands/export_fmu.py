@@ -15,6 +15,13 @@ that returns a FinalizedModel (Model Exchange + Co-Simulation FMU) or a Diagram 
 scenario; ``--scenario``, ``--controller``) and ``fig1_controller`` (Fig. 1 without its plant:
 inputs ``Z`` and ``wheel_rates``, output ``tau`` and the controller's signals — the FMU that
 co-simulates with the plant FMU). Every FMU is checked with fmpy's validator after it is built.
+
+Options apply where they mean something and are refused by name elsewhere: ``--variant`` and
+``--params`` set the plant of ``wheeled_robot`` and ``fig1`` (``--params`` also a
+FILE.py:FACTORY model's parameters), ``--scenario`` and ``--controller`` the closed loop of
+``fig1`` and ``fig1_controller``, ``--fixed-step`` the Co-Simulation step of a continuous-time
+model (at most ``--stop-time``). A closed diagram's FMU outputs are its Outports and its
+recorded signals (``fig1``: pose, reference, forces, torques, S, gains, clearances).
 """
 
 from __future__ import annotations
