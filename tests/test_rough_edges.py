@@ -10,6 +10,7 @@ from __future__ import annotations
 import importlib
 import warnings
 import zipfile
+from pathlib import Path
 
 import pytest
 
@@ -389,3 +390,19 @@ def test_record_errors_name_the_signal():
     d.connect("err.y", "error.u")
     with pytest.raises(DiagramError, match="'error' is both an Outport and a recorded signal"):
         d.flatten()
+
+
+def test_export_of_a_diagram_without_outputs_warns_once_for_both_versions(tmp_path):
+    from toolkit.cli import main
+
+    models = tmp_path / "closed.py"
+    models.write_text("import sys\n"
+                      f"sys.path.insert(0, {str(Path(__file__).parent)!r})\n"
+                      "from test_rough_edges import _closed_loop\n"
+                      "def closed():\n"
+                      "    return _closed_loop(record=False)\n")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ToolkitWarning)
+        assert main(["export-fmu", f"{models}:closed", "--out", str(tmp_path / "fmu")]) == 0
+    assert [str(w.message).count("has no Outports") for w in caught] == [1]
+    assert len(list((tmp_path / "fmu").glob("*.fmu"))) == 2
