@@ -305,14 +305,20 @@ def test_a_long_duration_says_how_much_memory_and_what_to_change(capsys, monkeyp
     assert "GiB of memory, but 1.0 GiB are available; shorten the run" in err
 
 
-def test_a_huge_network_is_refused_before_its_weights_are_allocated(capsys):
+def test_a_huge_network_is_refused_before_its_weights_are_allocated(capsys, tmp_path):
     from toolkit.cli import main
 
     assert main(["simulate", "E1", "--controller", "pd", "--set", "enn_hidden=100000"]) == 1
     err = capsys.readouterr().err
-    assert "option enn_hidden = 100000: building the two Elman compensators " \
+    assert "error: override enn_hidden = 100000: building the two Elman compensators " \
            "(10,001,000,003 weights each) at least needs 3.8 TiB of memory" in err
     assert "use fewer hidden neurons (default 8)" in err
+    scenario = tmp_path / "big.toml"
+    scenario.write_text('name = "big"\nmode = "position"\nduration = 1.0\n[start]\n'
+                        'phi_deg = 0.0\n[reference]\nkind = "minjerk"\ngoal = [1.0, 1.0, 0.0]\n'
+                        '[options]\nenn_hidden = 100000\n')
+    assert main(["simulate", str(scenario), "--controller", "pd"]) == 1
+    assert f"error: {scenario}:10: option enn_hidden = 100000: building" in capsys.readouterr().err
 
 
 # ---------------------------------------------------------- FMU outputs of a closed diagram

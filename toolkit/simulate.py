@@ -299,18 +299,23 @@ def format_bytes(n: float) -> str:
     return f"{n:.1f} {unit}"
 
 
-def check_memory(needed: float, what: str, change: str,
-                 error: type[ToolkitError] = SimulationError) -> None:
-    """Raise ``error`` when ``needed`` bytes exceed the memory available for ``what``.
-
-    The message says how much ``what`` needs, how much is available, and ``change`` (what to
-    change). With the available memory unknown nothing is checked.
-    """
+def memory_problem(needed: float, what: str, change: str) -> str | None:
+    """Why ``needed`` bytes for ``what`` cannot be had (None when they fit): how much ``what``
+    needs, how much is available, and ``change`` (what to change). With the available memory
+    unknown nothing is refused."""
     available = available_memory()
     if available is None or needed <= MEMORY_SHARE * available:
-        return
-    raise error(f"{what} needs {format_bytes(needed)} of memory, but {format_bytes(available)} "
-                f"are available; {change}")
+        return None
+    return (f"{what} needs {format_bytes(needed)} of memory, but {format_bytes(available)} are "
+            f"available; {change}")
+
+
+def check_memory(needed: float, what: str, change: str,
+                 error: type[ToolkitError] = SimulationError) -> None:
+    """Raise ``error`` with the :func:`memory_problem` of ``needed`` bytes, if there is one."""
+    problem = memory_problem(needed, what, change)
+    if problem:
+        raise error(problem)
 
 
 def run_memory(flat: FlatDiagram, n: int, n_columns: int) -> dict[str, int]:
@@ -580,5 +585,6 @@ def simulate_python(flat: FlatDiagram, n_steps: int | None = None, *,
 
 __all__ = ["simulate", "simulate_python", "compile_step", "CompiledStep", "driver_source",
            "step_count", "Progress", "InterruptFlag", "DEFAULT_CHUNK", "CHUNK_SECONDS",
-           "MAX_CHUNK", "MAX_STEPS", "available_memory", "check_memory", "format_bytes",
+           "MAX_CHUNK", "MAX_STEPS", "available_memory", "check_memory", "memory_problem",
+           "format_bytes",
            "run_memory", "SX_ELEMENT_BYTES"]

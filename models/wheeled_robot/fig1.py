@@ -57,7 +57,7 @@ from toolkit.errors import DiagramError, ScenarioError, ToolkitError, ToolkitWar
 from toolkit.model import did_you_mean
 from toolkit.parameters import key_line
 from toolkit.result import SimResult
-from toolkit.simulate import SX_ELEMENT_BYTES, check_memory, simulate
+from toolkit.simulate import SX_ELEMENT_BYTES, memory_problem, simulate
 
 from .blocks import (FORCE_ERROR_SCALE, POSITION_ERROR_SCALE, POSITION_RATE_SCALE,
                      ElmanCompensator, ForceReference, FuzzyGainScheduler,
@@ -180,7 +180,7 @@ def _option_problem(key: str, value) -> str | None:
     if key == "enn_out":
         return choice(OUTPUT_MODES)
     if key == "enn_hidden":
-        return number(1, integer=True)
+        return number(1, integer=True) or _enn_memory_problem(value)
     if key in ("enn_learning_rate", "enn_filter_time"):
         return number(0.0)
     if key == "enn_phi_max":
@@ -194,6 +194,21 @@ def _option_problem(key: str, value) -> str | None:
     if key == "selection":
         return choice(SELECTIONS)
     return None
+
+
+def _enn_memory_problem(n_hidden: int) -> str | None:
+    """Why ``n_hidden`` neurons cannot be built in this machine's memory (None if they can).
+
+    Checked before the weights are allocated. A lower bound: each of the two compensators'
+    states (weights, context, filter) is a number in x0 and at least two SX elements (its
+    symbol and its update) in the step being built.
+    """
+    layout = layout_for("per_axis", n_hidden)   # the larger of the two output modes
+    states = 2 * (layout.n_weights + layout.n_hidden + layout.n_out)
+    return memory_problem(states * (8 + 2 * SX_ELEMENT_BYTES),
+                          f"enn_hidden = {n_hidden}: building the two Elman compensators "
+                          f"({layout.n_weights:,} weights each) at least",
+                          f"use fewer hidden neurons (default {DEFAULT_OPTIONS['enn_hidden']})")
 
 
 def check_options(scenario: Scenario) -> Scenario:
@@ -325,7 +340,6 @@ def assemble(scenario: Scenario | str | Path, controller: str = "enn_fpd",
     controller = check_controller(controller)
     scenario = with_overrides(_scenario(scenario), overrides)
     opt = scenario.options
-    _check_enn_memory(scenario)
     fuzzy_on, enn_on = CONFIGURATIONS[controller]
     notes: list[str] = []
 
@@ -425,22 +439,6 @@ def assemble(scenario: Scenario | str | Path, controller: str = "enn_fpd",
         "sample_time": scenario.sample_time, "plant_warnings": list(notes),
     }
     return Fig1Build(diagram, scenario, controller, structure, metadata, tuple(notes))
-
-
-def _check_enn_memory(scenario: Scenario) -> None:
-    """Refuse an ENN size whose weights alone would not fit in memory, before allocating them.
-
-    A lower bound: each of the two compensators' states (weights, context, filter) is a number
-    in x0 and at least two SX elements (its symbol and its update) in the step being built.
-    """
-    n_hidden = scenario.options["enn_hidden"]
-    layout = layout_for(scenario.options["enn_out"], n_hidden)
-    states = 2 * (layout.n_weights + layout.n_hidden + layout.n_out)
-    check_memory(states * (8 + 2 * SX_ELEMENT_BYTES),
-                 f"{_location(scenario, 'enn_hidden')}: option enn_hidden = {n_hidden}: building "
-                 f"the two Elman compensators ({layout.n_weights:,} weights each) at least",
-                 f"use fewer hidden neurons (default {DEFAULT_OPTIONS['enn_hidden']})",
-                 ScenarioError)
 
 
 def _diagram_name(scenario: Scenario) -> str:
