@@ -57,13 +57,13 @@ from toolkit.errors import DiagramError, ScenarioError, ToolkitError, ToolkitWar
 from toolkit.model import did_you_mean
 from toolkit.parameters import key_line
 from toolkit.result import SimResult
-from toolkit.simulate import simulate
+from toolkit.simulate import SX_ELEMENT_BYTES, memory_problem, simulate
 
 from .blocks import (FORCE_ERROR_SCALE, POSITION_ERROR_SCALE, POSITION_RATE_SCALE,
                      ElmanCompensator, ForceReference, FuzzyGainScheduler,
                      HybridForcePositionLaw, ReferenceGenerator, SelectionSwitch, TaskErrors,
                      VirtualForceField, force_rate_scale)
-from .elman import OUTPUT_MODES
+from .elman import OUTPUT_MODES, layout_for
 from .path import sample_path
 from .plant import VARIANTS, controller_model, wheeled_robot_plant
 from .scenario import DEFAULT_OPTIONS, SELECTIONS, Scenario, load_scenario
@@ -180,7 +180,7 @@ def _option_problem(key: str, value) -> str | None:
     if key == "enn_out":
         return choice(OUTPUT_MODES)
     if key == "enn_hidden":
-        return number(1, integer=True)
+        return number(1, integer=True) or _enn_memory_problem(value)
     if key in ("enn_learning_rate", "enn_filter_time"):
         return number(0.0)
     if key == "enn_phi_max":
@@ -194,6 +194,21 @@ def _option_problem(key: str, value) -> str | None:
     if key == "selection":
         return choice(SELECTIONS)
     return None
+
+
+def _enn_memory_problem(n_hidden: int) -> str | None:
+    """Why ``n_hidden`` neurons cannot be built in this machine's memory (None if they can).
+
+    Checked before the weights are allocated. A lower bound: each of the two compensators'
+    states (weights, context, filter) is a number in x0 and at least two SX elements (its
+    symbol and its update) in the step being built.
+    """
+    layout = layout_for("per_axis", n_hidden)   # the larger of the two output modes
+    states = 2 * (layout.n_weights + layout.n_hidden + layout.n_out)
+    return memory_problem(states * (8 + 2 * SX_ELEMENT_BYTES),
+                          f"enn_hidden = {n_hidden}: building the two Elman compensators "
+                          f"({layout.n_weights:,} weights each) at least",
+                          f"use fewer hidden neurons (default {DEFAULT_OPTIONS['enn_hidden']})")
 
 
 def check_options(scenario: Scenario) -> Scenario:
@@ -412,6 +427,8 @@ def assemble(scenario: Scenario | str | Path, controller: str = "enn_fpd",
                       f"{scenario.name} ({scenario.mode}, {scenario.reference} reference)")
     diagram.add(*blocks)
     _wire(diagram, scenario)
+    for name, source in recorded_signals(len(obstacles)).items():
+        diagram.record(name, source)   # what a run records, and the outputs of its FMU
     diagram.check()
 
     structure = _structure(diagram, scenario, reference)
@@ -555,7 +572,8 @@ def _with_contract_info(result: SimResult) -> SimResult:
     return result
 
 
-def run(scenario: Scenario | str | Path, controller: str, *, duration: float | None = None,
+def run(scenario: Scenario | str | Path | Fig1Build, controller: str, *,
+        duration: float | None = None,
         overrides: dict | None = None, progress: bool = True,
         on_chunk: Callable[[SimResult], None] | None = None) -> SimResult:
     """Simulate ``scenario`` (Scenario, shipped name or TOML path) with ``controller``.
@@ -564,9 +582,18 @@ def run(scenario: Scenario | str | Path, controller: str, *, duration: float | N
     (``{"enn_learning_rate": 0.005}``, see :func:`with_overrides`). The task point starts at
     the scenario's start pose, at rest. ``progress`` shows a status line on stderr;
     ``on_chunk(part)`` receives each chunk of new samples (e.g. a Rerun live sink). Returns the
-    :class:`SimResult` of the signal contract (:mod:`.signals`).
+    :class:`SimResult` of the signal contract (:mod:`.signals`). ``scenario`` may also be the
+    :class:`Fig1Build` of an earlier :func:`assemble` (built with this ``controller`` and its
+    overrides), so that a caller who checked the build first does not build (and warn) twice.
     """
-    build = assemble(scenario, controller, overrides)
+    if isinstance(scenario, Fig1Build):
+        build = scenario
+        if build.controller != check_controller(controller) or overrides:
+            raise ScenarioError(f"run(): the given build is for controller {build.controller}; "
+                                "pass the scenario instead to run it with another controller "
+                                "or other overrides")
+    else:
+        build = assemble(scenario, controller, overrides)
     scen = build.scenario if duration is None else build.scenario.with_duration(duration)
     flat = _flat_of(build)
     x0, p = run_vectors(build, flat)

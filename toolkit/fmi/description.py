@@ -34,7 +34,7 @@ import json
 import math
 import re
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import casadi as ca
@@ -200,11 +200,29 @@ def _layout_variables(layout, kind: str, values) -> tuple[Variable, ...]:
     return tuple(out)
 
 
+def _recorded_variables(flat) -> tuple[list[Variable], list[int]]:
+    """One output Variable per component of each recorded signal, and its column in signals."""
+    variables, columns = [], []
+    for name, ref in flat.recorded.items():
+        cols, info = flat.signal_columns(ref)
+        for i, (comp, col) in enumerate(zip(info.components, cols)):
+            vname = name if comp == "" else f"{name}[{comp}]" if comp.isdigit() else \
+                f"{name}.{comp}"
+            unit = info.units[i] if i < len(info.units) else ""
+            variables.append(Variable(name=vname, kind="output", index=0, unit=unit,
+                                      description=info.description or f"recorded {ref}"))
+            columns.append(int(col))
+    return variables, columns
+
+
 def system_from_diagram(diagram) -> FmuSystem:
     """The sampled :class:`FmuSystem` of a :class:`toolkit.diagram.Diagram` or its FlatDiagram.
 
-    One FMU sample is one ``step``: states, external inputs (Inports), external outputs
-    (Outports) and parameters keep the diagram's names and units.
+    One FMU sample is one ``step``: states, external inputs (Inports) and parameters keep the
+    diagram's names and units. Its outputs are the Outports, then the recorded signals
+    (:meth:`toolkit.diagram.Diagram.record`), each with the unit and description of its port;
+    the value after a step to ``t_k`` is the signal at ``t_k``, as a run records it. A diagram
+    with neither gets a :class:`ToolkitWarning`: its FMU shows an importer nothing.
     """
     from toolkit.diagram import Diagram, FlatDiagram
 
@@ -212,14 +230,28 @@ def system_from_diagram(diagram) -> FmuSystem:
     if not isinstance(flat, FlatDiagram):
         raise FmiError(f"expected a Diagram or FlatDiagram, got {type(diagram).__name__}")
     params = _layout_variables(flat.params, "parameter", flat.p0)
-    # The step already has the runtime's argument order (t, x, u, p); its third output, the
-    # diagram's signals, is not part of the FMU.
+    outputs = list(_layout_variables(flat.outputs, "output", None))
+    recorded, columns = _recorded_variables(flat)
+    outputs += [replace(v, index=len(outputs) + i) for i, v in enumerate(recorded)]
+    if not outputs:
+        warnings.warn(f"diagram {flat.name} has no Outports and records no signals, so its FMU "
+                      "has no outputs; add Outport blocks or name signals with "
+                      "diagram.record(name, 'block.port')", ToolkitWarning, stacklevel=3)
+    step = flat.step
+    if columns:
+        # Outports, then the recorded columns of the step's third output (the diagram's signals).
+        t, x, u, p = (ca.SX.sym("t"), ca.SX.sym("x", flat.nx), ca.SX.sym("u", flat.nu),
+                      ca.SX.sym("p", flat.n_params))
+        x_next, y, signals = flat.step(t, x, u, p)
+        step = ca.Function(f"{flat.name}_with_recorded", [t, x, u, p],
+                           [x_next, ca.vertcat(y, signals[columns])], ["t", "x", "u", "p"],
+                           ["x_next", "y"])
+    # The step already has the runtime's argument order (t, x, u, p).
     return sampled_system(
-        flat.name, flat.step, states=_layout_variables(flat.states, "state", flat.x0),
-        inputs=_layout_variables(flat.inputs, "input", flat.u0),
-        outputs=_layout_variables(flat.outputs, "output", None), parameters=params,
-        parameter_values=[v.value for v in params], sample_time=flat.sample_time,
-        description=flat.description)
+        flat.name, step, states=_layout_variables(flat.states, "state", flat.x0),
+        inputs=_layout_variables(flat.inputs, "input", flat.u0), outputs=outputs,
+        parameters=params, parameter_values=[v.value for v in params],
+        sample_time=flat.sample_time, description=flat.description)
 
 
 def as_system(source) -> FmuSystem:
@@ -400,6 +432,12 @@ def describe(source, *, fixed_step: float = 1e-3, stop_time: float = 10.0,
         raise FmiError(f"fixed_step must be a positive number of seconds, got {fixed_step!r}")
     if not (math.isfinite(stop_time) and stop_time > 0):
         raise FmiError(f"stop_time must be a positive number of seconds, got {stop_time!r}")
+    step = system.sample_time if system.sampled else fixed_step
+    if step > stop_time:
+        what = "the sample time" if system.sampled else "fixed_step"
+        raise FmiError(f"{what} {step:g} s is longer than stop_time {stop_time:g} s: the default "
+                       "experiment would not take one step; give a smaller step or a later "
+                       "stop_time")
     if not (math.isfinite(tolerance) and tolerance > 0):
         raise FmiError(f"tolerance must be a positive number, got {tolerance!r}")
     _checked_text(system.description, f"description of {system.name}")
@@ -529,7 +567,15 @@ _UNIT_SYMBOLS: dict[str, tuple[dict[str, int], float]] = {
     "J": ({"kg": 1, "m": 2, "s": -2}, 1.0), "W": ({"kg": 1, "m": 2, "s": -3}, 1.0),
     "C": ({"A": 1, "s": 1}, 1.0), "V": ({"kg": 1, "m": 2, "s": -3, "A": -1}, 1.0),
     "Ohm": ({"kg": 1, "m": 2, "s": -3, "A": -2}, 1.0), "l": ({"m": 3}, 1e-3),
+    "S": ({"kg": -1, "m": -2, "s": 3, "A": 2}, 1.0), "F": ({"kg": -1, "m": -2, "s": 4, "A": 2}, 1.0),
+    "Wb": ({"kg": 1, "m": 2, "s": -2, "A": -1}, 1.0), "T": ({"kg": 1, "s": -2, "A": -1}, 1.0),
+    "H": ({"kg": 1, "m": 2, "s": -2, "A": -2}, 1.0),
+    # A temperature difference in degC is one in K; the offset of an absolute temperature is
+    # declared by unit_definition for the plain unit "degC" only.
+    "degC": ({"K": 1}, 1.0),
 }
+#: Offset to SI of units that are absolute temperatures (value in K = factor * value + offset).
+_UNIT_OFFSETS = {"degC": 273.15}
 _PREFIXES = {"k": 1e3, "M": 1e6, "G": 1e9, "c": 1e-2, "m": 1e-3, "u": 1e-6, "n": 1e-9,
              "d": 1e-1}
 
@@ -616,7 +662,7 @@ def unit_definition(unit: str, used_by: str = "") -> UnitDefinition:
                       "'kg.m2'", ToolkitWarning, stacklevel=3)
         return UnitDefinition(unit)
     base = tuple((k, exps[k]) for k in _SI_BASE if exps.get(k))
-    return UnitDefinition(unit, base, float(factor))
+    return UnitDefinition(unit, base, float(factor), _UNIT_OFFSETS.get(unit, 0.0))
 
 
 # ---------------------------------------------------------------------------------------- render
@@ -646,6 +692,8 @@ def _unit_xml(md: ModelDescription, indent: str) -> list[str]:
         base = [(k, str(v)) for k, v in u.base]
         if u.factor != 1.0:
             base.append(("factor", _num(u.factor)))
+        if u.offset != 0.0:
+            base.append(("offset", _num(u.offset)))
         lines += [f'{indent}  <Unit name="{_esc(u.name)}">',
                   f"{indent}    <BaseUnit{_attrs(base)}/>", f"{indent}  </Unit>"]
     lines.append(f"{indent}</UnitDefinitions>")
