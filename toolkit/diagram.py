@@ -300,6 +300,12 @@ class FlatDiagram:
     outport_sources: Mapping[str, tuple[tuple[int, int], ...]]
     description: str = ""
     cache: dict = field(default_factory=dict, repr=False)
+    code_name: str = ""  # the step's name in generated C ("": the diagram's name)
+
+    @property
+    def c_name(self) -> str:
+        """The name of the step (and its library) in generated C."""
+        return self.code_name or self.name
 
     @property
     def nx(self) -> int:
@@ -377,15 +383,20 @@ class Diagram:
     """A block diagram sampled every ``sample_time`` seconds; see the module docstring.
 
     ``integrator`` (``"rk4"`` or ``"euler"``) and ``substeps`` set how continuous states are
-    integrated over one sample.
+    integrated over one sample. ``code_name`` names the step in generated C (default: ``name``):
+    diagrams that differ only in parameter and initial-state values and share a code name
+    generate the same C, so they share one compiled library.
     """
 
     def __init__(self, name: str, sample_time: float, *, integrator: str = "rk4",
-                 substeps: int = 1, description: str = ""):
-        check_prefix_name(name, "diagram", DiagramError)
-        if name in C_RESERVED or name.startswith("casadi_"):
-            raise DiagramError(f"diagram name {name!r} clashes with a C library or CasADi name in "
-                               f"the generated code; choose another, e.g. '{name}_loop'")
+                 substeps: int = 1, description: str = "", code_name: str | None = None):
+        for what, text in (("diagram", name), ("diagram code", code_name)):
+            if text is None:
+                continue
+            check_prefix_name(text, what, DiagramError)
+            if text in C_RESERVED or text.startswith("casadi_"):
+                raise DiagramError(f"{what} name {text!r} clashes with a C library or CasADi name "
+                                   f"in the generated code; choose another, e.g. '{text}_loop'")
         if not isinstance(sample_time, (int, float)) or not math.isfinite(sample_time) \
                 or sample_time <= 0:
             raise DiagramError(f"diagram {name!r}: sample_time must be a positive number of "
@@ -398,6 +409,7 @@ class Diagram:
             raise DiagramError(f"diagram {name!r}: substeps must be a positive integer, "
                                f"got {substeps!r}")
         self.name = name
+        self.code_name = code_name or name
         self.sample_time = float(sample_time)
         self.integrator = integrator
         self.substeps = substeps
@@ -715,7 +727,7 @@ class _Flattener:
             if len(self.outputs) else ca.SX(0, 1)
         signals = ca.vertcat(*(sig[tuple(s.name.split(".", 1))] for s in self.signals)) \
             if len(self.signals) else ca.SX(0, 1)
-        step = ca.Function(d.name, [self.t, self.x, self.u, self.p], [x_next_vec, y, signals],
+        step = ca.Function(d.code_name, [self.t, self.x, self.u, self.p], [x_next_vec, y, signals],
                            ["t", "x", "u", "p"], ["x_next", "y", "signals"],
                            {"cse": True, "allow_free": True})
         if step.has_free():
@@ -734,7 +746,8 @@ class _Flattener:
                                             for q in blk.params.values())])),
             u0=_frozen(np.concatenate([[], *(blk.default for blk in blocks.values()
                                             if isinstance(blk, Inport))])),
-            outport_sources=self._outport_sources(), description=d.description)
+            outport_sources=self._outport_sources(), description=d.description,
+            code_name=d.code_name)
 
     def _outputs(self, b: str, outs: list[str], t, lookup, xc_b, xd_b, p_b) -> dict:
         e, blk = self.exprs[b], self.d.blocks[b]

@@ -145,7 +145,7 @@ class CompiledStep:
     _lib: ctypes.CDLL
 
     def __post_init__(self):
-        fn = getattr(self._lib, f"{self.flat.name}_run")
+        fn = getattr(self._lib, f"{self.flat.c_name}_run")
         fn.restype = ctypes.c_int
         dbl = ctypes.POINTER(ctypes.c_double)
         fn.argtypes = [dbl, ctypes.c_double, ctypes.c_long, ctypes.c_double, dbl, dbl,
@@ -175,7 +175,7 @@ class CompiledStep:
 
 def driver_source(flat: FlatDiagram) -> str:
     """C source of the sample loop ``NAME_run`` for ``flat`` (deterministic text)."""
-    return _DRIVER.format(name=flat.name, nx=flat.nx, nu=flat.nu, nsig=flat.n_signals)
+    return _DRIVER.format(name=flat.c_name, nx=flat.nx, nu=flat.nu, nsig=flat.n_signals)
 
 
 def compile_step(flat: FlatDiagram, *, cc: str | None = None,
@@ -187,12 +187,13 @@ def compile_step(flat: FlatDiagram, *, cc: str | None = None,
     key = ("compiled", cc, None if opt_flags is None else tuple(opt_flags))
     if key in flat.cache:
         return flat.cache[key]
-    out_dir = build_dir() / "codegen" / flat.name
-    code = generate_c([flat.step], flat.name, out_dir)
-    driver = out_dir / f"{flat.name}_driver.c"
+    name = flat.c_name
+    out_dir = build_dir() / "codegen" / name
+    code = generate_c([flat.step], name, out_dir)
+    driver = out_dir / f"{name}_driver.c"
     write_if_changed(driver, driver_source(flat).encode())
-    lib = compile_shared([code.c_file, driver], flat.name, cc=cc, opt_flags=opt_flags)
-    external = load_functions(lib, [flat.name])[flat.name]
+    lib = compile_shared([code.c_file, driver], name, cc=cc, opt_flags=opt_flags)
+    external = load_functions(lib, [name])[name]
     compiled = CompiledStep(flat, code, driver, lib, external, ctypes.CDLL(str(lib.path)))
     flat.cache[key] = compiled
     return compiled

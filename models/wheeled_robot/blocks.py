@@ -29,7 +29,8 @@ from . import fuzzy
 from .elman import distribution_matrix, layout_for
 from .force_field import desired_clearance, obstacle_rows, virtual_force
 from .kinematics import point_jacobian, point_jacobian_dot, pseudo_inverse
-from .path import PlannedPath, evaluate_path, min_jerk, path_reference, plan_path
+from .path import (PlannedPath, evaluate_tables, min_jerk, path_tables, plan_path, segment_slots,
+                   tables_reference)
 
 # Spec defaults (Appendix A) ----------------------------------------------------------------
 #: Robot geometry of Table I: wheel radius r, wheel distance l, task-point offset d [m].
@@ -147,6 +148,9 @@ class ReferenceGenerator(Block):
       inflated by ``clearance`` ρ_d [m], arc length s = L·s_mj(t/T_r), and the feasible heading
       φ_r integrated by RK4 per sample from φ̇_r = (−sinφ_r ẋ_r + cosφ_r ẏ_r)/d, starting at the
       first segment's direction (or ``initial_heading`` [rad]). The goal heading is unused.
+      The path's segments are parameters (``path_lines``, ``path_arcs``, ``path_span``: see
+      :class:`~.path.PathTables`) sized by the number of obstacles, so another start, goal,
+      clearance or obstacle placement is a new parameter vector, not a new compiled step.
     """
 
     kind = "reference"
@@ -173,6 +177,7 @@ class ReferenceGenerator(Block):
             if clearance is None:
                 clearance = desired_clearance(STIFFNESS, INFLUENCE_WIDTH, DESIRED_NORMAL_FORCE)
             self.path = plan_path(start, goal, obstacles, clearance)
+            self._add_path_params(self.path, len(obstacle_rows(obstacles)))
             if task_offset < 0:
                 raise DiagramError(f"block {name!r}: the task-point offset d must be >= 0 m, "
                                    f"got {task_offset!r}")
@@ -192,9 +197,33 @@ class ReferenceGenerator(Block):
         _labelled(self, "Zddot_d", 3, _POSE_ACC_UNITS, "reference acceleration", output=True,
                   depends_on=[])
 
+    def _add_path_params(self, path: PlannedPath, n_obstacles: int) -> None:
+        """The planned path as parameters: table sizes from the obstacle count (structure),
+        the segments' numbers tunable (moving an obstacle or the start compiles nothing)."""
+        self.path_rows = segment_slots(n_obstacles)
+        tables = path_tables(path, *self.path_rows)
+        self.add_param("path_span", tables.span, unit="m",
+                       description="path length L and arc length at the end of the last segment")
+        self.add_param("path_lines", tables.lines.ravel(),
+                       unit=("m", "m", "m", "1", "m", "m", "1", "1") * self.path_rows[0],
+                       description="line segments, rows (s_begin, s_end, length, last, x0, y0, "
+                       "u_x, u_y)")
+        if self.path_rows[1]:
+            self.add_param("path_arcs", tables.arcs.ravel(),
+                           unit=("m", "m", "m", "1", "m", "m", "m", "rad", "1") * self.path_rows[1],
+                           description="arc segments, rows (s_begin, s_end, length, last, c_x, "
+                           "c_y, R, start angle, direction)")
+
+    def _path_tables(self, ctx: Context) -> tuple:
+        """(lines, arcs, span, n_lines, n_arcs) of the path parameters."""
+        n_lines, n_arcs = self.path_rows
+        arcs = ctx.p["path_arcs"] if n_arcs else ca.SX(0, 1)
+        return ctx.p["path_lines"], arcs, ctx.p["path_span"], n_lines, n_arcs
+
     def _position(self, ctx: Context, t):
         if self.reference_kind == "path":
-            return path_reference(self.path, t, ctx.p["ramp_time"])
+            lines, arcs, span, n_lines, n_arcs = self._path_tables(ctx)
+            return tables_reference(lines, arcs, span, t, ctx.p["ramp_time"], n_lines, n_arcs)
         shape, shape_dot, shape_ddot = min_jerk(t, ctx.p["ramp_time"])
         # The heading turns the short way (350° → 10° is +20°, not −340°), as the wrapped
         # heading error measures it.
@@ -223,8 +252,10 @@ class ReferenceGenerator(Block):
         """Heading reference = path tangent direction; its rate is signed curvature × speed
         (the curvature is piecewise constant, so φ̈_r = κ·s̈ between junctions)."""
         shape, shape_dot, shape_ddot = min_jerk(ctx.t, ctx.p["ramp_time"])
-        length = self.path.length
-        _, tangent, curvature = evaluate_path(self.path, length * shape)
+        lines, arcs, span, n_lines, n_arcs = self._path_tables(ctx)
+        length = span[0]
+        _, tangent, curvature = evaluate_tables(lines, arcs, span[1], length * shape, n_lines,
+                                                n_arcs)
         kappa = tangent[0] * curvature[1] - tangent[1] * curvature[0]
         speed, accel = length * shape_dot, length * shape_ddot
         return {"Z_d": ca.vertcat(position, ca.atan2(tangent[1], tangent[0])),

@@ -146,10 +146,15 @@ class _ByStructure:
         self.build = build
 
     def __hash__(self) -> int:
-        return hash(self.build.structure)
+        return hash(self._key)
+
+    @property
+    def _key(self) -> tuple:
+        # The display name too: the controller diagram (and its FMU) is named after the scenario.
+        return self.build.structure, self.build.diagram.name
 
     def __eq__(self, other) -> bool:
-        return isinstance(other, _ByStructure) and other.build.structure == self.build.structure
+        return isinstance(other, _ByStructure) and other._key == self._key
 
 
 @functools.lru_cache(maxsize=8)

@@ -43,6 +43,8 @@ import hashlib
 import math
 import numbers
 import re
+import sys
+import time
 import warnings
 from collections import OrderedDict
 from dataclasses import dataclass, replace
@@ -256,8 +258,9 @@ class Fig1Build:
     """One scenario and controller wired as Fig. 1, before flattening.
 
     ``structure`` is hashable and equal for two builds exactly when their flattened steps are
-    the same Function (only parameters and initial states may differ); ``metadata`` holds the
-    run metadata of the signal contract (scenario, controller, path, robot).
+    the same Function (only parameters and initial states may differ; the diagram's display
+    name is not part of it, its ``code_name`` is derived from it); ``metadata`` holds the run
+    metadata of the signal contract (scenario, controller, path, robot).
     """
 
     diagram: Diagram
@@ -414,7 +417,10 @@ def assemble(scenario: Scenario | str | Path, controller: str = "enn_fpd",
     _wire(diagram, scenario)
     diagram.check()
 
-    structure = _structure(diagram, scenario, reference)
+    structure = _structure(diagram, scenario)
+    # The compiled step is named after its structure, not the scenario: two scenarios that
+    # differ only in numbers generate the same C and share one compiled library.
+    diagram.code_name = "fig1_" + hashlib.sha256(repr(structure).encode()).hexdigest()[:12]
     metadata = {
         "scenario": scenario.metadata(), "scenario_name": scenario.name,
         "controller": controller, "path": _path_points(scenario, reference),
@@ -469,8 +475,9 @@ def _wire(d: Diagram, scenario: Scenario) -> None:
     c(f"{LAW}.tau", f"{PLANT}.tau")
 
 
-def _structure(d: Diagram, scenario: Scenario, reference: ReferenceGenerator) -> tuple:
-    """Everything the step Function depends on besides parameter and initial-state values."""
+def _structure(d: Diagram, scenario: Scenario) -> tuple:
+    """Everything the step Function depends on besides parameter and initial-state values (the
+    path's segment tables are parameters sized by the obstacle count, part of the layout)."""
     layout = tuple(
         (b, type(blk).__name__,
          tuple((n, q.width) for n, q in blk.params.items()),
@@ -478,8 +485,8 @@ def _structure(d: Diagram, scenario: Scenario, reference: ReferenceGenerator) ->
          tuple((n, s.width) for n, s in blk.continuous_states.items()))
         for b, blk in d.blocks.items())
     opt = scenario.options
-    return (d.name, d.sample_time, d.integrator, d.substeps, scenario.mode, scenario.selection,
-            scenario.reference, repr(reference.path), scenario.force_setpoint is None,
+    return (d.sample_time, d.integrator, d.substeps, scenario.mode, scenario.selection,
+            scenario.reference, scenario.force_setpoint is None,
             opt["plant_variant"], opt["task_point"], opt["C_hat"], opt["h_ff"], opt["enn_out"],
             opt["enn_hidden"], layout, tuple(str(c) for c in d.connections))
 
@@ -503,15 +510,27 @@ def build_diagram(scenario: Scenario | str | Path, controller: str = "enn_fpd", 
 _FLAT_CACHE: "OrderedDict[tuple, FlatDiagram]" = OrderedDict()
 
 
-def _flat_of(build: Fig1Build) -> FlatDiagram:
+def _flat_of(build: Fig1Build, progress: bool = False) -> FlatDiagram:
+    """The flattened step of ``build``'s structure, under ``build``'s diagram name (the copy
+    shares the step and its compiled library with every build of the structure)."""
     flat = _FLAT_CACHE.get(build.structure)
     if flat is None:
+        started = time.perf_counter()
+        if progress:
+            sys.stderr.write(f"{build.diagram.name}: flattening the diagram "
+                             f"({len(build.scenario.obstacles)} obstacles)...\n")
         flat = build.diagram.flatten()
+        if progress:
+            sys.stderr.write(f"{build.diagram.name}: flattened in "
+                             f"{time.perf_counter() - started:.1f} s, "
+                             f"{flat.step.n_instructions()} instructions\n")
         _FLAT_CACHE[build.structure] = flat
         while len(_FLAT_CACHE) > FLAT_CACHE_SIZE:
             _FLAT_CACHE.popitem(last=False)
     else:
         _FLAT_CACHE.move_to_end(build.structure)
+    if (flat.name, flat.description) != (build.diagram.name, build.diagram.description):
+        flat = replace(flat, name=build.diagram.name, description=build.diagram.description)
     return flat
 
 
@@ -530,6 +549,39 @@ def run_vectors(build: Fig1Build, flat: FlatDiagram) -> tuple[np.ndarray, np.nda
     """Initial state x0 and parameter vector p of ``build`` laid out for ``flat``."""
     return (flat.initial_state(build.initial_states()),
             flat.parameter_vector(build.parameter_values()))
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """One experiment as data for a compiled structure: ``flat`` (the step, shared by every
+    experiment with the same ``structure``) and the numbers ``x0`` and ``p`` of this one.
+
+    ``simulate(exp.flat, duration=..., x0=exp.x0, p=exp.p)`` runs it; experiments with equal
+    ``structure`` differ only in ``x0`` and ``p`` and share one compiled library.
+    """
+
+    structure: tuple
+    flat: FlatDiagram
+    x0: np.ndarray
+    p: np.ndarray
+    build: Fig1Build
+
+
+def experiment(scenario: Scenario | str | Path, controller: str = "enn_fpd", *,
+               overrides: Mapping | None = None, progress: bool = False) -> Experiment:
+    """The :class:`Experiment` of ``scenario`` (Scenario, name or TOML path) run with
+    ``controller`` and option ``overrides``: its structure key, the flattened step of that
+    structure (cached in process) and its own initial state and parameter vector.
+
+    Every number of the scenario (start pose, goal, obstacles, clearance, path segments, gains,
+    learning rates, plant parameters) lands in ``x0`` or ``p``; only the structure (blocks,
+    widths, number of obstacles, controller configuration options) selects the step.
+    ``progress`` reports the flattening of a new structure on stderr.
+    """
+    build = assemble(scenario, controller, overrides)
+    flat = _flat_of(build, progress)
+    x0, p = run_vectors(build, flat)
+    return Experiment(build.structure, flat, x0, p, build)
 
 
 def recorded_signals(n_obstacles: int) -> dict[str, str]:
@@ -566,10 +618,9 @@ def run(scenario: Scenario | str | Path, controller: str, *, duration: float | N
     ``on_chunk(part)`` receives each chunk of new samples (e.g. a Rerun live sink). Returns the
     :class:`SimResult` of the signal contract (:mod:`.signals`).
     """
-    build = assemble(scenario, controller, overrides)
+    exp = experiment(scenario, controller, overrides=overrides, progress=progress)
+    build, flat, x0, p = exp.build, exp.flat, exp.x0, exp.p
     scen = build.scenario if duration is None else build.scenario.with_duration(duration)
-    flat = _flat_of(build)
-    x0, p = run_vectors(build, flat)
     metadata = dict(build.metadata, scenario=scen.metadata())
     chunk_sink = None
     if on_chunk is not None:
@@ -592,6 +643,7 @@ def connection_table(scenario: Scenario | str | Path) -> str:
 
 
 __all__ = ["CONTROLLERS", "CONFIGURATIONS", "CONTROLLER_DESCRIPTIONS", "RECORDED", "Fig1Build",
-           "assemble", "build_diagram", "flat_diagram", "run", "run_vectors", "diagram_svg",
+           "Experiment", "experiment", "assemble", "build_diagram", "flat_diagram", "run",
+           "run_vectors", "diagram_svg",
            "connection_table", "check_controller", "check_options", "with_overrides",
            "recorded_signals"]

@@ -8,7 +8,8 @@ For obstacle i with centre o_i and radius R_i, seen from the task point p:
 * F_xy = Σ_i k_e δ_i u_i [N]: the force the robot exerts on the obstacle field (same sign
   convention as the load h, so ∂F/∂Z ≈ +K_e along the normal), and F = [F_xy, φ].
 
-Everything is CasADi SX built from fmax/sqrt only, so it compiles into the diagram's step.
+Everything is CasADi SX built from fmax/sqrt only, so it compiles into the diagram's step; the
+obstacles are a table (3×n) that one mapped Function loops over.
 """
 
 from __future__ import annotations
@@ -75,26 +76,47 @@ def virtual_force(pose, obstacles, stiffness, influence_width) -> ForceField:
     ``obstacles`` is a sequence of (o_x, o_y, R) triples [m] (numbers or SX), or an SX/DM column
     of length 3n packed the same way; ``stiffness`` k_e [N/m]; ``influence_width`` ρ0 [m].
     Usable on the measured pose (F) and on the reference pose (F_d(t) = F(Z_d(t)), spec §3).
+    The obstacles are one mapped Function (a loop in the generated C, the forces summed in
+    obstacle order), so the code does not grow with their number beyond copying the table.
     """
     pose = as_column(pose)
-    p = pose[0:2]
-    centres, radii = _split(obstacles)
-    force_xy = ca.SX.zeros(2, 1)
-    clearances, penetrations = [], []
-    for centre, radius in zip(centres, radii):
-        offset = centre - p
-        distance = ca.sqrt(ca.sumsqr(offset))
-        clearance = distance - radius
-        penetration = ca.fmax(0, influence_width - clearance)
-        force_xy += stiffness * penetration * offset / ca.fmax(distance, _MIN_DISTANCE)
-        clearances.append(clearance)
-        penetrations.append(penetration)
-    clearance = ca.vertcat(*clearances) if clearances else ca.SX(0, 1)
-    penetration = ca.vertcat(*penetrations) if penetrations else ca.SX(0, 1)
-    max_penetration = ca.mmax(penetration) if penetrations else ca.SX(0)
+    table = _table(obstacles)
+    n = table.size2()
+    if n == 0:
+        empty = ca.SX(0, 1)
+        return ForceField(ca.vertcat(ca.SX.zeros(2, 1), pose[2]), empty, empty, ca.SX(0),
+                          ca.SX(0))
+    force_xy, clearance, penetration = _obstacle_map(n).call(
+        [pose[0:2], table, ca.SX(stiffness), ca.SX(influence_width)], False, True)
+    max_penetration = ca.mmax(penetration)
     in_zone = ca.if_else(max_penetration > 0, 1, 0)
-    return ForceField(ca.vertcat(force_xy, pose[2]), clearance, penetration, max_penetration,
-                      in_zone)
+    return ForceField(ca.vertcat(force_xy, pose[2]), clearance.T, penetration.T,
+                      max_penetration, in_zone)
+
+
+def _one_obstacle() -> ca.Function:
+    """Force contribution k_e δ u [N], clearance ρ [m] and penetration δ [m] of one obstacle."""
+    p, row = ca.SX.sym("p", 2), ca.SX.sym("obstacle", 3)
+    stiffness, influence_width = ca.SX.sym("k_e"), ca.SX.sym("rho0")
+    offset = row[0:2] - p
+    distance = ca.sqrt(ca.sumsqr(offset))
+    clearance = distance - row[2]
+    penetration = ca.fmax(0, influence_width - clearance)
+    force = stiffness * penetration * offset / ca.fmax(distance, _MIN_DISTANCE)
+    return ca.Function("obstacle_force", [p, row, stiffness, influence_width],
+                       [force, clearance, penetration])
+
+
+_OBSTACLE_MAPS: dict[int, ca.Function] = {}
+
+
+def _obstacle_map(n: int) -> ca.Function:
+    """:func:`_one_obstacle` over n obstacle columns, the forces summed (point and field
+    constants shared)."""
+    if n not in _OBSTACLE_MAPS:
+        _OBSTACLE_MAPS[n] = _one_obstacle().map(f"obstacle_field_{n}", "serial", n,
+                                                [0, 2, 3], [0])
+    return _OBSTACLE_MAPS[n]
 
 
 def as_column(value) -> ca.SX:
@@ -104,10 +126,12 @@ def as_column(value) -> ca.SX:
     return ca.vec(ca.SX(value))
 
 
-def _split(obstacles) -> tuple[list[ca.SX], list[ca.SX]]:
+def _table(obstacles) -> ca.SX:
+    """The obstacles as a 3×n SX table, one (o_x, o_y, R) column per obstacle."""
     if isinstance(obstacles, (ca.SX, ca.DM)):
         flat = ca.vec(ca.SX(obstacles))
-        n = flat.numel() // 3
-        return ([flat[3 * i:3 * i + 2] for i in range(n)], [flat[3 * i + 2] for i in range(n)])
+        return ca.reshape(flat, 3, flat.numel() // 3)
     rows: Sequence = list(obstacles)
-    return ([ca.vertcat(o[0], o[1]) for o in rows], [o[2] for o in rows])
+    if not rows:
+        return ca.SX(3, 0)
+    return ca.SX(ca.horzcat(*[ca.vertcat(o[0], o[1], o[2]) for o in rows]))

@@ -11,8 +11,10 @@ no chain clear of every bypassed obstacle (two close obstacles offset to opposit
 room for a slalom), the shortest chain over all choices of sides is taken. Consecutive segments
 share their tangent (C¹).
 
-Evaluation is CasADi SX: the segment is selected by arc length with ``if_else``, and the arc
-length follows the min-jerk law s(t) = L·s_mj(t/T_r).
+Evaluation is CasADi SX on the path's numbers (:class:`PathTables`, runtime parameters of a
+compiled step): the segment is selected by arc length, and the arc length follows the min-jerk
+law s(t) = L·s_mj(t/T_r). The table sizes depend only on the number of obstacles, so moving an
+obstacle, the start or the goal changes numbers, not the compiled code.
 """
 
 from __future__ import annotations
@@ -309,22 +311,125 @@ def _wrap(angle: float) -> float:
     return math.atan2(math.sin(angle), math.cos(angle))
 
 
-# ------------------------------------------------------------------------------ SX evaluation
+# ------------------------------------------------------------------------------ path tables
+#: Numbers per row of a line table: s_begin, s_end, length, last, x0, y0, u_x, u_y.
+LINE_WIDTH = 8
+#: Numbers per row of an arc table: s_begin, s_end, length, last, c_x, c_y, R, start angle,
+#: direction (+1 counter-clockwise, −1 clockwise).
+ARC_WIDTH = 9
+
+
+def segment_slots(n_obstacles: int) -> tuple[int, int]:
+    """(line rows, arc rows) of the path tables for ``n_obstacles``: every path the planner can
+    return around them fits (n + 1 lines, n arcs), so the table sizes are structure, not data."""
+    return n_obstacles + 1, n_obstacles
+
+
+@dataclass(frozen=True)
+class PathTables:
+    """A planned path as numbers: a line table and an arc table (one row per segment, padded
+    with zero-length rows) and the length L [m] of the time law with the arc length at the end
+    of the last segment (equal to L up to round-off).
+
+    Row ``[s_begin, s_end, length, last, geometry...]`` [m]: the segment is active for
+    s_begin ≤ s < s_end, the one with ``last`` = 1 also for s ≥ s_end. Padding rows have zero
+    length and are never active. The geometry is (x0, y0, u_x, u_y) of a line (start point,
+    unit direction) and (c_x, c_y, R, start angle [rad], direction ±1) of an arc.
+    """
+
+    lines: np.ndarray   # (n_lines, LINE_WIDTH)
+    arcs: np.ndarray    # (n_arcs, ARC_WIDTH)
+    span: np.ndarray    # (2,): L [m], s at the end of the last segment [m]
+
+
+def path_tables(path: PlannedPath, n_lines: int | None = None,
+                n_arcs: int | None = None) -> PathTables:
+    """The :class:`PathTables` of ``path``, padded to ``n_lines`` and ``n_arcs`` rows (default:
+    just enough). Raises :class:`ScenarioError` when the path has more segments than rows."""
+    breakpoints = path.breakpoints
+    lines, arcs = [], []
+    last = len(path.segments) - 1
+    for k, segment in enumerate(path.segments):
+        head = [breakpoints[k], breakpoints[k + 1], segment.length, 1.0 if k == last else 0.0]
+        if isinstance(segment, Line):
+            lines.append(head + [*segment.start, math.cos(segment.heading),
+                                 math.sin(segment.heading)])
+        else:
+            arcs.append(head + [*segment.centre, segment.radius, segment.start_angle,
+                                float(segment.direction)])
+    n_lines = len(lines) if n_lines is None else n_lines
+    n_arcs = len(arcs) if n_arcs is None else n_arcs
+    if len(lines) > n_lines or len(arcs) > n_arcs:
+        raise ScenarioError(f"path tables: the path has {len(lines)} lines and {len(arcs)} arcs, "
+                            f"more than the {n_lines} and {n_arcs} rows of the structure")
+    # Padding rows: zero length at s = 0, never active (s ≥ 0 and s < 0 never both hold); an
+    # arc keeps a radius of 1 so that its (unused) evaluation stays finite.
+    lines += [[0.0] * 4 + [0.0, 0.0, 1.0, 0.0]] * (n_lines - len(lines))
+    arcs += [[0.0] * 4 + [0.0, 0.0, 1.0, 0.0, 1.0]] * (n_arcs - len(arcs))
+    return PathTables(np.array(lines, dtype=float).reshape(n_lines, LINE_WIDTH),
+                      np.array(arcs, dtype=float).reshape(n_arcs, ARC_WIDTH),
+                      np.array([path.length, breakpoints[-1]]))
+
+
+def _row_selector(width: int) -> ca.Function:
+    """(s, row) -> [row; 1] when the row is active at arc length s, else zeros: summed over a
+    table's rows this gives the active row (and a flag), one exact copy of its numbers."""
+    s, row = ca.SX.sym("s"), ca.SX.sym("row", width)
+    begin, end, last = row[0], row[1], row[3]
+    active = ca.logic_and(s >= begin, ca.logic_or(s < end, last))
+    return ca.Function(f"path_row_{width}", [s, row], [ca.if_else(active, ca.vertcat(row, 1), 0)])
+
+
+_TABLE_MAPS: dict[tuple[int, int], ca.Function] = {}
+
+
+def _active_row(table, width: int, rows: int, s):
+    """The active row of a table of ``rows`` rows (flat, row after row) and a 0/1 flag: one
+    loop over the rows in the generated C, whatever the number of segments."""
+    key = (width, rows)
+    if key not in _TABLE_MAPS:
+        _TABLE_MAPS[key] = _row_selector(width).map(f"path_rows_{width}_{rows}", "serial", rows,
+                                                    [0], [0])
+    picked = _TABLE_MAPS[key].call([s, ca.reshape(table, width, rows)], False, True)[0]
+    return picked[:width], picked[width]
+
+
+def evaluate_tables(lines, arcs, s_end, s, n_lines: int, n_arcs: int):
+    """Point p(s), unit tangent p'(s) and curvature vector p''(s) (2×1 each) at arc length s [m]
+    of a path given as tables (SX or DM, flat row after row, see :class:`PathTables`).
+
+    ``s`` is clamped to [0, ``s_end``]. The active segment is picked by its arc-length range
+    (no Python branching on the numbers) and only that one is evaluated.
+    """
+    s = ca.fmin(ca.fmax(s, 0), s_end)
+    line, on_line = _active_row(lines, LINE_WIDTH, n_lines, s)
+    begin, length, g = line[0], line[2], line[4:]
+    sigma = ca.fmin(ca.fmax(s - begin, 0), length)
+    direction = g[2:4]
+    result = ca.vertcat(g[0:2] + sigma * direction, direction, ca.SX.zeros(2))
+    if n_arcs:
+        arc, _ = _active_row(arcs, ARC_WIDTH, n_arcs, s)
+        begin, length, g = arc[0], arc[2], arc[4:]
+        # R + 1 where no arc is active, so that the unused arc evaluation stays finite.
+        radius, sense = g[2] + on_line, g[4]
+        sigma = ca.fmin(ca.fmax(s - begin, 0), length)
+        angle = g[3] + sense * sigma / radius
+        radial = ca.vertcat(ca.cos(angle), ca.sin(angle))
+        tangent = sense * ca.vertcat(-ca.sin(angle), ca.cos(angle))
+        on_arc = ca.vertcat(g[0:2] + radius * radial, tangent, -radial / radius)
+        result = ca.if_else(on_line, result, on_arc)
+    return result[0:2], result[2:4], result[4:6]
+
+
 def evaluate_path(path: PlannedPath, s):
     """Point p(s), unit tangent p'(s) and curvature vector p''(s) (2×1 each) at arc length s [m].
 
-    ``s`` may be SX; it is clamped to [0, L]. The segment is chosen with ``if_else`` on the
-    breakpoints, so the expression has no Python branching on the signal.
+    ``s`` may be SX; it is clamped to [0, L]. Evaluated from the path's tables
+    (:func:`path_tables`), as the compiled reference does.
     """
-    breakpoints = path.breakpoints
-    s = ca.fmin(ca.fmax(s, 0), breakpoints[-1])
-    result = None
-    for k in reversed(range(len(path.segments))):
-        segment = path.segments[k]
-        sigma = ca.fmin(ca.fmax(s - breakpoints[k], 0), segment.length)
-        here = ca.vertcat(*segment.evaluate(sigma))
-        result = here if result is None else ca.if_else(s < breakpoints[k + 1], here, result)
-    return result[0:2], result[2:4], result[4:6]
+    tables = path_tables(path)
+    return evaluate_tables(ca.DM(tables.lines.ravel()), ca.DM(tables.arcs.ravel()),
+                           tables.span[1], s, len(tables.lines), len(tables.arcs))
 
 
 def min_jerk(t, duration):
@@ -344,9 +449,19 @@ def path_reference(path: PlannedPath, t, ramp_time):
 
     The arc length follows s = L·s_mj(t/T_r) with T_r = ``ramp_time`` [s].
     """
+    tables = path_tables(path)
+    return tables_reference(ca.DM(tables.lines.ravel()), ca.DM(tables.arcs.ravel()),
+                            ca.DM(tables.span), t, ramp_time, len(tables.lines),
+                            len(tables.arcs))
+
+
+def tables_reference(lines, arcs, span, t, ramp_time, n_lines: int, n_arcs: int):
+    """:func:`path_reference` of a path given as tables (SX or DM; see :class:`PathTables`):
+    ``span`` = (L [m], s at the end of the last segment [m])."""
     shape, shape_dot, shape_ddot = min_jerk(t, ramp_time)
-    length = path.length
-    point, tangent, curvature = evaluate_path(path, length * shape)
+    length = span[0]
+    point, tangent, curvature = evaluate_tables(lines, arcs, span[1], length * shape,
+                                                n_lines, n_arcs)
     speed, accel = length * shape_dot, length * shape_ddot
     return point, tangent * speed, curvature * speed**2 + tangent * accel
 
