@@ -21,7 +21,7 @@ import tempfile
 import time
 from dataclasses import replace
 
-from toolkit.models.wheeled_robot import fig1
+from toolkit.models.wheeled_robot import fig1, force_field
 from toolkit.models.wheeled_robot.scenario import Obstacle, load_scenario
 from toolkit.simulate import compile_step, simulate
 
@@ -33,8 +33,19 @@ def obstacle_grid(count: int) -> tuple[Obstacle, ...]:
                  for k in range(count))
 
 
-def measure(count: int, steps: int, repeats: int) -> dict:
-    """Cold build times [s] of each stage, C size [bytes] and µs per sample for ``count``."""
+def measure(count: int, steps: int, repeats: int, unrolled: bool = False) -> dict:
+    """Cold build times [s] of each stage, C size [bytes] and µs per sample for ``count``
+    obstacles; ``unrolled``: the field unrolled into the step whatever the count (as before
+    issue 11) instead of the toolkit's choice (a loop beyond ``INLINE_OBSTACLES``)."""
+    default_inline = force_field.INLINE_OBSTACLES
+    force_field.INLINE_OBSTACLES = math.inf if unrolled else default_inline
+    try:
+        return _measure(count, steps, repeats) | {"unrolled": unrolled}
+    finally:
+        force_field.INLINE_OBSTACLES = default_inline
+
+
+def _measure(count: int, steps: int, repeats: int) -> dict:
     scenario = replace(load_scenario("E4"), name=f"E4_{count}_obstacles",
                        obstacles=obstacle_grid(count))
     with tempfile.TemporaryDirectory() as build:
@@ -66,16 +77,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--counts", type=int, nargs="+", default=[1, 10, 100, 1000])
     parser.add_argument("--steps", type=int, default=2000, help="samples per timed run")
     parser.add_argument("--repeats", type=int, default=3, help="timed runs per size (best)")
+    parser.add_argument("--unrolled-up-to", type=int, default=100,
+                        help="also build the unrolled field (as before) up to this count")
     args = parser.parse_args(argv)
-    rows = []
+    rows, unrolled = [], []
     for count in args.counts:
         print(f"building with {count} obstacles ...", file=sys.stderr, flush=True)
         rows.append(measure(count, args.steps, args.repeats))
-    print("| obstacles | parameters | step instructions | C source | plan + wire | flatten | "
-          "generate + compile | build (cold) | µs per sample |")
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
-    for r in rows:
-        print(f"| {r['count']:,} | {r['n_params']:,} | {r['instructions']:,} | "
+        if force_field.INLINE_OBSTACLES < count <= args.unrolled_up_to:
+            unrolled.append(measure(count, args.steps, args.repeats, unrolled=True))
+    print(f"Field unrolled up to {force_field.INLINE_OBSTACLES} obstacles, one loop beyond "
+          "(rows marked 'unrolled': the field unrolled whatever the count, as before).\n")
+    print("| obstacles | field | parameters | step instructions | C source | plan + wire | "
+          "flatten | generate + compile | build (cold) | µs per sample |")
+    print("|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for r in sorted(rows + unrolled, key=lambda r: (r["count"], r["unrolled"])):
+        field = ("unrolled" if r["unrolled"] or r["count"] <= force_field.INLINE_OBSTACLES
+                 else "loop")
+        print(f"| {r['count']:,} | {field} | {r['n_params']:,} | {r['instructions']:,} | "
               f"{r['c_bytes'] / 1e3:,.0f} kB | {r['assemble']:.2f} s | {r['flatten']:.2f} s | "
               f"{r['compile']:.2f} s | {r['build']:.2f} s | {r['us_per_sample']:.1f} |")
     print()
@@ -85,6 +104,10 @@ def main(argv: list[str] | None = None) -> int:
         worst = max(worst, growth / size)
         print(f"{a['count']:,} -> {b['count']:,} obstacles ({size:g}x): build {growth:.2f}x, "
               f"step {b['us_per_sample'] / a['us_per_sample']:.2f}x")
+    for u in unrolled:
+        r = next(r for r in rows if r["count"] == u["count"])
+        print(f"{u['count']:,} obstacles, loop against unrolled: build "
+              f"{r['build'] / u['build']:.2f}x, step {r['us_per_sample'] / u['us_per_sample']:.2f}x")
     verdict = "holds" if worst <= 1.0 else "FAILS"
     print(f"\nbuild time grows no faster than the number of obstacles: {verdict} (largest "
           f"build growth / obstacle growth = {worst:.2f})")

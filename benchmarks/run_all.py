@@ -36,6 +36,10 @@ BENCHMARKS = (
     ("fmu_speed.py", [],
      "The Co-Simulation FMU's doStep called through ctypes against the plain C loop of the same "
      "RK4 step, and `fmpy.simulate_fmu` of our FMU against CasADi's own exported FMU."),
+    ("obstacle_scaling.py", [],
+     "E4 with ENN+fuzzy and 1, 10, 100, 1,000 obstacles beside the route: cold build time "
+     "(plan + wire, flatten, generate C + compile) and µs per sample; the build must not grow "
+     "faster than the number of obstacles. At 100 obstacles also the field unrolled, as before."),
     ("rerun_logging.py", ["--result", "build/benchmarks/E4_enn_fpd.npz"],
      "Bulk logging of a finished E4 run with ENN+fuzzy, all signals (`send_columns`), against "
      "per-sample `log`."),

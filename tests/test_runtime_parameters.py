@@ -16,7 +16,8 @@ import pytest
 import toolkit.codegen
 from toolkit.errors import ScenarioError
 from toolkit.models.wheeled_robot import fig1
-from toolkit.models.wheeled_robot.force_field import desired_clearance, virtual_force
+from toolkit.models.wheeled_robot.force_field import (INLINE_OBSTACLES, desired_clearance,
+                                                      virtual_force)
 from toolkit.models.wheeled_robot.path import (Arc, Line, evaluate_path, evaluate_tables,
                                                path_tables, plan_path, segment_slots)
 from toolkit.models.wheeled_robot.scenario import Obstacle, load_scenario
@@ -125,8 +126,8 @@ def test_path_tables_reproduce_the_planned_geometry(obstacles):
     for value in np.linspace(-0.5, path.length + 0.5, 97):
         expected = _geometric_point(path, min(max(value, 0.0), path.length))
         np.testing.assert_allclose(point(value).full().ravel(), expected, rtol=0, atol=1e-15)
-    np.testing.assert_allclose(ca.evalf(evaluate_path(path, path.length)[0]).full().ravel(), (2.0, 2.0),
-                               atol=1e-15)
+    goal = ca.evalf(evaluate_path(path, path.length)[0]).full().ravel()
+    np.testing.assert_allclose(goal, (2.0, 2.0), atol=1e-15)
 
 
 def test_path_tables_refuse_a_path_larger_than_the_structure():
@@ -141,7 +142,8 @@ def test_obstacle_field_is_one_loop_not_unrolled_code():
     with the number of obstacles beyond copying their table."""
     pose = ca.SX.sym("Z", 3)
     sizes = {}
-    for n in (10, 100):
+    assert INLINE_OBSTACLES < 20
+    for n in (20, 200):
         table = ca.SX.sym("obstacles", 3 * n)
         field = virtual_force(pose, table, ca.SX.sym("k_e"), ca.SX.sym("rho0"))
         f = ca.Function("field", [pose, table], [field.force, field.max_penetration],
@@ -155,4 +157,53 @@ def test_obstacle_field_is_one_loop_not_unrolled_code():
         expected = (100.0 * penetration[:, None] * offsets / distance[:, None]).sum(axis=0)
         np.testing.assert_allclose(ca.evalf(numeric.force).full().ravel()[:2], expected, rtol=1e-13)
     # 3 numbers copied per obstacle, plus the max of the penetrations: linear, and small
-    assert sizes[100] - sizes[10] <= 90 * 6
+    assert sizes[200] - sizes[20] <= 180 * 6
+
+
+def test_path_capacity_makes_one_structure_for_any_placement():
+    e4 = load_scenario("E4")
+    aside = replace(e4, name="E4_aside", obstacles=(e4.obstacles[0],
+                                                    Obstacle(3.0, -1.0, 0.2)))  # off the route
+    tight = [fig1.assemble(s, "pd") for s in (e4, aside)]
+    assert tight[0].structure != tight[1].structure   # 5 segments against 3
+    padded = [fig1.experiment(s, "pd", path_capacity=True) for s in (e4, aside)]
+    assert padded[0].structure == padded[1].structure
+    assert padded[0].flat.params["reference.path_lines"].width == 3 * 8
+    # The padding rows are inert: the padded step gives the tight step's numbers bit for bit.
+    tight_e4 = fig1.experiment(e4, "pd")
+    runs = [simulate(exp.flat, 300, x0=exp.x0, p=exp.p, progress=False)
+            for exp in (tight_e4, padded[0])]
+    assert all(np.array_equal(runs[0][n], runs[1][n]) for n in runs[0].names)
+
+
+def test_one_fig1_fmu_serves_another_placement(tmp_path):
+    """The E4 FMU, given E4_moved's parameters (obstacles, path segments, gains) and start
+    state, steps the moved experiment: the placement is FMU parameters, not compiled code."""
+    from fmpy import read_model_description, simulate_fmu
+
+    from toolkit.fmi.export import build_fmu
+
+    fig1._FLAT_CACHE.clear()
+    e4, moved = fig1.experiment("E4", "enn_fpd"), fig1.experiment(_moved_e4(), "enn_fpd")
+    fmu = build_fmu(e4.build.diagram, 2, tmp_path).path
+    variables = {v.name: v for v in read_model_description(str(fmu)).modelVariables}
+    start, defaults = moved.start_values(), e4.start_values()
+    changed = [n for n in moved.flat.params.component_names() if start[n] != defaults[n]]
+    assert all(variables[n].causality == "parameter" and variables[n].variability == "tunable"
+               for n in changed)
+    assert any(n.startswith("reference.path_lines[") for n in changed)
+    assert all(float(variables[n].start) == defaults[n] for n in start)
+    states = moved.flat.states.component_names()
+    steps, dt = 200, moved.flat.sample_time
+    watched = ["plant.x.x", "plant.x.y", "plant.x.phi", "reference.phi_r", "enn_force.w[5]"]
+    res = simulate_fmu(str(fmu), stop_time=steps * dt, output_interval=dt, output=watched,
+                       start_values=start)
+    columns = [states.index(n) for n in watched]
+    x, expected = moved.x0, []
+    for k in range(steps + 1):
+        expected.append(x[columns])
+        x = moved.flat.evaluate(k * dt, x, p=moved.p)[0]
+    got = np.column_stack([res[n] for n in watched])
+    assert np.max(np.abs(got - np.array(expected))) <= 1e-12
+    # and it is not E4's run: the robot started elsewhere
+    assert abs(got[0, 0] - e4.x0[states.index("plant.x.x")]) > 1e-3

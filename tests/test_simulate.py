@@ -196,6 +196,21 @@ def test_progress_status_line_on_stderr(flat, capsys):
     assert "servo: 10/10 samples (100.0 %)" in line and "done in" in line
 
 
+def test_a_new_build_reports_its_stages_on_stderr(capsys):
+    first = servo().flatten()
+    simulate(first, 10, progress=True)
+    err = capsys.readouterr().err
+    assert re.search(r"servo: generating C for the step \([\d,]+ instructions\)\.\.\.", err)
+    assert re.search(r"servo: compiling [\d,]+ kB of C \(cached by content\)\.\.\.", err)
+    assert re.search(r"servo: step (compiled|found in the compile cache), [\d.]+ s", err)
+    # a second flattening of the same diagram finds the library; a compiled step says nothing
+    again = servo().flatten()
+    simulate(again, 10, progress=True)
+    assert "servo: step found in the compile cache" in capsys.readouterr().err
+    simulate(again, 10, progress=True)
+    assert "generating" not in capsys.readouterr().err
+
+
 def test_progress_and_chunks(flat):
     seen, chunks = [], []
     res = simulate(flat, 2500, chunk=1000, progress=lambda done, total: seen.append((done, total)),

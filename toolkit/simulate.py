@@ -179,20 +179,30 @@ def driver_source(flat: FlatDiagram) -> str:
 
 
 def compile_step(flat: FlatDiagram, *, cc: str | None = None,
-                 opt_flags: Sequence[str] | None = None) -> CompiledStep:
+                 opt_flags: Sequence[str] | None = None,
+                 status: Callable[[str], None] | None = None) -> CompiledStep:
     """Generate, compile (cached by content hash) and load the step and its driver loop.
 
-    The result is also remembered on ``flat`` for these ``cc``/``opt_flags``.
+    The result is also remembered on ``flat`` for these ``cc``/``opt_flags``. ``status(text)``
+    receives a line before and after each stage (generating C, compiling) of a new build.
     """
     key = ("compiled", cc, None if opt_flags is None else tuple(opt_flags))
     if key in flat.cache:
         return flat.cache[key]
+    say = status or (lambda text: None)
     name = flat.c_name
     out_dir = build_dir() / "codegen" / name
+    started = _time.perf_counter()
+    say(f"{flat.name}: generating C for the step ({flat.step.n_instructions():,} "
+        "instructions)...")
     code = generate_c([flat.step], name, out_dir)
     driver = out_dir / f"{name}_driver.c"
     write_if_changed(driver, driver_source(flat).encode())
+    say(f"{flat.name}: compiling {code.c_file.stat().st_size / 1e3:,.0f} kB of C "
+        "(cached by content)...")
     lib = compile_shared([code.c_file, driver], name, cc=cc, opt_flags=opt_flags)
+    say(f"{flat.name}: step " + ("found in the compile cache" if lib.cache_hit else "compiled")
+        + f", {_time.perf_counter() - started:.1f} s")
     external = load_functions(lib, [name])[name]
     compiled = CompiledStep(flat, code, driver, lib, external, ctypes.CDLL(str(lib.path)))
     flat.cache[key] = compiled
@@ -383,6 +393,11 @@ class Progress:
         sys.stderr.flush()
 
 
+def _stderr_line(text: str) -> None:
+    sys.stderr.write(text + "\n")
+    sys.stderr.flush()
+
+
 class InterruptFlag:
     """A context manager that turns Ctrl-C into a flag, so a long run stops cleanly.
 
@@ -438,7 +453,8 @@ def simulate(flat: FlatDiagram, n_steps: int | None = None, *, duration: float |
         raise SimulationError(f"chunk must be a positive number of samples, got {chunk!r}")
     size = int(chunk or DEFAULT_CHUNK)
     plan = _plan(flat, n_steps, duration, x0, p, u, t0, record, metadata, "compiled")
-    compiled = compile_step(flat, cc=cc, opt_flags=opt_flags)
+    status = _stderr_line if progress is True else None
+    compiled = compile_step(flat, cc=cc, opt_flags=opt_flags, status=status)
     n, ncols = plan.n, plan.columns.size
     rec = np.empty((n, ncols))
     # recording every signal in order: the compiled loop writes straight into the result

@@ -29,7 +29,7 @@ from . import fuzzy
 from .elman import distribution_matrix, layout_for
 from .force_field import desired_clearance, obstacle_rows, virtual_force
 from .kinematics import point_jacobian, point_jacobian_dot, pseudo_inverse
-from .path import (PlannedPath, evaluate_tables, min_jerk, path_tables, plan_path, segment_slots,
+from .path import (PlannedPath, evaluate_tables, min_jerk, path_tables, plan_path,
                    tables_reference)
 
 # Spec defaults (Appendix A) ----------------------------------------------------------------
@@ -149,8 +149,10 @@ class ReferenceGenerator(Block):
       φ_r integrated by RK4 per sample from φ̇_r = (−sinφ_r ẋ_r + cosφ_r ẏ_r)/d, starting at the
       first segment's direction (or ``initial_heading`` [rad]). The goal heading is unused.
       The path's segments are parameters (``path_lines``, ``path_arcs``, ``path_span``: see
-      :class:`~.path.PathTables`) sized by the number of obstacles, so another start, goal,
-      clearance or obstacle placement is a new parameter vector, not a new compiled step.
+      :class:`~.path.PathTables`), as many rows as the planned path has lines and arcs, or
+      ``path_rows`` = (lines, arcs) rows (e.g. :func:`~.path.segment_slots` of the obstacle
+      count: room for every path around them). Another start, goal, clearance or obstacle
+      placement is then a new parameter vector, not a new compiled step.
     """
 
     kind = "reference"
@@ -159,7 +161,8 @@ class ReferenceGenerator(Block):
     def __init__(self, name: str, kind: str = "step", *, goal=(2.0, 2.0, math.pi / 4),
                  start=(0.0, 0.0, 0.0), ramp_time: float = 5.0, obstacles=(),
                  clearance: float | None = None, task_offset: float = GEOMETRY["d"],
-                 initial_heading: float | None = None):
+                 initial_heading: float | None = None,
+                 path_rows: tuple[int, int] | None = None):
         super().__init__(name)
         self.reference_kind = _checked_choice(name, "kind", kind, self.KINDS)
         goal = _vector(name, "goal", goal, 3)
@@ -177,7 +180,7 @@ class ReferenceGenerator(Block):
             if clearance is None:
                 clearance = desired_clearance(STIFFNESS, INFLUENCE_WIDTH, DESIRED_NORMAL_FORCE)
             self.path = plan_path(start, goal, obstacles, clearance)
-            self._add_path_params(self.path, len(obstacle_rows(obstacles)))
+            self._add_path_params(self.path, path_rows)
             if task_offset < 0:
                 raise DiagramError(f"block {name!r}: the task-point offset d must be >= 0 m, "
                                    f"got {task_offset!r}")
@@ -197,11 +200,12 @@ class ReferenceGenerator(Block):
         _labelled(self, "Zddot_d", 3, _POSE_ACC_UNITS, "reference acceleration", output=True,
                   depends_on=[])
 
-    def _add_path_params(self, path: PlannedPath, n_obstacles: int) -> None:
-        """The planned path as parameters: table sizes from the obstacle count (structure),
-        the segments' numbers tunable (moving an obstacle or the start compiles nothing)."""
-        self.path_rows = segment_slots(n_obstacles)
-        tables = path_tables(path, *self.path_rows)
+    def _add_path_params(self, path: PlannedPath, rows: tuple[int, int] | None) -> None:
+        """The planned path as parameters: the table sizes are structure, the segments' numbers
+        tunable (moving an obstacle or the start compiles nothing while the path keeps its
+        number of lines and arcs)."""
+        tables = path_tables(path, *(rows or (None, None)))
+        self.path_rows = (len(tables.lines), len(tables.arcs))
         self.add_param("path_span", tables.span, unit="m",
                        description="path length L and arc length at the end of the last segment")
         self.add_param("path_lines", tables.lines.ravel(),

@@ -27,6 +27,11 @@ plant variant and parameter set, controller model (D̂, Ĉ), ĥ feed-forward, th
 task point, nominal gains, fuzzy range, ENN output mode/size/rate/bound/filter/seeds and the
 plant integrator. Options that are block parameters or initial states change only the vectors
 p and x0 of a run; the others change the diagram's structure and give another compiled step.
+The scenario's numbers are data too: start pose, goal, obstacle positions and radii, clearance
+and the planned path's lines and arcs (parameter tables, :class:`.path.PathTables`). The
+compiled step is named after its structure (``Diagram.code_name``), not after the scenario, so
+experiments that differ only in numbers share one compiled library; :func:`experiment` gives
+the structure key, the step and the experiment's own x0 and p.
 
 State layout (per-axis ENNs: 324 numbers): ``plant.x`` (x, y, φ, θR, θL, θ̇R, θ̇L; (x, y) is the
 axle midpoint P0 in the derived plant, P_d in the paper plant) | ``reference.phi_r`` (feasible
@@ -66,7 +71,7 @@ from .blocks import (FORCE_ERROR_SCALE, POSITION_ERROR_SCALE, POSITION_RATE_SCAL
                      HybridForcePositionLaw, ReferenceGenerator, SelectionSwitch, TaskErrors,
                      VirtualForceField, force_rate_scale)
 from .elman import OUTPUT_MODES
-from .path import sample_path
+from .path import sample_path, segment_slots
 from .plant import VARIANTS, controller_model, wheeled_robot_plant
 from .scenario import DEFAULT_OPTIONS, SELECTIONS, Scenario, load_scenario
 from .signals import SIGNALS, clearance_info
@@ -319,11 +324,14 @@ def _slug(name: str) -> str:
 
 
 def assemble(scenario: Scenario | str | Path, controller: str = "enn_fpd",
-             overrides: Mapping | None = None) -> Fig1Build:
+             overrides: Mapping | None = None, *, path_capacity: bool = False) -> Fig1Build:
     """Wire the Fig. 1 diagram for ``scenario`` (a Scenario, name or TOML path) and controller.
 
-    ``overrides`` are option overrides (see :func:`with_overrides`). Raises
-    :class:`ScenarioError` for an unknown controller or an unusable option.
+    ``overrides`` are option overrides (see :func:`with_overrides`). The planned path's segment
+    tables have as many rows as the path has lines and arcs; ``path_capacity`` sizes them for
+    every path around the scenario's obstacles instead (one structure for any placement of
+    them, at the cost of evaluating the padding rows). Raises :class:`ScenarioError` for an
+    unknown controller or an unusable option.
     """
     controller = check_controller(controller)
     scenario = with_overrides(_scenario(scenario), overrides)
@@ -366,7 +374,8 @@ def assemble(scenario: Scenario | str | Path, controller: str = "enn_fpd",
         REFERENCE, scenario.reference, goal=scenario.goal, start=start,
         ramp_time=scenario.ramp_time, obstacles=obstacles,
         clearance=scenario.desired_clearance, task_offset=task_offset,
-        initial_heading=scenario.start[2])
+        initial_heading=scenario.start[2],
+        path_rows=segment_slots(len(obstacles)) if path_capacity else None)
     heading = reference.path.start_heading if scenario.start[2] is None else scenario.start[2]
 
     z_outputs = ["x_task", "y_task"] if opt["task_point"] == "P_d" else ["x_axle", "y_axle"]
@@ -566,19 +575,28 @@ class Experiment:
     p: np.ndarray
     build: Fig1Build
 
+    def start_values(self) -> dict[str, float]:
+        """``{variable name: value}`` of every parameter and initial state: what an FMU of
+        this structure (``toolkit export-fmu fig1``) is given to run this experiment."""
+        return {**dict(zip(self.flat.params.component_names(), map(float, self.p))),
+                **dict(zip(self.flat.states.component_names(), map(float, self.x0)))}
+
 
 def experiment(scenario: Scenario | str | Path, controller: str = "enn_fpd", *,
-               overrides: Mapping | None = None, progress: bool = False) -> Experiment:
+               overrides: Mapping | None = None, path_capacity: bool = False,
+               progress: bool = False) -> Experiment:
     """The :class:`Experiment` of ``scenario`` (Scenario, name or TOML path) run with
     ``controller`` and option ``overrides``: its structure key, the flattened step of that
     structure (cached in process) and its own initial state and parameter vector.
 
     Every number of the scenario (start pose, goal, obstacles, clearance, path segments, gains,
     learning rates, plant parameters) lands in ``x0`` or ``p``; only the structure (blocks,
-    widths, number of obstacles, controller configuration options) selects the step.
-    ``progress`` reports the flattening of a new structure on stderr.
+    widths, number of obstacles and path segments, controller configuration options) selects
+    the step. ``path_capacity`` (see :func:`assemble`) makes the structure independent of how
+    many obstacles the path bypasses. ``progress`` reports the flattening of a new structure on
+    stderr.
     """
-    build = assemble(scenario, controller, overrides)
+    build = assemble(scenario, controller, overrides, path_capacity=path_capacity)
     flat = _flat_of(build, progress)
     x0, p = run_vectors(build, flat)
     return Experiment(build.structure, flat, x0, p, build)

@@ -21,6 +21,10 @@ import casadi as ca
 
 from toolkit.errors import ScenarioError
 
+#: Up to this many obstacles the field is unrolled into the step (a few flops per obstacle,
+#: faster than a loop's calls); beyond it, one loop over the obstacle table keeps the generated
+#: C, and the build time, growing no faster than the count (``benchmarks/obstacle_scaling.py``).
+INLINE_OBSTACLES = 16
 #: Distances below this [m] are treated as this, so that u_i stays finite even when the task
 #: point sits exactly on an obstacle centre (the direction is then arbitrary but not NaN).
 _MIN_DISTANCE = 1e-12
@@ -76,8 +80,9 @@ def virtual_force(pose, obstacles, stiffness, influence_width) -> ForceField:
     ``obstacles`` is a sequence of (o_x, o_y, R) triples [m] (numbers or SX), or an SX/DM column
     of length 3n packed the same way; ``stiffness`` k_e [N/m]; ``influence_width`` ρ0 [m].
     Usable on the measured pose (F) and on the reference pose (F_d(t) = F(Z_d(t)), spec §3).
-    The obstacles are one mapped Function (a loop in the generated C, the forces summed in
-    obstacle order), so the code does not grow with their number beyond copying the table.
+    Beyond ``INLINE_OBSTACLES`` obstacles they are one mapped Function (a loop in the generated
+    C, the forces summed in obstacle order), so the code does not grow with their number beyond
+    copying the table; up to it, the same expressions unrolled (the same numbers, bit for bit).
     """
     pose = as_column(pose)
     table = _table(obstacles)
@@ -86,8 +91,9 @@ def virtual_force(pose, obstacles, stiffness, influence_width) -> ForceField:
         empty = ca.SX(0, 1)
         return ForceField(ca.vertcat(ca.SX.zeros(2, 1), pose[2]), empty, empty, ca.SX(0),
                           ca.SX(0))
+    inline = n <= INLINE_OBSTACLES
     force_xy, clearance, penetration = _obstacle_map(n).call(
-        [pose[0:2], table, ca.SX(stiffness), ca.SX(influence_width)], False, True)
+        [pose[0:2], table, ca.SX(stiffness), ca.SX(influence_width)], inline, not inline)
     max_penetration = ca.mmax(penetration)
     in_zone = ca.if_else(max_penetration > 0, 1, 0)
     return ForceField(ca.vertcat(force_xy, pose[2]), clearance.T, penetration.T,
