@@ -207,3 +207,19 @@ def test_one_fig1_fmu_serves_another_placement(tmp_path):
     assert np.max(np.abs(got - np.array(expected))) <= 1e-12
     # and it is not E4's run: the robot started elsewhere
     assert abs(got[0, 0] - e4.x0[states.index("plant.x.x")]) > 1e-3
+
+
+def test_unrolled_and_looped_field_agree_bit_for_bit(monkeypatch):
+    from toolkit.models.wheeled_robot import force_field
+
+    rows = np.random.default_rng(7).uniform(0.0, 1.0, (20, 3)) * [1, 1, 0.2] + [0, 0, 0.05]
+    pose, table = ca.SX.sym("Z", 3), ca.SX.sym("obstacles", 60)
+    values = []
+    for inline_up_to in (100, 0):
+        monkeypatch.setattr(force_field, "INLINE_OBSTACLES", inline_up_to)
+        field = virtual_force(pose, table, 100.0, 0.3)
+        f = ca.Function("field", [pose, table], [field.force, field.clearance,
+                                                 field.max_penetration, field.in_zone])
+        values.append([np.asarray(v) for v in f([0.5, 0.45, 0.2], rows.ravel())])
+    assert values[0][2] > 0   # inside some influence zone: the force is not trivially zero
+    assert all(np.array_equal(a, b) for a, b in zip(*values))

@@ -9,7 +9,7 @@ For obstacle i with centre o_i and radius R_i, seen from the task point p:
   convention as the load h, so ∂F/∂Z ≈ +K_e along the normal), and F = [F_xy, φ].
 
 Everything is CasADi SX built from fmax/sqrt only, so it compiles into the diagram's step; the
-obstacles are a table (3×n) that one mapped Function loops over.
+obstacles are a table (3×n), unrolled for a few and looped over (one mapped Function) for many.
 """
 
 from __future__ import annotations

@@ -13,8 +13,9 @@ share their tangent (C¹).
 
 Evaluation is CasADi SX on the path's numbers (:class:`PathTables`, runtime parameters of a
 compiled step): the segment is selected by arc length, and the arc length follows the min-jerk
-law s(t) = L·s_mj(t/T_r). The table sizes depend only on the number of obstacles, so moving an
-obstacle, the start or the goal changes numbers, not the compiled code.
+law s(t) = L·s_mj(t/T_r). The table sizes are the path's numbers of lines and arcs (or room for
+every path around n obstacles, :func:`segment_slots`), so moving an obstacle, the start or the
+goal changes numbers, not the compiled code.
 """
 
 from __future__ import annotations
@@ -357,7 +358,8 @@ def path_tables(path: PlannedPath, n_lines: int | None = None,
         else:
             arcs.append(head + [*segment.centre, segment.radius, segment.start_angle,
                                 float(segment.direction)])
-    n_lines = len(lines) if n_lines is None else n_lines
+    # At least one line row: the evaluation starts from the line table.
+    n_lines = max(len(lines), 1) if n_lines is None else n_lines
     n_arcs = len(arcs) if n_arcs is None else n_arcs
     if len(lines) > n_lines or len(arcs) > n_arcs:
         raise ScenarioError(f"path tables: the path has {len(lines)} lines and {len(arcs)} arcs, "
