@@ -155,7 +155,7 @@ class CompiledStep:
     _lib: ctypes.CDLL
 
     def __post_init__(self):
-        fn = getattr(self._lib, f"{self.flat.name}_run")
+        fn = getattr(self._lib, f"{self.flat.c_name}_run")
         fn.restype = ctypes.c_int
         dbl = ctypes.POINTER(ctypes.c_double)
         fn.argtypes = [dbl, ctypes.c_double, ctypes.c_long, ctypes.c_double, dbl, dbl,
@@ -185,24 +185,35 @@ class CompiledStep:
 
 def driver_source(flat: FlatDiagram) -> str:
     """C source of the sample loop ``NAME_run`` for ``flat`` (deterministic text)."""
-    return _DRIVER.format(name=flat.name, nx=flat.nx, nu=flat.nu, nsig=flat.n_signals)
+    return _DRIVER.format(name=flat.c_name, nx=flat.nx, nu=flat.nu, nsig=flat.n_signals)
 
 
 def compile_step(flat: FlatDiagram, *, cc: str | None = None,
-                 opt_flags: Sequence[str] | None = None) -> CompiledStep:
+                 opt_flags: Sequence[str] | None = None,
+                 status: Callable[[str], None] | None = None) -> CompiledStep:
     """Generate, compile (cached by content hash) and load the step and its driver loop.
 
-    The result is also remembered on ``flat`` for these ``cc``/``opt_flags``.
+    The result is also remembered on ``flat`` for these ``cc``/``opt_flags``. ``status(text)``
+    receives a line before and after each stage (generating C, compiling) of a new build.
     """
     key = ("compiled", cc, None if opt_flags is None else tuple(opt_flags))
     if key in flat.cache:
         return flat.cache[key]
-    out_dir = build_dir() / "codegen" / flat.name
-    code = generate_c([flat.step], flat.name, out_dir)
-    driver = out_dir / f"{flat.name}_driver.c"
+    say = status or (lambda text: None)
+    name = flat.c_name
+    out_dir = build_dir() / "codegen" / name
+    started = _time.perf_counter()
+    say(f"{flat.name}: generating C for the step ({flat.step.n_instructions():,} "
+        "instructions)...")
+    code = generate_c([flat.step], name, out_dir)
+    driver = out_dir / f"{name}_driver.c"
     write_if_changed(driver, driver_source(flat).encode())
-    lib = compile_shared([code.c_file, driver], flat.name, cc=cc, opt_flags=opt_flags)
-    external = load_functions(lib, [flat.name])[flat.name]
+    say(f"{flat.name}: compiling {code.c_file.stat().st_size / 1e3:,.0f} kB of C "
+        "(cached by content)...")
+    lib = compile_shared([code.c_file, driver], name, cc=cc, opt_flags=opt_flags)
+    say(f"{flat.name}: step " + ("found in the compile cache" if lib.cache_hit else "compiled")
+        + f", {_time.perf_counter() - started:.1f} s")
+    external = load_functions(lib, [name])[name]
     compiled = CompiledStep(flat, code, driver, lib, external, ctypes.CDLL(str(lib.path)))
     flat.cache[key] = compiled
     return compiled
@@ -459,6 +470,11 @@ class Progress:
         sys.stderr.flush()
 
 
+def _stderr_line(text: str) -> None:
+    sys.stderr.write(text + "\n")
+    sys.stderr.flush()
+
+
 class InterruptFlag:
     """A context manager that turns Ctrl-C into a flag, so a long run stops cleanly.
 
@@ -528,7 +544,8 @@ def simulate(flat: FlatDiagram, n_steps: int | None = None, *, duration: float |
         raise SimulationError(f"chunk must be a positive number of samples, got {chunk!r}")
     size = int(chunk or DEFAULT_CHUNK)
     plan = _plan(flat, n_steps, duration, x0, p, u, t0, record, metadata, "compiled")
-    compiled = compile_step(flat, cc=cc, opt_flags=opt_flags)
+    status = _stderr_line if progress is True else None
+    compiled = compile_step(flat, cc=cc, opt_flags=opt_flags, status=status)
     n, ncols = plan.n, plan.columns.size
     rec = np.empty((n, ncols))
     # recording every signal in order: the compiled loop writes straight into the result

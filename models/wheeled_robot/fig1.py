@@ -27,6 +27,11 @@ plant variant and parameter set, controller model (D̂, Ĉ), ĥ feed-forward, th
 task point, nominal gains, fuzzy range, ENN output mode/size/rate/bound/filter/seeds and the
 plant integrator. Options that are block parameters or initial states change only the vectors
 p and x0 of a run; the others change the diagram's structure and give another compiled step.
+The scenario's numbers are data too: start pose, goal, obstacle positions and radii, clearance
+and the planned path's lines and arcs (parameter tables, :class:`.path.PathTables`). The
+compiled step is named after its structure (``Diagram.code_name``), not after the scenario, so
+experiments that differ only in numbers share one compiled library; :func:`experiment` gives
+the structure key, the step and the experiment's own x0 and p.
 
 State layout (per-axis ENNs: 324 numbers): ``plant.x`` (x, y, φ, θR, θL, θ̇R, θ̇L; (x, y) is the
 axle midpoint P0 in the derived plant, P_d in the paper plant) | ``reference.phi_r`` (feasible
@@ -43,6 +48,8 @@ import hashlib
 import math
 import numbers
 import re
+import sys
+import time
 import warnings
 from collections import OrderedDict
 from dataclasses import dataclass, replace
@@ -64,7 +71,7 @@ from .blocks import (FORCE_ERROR_SCALE, POSITION_ERROR_SCALE, POSITION_RATE_SCAL
                      HybridForcePositionLaw, ReferenceGenerator, SelectionSwitch, TaskErrors,
                      VirtualForceField, force_rate_scale)
 from .elman import OUTPUT_MODES, layout_for
-from .path import sample_path
+from .path import sample_path, segment_slots
 from .plant import VARIANTS, controller_model, wheeled_robot_plant
 from .scenario import DEFAULT_OPTIONS, SELECTIONS, Scenario, load_scenario
 from .signals import SIGNALS, clearance_info
@@ -271,8 +278,9 @@ class Fig1Build:
     """One scenario and controller wired as Fig. 1, before flattening.
 
     ``structure`` is hashable and equal for two builds exactly when their flattened steps are
-    the same Function (only parameters and initial states may differ); ``metadata`` holds the
-    run metadata of the signal contract (scenario, controller, path, robot).
+    the same Function (only parameters and initial states may differ; the diagram's display
+    name is not part of it, its ``code_name`` is derived from it); ``metadata`` holds the run
+    metadata of the signal contract (scenario, controller, path, robot).
     """
 
     diagram: Diagram
@@ -331,11 +339,14 @@ def _slug(name: str) -> str:
 
 
 def assemble(scenario: Scenario | str | Path, controller: str = "enn_fpd",
-             overrides: Mapping | None = None) -> Fig1Build:
+             overrides: Mapping | None = None, *, path_capacity: bool = False) -> Fig1Build:
     """Wire the Fig. 1 diagram for ``scenario`` (a Scenario, name or TOML path) and controller.
 
-    ``overrides`` are option overrides (see :func:`with_overrides`). Raises
-    :class:`ScenarioError` for an unknown controller or an unusable option.
+    ``overrides`` are option overrides (see :func:`with_overrides`). The planned path's segment
+    tables have as many rows as the path has lines and arcs; ``path_capacity`` sizes them for
+    every path around the scenario's obstacles instead (one structure for any placement of
+    them, at the cost of evaluating the padding rows). Raises :class:`ScenarioError` for an
+    unknown controller or an unusable option.
     """
     controller = check_controller(controller)
     scenario = with_overrides(_scenario(scenario), overrides)
@@ -378,7 +389,8 @@ def assemble(scenario: Scenario | str | Path, controller: str = "enn_fpd",
         REFERENCE, scenario.reference, goal=scenario.goal, start=start,
         ramp_time=scenario.ramp_time, obstacles=obstacles,
         clearance=scenario.desired_clearance, task_offset=task_offset,
-        initial_heading=scenario.start[2])
+        initial_heading=scenario.start[2],
+        path_rows=segment_slots(len(obstacles)) if path_capacity else None)
     heading = reference.path.start_heading if scenario.start[2] is None else scenario.start[2]
 
     z_outputs = ["x_task", "y_task"] if opt["task_point"] == "P_d" else ["x_axle", "y_axle"]
@@ -431,7 +443,10 @@ def assemble(scenario: Scenario | str | Path, controller: str = "enn_fpd",
         diagram.record(name, source)   # what a run records, and the outputs of its FMU
     diagram.check()
 
-    structure = _structure(diagram, scenario, reference)
+    structure = _structure(diagram, scenario)
+    # The compiled step is named after its structure, not the scenario: two scenarios that
+    # differ only in numbers generate the same C and share one compiled library.
+    diagram.code_name = "fig1_" + hashlib.sha256(repr(structure).encode()).hexdigest()[:12]
     metadata = {
         "scenario": scenario.metadata(), "scenario_name": scenario.name,
         "controller": controller, "path": _path_points(scenario, reference),
@@ -486,8 +501,9 @@ def _wire(d: Diagram, scenario: Scenario) -> None:
     c(f"{LAW}.tau", f"{PLANT}.tau")
 
 
-def _structure(d: Diagram, scenario: Scenario, reference: ReferenceGenerator) -> tuple:
-    """Everything the step Function depends on besides parameter and initial-state values."""
+def _structure(d: Diagram, scenario: Scenario) -> tuple:
+    """Everything the step Function depends on besides parameter and initial-state values (the
+    path's segment tables are parameters sized by the obstacle count, part of the layout)."""
     layout = tuple(
         (b, type(blk).__name__,
          tuple((n, q.width) for n, q in blk.params.items()),
@@ -495,8 +511,8 @@ def _structure(d: Diagram, scenario: Scenario, reference: ReferenceGenerator) ->
          tuple((n, s.width) for n, s in blk.continuous_states.items()))
         for b, blk in d.blocks.items())
     opt = scenario.options
-    return (d.name, d.sample_time, d.integrator, d.substeps, scenario.mode, scenario.selection,
-            scenario.reference, repr(reference.path), scenario.force_setpoint is None,
+    return (d.sample_time, d.integrator, d.substeps, scenario.mode, scenario.selection,
+            scenario.reference, scenario.force_setpoint is None,
             opt["plant_variant"], opt["task_point"], opt["C_hat"], opt["h_ff"], opt["enn_out"],
             opt["enn_hidden"], layout, tuple(str(c) for c in d.connections))
 
@@ -520,15 +536,27 @@ def build_diagram(scenario: Scenario | str | Path, controller: str = "enn_fpd", 
 _FLAT_CACHE: "OrderedDict[tuple, FlatDiagram]" = OrderedDict()
 
 
-def _flat_of(build: Fig1Build) -> FlatDiagram:
+def _flat_of(build: Fig1Build, progress: bool = False) -> FlatDiagram:
+    """The flattened step of ``build``'s structure, under ``build``'s diagram name (the copy
+    shares the step and its compiled library with every build of the structure)."""
     flat = _FLAT_CACHE.get(build.structure)
     if flat is None:
+        started = time.perf_counter()
+        if progress:
+            sys.stderr.write(f"{build.diagram.name}: flattening the diagram "
+                             f"({len(build.scenario.obstacles)} obstacles)...\n")
         flat = build.diagram.flatten()
+        if progress:
+            sys.stderr.write(f"{build.diagram.name}: flattened in "
+                             f"{time.perf_counter() - started:.1f} s, "
+                             f"{flat.step.n_instructions()} instructions\n")
         _FLAT_CACHE[build.structure] = flat
         while len(_FLAT_CACHE) > FLAT_CACHE_SIZE:
             _FLAT_CACHE.popitem(last=False)
     else:
         _FLAT_CACHE.move_to_end(build.structure)
+    if (flat.name, flat.description) != (build.diagram.name, build.diagram.description):
+        flat = replace(flat, name=build.diagram.name, description=build.diagram.description)
     return flat
 
 
@@ -547,6 +575,57 @@ def run_vectors(build: Fig1Build, flat: FlatDiagram) -> tuple[np.ndarray, np.nda
     """Initial state x0 and parameter vector p of ``build`` laid out for ``flat``."""
     return (flat.initial_state(build.initial_states()),
             flat.parameter_vector(build.parameter_values()))
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """One experiment as data for a compiled structure: ``flat`` (the step, shared by every
+    experiment with the same ``structure``) and the numbers ``x0`` and ``p`` of this one.
+
+    ``simulate(exp.flat, duration=..., x0=exp.x0, p=exp.p)`` runs it; experiments with equal
+    ``structure`` differ only in ``x0`` and ``p`` and share one compiled library.
+    """
+
+    structure: tuple
+    flat: FlatDiagram
+    x0: np.ndarray
+    p: np.ndarray
+    build: Fig1Build
+
+    def start_values(self) -> dict[str, float]:
+        """``{variable name: value}`` of every parameter and initial state: what an FMU of
+        this structure (``toolkit export-fmu fig1``) is given to run this experiment."""
+        return {**dict(zip(self.flat.params.component_names(), map(float, self.p))),
+                **dict(zip(self.flat.states.component_names(), map(float, self.x0)))}
+
+
+def experiment(scenario: Scenario | str | Path, controller: str = "enn_fpd", *,
+               overrides: Mapping | None = None, path_capacity: bool = False,
+               progress: bool = False) -> Experiment:
+    """The :class:`Experiment` of ``scenario`` (Scenario, name or TOML path) run with
+    ``controller`` and option ``overrides`` (or the :class:`Fig1Build` of an earlier
+    :func:`assemble`, so that a caller who checked the build first does not build twice): its
+    structure key, the flattened step of that
+    structure (cached in process) and its own initial state and parameter vector.
+
+    Every number of the scenario (start pose, goal, obstacles, clearance, path segments, gains,
+    learning rates, plant parameters) lands in ``x0`` or ``p``; only the structure (blocks,
+    widths, number of obstacles and path segments, controller configuration options) selects
+    the step. ``path_capacity`` (see :func:`assemble`) makes the structure independent of how
+    many obstacles the path bypasses. ``progress`` reports the flattening of a new structure on
+    stderr.
+    """
+    if isinstance(scenario, Fig1Build):
+        build = scenario
+        if build.controller != check_controller(controller) or overrides:
+            raise ScenarioError(f"the given build is for controller {build.controller}; "
+                                "pass the scenario instead to run it with another controller "
+                                "or other overrides")
+    else:
+        build = assemble(scenario, controller, overrides, path_capacity=path_capacity)
+    flat = _flat_of(build, progress)
+    x0, p = run_vectors(build, flat)
+    return Experiment(build.structure, flat, x0, p, build)
 
 
 def recorded_signals(n_obstacles: int) -> dict[str, str]:
@@ -586,17 +665,9 @@ def run(scenario: Scenario | str | Path | Fig1Build, controller: str, *,
     :class:`Fig1Build` of an earlier :func:`assemble` (built with this ``controller`` and its
     overrides), so that a caller who checked the build first does not build (and warn) twice.
     """
-    if isinstance(scenario, Fig1Build):
-        build = scenario
-        if build.controller != check_controller(controller) or overrides:
-            raise ScenarioError(f"run(): the given build is for controller {build.controller}; "
-                                "pass the scenario instead to run it with another controller "
-                                "or other overrides")
-    else:
-        build = assemble(scenario, controller, overrides)
+    exp = experiment(scenario, controller, overrides=overrides, progress=progress)
+    build, flat, x0, p = exp.build, exp.flat, exp.x0, exp.p
     scen = build.scenario if duration is None else build.scenario.with_duration(duration)
-    flat = _flat_of(build)
-    x0, p = run_vectors(build, flat)
     metadata = dict(build.metadata, scenario=scen.metadata())
     chunk_sink = None
     if on_chunk is not None:
@@ -619,6 +690,7 @@ def connection_table(scenario: Scenario | str | Path) -> str:
 
 
 __all__ = ["CONTROLLERS", "CONFIGURATIONS", "CONTROLLER_DESCRIPTIONS", "RECORDED", "Fig1Build",
-           "assemble", "build_diagram", "flat_diagram", "run", "run_vectors", "diagram_svg",
+           "Experiment", "experiment", "assemble", "build_diagram", "flat_diagram", "run",
+           "run_vectors", "diagram_svg",
            "connection_table", "check_controller", "check_options", "with_overrides",
            "recorded_signals"]
