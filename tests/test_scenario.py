@@ -18,7 +18,7 @@ def test_e4_contents_match_the_spec():
     assert [(o.x, o.y, o.radius) for o in s.obstacles] == [(0.6, 0.65, 0.2), (1.4, 1.35, 0.2)]
     assert s.desired_clearance == pytest.approx(0.30 - 2 * math.sqrt(2) / 100, abs=1e-15)
     assert s.start == (0.0, 0.0, None)  # heading of the first path segment
-    assert s.goal[2] == pytest.approx(math.pi / 4)
+    assert s.goal == (2.0, 2.0, None)   # a path ends at its own heading (no goal heading)
     assert s.n_steps == 8000
     assert s.options["enn_learning_rate"] == 0.002
 

@@ -64,6 +64,7 @@ from .blocks import (FORCE_ERROR_SCALE, POSITION_ERROR_SCALE, POSITION_RATE_SCAL
                      HybridForcePositionLaw, ReferenceGenerator, SelectionSwitch, TaskErrors,
                      VirtualForceField, force_rate_scale)
 from .elman import OUTPUT_MODES
+from .body import avoidance_obstacles
 from .path import sample_path
 from .plant import VARIANTS, controller_model, wheeled_robot_plant
 from .scenario import DEFAULT_OPTIONS, SELECTIONS, Scenario, load_scenario
@@ -164,8 +165,10 @@ def _option_problem(key: str, value) -> str | None:
             f"{key} must be a parameter set name or a .toml path, got {value!r}")
     if key == "C_hat":
         return choice(C_HAT_CHOICES)
-    if key == "h_ff":
-        return None if isinstance(value, bool) else f"h_ff must be true or false, got {value!r}"
+    if key in ("h_ff", "keep_body_clear"):
+        return None if isinstance(value, bool) else f"{key} must be true or false, got {value!r}"
+    if key == "body_radius":
+        return number(0.0)
     if key == "task_point":
         return choice(TASK_POINTS)
     if key == "load":
@@ -352,15 +355,17 @@ def assemble(scenario: Scenario | str | Path, controller: str = "enn_fpd",
     plant_values = plant_model.parameter_values()
     task_offset = ctrl.parameters["d"] if opt["task_point"] == "P_d" else 0.0
     geometry = {"r": ctrl.parameters["r"], "l": ctrl.parameters["l"], "d": task_offset}
-    obstacles = [(o.x, o.y, o.radius) for o in scenario.obstacles]
+    obstacles = avoidance_obstacles(scenario)   # grown by the footprint with keep_body_clear
     k_e, rho0 = scenario.stiffness, scenario.influence_width
     force_rates = force_rate_scale(k_e)
     force_units = {"error_scale": FORCE_ERROR_SCALE, "rate_scale": force_rates,
                    "error_units": ("N", "N", "rad"), "rate_units": ("N/s", "N/s", "rad/s")}
 
     start = (scenario.start[0], scenario.start[1], scenario.start[2] or 0.0)
+    # a path sets its own final heading (the scenario refuses a goal heading for it)
+    goal = (scenario.goal[0], scenario.goal[1], scenario.goal[2] or 0.0)
     reference = ReferenceGenerator(
-        REFERENCE, scenario.reference, goal=scenario.goal, start=start,
+        REFERENCE, scenario.reference, goal=goal, start=start,
         ramp_time=scenario.ramp_time, obstacles=obstacles,
         clearance=scenario.desired_clearance, task_offset=task_offset,
         initial_heading=scenario.start[2])

@@ -34,6 +34,12 @@ from toolkit.result import SimResult
 from toolkit.viz import plots
 
 from . import fig1
+from .body import SUMMARY_UNITS as BODY_SUMMARY_UNITS
+from .body import PART_LABELS as BODY_PART_LABELS
+from .body import PARTS as BODY_PARTS
+from .body import BodyClearance, body_clearance
+from .body import summary as body_summary
+from .body import with_body_signals
 from .scenario import DEFAULT_OPTIONS, Scenario, load_scenario
 
 #: The four controller configurations of the Fig. 1 diagram, and their display labels.
@@ -51,6 +57,9 @@ REPEAT_SCENARIO = "E4"
 
 #: Duration scale of ``toolkit report --quick`` [-].
 QUICK_SCALE = 0.2
+
+#: The model document the report cites as "spec §N" (beside this module, shipped with it).
+MODEL_DOCUMENT = Path(__file__).with_name("MODEL.md")
 
 #: Where the report, its figures and tables go (relative to the report folder).
 REPORT_NAME = "paper-reproduction.md"
@@ -108,6 +117,18 @@ def run_plan(sweep: Sweep = LEARNING_RATE_SWEEP) -> list[RunSpec]:
     return plan
 
 
+#: The option override of the body-clear variants, and the runs that show it (MODEL.md §3.1).
+BODY_CLEAR = (("keep_body_clear", True),)
+
+
+def body_clear_plan() -> list[RunSpec]:
+    """E3 and E4 with PD and ENN+fuzzy, obstacles grown by the footprint for the avoidance.
+
+    Kept apart from :func:`run_plan` (the paper's runs and the sweep): they answer a question
+    the paper does not ask, whether the robot's body, not just its task point, stays clear."""
+    return [RunSpec(s, c, BODY_CLEAR) for s in OBSTACLE_SCENARIOS for c in (BASELINE, METHOD)]
+
+
 def sweep_key(sweep: Sweep, scenario: Scenario, value: float) -> str:
     """Key of the run of ``sweep`` at ``value`` on ``scenario``."""
     overrides = () if value == scenario.options[sweep.option] else ((sweep.option, value),)
@@ -128,6 +149,12 @@ class Reproduction:
     sweep: Sweep
     tier_a: list[Check] = field(default_factory=list)
     tier_b: list[Check] = field(default_factory=list)
+    #: the body-clear variants (:func:`body_clear_plan`): specs, metrics and results by key
+    variants: dict[str, RunSpec] = field(default_factory=dict)
+    variant_summaries: dict[str, dict[str, float]] = field(default_factory=dict)
+    variant_results: dict[str, SimResult] = field(default_factory=dict)
+    #: per-obstacle body clearance of every kept run with obstacles (plain and variants)
+    body: dict[str, BodyClearance] = field(default_factory=dict)
 
     def metric(self, scenario: str, controller: str, key: str) -> float:
         """One metric of a plain run (see :func:`toolkit.metrics.summarize` for the keys)."""
@@ -136,6 +163,14 @@ class Reproduction:
     def result(self, scenario: str, controller: str) -> SimResult:
         """The SimResult of a plain run."""
         return self.results[RunSpec(scenario, controller).key]
+
+    def variant(self, scenario: str, controller: str) -> SimResult:
+        """The SimResult of the body-clear variant of a run."""
+        return self.variant_results[RunSpec(scenario, controller, BODY_CLEAR).key]
+
+    def variant_metric(self, scenario: str, controller: str, key: str) -> float:
+        """One metric of the body-clear variant of a run."""
+        return self.variant_summaries[RunSpec(scenario, controller, BODY_CLEAR).key][key]
 
     def pair(self, scenario: str) -> dict[str, SimResult]:
         """PD and ENN+fuzzy runs of a scenario, labelled for figures."""
@@ -177,18 +212,34 @@ def reproduce(duration_scale: float = 1.0, *, progress: bool = True,
     say = notify or (lambda text: None)
     scenarios = {name: load_scenario(name) for name in SCENARIOS}
     plan = run_plan(sweep)
-    summaries, results, specs = {}, {}, {}
-    for i, spec in enumerate(plan, start=1):
-        scenario = scenarios[spec.scenario]
-        duration = scaled_duration(scenario, duration_scale)
-        say(f"[{i}/{len(plan) + 1}] {spec.label}: {duration:g} s")
+    summaries, results, specs, body = {}, {}, {}, {}
+
+    def simulate_run(spec: RunSpec) -> tuple[SimResult, dict[str, float]]:
+        duration = scaled_duration(scenarios[spec.scenario], duration_scale)
         result = fig1.run(spec.scenario, spec.controller, duration=duration,
-                        overrides=dict(spec.overrides) or None, progress=progress)
-        summaries[spec.key] = summarize(result)
+                          overrides=dict(spec.overrides) or None, progress=progress)
+        return result, {**summarize(result), **body_summary(result)}
+
+    for i, spec in enumerate(plan, start=1):
+        duration = scaled_duration(scenarios[spec.scenario], duration_scale)
+        say(f"[{i}/{len(plan) + 1}] {spec.label}: {duration:g} s")
+        result, summaries[spec.key] = simulate_run(spec)
         specs[spec.key] = spec
         if not spec.overrides:
             results[spec.key] = result
-    units = summary_units(results[RunSpec(SCENARIOS[0], BASELINE).key])
+            if scenarios[spec.scenario].obstacles:
+                body[spec.key] = body_clearance(result)
+    units = {**summary_units(results[RunSpec(SCENARIOS[0], BASELINE).key]),
+             **BODY_SUMMARY_UNITS}
+
+    extra = body_clear_plan()
+    variants, variant_summaries, variant_results = {}, {}, {}
+    for j, spec in enumerate(extra, start=1):
+        duration = scaled_duration(scenarios[spec.scenario], duration_scale)
+        say(f"[body clear {j}/{len(extra)}] {spec.label}: {duration:g} s")
+        result, variant_summaries[spec.key] = simulate_run(spec)
+        variants[spec.key], variant_results[spec.key] = spec, result
+        body[spec.key] = body_clearance(result)
 
     say(f"[{len(plan) + 1}/{len(plan) + 1}] {REPEAT_SCENARIO} "
         f"{CONTROLLER_LABELS[METHOD]} again (A7: bit-identical repeat)")
@@ -200,7 +251,9 @@ def reproduce(duration_scale: float = 1.0, *, progress: bool = True,
     repeat = {"scenario": REPEAT_SCENARIO, "controller": METHOD, "identical": identical,
               "signals": n_signals, "max_abs_difference": worst}
 
-    rep = Reproduction(duration_scale, scenarios, specs, summaries, units, results, repeat, sweep)
+    rep = Reproduction(duration_scale, scenarios, specs, summaries, units, results, repeat, sweep,
+                       variants=variants, variant_summaries=variant_summaries,
+                       variant_results=variant_results, body=body)
     rep.tier_a = tier_a_checks(rep)
     rep.tier_b = tier_b_checks(rep)
     return rep
@@ -610,6 +663,64 @@ def _check(rep: Reproduction, check_id: str, claim: str, condition: bool | None,
     return Check(check_id, claim, status, detail, explanation, values)
 
 
+#: Outcomes of one component of a "≤ on every component" comparison (B4).
+BETTER, WORSE, UNDECIDED_COMPONENT = "no worse", "worse", "decides nothing"
+#: The force components of Figs. 5–7, with their symbols.
+FORCE_COMPONENTS = {"x": "F_x", "y": "F_y", "phi": "F_φ"}
+
+
+def overshoot_outcome(enn: float, pd: float) -> str | None:
+    """B4's verdict on one component: :data:`BETTER` (ENN+fuzzy ≤ PD), :data:`WORSE`, or
+    :data:`UNDECIDED_COMPONENT` when neither controller's error crosses zero (0 % and 0 %: the
+    component says nothing about overshoot); None when a value is undefined."""
+    if not _defined(enn, pd):
+        return None
+    if enn == 0.0 and pd == 0.0:
+        return UNDECIDED_COMPONENT
+    return BETTER if enn <= pd else WORSE
+
+
+def _force_overshoot_check(rep: Reproduction) -> Check:
+    """B4 over every force component of Figs. 5–7: passes only if none is worse, and a
+    component where neither controller overshoots is counted as deciding nothing."""
+    m = _Metrics(rep)
+    pairs = {c: m.pair("E2", f"overshoot_F_{c}") for c in FORCE_COMPONENTS}
+    outcomes = {c: overshoot_outcome(e, p) for c, (e, p) in pairs.items()}
+    parts = []
+    for c, (e, p) in pairs.items():
+        symbol, outcome = FORCE_COMPONENTS[c], outcomes[c]
+        if outcome == UNDECIDED_COMPONENT:
+            parts.append(f"{symbol}: neither crosses zero (ENN+fuzzy {_num(e)} %, PD {_num(p)} "
+                         "%): decides nothing")
+        else:
+            parts.append(f"{symbol}: ENN+fuzzy {_num(e)} %, PD {_num(p)} %"
+                         + (f" ({outcome})" if outcome else ""))
+    decided = [c for c, o in outcomes.items() if o in (BETTER, WORSE)]
+    worse = [FORCE_COMPONENTS[c] for c, o in outcomes.items() if o == WORSE]
+    if any(o is None for o in outcomes.values()):
+        status, explanation = NOT_EVALUATED, (
+            "an overshoot is undefined for this run (a component without an initial error)."
+            + _shortened_note(rep))
+    elif worse:
+        status = FAIL
+        explanation = (f"ENN+fuzzy overshoots more than PD on {', '.join(worse)}; B4 passes "
+                       "only if no component is worse. " + _force_diagnosis(rep)
+                       + _shortened_note(rep))
+    elif not decided:
+        status, explanation = NOT_EVALUATED, (
+            "no component's error crosses zero under either controller: nothing to compare.")
+    else:
+        status, explanation = PASS, ""
+    undecided = [FORCE_COMPONENTS[c] for c, o in outcomes.items() if o == UNDECIDED_COMPONENT]
+    detail = "; ".join(parts) + (f". Decided on {len(decided)} of {len(pairs)} components"
+                                 if undecided else "")
+    return Check("B4", "Figs. 5–7: E2 overshoot of the force error (how far e_F crosses zero, "
+                 "% of e_F(0)) of ENN+fuzzy ≤ PD's on every component (F_x, F_y, F_φ)",
+                 status, detail, explanation,
+                 {c: {"enn_fpd": e, "pd": p, "outcome": outcomes[c]}
+                  for c, (e, p) in pairs.items()})
+
+
 def tier_b_checks(rep: Reproduction) -> list[Check]:
     """Tier B of spec §7.4: the paper's claims, B1–B11, ENN+fuzzy against PD. Never gating."""
     m = _Metrics(rep)
@@ -639,13 +750,7 @@ def tier_b_checks(rep: Reproduction) -> list[Check]:
                  + _position_diagnosis(rep)),
         {c: {"enn_fpd": e, "pd": p} for c, (e, p) in settle.items()}))
 
-    over = {c: m.pair("E2", f"overshoot_F_{c}") for c in ("y", "phi")}
-    checks.append(_check(
-        rep, "B4", "Figs. 6–7: E2 overshoot of the force error (F_y, F_φ) of ENN+fuzzy ≤ PD's",
-        _all([_holds(lambda e=e, p=p: e <= p, e, p) for e, p in over.values()]),
-        "; ".join(m.text("E2", f"overshoot_F_{c}") for c in over),
-        lambda: _force_diagnosis(rep),
-        {c: {"enn_fpd": e, "pd": p} for c, (e, p) in over.items()}))
+    checks.append(_force_overshoot_check(rep))
 
     over = {c: m.pair("E1", f"overshoot_{c}") for c in ("x", "y", "phi")}
     checks.append(_check(
@@ -781,10 +886,140 @@ def _force_y_error_is_zero(rep: Reproduction) -> bool:
 
 
 def claim_findings(rep: Reproduction, claim: Claim) -> tuple[bool, ...]:
-    """The parts of ``claim`` measured outside its Tier B checks (see :func:`claim_verdict`)."""
+    """The parts of ``claim`` measured outside its Tier B checks (see :func:`claim_verdict`).
+
+    Fig. 5: “the F_y error remains zero”. Figs. 10–13: ENN+fuzzy is no worse than PD with the
+    Raibert–Craig selection too (the paper does not say which selection it means), and the
+    robot avoids the obstacles with its wheels, not only with its task point.
+    """
     if claim.figures == "Fig. 5" and "E2" in rep.scenarios:
         return (_force_y_error_is_zero(rep),)
+    if claim.figures == "Figs. 10–13":
+        return (not _selection_comparisons(rep)[1], _wheels_clear(rep))
     return ()
+
+
+#: The Raibert–Craig variants of the obstacle scenarios (spec §2.4), for the Figs. 10–13 claim.
+RC_SCENARIOS = ("E3rc", "E4rc")
+
+
+def _planar_errors(rep: Reproduction, name: str) -> dict[str, tuple[float, float]]:
+    """B10's composite errors of a scenario: {"IAE_xy": (ENN+fuzzy, PD), "IAE_F": ...}."""
+    m = _Metrics(rep)
+    return {what: (m.sum_of(name, METHOD, keys), m.sum_of(name, BASELINE, keys))
+            for what, keys in (("IAE_xy", PLANAR_IAE), ("IAE_F", PLANAR_FORCE_IAE))}
+
+
+def _selection_comparisons(rep: Reproduction) -> tuple[list[str], list[str]]:
+    """B10's comparison on the Raibert–Craig scenarios: (every comparison, those where
+    ENN+fuzzy is worse than PD), as text."""
+    units = {"IAE_xy": "m·s", "IAE_F": "N·s"}
+    every, worse = [], []
+    for name in RC_SCENARIOS:
+        if name not in rep.scenarios:
+            continue
+        for what, (enn, pd) in _planar_errors(rep, name).items():
+            text = f"{name} {what} ENN+fuzzy {_num(enn)}, PD {_num(pd)} {units[what]}"
+            every.append(text)
+            if _defined(enn, pd) and enn > pd:
+                worse.append(text + (f" ({_num(_change(enn, pd), 3)} % more)" if pd > 0 else ""))
+    return every, worse
+
+
+def _wheels_clear(rep: Reproduction) -> bool:
+    """Both wheel contact points stay outside every obstacle in E3 and E4 (PD and ENN+fuzzy)."""
+    return all(rep.body[RunSpec(n, c).key].wheels > 0.0
+               for n in OBSTACLE_SCENARIOS for c in (BASELINE, METHOD))
+
+
+def _millimetres(value: float) -> str:
+    return _num(1000.0 * value, 3)
+
+
+def _signed_mm(value: float) -> str:
+    return ("+" if value > 0 else "") + _millimetres(value) + " mm"
+
+
+def _change(value: float, reference: float) -> float:
+    """Relative change of ``value`` against ``reference`` [%]."""
+    return 100.0 * (value / reference - 1.0) if reference else math.nan
+
+
+def _signed(percent: float) -> str:
+    return ("+" if percent > 0 else "") + _num(percent, 2) + " %"
+
+
+def _avoidance_qualification(rep: Reproduction) -> str:
+    """What the numbers behind the Figs. 10–13 verdict show: how small the differences are,
+    which half of the method makes them, the Raibert–Craig runs and the robot's body."""
+    m = _Metrics(rep)
+    checks = {c.id: c for c in rep.tier_b}
+    sizes, largest = [], 0.0
+    for name in OBSTACLE_SCENARIOS:
+        duration = m(name, METHOD, "duration")
+        mean = {c: m.sum_of(name, c, PLANAR_IAE) / duration for c in (BASELINE, METHOD)}
+        rho = {c: m(name, c, "rho_min") for c in (BASELINE, METHOD)}
+        final = {c: m(name, c, "e_final_xy") for c in (BASELINE, METHOD)}
+        differences = [v[METHOD] - v[BASELINE] for v in (mean, rho, final)]
+        largest = max(largest, *(abs(v) for v in differences))
+        sizes.append(f"{name}: {_signed_mm(differences[0])} in mean |e_x| + mean |e_y| (PD "
+                     f"{_millimetres(mean[BASELINE])} mm), {_signed_mm(differences[1])} in ρ_min, "
+                     f"{_signed_mm(differences[2])} in the final ‖e_xy‖ (PD "
+                     f"{_millimetres(final[BASELINE])} mm)")
+    extent = min(m(n, BASELINE, "path_length") for n in OBSTACLE_SCENARIOS)
+    size = ("every one of these differences is below a millimetre" if largest < 1e-3 else
+            f"the largest of these differences is {_millimetres(largest)} mm")
+    if largest < 0.01 * extent:
+        size += (f", under 1 % of the {_num(extent, 3)} m path and invisible in Figs. 10–13, "
+                 "where the two paths lie on top of each other")
+    passed = all(checks[i].status == PASS for i in ("B10", "B11") if i in checks)
+    parts = [("B10 and B11 pass, but what they measure is small" if passed else
+              "What B10 and B11 measure is small") + ". ENN+fuzzy against PD, "
+             + "; ".join(sizes) + f": {size}."]
+
+    enn_alone, fuzzy_alone, fuzzy_on_enn, rows = [], [], [], []
+    for name in OBSTACLE_SCENARIOS:
+        for what, keys in (("IAE_xy", PLANAR_IAE), ("IAE_F", PLANAR_FORCE_IAE)):
+            v = {c: m.sum_of(name, c, keys) for c in CONTROLLERS}
+            changes = (_change(v["enn_pd"], v["pd"]), _change(v["fpd"], v["pd"]),
+                       _change(v["enn_fpd"], v["enn_pd"]))
+            if not all(math.isfinite(c) for c in changes):
+                continue   # an error that is zero for PD (e.g. never inside a zone): no ratio
+            enn_alone.append(changes[0])
+            fuzzy_alone.append(changes[1])
+            fuzzy_on_enn.append(changes[2])
+            rows.append(f"{name} {what}: ENN alone {_signed(changes[0])}, fuzzy alone "
+                        f"{_signed(changes[1])}, fuzzy on top of the ENN {_signed(changes[2])}")
+    fuzzy_effects = [abs(c) for c in fuzzy_alone + fuzzy_on_enn]
+    if enn_alone and all(c < 0 for c in enn_alone) \
+            and max(fuzzy_effects) < 0.5 * min(abs(c) for c in enn_alone):
+        source = (f"the improvement is the Elman networks': they alone lower these errors by "
+                  f"{_num(min(abs(c) for c in enn_alone), 2)}–"
+                  f"{_num(max(abs(c) for c in enn_alone), 2)} %, while the self-tuning fuzzy "
+                  f"gains, the other half of the paper's method, change them by at most "
+                  f"{_num(max(fuzzy_effects), 2)} %, alone or on top of the networks")
+    else:
+        source = "both halves of the method contribute to the differences"
+    parts.append(f"Against the ablations (FPD: fuzzy gains alone, ENN+PD: networks alone) — "
+                 f"{'; '.join(rows)} — {source}.")
+
+    every, worse = _selection_comparisons(rep)
+    if every:
+        parts.append("With the Raibert–Craig selection (spec §2.4: the contact normal under force "
+                     "control, the rest under position control), the same comparison gives "
+                     + "; ".join(every) + ": "
+                     + (f"ENN+fuzzy is worse than PD on {'; '.join(worse)}, so “more accurate” "
+                        "depends on a switch rule the paper does not give."
+                        if worse else "ENN+fuzzy is no worse than PD there either."))
+    wheels = {n: min(rep.body[RunSpec(n, c).key].wheels for c in (BASELINE, METHOD))
+              for n in OBSTACLE_SCENARIOS}
+    inside = [f"{n} by {_num(-100 * w, 2)} cm" for n, w in wheels.items() if w <= 0]
+    parts.append("“Can successfully avoid obstacles” holds for the task point, the one point the "
+                 "avoidance protects: "
+                 + (f"the inner wheel's contact point enters the obstacle ({', '.join(inside)}; "
+                    "see “The robot's body” below)." if inside else
+                    "the wheels stay clear too (see “The robot's body” below)."))
+    return " ".join(parts)
 
 
 # ------------------------------------------------------------------------------- assumptions
@@ -825,11 +1060,16 @@ ASSUMPTIONS = (
                setting="scenario `[force]` `stiffness`, `influence_width`"),
     Assumption("Desired clearance ρ_d = ρ0 − f_nd/k_e with f_nd = ‖(f_xd, f_yd)‖ = 2√2 N",
                "§3", setting="scenario `[force]` `desired_normal_force`"),
+    Assumption("The robot's body: wheel contact points at ±l/2 beside the axle midpoint and a "
+               "footprint circle about it; the avoidance protects the task point only, as the "
+               "paper's does, unless the obstacles are grown by the footprint", "§3.1",
+               ("body_radius", "keep_body_clear")),
     Assumption("Ḟ := K_e Ż; on the path F_d = F(Z_d(t)), Ḟ_d = K_e Ż_d, F̈_d = K_e Z̈_d",
                "§2.3", setting="fixed in the Fig. 1 reference and force blocks"),
     Assumption("E1/E2: step set-points; E3/E4: planned shortest path at clearance ρ_d with a "
-               "min-jerk time law over T_r; E3lit: straight min-jerk line", "§2.6, §8.23",
-               setting="scenario `[reference]` `kind`, `ramp_time`"),
+               "min-jerk time law over T_r, ending at the heading the path leaves (a goal "
+               "heading is refused for a path); E3lit: straight min-jerk line", "§2.6, §8.23",
+               setting="scenario `[reference]` `kind`, `goal`, `ramp_time`"),
     Assumption("Feasible heading reference: the look-ahead point's internal dynamics integrated "
                "along the path, not the path tangent", "§2.6",
                setting="fixed in the Fig. 1 reference block"),
@@ -1001,12 +1241,24 @@ def extra_figures(rep: Reproduction, folder: Path) -> list[tuple[str, str, list[
     clearance = []
     for name in OBSTACLE_SCENARIOS:
         scenario = rep.scenarios[name]
-        saved = plots.clearance_over_time(rep.pair(name), scenario.desired_clearance,
-                                          influence_width=scenario.influence_width,
-                                          path=folder / f"clearance_{name}",
-                                          title=f"{name} — clearance to the obstacles")
-        clearance.append(_figure(saved, f"{name} — clearance ρ(t) of the task point to each "
-                                 "obstacle surface, PD and ENN+fuzzy."))
+        runs = {label: with_body_signals(result) for label, result in rep.pair(name).items()}
+        if rep.variants:
+            runs.update({f"{CONTROLLER_LABELS[c]}, body kept clear":
+                         with_body_signals(rep.variant(name, c)) for c in (BASELINE, METHOD)})
+        radius = scenario.options["body_radius"]
+        saved = plots.clearance_over_time(
+            runs, scenario.desired_clearance, influence_width=scenario.influence_width,
+            path=folder / f"clearance_{name}", title=f"{name} — clearance to the obstacles",
+            panels=[("clearance_task", "task point P_d (the point the avoidance protects)"),
+                    ("clearance_wheels", "nearer wheel contact point"),
+                    ("clearance_footprint", f"footprint circle, radius {radius:g} m about "
+                     "the axle midpoint")])
+        clearance.append(_figure(saved, (
+            f"{name} — clearance ρ(t) to each real obstacle surface of the task point (top), "
+            "the nearer wheel contact point (middle) and the footprint circle (bottom), PD and "
+            "ENN+fuzzy" + (", each also with the option keep_body_clear (obstacles grown by "
+                           "the footprint radius for the avoidance)" if rep.variants else "")
+            + ". Below zero the part is inside the obstacle.")))
     runs = {f"{name} {CONTROLLER_LABELS[c]}": rep.result(name, c)
             for name in OBSTACLE_SCENARIOS for c in (BASELINE, METHOD)}
     saved = plots.switch_signal(runs, path=folder / "switch_E3_E4",
@@ -1123,6 +1375,11 @@ def metrics_document(rep: Reproduction) -> dict:
                   "values": list(rep.sweep.values), "scenarios": sweep_table(rep)},
         "tier_a": {c.id: c.as_json() for c in rep.tier_a},
         "tier_b": {c.id: c.as_json() for c in rep.tier_b},
+        "body_clearance": {key: clearance.as_json() for key, clearance in rep.body.items()},
+        "body_clear_runs": {key: {"scenario": spec.scenario, "controller": spec.controller,
+                                  "overrides": dict(spec.overrides),
+                                  "metrics": rep.variant_summaries[key]}
+                            for key, spec in rep.variants.items()},
     }
 
 
@@ -1148,11 +1405,13 @@ TABLE_KEYS = {
                  "tau_max", "path_length", "v_max", "e_final_xy"),
     "force": ("IAE_F_x", "IAE_F_y", "IAE_F_phi", "ess_F_x", "ess_F_y", "ess_F_phi",
               "ess_F_norm", "overshoot_F_x", "overshoot_F_y", "overshoot_F_phi", "t_settle_F_x",
-              "t_settle_F_y", "rho_min", "t_zone", "TV_theta_R", "TV_theta_L", "effort",
-              "tau_max", "path_length", "v_max"),
+              "t_settle_F_y", "rho_min", "rho_min_wheel", "rho_min_body", "body_collision",
+              "t_zone", "TV_theta_R", "TV_theta_L", "effort", "tau_max", "path_length",
+              "v_max"),
     "hybrid": ("IAE_x", "IAE_y", "IAE_phi", "ess_norm", "IAE_F_x", "IAE_F_y", "ess_F_norm",
-               "rho_min", "rho_err", "collision", "t_zone", "switches", "TV_theta_R",
-               "TV_theta_L", "effort", "tau_max", "path_length", "v_max", "e_final_xy"),
+               "rho_min", "rho_err", "collision", "rho_min_wheel", "rho_min_body",
+               "body_collision", "t_zone", "switches", "TV_theta_R", "TV_theta_L", "effort",
+               "tau_max", "path_length", "v_max", "e_final_xy"),
 }
 
 
@@ -1174,12 +1433,18 @@ def _verdict_rows(rep: Reproduction) -> list[tuple[str, str, str, str]]:
 
 def _write_intro(doc: Document, rep: Reproduction, n_runs: int) -> None:
     scale = rep.duration_scale
+    sample_times = sorted({s.sample_time for s in rep.scenarios.values()})
+    variants = (f", and {len(rep.variants)} more with the robot's body kept clear"
+                if rep.variants else "")
     doc.paragraph(
         "Generated by `toolkit report` from the code in this repository: every experiment of "
         "the paper *Elman Fuzzy Adaptive Control for Obstacle Avoidance of Mobile Robots Using "
-        "Hybrid Force/Position Incorporation* as specified in the project's reading of it "
-        "(spec §7), simulated with the compiled Fig. 1 diagram (T_s = 1 ms), measured (§7.3) "
-        f"and checked (§7.4). {n_runs} runs, toolkit {__version__}.")
+        "Hybrid Force/Position Incorporation* as specified in the project's reading of it, "
+        f"the model document {doc.link(MODEL_DOCUMENT, 'MODEL.md')} (“spec §N” below is its "
+        "section N: the equations as implemented and every assumption the paper leaves open; "
+        "§7 the experiments), simulated with the compiled Fig. 1 diagram (T_s = "
+        + ", ".join(f"{1000 * t:g} ms" for t in sample_times) + "), measured (§7.3) "
+        f"and checked (§7.4). {n_runs} runs{variants}, toolkit {__version__}.")
     if scale < 1.0:
         doc.paragraph(f"**Shortened run:** every duration is scaled by {scale:g}. The numbers "
                       "show that the pipeline works; they are not the reproduction. Run "
@@ -1236,11 +1501,19 @@ def _write_claims(doc: Document, rep: Reproduction, figures: Mapping[str, list[F
             m = _Metrics(rep)
             holds = ("it does" if _force_y_error_is_zero(rep) else
                      f"here it does not (threshold {ZERO_FORCE_ERROR:g} N)")
+            b4 = checks["B4"].values.get("x", {})
+            outcome = {BETTER: "no longer than PD's", WORSE: "longer than PD's",
+                       UNDECIDED_COMPONENT: "undecided (neither overshoots)"}.get(
+                           b4.get("outcome"), "not evaluated")
             doc.paragraph("“The F_y error remains zero”: "
                           + m.text("E2", "ess_F_y", "e_ssF_y") + f"; {holds}. "
-                          "“The transient is shorter” has no Tier B check; for comparison, "
-                          + m.text("E2", "overshoot_F_x") + "; "
-                          + m.text("E2", "t_settle_F_x") + ".")
+                          "“The transient is shorter”: B4 (under Figs. 6–7) compares the "
+                          "overshoot on every force component, F_x included: "
+                          + m.text("E2", "overshoot_F_x") + f", so ENN+fuzzy's F_x transient "
+                          f"is {outcome}; " + m.text("E2", "t_settle_F_x") + ".")
+        if claim.figures == "Figs. 10–13" and all(n in rep.scenarios
+                                                 for n in OBSTACLE_SCENARIOS):
+            doc.paragraph(_avoidance_qualification(rep))
         for fig in figures.get(claim.figures, ()):
             doc.figure(fig.image, fig.caption, extra=fig.extra)
 
@@ -1257,6 +1530,128 @@ def _write_metrics(doc: Document, rep: Reproduction, json_file: Path, csv_file: 
                      for c in CONTROLLERS}
         doc.heading(f"{name} ({scenario.mode})", 3)
         doc.raw(metrics_table(summaries, TABLE_KEYS[scenario.mode], rep.units))
+
+
+def body_rows(rep: Reproduction) -> list[tuple[str, ...]]:
+    """The body-clearance table: per E3/E4 run (plain and body-clear) and obstacle, the
+    minimum clearance [m] of the task point, each wheel contact point and the footprint."""
+    rows = []
+    for name in OBSTACLE_SCENARIOS:
+        for overrides in ((), BODY_CLEAR):
+            for controller in (BASELINE, METHOD):
+                key = RunSpec(name, controller, overrides).key
+                if key not in rep.body:
+                    continue
+                body = rep.body[key]
+                for k, (ox, oy, radius) in enumerate(body.obstacles):
+                    rows.append((name, CONTROLLER_LABELS[controller],
+                                 "kept clear" if overrides else "paper (task point only)",
+                                 f"#{k} ({ox:g}, {oy:g})",
+                                 *(_num(body.minima[part][k]) for part in BODY_PARTS)))
+    return rows
+
+
+def _body_findings(rep: Reproduction) -> str:
+    """The body paragraph's numbers: how far the wheels get in, and what keeping clear costs."""
+    m, parts = _Metrics(rep), []
+    for name in OBSTACLE_SCENARIOS:
+        runs = []
+        for controller in (BASELINE, METHOD):
+            body = rep.body[RunSpec(name, controller).key]
+            part, k = min(((p, k) for p in ("wheel_R", "wheel_L")
+                           for k in range(len(body.obstacles))),
+                          key=lambda pk: body.minima[pk[0]][pk[1]])
+            value = body.minima[part][k]
+            where = (f"enters obstacle #{k} by {_num(-100 * value, 2)} cm" if value < 0 else
+                     f"keeps {_num(100 * value, 2)} cm from obstacle #{k}")
+            runs.append(f"with {CONTROLLER_LABELS[controller]} the {BODY_PART_LABELS[part]}'s "
+                        f"contact point {where} while the task point keeps "
+                        f"{_num(body.minimum('task_point'))} m")
+        parts.append(f"in {name} " + "; ".join(runs))
+    radius = DEFAULT_OPTIONS["body_radius"]
+    robot = rep.result(OBSTACLE_SCENARIOS[0], BASELINE).metadata["robot"]
+    half_track = 0.5 * robot["l"]
+    text = [f"The paper's avoidance protects a point. The virtual force, the switch S and the "
+            f"planned path act on the task point P_d alone (spec §3), which keeps the desired "
+            f"clearance ρ_d = {_num(rep.scenarios[OBSTACLE_SCENARIOS[0]].desired_clearance)} m "
+            f"from each obstacle surface; the wheels sit half a track ({_num(half_track)} m) to "
+            f"either side of the axle midpoint, d = {_num(robot['d'])} m behind P_d, and nothing "
+            f"keeps them out: " + "; ".join(parts)
+            + f". The table measures the body to the real obstacles (spec §3.1): both wheel "
+            f"contact points and a footprint circle of radius `body_radius` (default "
+            f"{radius:g} m" + (", the half-track: the smallest circle about the axle midpoint "
+                               "that holds both wheel contact points"
+                               if math.isclose(radius, half_track) else "")
+            + ") around the axle midpoint; a negative clearance is a collision."]
+    if rep.variants:
+        kept, broken = [], []
+        for key, spec in rep.variants.items():
+            body, v = rep.body[key], rep.variant_summaries[key]
+            label = f"{spec.scenario} {CONTROLLER_LABELS[spec.controller]}"
+            kept.append(f"{label}: footprint {_num(body.minimum('footprint'))} m, wheels "
+                        f"{_num(body.wheels)} m, path length {_num(v['path_length'])} m "
+                        f"(without the option "
+                        f"{_num(m(spec.scenario, spec.controller, 'path_length'))} m)")
+            limits = _a8_failures(v)
+            if limits:
+                broken.append(f"{label} ({', '.join(limits)})")
+        clear = all(rep.body[k].wheels > 0 and rep.body[k].minimum("footprint") > 0
+                    for k in rep.variants)
+        text.append(
+            "The option `keep_body_clear = true` grows every obstacle by `body_radius` for the "
+            "planner, the virtual force and the switch, so the task point keeps ρ_d from the "
+            "grown surface and the footprint at least ρ_d − d from the real one (up to the "
+            "tracking error): " + "; ".join(kept) + ". "
+            + ("The body stays clear in every one of these runs." if clear else
+               "The body still touches an obstacle in some of these runs.")
+            + (" The price shows in the control: against the grown obstacles, A8's limits "
+               "(spec §7.4) are missed by " + "; ".join(broken) + " — "
+               + ("the grown obstacles' influence zones overlap in "
+                  + ", ".join(sorted({rep.variants[k].scenario for k in rep.variants
+                                      if _zones_overlap(rep, k)}))
+                  + ", where the virtual forces of two obstacles add up. "
+                  if any(_zones_overlap(rep, k) for k in rep.variants) else "")
+               + "Keeping the body clear this way is an option to examine, not a fix of the "
+               "paper's method." if broken else
+               " Every one of them also meets A8's limits (spec §7.4) against the grown "
+               "obstacles."))
+    return " ".join(text)
+
+
+def _a8_failures(metrics: Mapping[str, Any]) -> list[str]:
+    """Which of A8's limits a run's metrics miss, as text (empty: all met)."""
+    failures = []
+    if metrics["collision"]:
+        failures.append("collision")
+    if metrics["rho_err"] > A8_CLEARANCE_ERROR:
+        failures.append(f"|ρ_min − ρ_d| = {_num(metrics['rho_err'])} m")
+    if metrics["e_final_xy"] > A8_FINAL_ERROR:
+        failures.append(f"final ‖e_xy‖ = {_num(metrics['e_final_xy'])} m")
+    if metrics["tau_max"] > A8_TORQUE:
+        failures.append(f"τ_max = {_num(metrics['tau_max'])} N·m")
+    if metrics["switches"] > A8_SWITCHES:
+        failures.append(f"{format_metric('switches', metrics['switches'])} switches")
+    return failures
+
+
+def _zones_overlap(rep: Reproduction, key: str) -> bool:
+    """Whether the influence zones of two obstacles, as the run ``key``'s avoidance saw them
+    (grown by the footprint with keep_body_clear), overlap."""
+    spec = rep.variants.get(key) or rep.specs[key]
+    scenario = rep.scenarios[spec.scenario]
+    grow = rep.body[key].body_radius if dict(spec.overrides).get("keep_body_clear") else 0.0
+    reach = scenario.influence_width + grow
+    rows = [(o.x, o.y, o.radius) for o in scenario.obstacles]
+    return any(math.dist(a[:2], b[:2]) < a[2] + b[2] + 2 * reach
+               for i, a in enumerate(rows) for b in rows[i + 1:])
+
+
+def _write_body(doc: Document, rep: Reproduction) -> None:
+    doc.heading("The robot's body", 3)
+    doc.paragraph(_body_findings(rep))
+    doc.table(["scenario", "controller", "avoidance", "obstacle"]
+              + [f"{BODY_PART_LABELS[p]} [m]" for p in BODY_PARTS], body_rows(rep),
+              ["l"] * 4 + ["r"] * len(BODY_PARTS))
 
 
 def _write_sweep(doc: Document, rep: Reproduction, figures: Sequence[FigureFile]) -> None:
@@ -1386,6 +1781,7 @@ def write_report(out: Path | str, rep: Reproduction, *, rerun: bool = True,
                 doc.paragraph(text)
             for fig in figs:
                 doc.figure(fig.image, fig.caption, extra=fig.extra)
+        _write_body(doc, rep)
         _write_sweep(doc, rep, sweep)
         _write_recordings(doc, recordings)
         _write_metrics(doc, rep, json_file, csv_file)

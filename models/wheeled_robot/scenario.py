@@ -20,7 +20,7 @@ File layout (see ``scenarios/E4.toml``)::
 
     [reference]
     kind = "path"              # step | minjerk | path
-    goal = [2.0, 2.0, 45.0]    # x [m], y [m], phi [deg]
+    goal = [2.0, 2.0]          # x [m], y [m]; step and minjerk also take phi [deg] third
     ramp_time = 5.0            # [s], minjerk and path
 
     [force]
@@ -48,6 +48,8 @@ from pathlib import Path
 from toolkit.errors import ScenarioError
 from toolkit.model import did_you_mean
 from toolkit.parameters import key_line, read_toml
+
+from .body import body_radius
 
 SCENARIO_DIR = Path(str(resources.files("toolkit.models.wheeled_robot") / "scenarios"))
 
@@ -77,6 +79,8 @@ DEFAULT_OPTIONS: dict[str, object] = {
     "enn_seed_force": 1,                 # §4
     "integrator": "rk4",                 # §6: plant integration per sample
     "substeps": 1,                       # §6
+    "body_radius": 0.25,                 # §3.1: footprint circle about the axle midpoint [m]
+    "keep_body_clear": False,            # §3.1: plan and avoid with obstacles grown by body_radius
 }
 
 _TOP = {"name", "description", "mode", "selection", "duration", "sample_time", "start",
@@ -108,7 +112,7 @@ class Scenario:
     sample_time: float
     start: tuple[float, float, float | None]   # phi None = direction of the path's first segment
     reference: str
-    goal: tuple[float, float, float]           # x [m], y [m], phi [rad]
+    goal: tuple[float, float, float | None]    # x [m], y [m], phi [rad]; None: path's own end
     ramp_time: float
     stiffness: float
     influence_width: float
@@ -164,6 +168,25 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         p = shipped
     data, text = read_toml(p, ScenarioError)
     return _parse(data, text, p)
+
+
+def _path_goal(value, where: str) -> tuple[float, float, None]:
+    """The goal (x, y) of a path reference. A path ends at the heading its feasible-heading
+    dynamics leave the robot with (§2.6), which no goal heading can change: one is refused
+    rather than silently ignored."""
+    numeric = isinstance(value, list) and all(
+        isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c)
+        for c in value)
+    if numeric and len(value) == 3:
+        raise ScenarioError(
+            f"{where}: reference.goal = {value!r} gives a goal heading, but kind = \"path\" ends "
+            "at the heading the path leaves the robot with (the feasible heading, §2.6), not at "
+            f"a chosen one; write goal = [{value[0]!r}, {value[1]!r}], or use kind = \"minjerk\" "
+            "for a straight reference that ends at a heading")
+    if not numeric or len(value) != 2:
+        raise ScenarioError(f"{where}: reference.goal must be a list of two numbers [x, y] for "
+                            f"kind = \"path\", got {value!r}")
+    return float(value[0]), float(value[1]), None
 
 
 def _parse(data: dict, text: str, path: Path) -> Scenario:
@@ -238,8 +261,10 @@ def _parse(data: dict, text: str, path: Path) -> Scenario:
     check_keys(ref, _REF, "reference", "[reference]")
     kind = choice(ref, "kind", REFERENCES, "step", "reference")
     if "goal" not in ref:
-        raise ScenarioError(f"{path}: [reference] needs goal = [x, y, phi_deg]")
-    goal = triple(ref, "goal", "reference", "[reference]")
+        raise ScenarioError(f"{path}: [reference] needs goal = "
+                            + ("[x, y]" if kind == "path" else "[x, y, phi_deg]"))
+    goal = _path_goal(ref["goal"], at("goal", "reference")) if kind == "path" else \
+        triple(ref, "goal", "reference", "[reference]")
     ramp = number(ref, "ramp_time", "reference", "[reference]", default=5.0, positive=True)
     if kind == "step" and "ramp_time" in ref:
         raise ScenarioError(f"{at('ramp_time', 'reference')}: reference.ramp_time has no effect "
@@ -292,6 +317,7 @@ def _parse(data: dict, text: str, path: Path) -> Scenario:
             raise ScenarioError(f"{at(key, 'options')}: option {key} must be a "
                                 f"{type(default).__name__} like {default!r}, got {value!r}")
         options[key] = float(value) if isinstance(default, float) else value
+    body_radius(options, at("body_radius", "options"))
 
     return Scenario(name=str(name), description=str(data.get("description", "")), mode=mode,
                     selection=selection, duration=duration, sample_time=ts, start=start_pose,

@@ -323,31 +323,63 @@ def path_top_view(results: Mapping[str, SimResult], obstacles: Iterable[Sequence
 def clearance_over_time(results: Mapping[str, SimResult], desired_clearance: float, *,
                         path: Path | str, influence_width: float | None = None,
                         signal: str = "clearance", title: str | None = None,
-                        formats: Sequence[str] = ("png",)) -> SavedFigure:
+                        formats: Sequence[str] = ("png",),
+                        panels: Sequence[tuple[str, str]] = ()) -> SavedFigure:
     """Clearance ρ_i(t) to each obstacle for several runs, with the ρ_d and 0 (collision) lines.
 
     ``desired_clearance`` ρ_d [m] is dashed; ``influence_width`` ρ0 [m], if given, dotted. Runs
-    differ by colour, obstacles by line style.
+    differ by colour, obstacles by line style. ``panels`` = ``[(signal, heading), ...]`` draws
+    one panel per clearance signal (stacked, one time axis; e.g. several points of a body), ρ_d
+    and ρ0 in the first, the collision line in each; by default one panel of ``signal``.
     """
-    styles = ("-", "-.", (0, (5, 1.5, 1, 1.5, 1, 1.5)), (0, (1, 1)))
     with matplotlib.rc_context(_STYLE):
         colors = _check_results(results, "clearance_over_time")
-        fig = _new_figure()
-        ax = fig.add_subplot()
-        for label, res in results.items():
-            components = res.info[signal].components
-            for k, component in enumerate(components):
-                name = label if len(components) == 1 else f"{label}, obstacle {component}"
-                ax.plot(res.time, res[signal][:, k], color=colors[label],
-                        linestyle=styles[k % len(styles)], label=name)
+        if not panels:
+            fig = _new_figure()
+            ax = fig.add_subplot()
+            _clearance_lines(ax, results, signal, colors)
+            _clearance_references(ax, desired_clearance, influence_width)
+            _finish_time_axes(ax, title, "clearance ρ [m]")
+            return _save(fig, path, formats)
+        fig = _new_figure((PANEL_SIZE[0] * 1.25, 1.0 + 2.6 * len(panels)))
+        axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
+        for k, (ax, (name, heading)) in enumerate(zip(axes, panels)):
+            _clearance_lines(ax, results, name, colors)
+            _clearance_references(ax, desired_clearance if k == 0 else None,
+                                  influence_width if k == 0 else None)
+            ax.set_title(heading, fontsize="medium")
+            ax.set_ylabel("clearance ρ [m]")
+        axes[0].legend(loc="best", fontsize="small", ncol=2)
+        axes[-1].set_xlabel("time t [s]")
+        if title:
+            fig.suptitle(title)
+    return _save(fig, path, formats)
+
+
+_CLEARANCE_STYLES = ("-", "-.", (0, (5, 1.5, 1, 1.5, 1, 1.5)), (0, (1, 1)))
+
+
+def _clearance_lines(ax, results: Mapping[str, SimResult], signal: str,
+                     colors: Mapping[str, str]) -> None:
+    """One line per run and obstacle (component) of the clearance ``signal``."""
+    for label, res in results.items():
+        values = res[signal]   # an unknown signal raises the error that lists the recorded ones
+        components = res.info[signal].components
+        for k, component in enumerate(components):
+            name = label if len(components) == 1 else f"{label}, obstacle {component}"
+            ax.plot(res.time, values[:, k], color=colors[label],
+                    linestyle=_CLEARANCE_STYLES[k % len(_CLEARANCE_STYLES)], label=name)
+
+
+def _clearance_references(ax, desired_clearance: float | None,
+                          influence_width: float | None) -> None:
+    if desired_clearance is not None:
         ax.axhline(desired_clearance, color="black", linestyle="--", linewidth=1.0,
                    label=f"desired ρ_d = {desired_clearance:.3g} m")
-        if influence_width is not None:
-            ax.axhline(influence_width, color="0.4", linestyle=":", linewidth=1.0,
-                       label=f"zone edge ρ0 = {influence_width:g} m")
-        ax.axhline(0.0, color=ZONE_COLOR, linewidth=1.2, label="collision (ρ = 0)")
-        _finish_time_axes(ax, title, "clearance ρ [m]")
-    return _save(fig, path, formats)
+    if influence_width is not None:
+        ax.axhline(influence_width, color="0.4", linestyle=":", linewidth=1.0,
+                   label=f"zone edge ρ0 = {influence_width:g} m")
+    ax.axhline(0.0, color=ZONE_COLOR, linewidth=1.2, label="collision (ρ = 0)")
 
 
 def switch_signal(results: Mapping[str, SimResult], *, path: Path | str, signal: str = "S",
