@@ -1135,8 +1135,8 @@ PAPER_ERRORS = (
     "(§8.14, §8.15).",
     "A scalar Φ is added to a 3-vector (§8.16); the virtual force, obstacle positions, start "
     "pose, durations, ENN and fuzzy details are not given (§8.18–8.20).",
-    "Step set-points with Table III gains give v_max ≈ 48 m/s and τ_max ≈ 7·10³ N·m; E1/E2 keep "
-    "them as the paper's literal experiments (§8.22).",
+    "Step set-points with Table III gains demand speeds and torques no real drive delivers "
+    "(measured under Experiments); E1/E2 keep them as the paper's literal experiments (§8.22).",
 )
 
 
@@ -1475,9 +1475,11 @@ def _write_setup(doc: Document, rep: Reproduction, diagram_file: Path | None) ->
                 for n in ("E1", "E2") if n in rep.scenarios for c in ("pd", "enn_fpd")]
         path = [(rep.metric(n, c, "v_max"), rep.metric(n, c, "tau_max"))
                 for n in ("E3", "E4") if n in rep.scenarios for c in ("pd", "enn_fpd")]
+        e1 = rep.scenarios["E1"]
+        jump = math.dist(e1.start[:2], e1.goal[:2])
         doc.paragraph(
             "E1 and E2 keep the paper's step set-points with the Table III gains, so they ask the "
-            "robot for a 2.8 m jump at once: PD and ENN+fuzzy reach "
+            f"robot for a {_num(jump, 2)} m jump at once: PD and ENN+fuzzy reach "
             f"v_max up to {_num(max(v for v, _ in step))} m/s and τ_max up to "
             f"{_num(max(t for _, t in step))} N·m there, which no real drive delivers (spec "
             "§8.22). They test the controllers as the paper set them up, not physical motion. "

@@ -341,7 +341,7 @@ def clearance_over_time(results: Mapping[str, SimResult], desired_clearance: flo
             _clearance_references(ax, desired_clearance, influence_width)
             _finish_time_axes(ax, title, "clearance ρ [m]")
             return _save(fig, path, formats)
-        fig = _new_figure((PANEL_SIZE[0] * 1.25, 1.0 + 2.6 * len(panels)))
+        fig = _new_figure((PANEL_SIZE[0] * 1.25, 1.8 + 2.6 * len(panels)))
         axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
         for k, (ax, (name, heading)) in enumerate(zip(axes, panels)):
             _clearance_lines(ax, results, name, colors)
@@ -349,7 +349,9 @@ def clearance_over_time(results: Mapping[str, SimResult], desired_clearance: flo
                                   influence_width if k == 0 else None)
             ax.set_title(heading, fontsize="medium")
             ax.set_ylabel("clearance ρ [m]")
-        axes[0].legend(loc="best", fontsize="small", ncol=2)
+        # below the panels: many runs × obstacles would hide the curves inside one
+        fig.legend(*axes[0].get_legend_handles_labels(), loc="outside lower center",
+                   fontsize="small", ncol=3)
         axes[-1].set_xlabel("time t [s]")
         if title:
             fig.suptitle(title)
