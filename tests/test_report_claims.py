@@ -101,6 +101,9 @@ def test_b4_row_covers_every_force_component(written):
     row = next(line for line in markdown.splitlines() if line.startswith("| B4 |"))
     for component in ("F_x", "F_y", "F_φ"):
         assert f"{component}: " in row
+    # Fig. 5's "the transient is shorter" reads B4's F_x outcome, not a number typed in
+    assert re.search(r"so ENN\+fuzzy's F_x transient (overshoots (no )?more than PD's|overshoots "
+                     r"under neither controller|cannot be compared on this run);", markdown)
 
 
 def test_body_table_and_figure_show_task_point_wheels_and_footprint(written, tiny):

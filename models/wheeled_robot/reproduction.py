@@ -1504,15 +1504,15 @@ def _write_claims(doc: Document, rep: Reproduction, figures: Mapping[str, list[F
             holds = ("it does" if _force_y_error_is_zero(rep) else
                      f"here it does not (threshold {ZERO_FORCE_ERROR:g} N)")
             b4 = checks["B4"].values.get("x", {})
-            outcome = {BETTER: "no longer than PD's", WORSE: "longer than PD's",
-                       UNDECIDED_COMPONENT: "undecided (neither overshoots)"}.get(
-                           b4.get("outcome"), "not evaluated")
+            outcome = {BETTER: "overshoots no more than PD's", WORSE: "overshoots more than "
+                       "PD's", UNDECIDED_COMPONENT: "overshoots under neither controller"}.get(
+                           b4.get("outcome"), "cannot be compared on this run")
             doc.paragraph("“The F_y error remains zero”: "
                           + m.text("E2", "ess_F_y", "e_ssF_y") + f"; {holds}. "
                           "“The transient is shorter”: B4 (under Figs. 6–7) compares the "
                           "overshoot on every force component, F_x included: "
                           + m.text("E2", "overshoot_F_x") + f", so ENN+fuzzy's F_x transient "
-                          f"is {outcome}; " + m.text("E2", "t_settle_F_x") + ".")
+                          f"{outcome}; " + m.text("E2", "t_settle_F_x") + ".")
         if claim.figures == "Figs. 10–13" and all(n in rep.scenarios
                                                  for n in OBSTACLE_SCENARIOS):
             doc.paragraph(_avoidance_qualification(rep))
