@@ -134,3 +134,24 @@ def test_bad_layout_options_are_refused():
     with pytest.raises(ModelError, match="enn_hidden = 0 must be a positive integer"):
         layout_for("per_axis", 0)
     assert ElmanLayout(6, 4, 2).n_weights == 24 + 16 + 4 + 8 + 2
+
+
+@pytest.mark.parametrize("enn_out, n_hidden", [("per_axis", 8), ("broadcast", 5), ("per_axis", 17)])
+def test_dense_step_equals_the_sx_forward_pass_and_learning_step(enn_out, n_hidden):
+    """The MX matrix shape (loops in C) computes the same Φ_raw, h and w + (∂Φ_raw/∂w)ᵀ·gain as
+    the SX shape, to round-off (its sums run in another order)."""
+    layout = layout_for(enn_out, n_hidden)
+    w, u, c = random_network(layout, 5)
+    g = np.array([0.4, -0.25, 0.1])[:layout.n_out]
+    syms = [ca.MX.sym(n, k) for n, k in (("w", layout.n_weights), ("u", 6), ("c", n_hidden),
+                                         ("g", layout.n_out))]
+    dense = ca.Function("dense", syms, list(layout.dense_step(syms[0], syms[1], syms[2],
+                                                              PHI_MAX, syms[3])))
+    phi, h, w_next = (np.asarray(v).ravel() for v in dense(w, u, c, ETA / PHI_MAX * g))
+    phi_sx, h_sx = (np.asarray(v).ravel() for v in layout.forward(w, u, c, PHI_MAX))
+    step_sx = np.asarray(layout.learning_step(w, u, c, PHI_MAX, g, ETA)).ravel()
+    np.testing.assert_allclose(phi, phi_sx, rtol=1e-14, atol=1e-16)
+    np.testing.assert_allclose(h, h_sx, rtol=1e-14, atol=1e-16)
+    # |w| <= 0.5: one rounding of w + Δw is 5.6e-17
+    np.testing.assert_allclose(w_next, w + step_sx, rtol=0, atol=2e-16)
+    assert np.any(step_sx[:layout.slices["W2"].start] != 0)   # the hidden layer learns too

@@ -35,6 +35,10 @@ from toolkit.paths import build_dir, current_umask, write_if_changed
 
 #: Default optimisation flags: -O1, measured by ``benchmarks/codegen_flags.py`` (module docstring).
 DEFAULT_OPT_FLAGS: tuple[str, ...] = ("-O1",)
+#: Flags for code with loops (MX Functions: matrix operations of called blocks, see
+#: ``Block.called``): -O2 runs their dense loops 2-4x faster than -O1 (``benchmarks/enn_scaling.py``)
+#: and costs little compile time, as such code is short.
+LOOP_OPT_FLAGS: tuple[str, ...] = ("-O2",)
 #: Flags every shared library needs.
 BASE_FLAGS: tuple[str, ...] = ("-fPIC", "-shared", "-std=c99")
 
@@ -93,6 +97,14 @@ def generate_c(functions: Sequence[ca.Function], name: str, out_dir: Path | str)
     for path, data in ((c_file, c_src), (h_file, h_src)):
         write_if_changed(path, data)
     return GeneratedCode(name, c_file, h_file, tuple(names), hashlib.sha256(c_src).hexdigest())
+
+
+def default_opt_flags(functions: Sequence[ca.Function]) -> tuple[str, ...]:
+    """Optimisation flags for ``functions``: :data:`DEFAULT_OPT_FLAGS` for straight-line SX
+    code, :data:`LOOP_OPT_FLAGS` when any of them is an MX Function (it has loops)."""
+    if any(not f.is_a("SXFunction") for f in functions):
+        return LOOP_OPT_FLAGS
+    return DEFAULT_OPT_FLAGS
 
 
 def find_compiler(cc: str | None = None) -> list[str]:
@@ -207,5 +219,6 @@ def compile_functions(functions: Sequence[ca.Function], name: str, *,
     """Generate, compile (cached) and load ``functions`` as one library called ``name``."""
     out_dir = Path(out_dir) if out_dir else build_dir() / "codegen" / name
     code = generate_c(functions, name, out_dir)
-    lib = compile_shared([code.c_file], name, cc=cc, opt_flags=opt_flags)
+    flags = default_opt_flags(functions) if opt_flags is None else opt_flags
+    lib = compile_shared([code.c_file], name, cc=cc, opt_flags=flags)
     return CompiledFunctions(code, lib, load_functions(lib, code.functions))

@@ -630,9 +630,17 @@ class _Flattener:
 
     def __init__(self, d: Diagram):
         self.d = d
+        # called blocks (Block.called) never build SX: at their sizes that is what is slow
+        self.calls: dict[str, ca.Function] = {
+            b: blk.function(d.sample_time, f"{d.name}_{k}_{type(blk).__name__}")
+            for k, (b, blk) in enumerate(d.blocks.items()) if blk.called()}
         self.exprs: dict[str, BlockExpressions] = {
             b: blk.symbolic(d.sample_time) for b, blk in d.blocks.items()
-            if not isinstance(blk, Inport)}
+            if not isinstance(blk, Inport) and b not in self.calls}
+        # a called block's outputs stand for the results of its call in the SX parts
+        self.placeholders: dict[tuple[str, str], ca.SX] = {
+            (b, o): ca.SX.sym(f"{b}.{o}", port.width) for b in self.calls
+            for o, port in d.blocks[b].outputs.items()}
         blocks = d.blocks.values()
         self.states = _layout("state", (
             (f"{b.name}.{s.name}", s.width, s.units(), s.labels, s.description, kind)
@@ -696,7 +704,7 @@ class _Flattener:
         # 2. discrete updates
         x_next: dict[str, ca.SX] = {}
         for b, blk in blocks.items():
-            if blk.discrete_states:
+            if blk.discrete_states and b not in self.calls:
                 e = self.exprs[b]
                 u_all = {i: self._input(b, i, lookup) for i in blk.inputs}
                 vals = e.instantiate(list(e.updates.values()), t=self.t, u=u_all, xd=xd[b],
@@ -708,6 +716,10 @@ class _Flattener:
         if cont:
             x_end = self._integrate(cont, batches, sig, xd, pv)
             x_next.update({s.name: x_end[k] for k, s in enumerate(cont)})
+        if self.calls:
+            from toolkit.diagram_calls import step_with_calls
+
+            return self._flat(step_with_calls(self, sig, x_next))
 
         x_next_vec = ca.vertcat(*(x_next[s.name] for s in self.states)) if len(self.states) \
             else ca.SX(0, 1)
@@ -722,6 +734,10 @@ class _Flattener:
             names = ", ".join(sorted({s.name() for s in step.free_sx()}))
             raise DiagramError(f"diagram {d.name!r}: the step uses free symbols {names}; a block "
                                "created SX symbols outside its declared inputs/states/params")
+        return self._flat(step)
+
+    def _flat(self, step: ca.Function) -> FlatDiagram:
+        d, blocks = self.d, self.d.blocks
         return FlatDiagram(
             name=d.name, sample_time=d.sample_time, integrator=d.integrator,
             substeps=d.substeps, step=step, states=self.states, params=self.params,
@@ -737,6 +753,8 @@ class _Flattener:
             outport_sources=self._outport_sources(), description=d.description)
 
     def _outputs(self, b: str, outs: list[str], t, lookup, xc_b, xd_b, p_b) -> dict:
+        if b in self.calls:
+            return {(b, o): self.placeholders[(b, o)] for o in outs}
         e, blk = self.exprs[b], self.d.blocks[b]
         needed = [i for i in blk.inputs if any(i in blk.feedthrough(o) for o in outs)]
         u_vals = {i: self._input(b, i, lookup) for i in needed}

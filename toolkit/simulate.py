@@ -41,7 +41,8 @@ from typing import Callable, Mapping, Sequence
 import casadi as ca
 import numpy as np
 
-from toolkit.codegen import GeneratedCode, SharedLibrary, compile_shared, generate_c, load_functions
+from toolkit.codegen import (GeneratedCode, SharedLibrary, compile_shared, default_opt_flags,
+                             generate_c, load_functions)
 from toolkit.diagram import FlatDiagram
 from toolkit.errors import SimulationError, ToolkitError
 from toolkit.paths import build_dir, write_if_changed
@@ -191,7 +192,8 @@ def compile_step(flat: FlatDiagram, *, cc: str | None = None,
     code = generate_c([flat.step], flat.name, out_dir)
     driver = out_dir / f"{flat.name}_driver.c"
     write_if_changed(driver, driver_source(flat).encode())
-    lib = compile_shared([code.c_file, driver], flat.name, cc=cc, opt_flags=opt_flags)
+    flags = default_opt_flags([flat.step]) if opt_flags is None else opt_flags
+    lib = compile_shared([code.c_file, driver], flat.name, cc=cc, opt_flags=flags)
     external = load_functions(lib, [flat.name])[flat.name]
     compiled = CompiledStep(flat, code, driver, lib, external, ctypes.CDLL(str(lib.path)))
     flat.cache[key] = compiled

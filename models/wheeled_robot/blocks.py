@@ -472,19 +472,33 @@ class ElmanCompensator(Block):
     Options: ``enn_out`` "per_axis" (B = I₃, 147 weights) or "broadcast" (B = [1,1,1]ᵀ, 129);
     ``seed`` of the U(−0.1, 0.1) start weights (W2 = b2 = 0, so Φ = 0 at the start). Parameter
     ``enable`` = 0 switches the network off (Φ ≡ 0, no learning) without another code path.
+
+    ``code_shape``: "inline" (SX, every scalar operation a line of C), "called" (MX matrix
+    operations in a Function the step calls: loops in C) or "auto": inline up to
+    :attr:`INLINE_MAX_HIDDEN` hidden neurons, called above (``benchmarks/enn_scaling.py``).
     """
 
     kind = "enn"
+    CODE_SHAPES = ("auto", "inline", "called")
+    #: Largest network "auto" inlines: at 8 neurons the SX step is as fast as the called one and
+    #: bit-identical to the spec's reference; at 16 the SX C is already 4x larger and slower
+    #: to compile than the whole called step (benchmarks/enn_scaling.py).
+    INLINE_MAX_HIDDEN = 8
 
     def __init__(self, name: str, *, enn_out: str = "per_axis", n_hidden: int = 8, seed: int = 0,
                  learning_rate: float = 0.002, phi_max: float = 0.3, filter_time: float = 0.1,
                  error_scale=POSITION_ERROR_SCALE, rate_scale=POSITION_RATE_SCALE,
-                 enable: float = 1.0, error_units=_POSE_UNITS, rate_units=_POSE_RATE_UNITS):
+                 enable: float = 1.0, error_units=_POSE_UNITS, rate_units=_POSE_RATE_UNITS,
+                 code_shape: str = "auto"):
         super().__init__(name)
         try:
             self.layout = layout_for(enn_out, n_hidden)
         except ModelError as err:
             raise DiagramError(f"block {name!r}: {err}") from None
+        shape = _checked_choice(name, "code_shape", code_shape, self.CODE_SHAPES)
+        if shape == "auto":
+            shape = "inline" if n_hidden <= self.INLINE_MAX_HIDDEN else "called"
+        self.code_shape = shape
         if not (phi_max > 0 and filter_time >= 0 and learning_rate >= 0):
             raise DiagramError(f"block {name!r}: need phi_max > 0, filter_time >= 0 s and "
                                f"learning_rate >= 0, got {phi_max!r}, {filter_time!r}, "
@@ -510,26 +524,39 @@ class ElmanCompensator(Block):
         _labelled(self, "Phi", 3, error_units, "compensation in physical units", output=True,
                   depends_on=["e", "edot"])
 
-    def _evaluate(self, ctx: Context):
+    def called(self) -> bool:
+        return self.code_shape == "called"
+
+    def _evaluate(self, ctx: Context, learn: bool):
+        """Filtered output Φ_k, hidden h and (``learn``: else None) next weights, SX or MX."""
         p, xd = ctx.p, ctx.xd
         normalised = ctx.u["e"] / p["e_scale"]
         u = ca.vertcat(normalised, ctx.u["edot"] / p["edot_scale"])
-        phi_raw, hidden = self.layout.forward(xd["w"], u, xd["c"], p["phi_max"])
+        feedback = ca.DM(self.B).T @ normalised
+        gate = ctx.u["learn"] * p["enable"]
+        w_next = None
+        if isinstance(xd["w"], ca.MX):
+            # one graph for output and update: the Function's cse merges the two forward passes
+            gain = gate * (p["eta"] / p["phi_max"] * feedback)
+            phi_raw, hidden, w_next = self.layout.dense_step(xd["w"], u, xd["c"], p["phi_max"],
+                                                             gain)
+        else:
+            phi_raw, hidden = self.layout.forward(xd["w"], u, xd["c"], p["phi_max"])
+            if learn:
+                step = self.layout.learning_step(xd["w"], u, xd["c"], p["phi_max"], feedback,
+                                                 p["eta"])
+                w_next = xd["w"] + gate * step
         alpha = ctx.dt / (p["tau_phi"] + ctx.dt)
         phi = xd["phi_filt"] + alpha * (phi_raw - xd["phi_filt"])
-        return normalised, u, hidden, phi
+        return phi, hidden, w_next
 
     def output(self, ctx: Context) -> dict[str, ca.SX]:
-        _, _, _, phi = self._evaluate(ctx)
+        phi, _, _ = self._evaluate(ctx, learn=False)
         return {"Phi": ctx.p["enable"] * ctx.p["e_scale"] * (ca.DM(self.B) @ phi)}
 
     def update(self, ctx: Context) -> dict[str, ca.SX]:
-        p, xd = ctx.p, ctx.xd
-        normalised, u, hidden, phi = self._evaluate(ctx)
-        feedback = ca.DM(self.B).T @ normalised
-        step = self.layout.learning_step(xd["w"], u, xd["c"], p["phi_max"], feedback, p["eta"])
-        return {"w": xd["w"] + ctx.u["learn"] * p["enable"] * step, "c": hidden,
-                "phi_filt": phi}
+        phi, hidden, w_next = self._evaluate(ctx, learn=True)
+        return {"w": w_next, "c": hidden, "phi_filt": phi}
 
 
 # ------------------------------------------------------------------------------------ law

@@ -15,6 +15,11 @@ Learning (sign-based plant Jacobian, context treated as a constant input)::
 which is a gradient step on the surrogate cost ½‖e⊘e_s − B ΔΦ_raw‖² (the plant modelled by
 the sign rule ∂(e⊘e_s)/∂Φ ≈ −B). The Jacobian ∂Φ_raw/∂w is CasADi's ``jacobian`` of the
 forward pass.
+
+Two shapes of the same equations: :meth:`ElmanLayout.forward` / :meth:`~ElmanLayout.learning_step`
+on SX (every scalar operation is a line of generated C: fastest for a few neurons), and
+:meth:`ElmanLayout.dense_step` on MX (``mtimes`` and rank-one updates that become loops in C, so
+the C stays the same size for any n). They agree to round-off (the sums run in another order).
 """
 
 from __future__ import annotations
@@ -112,6 +117,33 @@ class ElmanLayout:
     def learning_step(self, w, u, c, phi_max, feedback, learning_rate):
         """The weight change (η/Φ_max)(∂Φ_raw/∂w)ᵀ g for the feedback g = Bᵀ(e⊘e_s) (n_out)."""
         return learning_rate / phi_max * (self.output_jacobian(w, u, c, phi_max).T @ feedback)
+
+    def dense_step(self, w: ca.MX, u: ca.MX, c: ca.MX, phi_max: ca.MX, gain: ca.MX):
+        """(Φ_raw, h, w + (∂Φ_raw/∂w)ᵀ gain) as MX matrix operations (``gain``: n_out).
+
+        The packing makes [W1 Wc b1] one column-major n_h × (n_in + n_h + 1) matrix A and
+        [W2 b2] one n_out × (n_h + 1) matrix C, so with z = [u; c; 1] and ĥ = [h; 1]::
+
+            h = tanh(A z),   Φ_raw = Φ_max tanh(C ĥ)
+            δ_y = Φ_max (1 − tanh²(C ĥ)) ⊙ gain,   δ_a = (1 − h²) ⊙ (W2ᵀ δ_y)
+            A ← A + δ_a zᵀ,   C ← C + δ_y ĥᵀ
+
+        (reverse-mode differentiation of gainᵀ Φ_raw with the context held constant, i.e. the
+        same (∂Φ_raw/∂w)ᵀ gain as :meth:`learning_step` with gain = (η/Φ_max) g).
+        """
+        n_in, n_h, n_o = self.n_in, self.n_hidden, self.n_out
+        split = n_h * (n_in + n_h + 1)
+        A = ca.reshape(w[:split], n_h, n_in + n_h + 1)
+        C = ca.reshape(w[split:], n_o, n_h + 1)
+        z = ca.vertcat(u, c, 1)
+        hidden = ca.tanh(ca.mtimes(A, z))
+        h1 = ca.vertcat(hidden, 1)
+        out = ca.tanh(ca.mtimes(C, h1))
+        delta_y = phi_max * (1 - out * out) * gain
+        # (δ_yᵀ W2)ᵀ: a row times a matrix needs no transposed copy of W2
+        delta_a = (1 - hidden * hidden) * ca.mtimes(delta_y.T, C[:, :n_h]).T
+        w_next = ca.vertcat(ca.vec(ca.mac(delta_a, z.T, A)), ca.vec(ca.mac(delta_y, h1.T, C)))
+        return phi_max * out, hidden, w_next
 
 
 def layout_for(enn_out: str, n_hidden: int = 8) -> ElmanLayout:

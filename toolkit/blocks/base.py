@@ -27,6 +27,13 @@ Kinds (bdsim's grouping, see :attr:`Block.category`): *source* (no inputs), *sin
 Testing a block alone: :meth:`Block.evaluate_output`, :meth:`Block.evaluate_update` and
 :meth:`Block.evaluate_derivative` evaluate it numerically at given inputs, states and parameters,
 with the same checks a diagram applies (:meth:`Block.symbolic`).
+
+Code shape: by default a block's SX expressions are substituted into the diagram's one step
+(every scalar operation becomes a line of C, which is fastest for small blocks). A sampled block
+whose work is linear algebra on wide vectors may instead return ``True`` from
+:meth:`Block.called`: the diagram then evaluates its ``output``/``update`` once on MX symbols
+(:meth:`Block.function`; ``ca.mtimes`` on MX becomes a loop in C) and calls that Function from
+the step, so the generated C grows with the block's structure, not with its size.
 """
 
 from __future__ import annotations
@@ -294,6 +301,56 @@ class Block:
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.name!r})"
 
+    # ---------------------------------------------------------------------------- code shape
+    def called(self) -> bool:
+        """True: the diagram calls this block as a non-inlined Function (:meth:`function`)
+        instead of substituting its SX expressions into the step. Default False."""
+        return False
+
+    def function(self, dt: float, name: str) -> ca.Function:
+        """The block's behaviour as one Function called ``name``, built on MX symbols.
+
+        Inputs ``t``, then the block's inputs, discrete states and parameters by name; outputs
+        the block's outputs, then the next value of every discrete state (same names as the
+        states). ``output``/``update`` see MX in ``ctx`` (a block that overrides
+        :meth:`called` writes them for both SX and MX). Checks, as :meth:`symbolic` does, that
+        every value has its declared width, that no symbol is foreign and that no output depends
+        on an input its ``depends_on`` leaves out; only sampled blocks may be called (a block
+        with continuous states or ``continuous_time`` is integrated, hence always inlined).
+        ``dt`` is the sample time [s].
+        """
+        if self.is_continuous_time:
+            raise DiagramError(f"block {self.name!r}: a continuous-time block cannot be called "
+                               "as a Function (it is re-evaluated at every integrator stage); "
+                               "make called() return False")
+        sym = lambda kind, decls: {  # noqa: E731
+            n: ca.MX.sym(f"{self.name}.{kind}.{n}", d.width) for n, d in decls.items()}
+        t = ca.MX.sym(f"{self.name}.t")
+        u, xd, p = sym("u", self.inputs), sym("xd", self.discrete_states), sym("p", self.params)
+        ctx = Context(t=t, dt=float(dt), u=dict(u), xd=dict(xd), p=dict(p))
+        outputs = _collect_mx(self, "output()", "output", self.output(ctx),
+                              {n: q.width for n, q in self.outputs.items()})
+        updates = _collect_mx(self, "update()", "discrete state", self.update(ctx),
+                              {n: s.width for n, s in self.discrete_states.items()})
+        for out, expr in outputs.items():
+            declared = self.feedthrough(out)
+            hidden = [i for i, s in u.items() if i not in declared and ca.depends_on(expr, s)]
+            if hidden:
+                raise DiagramError(
+                    f"block {self.name!r}: output {out!r} depends directly on input(s) "
+                    f"{', '.join(hidden)} but declares depends_on={list(declared)}")
+        symbols = {"t": t, **u, **xd, **p}
+        try:
+            # cse: output() and update() may build the same forward pass twice
+            return ca.Function(name, list(symbols.values()),
+                               [*outputs.values(), *updates.values()],
+                               list(symbols), [*outputs, *updates],
+                               {"cse": True, "allow_duplicate_io_names": True})
+        except RuntimeError as exc:
+            raise DiagramError(f"block {self.name!r}: its output()/update() on MX do not form "
+                               f"a Function (a symbol that is not an input, state, parameter or "
+                               f"ctx.t?): {str(exc).splitlines()[-1]}") from None
+
     # -------------------------------------------------------------------- checked evaluation
     def symbolic(self, dt: float) -> "BlockExpressions":
         """Evaluate the block once on fresh symbols and check what it returns.
@@ -461,6 +518,24 @@ def _collect(block: Block, method: str, kind: str, returned, widths: Mapping[str
             raise DiagramError(
                 f"block {block.name!r}: {method} value of {kind} {n!r} is not an SX expression "
                 f"or a number: {type(returned[n]).__name__}") from None
+        if v.numel() != width or min(v.shape) > 1:
+            raise DiagramError(f"block {block.name!r}: {method} gives {kind} {n!r} shape "
+                               f"{v.shape}, declared width {width}")
+        out[n] = ca.reshape(ca.densify(v), width, 1)
+    return out
+
+
+def _collect_mx(block: Block, method: str, kind: str, returned, widths: Mapping[str, int],
+                ) -> dict[str, ca.MX]:
+    """:func:`_collect` for a called block: MX column vectors of the declared widths."""
+    if not isinstance(returned, Mapping) or set(returned) != set(widths):
+        got = sorted(returned) if isinstance(returned, Mapping) else type(returned).__name__
+        raise DiagramError(f"block {block.name!r}: {method} on MX must return exactly the "
+                           f"{kind}s {sorted(widths)}, got {got}")
+    out = {}
+    for n, width in widths.items():
+        v = returned[n]
+        v = v if isinstance(v, ca.MX) else ca.MX(ca.DM(np.asarray(v, dtype=float)))
         if v.numel() != width or min(v.shape) > 1:
             raise DiagramError(f"block {block.name!r}: {method} gives {kind} {n!r} shape "
                                f"{v.shape}, declared width {width}")
