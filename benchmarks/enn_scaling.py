@@ -8,7 +8,7 @@ side by side in one run, every build in its own process with an empty cache:
   that process [MB]);
 * **loop**: µs per sample of ``toolkit.simulate`` of the closed loop (best of ``--repeats``);
 * **numpy**: µs per sample of numpy (BLAS) evaluating the same network equations for both
-  networks, forward pass and learning step (z = [u; c; 1], h = tanh(A z), Φ = Φ_max tanh(C ĥ),
+  networks, forward pass and learning step, timed alternately with the loop in the same process (z = [u; c; 1], h = tanh(A z), Φ = Φ_max tanh(C ĥ),
   A += δ_a zᵀ, C += δ_y ĥᵀ): the floor for the dense linear algebra alone, without the plant,
   the controller or the integrator.
 
@@ -59,13 +59,17 @@ def _one(n: int, shape: str, repeats: int) -> dict:
     run(200)
     per_sample = (time.perf_counter() - probe) / 200
     steps = int(min(20000, max(200, 0.3 / per_sample)))
-    best = float("inf")
+    floor_steps = 200 if n >= 128 else 1000
+    # the machine is shared: alternate the loop and its numpy floor, keep the best of each
+    best = floor = float("inf")
     for _ in range(repeats):
         t0 = time.perf_counter()
         run(steps)
         best = min(best, (time.perf_counter() - t0) / steps)
+        floor = min(floor, numpy_networks(n, floor_steps, 1))
     return {"n": n, "shape": shape, "c_bytes": compiled.code.c_file.stat().st_size,
-            "build_s": seconds, "loop_us": best * 1e6, "flags": " ".join(compiled.library.flags)}
+            "build_s": seconds, "loop_us": best * 1e6, "numpy_us": floor,
+            "flags": " ".join(compiled.library.flags)}
 
 
 def _child(n: int, shape: str, repeats: int) -> dict:
@@ -152,12 +156,9 @@ def main(argv=None) -> int:
     rows = []
     for n in args.sizes:
         shapes = ["inline", "called"] if n <= INLINE_LIMIT else ["called"]
-        floor = numpy_networks(n, 200 if n >= 128 else 1000, args.repeats)
         for shape in shapes:
             print(f"building n = {n} ({shape}) ...", file=sys.stderr, flush=True)
-            row = _child(n, shape, args.repeats)
-            row["numpy_us"] = floor
-            rows.append(row)
+            rows.append(_child(n, shape, args.repeats))
     auto = ElmanCompensator.INLINE_MAX_HIDDEN
     print(f"`auto` (the default) is inline up to {auto} neurons, called above; compiler flags: "
           + "; ".join(sorted({f"{r['shape']} {r['flags'].split()[0]}" for r in rows})))

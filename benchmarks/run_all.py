@@ -4,7 +4,7 @@ Each benchmark measures its alternatives side by side in one run and prints rati
 numbers of one table come from the same moment of the (noisy, shared) machine. This script only
 collects them::
 
-    .venv/bin/python benchmarks/run_all.py            # all of them, ~2 minutes
+    .venv/bin/python benchmarks/run_all.py            # all of them, ~4 minutes
     .venv/bin/python benchmarks/run_all.py --only simulate_speed
 """
 
@@ -30,6 +30,13 @@ BENCHMARKS = (
      "over the same generated step (the limit; and the same loop keeping every sample, as a "
      "result array must), stepping from Python, and a straightforward numpy implementation; "
      "compile time cold and cached. Best of 7 alternating runs."),
+    ("enn_scaling.py", ["--repeats", "5"],
+     "The Elman compensators' size against generated code and speed: E4 with ENN+fuzzy at "
+     "n = 8, 32, 128, 400 hidden neurons per network, cold build (own process, empty cache), "
+     "C size, the closed loop's µs per sample, and numpy (BLAS) evaluating both networks' "
+     "forward pass and learning step as the floor of the dense linear algebra; the inlined SX "
+     "shape beside the called MX one up to 32 neurons. Targets: at 400 a build <= 10 s and "
+     "C <= 2 MB; from 128 on the closed loop <= 2x the numpy floor."),
     ("codegen_flags.py", [],
      "Compiler optimisation flags for generated model code: compile time against evaluation "
      "time of the plant's ODE; the reason for the default `-O1`."),

@@ -36,9 +36,10 @@ from toolkit.paths import build_dir, current_umask, write_if_changed
 #: Default optimisation flags: -O1, measured by ``benchmarks/codegen_flags.py`` (module docstring).
 DEFAULT_OPT_FLAGS: tuple[str, ...] = ("-O1",)
 #: Flags for code with loops (MX Functions: matrix operations of called blocks, see
-#: ``Block.called``): -O2 runs their dense loops 2-4x faster than -O1 (``benchmarks/enn_scaling.py``)
-#: and costs little compile time, as such code is short.
-LOOP_OPT_FLAGS: tuple[str, ...] = ("-O2",)
+#: ``Block.called``): an Elman network of 400 neurons (forward pass and learning step) runs in
+#: 980 / 336 µs at -O1 / -O3 (-O2: 1.5-2.5x slower than -O3, its vectoriser does not version for
+#: aliasing), and the whole E4 step with two of them compiles in 2.5 s at -O2 and 2.8 s at -O3.
+LOOP_OPT_FLAGS: tuple[str, ...] = ("-O3",)
 #: Flags every shared library needs.
 BASE_FLAGS: tuple[str, ...] = ("-fPIC", "-shared", "-std=c99")
 

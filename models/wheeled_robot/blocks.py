@@ -536,10 +536,12 @@ class ElmanCompensator(Block):
         gate = ctx.u["learn"] * p["enable"]
         w_next = None
         if isinstance(xd["w"], ca.MX):
-            # one graph for output and update: the Function's cse merges the two forward passes
-            gain = gate * (p["eta"] / p["phi_max"] * feedback)
-            phi_raw, hidden, w_next = self.layout.dense_step(xd["w"], u, xd["c"], p["phi_max"],
-                                                             gain)
+            # output() and update() share one forward pass (an MX graph has no CSE)
+            if "enn" not in ctx.shared:
+                gain = gate * (p["eta"] / p["phi_max"] * feedback)
+                ctx.shared["enn"] = self.layout.dense_step(xd["w"], u, xd["c"], p["phi_max"],
+                                                           gain)
+            phi_raw, hidden, w_next = ctx.shared["enn"]
         else:
             phi_raw, hidden = self.layout.forward(xd["w"], u, xd["c"], p["phi_max"])
             if learn:

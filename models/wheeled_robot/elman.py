@@ -142,7 +142,8 @@ class ElmanLayout:
         delta_y = phi_max * (1 - out * out) * gain
         # (δ_yᵀ W2)ᵀ: a row times a matrix needs no transposed copy of W2
         delta_a = (1 - hidden * hidden) * ca.mtimes(delta_y.T, C[:, :n_h]).T
-        w_next = ca.vertcat(ca.vec(ca.mac(delta_a, z.T, A)), ca.vec(ca.mac(delta_y, h1.T, C)))
+        # vec(δ zᵀ) = kron(z, δ): CasADi's rank-one mtimes runs an inner loop of length one
+        w_next = ca.vertcat(w[:split] + ca.kron(z, delta_a), w[split:] + ca.kron(h1, delta_y))
         return phi_max * out, hidden, w_next
 
 

@@ -130,7 +130,11 @@ class ParamDecl:
 
 @dataclass
 class Context:
-    """Symbolic values a block sees during one evaluation."""
+    """Symbolic values a block sees during one evaluation.
+
+    ``shared`` is a scratch dict of this evaluation: ``output`` and ``update`` run on the same
+    Context, so a called block may keep work both need there (an MX graph is not deduplicated).
+    """
 
     t: ca.SX
     dt: float
@@ -138,6 +142,7 @@ class Context:
     xd: Mapping[str, ca.SX] = field(default_factory=dict)
     xc: Mapping[str, ca.SX] = field(default_factory=dict)
     p: Mapping[str, ca.SX] = field(default_factory=dict)
+    shared: dict = field(default_factory=dict)
 
 
 class Block:
@@ -341,11 +346,11 @@ class Block:
                     f"{', '.join(hidden)} but declares depends_on={list(declared)}")
         symbols = {"t": t, **u, **xd, **p}
         try:
-            # cse: output() and update() may build the same forward pass twice
+            # next states carry their state's name, which is also an input name
             return ca.Function(name, list(symbols.values()),
                                [*outputs.values(), *updates.values()],
                                list(symbols), [*outputs, *updates],
-                               {"cse": True, "allow_duplicate_io_names": True})
+                               {"allow_duplicate_io_names": True})
         except RuntimeError as exc:
             raise DiagramError(f"block {self.name!r}: its output()/update() on MX do not form "
                                f"a Function (a symbol that is not an input, state, parameter or "
