@@ -14,7 +14,7 @@ side by side in one run, every build in its own process with an empty cache:
 
 Shapes (``ElmanCompensator.code_shape``): *inline* substitutes the networks' SX into the one
 step (every scalar operation a line of C: today's shape up to 8 neurons); *called* makes each
-network an MX Function with matrix loops that the step calls. ``auto`` picks inline up to
+network an MX graph of matrix loops in an MX step whose other blocks stay SX stages. ``auto`` picks inline up to
 ``INLINE_MAX_HIDDEN`` neurons. Inline is built only up to 32 neurons (at 80 it took 632 s and
 2.4 GB).
 

@@ -7,6 +7,8 @@ inlined SX grows with the n² weights), and bad called blocks are refused with c
 Sizes stay small (n <= 32): ``benchmarks/enn_scaling.py`` builds the large ones.
 """
 
+import re
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -141,6 +143,45 @@ def test_generic_called_block_equals_its_inlined_self(maker):
     for name in a.names:
         np.testing.assert_allclose(b[name], a[name], rtol=1e-15, atol=0, err_msg=name)
     assert a["acc.y"][-1, 0] > a["acc.y"][0, 0]     # it did accumulate
+
+
+class SxKernelAccumulator(Accumulator):
+    """The same block giving its own Function (SX here; it could be an external C kernel)."""
+
+    def function(self, dt, name):
+        e = self.symbolic(dt)
+        syms = {"t": e.t, **e.u, **e.xd, **e.p}
+        return ca.Function(name, list(syms.values()), [*e.outputs.values(), *e.updates.values()],
+                           list(syms), [*e.outputs, *e.updates], {"allow_duplicate_io_names": True})
+
+
+def test_a_block_function_that_is_not_mx_is_generated_once_and_called(tmp_path):
+    """The loop diagram calls the accumulator twice per sample (outputs, then next state): an SX
+    Function is not expanded, so its C appears once and is called from two places."""
+    d = _loop_diagram(True)
+    d.blocks["acc"].__class__ = SxKernelAccumulator
+    flat = d.flatten()
+    reference = simulate(_loop_diagram(False).flatten(), 20, progress=False)
+    result = simulate(flat, 20, progress=False)
+    np.testing.assert_allclose(result["acc.y"], reference["acc.y"], rtol=1e-15, atol=0)
+    source = generate_c([flat.step], "acc_loop", tmp_path).c_file.read_text()
+    kernel = re.findall(r"^/\* acc_loop_1_SxKernelAccumulator:.*\n(?:static )?int (\w+)\(",
+                        source, re.M)
+    assert len(kernel) == 1                            # generated once ...
+    assert source.count(f"if ({kernel[0]}(") == 2      # ... and called twice
+
+
+def test_block_function_with_other_inputs_is_refused():
+    class Misnamed(Accumulator):
+        def function(self, dt, name):
+            x = ca.MX.sym("x")
+            return ca.Function(name, [x], [x])
+
+    d = _loop_diagram(True)
+    d.blocks["acc"].__class__ = Misnamed
+    with pytest.raises(DiagramError, match=r"block 'acc': function\(\) must map \[\('t', 1\), "
+                                           r"\('u', 3\), \('learn', 1\), \('s', 3\), \('k', 1\)\]"):
+        d.flatten()
 
 
 def test_called_block_that_hides_a_dependence_is_refused():

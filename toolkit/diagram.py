@@ -30,6 +30,10 @@ Semantics of one sample ``t_k -> t_k+1`` (``dt = sample_time``):
 ``flatten()`` returns a :class:`FlatDiagram`: the step Function, the named layouts of its state
 ``x``, external inputs ``u``, parameters ``p``, external outputs ``y`` and recorded ``signals``,
 and the initial state ``x0`` and default parameters ``p0``.
+
+The step is one SX Function (every block's expressions substituted into it), unless a block is
+*called* (``Block.called()``: linear algebra on wide vectors): then it is an MX Function that
+calls those blocks' MX Functions between SX stages holding the rest (:mod:`toolkit.diagram_calls`).
 """
 
 from __future__ import annotations

@@ -6,7 +6,8 @@ instead called from an MX step, and the rest of the diagram stays SX, generated 
 straight-line stage Functions::
 
     stage 0 (SX): (t, x, u, p) -> inputs of the calls of wave 0
-    the calls of wave 0, on slices of x and p (pointers into the vectors in C, no copies)
+    the calls of wave 0, on slices of x and p (pointers into the vectors in C, no copies);
+    a block's MX Function is expanded into the step's graph, any other Function is called
     stage 1 (SX): (t, x, u, p, outputs of wave 0) -> inputs of the calls of wave 1
     ...
     final stage (SX): (t, x, u, p, every call output) -> next inlined states, y, signals, and the
@@ -44,6 +45,22 @@ def _sx_stage(fl: "_Flattener", name: str, extra: list[ca.SX], outputs: list[ca.
     return stage
 
 
+def check_block_function(block, f: ca.Function) -> None:
+    """Refuse a Function whose inputs and outputs are not those :meth:`Block.function` names:
+    ``t``, the block's inputs, states and parameters; its outputs, then its next states."""
+    want_in = {"t": 1, **{n: q.width for n, q in block.inputs.items()},
+               **{n: q.width for n, q in block.discrete_states.items()},
+               **{n: q.width for n, q in block.params.items()}}
+    want_out = [*((n, q.width) for n, q in block.outputs.items()),
+                *((n, q.width) for n, q in block.discrete_states.items())]
+    got_in = dict(zip(f.name_in(), (f.numel_in(i) for i in range(f.n_in()))))
+    got_out = list(zip(f.name_out(), (f.numel_out(i) for i in range(f.n_out()))))
+    if got_in != want_in or got_out != want_out:
+        raise DiagramError(
+            f"block {block.name!r}: function() must map {list(want_in.items())} to {want_out} "
+            f"((name, width) pairs), got {list(got_in.items())} to {got_out}")
+
+
 def step_with_calls(fl: "_Flattener", sig: dict, x_next_inline: dict) -> ca.Function:
     """The MX step ``(t, x, u, p) -> (x_next, y, signals)`` of flattener ``fl``.
 
@@ -51,6 +68,8 @@ def step_with_calls(fl: "_Flattener", sig: dict, x_next_inline: dict) -> ca.Func
     ``x_next_inline`` the next value of every state of an inlined block.
     """
     d, blocks, calls, ph = fl.d, fl.d.blocks, fl.calls, fl.placeholders
+    for b, f in calls.items():
+        check_block_function(blocks[b], f)
     lookup = lambda b, o: sig[(b, o)]  # noqa: E731
     inputs = {b: {i: fl._input(b, i, lookup) for i in blocks[b].inputs} for b in calls}
     own = {b: [ph[(b, o)] for o in blocks[b].outputs] for b in calls}
@@ -86,7 +105,10 @@ def step_with_calls(fl: "_Flattener", sig: dict, x_next_inline: dict) -> ca.Func
                      for n in blk.discrete_states})
         args.update({n: P[fl.params[f"{b}.{n}"].start:fl.params[f"{b}.{n}"].stop]
                      for n in blk.params})
-        return calls[b].call(args)
+        # An MX Function's graph joins the step's (its matrix operations stay loops): a call
+        # would copy each output once more, 1.3 MB per network and sample at 400 neurons,
+        # measured 1.2-1.5x slower. Any other Function (SX, external) is called.
+        return calls[b].call(args, calls[b].is_a("MXFunction"))
 
     def stage_inputs(b: str, all_inputs: bool) -> list[tuple[str, ca.SX]]:
         blk = blocks[b]

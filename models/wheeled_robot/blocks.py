@@ -480,9 +480,10 @@ class ElmanCompensator(Block):
 
     kind = "enn"
     CODE_SHAPES = ("auto", "inline", "called")
-    #: Largest network "auto" inlines: at 8 neurons the SX step is as fast as the called one and
-    #: bit-identical to the spec's reference; at 16 the SX C is already 4x larger and slower
-    #: to compile than the whole called step (benchmarks/enn_scaling.py).
+    #: Largest network "auto" inlines. Measured (benchmarks/enn_scaling.py, E4 closed loop): at 8
+    #: neurons both shapes run alike (13.8 / 13.2 µs per sample inline / called) and inline keeps
+    #: the reference results bit for bit; at 32 inline is 1.07 MB of C built in 56 s, called
+    #: 84 kB in 5.7 s and faster (71 / 46 µs).
     INLINE_MAX_HIDDEN = 8
 
     def __init__(self, name: str, *, enn_out: str = "per_axis", n_hidden: int = 8, seed: int = 0,

@@ -32,8 +32,9 @@ Code shape: by default a block's SX expressions are substituted into the diagram
 (every scalar operation becomes a line of C, which is fastest for small blocks). A sampled block
 whose work is linear algebra on wide vectors may instead return ``True`` from
 :meth:`Block.called`: the diagram then evaluates its ``output``/``update`` once on MX symbols
-(:meth:`Block.function`; ``ca.mtimes`` on MX becomes a loop in C) and calls that Function from
-the step, so the generated C grows with the block's structure, not with its size.
+(:meth:`Block.function`; ``ca.mtimes`` on MX becomes a loop in C) and puts that Function into
+an MX step (its graph expanded there; a block overriding ``function`` with an SX or external
+Function is called), so the generated C grows with the block's structure, not with its size.
 """
 
 from __future__ import annotations
@@ -308,7 +309,7 @@ class Block:
 
     # ---------------------------------------------------------------------------- code shape
     def called(self) -> bool:
-        """True: the diagram calls this block as a non-inlined Function (:meth:`function`)
+        """True: the diagram evaluates this block through :meth:`function` (MX: loops in C)
         instead of substituting its SX expressions into the step. Default False."""
         return False
 
