@@ -47,7 +47,8 @@ def test_default_fig1_step_is_still_one_sx_function():
 
 def test_called_networks_match_the_inlined_ones_in_the_closed_loop(monkeypatch, tmp_path):
     """E4 ENN+fuzzy, 0.4 s: every recorded signal of the called shape equals the SX one to
-    round-off (measured: ≤ 4e-15 on the torques after 3000 samples at n = 8)."""
+    round-off (measured over the whole 8 s of E4 at n = 8: |Δτ| ≤ 7.1e-15 N.m, |ΔK_P| ≤ 4.6e-13
+    of 3000, |Δq| ≤ 1.8e-15)."""
     runs = {}
     for shape in ("inline", "called"):
         build, flat = _fig1(monkeypatch, 8, shape)
