@@ -147,7 +147,6 @@ def main(argv=None) -> int:
         print(json.dumps(_one(int(args.one[0]), args.one[1], args.repeats)))
         return 0
 
-    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     from toolkit.models.wheeled_robot.blocks import ElmanCompensator
 
     diff = max(numpy_networks(n, 1, 1, check=True) for n in (8, 32))

@@ -185,6 +185,22 @@ def test_block_function_with_other_inputs_is_refused():
         d.flatten()
 
 
+def test_block_function_that_hides_a_dependence_is_refused():
+    class Leaky(SxKernelAccumulator):
+        def function(self, dt, name):
+            f = super().function(dt, name)
+            args = [ca.SX.sym(n, f.numel_in(i)) for i, n in enumerate(f.name_in())]
+            y, s = f(*args)
+            return ca.Function(name, args, [y + args[2], s], f.name_in(), f.name_out(),
+                               {"allow_duplicate_io_names": True})
+
+    d = _loop_diagram(True)
+    d.blocks["acc"].__class__ = Leaky
+    with pytest.raises(DiagramError, match=r"output 'y' of function\(\) depends directly on "
+                                           r"input\(s\) learn but declares depends_on=\['u'\]"):
+        d.flatten()
+
+
 def test_called_block_that_hides_a_dependence_is_refused():
     class Liar(Accumulator):
         def output(self, ctx):

@@ -59,6 +59,15 @@ def check_block_function(block, f: ca.Function) -> None:
         raise DiagramError(
             f"block {block.name!r}: function() must map {list(want_in.items())} to {want_out} "
             f"((name, width) pairs), got {list(got_in.items())} to {got_out}")
+    names_in = f.name_in()
+    for k, out in enumerate(block.outputs):
+        hidden = [i for i in block.inputs if i not in block.feedthrough(out)
+                  and f.jac_sparsity(k, names_in.index(i)).nnz()]
+        if hidden:
+            raise DiagramError(
+                f"block {block.name!r}: output {out!r} of function() depends directly on "
+                f"input(s) {', '.join(hidden)} but declares depends_on="
+                f"{list(block.feedthrough(out))}")
 
 
 def step_with_calls(fl: "_Flattener", sig: dict, x_next_inline: dict) -> ca.Function:
