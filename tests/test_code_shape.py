@@ -229,3 +229,13 @@ def test_called_block_with_wrong_width_or_continuous_time_is_refused():
 
     with pytest.raises(DiagramError, match="a continuous-time block cannot be called"):
         Timed("acc").function(0.1, "f")
+
+
+def test_called_block_returning_sx_on_mx_is_refused():
+    class SxOnly(Accumulator):
+        def update(self, ctx):
+            return {"s": ca.SX.zeros(3)}
+
+    with pytest.raises(DiagramError, match=r"block 'acc': update\(\) value of discrete state 's' "
+                                           r"on MX is not an MX expression or a number: SX"):
+        SxOnly("acc").function(0.1, "f")

@@ -32,8 +32,8 @@ Semantics of one sample ``t_k -> t_k+1`` (``dt = sample_time``):
 and the initial state ``x0`` and default parameters ``p0``.
 
 The step is one SX Function (every block's expressions substituted into it), unless a block is
-*called* (``Block.called()``: linear algebra on wide vectors): then it is an MX Function that
-calls those blocks' MX Functions between SX stages holding the rest (:mod:`toolkit.diagram_calls`).
+*called* (``Block.called()``: linear algebra on wide vectors): then it is an MX Function holding
+those blocks' MX Functions between SX stages that hold the rest (:mod:`toolkit.diagram_calls`).
 """
 
 from __future__ import annotations

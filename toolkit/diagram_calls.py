@@ -1,9 +1,9 @@
 """The step of a diagram with called blocks: an MX frame around SX stages (see ``Block.called``).
 
 A called block's work is linear algebra on wide vectors (an Elman network's weights): inlined as
-SX, every scalar operation would be a line of C. Its Function (MX, so ``mtimes`` is a loop) is
-instead called from an MX step, and the rest of the diagram stays SX, generated in a few
-straight-line stage Functions::
+SX, every scalar operation would be a line of C. Its Function (MX, so ``mtimes`` is a loop) goes
+into an MX step instead, and the rest of the diagram stays SX, generated in a few straight-line
+stage Functions::
 
     stage 0 (SX): (t, x, u, p) -> inputs of the calls of wave 0
     the calls of wave 0, on slices of x and p (pointers into the vectors in C, no copies);

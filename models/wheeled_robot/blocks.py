@@ -474,7 +474,7 @@ class ElmanCompensator(Block):
     ``enable`` = 0 switches the network off (Φ ≡ 0, no learning) without another code path.
 
     ``code_shape``: "inline" (SX, every scalar operation a line of C), "called" (MX matrix
-    operations in a Function the step calls: loops in C) or "auto": inline up to
+    operations in an MX step: loops in C, see ``Block.called``) or "auto": inline up to
     :attr:`INLINE_MAX_HIDDEN` hidden neurons, called above (``benchmarks/enn_scaling.py``).
     """
 

@@ -541,7 +541,11 @@ def _collect_mx(block: Block, method: str, kind: str, returned, widths: Mapping[
     out = {}
     for n, width in widths.items():
         v = returned[n]
-        v = v if isinstance(v, ca.MX) else ca.MX(ca.DM(np.asarray(v, dtype=float)))
+        try:
+            v = v if isinstance(v, ca.MX) else ca.MX(ca.DM(np.asarray(v, dtype=float)))
+        except (NotImplementedError, TypeError, ValueError, RuntimeError):
+            raise DiagramError(f"block {block.name!r}: {method} value of {kind} {n!r} on MX is "
+                               f"not an MX expression or a number: {type(v).__name__}") from None
         if v.numel() != width or min(v.shape) > 1:
             raise DiagramError(f"block {block.name!r}: {method} gives {kind} {n!r} shape "
                                f"{v.shape}, declared width {width}")
