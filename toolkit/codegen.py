@@ -38,6 +38,11 @@ from toolkit.paths import build_dir, current_umask, write_if_changed
 
 #: Default optimisation flags: -O1, measured by ``benchmarks/codegen_flags.py`` (module docstring).
 DEFAULT_OPT_FLAGS: tuple[str, ...] = ("-O1",)
+#: Flags for code with loops (MX Functions: matrix operations of called blocks, see
+#: ``Block.called``): an Elman network of 400 neurons (forward pass and learning step) runs in
+#: 980 / 336 µs at -O1 / -O3 (-O2: 1.5-2.5x slower than -O3, its vectoriser does not version for
+#: aliasing), and the whole E4 step with two of them compiles in 2.5 s at -O2 and 2.8 s at -O3.
+LOOP_OPT_FLAGS: tuple[str, ...] = ("-O3",)
 #: Flags every shared library needs.
 BASE_FLAGS: tuple[str, ...] = ("-fPIC", "-shared", "-std=c99")
 #: Seconds a code generation or compilation may take before it says on stderr what it is doing
@@ -153,6 +158,14 @@ def generate_c(functions: Sequence[ca.Function], name: str, out_dir: Path | str)
     for path, data in ((c_file, c_src), (h_file, h_src)):
         write_if_changed(path, data)
     return GeneratedCode(name, c_file, h_file, tuple(names), hashlib.sha256(c_src).hexdigest())
+
+
+def default_opt_flags(functions: Sequence[ca.Function]) -> tuple[str, ...]:
+    """Optimisation flags for ``functions``: :data:`DEFAULT_OPT_FLAGS` for straight-line SX
+    code, :data:`LOOP_OPT_FLAGS` when any of them is an MX Function (it has loops)."""
+    if any(not f.is_a("SXFunction") for f in functions):
+        return LOOP_OPT_FLAGS
+    return DEFAULT_OPT_FLAGS
 
 
 def find_compiler(cc: str | None = None) -> list[str]:
@@ -271,5 +284,6 @@ def compile_functions(functions: Sequence[ca.Function], name: str, *,
     """Generate, compile (cached) and load ``functions`` as one library called ``name``."""
     out_dir = Path(out_dir) if out_dir else build_dir() / "codegen" / name
     code = generate_c(functions, name, out_dir)
-    lib = compile_shared([code.c_file], name, cc=cc, opt_flags=opt_flags)
+    flags = default_opt_flags(functions) if opt_flags is None else opt_flags
+    lib = compile_shared([code.c_file], name, cc=cc, opt_flags=flags)
     return CompiledFunctions(code, lib, load_functions(lib, code.functions))

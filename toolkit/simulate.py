@@ -42,7 +42,8 @@ from typing import Callable, Mapping, Sequence
 import casadi as ca
 import numpy as np
 
-from toolkit.codegen import GeneratedCode, SharedLibrary, compile_shared, generate_c, load_functions
+from toolkit.codegen import (GeneratedCode, SharedLibrary, compile_shared, default_opt_flags,
+                             generate_c, load_functions)
 from toolkit.diagram import FlatDiagram
 from toolkit.errors import SimulationError, ToolkitError
 from toolkit.paths import build_dir, write_if_changed
@@ -210,7 +211,8 @@ def compile_step(flat: FlatDiagram, *, cc: str | None = None,
     write_if_changed(driver, driver_source(flat).encode())
     say(f"{flat.name}: compiling {code.c_file.stat().st_size / 1e3:,.0f} kB of C "
         "(cached by content)...")
-    lib = compile_shared([code.c_file, driver], name, cc=cc, opt_flags=opt_flags)
+    flags = default_opt_flags([flat.step]) if opt_flags is None else opt_flags
+    lib = compile_shared([code.c_file, driver], name, cc=cc, opt_flags=flags)
     say(f"{flat.name}: step " + ("found in the compile cache" if lib.cache_hit else "compiled")
         + f", {_time.perf_counter() - started:.1f} s")
     external = load_functions(lib, [name])[name]

@@ -507,19 +507,34 @@ class ElmanCompensator(Block):
     Options: ``enn_out`` "per_axis" (B = I₃, 147 weights) or "broadcast" (B = [1,1,1]ᵀ, 129);
     ``seed`` of the U(−0.1, 0.1) start weights (W2 = b2 = 0, so Φ = 0 at the start). Parameter
     ``enable`` = 0 switches the network off (Φ ≡ 0, no learning) without another code path.
+
+    ``code_shape``: "inline" (SX, every scalar operation a line of C), "called" (MX matrix
+    operations in an MX step: loops in C, see ``Block.called``) or "auto": inline up to
+    :attr:`INLINE_MAX_HIDDEN` hidden neurons, called above (``benchmarks/enn_scaling.py``).
     """
 
     kind = "enn"
+    CODE_SHAPES = ("auto", "inline", "called")
+    #: Largest network "auto" inlines. Measured (benchmarks/enn_scaling.py, E4 closed loop): at 8
+    #: neurons both shapes run alike (13.8 / 13.2 µs per sample inline / called) and inline keeps
+    #: the reference results bit for bit; at 32 inline is 1.07 MB of C built in 56 s, called
+    #: 84 kB in 5.7 s and faster (71 / 46 µs).
+    INLINE_MAX_HIDDEN = 8
 
     def __init__(self, name: str, *, enn_out: str = "per_axis", n_hidden: int = 8, seed: int = 0,
                  learning_rate: float = 0.002, phi_max: float = 0.3, filter_time: float = 0.1,
                  error_scale=POSITION_ERROR_SCALE, rate_scale=POSITION_RATE_SCALE,
-                 enable: float = 1.0, error_units=_POSE_UNITS, rate_units=_POSE_RATE_UNITS):
+                 enable: float = 1.0, error_units=_POSE_UNITS, rate_units=_POSE_RATE_UNITS,
+                 code_shape: str = "auto"):
         super().__init__(name)
         try:
             self.layout = layout_for(enn_out, n_hidden)
         except ModelError as err:
             raise DiagramError(f"block {name!r}: {err}") from None
+        shape = _checked_choice(name, "code_shape", code_shape, self.CODE_SHAPES)
+        if shape == "auto":
+            shape = "inline" if n_hidden <= self.INLINE_MAX_HIDDEN else "called"
+        self.code_shape = shape
         if not (phi_max > 0 and filter_time >= 0 and learning_rate >= 0):
             raise DiagramError(f"block {name!r}: need phi_max > 0, filter_time >= 0 s and "
                                f"learning_rate >= 0, got {phi_max!r}, {filter_time!r}, "
@@ -545,26 +560,41 @@ class ElmanCompensator(Block):
         _labelled(self, "Phi", 3, error_units, "compensation in physical units", output=True,
                   depends_on=["e", "edot"])
 
-    def _evaluate(self, ctx: Context):
+    def called(self) -> bool:
+        return self.code_shape == "called"
+
+    def _evaluate(self, ctx: Context, learn: bool):
+        """Filtered output Φ_k, hidden h and (``learn``: else None) next weights, SX or MX."""
         p, xd = ctx.p, ctx.xd
         normalised = ctx.u["e"] / p["e_scale"]
         u = ca.vertcat(normalised, ctx.u["edot"] / p["edot_scale"])
-        phi_raw, hidden = self.layout.forward(xd["w"], u, xd["c"], p["phi_max"])
+        feedback = ca.DM(self.B).T @ normalised
+        gate = ctx.u["learn"] * p["enable"]
+        w_next = None
+        if isinstance(xd["w"], ca.MX):
+            # output() and update() share one forward pass (an MX graph has no CSE)
+            if "enn" not in ctx.shared:
+                gain = gate * (p["eta"] / p["phi_max"] * feedback)
+                ctx.shared["enn"] = self.layout.dense_step(xd["w"], u, xd["c"], p["phi_max"],
+                                                           gain)
+            phi_raw, hidden, w_next = ctx.shared["enn"]
+        else:
+            phi_raw, hidden = self.layout.forward(xd["w"], u, xd["c"], p["phi_max"])
+            if learn:
+                step = self.layout.learning_step(xd["w"], u, xd["c"], p["phi_max"], feedback,
+                                                 p["eta"])
+                w_next = xd["w"] + gate * step
         alpha = ctx.dt / (p["tau_phi"] + ctx.dt)
         phi = xd["phi_filt"] + alpha * (phi_raw - xd["phi_filt"])
-        return normalised, u, hidden, phi
+        return phi, hidden, w_next
 
     def output(self, ctx: Context) -> dict[str, ca.SX]:
-        _, _, _, phi = self._evaluate(ctx)
+        phi, _, _ = self._evaluate(ctx, learn=False)
         return {"Phi": ctx.p["enable"] * ctx.p["e_scale"] * (ca.DM(self.B) @ phi)}
 
     def update(self, ctx: Context) -> dict[str, ca.SX]:
-        p, xd = ctx.p, ctx.xd
-        normalised, u, hidden, phi = self._evaluate(ctx)
-        feedback = ca.DM(self.B).T @ normalised
-        step = self.layout.learning_step(xd["w"], u, xd["c"], p["phi_max"], feedback, p["eta"])
-        return {"w": xd["w"] + ctx.u["learn"] * p["enable"] * step, "c": hidden,
-                "phi_filt": phi}
+        phi, hidden, w_next = self._evaluate(ctx, learn=True)
+        return {"w": w_next, "c": hidden, "phi_filt": phi}
 
 
 # ------------------------------------------------------------------------------------ law
