@@ -107,6 +107,22 @@ def _finite_value(where: str, value) -> float:
     return number
 
 
+def _validated(path: Path, name: str) -> None:
+    """Raise :class:`FmiError` with the first problem fmpy's validator finds in ``path``."""
+    from fmpy.validation import validate_fmu
+
+    try:
+        problems = validate_fmu(str(path))
+    except Exception as exc:  # fmpy raises plain Exceptions for unreadable archives
+        problems = [str(exc)]
+    if problems:
+        first = " ".join(str(problems[0]).split())[:300]
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        raise FmiError(f"participant {name!r}: {path} fails fmpy's validator: {first}{more}; "
+                       "repair its modelDescription.xml or re-export it (validate = false in its "
+                       "[[participant]] runs it anyway)")
+
+
 # ------------------------------------------------------------------------------- participants
 class Participant(abc.ABC):
     """What the master needs of a participant (subclasses implement it).
@@ -249,7 +265,8 @@ class DiagramParticipant(Participant):
 
     ``flat`` is a :class:`toolkit.diagram.FlatDiagram`; its Inports are the inputs and its
     Outports the outputs (one name per component, ``block.port.label`` style as in an exported
-    FMU: :meth:`toolkit.diagram.Layout.component_names`). ``x0`` and ``p`` are overrides like
+    FMU: :meth:`toolkit.diagram.Layout.component_names`). ``x0``, ``p`` and ``u`` (values of
+    inputs nobody drives, default the Inport defaults) are overrides like
     :func:`toolkit.simulate.simulate` takes. ``compiled=False`` evaluates the step symbolically
     (slow; a cross-check). Signals to record are Outport names or any signal reference of the
     diagram (``"block.port"``, slices, labels).
@@ -257,7 +274,7 @@ class DiagramParticipant(Participant):
 
     kind = "compiled"
 
-    def __init__(self, name: str, flat, *, x0=None, p=None, compiled: bool = True,
+    def __init__(self, name: str, flat, *, x0=None, p=None, u=None, compiled: bool = True,
                  cc: str | None = None):
         from toolkit.diagram import FlatDiagram
 
@@ -269,6 +286,7 @@ class DiagramParticipant(Participant):
         try:
             self.x0 = flat.initial_state(x0)
             self.p = flat.parameter_vector(p)
+            self.u0 = flat.input_vector(u)
         except ToolkitError as exc:
             raise FmiError(f"participant {name!r}: {exc}") from None
         self.inputs = tuple(flat.inputs.component_names())
@@ -278,7 +296,7 @@ class DiagramParticipant(Participant):
         self._cc = cc
         self._function = None
         self._x = self.x0.copy()
-        self._u = flat.u0.copy()
+        self._u = self.u0.copy()
         self._t: float | None = None
         self._result: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
@@ -324,7 +342,7 @@ class DiagramParticipant(Participant):
             else:
                 self._function = self.flat.step
         self._x = self.x0.copy()
-        self._u = self.flat.u0.copy()
+        self._u = self.u0.copy()
         self._result = None
 
     def set_inputs(self, indices: np.ndarray, values: np.ndarray) -> None:
@@ -372,8 +390,11 @@ class FmuParticipant(Participant):
     """
 
     kind = "fmu"
+    #: The FMI interface this participant uses (a subclass steps Model Exchange FMUs).
+    interface = "Co-Simulation"
 
-    def __init__(self, name: str, path: Path | str, *, start: Mapping[str, float] | None = None):
+    def __init__(self, name: str, path: Path | str, *, start: Mapping[str, float] | None = None,
+                 feedthrough: bool | None = None, validate: bool = False):
         from fmpy import read_model_description
 
         self.name = _check_participant_name(name)
@@ -393,24 +414,19 @@ class FmuParticipant(Participant):
         if md.fmiMajorVersion not in (2, 3):
             raise FmiError(f"participant {name!r}: {self.path} is an FMI {md.fmiVersion} FMU; "
                            "co-simulation supports FMI 2.0 and 3.0")
-        if md.coSimulation is None:
-            raise FmiError(f"participant {name!r}: {self.path} has no Co-Simulation interface "
-                           "(Model Exchange only); export it with Co-Simulation")
+        if validate:
+            _validated(self.path, name)
+        self._interface = self._interface_of(md)
         self.variables = {v.name: v for v in md.modelVariables}
-        self.inputs = tuple(v.name for v in md.modelVariables if v.causality == "input")
-        self.outputs = tuple(v.name for v in md.modelVariables if v.causality == "output")
-        for n in self.inputs + self.outputs:
-            if self.variables[n].type not in _REAL_TYPES:
-                raise FmiError(f"participant {name!r}: variable {n!r} of {self.path.name} is "
-                               f"a {self.variables[n].type}; co-simulation exchanges Real / "
-                               "Float64 scalars only")
+        exchanged = [v for v in md.modelVariables if v.causality in ("input", "output")]
+        #: inputs and outputs of a type the master does not exchange: name -> FMI type
+        self.unexchanged = {v.name: v.type for v in exchanged if v.type not in _REAL_TYPES}
+        real = [v for v in exchanged if v.type in _REAL_TYPES]
+        self.inputs = tuple(v.name for v in real if v.causality == "input")
+        self.outputs = tuple(v.name for v in real if v.causality == "output")
         self._in_vr = [self.variables[n].valueReference for n in self.inputs]
         self._out_vr = [self.variables[n].valueReference for n in self.outputs]
-        input_names = set(self.inputs)
-        # A missing dependencies attribute means "depends on every known" (FMI 2.0 / 3.0).
-        self.feedthrough = any(
-            u.dependencies is None or any(d.name in input_names for d in u.dependencies)
-            for u in md.outputs) if self.inputs else False
+        self.feedthrough = self._feedthrough(md, feedthrough)
         self.start = {}
         for key, value in (start or {}).items():
             var = self._variable(key, "start value for")
@@ -421,6 +437,34 @@ class FmuParticipant(Participant):
         self._unzip: Path | None = None
         self._messages: list[str] = []
         self._keep = []  # ctypes callbacks must outlive the instance
+
+    def _interface_of(self, md):
+        if md.coSimulation is None:
+            raise FmiError(f"participant {self.name!r}: {self.path} has no Co-Simulation "
+                           "interface (Model Exchange only); step it with "
+                           "toolkit.fmi.foreign.ModelExchangeParticipant")
+        return md.coSimulation
+
+    def _feedthrough(self, md, given: bool | None) -> bool:
+        """Whether an output depends directly on an input: from the model structure, or
+        ``given`` where the FMU declares no dependencies (FMI: then every output may depend
+        on every input)."""
+        if not self.inputs:
+            return False
+        inputs = set(self.inputs)
+        declared = [u for u in md.outputs if u.dependencies is not None]
+        direct = any(any(d.name in inputs for d in u.dependencies) for u in declared)
+        undeclared = [u.variable.name for u in md.outputs if u.dependencies is None]
+        if given is None:
+            return direct or bool(undeclared)
+        given = bool(given)
+        if not given and direct:
+            output = next(u.variable.name for u in declared
+                          if any(d.name in inputs for d in u.dependencies))
+            raise FmiError(f"participant {self.name!r}: feedthrough = false, but "
+                           f"{self.path.name} declares that output {output!r} depends directly "
+                           "on an input; remove the setting")
+        return given
 
     # ------------------------------------------------------------------------ variables
     def _variable(self, key: str, what: str):
@@ -434,7 +478,9 @@ class FmuParticipant(Participant):
         return var
 
     def locate(self, ref) -> tuple[np.ndarray, SignalInfo]:
-        real = [n for n, v in self.variables.items() if v.type in _REAL_TYPES]
+        # Time is the result's own axis; some tools give it a value reference they refuse.
+        real = [n for n, v in self.variables.items()
+                if v.type in _REAL_TYPES and v.causality != "independent"]
         names = self._names_of(ref, real, "variable")
         cols = []
         for n in names:
@@ -476,7 +522,7 @@ class FmuParticipant(Participant):
         self._unzip = Path(tempfile.mkdtemp(prefix=f"{self.name}_", dir=scratch))
         self._call("extracting the archive", extract, str(self.path), str(self._unzip))
         kwargs = dict(guid=md.guid, unzipDirectory=str(self._unzip),
-                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName=self.name)
+                      modelIdentifier=self._interface.modelIdentifier, instanceName=self.name)
         if md.fmiMajorVersion == 2:
             from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE,
                                    fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
@@ -498,26 +544,35 @@ class FmuParticipant(Participant):
             except Exception:  # without the proxy the raw format string is still useful
                 pass
             self._keep = [callbacks, logger]
-            self._fmu = self._call("loading the binary", FMU2Slave, **kwargs)
+            from fmpy.fmi2 import FMU2Model
+
+            kind = FMU2Model if self.interface == "Model Exchange" else FMU2Slave
+            self._fmu = self._call("loading the binary", kind, **kwargs)
             self._call("fmi2Instantiate", self._fmu.instantiate, False, callbacks)
             self._set = self._fmu.setReal
             self._get = self._fmu.getReal
         else:
-            from fmpy.fmi3 import FMU3Slave
+            from fmpy.fmi3 import FMU3Model, FMU3Slave
 
             def log_message(env, status, category, message):
                 self._log(message, status)
 
             self._keep = [log_message]
-            self._fmu = self._call("loading the binary", FMU3Slave, **kwargs)
-            self._call("fmi3InstantiateCoSimulation", self._fmu.instantiate, False, False, False,
-                       False, log_message)
+            if self.interface == "Model Exchange":
+                self._fmu = self._call("loading the binary", FMU3Model, **kwargs)
+                self._call("fmi3InstantiateModelExchange", self._fmu.instantiate, False, False,
+                           log_message)
+            else:
+                self._fmu = self._call("loading the binary", FMU3Slave, **kwargs)
+                self._call("fmi3InstantiateCoSimulation", self._fmu.instantiate, False, False,
+                           False, False, log_message)
             self._set = self._fmu.setFloat64
             self._get = self._fmu.getFloat64
-        if self.start:
-            vrs = [self.variables[n].valueReference for n in self.start]
-            self._call(f"setting start values of {', '.join(self.start)}", self._set, vrs,
-                       list(self.start.values()))
+        before = self._start_before_initialization()
+        if before:
+            vrs = [self.variables[n].valueReference for n in before]
+            self._call(f"setting start values of {', '.join(before)}", self._set, vrs,
+                       list(before.values()))
         if md.fmiMajorVersion == 2:
             self._call("fmi2SetupExperiment", self._fmu.setupExperiment, None, t0, t_end)
             self._call("fmi2EnterInitializationMode", self._fmu.enterInitializationMode)
@@ -525,6 +580,10 @@ class FmuParticipant(Participant):
             self._call("fmi3EnterInitializationMode", self._fmu.enterInitializationMode, None,
                        t0, t_end)
         self._call("exitInitializationMode", self._fmu.exitInitializationMode)
+
+    def _start_before_initialization(self) -> dict[str, float]:
+        """The start values set before initialization (all of them, for Co-Simulation)."""
+        return dict(self.start)
 
     def set_inputs(self, indices: np.ndarray, values: np.ndarray) -> None:
         vrs = [self._in_vr[i] for i in indices]
@@ -568,7 +627,8 @@ class FmuParticipant(Participant):
         return {"name": self.name, "kind": self.kind, "path": str(self.path),
                 "sha256": hashlib.sha256(self.path.read_bytes()).hexdigest(),
                 "fmi_version": md.fmiVersion, "model_name": md.modelName,
-                "model_identifier": md.coSimulation.modelIdentifier,
+                "interface": self.interface,
+                "model_identifier": self._interface.modelIdentifier,
                 "instantiation_token": md.guid, "generation_tool": md.generationTool or "",
                 "start_values": len(self.start)}
 
@@ -598,6 +658,10 @@ def _endpoint(text, participants: dict[str, int], objects, role: str,
         other = p.inputs if role == "output" else p.outputs
         hint = (f"; {var!r} is an {'input' if role == 'output' else 'output'}: a connection goes "
                 "from an output to an input") if var in other else ""
+        kind = getattr(p, "unexchanged", {}).get(var)
+        if kind is not None:
+            raise FmiError(f"{where}: {role} {var!r} of participant {pname!r} is of type "
+                           f"{kind}; the master exchanges Real / Float64 values only")
         raise FmiError(f"{where}: participant {pname!r} has no {role} {var!r}"
                        + did_you_mean(var, names) + hint
                        + f"; its {role}s are {', '.join(names) or '(none)'}")
