@@ -285,7 +285,7 @@ def load_connections(path: Path | str) -> CosimSetup:
 
 
 def fmu_setup(fmu: Path | str, *, step_size: float | None = None,
-              stop_time: float | None = None) -> CosimSetup:
+              stop_time: float | None = None, validate: bool = True) -> CosimSetup:
     """A setup of one FMU alone (``toolkit cosim my.fmu``): its inputs held at their start
     values; step and stop time default to the FMU's DefaultExperiment (else 1 ms and 1 s)."""
     from fmpy import read_model_description
@@ -305,7 +305,8 @@ def fmu_setup(fmu: Path | str, *, step_size: float | None = None,
     name = re.sub(r"[^A-Za-z0-9_]", "_", fmu.stem)
     name = name if name[:1].isalpha() else f"fmu_{name}"
     return CosimSetup(fmu, f"{fmu.name} alone, inputs held at their start values", float(step),
-                      float(stop), 0.0, (ParticipantSpec(name, 0, fmu, start=inputs),), ())
+                      float(stop), 0.0, (ParticipantSpec(name, 0, fmu, validate=validate, start=inputs),),
+                      ())
 
 
 # ------------------------------------------------------------------------- opening the setup
@@ -457,11 +458,17 @@ def container_obstacle(opened: OpenSetup) -> str | None:
             if opened.diagrams.get(p.name) is None:
                 return (f"diagram participant {p.name!r} is a FlatDiagram; its held outputs "
                         "need the Diagram")
-        elif p.feedthrough:
+        elif p.feedthrough and any(b.split(".", 1)[0] == p.name for _, b in opened.connections):
             return (f"FMU participant {p.name!r} has direct feedthrough; fmucontainer would read "
                     "its outputs after its step, one step later than the master")
         else:
             plain.add(p.name)
+    driven = {b for _, b in opened.connections}
+    for p in opened.participants:
+        free = [i for i in p.inputs if f"{p.name}.{i}" not in driven]
+        if free:
+            return (f"input {free[0]!r} of {p.name!r} is held at a start value, and fmucontainer "
+                    "requires every input of an embedded FMU to be connected")
     for a, b in opened.connections:
         if a.split(".", 1)[0] in plain and b.split(".", 1)[0] in plain:
             return f"FMUs without feedthrough feed one another ({a} -> {b}); the container would "\

@@ -116,11 +116,11 @@ def _validated(path: Path, name: str) -> None:
     except Exception as exc:  # fmpy raises plain Exceptions for unreadable archives
         problems = [str(exc)]
     if problems:
-        first = " ".join(str(problems[0]).split())[:300]
+        first = " ".join(str(problems[0]).strip().splitlines()[0].split())[:300]
         more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
         raise FmiError(f"participant {name!r}: {path} fails fmpy's validator: {first}{more}; "
                        "repair its modelDescription.xml or re-export it (validate = false in its "
-                       "[[participant]] runs it anyway)")
+                       "[[participant]], or toolkit cosim FILE.fmu --no-validate, runs it anyway)")
 
 
 # ------------------------------------------------------------------------------- participants
