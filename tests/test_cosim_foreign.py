@@ -156,3 +156,26 @@ def test_cli_takes_an_fmu_as_an_fmu(folder, tmp_path, capsys):
     assert len(err.splitlines()) == 1 and "MsdPlant.fmu fails fmpy's validator" in err
     assert main(["cosim", str(folder / "MsdPlant.fmu"), "--duration", "0.1", "--no-validate",
                  "--out", str(tmp_path), "--no-progress"]) == 0
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_model_exchange_interface_of_our_own_fmu_in_both_fmi_versions(folder, tmp_path, version):
+    """The Model Exchange path for FMI 2.0 and 3.0, on our exported plant (ME + CS): the
+    master's RK4 over its ME interface equals our simulation; a start value of a state is set
+    through the continuous-state vector."""
+    from toolkit.fmi.export import build_fmu
+    from toolkit.open_loop import simulate_model
+
+    model = load_file(f"{folder / 'pi.py'}:msd").model("msd")
+    fmu = build_fmu(model, version, tmp_path).path
+    plant = open_fmu("plant", fmu, interface="ME", start={"x": 0.35, "k": 6.0}, substeps=2)
+    assert isinstance(plant, ModelExchangeParticipant)
+    assert plant.fmi_version.startswith(str(version))
+    force = SampledSource("force", np.full(500, 0.5), ["F"])
+    res = cosimulate([plant, force], [("force.F", "plant.F")], step_size=2e-3, n_steps=500,
+                     record={"x": ("plant", "x"), "v": ("plant", "v")}, progress=False)
+    ours = simulate_model(model, duration=1.0, sample_time=2e-3, inputs={"F": 0.5},
+                          start={"x": 0.35}, parameters={"k": 6.0}, substeps=2)
+    assert res["x"][0, 0] == 0.35
+    assert np.max(np.abs(res["x"] - ours["x"])) <= 1e-14
+    assert np.max(np.abs(res["v"] - ours["v"])) <= 1e-14

@@ -37,6 +37,7 @@ from toolkit.commands.simulate import (add_scenario_arguments, completed, output
                                        overrides_from, run_duration)
 from toolkit.errors import FmiError, ScenarioError
 from toolkit.fmi.cosim import compare_results
+from toolkit.models.wheeled_robot import cosim, fig1
 from toolkit.paths import build_dir, writable_dir
 from toolkit.result import SimResult
 from toolkit.viz.rerun import add_rerun_arguments, sink_from_args
@@ -62,7 +63,8 @@ def difference_table(cosimulated: SimResult, monolithic: SimResult) -> str:
 
 def agreement_table(diffs: dict[str, float], reference: SimResult, against: str) -> str:
     """Aligned lines ``signal  max|Δ|  (of max|x|)`` of ``diffs`` (``against``: the other run)."""
-    rows = [(name, f"{diff:.3g}", f"{float(abs(reference[name]).max()) if len(reference) else 0:.3g}")
+    rows = [(name, f"{diff:.3g}",
+             f"{float(abs(reference[name]).max()) if len(reference) else 0.0:.3g}")
             for name, diff in diffs.items()]
     head = f"max |master - {against}|"
     w = [max([len(r[i]) for r in rows] + [len(h)]) for i, h in enumerate(("signal", head))]
@@ -142,9 +144,6 @@ def run(args: argparse.Namespace) -> int:
     kind = kind_of(args.scenario)
     if kind != "scenario":
         return run_setup(args, kind)
-    # The robot's spelling: its package is reached only here, when a scenario is asked for.
-    from toolkit.models.wheeled_robot import cosim, fig1
-
     for key, default in SCENARIO_DEFAULTS.items():
         if getattr(args, key) is None:
             setattr(args, key, default)

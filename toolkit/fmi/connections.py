@@ -304,9 +304,9 @@ def fmu_setup(fmu: Path | str, *, step_size: float | None = None,
               if v.causality == "input" and v.type in ("Real", "Float64")}
     name = re.sub(r"[^A-Za-z0-9_]", "_", fmu.stem)
     name = name if name[:1].isalpha() else f"fmu_{name}"
+    alone = ParticipantSpec(name, 0, fmu, validate=validate, start=inputs)
     return CosimSetup(fmu, f"{fmu.name} alone, inputs held at their start values", float(step),
-                      float(stop), 0.0, (ParticipantSpec(name, 0, fmu, validate=validate, start=inputs),),
-                      ())
+                      float(stop), 0.0, (alone,), ())
 
 
 # ------------------------------------------------------------------------- opening the setup
@@ -540,17 +540,19 @@ def run_container(opened: OpenSetup, out_dir: Path, *, fmi_version: int | None =
         if isinstance(p, FmuParticipant):
             fmus.append((p.name, p.path))
             start.update({f"{p.name}.{k}": v for k, v in p.start.items()})
-    source = lambda who, var: f"{who}.{held[who][var]}" if who in held else f"{who}.{var}"  # noqa: E731
-    links = []
-    for a, b in opened.connections:
-        who, var = a.split(".", 1)
-        links.append((source(who, var), b))
-    outputs, columns = {}, []
+
+    def source(who: str, var: str) -> str:
+        return f"{who}.{held[who][var]}" if who in held else f"{who}.{var}"
+
+    links = [(source(*a.split(".", 1)), b) for a, b in opened.connections]
+    outputs, columns, info = {}, [], {}
     for p in opened.participants:
         for o in p.outputs:
             exposed = _exposed(p.name, o)
             outputs[exposed] = source(p.name, o)
             columns.append((f"{p.name}.{o}", exposed, p.name in held))
+            unit = p.locate(o)[1].units
+            info[f"{p.name}.{o}"] = SignalInfo(f"{p.name}.{o}", ("",), unit)
     build = pack_container(fmus, links=links, outputs=outputs, start=start,
                            step_size=s.step_size, fmi_version=version,
                            out=out_dir / f"{s.path.stem}_container_fmi{version}.fmu")
@@ -562,10 +564,10 @@ def run_container(opened: OpenSetup, out_dir: Path, *, fmi_version: int | None =
     # Plant outputs at t_k are row k; a diagram's held outputs of row k+1 are its t_k values.
     data = {name: raw[exposed][1:n + 1] if is_held else raw[exposed][:n]
             for name, exposed, is_held in columns}
-    info = {name: SignalInfo(name, ("",), ("",)) for name in data}
-    return SimResult(raw.time[:n], {k: np.asarray(v, float).reshape(n, -1)
-                                    for k, v in data.items()}, info, {"engine": "fmucontainer via fmpy", "container": str(build.path),
-                            "fmi_version": version, "order": list(build.order)})
+    data = {k: np.asarray(v, float).reshape(n, -1) for k, v in data.items()}
+    return SimResult(raw.time[:n], data, info,
+                     {"engine": "fmucontainer via fmpy", "container": str(build.path),
+                      "fmi_version": version, "order": list(build.order)})
 
 
 def _held_name(output_component: str) -> str:
