@@ -121,8 +121,7 @@ def run_setup(args: argparse.Namespace, kind: str) -> int:
     print(f"{setup.path.name}: {names}; {setup.duration:g} s in macro steps of "
           f"{setup.step_size * 1e3:g} ms", flush=True)
     master = completed(run_master(opened, progress=not args.no_progress))
-    npz = master.save(stem.with_suffix(".npz"))
-    csv = master.to_csv(stem.with_suffix(".csv"))
+    # The container runs before anything is written: a failure there leaves no files.
     if args.no_container:
         print("fmucontainer: skipped (--no-container)")
     elif (why := container_obstacle(opened)) is not None:
@@ -135,6 +134,8 @@ def run_setup(args: argparse.Namespace, kind: str) -> int:
 
         print(f"fmucontainer ({container.metadata['container']}):")
         print(agreement_table(agreement(master, container), master, "fmucontainer"))
+    npz = master.save(stem.with_suffix(".npz"))
+    csv = master.to_csv(stem.with_suffix(".csv"))
     print("wrote " + ", ".join(str(p) for p in (npz, csv)))
     return 0
 
@@ -190,6 +191,11 @@ def register(subparsers) -> None:
         "with the monolithic run. Writes <out>/<name>_cosim.npz and .csv.",
     )
     add_scenario_arguments(p)
+    for action in p._actions:  # the positional takes more here than a scenario
+        if action.dest == "scenario":
+            action.help = ("a connection file (.toml with [[participant]] tables), an .fmu "
+                           "file, or a robot scenario (E1 ... E4, E3rc, E4rc, E3lit, or its "
+                           ".toml file)")
     p.set_defaults(controller=None)
     p.add_argument("--fmi", default=None, choices=["2", "3"], metavar="2|3",
                    help="FMI version of the FMUs (default 3; for a connection file: the "

@@ -13,7 +13,10 @@
                              "tau": ("controller", "tau")})
 
 Participants are Co-Simulation FMUs of FMI 2.0 or 3.0 (:class:`FmuParticipant`: fmpy's
-``FMU2Slave`` / ``FMU3Slave``, values set and read by value reference), sampled diagrams
+``FMU2Slave`` / ``FMU3Slave``, values set and read by value reference), Model Exchange FMUs
+integrated by this master's RK4 (:class:`toolkit.fmi.foreign.ModelExchangeParticipant`; FMUs of
+other tools are opened with :func:`toolkit.fmi.foreign.open_fmu`, wired by a connection file:
+:mod:`toolkit.fmi.connections`), sampled diagrams
 evaluated in process (:class:`DiagramParticipant`: the flattened step, compiled to C) and tables
 of sampled values (:class:`SampledSource`). A connection ``("a.y", "b.u")`` copies output ``y``
 of participant ``a`` to input ``u`` of ``b`` once per macro step; an input nobody drives keeps
@@ -384,9 +387,13 @@ class FmuParticipant(Participant):
     """A Co-Simulation FMU (FMI 2.0 or 3.0) stepped through fmpy's low-level API.
 
     ``start`` sets variables by name before initialization (parameters, states that are
-    ``initial="exact"``, inputs, ``fixed_step`` ...). Every input and output must be a Real
-    (FMI 2.0) / Float64 (FMI 3.0) scalar. The FMU's log messages are collected and quoted in
-    the error raised when a call fails.
+    ``initial="exact"``, inputs, ``fixed_step`` ...). The master exchanges Real (FMI 2.0) /
+    Float64 (FMI 3.0) scalars: inputs and outputs of other types are listed in
+    :attr:`unexchanged` and refused when connected. ``feedthrough`` overrides the model
+    structure only where the FMU declares no output dependencies (False: its outputs depend on
+    its state alone); ``validate`` runs fmpy's validator on the FMU first (for FMUs of other
+    tools). The FMU's log messages are collected and quoted in the error raised when a call
+    fails.
     """
 
     kind = "fmu"
