@@ -138,3 +138,22 @@ def test_cli_prints_one_line_and_exits_1(folder, tmp_path, capsys):
     good = loop_file(folder, folder / "MsdPlant.fmu", name="cli_good.toml")
     assert main(["cosim", str(good), "--controller", "pd", "--out", str(tmp_path)]) == 1
     assert "--controller apply to robot scenarios" in capsys.readouterr().err
+
+
+def test_package_diagram_with_experiment_and_bad_values(folder):
+    """A participant may be a package's diagram set up by one of its experiments."""
+    path = folder / "package.toml"
+    text = ('step_size = 0.001\nstop_time = 0.01\n\n[[participant]]\nname = "loop"\n'
+            'diagram = "cart_pole:balance"\nexperiment = "initial_tilt"\n')
+    path.write_text(text)
+    opened = open_setup(load_connections(path))
+    loop = opened.participants[0]
+    assert loop.kind == "compiled" and loop.flat.name == "CartPoleBalance"
+    assert loop.x0[list(loop.flat.states.component_names()).index("plant.x.theta")] == 0.1
+    path.write_text(text.replace("initial_tilt", "initial_tlt"))
+    with pytest.raises(FmiError, match=rf"^{path}:4: participant 'loop': .*no experiment "
+                                       r"'initial_tlt' \(did you mean 'initial_tilt'\?\)"):
+        open_setup(load_connections(path))
+    path.write_text(text + '[participant.parameters]\n"plant.m_pole" = "heavy"\n')
+    with pytest.raises(FmiError, match=rf"^{path}:9: 'plant.m_pole' must be a finite number"):
+        load_connections(path)
