@@ -19,6 +19,7 @@ COMMANDS = (
     "cosim",
     "view",
     "report",
+    "sweep",
 )
 
 

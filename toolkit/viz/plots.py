@@ -451,3 +451,78 @@ def sweep_plot(parameter_values: Sequence[float], series: Mapping[str, Sequence[
             ax.set_title(title)
         ax.legend(loc="best")
     return _save(fig, path, formats)
+
+
+# ------------------------------------------------------------------------ sweep summaries
+def sweep_distribution(values: Mapping[str, Sequence[float]], *, metric: str, path: Path | str,
+                       title: str | None = None, formats: Sequence[str] = ("png",)
+                       ) -> SavedFigure:
+    """One metric's distribution per variant: a box plot (left) and overlaid histograms."""
+    groups = {k: np.asarray(v, dtype=float) for k, v in values.items() if len(v)}
+    if not groups:
+        raise SimulationError(f"sweep_distribution: no values of {metric!r} to plot")
+    with matplotlib.rc_context(_STYLE):
+        fig = _new_figure((PANEL_SIZE[0] * 1.6, PANEL_SIZE[1]))
+        box, hist = fig.subplots(1, 2)
+        box.boxplot(list(groups.values()), tick_labels=list(groups))
+        box.set_ylabel(metric)
+        for i, (label, v) in enumerate(groups.items()):
+            hist.hist(v, bins=min(30, max(5, v.size // 5)), alpha=0.6,
+                      color=RUN_COLORS[i % len(RUN_COLORS)], label=f"{label} ({v.size})")
+        hist.set_xlabel(metric)
+        hist.set_ylabel("runs")
+        hist.legend(loc="best")
+        fig.suptitle(title or f"{metric} over the sweep")
+    return _save(fig, path, formats)
+
+
+def sweep_success(counts: Mapping[str, tuple[int, int]], *, path: Path | str,
+                  title: str | None = "runs that completed", formats: Sequence[str] = ("png",)
+                  ) -> SavedFigure:
+    """Success rate per variant [%], from ``{variant: (succeeded, total)}``."""
+    if not counts:
+        raise SimulationError("sweep_success: no variants given")
+    with matplotlib.rc_context(_STYLE):
+        fig = _new_figure()
+        ax = fig.add_subplot()
+        labels = list(counts)
+        rates = [100.0 * ok / max(n, 1) for ok, n in counts.values()]
+        bars = ax.bar(labels, rates, color=[RUN_COLORS[i % len(RUN_COLORS)]
+                                            for i in range(len(labels))])
+        for bar, (ok, n) in zip(bars, counts.values()):
+            ax.annotate(f"{ok}/{n}", (bar.get_x() + bar.get_width() / 2, bar.get_height()),
+                        ha="center", va="bottom")
+        ax.set_ylim(0, 110)
+        ax.set_ylabel("succeeded [%]")
+        if title:
+            ax.set_title(title)
+    return _save(fig, path, formats)
+
+
+def sweep_scatter(points: Mapping[str, Mapping[str, tuple[Sequence[float], Sequence[float]]]],
+                  *, ylabel: str, path: Path | str, title: str | None = None,
+                  formats: Sequence[str] = ("png",)) -> SavedFigure:
+    """A metric against each swept value, one panel per value, one colour per variant:
+    ``{swept value: {variant: (x values, metric values)}}``."""
+    if not points:
+        raise SimulationError("sweep_scatter: no swept values given")
+    n = len(points)
+    cols = min(n, 3)
+    rows = -(-n // cols)
+    with matplotlib.rc_context(_STYLE):
+        fig = _new_figure((PANEL_SIZE[0] * min(cols, 2), PANEL_SIZE[1] * rows * 0.8))
+        axes = np.atleast_1d(fig.subplots(rows, cols)).ravel()
+        for ax, (xlabel, by_variant) in zip(axes, points.items()):
+            for i, (label, (x, y)) in enumerate(by_variant.items()):
+                if len(x) != len(y):
+                    raise SimulationError(f"sweep_scatter: {xlabel}, variant {label!r}: "
+                                          f"{len(x)} x values and {len(y)} metric values")
+                ax.scatter(x, y, s=10, alpha=0.7, color=RUN_COLORS[i % len(RUN_COLORS)],
+                           label=label)
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel(ylabel)
+        for ax in axes[n:]:
+            ax.set_visible(False)
+        axes[0].legend(loc="best")
+        fig.suptitle(title or f"{ylabel} against the swept values")
+    return _save(fig, path, formats)

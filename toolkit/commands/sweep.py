@@ -1,0 +1,77 @@
+"""``toolkit sweep``: many runs of one package diagram, batched, on dask, into a Parquet table.
+
+::
+
+    toolkit sweep balance initial_tilt robust.toml --runs 200 --seed 3 --out build/sweeps/tilt
+    toolkit sweep cart_pole:balance robust.toml --scheduler tcp://10.0.0.5:8786
+    toolkit sweep balance initial_tilt robust.toml --out build/sweeps/tilt --resume
+    toolkit sweep balance robust.toml --keep worst:5,best:5,failed
+
+Writes ``OUT/results.parquet`` (one row per run), ``OUT/parts/`` (one file per finished batch),
+the kept runs' signals (``OUT/kept/*.npz`` and one Rerun recording overlaying them), figures and
+``OUT/summary.md``. See :mod:`toolkit.sweep.spec` for the sweep file.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from toolkit.sweep.spec import SweepError
+
+
+def _workers(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError("give 0 (this process, no dask) or more workers")
+    return n
+
+
+def register(sub) -> None:
+    """Add the ``sweep`` subcommand."""
+    p = sub.add_parser("sweep", help="run a parameter sweep or Monte Carlo of a package diagram",
+                       description=__doc__.split("\n\n")[0])
+    p.add_argument("names", nargs="+", metavar="DIAGRAM [EXPERIMENT] SWEEP.toml",
+                   help="the diagram (NAME, PACKAGE:NAME or FILE.py:FACTORY), optionally one of "
+                   "its package's experiments, and the sweep file")
+    p.add_argument("--runs", type=int, help="draws of the [random.*] axes (overrides runs =)")
+    p.add_argument("--seed", type=int, help="random seed (overrides seed =)")
+    p.add_argument("--out", type=Path, help="output folder (default build/sweeps/<sweep file>)")
+    p.add_argument("--workers", type=_workers,
+                   help="local dask workers (default: one per core; 0: this process, no dask)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="an existing dask scheduler, "
+                   "e.g. tcp://127.0.0.1:8786")
+    p.add_argument("--resume", action="store_true", help="complete an interrupted sweep in --out")
+    p.add_argument("--keep", metavar="SPEC", help="runs whose full signals to keep: "
+                   "worst:N, best:N, failed, run:I (comma-separated)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from toolkit.paths import build_dir
+    from toolkit.sweep.outputs import keep_spec, write_outputs
+    from toolkit.sweep.run import SweepSettings, run_sweep
+
+    names = list(args.names)
+    if not 2 <= len(names) <= 3 or not names[-1].endswith(".toml"):
+        raise SweepError("give DIAGRAM [EXPERIMENT] SWEEP.toml (the sweep file last, a .toml), "
+                         f"got {' '.join(names)}")
+    if args.scheduler and args.workers is not None:
+        raise SweepError("--workers sizes a local cluster; with --scheduler the cluster is "
+                         "yours: give one of them")
+    keep = keep_spec(args.keep) if args.keep else None
+    sweep_file = Path(names[-1])
+    out = args.out or build_dir() / "sweeps" / sweep_file.stem
+    settings = SweepSettings(names[0], names[1] if len(names) == 3 else None, sweep_file, out,
+                             args.runs, args.seed, args.workers, args.scheduler, args.resume,
+                             args.keep)
+    outcome = run_sweep(settings)
+    files = write_outputs(outcome, keep)
+    print(f"{outcome.total} runs, {outcome.failed} failed, in {outcome.seconds:.1f} s: "
+          f"{outcome.table_path}")
+    for f in files:
+        print(f"  {f}")
+    return 0

@@ -1,0 +1,373 @@
+"""Running a sweep: batches as dask.distributed tasks, one Parquet part per finished batch.
+
+The only module of the toolkit that imports dask. ``run_sweep(settings)`` checks everything
+first (the sweep file against every variant's compiled diagram, the output folder, the
+scheduler), then submits one task per batch. A worker gets each variant's compiled library once
+(:class:`toolkit.batch.BatchLibrary`, scattered as bytes into its content-hash cache), so it
+never compiles. The client writes each finished batch as ``parts/part-RUN.parquet`` atomically;
+a killed sweep loses only the batches in flight and ``resume`` runs only the missing runs. With
+``workers=0`` the batches run in this process, without dask.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from toolkit.batch import STATUS_NON_FINITE, STATUS_OK, BatchLibrary, run_batch
+from toolkit.result import SimResult
+from toolkit.sweep.plan import Target, build_target, design, run_vectors
+from toolkit.sweep.spec import MetricSpec, SweepError, SweepSpec, load_sweep
+
+#: Seconds to wait for a scheduler before saying it is unreachable.
+CONNECT_TIMEOUT = 5.0
+#: Largest kept-signal buffer of one batch [bytes].
+BATCH_BYTES = 256 * 2 ** 20
+
+
+@dataclass
+class SweepSettings:
+    """What ``toolkit sweep`` was asked (see :func:`run_sweep`)."""
+
+    diagram: str
+    experiment: str | None
+    sweep_file: Path
+    out: Path
+    runs: int | None = None
+    seed: int | None = None
+    workers: int | None = None      # None: as many as cores; 0: this process, no dask
+    scheduler: str | None = None
+    resume: bool = False
+    keep: str | None = None
+    progress: bool = True
+
+
+@dataclass
+class BatchTask:
+    """One batch, picklable: the runs' ids and vectors and how to measure them."""
+
+    variant: str
+    runs: np.ndarray
+    x0: np.ndarray
+    p: np.ndarray
+    u: np.ndarray
+    used: dict[str, np.ndarray]
+    n_steps: int
+    t0: float
+    columns: np.ndarray
+    record: dict
+    metrics: tuple
+    state_names: list[str]
+    package_ref: str | None
+    seed: int
+
+
+# ------------------------------------------------------------------------------- measuring
+def _reduce(how: str, x: np.ndarray, dt: float) -> float:
+    a = x.ravel() if x.shape[1] == 1 else np.linalg.norm(x, axis=1)
+    return float({"max": np.max, "min": np.min, "max_abs": lambda v: np.max(np.abs(v)),
+                  "final": lambda v: v[-1], "mean": np.mean,
+                  "rms": lambda v: np.sqrt(np.mean(v * v)),
+                  "iae": lambda v: np.sum(np.abs(v)) * dt}[how](a))
+
+
+_PACKAGES: dict = {}
+
+
+def _package_metrics(ref: str):
+    if ref not in _PACKAGES:
+        from toolkit.packages import find
+
+        _PACKAGES[ref] = find(ref, ("diagram",)).package.metrics
+    return _PACKAGES[ref]
+
+
+def measure(task: BatchTask, kept: np.ndarray, rows: int, dt: float) -> dict[str, float]:
+    """Every metric of one run from its kept signal rows."""
+    out: dict[str, float] = {}
+    time_s = task.t0 + np.arange(rows) * dt
+    result = SimResult(time_s, {n: kept[:rows, cols] for n, (cols, _) in task.record.items()},
+                       {n: info for n, (_, info) in task.record.items()},
+                       {"sample_time": dt})
+    for spec, cols in task.metrics:
+        spec: MetricSpec
+        if spec.reduce:
+            out[spec.name] = _reduce(spec.reduce, kept[:rows, cols], dt)
+            continue
+        from toolkit import metrics as library
+
+        value = getattr(library, spec.function)(result, spec.signal, **spec.args)
+        if isinstance(value, dict):
+            out.update({f"{spec.name}.{k}": float(v) for k, v in value.items()})
+        else:
+            out[spec.name] = float(value)
+    if task.package_ref is not None:
+        hook = _package_metrics(task.package_ref)
+        for k, v in (hook(result) if hook else {}).items():
+            if isinstance(v, (int, float, np.number)) and not isinstance(v, bool):
+                out[k] = float(v)
+    return out
+
+
+def execute_batch(lib: BatchLibrary, task: BatchTask) -> list[dict]:
+    """Run one batch and measure it: one row per run (a failure is a row, never raised)."""
+    outcome = run_batch(lib, task.x0, task.p, task.u, task.n_steps, task.columns, task.t0)
+    rows = []
+    for i, run in enumerate(task.runs):
+        started = time.perf_counter()
+        row = {"run": int(run), "variant": task.variant, "seed": task.seed, "status": "ok",
+               "fail_step": -1, "fail_time": None, "fail_signal": "", "message": ""}
+        row.update({k: float(v[i]) for k, v in task.used.items()})
+        status = int(outcome.status[i])
+        if status == STATUS_OK:
+            try:
+                row.update(measure(task, outcome.recorded[i], task.n_steps, lib.sample_time))
+            except Exception as exc:  # a metric failing on one run must not stop the sweep
+                row.update(status="error", message=f"{type(exc).__name__}: {exc}")
+        else:
+            step = int(outcome.bad_step[i])
+            bad = np.flatnonzero(~np.isfinite(outcome.x_last[i]))
+            signal = task.state_names[bad[0]] if status == STATUS_NON_FINITE and bad.size \
+                else ""
+            row.update(status="failed", fail_step=step,
+                       fail_time=task.t0 + step * lib.sample_time, fail_signal=signal,
+                       message="non-finite state" if status == STATUS_NON_FINITE else
+                       f"the compiled step failed (status {status})")
+        row["wall_time"] = float(outcome.seconds[i]) + time.perf_counter() - started
+        rows.append(row)
+    return rows
+
+
+# ----------------------------------------------------------------------------- the table
+def _write_part(folder: Path, rows: list[dict]) -> Path:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    folder.mkdir(parents=True, exist_ok=True)
+    target = folder / f"part-{rows[0]['run']:07d}.parquet"
+    tmp = folder / f".{target.name}.{os.getpid()}.tmp"
+    pq.write_table(pa.Table.from_pylist(rows), tmp)
+    os.replace(tmp, target)
+    return target
+
+
+def read_table(out: Path):
+    """The sweep's rows so far (every part), sorted by run, as a pyarrow Table (or None)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    parts = sorted((out / "parts").glob("part-*.parquet"))
+    if not parts:
+        return None
+    table = pa.concat_tables([pq.read_table(p) for p in parts], promote_options="default")
+    return table.sort_by("run")
+
+
+# ------------------------------------------------------------------------------- checking
+def _check_writable(out: Path) -> None:
+    """Raise unless ``out`` can be created and written; probes with a temporary folder in
+    the nearest existing ancestor (removed again), so nothing is left behind."""
+    import tempfile
+
+    probe = out
+    while not probe.exists() and probe.parent != probe:
+        probe = probe.parent
+    if not probe.is_dir():
+        raise SweepError(f"output folder {out}: {probe} is a file, not a folder; choose another "
+                         "--out")
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".sweep-probe-", dir=probe))
+    except OSError as exc:
+        raise SweepError(f"output folder {out} cannot be written ({probe}: "
+                         f"{exc.strerror or exc}); choose another --out or fix its permissions"
+                         ) from None
+
+
+def _connect(settings: SweepSettings):
+    """A dask Client: to ``scheduler`` (probed, failing within seconds), or a LocalCluster."""
+    from dask.distributed import Client, LocalCluster
+
+    if settings.scheduler:
+        try:
+            return Client(settings.scheduler, timeout=CONNECT_TIMEOUT), None
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise SweepError(f"--scheduler {settings.scheduler}: no dask scheduler answers there "
+                             f"within {CONNECT_TIMEOUT:g} s ({type(exc).__name__}: {exc}); start "
+                             "one (dask scheduler) or check the address") from None
+    n = settings.workers or os.cpu_count() or 1
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                           dashboard_address=None, silence_logs=40)
+    return Client(cluster), cluster
+
+
+# ------------------------------------------------------------------------------- running
+@dataclass
+class SweepOutcome:
+    """A finished sweep: the table path, run counts, the targets, what was written."""
+
+    out: Path
+    table_path: Path
+    total: int
+    failed: int
+    seconds: float
+    targets: dict[str, Target]
+    spec: SweepSpec
+    values: dict = field(default_factory=dict)    # design draws, key -> n_design x width
+    around: dict = field(default_factory=dict)
+    n_design: int = 0
+    rerun_layout: object = None   # the package's, if it has one
+
+
+class _Progress:
+    def __init__(self, total: int, done: int, show: bool):
+        self.total, self.done, self.failed, self.show = total, done, 0, show
+        self.start = self.last = time.perf_counter()
+        self.first = done
+
+    def add(self, rows: list[dict]) -> None:
+        self.done += len(rows)
+        self.failed += sum(r["status"] != "ok" for r in rows)
+        now = time.perf_counter()
+        final = self.done >= self.total
+        if not self.show or (not final and now - self.last < (0.2 if sys.stderr.isatty()
+                                                               else 5.0)):
+            return
+        self.last = now
+        rate = (self.done - self.first) / max(now - self.start, 1e-9)
+        end = "\n" if final or not sys.stderr.isatty() else ""
+        sys.stderr.write(f"\rsweep: {self.done}/{self.total} runs, {self.failed} failed, "
+                         f"{rate:,.1f} runs/s{'' if final else ', ETA %.1f s' % ((self.total - self.done) / max(rate, 1e-9))}   {end}")
+        sys.stderr.flush()
+
+
+def _batches(targets, n_design, values, around, todo: np.ndarray, spec, settings, seed,
+             n_workers: int) -> list[BatchTask]:
+    tasks = []
+    names = list(targets)
+    per_variant = {name: todo[(todo // n_design) == i] for i, name in enumerate(names)}
+    for i, name in enumerate(names):
+        t = targets[name]
+        runs = per_variant[name]
+        if not runs.size:
+            continue
+        size = spec.batch_size or max(1, min(64, math.ceil(todo.size / (4 * max(n_workers, 1)))))
+        limit = max(1, BATCH_BYTES // max(1, 8 * t.n_steps * max(t.columns.size, 1)))
+        size = min(size, limit)
+        for a in range(0, runs.size, size):
+            chunk = runs[a:a + size]
+            x0, p, u, used = run_vectors(t, values, around, chunk - i * n_design)
+            tasks.append(BatchTask(name, chunk, x0, p, u, used, t.n_steps, t.t0, t.columns,
+                                   t.record, t.metrics, t.flat.states.component_names(),
+                                   settings.diagram if spec.package_metrics
+                                   and t.package_hook else None, seed))
+    return tasks
+
+
+def run_sweep(settings: SweepSettings) -> SweepOutcome:
+    """Run (or ``resume``) the sweep ``settings`` describes; returns where the table is."""
+    from toolkit.packages import find
+
+    spec = load_sweep(settings.sweep_file)
+    seed = spec.seed if settings.seed is None else settings.seed
+    if settings.runs is not None and settings.runs < 1:
+        raise SweepError(f"--runs must be positive, got {settings.runs}")
+    out = Path(settings.out)
+    _check_writable(out)
+    manifest_path = out / "sweep.json"
+    found = find(settings.diagram, ("diagram",))
+    experiment = found.package.experiment(settings.experiment) if settings.experiment else None
+    hook = found.package.metrics is not None and spec.package_metrics
+    variants = spec.variants or (None,)
+    targets: dict[str, Target] = {}
+    for v in variants:
+        t = build_target(found, experiment, v, spec, hook, found.name)
+        targets[t.variant] = t
+    first = next(iter(targets.values()))
+    widths = {a.key: first.slices[a.key].width for a in spec.axes}
+    for t in targets.values():
+        for a in spec.axes:
+            if t.slices[a.key].width != widths[a.key]:
+                raise SweepError(f"{spec.where(a.key, a.kind)}: {a.key!r} is "
+                                 f"{t.slices[a.key].width} wide in variant {t.variant} but "
+                                 f"{widths[a.key]} in {first.variant}")
+    n_design, values, around = design(spec, widths, settings.runs, seed)
+    total = n_design * len(targets)
+    manifest = {"sweep_file": str(settings.sweep_file), "sweep_sha256": spec.digest(),
+                "diagram": settings.diagram, "experiment": settings.experiment, "seed": seed,
+                "runs": total, "variants": list(targets)}
+    if manifest_path.exists():
+        old = json.loads(manifest_path.read_text())
+        if not settings.resume:
+            raise SweepError(f"{out} already holds a sweep ({manifest_path}); pass --resume to "
+                             "complete it, or choose another --out")
+        if old != manifest:
+            diff = sorted(k for k in manifest if old.get(k) != manifest[k])
+            raise SweepError(f"--resume: {manifest_path} is another sweep (differs in "
+                             f"{', '.join(diff)}); use the same sweep file, options and seed")
+    client = cluster = None
+    if settings.workers != 0:
+        client, cluster = _connect(settings)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        if not manifest_path.exists():
+            tmp = manifest_path.with_suffix(".tmp")
+            tmp.write_text(json.dumps(manifest, indent=1))
+            os.replace(tmp, manifest_path)
+        table = read_table(out)
+        done = set(table.column("run").to_pylist()) if table is not None else set()
+        todo = np.array([r for r in range(total) if r not in done], dtype=np.int64)
+        n_workers = len(client.scheduler_info()["workers"]) if client else 1
+        tasks = _batches(targets, n_design, values, around, todo, spec, settings, seed,
+                         n_workers)
+        progress = _Progress(total, len(done), settings.progress)
+        started = time.perf_counter()
+        if client is None:
+            for task in tasks:
+                rows = execute_batch(targets[task.variant].library, task)
+                _write_part(out / "parts", rows)
+                progress.add(rows)
+        else:
+            _run_on_dask(client, targets, tasks, out, progress)
+        seconds = time.perf_counter() - started
+    finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+    table = read_table(out)
+    import pyarrow.parquet as pq
+
+    table_path = out / "results.parquet"
+    tmp = out / ".results.parquet.tmp"
+    pq.write_table(table, tmp)
+    os.replace(tmp, table_path)
+    failed = sum(s != "ok" for s in table.column("status").to_pylist())
+    return SweepOutcome(out, table_path, total, failed, seconds, targets, spec, values, around,
+                        n_design, found.package.rerun_layout)
+
+
+def _run_on_dask(client, targets, tasks, out: Path, progress: _Progress) -> None:
+    from dask.distributed import as_completed
+
+    libs = {name: client.scatter(t.library, broadcast=True, hash=False)
+            for name, t in targets.items()}
+    tag = uuid.uuid4().hex[:8]
+    futures = [client.submit(execute_batch, libs[t.variant], t, retries=3, pure=False,
+                             key=f"sweep-batch-{t.runs[0]}-{tag}") for t in tasks]
+    for future in as_completed(futures):
+        rows = future.result()
+        _write_part(out / "parts", rows)
+        progress.add(rows)
+        future.release()
+
+
+__all__ = ["SweepSettings", "SweepOutcome", "BatchTask", "run_sweep", "execute_batch",
+           "read_table", "measure", "CONNECT_TIMEOUT"]
