@@ -296,7 +296,8 @@ def cluster(tmp_path_factory):
 
     port = free_port()
     address = f"tcp://127.0.0.1:{port}"
-    env = dict(os.environ, TOOLKIT_BUILD_DIR=str(tmp_path_factory.mktemp("worker_build")))
+    worker_build = tmp_path_factory.mktemp("worker_build")
+    env = dict(os.environ, TOOLKIT_BUILD_DIR=str(worker_build))
     procs = [_dask("scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard")]
     workers = [_dask("worker", address, "--nthreads", "1", "--no-nanny", "--no-dashboard",
                      "--host", "127.0.0.1", env=env) for _ in range(2)]
@@ -304,7 +305,7 @@ def cluster(tmp_path_factory):
     try:
         with Client(address, timeout=30) as client:
             client.wait_for_workers(2, timeout=60)
-        yield address, workers
+        yield address, workers, worker_build
     finally:
         for p in procs:   # ours, by pid; nothing of theirs needs a clean shutdown
             if p.poll() is None:
@@ -312,8 +313,8 @@ def cluster(tmp_path_factory):
             p.wait(10)
 
 
-SLOW = '''duration = 500.0
-runs = 60
+SLOW = '''duration = 300.0
+runs = 40
 seed = 11
 batch_size = 2
 [random."k.k"]
@@ -323,12 +324,26 @@ high = 2.0
 ''' + METRICS
 
 
+@pytest.fixture(scope="module")
+def slow(diagram, tmp_path_factory) -> tuple[Path, list[dict]]:
+    """A sweep of 20 batches of ~50 ms, long enough to kill something in the middle, and its
+    table run undisturbed in this process."""
+    folder = tmp_path_factory.mktemp("slow")
+    file = sweep_file(folder, SLOW)
+    run_sweep(settings(diagram, file, folder / "local"))
+    return file, table_rows(folder / "local")
+
+
 def test_a_real_cluster_gives_the_local_table(diagram, tmp_path, cluster):
-    address, _ = cluster
+    address, _, worker_build = cluster
     file = sweep_file(tmp_path, RANDOM)
     run_sweep(settings(diagram, file, tmp_path / "local"))
     run_sweep(settings(diagram, file, tmp_path / "remote", workers=None, scheduler=address))
     assert table_rows(tmp_path / "remote") == table_rows(tmp_path / "local")
+    # the workers compiled nothing: the client's library arrived in their own cache
+    assert [p.name for p in (worker_build / "cache").glob("*/*.so")] == \
+        ["libbatch_first_order_batch.so"]
+    assert not (worker_build / "codegen").exists()
 
 
 def test_a_local_cluster_gives_the_same_table(diagram, tmp_path):
@@ -352,25 +367,23 @@ def _when_parts(out: Path, count: int, action, timeout: float = 60.0) -> threadi
     return thread
 
 
-def test_killing_a_worker_mid_sweep_loses_no_run(diagram, tmp_path, cluster):
-    address, workers = cluster
-    file = sweep_file(tmp_path, SLOW)
-    run_sweep(settings(diagram, file, tmp_path / "local"))
+def test_killing_a_worker_mid_sweep_loses_no_run(diagram, tmp_path, cluster, slow):
+    address, workers, _ = cluster
+    file, expected = slow
     out = tmp_path / "remote"
     watcher = _when_parts(out, 3, lambda: os.kill(workers[0].pid, signal.SIGKILL))
     run_sweep(settings(diagram, file, out, workers=None, scheduler=address))
     watcher.join()
     assert workers[0].wait(10) == -signal.SIGKILL
     parts = len(list((out / "parts").glob("part-*.parquet")))
-    assert parts == 30, "a batch lost or written twice"
-    assert table_rows(out) == table_rows(tmp_path / "local")
+    assert parts == 20, "a batch lost or written twice"
+    assert table_rows(out) == expected
 
 
 def test_killing_the_client_mid_sweep_then_resume_gives_the_same_table(diagram, tmp_path,
-                                                                        cluster):
-    address, _ = cluster
-    file = sweep_file(tmp_path, SLOW)
-    run_sweep(settings(diagram, file, tmp_path / "local"))
+                                                                        cluster, slow):
+    address, _, _ = cluster
+    file, expected = slow
     out = tmp_path / "remote"
     cmd = [sys.executable, "-m", "toolkit.cli", "sweep", diagram, str(file), "--scheduler",
            address, "--out", str(out)]
@@ -379,6 +392,6 @@ def test_killing_the_client_mid_sweep_then_resume_gives_the_same_table(diagram, 
     watcher.join()
     client.wait(30)
     done = read_table(out).num_rows
-    assert 0 < done < 60, f"{done} runs done when the client was killed"
+    assert 0 < done < 40, f"{done} runs done when the client was killed"
     run_sweep(settings(diagram, file, out, workers=None, scheduler=address, resume=True))
-    assert table_rows(out) == table_rows(tmp_path / "local")
+    assert table_rows(out) == expected

@@ -66,7 +66,7 @@ class BatchTask:
     record: dict
     metrics: tuple
     state_names: list[str]
-    package_ref: str | None
+    package_metrics: object      # the package's hook ``result -> {name: value}``, or None
     seed: int
 
 
@@ -77,17 +77,6 @@ def _reduce(how: str, x: np.ndarray, dt: float) -> float:
                   "final": lambda v: v[-1], "mean": np.mean,
                   "rms": lambda v: np.sqrt(np.mean(v * v)),
                   "iae": lambda v: np.sum(np.abs(v)) * dt}[how](a))
-
-
-_PACKAGES: dict = {}
-
-
-def _package_metrics(ref: str):
-    if ref not in _PACKAGES:
-        from toolkit.packages import find
-
-        _PACKAGES[ref] = find(ref, ("diagram",)).package.metrics
-    return _PACKAGES[ref]
 
 
 def measure(task: BatchTask, kept: np.ndarray, rows: int, dt: float) -> dict[str, float]:
@@ -109,9 +98,8 @@ def measure(task: BatchTask, kept: np.ndarray, rows: int, dt: float) -> dict[str
             out.update({f"{spec.name}.{k}": float(v) for k, v in value.items()})
         else:
             out[spec.name] = float(value)
-    if task.package_ref is not None:
-        hook = _package_metrics(task.package_ref)
-        for k, v in (hook(result) if hook else {}).items():
+    if task.package_metrics is not None:
+        for k, v in task.package_metrics(result).items():
             if isinstance(v, (int, float, np.number)) and not isinstance(v, bool):
                 out[k] = float(v)
     return out
@@ -191,8 +179,27 @@ def _check_writable(out: Path) -> None:
                          ) from None
 
 
+def _probe(address: str) -> None:
+    """Fail at once when nothing listens at a ``tcp://HOST:PORT`` address (a refused
+    connection is immediate; dask itself would retry until its timeout)."""
+    import socket
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(address if "://" in address else f"tcp://{address}")
+    if parts.scheme != "tcp" or not parts.hostname or not parts.port:
+        return   # other protocols: leave it to dask's own connect and timeout
+    try:
+        socket.create_connection((parts.hostname, parts.port), timeout=CONNECT_TIMEOUT).close()
+    except OSError as exc:
+        raise SweepError(f"--scheduler {address}: no dask scheduler answers there "
+                         f"({exc.strerror or exc}); start one (dask scheduler) or check the "
+                         "address") from None
+
+
 def _connect(settings: SweepSettings):
     """A dask Client: to ``scheduler`` (probed, failing within seconds), or a LocalCluster."""
+    if settings.scheduler:
+        _probe(settings.scheduler)   # before importing dask: a refused address fails at once
     from dask.distributed import Client, LocalCluster
 
     if settings.scheduler:
@@ -248,7 +255,7 @@ class _Progress:
         sys.stderr.flush()
 
 
-def _batches(targets, n_design, values, around, todo: np.ndarray, spec, settings, seed,
+def _batches(targets, n_design, values, around, todo: np.ndarray, spec, hook, seed,
              n_workers: int) -> list[BatchTask]:
     tasks = []
     names = list(targets)
@@ -266,8 +273,7 @@ def _batches(targets, n_design, values, around, todo: np.ndarray, spec, settings
             x0, p, u, used = run_vectors(t, values, around, chunk - i * n_design)
             tasks.append(BatchTask(name, chunk, x0, p, u, used, t.n_steps, t.t0, t.columns,
                                    t.record, t.metrics, t.flat.states.component_names(),
-                                   settings.diagram if spec.package_metrics
-                                   and t.package_hook else None, seed))
+                                   hook if t.package_hook else None, seed))
     return tasks
 
 
@@ -281,6 +287,8 @@ def run_sweep(settings: SweepSettings) -> SweepOutcome:
         raise SweepError(f"--runs must be positive, got {settings.runs}")
     out = Path(settings.out)
     _check_writable(out)
+    if settings.scheduler:
+        _probe(settings.scheduler)   # before compiling anything
     manifest_path = out / "sweep.json"
     found = find(settings.diagram, ("diagram",))
     experiment = found.package.experiment(settings.experiment) if settings.experiment else None
@@ -325,8 +333,8 @@ def run_sweep(settings: SweepSettings) -> SweepOutcome:
         done = set(table.column("run").to_pylist()) if table is not None else set()
         todo = np.array([r for r in range(total) if r not in done], dtype=np.int64)
         n_workers = len(client.scheduler_info()["workers"]) if client else 1
-        tasks = _batches(targets, n_design, values, around, todo, spec, settings, seed,
-                         n_workers)
+        tasks = _batches(targets, n_design, values, around, todo, spec,
+                         found.package.metrics, seed, n_workers)
         progress = _Progress(total, len(done), settings.progress)
         started = time.perf_counter()
         if client is None:
@@ -354,11 +362,18 @@ def run_sweep(settings: SweepSettings) -> SweepOutcome:
                         n_design, found.package.rerun_layout)
 
 
+def _warm_up() -> None:
+    """Import what a batch needs, once per worker, before the batches are timed."""
+    import toolkit.batch  # noqa: F401
+    import toolkit.sweep.run  # noqa: F401
+
+
 def _run_on_dask(client, targets, tasks, out: Path, progress: _Progress) -> None:
     from dask.distributed import as_completed
 
     libs = {name: client.scatter(t.library, broadcast=True, hash=False)
             for name, t in targets.items()}
+    client.run(_warm_up)
     tag = uuid.uuid4().hex[:8]
     futures = [client.submit(execute_batch, libs[t.variant], t, retries=3, pure=False,
                              key=f"sweep-batch-{t.runs[0]}-{tag}") for t in tasks]
