@@ -168,12 +168,23 @@ distribution = "uniform"
 low = -0.2
 high = 0.2
 around = "scale"
+[random."state_feedback.k"]       # a vector parameter, by component (the LQR gains)
+distribution = "uniform"
+low = [-0.1, -0.1, 0.0, 0.0]
+high = [0.1, 0.1, 0.0001, 0.0001]
+around = "scale"
 ''')
     out = tmp_path / "out"
     assert main(["sweep", "cart_pole:balance", "initial_tilt", str(file), "--workers", "0",
                  "--out", str(out), "--keep", "worst:1,best:1"]) == 0
     table = pq.read_table(out / "results.parquet")
     assert table.num_rows == 4 and "max_abs_theta" in table.column_names   # the package hook
+    from toolkit.models.cart_pole.control import lqr_gain
+
+    nominal = lqr_gain().ravel()
+    for i, bound in enumerate((0.1, 0.1, 1e-4, 1e-4)):
+        ratio = np.array(table.column(f"state_feedback.k[{i}]").to_pylist()) / nominal[i] - 1
+        assert np.all(np.abs(ratio) <= bound + 1e-12) and np.ptp(ratio) > 0
     worst = max(table.to_pylist(), key=lambda r: r["max_abs_x"])
     kept = SimResult.load(out / "kept" / f"run-{worst['run']:07d}.npz")
     assert np.max(np.abs(kept["plant.state"][:, 0])) == worst["max_abs_x"]   # bit for bit

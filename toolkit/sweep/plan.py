@@ -179,7 +179,6 @@ def design(spec: SweepSpec, widths: dict[str, int], runs: int | None, seed: int
             if p[a.key].size != widths[a.key]:
                 raise SweepError(f"{spec.where(a.key, a.kind)}: [{a.kind}] {a.key!r} is "
                                  f"{widths[a.key]} wide, got a value of {p[a.key].size}")
-                break
     for a in randoms:
         for k, v in a.bounds.items():
             size = np.atleast_1d(np.asarray(v)).size
