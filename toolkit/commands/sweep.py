@@ -33,7 +33,9 @@ def _workers(text: str) -> int:
 def register(sub) -> None:
     """Add the ``sweep`` subcommand."""
     p = sub.add_parser("sweep", help="run a parameter sweep or Monte Carlo of a package diagram",
-                       description=__doc__.split("\n\n")[0])
+                       usage="toolkit sweep [options] DIAGRAM [EXPERIMENT] SWEEP.toml",
+                       description="Many runs of one package diagram, batched, on dask, into a "
+                       "Parquet table (one row per run), with figures and a summary.")
     p.add_argument("names", nargs="+", metavar="DIAGRAM [EXPERIMENT] SWEEP.toml",
                    help="the diagram (NAME, PACKAGE:NAME or FILE.py:FACTORY), optionally one of "
                    "its package's experiments, and the sweep file")
