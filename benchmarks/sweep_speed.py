@@ -4,7 +4,8 @@
     parameters through ``toolkit.simulate`` and writing the result (few runs; per run);
 (b) one process calling ``toolkit.simulate.simulate`` once per run (and measuring it);
 (c) ``toolkit sweep`` batched in this process (``--workers 0``);
-(d) ``toolkit sweep`` batched on a LocalCluster of 2 workers.
+(d) ``toolkit sweep`` batched on a running LocalCluster of 2 workers (and, for scale, the
+    whole call that starts and stops its own cluster).
 
 The sweep draws every scalar parameter of the diagram with a non-zero value uniformly within
 ±20 % (or the keys given with ``--key``). "Compute of one run" is the time the compiled loop
@@ -90,10 +91,11 @@ def main(argv: list[str] | None = None) -> int:
     text, keys = sweep_text(flat, args.key, args.runs, duration)
     sweep.write_text(text)
 
-    def sweep_with(workers: int, name: str):
+    def sweep_with(workers: int | None, name: str, scheduler: str | None = None):
         started = time.perf_counter()
         outcome = run_sweep(SweepSettings(args.diagram, args.experiment, sweep, tmp / name,
-                                          workers=workers, progress=False))
+                                          workers=workers, scheduler=scheduler,
+                                          progress=False))
         return outcome, time.perf_counter() - started
 
     # (c) first: it compiles (cached for the others) and gives the values every way runs
@@ -105,7 +107,15 @@ def main(argv: list[str] | None = None) -> int:
     target_compute = c.targets[next(iter(c.targets))]
     per_run_c = c.seconds / args.runs
 
-    d, d_wall = sweep_with(2, "cluster")
+    _, d_cold = sweep_with(2, "cold")   # a LocalCluster started and stopped by the sweep
+    from dask.distributed import LocalCluster
+
+    # (d) on a running cluster whose workers have run a sweep once (imports, library loaded),
+    # as a long sweep's batches find them after the first
+    with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None,
+                      silence_logs=40) as cluster:
+        sweep_with(None, "warm_cluster", cluster.scheduler_address)
+        d, d_wall = sweep_with(None, "cluster", cluster.scheduler_address)
     same = [{k: v for k, v in r.items() if k != "wall_time"} for r in rows] == \
         [{k: v for k, v in r.items() if k != "wall_time"}
          for r in pq.read_table(d.table_path).to_pylist()]
@@ -143,8 +153,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"(d) against the ideal compute x N / 2 cores ({ideal:.2f} s): "
           f"{d.seconds / ideal:.2f} (target <= 1.25)")
     print(f"(d) speed-up over (c): {c.seconds / d.seconds:.2f} (target >= 1.8 on 2 cores)")
-    print(f"whole calls incl. cluster start and compile check: (c) {c_wall:.2f} s, "
-          f"(d) {d_wall:.2f} s; tables of (c) and (d) {'equal' if same else 'DIFFER'}")
+    print(f"whole calls incl. compile check: (c) {c_wall:.2f} s, (d) {d_wall:.2f} s, (d) with "
+          f"its own cold LocalCluster (start, imports, stop) {d_cold:.2f} s; tables of (c) and "
+          f"(d) {'equal' if same else 'DIFFER'}")
     return 0 if same else 1
 
 

@@ -64,6 +64,7 @@ def test_a_diverging_run_is_recorded_and_the_others_complete(flat):
         simulate(flat, 2000, p=p[1], progress=False)
     assert err.value.step == bad          # the same step as a single run reports
     assert out.rows(1) == bad + 1
+    assert np.isnan(out.recorded[1, bad + 1:]).all() and np.isfinite(out.recorded[1, :bad]).all()
     for i in (0, 2):   # the survivors match the formula x(t) = 1 - exp(-k t)
         t = np.arange(2000) * flat.sample_time
         assert np.allclose(out.recorded[i, :, 0], 1 - np.exp(-gains[i] * t), atol=1e-10)

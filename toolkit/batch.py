@@ -188,7 +188,7 @@ def compile_batch(flat: FlatDiagram, *, cc: str | None = None,
 class BatchOutcome:
     """What a batch of K runs gave: per run the status, the step at fault (-1 if none), the last
     state (``K x nx``; the non-finite one for a failed run), the compute time [s], and the kept
-    signal columns ``K x n x ncols`` (rows after a failure are not written: NaN)."""
+    signal columns ``K x n x ncols`` (the rows after a failure are NaN)."""
 
     status: np.ndarray
     bad_step: np.ndarray
@@ -247,7 +247,7 @@ def run_batch(lib: BatchLibrary, x0, p, u, n_steps: int, columns: Sequence[int] 
     n = int(n_steps)
     if n < 1:
         raise SimulationError(f"run_batch needs at least one sample, got {n}")
-    rec = np.full((k, n, cols.size), np.nan)
+    rec = np.empty((k, n, cols.size))   # filling it first would cost ~20 % of a small run
     x_last = np.empty((k, max(lib.nx, 1)))
     status = np.empty(k, dtype=np.intc)
     bad = np.empty(k, dtype=np.int64)
@@ -260,7 +260,10 @@ def run_batch(lib: BatchLibrary, x0, p, u, n_steps: int, columns: Sequence[int] 
             ctypes.POINTER(ctypes.c_long)),
         dbl(x_last), dbl(rec), status.ctypes.data_as(ctypes.POINTER(ctypes.c_int)),
         bad.ctypes.data_as(ctypes.POINTER(ctypes.c_long)), dbl(seconds))
-    return BatchOutcome(status.astype(int), bad, x_last[:, :lib.nx], seconds, rec)
+    outcome = BatchOutcome(status.astype(int), bad, x_last[:, :lib.nx], seconds, rec)
+    for r in np.flatnonzero(outcome.status != STATUS_OK):
+        rec[r, outcome.rows(r):] = np.nan   # the samples a failed run never reached
+    return outcome
 
 
 __all__ = ["BatchLibrary", "BatchOutcome", "compile_batch", "run_batch", "batch_driver_source",
