@@ -39,7 +39,10 @@ BENCHMARKS = (
     ("rerun_logging.py", ["--result", "build/benchmarks/E4_enn_fpd.npz"],
      "Bulk logging of a finished E4 run with ENN+fuzzy, all signals (`send_columns`), against "
      "per-sample `log`."),
-    ("sweep_speed.py", ["--diagram", "cart_pole:balance", "--experiment", "initial_tilt", "--runs", "200", "--shell-runs", "3"], "N cart–pole runs (7 parameters ±20 %) as one process per run, `simulate` per run, `toolkit sweep` batched in one process and on a LocalCluster of 2 workers."),
+    ("sweep_speed.py", ["--diagram", "cart_pole:balance", "--experiment", "initial_tilt",
+                        "--runs", "200", "--shell-runs", "3"],
+     "200 cart–pole runs (7 parameters ±20 %) as one process per run, `simulate` per run, "
+     "`toolkit sweep` batched in one process and on a LocalCluster of 2 workers."),
 )
 
 

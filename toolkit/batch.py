@@ -253,7 +253,9 @@ def run_batch(lib: BatchLibrary, x0, p, u, n_steps: int, columns: Sequence[int] 
     bad = np.empty(k, dtype=np.int64)
     seconds = np.empty(k)
     spare = np.zeros(1)
-    dbl = lambda a: (a if a.size else spare).ctypes.data_as(ctypes.POINTER(ctypes.c_double))  # noqa: E731
+
+    def dbl(a: np.ndarray):
+        return (a if a.size else spare).ctypes.data_as(ctypes.POINTER(ctypes.c_double))
     _batch_function(lib)(
         k, dbl(x0), t0, lib.sample_time, dbl(p), dbl(u), n, cols.size,
         (cols if cols.size else np.zeros(1, dtype=np.int64)).ctypes.data_as(

@@ -250,8 +250,9 @@ class _Progress:
         self.last = now
         rate = (self.done - self.first) / max(now - self.start, 1e-9)
         end = "\n" if final or not sys.stderr.isatty() else ""
+        eta = "" if final else f", ETA {(self.total - self.done) / max(rate, 1e-9):.1f} s"
         sys.stderr.write(f"\rsweep: {self.done}/{self.total} runs, {self.failed} failed, "
-                         f"{rate:,.1f} runs/s{'' if final else ', ETA %.1f s' % ((self.total - self.done) / max(rate, 1e-9))}   {end}")
+                         f"{rate:,.1f} runs/s{eta}   {end}")
         sys.stderr.flush()
 
 

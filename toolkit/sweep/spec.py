@@ -346,8 +346,9 @@ def load_sweep(path: Path | str) -> SweepSpec:
                 axes.append(_random_axis(path, text, key, value))
     lists = [a for a in axes if a.kind == "list"]
     if len({len(a.values) for a in lists}) > 1:
+        counts = ", ".join(f"{a.key} has {len(a.values)}" for a in lists)
         raise _err(path, text, lists[1].key, "list", "[list]: every list must have the same "
-                   f"length (one entry per run): {', '.join(f'{a.key} has {len(a.values)}' for a in lists)}")
+                   f"length (one entry per run): {counts}")
     variants = []
     for i, raw in enumerate(data.get("variant", [])):
         if not isinstance(raw, dict) or not isinstance(raw.get("name"), str):
