@@ -107,6 +107,22 @@ def test_a_seed_reproduces_a_random_sweep_exactly(diagram, tmp_path):
         assert r["x_final"] == pytest.approx(expected, rel=1e-9)
 
 
+def test_a_toolkit_metrics_function_gives_what_it_gives_on_a_single_run(diagram, tmp_path):
+    file = sweep_file(tmp_path, 'duration = 0.3\n[list]\n"k.k" = [0.5, 3.0]\n'
+                      '[metrics.effort]\nfunction = "control_effort"\nsignal = "k.y"\n'
+                      '[metrics.peak]\nfunction = "peak_magnitude"\nsignal = "e.y"\n')
+    run_sweep(settings(diagram, file, tmp_path / "out"))
+    from toolkit.metrics import control_effort, peak_magnitude
+    from toolkit.packages import load_file
+    from toolkit.simulate import simulate
+
+    flat = load_file(diagram).diagram("first_order")
+    for row in table_rows(tmp_path / "out"):
+        single = simulate(flat, duration=0.3, p={"k.k": row["k.k"]}, progress=False)
+        assert row["effort"] == control_effort(single, "k.y")
+        assert row["peak"] == peak_magnitude(single, "e.y")
+
+
 def test_latin_hypercube_puts_one_draw_in_each_stratum(diagram, tmp_path):
     file = sweep_file(tmp_path, 'duration = 0.01\nruns = 10\nsampling = "latin_hypercube"\n'
                       '[random."k.k"]\ndistribution = "uniform"\nlow = 0.0\nhigh = 10.0\n'
@@ -196,6 +212,24 @@ around = "scale"
     assert not (out / "figures" / "dist_max_abs_theta.png").exists()
     summary = (out / "summary.md").read_text()
     assert "| balance | 4 | 4 (100 %)" in summary
+
+
+def test_keep_picks_worst_best_failed_runs_and_filters():
+    import pyarrow as pa
+
+    from toolkit.sweep.outputs import choose, keep_spec
+
+    table = pa.Table.from_pylist([
+        {"run": 0, "status": "ok", "e": 0.3}, {"run": 1, "status": "failed", "e": None},
+        {"run": 2, "status": "ok", "e": 0.1}, {"run": 3, "status": "ok", "e": 0.7}])
+    assert choose(table, keep_spec("worst:2"), "e", ["e"]) == [1, 3]   # a failure is worst
+    assert choose(table, keep_spec("best:2,run:0"), "e", ["e"]) == [2, 0]
+    assert choose(table, keep_spec("failed,e>0.2"), "e", ["e"]) == [1, 0, 3]
+    assert choose(table, keep_spec("e < 0.2"), None, ["e"]) == [2]
+    with pytest.raises(SweepError, match="'wrost:2' is not worst:N"):
+        keep_spec("wrost:2")
+    with pytest.raises(SweepError, match="no column 'ee' .*did you mean 'e'"):
+        choose(table, keep_spec("ee>1"), "e", ["e"])
 
 
 # ------------------------------------------------------------------------------- bad input

@@ -5,7 +5,7 @@
     toolkit sweep balance initial_tilt robust.toml --runs 200 --seed 3 --out build/sweeps/tilt
     toolkit sweep cart_pole:balance robust.toml --scheduler tcp://10.0.0.5:8786
     toolkit sweep balance initial_tilt robust.toml --out build/sweeps/tilt --resume
-    toolkit sweep balance robust.toml --keep worst:5,best:5,failed
+    toolkit sweep balance initial_tilt robust.toml --keep worst:5,best:5,failed,max_abs_x>0.3
 
 Writes ``OUT/results.parquet`` (one row per run), ``OUT/parts/`` (one file per finished batch),
 the kept runs' signals (``OUT/kept/*.npz`` and one Rerun recording overlaying them), figures and
@@ -48,7 +48,8 @@ def register(sub) -> None:
                    "e.g. tcp://127.0.0.1:8786")
     p.add_argument("--resume", action="store_true", help="complete an interrupted sweep in --out")
     p.add_argument("--keep", metavar="SPEC", help="runs whose full signals to keep: "
-                   "worst:N, best:N, failed, run:I (comma-separated)")
+                   "worst:N, best:N, failed, run:I, METRIC>VALUE or METRIC<VALUE "
+                   "(comma-separated; worst and best rank by the sweep file's objective)")
     p.set_defaults(func=run)
 
 

@@ -14,23 +14,34 @@ from pathlib import Path
 import numpy as np
 
 from toolkit.batch import run_batch
+from toolkit.model import did_you_mean
 from toolkit.paths import atomic_write
 from toolkit.result import SimResult
 from toolkit.sweep.plan import run_vectors
 from toolkit.sweep.spec import SweepError
 
 _KEEP = re.compile(r"^(worst|best):(\d+)$|^failed$|^run:(\d+)$")
+_FILTER = re.compile(r"^([^<>]+?)\s*([<>])\s*([-+0-9.eE]+)$")
 _FIXED = ("run", "variant", "seed", "status", "fail_step", "fail_time", "fail_signal",
           "message", "wall_time")
 
 
-def keep_spec(text: str) -> list[tuple[str, int]]:
-    """``worst:5,best:5,failed,run:17`` as ``[("worst", 5), ("best", 5), ("failed", 0), ...]``."""
-    items = []
+def keep_spec(text: str) -> list[tuple]:
+    """``worst:5,best:5,failed,run:17,x_peak>0.2`` as ``[("worst", 5), ("best", 5),
+    ("failed", 0), ("run", 17), ("filter", "x_peak", ">", 0.2)]``."""
+    items: list[tuple] = []
     for part in (p.strip() for p in text.split(",")):
         m = _KEEP.match(part)
+        f = _FILTER.match(part)
+        if f and not m:
+            try:
+                items.append(("filter", f.group(1), f.group(2), float(f.group(3))))
+                continue
+            except ValueError:
+                pass
         if not m:
-            raise SweepError(f"--keep {text}: {part!r} is not worst:N, best:N, failed or run:I")
+            raise SweepError(f"--keep {text}: {part!r} is not worst:N, best:N, failed, run:I or "
+                             "METRIC>VALUE / METRIC<VALUE")
         if part == "failed":
             items.append(("failed", 0))
         elif m.group(3):
@@ -46,8 +57,15 @@ def choose(table, items, objective: str | None, metrics: list[str]) -> list[int]
     ok = [r for r in rows if r["status"] == "ok"]
     chosen: list[int] = []
     key = objective or (metrics[0] if metrics else None)
-    for kind, n in items:
-        if kind == "failed":
+    for kind, n, *rest in items:
+        if kind == "filter":
+            if n not in table.column_names:
+                raise SweepError(f"--keep {n}{rest[0]}{rest[1]:g}: the table has no column {n!r}"
+                                 + did_you_mean(n, metrics) + f"; metrics: {', '.join(metrics)}")
+            above = rest[0] == ">"
+            picked = [r["run"] for r in ok if r[n] is not None
+                      and (r[n] > rest[1] if above else r[n] < rest[1])]
+        elif kind == "failed":
             picked = [r["run"] for r in rows if r["status"] != "ok"]
         elif kind == "run":
             if n not in {r["run"] for r in rows}:
