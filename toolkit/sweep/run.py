@@ -317,8 +317,9 @@ def run_sweep(settings: SweepSettings) -> SweepOutcome:
         if not settings.resume:
             raise SweepError(f"{out} already holds a sweep ({manifest_path}); pass --resume to "
                              "complete it, or choose another --out")
-        if old != manifest:
-            diff = sorted(k for k in manifest if old.get(k) != manifest[k])
+        # the same sweep is the same text, options and seed, wherever the file now lies
+        diff = sorted(k for k in manifest if k != "sweep_file" and old.get(k) != manifest[k])
+        if diff:
             raise SweepError(f"--resume: {manifest_path} is another sweep (differs in "
                              f"{', '.join(diff)}); use the same sweep file, options and seed")
     client = cluster = None
