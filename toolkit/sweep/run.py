@@ -200,7 +200,12 @@ def _connect(settings: SweepSettings):
     """A dask Client: to ``scheduler`` (probed, failing within seconds), or a LocalCluster."""
     if settings.scheduler:
         _probe(settings.scheduler)   # before importing dask: a refused address fails at once
-    from dask.distributed import Client, LocalCluster
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError as exc:
+        raise SweepError(f"toolkit sweep on dask needs dask.distributed ({exc}); install the "
+                         "sweep extra (pip install 'toolkit[sweep]'), or run in this process "
+                         "with --workers 0") from None
 
     if settings.scheduler:
         try:
@@ -282,6 +287,11 @@ def run_sweep(settings: SweepSettings) -> SweepOutcome:
     """Run (or ``resume``) the sweep ``settings`` describes; returns where the table is."""
     from toolkit.packages import find
 
+    try:
+        import pyarrow  # noqa: F401
+    except ImportError as exc:
+        raise SweepError(f"toolkit sweep writes Parquet and needs pyarrow ({exc}); install the "
+                         "sweep extra (pip install 'toolkit[sweep]')") from None
     spec = load_sweep(settings.sweep_file)
     seed = spec.seed if settings.seed is None else settings.seed
     if settings.runs is not None and settings.runs < 1:
