@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
 
     # (d) on a running cluster whose workers have run a sweep once (imports, library loaded),
     # as a long sweep's batches find them after the first
-    with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None,
+    with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=":0",
                       silence_logs=40) as cluster:
         sweep_with(None, "warm_cluster", cluster.scheduler_address)
         d, d_wall = sweep_with(None, "cluster", cluster.scheduler_address)

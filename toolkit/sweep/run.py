@@ -215,8 +215,10 @@ def _connect(settings: SweepSettings):
                              f"within {CONNECT_TIMEOUT:g} s ({type(exc).__name__}: {exc}); start "
                              "one (dask scheduler) or check the address") from None
     n = settings.workers or os.cpu_count() or 1
+    # one thread per worker: a batch is one C call, and processes keep the cores' work apart;
+    # the HTTP server on a free port, so that several clusters on one machine do not collide
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=40)
+                           dashboard_address=":0", silence_logs=40)
     return Client(cluster), cluster
 
 
