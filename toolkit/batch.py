@@ -129,9 +129,25 @@ done:
 """
 
 
+def _c_name(flat: FlatDiagram) -> str:
+    """The C name of the diagram's step, as toolkit.simulate names it: ``FlatDiagram.c_name``
+    where the diagram layer has one (a diagram name need not be a C identifier), else its name."""
+    return getattr(flat, "c_name", flat.name)
+
+
+def _opt_flags(flat: FlatDiagram, opt_flags: Sequence[str] | None) -> Sequence[str] | None:
+    """The flags :func:`toolkit.simulate.compile_step` compiles ``flat`` with, so that batch and
+    single runs are the same machine code: ``codegen.default_opt_flags`` where it exists."""
+    from toolkit import codegen
+
+    if opt_flags is None and hasattr(codegen, "default_opt_flags"):
+        return codegen.default_opt_flags([flat.step])
+    return opt_flags
+
+
 def batch_driver_source(flat: FlatDiagram) -> str:
     """C source of the batch loop ``NAME_batch`` for ``flat`` (deterministic text)."""
-    return _DRIVER.format(name=flat.name, nx=flat.nx, nu=flat.nu, np=flat.n_params,
+    return _DRIVER.format(name=_c_name(flat), nx=flat.nx, nu=flat.nu, np=flat.n_params,
                           nsig=flat.n_signals, non_finite=textwrap.indent(NON_FINITE_TEST, "  "))
 
 
@@ -173,12 +189,14 @@ def compile_batch(flat: FlatDiagram, *, cc: str | None = None,
     key = ("batch", cc, None if opt_flags is None else tuple(opt_flags))
     if key in flat.cache:
         return flat.cache[key]
-    out_dir = build_dir() / "codegen" / flat.name
-    code = generate_c([flat.step], flat.name, out_dir)
-    driver = out_dir / f"{flat.name}_batch.c"
+    name = _c_name(flat)
+    out_dir = build_dir() / "codegen" / name
+    code = generate_c([flat.step], name, out_dir)
+    driver = out_dir / f"{name}_batch.c"
     write_if_changed(driver, batch_driver_source(flat).encode())
-    lib = compile_shared([code.c_file, driver], f"{flat.name}_batch", cc=cc, opt_flags=opt_flags)
-    built = BatchLibrary(flat.name, lib.digest, lib.path.read_bytes(), flat.nx, flat.nu,
+    lib = compile_shared([code.c_file, driver], f"{name}_batch", cc=cc,
+                         opt_flags=_opt_flags(flat, opt_flags))
+    built = BatchLibrary(name, lib.digest, lib.path.read_bytes(), flat.nx, flat.nu,
                          flat.n_params, flat.n_signals, flat.sample_time)
     flat.cache[key] = built
     return built
