@@ -20,6 +20,7 @@ COMMANDS = (
     "view",
     "report",
     "linearize",
+    "sweep",
 )
 
 
