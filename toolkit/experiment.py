@@ -36,7 +36,7 @@ import casadi as ca
 import numpy as np
 
 from toolkit.errors import ExperimentError
-from toolkit.model import did_you_mean
+from toolkit.names import did_you_mean
 from toolkit.parameters import key_line, read_toml
 
 if TYPE_CHECKING:

@@ -35,7 +35,8 @@ import casadi as ca
 import numpy as np
 
 from toolkit.errors import LinearizationError, SimulationError
-from toolkit.model import FinalizedModel, Model, did_you_mean
+from toolkit.model import FinalizedModel, Model
+from toolkit.names import did_you_mean
 
 #: The optional extra that provides python-control, as ``pip install`` spells it.
 CONTROL_EXTRA = "pip install 'toolkit[control]'  (control>=0.10,<0.11)"

@@ -19,21 +19,19 @@ the finalized model: it is the single source of truth.
 
 from __future__ import annotations
 
-import difflib
-import keyword
 import math
-import re
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterable, Mapping
+from typing import Callable, Mapping
 
 import casadi as ca
 import numpy as np
 
 from toolkit.errors import ModelError, ParameterError, ToolkitWarning
-
-_NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+# did_you_mean and the name checks live in toolkit.names; re-exported for older imports
+from toolkit.names import check_name, check_prefix_name, did_you_mean
+from toolkit.parameters import check_values, load_parameter_file
 
 #: Kinds of model variables, in the order they appear in generated artefacts.
 KINDS = ("parameter", "state", "input", "output")
@@ -60,34 +58,6 @@ class Variable:
     def bounds_text(self) -> str:
         """The declared bounds as ``[min, max]`` for messages."""
         return f"[{self.min:g}, {self.max:g}]"
-
-
-def did_you_mean(name: str, candidates: Iterable[str]) -> str:
-    """A ``" (did you mean 'x'?)"`` suffix for error messages, or ``""`` when nothing is close."""
-    close = difflib.get_close_matches(name, list(candidates), n=1, cutoff=0.6)
-    return f" (did you mean '{close[0]}'?)" if close else ""
-
-
-def check_name(name: str, what: str) -> None:
-    """Raise :class:`ModelError` unless ``name`` is a legal identifier (letter, then [A-Za-z0-9_])."""
-    if not isinstance(name, str) or not _NAME_RE.match(name) or keyword.iskeyword(name):
-        raise ModelError(
-            f"{what} name {name!r} is not a legal identifier: use a letter followed by letters, "
-            "digits or underscores (no spaces, dots or brackets; not a Python keyword)"
-        )
-
-
-def check_prefix_name(name: str, what: str, error: type[Exception] = ModelError) -> None:
-    """:func:`check_name`, plus what CasADi demands of a name that generated Function names
-    start with (``NAME_ode``, ``NAME_fmu_step``): no ``__`` and no trailing ``_``."""
-    try:
-        check_name(name, what)
-    except ModelError as exc:
-        raise error(str(exc)) from None
-    if "__" in name or name.endswith("_"):
-        raise error(f"{what} name {name!r} has a double or trailing underscore, which CasADi "
-                    "refuses in the names of the generated functions; use single underscores "
-                    "between letters and digits, e.g. " + repr(re.sub("_+", "_", name).strip("_")))
 
 
 class Model:
@@ -417,8 +387,6 @@ class FinalizedModel:
         a mapping ``{name: value}`` that overrides some parameters. Values are checked against the
         declared bounds; plausibility warnings are emitted as :class:`ToolkitWarning`.
         """
-        from toolkit.parameters import load_parameter_file, check_values
-
         label: str
         if isinstance(source, Mapping):
             values, label, where = dict(source), self.parameter_set_name + "+overrides", "overrides"

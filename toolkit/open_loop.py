@@ -21,7 +21,8 @@ from toolkit.blocks import Block, Constant, PlantBlock, TimeFunction
 from toolkit.diagram import Diagram
 from toolkit.errors import SimulationError
 from toolkit.experiment import Experiment, InputTable
-from toolkit.model import FinalizedModel, did_you_mean
+from toolkit.model import FinalizedModel
+from toolkit.names import did_you_mean
 from toolkit.result import SimResult
 
 PLANT = "plant"

@@ -37,7 +37,8 @@ from typing import Any, Callable, Mapping
 
 from toolkit.errors import PackageError, ToolkitError, ToolkitWarning
 from toolkit.experiment import Experiment, load_experiment
-from toolkit.model import FinalizedModel, did_you_mean
+from toolkit.model import FinalizedModel
+from toolkit.names import did_you_mean
 
 #: The entry-point group a model package registers itself in.
 ENTRY_POINT_GROUP = "toolkit.model_packages"

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Mapping
 
 from toolkit.errors import ParameterError
+from toolkit.names import did_you_mean
 
 if TYPE_CHECKING:
     from toolkit.model import FinalizedModel
@@ -72,8 +73,6 @@ def read_toml(path: Path, error: type[Exception] = ParameterError) -> tuple[dict
 
 def load_parameter_file(path: Path, model: "FinalizedModel") -> dict[str, float]:
     """Read a parameter file for ``model``; check names and types (bounds: :func:`check_values`)."""
-    from toolkit.model import did_you_mean
-
     data, text = read_toml(path)
     loc = lambda key, table="parameters": (  # noqa: E731
         f"{path}:{key_line(text, key, table)}" if key_line(text, key, table) else str(path)
@@ -117,8 +116,6 @@ def load_parameter_file(path: Path, model: "FinalizedModel") -> dict[str, float]
 def check_values(values: Mapping[str, float], model: "FinalizedModel", where: str,
                  text: str | None = None) -> None:
     """Raise :class:`ParameterError` for unknown names, non-finite values or bound violations."""
-    from toolkit.model import did_you_mean
-
     for key, value in values.items():
         if key not in model.parameters:
             raise ParameterError(

@@ -101,7 +101,7 @@ class SimResult:
         try:
             return self.data[name]
         except KeyError:
-            from toolkit.model import did_you_mean
+            from toolkit.names import did_you_mean
 
             raise SimulationError(
                 f"result has no signal {name!r}" + did_you_mean(name, self.data)

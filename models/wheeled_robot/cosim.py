@@ -52,7 +52,7 @@ from toolkit.errors import FmiError, ScenarioError
 from toolkit.fmi.cosim import (ContainerBuild, DiagramParticipant, FmuParticipant, cosimulate,
                                pack_container, simulate_with_fmpy)
 from toolkit.fmi.export import build_fmu, check_fmi_version
-from toolkit.model import did_you_mean
+from toolkit.names import did_you_mean
 from toolkit.paths import build_dir
 from toolkit.result import SimResult
 

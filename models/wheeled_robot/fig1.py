@@ -61,7 +61,7 @@ import numpy as np
 from toolkit.blocks.plant import PlantBlock, PortSpec
 from toolkit.diagram import INTEGRATORS, Diagram, FlatDiagram
 from toolkit.errors import DiagramError, ScenarioError, ToolkitError, ToolkitWarning
-from toolkit.model import did_you_mean
+from toolkit.names import did_you_mean
 from toolkit.parameters import key_line
 from toolkit.result import SimResult
 from toolkit.simulate import SX_ELEMENT_BYTES, memory_problem, simulate

@@ -35,7 +35,8 @@ import casadi as ca
 import numpy as np
 
 from toolkit.errors import ModelError
-from toolkit.model import FinalizedModel, Model, did_you_mean
+from toolkit.model import FinalizedModel, Model
+from toolkit.names import did_you_mean
 from toolkit.parameters import read_toml
 from toolkit.models.wheeled_robot import kinematics
 

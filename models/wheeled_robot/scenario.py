@@ -46,7 +46,7 @@ from importlib import resources
 from pathlib import Path
 
 from toolkit.errors import ScenarioError
-from toolkit.model import did_you_mean
+from toolkit.names import did_you_mean
 from toolkit.parameters import key_line, read_toml
 
 from .body import body_radius

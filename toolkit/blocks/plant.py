@@ -29,7 +29,8 @@ import numpy as np
 
 from toolkit.blocks.base import Block, Context
 from toolkit.errors import DiagramError
-from toolkit.model import FinalizedModel, did_you_mean
+from toolkit.model import FinalizedModel
+from toolkit.names import did_you_mean
 
 
 @dataclass(frozen=True)

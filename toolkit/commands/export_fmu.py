@@ -32,7 +32,7 @@ import math
 from pathlib import Path
 
 from toolkit.errors import FmiError, ToolkitError
-from toolkit.model import did_you_mean
+from toolkit.names import did_you_mean
 
 
 #: Defaults of the options that only some models take (None on the command line: not given).

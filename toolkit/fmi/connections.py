@@ -55,7 +55,7 @@ import numpy as np
 from toolkit.errors import FmiError, ToolkitError
 from toolkit.fmi.cosim import (DiagramParticipant, FmuParticipant, Participant, compare_results,
                                cosimulate, pack_container, simulate_with_fmpy)
-from toolkit.model import did_you_mean
+from toolkit.names import IDENTIFIER, did_you_mean
 from toolkit.parameters import read_toml
 from toolkit.result import SignalInfo, SimResult
 
@@ -228,7 +228,7 @@ def load_connections(path: Path | str) -> CosimSetup:
         name = raw.get("name") or (fmu.stem if fmu is not None else None)
         if not name:
             raise FmiError(f"{at()}: a diagram participant needs a name = \"...\"")
-        if not re.match(r"^[A-Za-z][A-Za-z0-9_]*$", name):
+        if not IDENTIFIER.match(name):
             raise FmiError(f"{at('name')}: participant name {name!r} must be an identifier "
                            "(letters, digits, '_'); give name = \"...\"")
         if any(p.name == name for p in parts):

@@ -45,7 +45,7 @@ import numpy as np
 
 from toolkit.errors import FmiError
 from toolkit.fmi.cosim import FmuParticipant
-from toolkit.model import did_you_mean
+from toolkit.names import did_you_mean
 
 #: Interfaces a foreign FMU can be stepped through, as the connection file spells them.
 INTERFACES = ("auto", "CS", "ME")
