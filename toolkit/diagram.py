@@ -46,15 +46,19 @@ import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Iterator, Mapping, Sequence
+from typing import Mapping
 
 import casadi as ca
 import numpy as np
 
-from toolkit.blocks.base import Block, BlockExpressions, component_labels
+from toolkit.blocks.base import Block, BlockExpressions
 from toolkit.blocks.library import Inport, Outport
-from toolkit.errors import DiagramError, SimulationError
-from toolkit.model import check_prefix_name, did_you_mean
+from toolkit.diagram_render import write_svg
+from toolkit.errors import DiagramError
+from toolkit.graph import depth_first
+from toolkit.layout import Layout, Slot
+from toolkit.layout import build_layout as _layout
+from toolkit.names import check_prefix_name, did_you_mean
 from toolkit.result import SignalInfo
 
 INTEGRATORS = ("rk4", "euler")
@@ -77,7 +81,6 @@ C_RESERVED = frozenset("""
 _ENDPOINT = re.compile(
     r"^\s*([A-Za-z][A-Za-z0-9_]*)\.([A-Za-z][A-Za-z0-9_]*)\s*"
     r"(?:\[\s*(\d+)\s*(?:(:)\s*(\d+)\s*)?\])?\s*$")
-_INDEXED = re.compile(r"^(.*)\[\s*(\d+)\s*(?:(:)\s*(\d+)\s*)?\]$")
 
 
 # ------------------------------------------------------------------------------------ wiring
@@ -116,169 +119,6 @@ class Connection:
 
     def __str__(self) -> str:
         return f"{self.src} -> {self.dst}"
-
-
-def depth_first(graph: Mapping, roots: Iterable) -> Iterator[tuple[str, object, object, list]]:
-    """Walk ``graph`` (node -> successors) depth-first from each unvisited root, in order.
-
-    Yields every edge as ``(kind, src, dst, path)``: ``"tree"`` (dst first reached), ``"back"``
-    (dst is on ``path``, the current DFS path ending at src: the edge closes the cycle
-    ``path[path.index(dst):]``) or ``"other"`` (dst already finished). ``path`` is live: copy it
-    to keep it.
-    """
-    state: dict = {}
-    for root in roots:
-        if root in state:
-            continue
-        state[root] = 1
-        path, stack = [root], [iter(graph[root])]
-        while stack:
-            node, nxt = path[-1], next(stack[-1], None)
-            if nxt is None:
-                state[node] = 2
-                stack.pop()
-                path.pop()
-            elif nxt not in state:
-                yield "tree", node, nxt, path
-                state[nxt] = 1
-                path.append(nxt)
-                stack.append(iter(graph[nxt]))
-            else:
-                yield ("back" if state[nxt] == 1 else "other"), node, nxt, path
-
-
-# ----------------------------------------------------------------------------------- layouts
-@dataclass(frozen=True)
-class Slot:
-    """A named slice ``start:start+width`` of a flat vector, with units and component labels."""
-
-    name: str
-    start: int
-    width: int
-    units: tuple[str, ...]
-    labels: tuple[str, ...] = ()
-    description: str = ""
-    kind: str = ""  # states: "discrete" or "continuous"
-
-    @property
-    def stop(self) -> int:
-        return self.start + self.width
-
-    def components(self) -> tuple[str, ...]:
-        """Component names for a :class:`SignalInfo`: labels, ``""`` or ``"0".."n-1"``."""
-        return component_labels(self.labels, self.width)
-
-    def component_name(self, i: int) -> str:
-        """``name.label``, ``name[i]``, or ``name`` for an unlabelled scalar."""
-        if self.labels:
-            return f"{self.name}.{self.labels[i]}"
-        return self.name if self.width == 1 else f"{self.name}[{i}]"
-
-    def info(self, name: str | None = None) -> SignalInfo:
-        """This slot as a :class:`SignalInfo` (optionally under another name)."""
-        return SignalInfo(name or self.name, self.components(), self.units, self.description)
-
-
-class Layout:
-    """The named slots of one flat vector (state, parameters, inputs, outputs or signals).
-
-    Keys accepted by :meth:`locate`: ``"block.name"`` (a whole slot), ``"block.name.label"``
-    (one labelled component), ``"block.name[i]"`` and ``"block.name[a:b]"``.
-    """
-
-    def __init__(self, what: str, slots: Sequence[Slot]):
-        self.what = what
-        self.slots = tuple(slots)
-        self._by_name = {s.name: s for s in self.slots}
-        self.size = self.slots[-1].stop if self.slots else 0
-
-    def __iter__(self) -> Iterator[Slot]:
-        return iter(self.slots)
-
-    def __len__(self) -> int:
-        return len(self.slots)
-
-    def __contains__(self, name: str) -> bool:
-        return name in self._by_name
-
-    def __getitem__(self, name: str) -> Slot:
-        if name not in self._by_name:
-            raise self._unknown(name)
-        return self._by_name[name]
-
-    def _unknown(self, name: str) -> SimulationError:
-        return SimulationError(
-            f"no {self.what} {name!r}" + did_you_mean(name, self._by_name)
-            + f"; the {self.what}s are: {', '.join(self._by_name) or '(none)'}")
-
-    def names(self) -> list[str]:
-        """Slot names in vector order."""
-        return list(self._by_name)
-
-    def component_names(self) -> list[str]:
-        """One name per vector element (see :meth:`Slot.component_name`)."""
-        return [s.component_name(i) for s in self.slots for i in range(s.width)]
-
-    def locate(self, key: str) -> tuple[Slot, int, int]:
-        """The slot and the element range ``start:stop`` (absolute) that ``key`` names."""
-        if key in self._by_name:
-            slot = self._by_name[key]
-            return slot, slot.start, slot.stop
-        m = _INDEXED.match(key)
-        if m and m.group(1) in self._by_name:
-            slot = self._by_name[m.group(1)]
-            a = int(m.group(2))
-            b = int(m.group(4)) if m.group(3) else a + 1
-            if not 0 <= a < b <= slot.width:
-                raise SimulationError(f"{self.what} {key!r}: index out of range for {slot.name} "
-                                      f"of width {slot.width}")
-            return slot, slot.start + a, slot.start + b
-        head, _, label = key.rpartition(".")
-        if head in self._by_name:
-            slot = self._by_name[head]
-            if label in slot.labels:
-                i = slot.labels.index(label)
-                return slot, slot.start + i, slot.start + i + 1
-            raise SimulationError(
-                f"{self.what} {head!r} has no component {label!r}"
-                + did_you_mean(label, slot.labels)
-                + f"; its components are {', '.join(slot.labels) or '(unlabelled: use [i])'}")
-        raise self._unknown(key)
-
-    def vector(self, default: np.ndarray, values=None) -> np.ndarray:
-        """``default`` with ``values`` applied: ``None``, a full vector, or ``{key: value(s)}``."""
-        vec = np.array(default, dtype=float, copy=True)
-        if values is None:
-            return vec
-        if isinstance(values, Mapping):
-            for key, value in values.items():
-                _, a, b = self.locate(str(key))
-                v = np.atleast_1d(np.asarray(value, dtype=float)).ravel()
-                if v.size != b - a:
-                    raise SimulationError(f"{self.what} {key!r} is {b - a} wide, got "
-                                          f"{v.size} value(s)")
-                vec[a:b] = v
-            return vec
-        v = np.asarray(values, dtype=float).ravel()
-        if v.size != self.size:
-            raise SimulationError(
-                f"{self.what} vector has {v.size} values, the diagram has {self.size} "
-                f"({', '.join(self.names()) or 'none'}); or pass a mapping {{name: value}}")
-        return v.copy()
-
-    def by_name(self, vec) -> dict[str, float | list[float]]:
-        """``{slot name: value}`` of ``vec`` (floats for scalars, lists otherwise; JSON-ready)."""
-        vec = np.asarray(vec, dtype=float).ravel()
-        return {s.name: (float(vec[s.start]) if s.width == 1 else vec[s.start:s.stop].tolist())
-                for s in self.slots}
-
-
-def _layout(what: str, entries: Iterable[tuple[str, int, tuple, tuple, str, str]]) -> Layout:
-    slots, start = [], 0
-    for name, width, units, labels, description, kind in entries:
-        slots.append(Slot(name, start, width, tuple(units), tuple(labels), description, kind))
-        start += width
-    return Layout(what, slots)
 
 
 # ----------------------------------------------------------------------------------- flat
@@ -626,8 +466,6 @@ class Diagram:
 
     def render_svg(self, path: Path | str) -> Path:
         """Write an SVG picture of the diagram's blocks and wiring to ``path``; returns it."""
-        from toolkit.diagram_render import write_svg
-
         return write_svg(self, path)
 
     # ------------------------------------------------------------------------------ flatten

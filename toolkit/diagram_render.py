@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 from xml.sax.saxutils import escape, quoteattr
 
-from toolkit.diagram import depth_first
+from toolkit.graph import depth_first
 from toolkit.paths import atomic_write
 
 if TYPE_CHECKING:

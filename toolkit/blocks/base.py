@@ -46,19 +46,8 @@ import casadi as ca
 import numpy as np
 
 from toolkit.errors import DiagramError
-from toolkit.model import check_name, did_you_mean
-
-
-def per_component_units(unit: str | Sequence[str], width: int) -> tuple[str, ...]:
-    """One unit per component from one unit for all or a sequence of units."""
-    return (unit,) * width if isinstance(unit, str) else tuple(unit)
-
-
-def component_labels(labels: Sequence[str], width: int) -> tuple[str, ...]:
-    """Component names: the labels, else ``""`` for a scalar and ``"0".."n-1"`` for a vector."""
-    if labels:
-        return tuple(labels)
-    return ("",) if width == 1 else tuple(str(i) for i in range(width))
+from toolkit.layout import component_labels, per_component_units
+from toolkit.names import check_name, did_you_mean
 
 
 @dataclass(frozen=True)
