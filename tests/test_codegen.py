@@ -148,9 +148,9 @@ def _tiny(name: str) -> ca.Function:
 
 def test_slow_builds_say_what_they_do_and_how_long_it_took(tmp_path, monkeypatch, capsys):
     """With a threshold of 0 every step counts as slow: generation and compilation report."""
-    import toolkit.codegen as codegen
+    import toolkit.progress as progress
 
-    monkeypatch.setattr(codegen, "STATUS_AFTER", 0.0)
+    monkeypatch.setattr(progress, "STATUS_AFTER", 0.0)
     compile_functions([_tiny("status_tiny")], "status_tiny", out_dir=tmp_path)
     lines = capsys.readouterr().err.splitlines()
     assert len(lines) == 4, lines
@@ -175,7 +175,7 @@ def test_a_step_still_running_after_the_threshold_reports_while_it_runs():
     import io
     import time
 
-    from toolkit.codegen import BuildStatus
+    from toolkit.progress import BuildStatus
 
     stream = io.StringIO()
     with BuildStatus("compiling libbig.so", after=0.05, stream=stream):

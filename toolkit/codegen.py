@@ -23,10 +23,7 @@ import os
 import shlex
 import shutil
 import subprocess
-import sys
 import tempfile
-import threading
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Sequence
@@ -35,6 +32,8 @@ import casadi as ca
 
 from toolkit.errors import CodegenError
 from toolkit.paths import build_dir, current_umask, write_if_changed
+# BuildStatus and STATUS_AFTER moved to toolkit.progress; still importable from here
+from toolkit.progress import STATUS_AFTER, BuildStatus  # noqa: F401
 
 #: Default optimisation flags: -O1, measured by ``benchmarks/codegen_flags.py`` (module docstring).
 DEFAULT_OPT_FLAGS: tuple[str, ...] = ("-O1",)
@@ -45,62 +44,6 @@ DEFAULT_OPT_FLAGS: tuple[str, ...] = ("-O1",)
 LOOP_OPT_FLAGS: tuple[str, ...] = ("-O3",)
 #: Flags every shared library needs.
 BASE_FLAGS: tuple[str, ...] = ("-fPIC", "-shared", "-std=c99")
-#: Seconds a code generation or compilation may take before it says on stderr what it is doing
-#: (and, when done, how long it took); quicker ones, e.g. cached builds, stay silent.
-STATUS_AFTER = 2.0
-
-
-class BuildStatus:
-    """Context manager that reports a slow build step on stderr.
-
-    If the step is still running ``after`` seconds (default :data:`STATUS_AFTER`) after it
-    started, ``"toolkit: <what> ..."`` is written; when it ends, ``"toolkit: <what>: done in
-    <s> s"`` follows (or ``failed after``). A step quicker than ``after`` writes nothing.
-    """
-
-    def __init__(self, what: str, after: float | None = None, stream=None):
-        self.what = what
-        self.after = STATUS_AFTER if after is None else after
-        self.stream = stream
-        self._lock = threading.Lock()
-        self._shown = False
-        self._timer: threading.Timer | None = None
-
-    def _write(self, text: str) -> None:
-        stream = self.stream or sys.stderr
-        stream.write(f"toolkit: {text}\n")
-        stream.flush()
-
-    def _show(self) -> None:
-        with self._lock:
-            if not self._shown:
-                self._shown = True
-                self._write(f"{self.what} ...")
-
-    def __enter__(self) -> "BuildStatus":
-        self._start = time.perf_counter()
-        if self.after <= 0:
-            self._show()
-        else:
-            self._timer = threading.Timer(self.after, self._show)
-            self._timer.daemon = True
-            self._timer.start()
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> bool:
-        elapsed = time.perf_counter() - self._start
-        if self._timer is not None:
-            self._timer.cancel()
-        if elapsed >= self.after:
-            self._show()
-        with self._lock:
-            if self._shown:
-                outcome = ("done in" if exc_type is None else "interrupted after"
-                           if issubclass(exc_type, KeyboardInterrupt) else "failed after")
-                self._write(f"{self.what}: {outcome} {elapsed:.1f} s")
-        return False
-
-
 @dataclass(frozen=True)
 class GeneratedCode:
     """The generated translation unit: ``c_file`` and ``h_file``, and the Functions it holds."""

@@ -31,9 +31,6 @@ from __future__ import annotations
 
 import ctypes
 import os
-import signal
-import sys
-import threading
 import time as _time
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,6 +44,8 @@ from toolkit.codegen import (GeneratedCode, SharedLibrary, compile_shared, defau
 from toolkit.diagram import FlatDiagram
 from toolkit.errors import SimulationError, ToolkitError
 from toolkit.paths import build_dir, write_if_changed
+# Progress and InterruptFlag moved to toolkit.progress; still importable from here
+from toolkit.progress import InterruptFlag, Progress, status_line
 from toolkit.result import SignalInfo, SimResult
 
 #: Samples of the first call of the compiled loop (progress, streaming and Ctrl-C act between
@@ -388,7 +387,7 @@ def _recorded(flat: FlatDiagram, record) -> tuple[list[str], list[SignalInfo], n
 
 def _plan(flat: FlatDiagram, n_steps, duration, x0, p, u, t0, record, metadata, engine: str,
           ) -> _Plan:
-    import toolkit
+    from toolkit import __version__
 
     n = step_count(flat.sample_time, n_steps, duration)
     if isinstance(t0, bool) or not isinstance(t0, (int, float, np.number)) or not np.isfinite(t0):
@@ -411,7 +410,7 @@ def _plan(flat: FlatDiagram, n_steps, duration, x0, p, u, t0, record, metadata, 
         "diagram": flat.name, "sample_time": flat.sample_time, "t0": float(t0), "n_steps": n,
         "integrator": flat.integrator, "substeps": flat.substeps,
         "parameters": flat.params.by_name(pv), "x0": x0v.tolist(),
-        "state_names": flat.states.component_names(), "toolkit_version": toolkit.__version__,
+        "state_names": flat.states.component_names(), "toolkit_version": __version__,
         "engine": engine,
     })
     return _Plan(flat, n, float(t0), x0v, pv, _input_rows(flat, u, n), names, infos, columns,
@@ -431,77 +430,6 @@ def _non_finite(plan: _Plan, k: int, x_bad: np.ndarray, partial: SimResult) -> S
     err.partial_result = partial
     err.step, err.time, err.state = k, t, comps[first]
     return err
-
-
-# ----------------------------------------------------------------------------------- progress
-class Progress:
-    """Progress of a run of ``total`` samples named ``name``, reported by calling it.
-
-    ``spec`` is True (a status line on stderr, throttled to 5 updates a second on a terminal,
-    where ``\\r`` rewrites it in place; only the final line in a log file), False (silent) or a
-    callback ``fn(done, total)`` that gets every report. ``progress(done, final=False, note="")``
-    reports ``done`` samples; ``final`` forces the line out and ends it, ``note`` is appended.
-    """
-
-    def __init__(self, spec: bool | Callable[[int, int], None], name: str, total: int):
-        self.fn = spec if callable(spec) else None
-        self.show = bool(spec) and self.fn is None
-        self.name, self.total = name, total
-        self.start = self.last = _time.perf_counter()
-
-    def __call__(self, done: int, final: bool = False, note: str = "") -> None:
-        if self.fn is not None:
-            self.fn(done, self.total)
-            return
-        if not self.show:
-            return
-        now = _time.perf_counter()
-        # a log file gets the final line only; a terminal a live line 5 times a second
-        if not final and (now - self.last < 0.2 or not sys.stderr.isatty()):
-            return
-        self.last = now
-        elapsed = now - self.start
-        rate = done / elapsed if elapsed > 0 else 0.0
-        eta = (self.total - done) / rate if rate > 0 else float("nan")
-        tail = f"done in {elapsed:.1f} s" if final else f"ETA {eta:.1f} s"
-        sys.stderr.write(f"\r{self.name}: {done}/{self.total} samples "
-                         f"({100.0 * done / self.total:5.1f} %), {rate:,.0f} samples/s, "
-                         f"{tail}{note}   ")
-        if final:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
-
-
-def _stderr_line(text: str) -> None:
-    sys.stderr.write(text + "\n")
-    sys.stderr.flush()
-
-
-class InterruptFlag:
-    """A context manager that turns Ctrl-C into a flag, so a long run stops cleanly.
-
-    Inside ``with InterruptFlag() as stop:`` a SIGINT sets ``stop.set`` instead of raising
-    KeyboardInterrupt; the run checks it between chunks (or steps) and returns what it has. The
-    previous handler is restored on exit. Signal handlers exist only in the main thread: in
-    another thread the flag never sets and Ctrl-C behaves as usual.
-    """
-
-    def __init__(self):
-        self.set = False
-        self._old = None
-
-    def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
-            self._old = signal.signal(signal.SIGINT, self._handler)
-        return self
-
-    def _handler(self, signum, frame):
-        self.set = True
-
-    def __exit__(self, *exc):
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
-        return False
 
 
 # ------------------------------------------------------------------------------------- running
@@ -546,7 +474,7 @@ def simulate(flat: FlatDiagram, n_steps: int | None = None, *, duration: float |
         raise SimulationError(f"chunk must be a positive number of samples, got {chunk!r}")
     size = int(chunk or DEFAULT_CHUNK)
     plan = _plan(flat, n_steps, duration, x0, p, u, t0, record, metadata, "compiled")
-    status = _stderr_line if progress is True else None
+    status = status_line if progress is True else None
     compiled = compile_step(flat, cc=cc, opt_flags=opt_flags, status=status)
     n, ncols = plan.n, plan.columns.size
     rec = np.empty((n, ncols))

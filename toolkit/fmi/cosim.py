@@ -77,7 +77,7 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 
 from toolkit.errors import FmiError, ToolkitError
-from toolkit.model import did_you_mean
+from toolkit.names import IDENTIFIER, did_you_mean
 from toolkit.paths import atomic_write, build_dir
 from toolkit.result import SignalInfo, SimResult
 
@@ -89,12 +89,11 @@ ORDERING = ("per macro step t_k -> t_k+1: outputs at t_k in feedthrough order (i
 DEFAULT_CHUNK = 250
 #: Relative tolerance when a step size must equal a participant's sample time.
 TIME_TOLERANCE = 1e-9
-_IDENTIFIER = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 _REAL_TYPES = ("Real", "Float64")
 
 
 def _check_participant_name(name) -> str:
-    if not isinstance(name, str) or not _IDENTIFIER.match(name):
+    if not isinstance(name, str) or not IDENTIFIER.match(name):
         raise FmiError(f"participant name {name!r} must be an identifier (letters, digits and "
                        "'_', starting with a letter): connections are written 'name.variable'")
     return name
@@ -760,7 +759,7 @@ def cosimulate(participants: Sequence[Participant], connections: Sequence[tuple[
     Raises :class:`FmiError` for bad wiring, an algebraic loop, or a failed participant (with
     ``.partial_result``, the samples before the failure).
     """
-    from toolkit.simulate import InterruptFlag, Progress
+    from toolkit.progress import InterruptFlag, Progress
 
     participants = list(participants)
     if not participants:
