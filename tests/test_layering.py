@@ -1,0 +1,244 @@
+"""Layering of toolkit/: the import graph has no cycle, and the bottom modules stay at the bottom.
+
+The graph is built from the source files with ``ast`` (nothing is imported), so a cycle is found
+however the modules happen to be imported at run time. Imports under ``if TYPE_CHECKING:`` are
+left out: they never run. A deferred import (inside a function) is a dependency all the same; it
+is how the cycles ``model <-> parameters`` and ``diagram <-> diagram_render`` used to hide.
+"""
+
+from __future__ import annotations
+
+import ast
+import importlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: Bottom modules and every toolkit module each may reach through its imports (transitively).
+BOTTOM = {
+    "toolkit.errors": set(),
+    "toolkit.paths": set(),
+    "toolkit.graph": set(),
+    "toolkit.progress": set(),
+    "toolkit.names": {"toolkit.errors"},
+    "toolkit.layout": {"toolkit.errors", "toolkit.names", "toolkit.result", "toolkit.paths"},
+}
+
+#: Helpers that moved to a bottom module: ``(old module, name) -> new module``. The old module
+#: re-exports them for code outside this repository; code inside imports them from their home.
+MOVED = {
+    **{("toolkit.model", n): "toolkit.names" for n in ("did_you_mean", "check_name",
+                                                        "check_prefix_name")},
+    **{("toolkit.simulate", n): "toolkit.progress" for n in ("Progress", "InterruptFlag")},
+    **{("toolkit.codegen", n): "toolkit.progress" for n in ("BuildStatus", "STATUS_AFTER")},
+    **{("toolkit.diagram", n): "toolkit.layout" for n in ("Slot", "Layout")},
+    ("toolkit.diagram", "depth_first"): "toolkit.graph",
+    **{("toolkit.blocks.base", n): "toolkit.layout" for n in ("component_labels",
+                                                              "per_component_units")},
+}
+
+
+@dataclass(frozen=True)
+class Edge:
+    src: str
+    dst: str
+    where: str      # file:line of the import
+    deferred: bool  # inside a function
+
+
+def module_files(package_dir: Path) -> dict[str, Path]:
+    """``{dotted module name: source file}`` of every module under ``package_dir``."""
+    mods = {}
+    for f in sorted(package_dir.rglob("*.py")):
+        parts = f.relative_to(package_dir.parent).with_suffix("").parts
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        mods[".".join(parts)] = f
+    return mods
+
+
+def _is_type_checking(test: ast.expr) -> bool:
+    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
+
+
+def _imports(body: list[ast.stmt], deferred: bool = False):
+    """Every import statement in ``body``, recursively, skipping ``if TYPE_CHECKING:`` blocks."""
+    for node in body:
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            yield node, deferred
+        elif isinstance(node, ast.If) and _is_type_checking(node.test):
+            yield from _imports(node.orelse, deferred)
+        else:
+            inner = deferred or isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef,
+                                                  ast.Lambda))
+            for field in ("body", "orelse", "finalbody", "handlers", "cases"):
+                for child in getattr(node, field, []) or []:
+                    if isinstance(child, (ast.excepthandler, ast.match_case)):
+                        yield from _imports(child.body, inner)
+                    elif isinstance(child, ast.stmt):
+                        yield from _imports([child], inner)
+
+
+def _bound_before_imports(init: Path) -> set[str]:
+    """Names a package's ``__init__`` binds before its first import (e.g. ``__version__``):
+    Python runs that much of it before any submodule, so a submodule reading them closes no
+    cycle."""
+    names: set[str] = set()
+    for node in ast.parse(init.read_text()).body:
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            break
+        if isinstance(node, (ast.Assign, ast.AnnAssign)):
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+            names |= {t.id for t in targets if isinstance(t, ast.Name)}
+    return names
+
+
+def import_edges(package_dir: Path) -> list[Edge]:
+    """Edges ``module -> module it imports`` between the modules under ``package_dir``."""
+    mods = module_files(package_dir)
+    edges = []
+    for mod, f in mods.items():
+        is_pkg = f.name == "__init__.py"
+        package = mod if is_pkg else mod.rpartition(".")[0]
+        for node, deferred in _imports(ast.parse(f.read_text(), str(f)).body):
+            where = f"{f.relative_to(package_dir.parent)}:{node.lineno}"
+            targets: list[str] = []
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names if a.name in mods]
+            else:
+                base = node.module or ""
+                if node.level:
+                    up = package.split(".")[:len(package.split(".")) - (node.level - 1)]
+                    base = ".".join(up + ([base] if base else []))
+                whole = [a.name for a in node.names if a.name != "*"]
+                targets = [f"{base}.{n}" for n in whole if f"{base}.{n}" in mods]
+                rest = [n for n in whole if f"{base}.{n}" not in mods]
+                if base in mods and (rest or not whole):
+                    ancestor = mod.startswith(base + ".")
+                    early = (_bound_before_imports(mods[base])
+                             if ancestor and mods[base].name == "__init__.py" else set())
+                    if not (ancestor and whole and set(rest) <= early):
+                        targets.append(base)
+            edges += [Edge(mod, t, where, deferred) for t in targets if t != mod]
+    return edges
+
+
+def find_cycle(edges: list[Edge]) -> list[Edge] | None:
+    """One cycle of the graph as its edges in order, or None when the graph is acyclic."""
+    succ: dict[str, list[Edge]] = {}
+    for e in edges:
+        succ.setdefault(e.src, []).append(e)
+        succ.setdefault(e.dst, [])
+    state: dict[str, int] = {}
+    for root in sorted(succ):
+        if root in state:
+            continue
+        path: list[Edge] = []
+        stack = [(root, iter(succ[root]))]
+        state[root] = 1
+        while stack:
+            node, it = stack[-1]
+            e = next(it, None)
+            if e is None:
+                state[node] = 2
+                stack.pop()
+                if path:
+                    path.pop()
+            elif state.get(e.dst) == 1:  # e.dst is on the current path: a cycle
+                on_path = [root] + [p.dst for p in path]
+                return path[on_path.index(e.dst):] + [e]
+            elif e.dst not in state:
+                state[e.dst] = 1
+                path.append(e)
+                stack.append((e.dst, iter(succ[e.dst])))
+    return None
+
+
+def _describe(cycle: list[Edge]) -> str:
+    return "import cycle: " + " -> ".join([cycle[0].src] + [e.dst for e in cycle]) + "\n" + \
+        "\n".join(f"  {e.src} -> {e.dst} at {e.where}{' (deferred)' if e.deferred else ''}"
+                  for e in cycle)
+
+
+@pytest.fixture(scope="module")
+def edges() -> list[Edge]:
+    return import_edges(ROOT / "toolkit")
+
+
+def test_find_cycle_reports_the_edges_of_a_cycle():
+    chain = [Edge("a", "b", "a.py:1", False), Edge("b", "c", "b.py:2", True),
+             Edge("c", "b", "c.py:3", False), Edge("c", "d", "c.py:4", False)]
+    cycle = find_cycle(chain)
+    assert [(e.src, e.dst) for e in cycle] == [("b", "c"), ("c", "b")]
+    assert "import cycle: b -> c -> b" in _describe(cycle)
+    assert find_cycle([e for e in chain if e.dst != "b" or e.src == "a"]) is None
+
+
+def test_the_graph_sees_deferred_imports_and_skips_type_checking_ones(tmp_path):
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text('__version__ = "1"\nfrom pkg.a import f\n')
+    (pkg / "a.py").write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n"
+                              "    from pkg.b import T\ndef f():\n    from pkg import b\n"
+                              "    from pkg import __version__\n")
+    (pkg / "b.py").write_text("from . import a\n")
+    found = {(e.src, e.dst, e.deferred) for e in import_edges(pkg)}
+    assert found == {("pkg", "pkg.a", False), ("pkg.a", "pkg.b", True),
+                     ("pkg.b", "pkg.a", False)}
+
+
+def test_module_level_imports_of_toolkit_form_no_cycle(edges):
+    cycle = find_cycle([e for e in edges if not e.deferred])
+    assert cycle is None, _describe(cycle)
+
+
+def test_deferred_imports_close_no_cycle_either(edges):
+    """A cycle hidden in a function-level import is still a cycle: break it by moving the
+    shared code down into a bottom module, not by deferring the import."""
+    cycle = find_cycle(edges)
+    assert cycle is None, _describe(cycle)
+
+
+@pytest.mark.parametrize("module", sorted(BOTTOM))
+def test_bottom_modules_import_nothing_above_them(edges, module):
+    succ: dict[str, list[Edge]] = {}
+    for e in edges:
+        succ.setdefault(e.src, []).append(e)
+    assert module in module_files(ROOT / "toolkit"), f"{module} is missing"
+    seen, todo, via = set(), [module], {}
+    while todo:
+        for e in succ.get(todo.pop(), []):
+            if e.dst not in seen:
+                seen.add(e.dst)
+                via[e.dst] = e
+                todo.append(e.dst)
+    above = sorted(seen - BOTTOM[module])
+    assert not above, (f"{module} reaches {', '.join(above)} (e.g. {via[above[0]].src} -> "
+                       f"{above[0]} at {via[above[0]].where}); a bottom module may import only "
+                       f"{', '.join(sorted(BOTTOM[module])) or 'nothing from toolkit'}")
+
+
+def test_moved_helpers_are_imported_from_their_new_module():
+    stale = []
+    for top in ("toolkit", "models"):
+        for f in sorted((ROOT / top).rglob("*.py")):
+            for node in ast.walk(ast.parse(f.read_text(), str(f))):
+                if isinstance(node, ast.ImportFrom) and node.module:
+                    for a in node.names:
+                        home = MOVED.get((node.module, a.name))
+                        if home and f.relative_to(ROOT).with_suffix("").parts != \
+                                tuple(node.module.split(".")):
+                            stale.append(f"{f.relative_to(ROOT)}:{node.lineno}: import {a.name} "
+                                         f"from {home}, not {node.module}")
+    assert not stale, "\n".join(stale)
+
+
+def test_the_old_import_locations_still_work():
+    # import_module: the package attribute toolkit.simulate is the function, not the module
+    for (old, name), new in MOVED.items():
+        moved = getattr(importlib.import_module(new), name)
+        assert getattr(importlib.import_module(old), name) is moved, (old, name)
