@@ -230,8 +230,7 @@ def test_moved_helpers_are_imported_from_their_new_module():
                 if isinstance(node, ast.ImportFrom) and node.module:
                     for a in node.names:
                         home = MOVED.get((node.module, a.name))
-                        if home and f.relative_to(ROOT).with_suffix("").parts != \
-                                tuple(node.module.split(".")):
+                        if home:
                             stale.append(f"{f.relative_to(ROOT)}:{node.lineno}: import {a.name} "
                                          f"from {home}, not {node.module}")
     assert not stale, "\n".join(stale)
