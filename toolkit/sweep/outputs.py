@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from toolkit.batch import run_batch
-from toolkit.model import did_you_mean
+from toolkit.names import did_you_mean
 from toolkit.paths import atomic_write
 from toolkit.result import SimResult
 from toolkit.sweep.plan import run_vectors

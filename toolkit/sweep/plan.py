@@ -16,7 +16,7 @@ import numpy as np
 from toolkit.batch import BatchLibrary, compile_batch
 from toolkit.diagram import FlatDiagram
 from toolkit.errors import SimulationError, ToolkitError
-from toolkit.model import did_you_mean
+from toolkit.names import did_you_mean
 from toolkit.result import SignalInfo
 from toolkit.sweep.spec import PREFIXES, MetricSpec, SweepError, SweepSpec, random_draws
 

@@ -61,7 +61,7 @@ from statistics import NormalDist
 import numpy as np
 
 from toolkit.errors import ToolkitError
-from toolkit.model import did_you_mean
+from toolkit.names import did_you_mean
 from toolkit.parameters import read_toml
 
 _TOP = ("description", "duration", "runs", "seed", "sampling", "objective", "package_metrics",
