@@ -1,11 +1,57 @@
-"""Shared test setup: every generated artefact of a test session goes to one temporary build dir.
+"""Shared test setup: one temporary build dir per session, and the system packages tests need.
 
-The compile cache lives there too, so tests that compile the same model share one build.
+Every generated artefact of a test session goes to one temporary build dir; the compile cache
+lives there too, so tests that compile the same model share one build.
+
+System packages (README, "Requirements"):
+
+- A C compiler is required: without one the session stops at once with one line saying what to
+  install, instead of failing most tests one by one.
+- A Vulkan driver is optional: tests marked ``needs_vulkan`` (the headless Rerun viewer) are
+  skipped where none is installed, each by name with the reason. ``TOOLKIT_REQUIRE_VULKAN=1``
+  (set by ``.ci/run``) turns that skip into a failure, so CI cannot lose them silently.
 """
 
 import os
 
 import pytest
+
+#: Set to 1 to make a missing Vulkan driver fail the tests that need one instead of skipping.
+REQUIRE_VULKAN = "TOOLKIT_REQUIRE_VULKAN"
+
+
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers", "needs_vulkan: renders with the headless Rerun viewer (needs a Vulkan "
+        f"driver); skipped with the reason where none is installed, failed if {REQUIRE_VULKAN}=1")
+
+
+def pytest_sessionstart(session):
+    from toolkit.codegen import find_compiler
+    from toolkit.errors import CodegenError
+
+    try:
+        find_compiler()
+    except CodegenError as exc:
+        pytest.exit(f"the test suite compiles models to C: {exc}", returncode=3)
+
+
+def vulkan_problem() -> str | None:
+    """Why the headless viewer cannot render here (None if it can); fails the test instead when
+    ``TOOLKIT_REQUIRE_VULKAN=1``."""
+    from toolkit.viz.rerun import renderer_problem
+
+    problem = renderer_problem()
+    if problem and os.environ.get(REQUIRE_VULKAN) == "1":
+        pytest.fail(f"{REQUIRE_VULKAN}=1 but {problem}", pytrace=False)
+    return problem
+
+
+def pytest_runtest_setup(item):
+    if item.get_closest_marker("needs_vulkan") is not None:
+        problem = vulkan_problem()
+        if problem:
+            pytest.skip(f"{item.name}: {problem}")
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -5,11 +5,14 @@ obstacle, dips into its influence zone (so S switches to force control and back)
 """
 
 import argparse
+import io
 import signal
 import socket
 import subprocess
+import sys
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
@@ -328,16 +331,24 @@ def test_streaming_to_a_listening_server_delivers_every_row(runs, tmp_path):
     assert got["/signals/position/x/PD"]["rows"]["step"] == list(range(n))
 
 
-def test_streaming_with_no_viewer_says_so_once_does_not_stall_and_keeps_the_file(runs, tmp_path):
+def _no_grpc_sink(monkeypatch):
+    """Make any gRPC sink fail the test: with nobody listening one blocks for seconds (what
+    that costs: benchmarks/rerun_logging.py)."""
+    def refuse(*args, **kwargs):
+        raise AssertionError("a gRPC sink was opened")
+
+    monkeypatch.setattr(tvr.rr, "GrpcSink", refuse)
+
+
+def test_streaming_with_no_viewer_says_so_once_does_not_stall_and_keeps_the_file(runs, tmp_path,
+                                                                                monkeypatch):
     url = f"rerun+http://127.0.0.1:{_free_port()}/proxy"
+    _no_grpc_sink(monkeypatch)   # the probe found nobody: the sink must not try to connect
     notices = []
-    start = time.monotonic()
     with LiveSink("connect", url=url, path=tmp_path / "alone.rrd", notify=notices.append) as sink:
         for part in chunks_of(runs["PD"], [200] * 10):
             sink.on_chunk(part, label="PD")
-    elapsed = time.monotonic() - start
-    # A gRPC sink with nobody listening blocks about 5 s; the probe costs milliseconds.
-    assert elapsed < 3.0, f"streaming without a viewer took {elapsed:.1f} s"
+    assert sink.viewer_url is None
     assert len(notices) == 1 and url in notices[0] and "file only" in notices[0]
     rows = read_recording(sink.path)["/signals/position/x/PD"]["rows"]
     assert rows["step"] == list(range(len(runs["PD"])))
@@ -353,15 +364,14 @@ def test_a_viewer_that_vanishes_mid_run_costs_neither_time_nor_the_file(runs, tm
         assert time.monotonic() < deadline, "the rerun gRPC server did not start"
         time.sleep(0.05)
     notices = []
-    start = time.monotonic()
     with LiveSink("connect", url=str(port), path=tmp_path / "kept.rrd",
                   notify=notices.append) as sink:
+        assert sink.viewer_url is not None
         for i, part in enumerate(chunks_of(runs["PD"], [200] * 10)):
             if i == 3:
                 server.kill()
                 server.wait()
             sink.on_chunk(part, label="PD")
-    assert time.monotonic() - start < 3.0
     assert len(notices) == 1 and "the file has it" in notices[0]
     rows = read_recording(sink.path)["/signals/position/x/PD"]["rows"]
     assert rows["step"] == list(range(len(runs["PD"])))
@@ -370,13 +380,18 @@ def test_a_viewer_that_vanishes_mid_run_costs_neither_time_nor_the_file(runs, tm
 def test_spawn_without_a_display_says_so_once_and_keeps_the_file(runs, tmp_path, monkeypatch):
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    _no_grpc_sink(monkeypatch)
+
+    def no_spawn(*args, **kwargs):
+        raise AssertionError("a viewer was spawned without a display")
+
+    monkeypatch.setattr(tvr.rr, "spawn", no_spawn)
     notices = []
-    start = time.monotonic()
     sink = LiveSink("spawn", url=str(_free_port()), path=tmp_path / "spawned.rrd",
                     notify=notices.append)
     sink.on_chunk(runs["PD"], label="PD")
     path = sink.close()
-    assert time.monotonic() - start < 3.0
+    assert sink.viewer_url is None
     assert len(notices) == 1 and "no display" in notices[0]
     assert len(read_recording(path)["/world/PD/robot"]["rows"]["step"]) == len(runs["PD"])
 
@@ -389,9 +404,42 @@ def test_a_failed_run_keeps_what_was_streamed_as_a_partial_recording(runs, tmp_p
             raise RuntimeError("diverged")
     assert not (tmp_path / "e3.rrd").exists()
     partial = tmp_path / "e3.partial.rrd"
-    assert sink.path == partial and "kept in" in notices[0]
+    assert sink.path == partial
+    assert notices == [f"run failed; what was recorded so far is kept in {partial}"]
     assert read_recording(partial)["/signals/position/x/PD"]["rows"]["step"] == list(range(500))
     assert [p.name for p in tmp_path.iterdir()] == ["e3.partial.rrd"]
+
+
+def test_a_run_that_fails_before_its_first_chunk_leaves_no_recording(tmp_path):
+    notices = []
+    with pytest.raises(RuntimeError, match="no compiler"):
+        with LiveSink(path=tmp_path / "e3.rrd", notify=notices.append):
+            raise RuntimeError("no compiler")
+    assert notices == [] and list(tmp_path.iterdir()) == []
+
+
+def test_ctrl_c_with_rerun_save_tells_one_story(runs, tmp_path, monkeypatch, capsys):
+    from toolkit.commands import simulate as simulate_command
+
+    def interrupted_run(scenario, controller, *, on_chunk=None, **options):
+        # What fig1.run returns after a Ctrl-C: the samples computed so far, marked.
+        part = chunks_of(runs["PD"], [300])[0]
+        on_chunk(part)
+        part.metadata["interrupted"] = True
+        return part
+
+    monkeypatch.setattr(simulate_command.fig1, "run", interrupted_run)
+    code = cli_main(["simulate", "E3", "--controller", "pd", "--rerun", "save",
+                     "--out", str(tmp_path), "--no-progress"])
+    err = capsys.readouterr().err
+    partial = tmp_path / "E3_pd.partial.rrd"
+    assert code == 130
+    assert f"interrupted; what was recorded so far is kept in {partial}" in err
+    assert "toolkit simulate: interrupted; stopped at t = 0.299 s; no result files (.npz, " \
+        ".csv) were written" in err
+    assert "nothing half written" not in err and "run failed" not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["E3_pd.partial.rrd"]
+    assert read_recording(partial)["/signals/position/x/pd"]["rows"]["step"] == list(range(300))
 
 
 # ------------------------------------------------------------------------------- command line
@@ -428,6 +476,7 @@ def test_sink_from_args_writes_the_commands_file(runs, tmp_path):
     assert sink.close() == tmp_path / "run.rrd" and (tmp_path / "run.rrd").is_file()
 
 
+@pytest.mark.needs_vulkan
 def test_view_takes_a_headless_screenshot_of_the_real_viewer(runs, tmp_path, capsys):
     rrd = log_results(runs, tmp_path / "shot.rrd")
     png = tmp_path / "shot.png"
@@ -439,6 +488,97 @@ def test_view_takes_a_headless_screenshot_of_the_real_viewer(runs, tmp_path, cap
     # The PD run's colour is on screen: its curves and robot were drawn, not just the frame.
     pd_red = np.abs(image - np.array(tvr.RUN_COLOURS[0])).sum(axis=2) < 40
     assert pd_red.sum() > 500
+
+
+@pytest.mark.needs_vulkan
+def test_a_screenshot_like_the_previous_one_keeps_its_bytes(bulk, tmp_path):
+    first = tvr.screenshot(bulk[0], tmp_path / "first.png", size=(800, 600))
+    # The previous picture, as another machine's renderer might have drawn it: a few pixels off.
+    image = Image.open(first).convert("RGB")
+    pixels = np.asarray(image).copy()
+    pixels[10:14, 10:14] = 255 - pixels[10:14, 10:14]
+    other_machine = tmp_path / "previous.png"
+    Image.fromarray(pixels).save(other_machine)
+    kept = tvr.screenshot(bulk[0], tmp_path / "kept.png", size=(800, 600), like=other_machine)
+    assert kept.read_bytes() == other_machine.read_bytes()
+    # A picture that shows something else is replaced.
+    pixels[:300] = 0
+    Image.fromarray(pixels).save(other_machine)
+    new = tvr.screenshot(bulk[0], tmp_path / "new.png", size=(800, 600), like=other_machine)
+    assert new.read_bytes() == first.read_bytes()
+
+
+def _png(pixels: np.ndarray) -> bytes:
+    out = io.BytesIO()
+    Image.fromarray(pixels.astype(np.uint8)).save(out, format="PNG")
+    return out.getvalue()
+
+
+def test_same_picture_tolerates_renderer_noise_only():
+    rng = np.random.default_rng(1)
+    picture = rng.integers(0, 256, size=(300, 400, 3))
+    noisy = picture.copy()
+    noisy[rng.integers(0, 300, 60), rng.integers(0, 400, 60)] = 0    # 60 stray pixels: 0.05 %
+    assert tvr.same_picture(_png(picture), _png(noisy))
+    moved = picture.copy()
+    moved[100:140, :] = picture[110:150, :]                           # a band changed: 13 %
+    assert not tvr.same_picture(_png(picture), _png(moved))
+    assert not tvr.same_picture(_png(picture), _png(np.clip(picture + 40, 0, 255)))
+    assert not tvr.same_picture(_png(picture), _png(picture[:, :399]))  # another size
+    assert not tvr.same_picture(_png(picture), b"not a picture")
+
+
+def test_screenshot_without_vulkan_names_the_driver_to_install(bulk, tmp_path, monkeypatch,
+                                                                  capsys):
+    monkeypatch.setenv("VK_ICD_FILENAMES", "/nonexistent")   # the loader finds no driver
+    monkeypatch.setattr(tvr, "_free_port", _viewer_must_not_start)
+    png = tmp_path / "shot.png"
+    assert cli_main(["view", str(bulk[0]), "--screenshot", str(png)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert "no Vulkan driver for the headless viewer" in err
+    assert "install one, e.g. `apt-get install mesa-vulkan-drivers`" in err
+    assert "disk space" not in err and not png.exists()
+
+
+def _viewer_must_not_start(*args, **kwargs):
+    raise AssertionError("the viewer must not start")
+
+
+@pytest.mark.parametrize("damage", ["truncated", "foreign"])
+def test_screenshot_of_an_incomplete_recording_says_so_before_the_viewer_starts(
+        bulk, tmp_path, monkeypatch, capsys, damage):
+    bad = tmp_path / "bad.rrd"
+    whole = bulk[0].read_bytes()
+    bad.write_bytes(whole[:len(whole) // 2] if damage == "truncated"
+                    else Path(sys.executable).read_bytes()[:100_000])
+    monkeypatch.setattr(tvr, "_free_port", _viewer_must_not_start)
+    assert cli_main(["view", str(bad), "--screenshot", str(tmp_path / "shot.png")]) == 1
+    err = capsys.readouterr().err
+    assert f"{bad}: not a complete recording" in err
+    assert "Vulkan" not in err and "disk space" not in err
+
+
+def test_a_viewer_that_dies_is_reported_as_the_viewers_failure(bulk, tmp_path, monkeypatch,
+                                                                 capsys):
+    # A stand-in viewer: it listens, panics as rerun does without a usable renderer, and exits.
+    fake = tmp_path / "rerun"
+    fake.write_text(f"""#!{sys.executable}
+import socket, sys, time
+port = int(sys.argv[sys.argv.index("--port") + 1])
+server = socket.create_server(("127.0.0.1", port))
+print("thread 'main' panicked at 'Failed to get render context'", flush=True)
+time.sleep(0.5)
+sys.exit(101)
+""")
+    fake.chmod(0o755)
+    monkeypatch.setattr(tvr, "rerun_executable", lambda: fake)
+    monkeypatch.setattr(tvr, "renderer_problem", lambda: None)
+    assert cli_main(["view", str(bulk[0]), "--screenshot", str(tmp_path / "shot.png")]) == 1
+    err = capsys.readouterr().err
+    assert "no screenshot: the headless viewer stopped (exit code 101)" in err
+    assert "the viewer says: thread 'main' panicked at 'Failed to get render context'" in err
+    assert "disk space" not in err and not (tmp_path / "shot.png").exists()
 
 
 def test_view_verify_accepts_a_recording(bulk, capsys):

@@ -53,9 +53,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"toolkit {args.command}: error: {where}{exc.strerror or exc}; check the path, "
               "its permissions and the free disk space", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print(f"toolkit {args.command}: interrupted; nothing half written was kept",
-              file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        # A command that kept something (a partial recording) has said so and says here what
+        # it did not write.
+        kept = str(exc) or "nothing half written was kept"
+        print(f"toolkit {args.command}: interrupted; {kept}", file=sys.stderr)
         return 130
 
 

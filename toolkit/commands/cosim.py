@@ -70,9 +70,10 @@ def run(args: argparse.Namespace) -> int:
                                      controller_as=how,
                                      on_chunk=sink.on_chunk if sink is not None else None,
                                      **options))
+    # Before any file is written: a Ctrl-C during the monolithic run writes none.
+    monolithic = completed(fig1.run(scenario, controller, **options))
     npz = result.save(stem.with_suffix(".npz"))
     csv = result.to_csv(stem.with_suffix(".csv"))
-    monolithic = completed(fig1.run(scenario, controller, **options))
     print(difference_table(result, monolithic))
     written = [npz, csv] + ([sink.path] if sink is not None else [])
     print("wrote " + ", ".join(str(p) for p in written))

@@ -77,7 +77,8 @@ def metrics_text(result: SimResult) -> str:
 def completed(result: SimResult) -> SimResult:
     """``result`` if the run finished; a Ctrl-C that stopped it early writes no result files."""
     if result.metadata.get("interrupted"):
-        raise KeyboardInterrupt
+        when = f" at t = {result.time[-1]:g} s" if len(result) else ""
+        raise KeyboardInterrupt(f"stopped{when}; no result files (.npz, .csv) were written")
     return result
 
 

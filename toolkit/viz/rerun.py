@@ -40,7 +40,9 @@ Typical use::
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib.util
+import io
 import math
 import numbers
 import os
@@ -52,6 +54,7 @@ import sys
 import tempfile
 import time
 import uuid
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Mapping, NamedTuple, Sequence
@@ -61,6 +64,7 @@ import numpy as np
 import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
+from rerun.chunk import RrdReader
 
 from toolkit.errors import RerunError
 from toolkit.paths import atomic_write, build_dir, writable_dir
@@ -798,7 +802,8 @@ class LiveSink:
     viewer is probed before connecting: if none listens (or no display can show a spawned
     one) the sink says so once through ``notify`` and keeps writing the file. The file is
     written under a temporary name and renamed on :meth:`close`; after a failed run (an
-    exception inside ``with``) what was streamed is kept as ``<name>.partial.rrd``.
+    exception or a Ctrl-C inside ``with``) what was streamed is kept as ``<name>.partial.rrd``,
+    a complete recording of the part that ran, and ``notify`` says so.
 
     Pass :meth:`on_chunk` (or the sink itself) as ``simulate(..., on_chunk=...)``: it takes a
     SimResult holding the new rows of a chunk. Several runs go into one recording with
@@ -942,12 +947,16 @@ class LiveSink:
     # ------------------------------------------------------------------------------ closing
     def close(self) -> Path:
         """Finish the recording: flush every sink and move the file into place. Returns it."""
-        return self._finish(failed=False)
+        return self._finish(failed=None)
 
-    def _finish(self, failed: bool) -> Path:
+    def _finish(self, failed: str | None) -> Path:
+        """Close the recording; ``failed`` says how the run ended early ("interrupted", ...)."""
         if self._closed:
             return self.path
         if self._rec is None:
+            if failed:   # nothing was recorded: no file, nothing to say
+                self._closed = True
+                return self.path
             self._open(SimResult(np.zeros(0), {}, {}, {}))
         rec = self._rec
         if self._runs:
@@ -961,7 +970,7 @@ class LiveSink:
         target = self.path.with_name(self.path.stem + ".partial.rrd") if failed else self.path
         os.replace(self._tmp, target)
         if failed:
-            self.notify(f"run failed; what was recorded so far is kept in {target}")
+            self.notify(f"{failed}; what was recorded so far is kept in {target}")
         self.path = target
         return target
 
@@ -969,7 +978,11 @@ class LiveSink:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        self._finish(failed=exc_type is not None)
+        if exc_type is None:
+            self._finish(failed=None)
+        else:
+            self._finish(failed="interrupted" if issubclass(exc_type, KeyboardInterrupt)
+                         else "run failed")
 
 
 def log_results(results: Mapping[str, SimResult] | SimResult, path: Path | str | None = None, *,
@@ -1033,6 +1046,21 @@ def sink_from_args(args: argparse.Namespace, path: Path | str,
 # ---------------------------------------------------------------------------- viewer and files
 
 
+class NoRendererError(RerunError):
+    """The headless viewer cannot render on this machine: a missing system package, not a bug.
+
+    ``problem`` is the reason in one line, with what to install.
+    """
+
+    def __init__(self, message: str, problem: str):
+        super().__init__(message)
+        self.problem = problem
+
+
+#: The Debian/Ubuntu package with a Vulkan driver that needs no GPU (Mesa's software renderer).
+VULKAN_PACKAGE = "mesa-vulkan-drivers"
+
+
 def _existing_rrd(rrd: Path | str) -> Path:
     rrd = Path(rrd)
     if not rrd.is_file():
@@ -1040,6 +1068,30 @@ def _existing_rrd(rrd: Path | str) -> Path:
                          "save` or `toolkit report`")
     if rrd.suffix != ".rrd":
         raise RerunError(f"{rrd}: not a Rerun recording (expected a .rrd file)")
+    return rrd
+
+
+def check_complete(rrd: Path | str) -> Path:
+    """``rrd`` if it is a whole Rerun recording; RerunError ("not a complete recording") if not.
+
+    Reads the header and the closing footer only (milliseconds at any size). A foreign file has
+    no Rerun header; a file cut short (copied in part, its writer killed) has no footer, and
+    the viewer would wait for the rest of it forever.
+    """
+    rrd = _existing_rrd(rrd)
+    again = "write it again (`toolkit simulate --rerun save`, `toolkit report`)"
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            RrdReader(rrd)
+        except Exception as exc:   # rerun raises a bare RuntimeError for a file it cannot read
+            reason = (str(exc).splitlines() or [type(exc).__name__])[0]
+            reason = reason.replace(f"Failed to read RRD file at {rrd}: ", "")
+            raise RerunError(f"{rrd}: not a complete recording ({reason}); {again}") from None
+    if any("no footer" in str(w.message) for w in caught):
+        raise RerunError(f"{rrd}: not a complete recording (it ends without the footer a "
+                         f"finished recording has: cut short, or its writer did not finish); "
+                         f"{again}")
     return rrd
 
 
@@ -1063,6 +1115,64 @@ def open_viewer(rrd: Path | str) -> int:
     return subprocess.call([str(rerun_executable()), str(rrd)])
 
 
+# Run in a child process, so that a driver (Mesa's loads LLVM) never enters this one. Exit 0:
+# Vulkan has a device; otherwise the reason on stdout.
+_VULKAN_PROBE = r"""
+import ctypes, sys
+try:
+    vk = ctypes.CDLL("libvulkan.so.1")
+except OSError:
+    sys.exit("the Vulkan loader libvulkan.so.1 is not installed")
+class InstanceCreateInfo(ctypes.Structure):
+    _fields_ = [("sType", ctypes.c_int), ("pNext", ctypes.c_void_p), ("flags", ctypes.c_uint32),
+                ("pApplicationInfo", ctypes.c_void_p), ("enabledLayerCount", ctypes.c_uint32),
+                ("ppEnabledLayerNames", ctypes.c_void_p),
+                ("enabledExtensionCount", ctypes.c_uint32),
+                ("ppEnabledExtensionNames", ctypes.c_void_p)]
+instance = ctypes.c_void_p()
+code = vk.vkCreateInstance(ctypes.byref(InstanceCreateInfo(1)), None, ctypes.byref(instance))
+if code != 0:
+    name = {-9: "VK_ERROR_INCOMPATIBLE_DRIVER", -3: "VK_ERROR_INITIALIZATION_FAILED"}
+    sys.exit(f"the Vulkan loader finds no driver, {name.get(code, code)}")
+count = ctypes.c_uint32(0)
+code = vk.vkEnumeratePhysicalDevices(instance, ctypes.byref(count), None)
+vk.vkDestroyInstance(instance, None)
+if code != 0 or count.value == 0:
+    sys.exit("the Vulkan driver finds no device")
+"""
+
+#: Environment variables that change which Vulkan driver the loader finds.
+_VULKAN_ENV = ("VK_ICD_FILENAMES", "VK_DRIVER_FILES", "VK_ADD_DRIVER_FILES", "LD_LIBRARY_PATH")
+
+
+def renderer_problem() -> str | None:
+    """Why the headless viewer cannot render here (one line, with what to install), or None.
+
+    On Linux the viewer renders with Vulkan: the check creates a Vulkan instance and counts
+    its devices, in a child process and with the environment the viewer gets (so
+    ``VK_ICD_FILENAMES=/nonexistent`` hides a driver from both). About 0.1 s; remembered per
+    environment. Other systems render with their own API and are not checked.
+    """
+    if sys.platform != "linux":
+        return None
+    return _vulkan_problem(tuple(os.environ.get(k) for k in _VULKAN_ENV))
+
+
+@functools.lru_cache(maxsize=8)
+def _vulkan_problem(environment: tuple) -> str | None:
+    try:
+        probe = subprocess.run([sys.executable, "-c", _VULKAN_PROBE], capture_output=True,
+                               text=True, timeout=60)
+    except subprocess.TimeoutExpired:
+        return None   # a slow driver is still a driver: let the viewer try
+    if probe.returncode == 0:
+        return None
+    lines = (probe.stderr or probe.stdout).strip().splitlines()
+    detail = lines[-1] if lines else f"the check exits with code {probe.returncode}"
+    return (f"no Vulkan driver for the headless viewer ({detail}); install one, e.g. "
+            f"`apt-get install {VULKAN_PACKAGE}`")
+
+
 def _free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
         probe.bind(("127.0.0.1", 0))
@@ -1072,51 +1182,133 @@ def _free_port() -> int:
 #: How long the headless viewer's start-up notice stays on screen [s] (measured: ~3 s).
 STARTUP_NOTICE_SECONDS = 5.0
 
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")
+
+
+def _viewer_says(log_file: Path) -> str:
+    """What the viewer logged that explains a failure: its panic or errors, else its last lines."""
+    try:
+        lines = [_ANSI.sub("", line).strip()
+                 for line in log_file.read_text(errors="replace").splitlines()]
+    except OSError:
+        return ""
+    lines = [line for line in lines if line]
+    telling = [line for line in lines if "panicked at" in line or " ERROR " in line]
+    shown = " | ".join(telling or lines[-3:])
+    return f"; the viewer says: {shown[:600]}" if shown else ""
+
+
+def _loading_failed(log_file: Path) -> bool:
+    try:
+        return "Failed to load" in log_file.read_text(errors="replace")
+    except OSError:
+        return False
+
+
+#: Two screenshots show the same picture when they have the same size, at most this fraction of
+#: their pixels differs by more than SAME_PICTURE_LEVELS (of 255) in a channel, and the mean
+#: difference is below one level. Software renderers differ between machines by single pixels
+#: at edges; a changed curve, layout or text changes thousands.
+SAME_PICTURE_PIXELS = 1e-3
+SAME_PICTURE_LEVELS = 24
+
+
+def same_picture(a: bytes, b: bytes) -> bool:
+    """True if the PNG images ``a`` and ``b`` show the same picture up to renderer noise."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        pa_, pb_ = (np.asarray(Image.open(io.BytesIO(x)).convert("RGB"), dtype=np.int16)
+                    for x in (a, b))
+    except (UnidentifiedImageError, OSError, ValueError):
+        return False
+    if pa_.shape != pb_.shape:
+        return False
+    diff = np.abs(pa_ - pb_)
+    return bool((diff.max(axis=2) > SAME_PICTURE_LEVELS).mean() <= SAME_PICTURE_PIXELS
+                and diff.mean() < 1.0)
+
 
 def screenshot(rrd: Path | str, png: Path | str, *, size: tuple[int, int] = (1600, 900),
-               timeout: float = 120.0) -> Path:
+               timeout: float = 120.0, like: Path | str | None = None) -> Path:
     """Render a recording in the real viewer, headless, and save a PNG (atomic). Returns it.
 
-    Starts ``rerun --headless`` on a free port with the file, waits until the viewer reports
-    the recording loaded, then asks it for a screenshot. (``rerun --screenshot-to`` alone fires
+    Checks first that the file is a complete recording (:func:`check_complete`) and that the
+    viewer can render here (:func:`renderer_problem`; :class:`NoRendererError` if not). Then
+    starts ``rerun --headless`` on a free port with the file, waits until the viewer reports
+    the recording loaded, and asks it for a screenshot. (``rerun --screenshot-to`` alone fires
     before the chunks of a multi-megabyte recording have arrived and shows empty plots.) Needs
     a Vulkan driver; without a GPU, Mesa's software one (Debian: ``mesa-vulkan-drivers``).
-    ``size`` is the window size in logical points; ``timeout`` bounds the whole job [s].
+    ``size`` is the window size in logical points; ``timeout`` bounds the whole job [s]. If
+    ``like`` is a PNG showing the same picture (:func:`same_picture`), its bytes are written,
+    so a regenerated picture changes only when what it shows changes, not with the renderer's
+    last bits on another machine.
     """
     # The viewer-control client is experimental in rerun 0.41: loaded only for screenshots.
     from rerun.experimental import ViewerClient
 
-    rrd = _existing_rrd(rrd).resolve()
+    rrd = check_complete(rrd).resolve()
     png = Path(png)
     writable_dir(png.parent, RerunError, "--screenshot")   # before the viewer renders, not after
+    problem = renderer_problem()
+    if problem:
+        raise NoRendererError(f"{rrd}: no screenshot: {problem}", problem)
     port = _free_port()
     url = f"rerun+http://127.0.0.1:{port}/proxy"
-    log = tempfile.TemporaryFile(mode="w+")
-    viewer = subprocess.Popen(
-        [str(rerun_executable()), "--headless", "--port", str(port), "--hide-welcome-screen",
-         "--window-size", f"{size[0]}x{size[1]}", str(rrd)],
-        stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
+    with tempfile.TemporaryDirectory(prefix="toolkit-viewer-") as tmp:
+        log_file = Path(tmp) / "viewer.log"
+        with open(log_file, "w") as log:
+            viewer = subprocess.Popen(
+                [str(rerun_executable()), "--headless", "--port", str(port),
+                 "--hide-welcome-screen", "--window-size", f"{size[0]}x{size[1]}", str(rrd)],
+                stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
+        try:
+            frame = _capture(viewer, ViewerClient, url, rrd, log_file, timeout)
+        finally:
+            viewer.terminate()
+            try:
+                viewer.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                viewer.kill()
+                viewer.wait()
+    if like is not None and Path(like).is_file():
+        previous = Path(like).read_bytes()
+        if same_picture(frame, previous):
+            frame = previous
+    atomic_write(png, frame)
+    return png
+
+
+def _capture(viewer: subprocess.Popen, client_type, url: str, rrd: Path, log_file: Path,
+             timeout: float) -> bytes:
+    """The PNG bytes of the loaded, fully painted viewer; RerunError naming what went wrong."""
     deadline = time.monotonic() + timeout
 
     def fail(why: str) -> RerunError:
-        log.seek(0)
-        tail = " | ".join(log.read().strip().splitlines()[-4:])
-        return RerunError(f"{rrd}: no screenshot: {why}; is a Vulkan driver installed (Debian: "
-                          f"mesa-vulkan-drivers)? viewer output: {tail}")
+        return RerunError(f"{rrd}: no screenshot: {why}{_viewer_says(log_file)}")
 
+    def stopped() -> RerunError | None:
+        try:
+            code = viewer.wait(timeout=2.0)
+        except subprocess.TimeoutExpired:
+            return None
+        return fail(f"the headless viewer stopped (exit code {code})")
+
+    while not viewer_listening(url):
+        if viewer.poll() is not None:
+            raise fail(f"the headless viewer stopped (exit code {viewer.returncode})")
+        if time.monotonic() > deadline:
+            raise fail(f"the headless viewer did not start within {timeout:g} s")
+        time.sleep(0.05)
     try:
-        while not viewer_listening(url):
-            if viewer.poll() is not None:
-                raise fail(f"the headless viewer exited with code {viewer.returncode}")
-            if time.monotonic() > deadline:
-                raise fail(f"the headless viewer did not start within {timeout:g} s")
-            time.sleep(0.05)
-        client = ViewerClient(url)
+        client = client_type(url)
         while True:
             state = client.get_state()
             if state.recordings and all(r.timelines for r in state.recordings) \
                     and not state.loading:
                 break
+            if _loading_failed(log_file):
+                raise fail("the viewer cannot load the recording")
             if time.monotonic() > deadline:
                 raise fail(f"the recording did not finish loading within {timeout:g} s")
             time.sleep(0.1)
@@ -1129,19 +1321,14 @@ def screenshot(rrd: Path | str, png: Path | str, *, size: tuple[int, int] = (160
                 and time.monotonic() < deadline:
             time.sleep(0.3)
             frame, previous = client.take_screenshot(), frame
-        if not frame:
-            raise fail("the viewer returned an empty image")
         broken = [f"{view.name}: {r.summary}" for view in client.get_state().views
                   for r in view.reports if r.severity == "error"]
-        if broken:
-            raise RerunError(f"{rrd}: the viewer cannot draw {'; '.join(broken)}")
-        atomic_write(png, frame)
-    finally:
-        viewer.terminate()
-        try:
-            viewer.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            viewer.kill()
-            viewer.wait()
-        log.close()
-    return png
+    except (OSError, RuntimeError) as exc:
+        # The control connection broke: the viewer died under it (a panic while rendering),
+        # which is a viewer failure, never a disk problem.
+        raise (stopped() or fail(f"the viewer's control connection failed ({exc})")) from None
+    if not frame:
+        raise fail("the viewer returned an empty image")
+    if broken:
+        raise RerunError(f"{rrd}: the viewer cannot draw {'; '.join(broken)}")
+    return frame
