@@ -1,8 +1,12 @@
-"""Bulk Rerun logging of a finished E4 run (send_columns) against per-sample ``log``, one run.
+"""Bulk Rerun logging of a finished E4 run (send_columns) against per-sample ``log``, one run;
+and live streaming with no viewer listening, against writing the file only.
 
 Prints the time of each path and their ratio, measured side by side in this process. The run is
 an E4-shaped result (8 s at 1 ms, two obstacles, every Fig. 1 signal) synthesised from the
-scenario geometry, or a saved run given with ``--result build/runs/e4_enn_fpd.npz``.
+scenario geometry, or a saved run given with ``--result build/runs/e4_enn_fpd.npz``. The
+streaming part sends the run in chunks of 200 samples to ``--rerun connect`` at a port where
+nobody listens: as the toolkit does it (the probe finds no viewer: file only), and as an
+unprobed gRPC sink would (it blocks for seconds before it drops the data).
 
     .venv/bin/python benchmarks/rerun_logging.py [--result FILE.npz] [--repeat 5]
 """
@@ -10,6 +14,7 @@ scenario geometry, or a saved run given with ``--result build/runs/e4_enn_fpd.np
 from __future__ import annotations
 
 import argparse
+import socket
 import statistics
 import tempfile
 import time
@@ -20,7 +25,7 @@ import rerun as rr
 
 from toolkit.models.wheeled_robot.signals import SIGNALS, clearance_info
 from toolkit.result import SimResult
-from toolkit.viz.rerun import DEFAULT_LAYOUT, log_results
+from toolkit.viz.rerun import DEFAULT_LAYOUT, LiveSink, log_results
 
 #: E4 of the spec (§3): obstacles (x, y, R) [m], influence width rho0 and desired clearance [m].
 E4_OBSTACLES = ((0.6, 0.65, 0.2), (1.4, 1.35, 0.2))
@@ -97,6 +102,37 @@ def log_per_sample(result: SimResult, path: Path) -> None:
     rec.disconnect()
 
 
+def chunks(result: SimResult, size: int = 200) -> list[SimResult]:
+    """The run as consecutive chunks of ``size`` samples, as a live simulation delivers it."""
+    return [SimResult(result.time[a:a + size], {k: result[k][a:a + size] for k in result.names},
+                      dict(result.info), dict(result.metadata))
+            for a in range(0, len(result), size)]
+
+
+def stream(parts: list[SimResult], path: Path, url: str | None, probe: bool = True) -> float:
+    """Seconds to stream ``parts`` into a LiveSink (file, plus ``url`` if given) and close it.
+
+    ``probe=False`` skips the toolkit's check that a viewer listens, so the gRPC sink is opened
+    as a plain ``rr.GrpcSink`` would be (the cost the probe avoids).
+    """
+    start = time.perf_counter()
+    sink = LiveSink("connect" if url and probe else "save", path=path,
+                    url=url if probe else None, notify=lambda text: None)
+    if url and not probe:
+        sink.viewer_url = url   # as if the probe had answered: the sink opens a GrpcSink
+    with sink:
+        for part in parts:
+            sink.on_chunk(part, label="ENN+fuzzy")
+    return time.perf_counter() - start
+
+
+def dead_url() -> str:
+    """A viewer URL on a local port where nobody listens."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"rerun+http://127.0.0.1:{s.getsockname()[1]}/proxy"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--result", type=Path, default=None, help="a saved E4 run (.npz)")
@@ -118,12 +154,22 @@ def main() -> None:
         log_per_sample(result, tmp / "per_sample.rrd")
         per_sample = time.perf_counter() - start
         size = (tmp / "bulk0.rrd").stat().st_size
+        parts, url = chunks(result), dead_url()
+        t_file = stream(parts, tmp / "file.rrd", None)
+        t_probed = stream(parts, tmp / "probed.rrd", url)
+        t_unprobed = stream(parts, tmp / "unprobed.rrd", url, probe=False)
     t_bulk = statistics.median(bulk)
     print(f"bulk (send_columns, file written and closed): {1e3 * t_bulk:8.1f} ms  "
           f"(median of {args.repeat}; min {1e3 * min(bulk):.1f} ms; {size / 1e6:.1f} MB)")
     print(f"per-sample log (same entities):               {1e3 * per_sample:8.1f} ms")
     print(f"ratio per-sample / bulk:                      {per_sample / t_bulk:8.1f}x")
     print(f"target bulk <= 50 ms: {'met' if t_bulk <= 0.050 else 'NOT met'}")
+    print(f"live, {len(parts)} chunks, no viewer listening:")
+    print(f"  file only (--rerun save):                   {1e3 * t_file:8.1f} ms")
+    print(f"  --rerun connect (probed: file only):        {1e3 * t_probed:8.1f} ms  "
+          f"({t_probed / t_file:.2f}x file only)")
+    print(f"  unprobed gRPC sink:                         {1e3 * t_unprobed:8.1f} ms  "
+          f"({t_unprobed / t_probed:.0f}x the probed one)")
 
 
 if __name__ == "__main__":
