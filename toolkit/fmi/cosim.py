@@ -840,8 +840,9 @@ def _fmucontainer_command() -> list[str]:
     try:
         import fmu_manipulation_toolbox  # noqa: F401
     except ImportError:
-        raise FmiError("packing a container needs fmu-manipulation-toolbox: pip install "
-                       "'fmu-manipulation-toolbox>=2.0,<2.1'") from None
+        raise FmiError("packing a container needs fmu-manipulation-toolbox, the toolkit's "
+                       "'container' extra: pip install 'toolkit[container]' (in a checkout: "
+                       "pip install -e '.[container]')") from None
     return [sys.executable, "-m", "fmu_manipulation_toolbox.cli.fmucontainer"]
 
 
