@@ -54,6 +54,12 @@ def pytest_runtest_setup(item):
             pytest.skip(f"{item.name}: {problem}")
 
 
+@pytest.fixture(scope="session")
+def vulkan() -> bool:
+    """True if the headless viewer can render here (see :func:`vulkan_problem`)."""
+    return vulkan_problem() is None
+
+
 @pytest.fixture(scope="session", autouse=True)
 def build_dir(tmp_path_factory):
     """Point ``TOOLKIT_BUILD_DIR`` at a session-wide temporary folder (unless CI set one)."""

@@ -7,14 +7,15 @@ import io
 import json
 import math
 import re
+from pathlib import Path
 
 import pytest
 
 from toolkit import cli
 from toolkit.models.wheeled_robot import fig1, reproduction
-from toolkit.report import (FAIL, MARKER_NAME, PASS, Check, Document, ReportError, ReportFolder,
-                            broken_links, compare_numbers, csv_text, json_text, markdown_links,
-                            markdown_table, write_csv, write_json)
+from toolkit.report import (FAIL, MARKER_NAME, PASS, TESTED, Check, Document, ReportError,
+                            ReportFolder, broken_links, compare_numbers, csv_text, json_text,
+                            markdown_links, markdown_table, write_csv, write_json)
 
 SCALE = 0.1
 
@@ -29,7 +30,9 @@ EXTRA_FIGURES = (
     [f"top_{n}.{ext}" for n in ("E3", "E4", "E3rc", "E4rc", "E3lit") for ext in ("png", "svg")]
     + ["clearance_E3.png", "clearance_E4.png", "switch_E3_E4.png", "learned_E1_E2.png",
        "learned_E3_E4.png", "sweep_E1_IAE_sum.png", "sweep_E1_ess_norm.png",
-       "sweep_E3_IAE_sum.png", "sweep_E3_ess_norm.png", "rerun_E4.png"])
+       "sweep_E3_IAE_sum.png", "sweep_E3_ess_norm.png"])
+#: The headless viewer's picture: in the report wherever a Vulkan driver is installed.
+VIEWER_FIGURE = f"rerun_{reproduction.SCREENSHOT_SCENARIO}.png"
 
 
 @pytest.fixture(scope="module")
@@ -74,22 +77,32 @@ def test_controllers_are_the_diagram_configurations():
     assert set(reproduction.CONTROLLER_LABELS) == set(fig1.CONTROLLERS)
 
 
-def test_every_figure_and_table_exists(report):
+def test_every_figure_and_table_exists(report, vulkan):
     out, code = report
     assert code == 0          # shortened runs never gate, even where A8 cannot hold
     figures = out / "figures"
-    for name in PAPER_FIGURES + EXTRA_FIGURES:
+    expected = PAPER_FIGURES + EXTRA_FIGURES + ([VIEWER_FIGURE] if vulkan else [])
+    for name in expected:
         path = figures / name
         assert path.is_file() and path.stat().st_size > 1000, name
         if name.endswith(".png"):
             assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
         else:
             assert path.read_text(encoding="utf-8").lstrip().startswith(("<?xml", "<svg")), name
-    assert sorted(p.name for p in figures.iterdir()) == sorted(PAPER_FIGURES + EXTRA_FIGURES)
+    assert sorted(p.name for p in figures.iterdir()) == sorted(expected)
     assert (out / "metrics.csv").is_file() and (out / "metrics.json").is_file()
     assert (out / MARKER_NAME).is_file()
     # nothing half written, no staging folders beside the report
     assert not [p for p in out.parent.iterdir() if p.name.startswith(".")]
+
+
+@pytest.mark.needs_vulkan
+def test_the_report_shows_the_viewer_screenshot(report, markdown):
+    out, _ = report
+    shot = out / "figures" / VIEWER_FIGURE
+    assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and shot.stat().st_size > 10_000
+    assert f"figures/{VIEWER_FIGURE}" in markdown_links(markdown)
+    assert "No viewer screenshot" not in markdown
 
 
 def test_markdown_links_resolve_and_show_every_figure(report, markdown):
@@ -162,25 +175,69 @@ def tiny():
 
 def test_two_reproductions_give_byte_identical_metrics(tiny):
     second = reproduction.reproduce(0.02, progress=False)
-    assert json_text(reproduction.metrics_document(tiny)) == json_text(
-        reproduction.metrics_document(second))
+    assert json_text(reproduction.metrics_document(tiny), digits=None) == json_text(
+        reproduction.metrics_document(second), digits=None)
 
 
-def test_no_viewer_screenshot_degrades_to_a_message(tiny, tmp_path, monkeypatch):
+def test_without_vulkan_the_report_says_in_one_line_that_the_picture_is_missing(
+        tiny, tmp_path, monkeypatch):
     from toolkit.viz import rerun as rerun_viz
 
-    def no_vulkan(rrd, png, **options):
-        raise rerun_viz.RerunError(f"{rrd}: the headless viewer made no screenshot (exit 1); "
-                                   "is a Vulkan driver installed?")
+    def earlier_screenshot(rrd, png, **options):
+        png.write_bytes(b"\x89PNG\r\n\x1a\n an earlier machine's picture")
+        return png
 
-    monkeypatch.setattr(rerun_viz, "screenshot", no_vulkan)
-    written = reproduction.write_report(tmp_path / "reports", tiny)
+    out = tmp_path / "reports"
+    with monkeypatch.context() as m:   # an earlier report, written where a driver was
+        m.setattr(rerun_viz, "screenshot", earlier_screenshot)
+        reproduction.write_report(out, tiny)
+    assert (out / "figures" / VIEWER_FIGURE).is_file()
+    monkeypatch.setenv("VK_ICD_FILENAMES", "/nonexistent")   # now the loader finds no driver
+    written = reproduction.write_report(out, tiny)
     text = written.markdown.read_text(encoding="utf-8")
-    assert "No viewer screenshot on this machine: " in text and "Vulkan driver" in text
-    assert not (written.folder / "figures" / "rerun_E4.png").exists()
+    missing = [line for line in text.splitlines() if "No viewer screenshot" in line]
+    assert missing == [
+        "No viewer screenshot in this report: no Vulkan driver for the headless viewer (the "
+        "Vulkan loader finds no driver, VK_ERROR_INCOMPATIBLE_DRIVER); install one, e.g. "
+        "`apt-get install mesa-vulkan-drivers`, and run `toolkit report` again."]
+    assert written.recordings.message == missing[0]
+    # the stale picture is gone and nothing links to it
+    assert not (out / "figures" / VIEWER_FIGURE).exists() and VIEWER_FIGURE not in text
     assert set(written.recordings.files) == set(reproduction.SCENARIOS)
     assert all(p.is_file() for p in written.recordings.files.values())
     assert broken_links(written.markdown) == []
+
+
+def test_tested_checks_name_tests_that_exist(tiny):
+    here = Path(__file__).resolve().parent
+    named = [t for c in tiny.tier_a if c.status == TESTED for t in c.values["tests"]]
+    assert named
+    for test in named:
+        path, _, name = test.partition("::")
+        assert path.startswith("tests/"), test
+        source = here / path.removeprefix("tests/")
+        assert source.is_file(), test
+        assert re.search(rf"^def {re.escape(name.split('[')[0])}\(", source.read_text("utf-8"),
+                         re.M), test
+
+
+@pytest.mark.parametrize("beside", ["tests folder", "empty tests folder", "no tests folder"])
+def test_tested_checks_do_not_depend_on_what_lies_beside_the_package(tiny, tmp_path,
+                                                                     monkeypatch, beside):
+    # Where the package sits (a checkout, site-packages) must not change the report.
+    fake = tmp_path / "models" / "wheeled_robot" / "reproduction.py"
+    fake.parent.mkdir(parents=True)
+    if beside == "tests folder":
+        (tmp_path / "tests").mkdir()
+        (tmp_path / "tests" / "test_plant.py").write_text("")
+    elif beside == "empty tests folder":
+        (tmp_path / "tests").mkdir()
+    monkeypatch.setattr(reproduction, "__file__", str(fake))
+    tests = ["tests/test_plant.py::test_A4_energy_is_conserved_without_torque"]
+    check = reproduction._tested("A4", "claim", tests, "how")
+    assert (check.status, check.values) == (TESTED, {"tests": tests})
+    assert check.detail == "how; see `tests/test_plant.py::test_A4_energy_is_conserved_" \
+        "without_torque`"
 
 
 def test_no_rerun_says_so(tiny, tmp_path):
@@ -294,15 +351,27 @@ def test_json_and_csv_are_deterministic_and_keep_non_finite_numbers(tmp_path):
     assert text == json_text(dict(data))
     assert list(json.loads(text)) == ["b", "a", "flag"]
     back = json.loads(text)
-    assert back["b"] == 0.1 + 0.2 and math.isnan(back["a"][1]) and back["a"][2] == math.inf
+    assert back["b"] == 0.3 and math.isnan(back["a"][1]) and back["a"][2] == math.inf
+    assert json.loads(json_text(data, digits=None))["b"] == 0.1 + 0.2
     path = write_json(tmp_path / "m.json", data)
     assert path.read_text(encoding="utf-8") == text
     rows = [{"run": "E1/pd", "x": 0.30000000000000004, "ok": False, "t": math.inf}]
-    assert csv_text(["run", "x", "ok", "t"], rows) == (
-        "run,x,ok,t\nE1/pd,0.30000000000000004,false,inf\n")
+    assert csv_text(["run", "x", "ok", "t"], rows) == "run,x,ok,t\nE1/pd,0.3,false,inf\n"
     write_csv(tmp_path / "m.csv", ["run", "x", "ok", "t"], rows)
     with pytest.raises(ReportError, match=r"columns \['y'\] that the header lacks"):
         csv_text(["run"], [{"run": 1, "y": 2}])
+
+
+def test_tables_write_six_significant_digits_so_machines_agree():
+    # Pairs of values the same report gave on two builds (the last bit differs).
+    pairs = [(0.036715529995492734, 0.03671552999549274), (42.93259042772288, 42.93259042772287)]
+    for a, b in pairs:
+        assert json_text({"x": a}) == json_text({"x": b})
+        assert csv_text(["x"], [{"x": a}]) == csv_text(["x"], [{"x": b}])
+    assert json_text({"x": 1217710.2719930753, "y": -1.5200329268566026e-05, "n": 12345678,
+                      "z": 0.0}) == '{\n "x": 1217710.0,\n "y": -1.52003e-05,\n "n": 12345678,' \
+        '\n "z": 0.0\n}\n'
+    assert csv_text(["x"], [{"x": 2 / 3}]) == "x\n0.666667\n"
 
 
 def test_compare_numbers_tolerates_round_off_only():

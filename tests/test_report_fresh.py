@@ -10,7 +10,11 @@ from toolkit.models.wheeled_robot import reproduction
 from toolkit.report import FAIL, broken_links, compare_numbers, json_text
 
 REPORTS = Path(__file__).resolve().parents[1] / "reports"
-RTOL, ATOL = 1e-9, 1e-12
+# metrics.json holds six significant digits (toolkit.report.SIGNIFICANT_DIGITS): a value this
+# machine computes a bit differently from the committing one may round to the neighbouring
+# sixth digit, one unit of it is at most 1e-5 of the value. Values at round-off level (e.g. a
+# deviation of 2e-16) may differ entirely: ATOL.
+RTOL, ATOL = 1e-5, 1e-12
 
 
 @pytest.fixture(scope="module")

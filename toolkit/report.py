@@ -14,9 +14,9 @@ previous report untouched::
         write_json(folder.path / "metrics.json", {"runs": ...})
     # now reports/ holds the new files; the old ones are gone
 
-Tables are written as CSV and JSON with deterministic text (insertion order, shortest round-trip
-float repr), so the same numbers give byte-identical files; :func:`compare_numbers` compares two
-such JSON trees within round-off.
+Tables are written as CSV and JSON with deterministic text (insertion order, every float rounded
+to :data:`SIGNIFICANT_DIGITS`), so the same numbers give byte-identical files on every machine;
+:func:`compare_numbers` compares two such JSON trees within a tolerance.
 """
 
 from __future__ import annotations
@@ -228,29 +228,48 @@ def broken_links(markdown_file: Path | str) -> list[str]:
 
 
 # ------------------------------------------------------------------------------------ tables
-def _json_ready(value: Any) -> Any:
+#: Significant digits of every float a table file holds (JSON, CSV). Reports print at most four,
+#: so six keep two guard digits. Full precision would not be reproducible: the same run on
+#: another machine differs in the last bit of a few values (measured on this project's report:
+#: 4 of 1738 values, by 2e-16 relative), and at six digits such a difference changes the
+#: written text only for a value within 1e-16 of a rounding boundary (about once in 1e10).
+SIGNIFICANT_DIGITS = 6
+
+
+def rounded(value: float, digits: int | None = SIGNIFICANT_DIGITS) -> float:
+    """``value`` rounded to ``digits`` significant digits (None: unchanged; so are NaN, ±inf)."""
+    if digits is None or not math.isfinite(value) or value == 0.0:
+        return value
+    return float(f"{value:.{digits - 1}e}")
+
+
+def _json_ready(value: Any, digits: int | None = SIGNIFICANT_DIGITS) -> Any:
     if isinstance(value, Mapping):
-        return {str(k): _json_ready(v) for k, v in value.items()}
+        return {str(k): _json_ready(v, digits) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_json_ready(v) for v in value]
+        return [_json_ready(v, digits) for v in value]
     if hasattr(value, "item") and callable(value.item):   # numpy scalars
-        return value.item()
+        value = value.item()
+    if isinstance(value, float):
+        return rounded(value, digits)
     return value
 
 
-def json_text(data: Mapping[str, Any]) -> str:
-    """Deterministic JSON text: insertion order, indent 1, shortest round-trip floats.
+def json_text(data: Mapping[str, Any], digits: int | None = SIGNIFICANT_DIGITS) -> str:
+    """Deterministic JSON text: insertion order, indent 1, floats rounded to ``digits``
+    significant digits (None: full precision) and written in their shortest form.
 
     Non-finite numbers are written as ``NaN``/``Infinity`` (Python's :mod:`json` reads them
     back; an undefined metric is ``NaN``, a settling time that never happens ``Infinity``).
     """
-    return json.dumps(_json_ready(data), indent=1, ensure_ascii=False) + "\n"
+    return json.dumps(_json_ready(data, digits), indent=1, ensure_ascii=False) + "\n"
 
 
-def write_json(path: Path | str, data: Mapping[str, Any]) -> Path:
+def write_json(path: Path | str, data: Mapping[str, Any],
+               digits: int | None = SIGNIFICANT_DIGITS) -> Path:
     """Write :func:`json_text` of ``data`` atomically; returns the path."""
     path = Path(path)
-    atomic_write(path, json_text(data).encode("utf-8"))
+    atomic_write(path, json_text(data, digits).encode("utf-8"))
     return path
 
 
@@ -263,8 +282,10 @@ def _csv_cell(value: Any) -> str:
     return "" if value is None else str(value)
 
 
-def csv_text(columns: Sequence[str], rows: Iterable[Mapping[str, Any]]) -> str:
-    """CSV text with a header row; each row a mapping (a missing key is an empty cell)."""
+def csv_text(columns: Sequence[str], rows: Iterable[Mapping[str, Any]],
+             digits: int | None = SIGNIFICANT_DIGITS) -> str:
+    """CSV text with a header row; each row a mapping (a missing key is an empty cell).
+    Floats are rounded to ``digits`` significant digits, as in :func:`json_text`."""
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(columns)
@@ -272,14 +293,15 @@ def csv_text(columns: Sequence[str], rows: Iterable[Mapping[str, Any]]) -> str:
         unknown = set(row) - set(columns)
         if unknown:
             raise ReportError(f"CSV row has columns {sorted(unknown)} that the header lacks")
-        writer.writerow([_csv_cell(_json_ready(row.get(c))) for c in columns])
+        writer.writerow([_csv_cell(_json_ready(row.get(c), digits)) for c in columns])
     return buffer.getvalue()
 
 
-def write_csv(path: Path | str, columns: Sequence[str], rows: Iterable[Mapping[str, Any]]) -> Path:
+def write_csv(path: Path | str, columns: Sequence[str], rows: Iterable[Mapping[str, Any]],
+              digits: int | None = SIGNIFICANT_DIGITS) -> Path:
     """Write :func:`csv_text` atomically; returns the path."""
     path = Path(path)
-    atomic_write(path, csv_text(columns, rows).encode("utf-8"))
+    atomic_write(path, csv_text(columns, rows, digits).encode("utf-8"))
     return path
 
 

@@ -230,15 +230,13 @@ def _code(text: str) -> str:
 
 
 def _tested(check_id: str, claim: str, tests: Sequence[str], how: str) -> Check:
-    """A criterion the test suite checks (too slow or too internal to re-run in a report)."""
-    root = Path(__file__).resolve().parents[2]
-    present = [t for t in tests if (root / t.split("::")[0]).is_file()]
-    if not present and (root / "tests").is_dir():
-        return Check(check_id, claim, NOT_EVALUATED,
-                     "no test in this checkout checks it", values={"tests": list(tests)})
-    shown = present or list(tests)
-    return Check(check_id, claim, TESTED, how + "; see " + ", ".join(_code(t) for t in shown),
-                 values={"tests": shown})
+    """A criterion the test suite checks (too slow or too internal to re-run in a report).
+
+    Names the tests without looking for them, so the report says the same wherever the package
+    is installed; the suite checks that every named test exists (tests/test_report.py).
+    """
+    return Check(check_id, claim, TESTED, how + "; see " + ", ".join(_code(t) for t in tests),
+                 values={"tests": list(tests)})
 
 
 def _dynamics_checks() -> tuple[Check, Check]:
@@ -1078,13 +1076,15 @@ def recordings_dir() -> Path:
     return build_dir() / "rerun" / "report"
 
 
-def write_recordings(rep: Reproduction, figures: Path, *,
+def write_recordings(rep: Reproduction, figures: Path, *, previous: Path | None = None,
                      notify: Callable[[str], None] | None = None) -> Recordings:
     """One recording per scenario (all four controllers side by side), and a headless
     screenshot of the viewer showing :data:`SCREENSHOT_SCENARIO` into ``figures``.
 
-    A machine on which the viewer cannot render (no Vulkan driver) gets no screenshot; the
-    reason is returned for the report. Failing to write a recording is an error.
+    A machine on which the viewer cannot render (no Vulkan driver) or whose viewer fails gets
+    no screenshot; the reason, in one line, is returned for the report. A screenshot showing
+    the same picture as the one in the ``previous`` figures folder keeps its bytes (renderers
+    differ in single pixels between machines). Failing to write a recording is an error.
     """
     from toolkit.viz import rerun as rerun_viz
 
@@ -1097,11 +1097,15 @@ def write_recordings(rep: Reproduction, figures: Path, *,
                                             recording_name=f"{name}, four controllers")
     say(f"Rerun recordings in {recordings_dir()}; headless viewer screenshot of "
         f"{SCREENSHOT_SCENARIO} ...")
+    name = f"rerun_{SCREENSHOT_SCENARIO}.png"
     try:
-        shot = rerun_viz.screenshot(files[SCREENSHOT_SCENARIO],
-                                    figures / f"rerun_{SCREENSHOT_SCENARIO}.png")
+        shot = rerun_viz.screenshot(files[SCREENSHOT_SCENARIO], figures / name,
+                                    like=previous / name if previous is not None else None)
+    except rerun_viz.NoRendererError as exc:
+        return Recordings(files, None, f"No viewer screenshot in this report: {exc.problem}, "
+                          "and run `toolkit report` again.")
     except rerun_viz.RerunError as exc:
-        return Recordings(files, None, f"No viewer screenshot on this machine: {exc}")
+        return Recordings(files, None, f"No viewer screenshot in this report: {exc}")
     return Recordings(files, shot, "")
 
 
@@ -1370,7 +1374,9 @@ def write_report(out: Path | str, rep: Reproduction, *, rerun: bool = True,
         paper = paper_figures(rep, figures_dir)
         extra = extra_figures(rep, figures_dir)
         sweep = sweep_figures(rep, figures_dir)
-        recordings = write_recordings(rep, figures_dir, notify=say) if rerun else None
+        recordings = (write_recordings(rep, figures_dir, notify=say,
+                                       previous=Path(out).absolute() / FIGURES_DIR)
+                      if rerun else None)
         json_file = write_json(root / METRICS_JSON, metrics_document(rep))
         columns, rows = metrics_rows(rep)
         csv_file = write_csv(root / METRICS_CSV, columns, rows)
