@@ -153,6 +153,25 @@ def test_cosim_command_writes_nothing_when_interrupted(tmp_path, capsys, monkeyp
     assert not any(tmp_path.iterdir())
 
 
+def test_cosim_command_interrupted_in_the_monolithic_run_writes_nothing(tmp_path, capsys,
+                                                                       monkeypatch):
+    import toolkit.commands.cosim as command
+
+    run = command.fig1.run
+
+    def monolithic_interrupted(*args, **kwargs):   # as if Ctrl-C stopped the comparison run
+        result = run(*args, **kwargs)
+        result.metadata["interrupted"] = True
+        return result
+
+    monkeypatch.setattr(command.fig1, "run", monolithic_interrupted)
+    code = main(["cosim", SCENARIO, "--controller", "pd", "--duration", "0.05", "--out",
+                 str(tmp_path), "--no-progress"])
+    assert code == 130
+    assert "no result files (.npz, .csv) were written" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
+
+
 # ----------------------------------------------------------------------- Fig. 1 closed loop
 def test_fig1_with_compiled_controller_matches_monolithic(monolithic):
     res = cosim.run(SCENARIO, CONTROLLER, fmi_version=2, controller_as="compiled",
