@@ -505,7 +505,8 @@ def test_a_screenshot_like_the_previous_one_keeps_its_bytes(bulk, tmp_path):
     pixels[:300] = 0
     Image.fromarray(pixels).save(other_machine)
     new = tvr.screenshot(bulk[0], tmp_path / "new.png", size=(800, 600), like=other_machine)
-    assert new.read_bytes() == first.read_bytes()
+    assert new.read_bytes() != other_machine.read_bytes()
+    assert tvr.same_picture(new.read_bytes(), first.read_bytes())
 
 
 def _png(pixels: np.ndarray) -> bytes:

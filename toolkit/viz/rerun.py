@@ -1314,9 +1314,11 @@ def _capture(viewer: subprocess.Popen, client_type, url: str, rrd: Path, log_fil
             time.sleep(0.1)
         # The viewer paints progressively (plots fill in) and shows a start-up notice that
         # stays a few seconds before it fades: wait out the notice, then until two consecutive
-        # frames agree, so the picture is the same from run to run.
-        notice_gone = time.monotonic() + STARTUP_NOTICE_SECONDS
+        # frames agree, so the picture is the same from run to run. The notice is counted from
+        # the first painted frame: on a busy machine that comes seconds after the recording
+        # is loaded (seen: a notice still in the picture when counted from the loading).
         frame, previous = client.take_screenshot(), None
+        notice_gone = time.monotonic() + STARTUP_NOTICE_SECONDS
         while (frame != previous or time.monotonic() < notice_gone) \
                 and time.monotonic() < deadline:
             time.sleep(0.3)
