@@ -25,9 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: Modules of toolkit/ that still import toolkit.models when imported (the robot's commands,
 #: to be moved behind the registry). A module leaving this list must be removed from it.
-STILL_IMPORT_THE_ROBOT = {
-    "toolkit.commands.build_plant", "toolkit.commands.cosim", "toolkit.commands.simulate",
-}
+STILL_IMPORT_THE_ROBOT = {"toolkit.commands.cosim"}
 
 #: Imports each module named on the command line in a fresh fork of one process that has loaded
 #: the third-party libraries only, and prints {module: imported toolkit.models?} as JSON.

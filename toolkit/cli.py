@@ -1,4 +1,5 @@
-"""The ``toolkit`` command line: one subcommand per job, each in ``toolkit/commands/``."""
+"""The ``toolkit`` command line: one subcommand per job, each in ``toolkit/commands/``, and the
+commands the installed model packages add (``ModelPackage.subcommands``)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,6 @@ from toolkit.errors import ToolkitError
 COMMANDS = (
     "list",
     "build",
-    "build_plant",
     "simulate",
     "export_fmu",
     "cosim",
@@ -34,6 +34,13 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for mod in COMMANDS:
         importlib.import_module(f"toolkit.commands.{mod}").register(sub)
+    from toolkit.packages import installed_packages
+
+    for pkg in installed_packages():
+        for name, register in pkg.subcommands.items():
+            if name in sub.choices:  # a package cannot replace a command, nor another's
+                continue
+            register(sub)
     return parser
 
 

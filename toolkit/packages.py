@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import importlib.util
 import inspect
+import sys
 import traceback
 import warnings
 from dataclasses import dataclass, field
@@ -77,7 +78,13 @@ class ModelPackage:
       ``load_experiment`` (default :func:`toolkit.experiment.load_experiment`, a package with
       its own experiment format passes its reader, ``path -> object``);
     * optional hooks the generic commands call when present: ``metrics(result) -> {name:
-      value}``, ``figures(result, out_dir) -> [paths]``, ``rerun_layout``, ``report(out_dir)``.
+      value}``, ``figures(result, out_dir) -> [paths]``, ``rerun_layout``, ``report(out_dir)``
+      (``toolkit report PACKAGE``: writes the package's report into ``out_dir`` [a folder],
+      returns the path or paths written);
+    * ``commands``: the package's own part in generic commands, ``command name ->``
+      :class:`CommandHook` (its own spellings and options, e.g. ``simulate SCENARIO
+      --controller ...``); ``subcommands``: commands of its own, ``name -> register(subparsers)``
+      (argparse, like the toolkit's ``toolkit/commands/*.py``).
     """
 
     name: str
@@ -90,10 +97,16 @@ class ModelPackage:
     figures: Callable | None = None
     rerun_layout: Any = None
     report: Callable | None = None
+    commands: Mapping[str, "CommandHook"] = field(default_factory=dict)
+    subcommands: Mapping[str, Callable[[Any], None]] = field(default_factory=dict)
     #: where the package came from (set by discovery): entry point or file, for messages
     source: str = ""
 
     # ------------------------------------------------------------------------------ contents
+    def hook(self, command: str) -> "CommandHook | None":
+        """The package's :class:`CommandHook` of ``command`` (e.g. ``"simulate"``), or None."""
+        return self.commands.get(command)
+
     def experiment_files(self) -> dict[str, Path]:
         """Experiment name -> TOML file, in name order."""
         if isinstance(self.experiments, (str, Path)):
@@ -196,6 +209,101 @@ class ModelPackage:
             except ToolkitError as exc:
                 return f"(unreadable: {exc})"
         return _first_doc_line(self._factory(kind, name))
+
+
+@dataclass(frozen=True)
+class CommandHook:
+    """A package's own part in one generic command (``simulate``, ``export-fmu``, ``report``).
+
+    * ``run(args)``: the command for the calls the package handles (parsed ``args``, an
+      ``argparse.Namespace`` holding the generic options and the package's ``options``). For
+      ``simulate`` and ``report`` it runs everything and returns the exit code; for
+      ``export-fmu`` it returns the model or diagram to export (the command exports it);
+    * ``handles(args) -> bool``: whether a call is the package's own (e.g. its scenario names);
+      None: only the calls that name the package (``report PACKAGE``);
+    * ``options(group)``: adds the package's extra options to an argparse argument group; an
+      option given (not at its default) to a call the package does not handle is refused with
+      the reason ``refusals[dest]`` (default: whose option it is);
+    * ``names``: what the package answers to in this command, for help and did-you-mean;
+    * ``default``: ``report`` only: the package whose report ``toolkit report`` writes when no
+      PACKAGE is given (at most one installed package may say so).
+    """
+
+    run: Callable[[Any], Any]
+    handles: Callable[[Any], bool] | None = None
+    options: Callable[[Any], None] | None = None
+    refusals: Mapping[str, str] = field(default_factory=dict)
+    names: tuple[str, ...] = ()
+    default: bool = False
+
+
+def installed_packages() -> list[ModelPackage]:
+    """Every installed package that loads (those that do not are left to ``toolkit list`` and
+    to the command that names them, which report their errors)."""
+    return Registry().packages()
+
+
+def hooks_of(command: str) -> list[tuple[ModelPackage, CommandHook]]:
+    """(package, hook) of every installed package with a hook for ``command``, by name."""
+    return [(pkg, pkg.hook(command)) for pkg in installed_packages()
+            if pkg.hook(command) is not None]
+
+
+#: The attribute of the parsed arguments that records whose options they hold.
+PACKAGE_OPTIONS = "package_options"
+
+
+def add_package_options(parser, command: str) -> None:
+    """Add every installed package's options of ``command`` to ``parser`` (an argument group
+    per package) and record, in ``args.package_options``, which package each belongs to."""
+    owned: dict[str, tuple[str, str, Any, str | None]] = {}
+    for pkg, hook in hooks_of(command):
+        if hook.options is None:
+            continue
+        before = len(parser._actions)
+        hook.options(parser.add_argument_group(f"options of model package {pkg.name}"))
+        for action in parser._actions[before:]:
+            owned[action.dest] = (pkg.name, action.option_strings[0], action.default,
+                                  hook.refusals.get(action.dest))
+    parser.set_defaults(**{PACKAGE_OPTIONS: owned})
+
+
+def refuse_foreign_options(args, handled_by: str | None, what: str,
+                           error: type[ToolkitError] = PackageError) -> None:
+    """``error`` for the first package option given on the command line (not at its default)
+    that the package handling the call (``handled_by``; None: the toolkit itself) does not
+    own."""
+    for dest, (owner, flag, default, why) in getattr(args, PACKAGE_OPTIONS, {}).items():
+        if owner == handled_by or getattr(args, dest, default) == default:
+            continue
+        raise error(f"{flag} does not apply to {what}: "
+                    f"{why or f'it is an option of model package {owner!r}'}; remove it")
+
+
+def forwarding_getattr(module: str, targets: Callable[[list[ModelPackage]], list[Callable]]):
+    """A module ``__getattr__`` that finds a missing name in the modules defining the hooks
+    ``targets(packages)`` picks from the installed packages: code that imported a package's
+    command helpers from a toolkit command module, before the commands moved into their
+    packages, keeps working. Imports resolve against the installed distributions, so this reads
+    their entry points directly (not through a substituted :func:`entry_points`)."""
+    def __getattr__(name: str):
+        if not name.startswith("__"):
+            installed = sorted(metadata.entry_points(group=ENTRY_POINT_GROUP),
+                               key=lambda ep: ep.name)
+            for target in targets(Registry(installed).packages()):
+                owner = sys.modules.get(getattr(target, "__module__", None) or "")
+                if owner is not None and hasattr(owner, name):
+                    return getattr(owner, name)
+        raise AttributeError(f"module {module!r} has no attribute {name!r}")
+    return __getattr__
+
+
+def handler_of(command: str, args) -> tuple[ModelPackage, CommandHook] | None:
+    """The first installed package (by name) whose hook of ``command`` handles ``args``."""
+    for pkg, hook in hooks_of(command):
+        if hook.handles is not None and hook.handles(args):
+            return pkg, hook
+    return None
 
 
 # ------------------------------------------------------------------------------ discovery
@@ -395,5 +503,7 @@ def find_model(ref: str) -> FinalizedModel:
     return find(ref, ("model",)).build()
 
 
-__all__ = ["ENTRY_POINT_GROUP", "ModelPackage", "Registry", "Found", "entry_points",
+__all__ = ["ENTRY_POINT_GROUP", "ModelPackage", "CommandHook", "hooks_of", "handler_of",
+           "add_package_options", "refuse_foreign_options", "installed_packages",
+           "forwarding_getattr", "Registry", "Found", "entry_points",
            "load_entry_point", "load_file", "find", "find_model"]

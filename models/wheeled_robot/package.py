@@ -7,6 +7,9 @@ Registered exactly like a user's package::
 
 Its experiments are the scenario files of ``scenarios/`` in the robot's own format (read by
 :func:`~toolkit.models.wheeled_robot.scenario.load_scenario`); its diagrams take a scenario.
+Its own spellings of the generic commands (``toolkit simulate E4 --controller enn-fpd``,
+``toolkit report``, ``toolkit export-fmu fig1 --scenario E3``) and its ``build-plant`` command
+are in :mod:`~toolkit.models.wheeled_robot.commands`.
 """
 
 from __future__ import annotations
@@ -50,6 +53,7 @@ def fig1_controller(scenario=None):
 
 def package() -> ModelPackage:
     """The wheeled robot as a model package."""
+    from toolkit.models.wheeled_robot.commands import command_hooks, register_build_plant
     from toolkit.models.wheeled_robot.scenario import SCENARIO_DIR, load_scenario
 
     return ModelPackage(
@@ -57,4 +61,5 @@ def package() -> ModelPackage:
         "differential-drive robot under Elman-fuzzy hybrid force/position control (the paper)",
         models={"wheeled_robot": wheeled_robot, "wheeled_robot_paper": wheeled_robot_paper},
         diagrams={"fig1": fig1, "fig1_controller": fig1_controller},
-        experiments=SCENARIO_DIR, load_experiment=load_scenario)
+        experiments=SCENARIO_DIR, load_experiment=load_scenario,
+        commands=command_hooks(), subcommands={"build-plant": register_build_plant})

@@ -1,102 +1,91 @@
-"""``toolkit report``: reproduce the paper's experiments and write the reproduction report.
+"""``toolkit report [PACKAGE]``: write a model package's report.
 
-Builds the plant first (``toolkit build-plant``: generated C, shared library, FMI 2.0 and 3.0
-FMUs under ``build/plant/derived``), then runs every experiment (each scenario with the four
-controllers, the ENN learning-rate sweep),
-shows one line and a progress status per run, writes ``reports/paper-reproduction.md`` with its
-figures, ``metrics.csv`` and ``metrics.json`` (replacing the folder atomically, only when
-everything succeeded), one Rerun recording per scenario under ``build/rerun/report`` and prints the
-Tier A and Tier B summary. Tier B (the paper's claims) never changes the exit status; a failing
-Tier A check (implementation correctness) does.
+::
+
+    toolkit report                       # the default package's report (the wheeled robot's
+                                         # paper reproduction: reports/paper-reproduction.md)
+    toolkit report cart_pole --out build/reports/cart_pole
+    toolkit report my_models.py:package  # a package in one file
+
+PACKAGE is an installed package (``toolkit list``) or ``FILE.py:FACTORY`` returning a
+ModelPackage. A package writes its report through its ``report`` command hook
+(``ModelPackage.commands["report"]``, which may add options of its own: the robot's
+``--quick``, ``--duration-scale``, ``--no-rerun``) or its simple ``report(out_dir)`` hook
+(default folder ``build/reports/<package>``). Without a PACKAGE the package whose report hook
+says ``default=True`` is reported. A package without either hook gets a one-line error saying
+how to add one: the toolkit does not invent a report for it.
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
-import time
 from pathlib import Path
 
 from toolkit.errors import ReportError
-from toolkit.paths import writable_dir
-from toolkit.report import FAIL, Check, check_destination, tally_text
-
-#: Default report folder, relative to the working directory (the repository root).
-DEFAULT_OUT = Path("reports")
+from toolkit.packages import (ModelPackage, Registry, add_package_options, hooks_of, load_file,
+                              refuse_foreign_options)
+from toolkit.paths import build_dir, writable_dir
 
 
-def _scale(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"duration scale {text!r} is not a number") from None
-    if not 0.0 < value <= 1.0:
-        raise argparse.ArgumentTypeError(
-            f"duration scale {value:g} must lie in (0, 1]: 1 runs the spec's durations")
-    return value
+def default_package() -> ModelPackage:
+    """The installed package whose report ``toolkit report`` writes without a PACKAGE."""
+    defaults = [pkg for pkg, hook in hooks_of("report") if hook.default]
+    if len(defaults) != 1:
+        names = ", ".join(p.name for p in defaults) or "none"
+        raise ReportError(f"{len(defaults)} installed packages declare the default report "
+                          f"({names}); name one: toolkit report PACKAGE (see toolkit list)")
+    return defaults[0]
 
 
-def _summary_lines(title: str, checks: list[Check]) -> list[str]:
-    lines = [f"{title}: {tally_text(checks)}"]
-    for check in checks:
-        lines.append(f"  {check.id:<4} {check.status:<6} {check.claim}")
-    return lines
+def _package(ref: str | None) -> ModelPackage:
+    if ref is None:
+        return default_package()
+    head, sep, _ = ref.rpartition(":")
+    if sep and head.endswith(".py"):
+        return load_file(ref)
+    return Registry().package(ref)
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run ``toolkit report`` with parsed ``args``; 1 if a Tier A check failed."""
-    from toolkit.models.wheeled_robot import reproduction
-
-    scale = reproduction.QUICK_SCALE if args.quick else args.duration_scale
-
-    def notify(text: str) -> None:
-        print(f"toolkit report: {text}", file=sys.stderr, flush=True)
-
-    # Before minutes of simulation, not after: the folder may be replaced, and its parent
-    # takes the staging folder.
-    writable_dir(check_destination(args.out).parent, ReportError)
-    started = time.perf_counter()
-    from toolkit.commands.build_plant import build_plant
-
-    plant = build_plant()
-    kinds = [a["kind"] for a in plant.manifest["artefacts"]]
-    notify(f"plant {plant.plant.name} built in {plant.out_dir}: "
-           f"{kinds.count('fmu')} FMUs, C sources and library (manifest.json)")
-    rep = reproduction.reproduce(scale, progress=True, notify=notify)
-    written = reproduction.write_report(args.out, rep, rerun=not args.no_rerun, notify=notify)
-    elapsed = time.perf_counter() - started
-    lines = [f"plant: {plant.out_dir} (C, shared library, FMI 2.0 and 3.0 FMUs)",
-             f"report: {written.markdown}"]
-    if written.recordings is not None:
-        lines.append(f"Rerun recordings: {reproduction.recordings_dir()}")
-        if written.recordings.message:
-            lines.append(written.recordings.message)
-    lines += _summary_lines("Tier A (must pass)", rep.tier_a)
-    lines += _summary_lines("Tier B (paper claims, not gating)", rep.tier_b)
-    lines.append(f"{len(rep.specs) + 1} runs in {elapsed:.1f} s"
-                 + (f" (durations scaled by {scale:g})" if scale < 1.0 else ""))
-    print("\n".join(lines))
-    return 1 if any(c.status == FAIL for c in rep.tier_a) and scale == 1.0 else 0
+    """Run ``toolkit report`` with parsed ``args``; the package's exit code."""
+    pkg = _package(args.package)
+    hook = pkg.hook("report")
+    refuse_foreign_options(args, pkg.name if hook is not None else None,
+                           f"the report of package {pkg.name!r}", ReportError)
+    if hook is not None:
+        return int(hook.run(args) or 0)
+    if pkg.report is None:
+        raise ReportError(f"model package {pkg.name!r} ({pkg.source}) has no report; its "
+                          "author adds one as ModelPackage(report=write) with write(out_dir) "
+                          "returning the files it wrote, or a CommandHook in "
+                          "commands['report']")
+    out = writable_dir(args.out if args.out is not None else
+                       build_dir() / "reports" / pkg.name, ReportError)
+    written = pkg.report(out)
+    paths = [written] if isinstance(written, (str, Path)) else list(written or [])
+    print(f"report of package {pkg.name}: " + (", ".join(str(p) for p in paths)
+                                                 or f"written into {out}"))
+    return 0
 
 
 def register(subparsers) -> None:
     """Add the ``report`` subcommand."""
     p = subparsers.add_parser(
         "report",
-        help="reproduce the paper's experiments and write reports/paper-reproduction.md",
-        description="Build the plant and its FMUs, run every experiment of the paper reproduction (all scenarios, four "
-        "controllers, ENN learning-rate sweep), compute the metrics, evaluate the Tier A and "
-        "Tier B checks and write the report folder with figures, metrics.csv and metrics.json. "
-        "Exits 1 if a Tier A check fails on the full durations.",
+        help="write a model package's report (default: the paper reproduction, "
+        "reports/paper-reproduction.md)",
+        description="Write the report of a model package (an installed one, see toolkit list, "
+        "or FILE.py:FACTORY returning a ModelPackage). Without PACKAGE: the report of the "
+        "package that declares the default one (the paper reproduction: build the plant and "
+        "its FMUs, run every experiment, evaluate the Tier A and Tier B checks and write the "
+        "report folder with figures, metrics.csv and metrics.json; it exits 1 if a Tier A "
+        "check fails on the full durations). Packages may add options (listed below).",
     )
-    p.add_argument("--out", type=Path, default=DEFAULT_OUT, metavar="DIR",
-                   help=f"report folder, replaced atomically (default: {DEFAULT_OUT})")
-    length = p.add_mutually_exclusive_group()
-    length.add_argument("--duration-scale", type=_scale, default=1.0, metavar="F",
-                        help="scale every run's duration by F in (0, 1] (default 1: the spec's "
-                        "durations)")
-    length.add_argument("--quick", action="store_true",
-                        help="shortened runs for a smoke test (duration scale 0.2)")
-    p.add_argument("--no-rerun", action="store_true",
-                   help="do not write Rerun recordings or the viewer screenshot")
+    p.add_argument("package", metavar="PACKAGE", nargs="?", default=None,
+                   help="an installed model package or FILE.py:FACTORY (default: the package "
+                   "that declares the default report)")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="report folder (default: the package's own; reports for the paper "
+                   "reproduction, replaced atomically; build/reports/PACKAGE otherwise)")
+    add_package_options(p, "report")
     p.set_defaults(func=run)

@@ -1,16 +1,27 @@
-"""``toolkit simulate``: run a wheeled-robot scenario through the compiled Fig. 1 diagram.
+"""``toolkit simulate``: run any package's diagram, or a model alone, for an experiment.
 
 ::
 
-    toolkit simulate E4 --controller enn-fpd
-    toolkit simulate my_scenario.toml --controller pd --duration 4 --set enn_learning_rate=0.005
-    toolkit simulate E3 --controller fpd --out build/runs/sweep --rerun spawn
+    toolkit simulate cart_pole:balance initial_tilt          # a diagram, set up by an experiment
+    toolkit simulate cart_pole heavy_pole --duration 2       # the model alone, driven by its inputs
+    toolkit simulate my_loop.py:pi_loop --duration 3 --set kp.k=4 --rerun save
+    toolkit simulate E4 --controller enn-fpd                 # a package's own spelling
 
-Writes ``<out>/<scenario>_<controller>.npz`` (:meth:`SimResult.save`, self-describing) and
-``<out>/<scenario>_<controller>.csv`` (one column per recorded signal component; a ``#`` header
-names every column with its meaning and unit), default ``<out>`` = ``build/runs``. Prints the
-key metrics of spec §7.3 (:func:`toolkit.metrics.summarize`). With ``--rerun`` the run is also
-streamed chunk by chunk into ``<out>/<scenario>_<controller>.rrd`` (and a viewer, if asked).
+DIAGRAM_OR_MODEL is ``NAME`` (see ``toolkit list``), ``PACKAGE:NAME`` or ``FILE.py:FACTORY``;
+EXPERIMENT is one of its package's experiments or an experiment TOML file. A diagram is built
+by its package for the experiment; a model alone runs with the experiment's duration, sample
+time, start values, parameters and inputs (:func:`toolkit.open_loop.simulate_model`; without an
+experiment, give ``--duration``: the sample time is then 1 ms). ``--set NAME=VALUE`` overrides
+a diagram parameter or state (``block.name``), or a model's parameter, start value or constant
+input. A package may answer to spellings of its own (``ModelPackage.commands["simulate"]``,
+the wheeled robot's ``SCENARIO --controller ...``), with options of its own.
+
+Writes ``<out>/<name>_<experiment>.npz`` (:meth:`SimResult.save`, self-describing) and ``.csv``
+(one column per recorded signal component; a ``#`` header names every column with its meaning
+and unit), default ``<out>`` = ``build/runs``, and prints the package's metrics (its
+``metrics`` hook, for its diagrams) or the final and peak value of every recorded signal. With ``--rerun`` the
+run is also streamed chunk by chunk into ``<out>/<name>_<experiment>.rrd`` (and a viewer, if
+asked).
 """
 
 from __future__ import annotations
@@ -20,20 +31,26 @@ import math
 import tomllib
 from pathlib import Path
 
-from toolkit.errors import ScenarioError
-from toolkit.metrics import format_metric, summarize, summary_units
-from toolkit.models.wheeled_robot import fig1
+import numpy as np
+
+from toolkit.errors import SimulationError, ToolkitError
+from toolkit.model import did_you_mean
+from toolkit.packages import (add_package_options, forwarding_getattr, handler_of, hooks_of,
+                              refuse_foreign_options)
 from toolkit.paths import build_dir, writable_dir
 from toolkit.result import SimResult
 from toolkit.simulate import step_count
 from toolkit.viz.rerun import add_rerun_arguments, sink_from_args
 
-#: Metrics printed after a run, in this order (those a run cannot define are left out).
-KEY_METRICS = ("IAE_x", "IAE_y", "IAE_phi", "ess_norm", "e_final_xy", "IAE_F_x", "IAE_F_y",
-               "ess_F_norm", "tau_max", "effort", "rho_min", "rho_err", "collision", "t_zone",
-               "switches", "v_max", "path_length")
-#: Controller spellings on the command line (hyphens; underscores are accepted too).
-CONTROLLER_CHOICES = tuple(c.replace("_", "-") for c in fig1.CONTROLLERS)
+#: The sample time [s] of a model run without an experiment.
+DEFAULT_SAMPLE_TIME = 1e-3
+#: Signal components whose final and peak values are printed when a package has no metrics.
+MAX_PRINTED_COMPONENTS = 24
+
+# Helpers a package's simulate hook defines (e.g. ``metrics_text``), for code that imported
+# them from here before the package's spelling moved into the package.
+__getattr__ = forwarding_getattr(__name__, lambda packages: [
+    pkg.hook("simulate").run for pkg in packages if pkg.hook("simulate") is not None])
 
 
 def parse_setting(text: str) -> tuple[str, object]:
@@ -57,23 +74,6 @@ def output_stem(out_dir: Path, scenario_name: str, controller: str) -> Path:
     return Path(out_dir) / f"{safe or 'scenario'}_{controller}"
 
 
-def metrics_text(result: SimResult) -> str:
-    """The key metrics of a run as aligned ``name  value unit`` lines."""
-    summary, units = summarize(result), summary_units(result)
-    duration = summary.get("duration")
-    rows = []
-    for key in KEY_METRICS:
-        if key not in summary:
-            continue
-        text = format_metric(key, summary[key], duration)
-        if text == "n/a":
-            continue
-        rows.append((key, text, units.get(key, "")))
-    width = max((len(k) for k, _, _ in rows), default=0)
-    vwidth = max((len(v) for _, v, _ in rows), default=0)
-    return "\n".join(f"  {k:<{width}}  {v:>{vwidth}} {u}".rstrip() for k, v, u in rows)
-
-
 def completed(result: SimResult) -> SimResult:
     """``result`` if the run finished; a Ctrl-C that stopped it early writes no result files."""
     if result.metadata.get("interrupted"):
@@ -81,41 +81,173 @@ def completed(result: SimResult) -> SimResult:
     return result
 
 
-def overrides_from(settings) -> dict[str, object]:
-    """``{key: value}`` of the parsed ``--set KEY=VALUE`` options; a key given twice is an error."""
+def overrides_from(settings, error: type[ToolkitError] = SimulationError) -> dict[str, object]:
+    """``{key: value}`` of the parsed ``--set KEY=VALUE`` options; a key given twice is an
+    ``error``."""
     overrides: dict[str, object] = {}
     for key, value in settings or ():
         if key in overrides:
-            raise ScenarioError(f"--set {key} is given twice; give each option once")
+            raise error(f"--set {key} is given twice; give each option once")
         overrides[key] = value
     return overrides
 
 
+def _experiment(found, ref: str | None):
+    """The experiment ``ref`` names: one of the package's, or a TOML file (None: none)."""
+    from toolkit.experiment import load_experiment
+
+    if ref is None:
+        return None
+    if ref.endswith(".toml") and ref not in found.package.experiment_files():
+        if not Path(ref).is_file():
+            raise SimulationError(f"experiment file {ref} does not exist")
+        return load_experiment(ref)
+    return found.package.experiment(ref)
+
+
+def _model_settings(model, overrides: dict) -> dict[str, dict]:
+    """``--set`` on a model alone: each NAME is a parameter, a state (start) or an input."""
+    tables = {"parameters": {}, "start": {}, "inputs": {}}
+    kinds = {**{n: "parameters" for n in model.parameters},
+             **{v.name: "start" for v in model.states}, **{v.name: "inputs" for v in model.inputs}}
+    for key, value in overrides.items():
+        if key not in kinds:
+            raise SimulationError(f"--set {key}: model {model.name} has no parameter, state or "
+                                  f"input {key!r}" + did_you_mean(key, kinds))
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise SimulationError(f"--set {key}={value!r}: give a number")
+        tables[kinds[key]][key] = float(value)
+    return tables
+
+
+def _diagram_settings(flat, overrides: dict) -> tuple[dict, dict]:
+    """``--set`` on a diagram: each ``block.name`` is a parameter or a state: (p, x0)."""
+    p, x0 = {}, {}
+    for key, value in overrides.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float, list)):
+            raise SimulationError(f"--set {key}={value!r}: give a number (or a list)")
+        for layout, table in ((flat.params, p), (flat.states, x0)):
+            try:
+                layout.locate(key)
+            except ToolkitError:
+                continue
+            table[key] = value
+            break
+        else:
+            names = flat.params.names() + flat.states.names()
+            raise SimulationError(f"--set {key}: diagram {flat.name} has no parameter or state "
+                                  f"{key!r}" + did_you_mean(key, names)
+                                  + "; see its connection table for the names")
+    return p, x0
+
+
+def metrics_lines(values: dict[str, float]) -> str:
+    """Aligned ``  name  value`` lines of a metrics dictionary."""
+    width = max((len(k) for k in values), default=0)
+    return "\n".join(f"  {k:<{width}}  {v:.6g}" for k, v in values.items())
+
+
+def signal_summary(result: SimResult) -> str:
+    """The final and peak |value| of each recorded signal component, with units."""
+    rows = []
+    for name in result.names:
+        info, data = result.info[name], result[name]
+        for i in range(info.width):
+            column = data[:, i] if data.ndim > 1 else data
+            rows.append((info.column(i), f"{column[-1]:.6g}", f"{np.max(np.abs(column)):.6g}",
+                         info.units[i] if i < len(info.units) else ""))
+    shown = rows[:MAX_PRINTED_COMPONENTS]
+    w = [max([len(r[i]) for r in shown] + [len(h)]) for i, h in
+         enumerate(("signal", "final", "max |value|"))]
+    lines = [f"  {'signal':<{w[0]}}  {'final':>{w[1]}}  {'max |value|':>{w[2]}}  unit"]
+    lines += [f"  {n:<{w[0]}}  {f:>{w[1]}}  {m:>{w[2]}}  {u}".rstrip() for n, f, m, u in shown]
+    if len(rows) > len(shown):
+        lines.append(f"  ... and {len(rows) - len(shown)} more components (see the .csv)")
+    return "\n".join(lines)
+
+
+def signal_layout(names: list[str]):
+    """A Rerun layout of one time-series panel per signal (every component), grouped in tabs
+    by block: for a package that brings no layout of its own."""
+    from toolkit.viz.rerun import Panel, RerunLayout, Series
+
+    return RerunLayout(panels=tuple(
+        Panel(name.replace(".", "/"), name, (Series(name, name),), name.partition(".")[0])
+        for name in names))
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``toolkit simulate`` with parsed ``args``; returns the exit code."""
-    controller = fig1.check_controller(args.controller)
+    from toolkit.diagram import Diagram
+    from toolkit.open_loop import simulate_model
+    from toolkit.packages import Registry
+    from toolkit.simulate import simulate
+
+    handler = handler_of("simulate", args)
+    if handler is not None:
+        pkg, hook = handler
+        refuse_foreign_options(args, pkg.name, args.target, SimulationError)
+        return int(hook.run(args) or 0)
+    refuse_foreign_options(args, None, args.target, SimulationError)
     overrides = overrides_from(args.set)
     # Load and check everything before anything runs or is written.
-    build = fig1.assemble(args.scenario, controller, overrides)
-    scenario = build.scenario
+    found = Registry().find(args.target)
+    exp = _experiment(found, args.experiment)
+    progress = not args.no_progress
+    meta = {"package": found.package.name, "target": f"{found.package.name}:{found.name}"}
+    if found.kind == "model":
+        model = found.build()
+        if exp is None and args.duration is None:
+            raise SimulationError(f"model {found.name!r} alone needs --duration (seconds) or an "
+                                  "EXPERIMENT that gives its duration, inputs and start values")
+        sample_time = exp.sample_time if exp is not None else DEFAULT_SAMPLE_TIME
+        duration = args.duration if args.duration is not None else exp.duration
+        step_count(sample_time, duration=duration, error=SimulationError)
+        settings = _model_settings(model, overrides)
+        if exp is not None:
+            exp.check(model)
+        what = f"model {model.name} alone"
+        recorded = [v.name for v in model.states + model.outputs + model.inputs]
+
+        def execute(on_chunk):
+            return simulate_model(model, exp, duration=duration, sample_time=sample_time,
+                                  progress=progress, on_chunk=on_chunk, **settings)
+    else:
+        diagram = found.build(exp)
+        flat = diagram.flatten() if isinstance(diagram, Diagram) else diagram
+        if exp is None and args.duration is None:
+            raise SimulationError(f"diagram {found.name!r} needs --duration (seconds) or an "
+                                  "EXPERIMENT that gives its duration")
+        duration = args.duration if args.duration is not None else exp.duration
+        sample_time = flat.sample_time
+        step_count(sample_time, duration=duration, error=SimulationError)
+        p, x0 = _diagram_settings(flat, overrides)
+        what = f"diagram {flat.name}"
+        recorded = list(flat.recorded) or flat.signals.names() + flat.outputs.names()
+        if exp is not None:
+            meta["experiment"] = exp.name
+
+        def execute(on_chunk):
+            return simulate(flat, duration=duration, p=p or None, x0=x0 or None,
+                            progress=progress, on_chunk=on_chunk, metadata=meta)
     out_dir = writable_dir(args.out if args.out is not None else build_dir() / "runs",
-                           ScenarioError)
-    stem = output_stem(out_dir, scenario.name, controller)
-    duration = run_duration(args, scenario)
-    print(f"{scenario.name}, {controller}: {fig1.CONTROLLER_DESCRIPTIONS[controller]}; "
-          f"{duration:g} s at {scenario.sample_time * 1e3:g} ms", flush=True)
-    sink = sink_from_args(args, stem.with_suffix(".rrd"))
+                           SimulationError)
+    stem = output_stem(out_dir, found.name, getattr(exp, "name", None) or "default")
+    print(f"{found.package.name}:{found.name}"
+          + (f", experiment {exp.name}" if exp is not None else "")
+          + f": {what}; {duration:g} s at {sample_time * 1e3:g} ms", flush=True)
+    layout = found.package.rerun_layout or signal_layout(recorded)
+    sink = sink_from_args(args, stem.with_suffix(".rrd"), layout)
     if sink is None:
-        result = completed(fig1.run(build, controller, duration=args.duration,
-                                    progress=not args.no_progress))
+        result = completed(execute(None))
     else:
         with sink:
-            result = completed(fig1.run(build, controller, duration=args.duration,
-                                        progress=not args.no_progress,
-                                        on_chunk=sink.on_chunk))
+            result = completed(execute(sink.on_chunk))
     npz = result.save(stem.with_suffix(".npz"))
     csv = result.to_csv(stem.with_suffix(".csv"))
-    print(metrics_text(result))
+    # A package's metrics read its diagrams' signals; a model alone has its variables only.
+    metrics = found.package.metrics if found.kind == "diagram" else None
+    print(metrics_lines(metrics(result)) if metrics is not None else signal_summary(result))
     written = [npz, csv] + ([sink.path] if sink is not None else [])
     print("wrote " + ", ".join(str(p) for p in written))
     return 0
@@ -125,13 +257,25 @@ def register(subparsers) -> None:
     """Add the ``simulate`` subcommand."""
     p = subparsers.add_parser(
         "simulate",
-        help="run a wheeled-robot scenario through the compiled Fig. 1 diagram",
-        description="Simulate a scenario (shipped name such as E4, or a scenario TOML file) "
-        "with one of the four Fig. 1 controller configurations, in compiled code. Writes "
-        "<out>/<scenario>_<controller>.npz and .csv and prints the key metrics.",
+        help="simulate a package's diagram or model (or a package's own spelling, e.g. a "
+        "scenario)",
+        description="Simulate a diagram or a model alone (NAME, PACKAGE:NAME or "
+        "FILE.py:FACTORY; see toolkit list) for an experiment, in compiled code. Writes "
+        "<out>/<name>_<experiment>.npz and .csv and prints the run's metrics. Model packages "
+        "may add spellings and options of their own (listed below).",
     )
-    add_scenario_arguments(p)
+    own = "; ".join(f"{pkg.name}: {', '.join(hook.names)}" for pkg, hook in hooks_of("simulate")
+                    if hook.names)
+    p.add_argument("target", metavar="DIAGRAM_OR_MODEL",
+                   help="NAME, PACKAGE:NAME or FILE.py:FACTORY of a diagram or model, or a "
+                   "package's own spelling" + (f" ({own})" if own else ""))
+    p.add_argument("experiment", metavar="EXPERIMENT", nargs="?", default=None,
+                   help="an experiment of the package (toolkit list) or an experiment .toml file")
+    add_run_arguments(p, set_help="override a diagram parameter or state (block.name=VALUE) or "
+                      "a model's parameter, start value or input (repeatable); a package's "
+                      "spelling reads its own settings, e.g. --set enn_learning_rate=0.005")
     add_rerun_arguments(p)
+    add_package_options(p, "simulate")
     p.set_defaults(func=run)
 
 
@@ -147,35 +291,19 @@ def positive_seconds(text: str) -> float:
     return value
 
 
-def run_duration(args: argparse.Namespace, scenario) -> float:
-    """The run's duration [s]: ``--duration`` or the scenario's, checked to be a whole number of
-    samples before anything runs or is printed (ScenarioError otherwise)."""
-    duration = args.duration if args.duration is not None else scenario.duration
-    step_count(scenario.sample_time, duration=duration, error=ScenarioError)
-    return duration
-
-
-def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
-    """The arguments of a command that runs a scenario: SCENARIO, ``--controller``,
-    ``--duration``, ``--out``, ``--set`` and ``--no-progress``."""
-    p.add_argument("scenario", metavar="SCENARIO",
-                   help="shipped scenario name (E1, E2, E3, E4, E3rc, E4rc, E3lit) or a "
-                   "scenario .toml file")
-    p.add_argument("--controller", default="enn-fpd", metavar="|".join(CONTROLLER_CHOICES),
-                   help="controller configuration: pd (Table III gains), fpd (fuzzy PD), "
-                   "enn-pd (PD + Elman compensators), enn-fpd (fuzzy PD + Elman "
-                   "compensators, the paper's method; default)")
+def add_run_arguments(p: argparse.ArgumentParser, set_help: str) -> None:
+    """The options of a command that runs something: ``--duration``, ``--out``, ``--set`` and
+    ``--no-progress``."""
     p.add_argument("--duration", type=positive_seconds, default=None, metavar="S",
-                   help="simulated time [s] (default: the scenario's duration)")
+                   help="simulated time [s] (default: the experiment's duration)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output folder (default: build/runs)")
     p.add_argument("--set", type=parse_setting, action="append", default=None,
-                   metavar="KEY=VALUE",
-                   help="override a scenario option (repeatable), e.g. --set "
-                   "enn_learning_rate=0.005 --set h_ff=false --set load=[0,0,0]")
+                   metavar="KEY=VALUE", help=set_help)
     p.add_argument("--no-progress", action="store_true",
                    help="do not show the progress line on stderr")
 
 
-__all__ = ["register", "run", "parse_setting", "output_stem", "metrics_text", "KEY_METRICS",
-           "completed", "overrides_from", "add_scenario_arguments"]
+__all__ = ["register", "run", "parse_setting", "output_stem", "completed", "overrides_from",
+           "add_run_arguments", "positive_seconds", "metrics_lines",
+           "signal_summary"]

@@ -1,0 +1,411 @@
+"""The wheeled robot's own spellings of the toolkit's commands (declared in ``package.py``).
+
+The generic commands hand these calls to the package (:class:`toolkit.packages.CommandHook`):
+
+* ``toolkit simulate SCENARIO --controller pd|fpd|enn-pd|enn-fpd`` (and ``toolkit simulate
+  fig1 SCENARIO``): a scenario through the compiled Fig. 1 diagram; writes
+  ``<out>/<scenario>_<controller>.npz`` and ``.csv``, prints the key metrics of spec §7.3
+  (:func:`toolkit.metrics.summarize`), streams into ``.rrd`` with ``--rerun``;
+* ``toolkit export-fmu wheeled_robot|fig1|fig1_controller`` with ``--variant``, ``--scenario``
+  and ``--controller``;
+* ``toolkit report`` (no PACKAGE: this package's report is the default): the paper
+  reproduction, see :func:`run_report`;
+* ``toolkit build-plant``: the plant's build, a command of the package's own.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping
+
+from toolkit.commands.build import (ModelBuild, build_model, collect_warnings,  # noqa: F401
+                                    sha256_of, summary_text)
+from toolkit.commands.simulate import (add_run_arguments, completed, output_stem,
+                                       overrides_from)
+from toolkit.errors import FmiError, ReportError, ScenarioError
+from toolkit.metrics import format_metric, summarize, summary_units
+from toolkit.model import FinalizedModel
+from toolkit.models.wheeled_robot import fig1
+from toolkit.models.wheeled_robot.plant import (DEFAULT_PARAMETER_SET, VARIANTS,
+                                                wheeled_robot_plant)
+from toolkit.models.wheeled_robot.scenario import available
+from toolkit.paths import build_dir, writable_dir
+from toolkit.result import SimResult
+from toolkit.simulate import step_count
+from toolkit.viz.rerun import sink_from_args
+
+PACKAGE = "wheeled_robot"
+
+# ------------------------------------------------------------------------------- simulate
+#: Metrics printed after a run, in this order (those a run cannot define are left out).
+KEY_METRICS = ("IAE_x", "IAE_y", "IAE_phi", "ess_norm", "e_final_xy", "IAE_F_x", "IAE_F_y",
+               "ess_F_norm", "tau_max", "effort", "rho_min", "rho_err", "collision", "t_zone",
+               "switches", "v_max", "path_length")
+#: Controller spellings on the command line (hyphens; underscores are accepted too).
+CONTROLLER_CHOICES = tuple(c.replace("_", "-") for c in fig1.CONTROLLERS)
+DEFAULT_CONTROLLER = "enn-fpd"
+#: The closed loop's diagram names: ``toolkit simulate fig1 SCENARIO`` is a scenario run.
+LOOP_NAMES = ("fig1", f"{PACKAGE}:fig1")
+CONTROLLER_HELP = ("controller configuration: pd (Table III gains), fpd (fuzzy PD), enn-pd (PD "
+                   "+ Elman compensators), enn-fpd (fuzzy PD + Elman compensators, the paper's "
+                   "method; default)")
+
+
+def metrics_text(result: SimResult) -> str:
+    """The key metrics of a run as aligned ``name  value unit`` lines."""
+    summary, units = summarize(result), summary_units(result)
+    duration = summary.get("duration")
+    rows = []
+    for key in KEY_METRICS:
+        if key not in summary:
+            continue
+        text = format_metric(key, summary[key], duration)
+        if text == "n/a":
+            continue
+        rows.append((key, text, units.get(key, "")))
+    width = max((len(k) for k, _, _ in rows), default=0)
+    vwidth = max((len(v) for _, v, _ in rows), default=0)
+    return "\n".join(f"  {k:<{width}}  {v:>{vwidth}} {u}".rstrip() for k, v, u in rows)
+
+
+def run_duration(args: argparse.Namespace, scenario) -> float:
+    """The run's duration [s]: ``--duration`` or the scenario's, checked to be a whole number of
+    samples before anything runs or is printed (ScenarioError otherwise)."""
+    duration = args.duration if args.duration is not None else scenario.duration
+    step_count(scenario.sample_time, duration=duration, error=ScenarioError)
+    return duration
+
+
+def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
+    """The arguments of a command that runs a scenario: SCENARIO, ``--controller``,
+    ``--duration``, ``--out``, ``--set`` and ``--no-progress``."""
+    p.add_argument("scenario", metavar="SCENARIO",
+                   help="shipped scenario name (E1, E2, E3, E4, E3rc, E4rc, E3lit) or a "
+                   "scenario .toml file")
+    p.add_argument("--controller", default=DEFAULT_CONTROLLER,
+                   metavar="|".join(CONTROLLER_CHOICES), help=CONTROLLER_HELP)
+    add_run_arguments(p, set_help="override a scenario option (repeatable), e.g. --set "
+                      "enn_learning_rate=0.005 --set h_ff=false --set load=[0,0,0]")
+
+
+def simulate_options(group) -> None:
+    """The robot's option of ``toolkit simulate``: ``--controller``."""
+    group.add_argument("--controller", default=None, metavar="|".join(CONTROLLER_CHOICES),
+                       help="scenarios of the wheeled robot: " + CONTROLLER_HELP)
+
+
+def simulates(args: argparse.Namespace) -> bool:
+    """Whether a ``toolkit simulate`` call is a scenario run: a shipped scenario's name, a
+    scenario TOML file, or the Fig. 1 diagram (the scenario then is EXPERIMENT)."""
+    target = args.target
+    return target in LOOP_NAMES or target in available() or (
+        target.endswith(".toml") and args.experiment is None)
+
+
+def run_simulate(args: argparse.Namespace) -> int:
+    """``toolkit simulate SCENARIO --controller ...``; returns the exit code."""
+    if args.target in LOOP_NAMES:
+        scenario_ref = args.experiment or "E4"
+    elif args.experiment is not None:
+        raise ScenarioError(f"scenario {args.target} is run by its own diagram: give no "
+                            f"EXPERIMENT ({args.experiment}), or run `toolkit simulate fig1 "
+                            f"{args.experiment}`")
+    else:
+        scenario_ref = args.target
+    controller = fig1.check_controller(args.controller or DEFAULT_CONTROLLER)
+    overrides = overrides_from(args.set, ScenarioError)
+    # Load and check everything before anything runs or is written.
+    build = fig1.assemble(scenario_ref, controller, overrides)
+    scenario = build.scenario
+    out_dir = writable_dir(args.out if args.out is not None else build_dir() / "runs",
+                           ScenarioError)
+    stem = output_stem(out_dir, scenario.name, controller)
+    duration = run_duration(args, scenario)
+    print(f"{scenario.name}, {controller}: {fig1.CONTROLLER_DESCRIPTIONS[controller]}; "
+          f"{duration:g} s at {scenario.sample_time * 1e3:g} ms", flush=True)
+    sink = sink_from_args(args, stem.with_suffix(".rrd"))
+    if sink is None:
+        result = completed(fig1.run(build, controller, duration=args.duration,
+                                    progress=not args.no_progress))
+    else:
+        with sink:
+            result = completed(fig1.run(build, controller, duration=args.duration,
+                                        progress=not args.no_progress,
+                                        on_chunk=sink.on_chunk))
+    npz = result.save(stem.with_suffix(".npz"))
+    csv = result.to_csv(stem.with_suffix(".csv"))
+    print(metrics_text(result))
+    written = [npz, csv] + ([sink.path] if sink is not None else [])
+    print("wrote " + ", ".join(str(p) for p in written))
+    return 0
+
+
+# ---------------------------------------------------------------------------- build-plant
+MANIFEST_FORMAT = "toolkit.PlantBuild/1"
+
+
+@dataclass
+class PlantBuild(ModelBuild):
+    """The result of :func:`build_plant`: a :class:`ModelBuild` of one plant ``variant``."""
+
+    variant: str = "derived"
+
+
+def default_out_dir(variant: str) -> Path:
+    """``build/plant/<variant>``: each variant keeps its own files and manifest."""
+    return build_dir() / "plant" / variant
+
+
+def build_plant(variant: str = "derived",
+                params: str | Path | Mapping[str, float] = DEFAULT_PARAMETER_SET,
+                out_dir: Path | str | None = None, cc: str | None = None) -> PlantBuild:
+    """Generate C for every plant Function, compile it (cached), write it and a manifest.
+
+    ``out_dir`` defaults to ``build/plant/<variant>``. Every input is checked (variant, parameter
+    set, compiler) before anything is written; files are staged and moved into place only when
+    the build succeeded, so a failed build leaves no half-written artefact. Other steps can add
+    artefacts to the same manifest (``build.add_artefact(kind, path)``,
+    ``build.write_manifest()``).
+    """
+    t0 = time.perf_counter()
+    plant, notes = collect_warnings(lambda: wheeled_robot_plant(variant, params))
+    timings = {"model": time.perf_counter() - t0}
+    if isinstance(params, Mapping):
+        source = "overrides of " + DEFAULT_PARAMETER_SET
+    else:
+        source = str(Path(plant.parameter_sets.get(str(params), params)).resolve())
+    head = {
+        "model": {"name": plant.name, "variant": variant, "description": plant.description},
+        "parameter_set": {"name": plant.parameter_set_name, "source": source,
+                          "values": plant.parameter_values()},
+    }
+    out = Path(out_dir) if out_dir is not None else default_out_dir(variant)
+    build = build_model(plant, out, cc=cc, head=head, notes=notes, timings=timings,
+                        manifest_format=MANIFEST_FORMAT)
+    return PlantBuild(build.plant, build.out_dir, build.manifest, build.timings,
+                      build.warnings, variant)
+
+
+def run_build_plant(args: argparse.Namespace) -> int:
+    """Run ``toolkit build-plant`` with parsed ``args``."""
+    build = build_plant(args.variant, args.params, args.out, args.cc)
+    for note in build.warnings:
+        print(f"toolkit build-plant: warning: {note}", file=sys.stderr)
+    print(summary_text(build))
+    return 0
+
+
+def register_build_plant(subparsers) -> None:
+    """Add the ``build-plant`` subcommand."""
+    p = subparsers.add_parser(
+        "build-plant",
+        help="generate and compile the wheeled-robot plant, export its FMUs, write a manifest",
+        description="Generate C for the wheeled-robot plant (ode, out and their derivatives), "
+        "compile it into a shared library (cached by content hash), export it as an FMI 2.0 and "
+        "an FMI 3.0 FMU (Model Exchange and Co-Simulation) and write manifest.json.",
+    )
+    p.add_argument("--variant", choices=VARIANTS, default="derived",
+                   help="plant variant: derived ((x, y) = axle midpoint, default) or paper "
+                   "((x, y) = point P_d, eq. 11)")
+    p.add_argument("--params", default=DEFAULT_PARAMETER_SET, metavar="NAME|FILE.toml",
+                   help="parameter set name (consistent, paper_tableI) or a TOML parameter file "
+                   f"(default: {DEFAULT_PARAMETER_SET})")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="output folder (default: build/plant/VARIANT)")
+    p.add_argument("--cc", default=None, metavar="CC",
+                   help="C compiler command (default: $CC, else cc)")
+    p.set_defaults(func=run_build_plant)
+
+
+# ----------------------------------------------------------------------------- export-fmu
+#: Defaults of the robot's export options (None on the command line: not given).
+EXPORT_DEFAULTS = {"variant": "derived", "scenario": "E4", "controller": "enn_fpd"}
+#: Why a robot option does not apply, by option (shown when it is given anyway).
+EXPORT_REFUSALS = {
+    "variant": "it selects the wheeled robot's plant variant (wheeled_robot, fig1)",
+    "scenario": "it selects the scenario of the closed loop (fig1, fig1_controller)",
+    "controller": "it selects the controller of the closed loop (fig1, fig1_controller)",
+}
+
+
+def _export_option(args: argparse.Namespace, name: str):
+    value = getattr(args, name, None)
+    return EXPORT_DEFAULTS.get(name) if value is None else value
+
+
+def _export_plant(args: argparse.Namespace):
+    return wheeled_robot_plant(_export_option(args, "variant"),
+                               args.params or DEFAULT_PARAMETER_SET)
+
+
+def _fig1_overrides(args: argparse.Namespace) -> dict:
+    """The plant options of a closed loop: --variant and --params become scenario options."""
+    overrides = {}
+    if args.variant is not None:
+        overrides["plant_variant"] = args.variant
+    if args.params is not None:
+        overrides["plant_params"] = str(args.params)
+    return overrides
+
+
+def _export_fig1(args: argparse.Namespace):
+    return fig1.build_diagram(_export_option(args, "scenario"),
+                              _export_option(args, "controller"),
+                              overrides=_fig1_overrides(args))
+
+
+def _export_fig1_controller(args: argparse.Namespace):
+    from toolkit.models.wheeled_robot.cosim import controller_diagram
+
+    return controller_diagram(fig1.assemble(_export_option(args, "scenario"),
+                                            _export_option(args, "controller")))
+
+
+#: Models known by name: (factory of the parsed arguments, the options it takes).
+NAMED_MODELS = {
+    "wheeled_robot": (_export_plant, ("variant", "params", "fixed_step")),
+    "fig1": (_export_fig1, ("variant", "params", "scenario", "controller")),
+    "fig1_controller": (_export_fig1_controller, ("scenario", "controller")),
+}
+
+
+def export_options(group) -> None:
+    """The robot's options of ``toolkit export-fmu``: --variant, --scenario, --controller."""
+    group.add_argument("--variant", choices=VARIANTS, default=None,
+                       help="wheeled_robot, fig1: plant variant (default: derived)")
+    group.add_argument("--scenario", default=None, metavar="NAME|FILE.toml",
+                       help="fig1, fig1_controller: scenario (E1..E4, ... or a TOML file; "
+                       "default: E4)")
+    group.add_argument("--controller", default=None, metavar="NAME",
+                       help="fig1, fig1_controller: pd, fpd, enn_pd or enn_fpd (default: "
+                       "enn_fpd)")
+
+
+def _export_name(args: argparse.Namespace) -> str:
+    return args.model.removeprefix(f"{PACKAGE}:")
+
+
+def exports(args: argparse.Namespace) -> bool:
+    """Whether ``toolkit export-fmu MODEL`` names one of :data:`NAMED_MODELS`."""
+    return _export_name(args) in NAMED_MODELS
+
+
+def export_source(args: argparse.Namespace):
+    """The model or diagram to export, the options that apply to it applied (an option it
+    does not take is an :class:`FmiError` naming the option)."""
+    from toolkit.commands.export_fmu import OPTION_REASONS, refuse_options
+
+    factory, takes = NAMED_MODELS[_export_name(args)]
+    reasons = {**{k: v for k, v in OPTION_REASONS.items()},
+               **{k: (f"--{k}", why) for k, why in EXPORT_REFUSALS.items()}}
+    refuse_options(args, takes, args.model, reasons)
+    return factory(args)
+
+
+# -------------------------------------------------------------------------------- report
+#: Default report folder, relative to the working directory (the repository root).
+DEFAULT_REPORT_OUT = Path("reports")
+
+
+def _scale(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"duration scale {text!r} is not a number") from None
+    if not 0.0 < value <= 1.0:
+        raise argparse.ArgumentTypeError(
+            f"duration scale {value:g} must lie in (0, 1]: 1 runs the spec's durations")
+    return value
+
+
+def report_options(group) -> None:
+    """The reproduction report's options: --duration-scale | --quick, --no-rerun."""
+    length = group.add_mutually_exclusive_group()
+    length.add_argument("--duration-scale", type=_scale, default=1.0, metavar="F",
+                        help="scale every run's duration by F in (0, 1] (default 1: the spec's "
+                        "durations)")
+    length.add_argument("--quick", action="store_true",
+                        help="shortened runs for a smoke test (duration scale 0.2)")
+    group.add_argument("--no-rerun", action="store_true",
+                       help="do not write Rerun recordings or the viewer screenshot")
+
+
+def _summary_lines(title: str, checks) -> list[str]:
+    from toolkit.report import tally_text
+
+    lines = [f"{title}: {tally_text(checks)}"]
+    for check in checks:
+        lines.append(f"  {check.id:<4} {check.status:<6} {check.claim}")
+    return lines
+
+
+def run_report(args: argparse.Namespace) -> int:
+    """``toolkit report``: build the plant and its FMUs (``build/plant/derived``), run every
+    experiment of the paper reproduction (each scenario with the four controllers, the ENN
+    learning-rate sweep) with one line and a progress status per run, write
+    ``reports/paper-reproduction.md`` with its figures, ``metrics.csv`` and ``metrics.json``
+    (replacing the folder atomically, only when everything succeeded), one Rerun recording per
+    scenario under ``build/rerun/report``, and print the Tier A and Tier B summary. Tier B (the
+    paper's claims) never changes the exit status; a failing Tier A check on the full
+    durations does (1)."""
+    from toolkit.models.wheeled_robot import reproduction
+    from toolkit.report import FAIL, check_destination
+
+    out = args.out if args.out is not None else DEFAULT_REPORT_OUT
+    scale = reproduction.QUICK_SCALE if args.quick else args.duration_scale
+
+    def notify(text: str) -> None:
+        print(f"toolkit report: {text}", file=sys.stderr, flush=True)
+
+    # Before minutes of simulation, not after: the folder may be replaced, and its parent
+    # takes the staging folder.
+    writable_dir(check_destination(out).parent, ReportError)
+    started = time.perf_counter()
+    plant = build_plant()
+    kinds = [a["kind"] for a in plant.manifest["artefacts"]]
+    notify(f"plant {plant.plant.name} built in {plant.out_dir}: "
+           f"{kinds.count('fmu')} FMUs, C sources and library (manifest.json)")
+    rep = reproduction.reproduce(scale, progress=True, notify=notify)
+    written = reproduction.write_report(out, rep, rerun=not args.no_rerun, notify=notify)
+    elapsed = time.perf_counter() - started
+    lines = [f"plant: {plant.out_dir} (C, shared library, FMI 2.0 and 3.0 FMUs)",
+             f"report: {written.markdown}"]
+    if written.recordings is not None:
+        lines.append(f"Rerun recordings: {reproduction.recordings_dir()}")
+        if written.recordings.message:
+            lines.append(written.recordings.message)
+    lines += _summary_lines("Tier A (must pass)", rep.tier_a)
+    lines += _summary_lines("Tier B (paper claims, not gating)", rep.tier_b)
+    lines.append(f"{len(rep.specs) + 1} runs in {elapsed:.1f} s"
+                 + (f" (durations scaled by {scale:g})" if scale < 1.0 else ""))
+    print("\n".join(lines))
+    return 1 if any(c.status == FAIL for c in rep.tier_a) and scale == 1.0 else 0
+
+
+# --------------------------------------------------------------------------------- hooks
+def command_hooks() -> dict:
+    """The package's :class:`~toolkit.packages.CommandHook` per generic command."""
+    from toolkit.packages import CommandHook
+
+    return {
+        "simulate": CommandHook(
+            run_simulate, handles=simulates, options=simulate_options,
+            refusals={"controller": "it selects the controller of a wheeled-robot scenario"},
+            names=tuple(available())),
+        "export-fmu": CommandHook(export_source, handles=exports, options=export_options,
+                                  refusals=EXPORT_REFUSALS, names=tuple(NAMED_MODELS)),
+        "report": CommandHook(
+            run_report, options=report_options, default=True,
+            refusals={"duration_scale": "it scales the wheeled robot's reproduction runs",
+                      "quick": "it shortens the wheeled robot's reproduction runs",
+                      "no_rerun": "it leaves out the wheeled robot's Rerun recordings"}),
+    }
+
+
+__all__ = ["command_hooks", "register_build_plant", "build_plant", "PlantBuild",
+           "metrics_text", "KEY_METRICS", "add_scenario_arguments", "run_duration",
+           "run_simulate", "export_source", "run_report", "NAMED_MODELS"]
