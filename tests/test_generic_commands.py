@@ -14,6 +14,7 @@ import pytest
 from fmpy.validation import validate_fmu
 
 import toolkit.packages
+from toolkit import ToolkitWarning
 from toolkit.cli import main
 from toolkit.packages import ENTRY_POINT_GROUP, load_file
 from toolkit.open_loop import simulate_model
@@ -100,7 +101,7 @@ def test_simulate_a_diagram_from_a_file_writes_npz_csv_and_prints_its_signals(ri
     header = (runs / "servo_pi_default.csv").read_text().splitlines()
     assert any(line.startswith("time,") and "plant.w" in line for line in header)
     assert "rig:servo_pi: diagram rig_servo_pi; 0.5 s at 1 ms" in out
-    w_line = next(line for line in out.splitlines() if line.split()[:1] == ["plant.w.w"])
+    w_line = next(line for line in out.splitlines() if line.split()[:1] == ["plant.w"])
     assert float(w_line.split()[1]) == pytest.approx(result["plant.w"][-1, 0], rel=1e-5)
     assert result["plant.w"][-1, 0] == pytest.approx(10.0, abs=0.5)   # the PI loop settled
     assert f"wrote {runs / 'servo_pi_default.npz'}, {runs / 'servo_pi_default.csv'}" in out
@@ -134,6 +135,13 @@ def test_simulate_an_installed_package_by_name_prints_its_metrics(installed_rig,
                           "--no-progress")
     assert code == 0, err
     assert (tmp_path / "m" / "servo_spin_up.csv").is_file()
+    # An experiment alone runs what it names (spin_up: the model servo).
+    code, out, err = _run(capsys, "simulate", "spin_up", "--out", tmp_path / "e",
+                          "--no-progress")
+    assert code == 0, err
+    assert out.startswith("rig:servo, experiment spin_up: model RigServo alone; 0.2 s")
+    assert np.array_equal(SimResult.load(tmp_path / "e" / "servo_spin_up.npz")["w"],
+                          SimResult.load(tmp_path / "m" / "servo_spin_up.npz")["w"])
 
 
 @pytest.mark.parametrize("argv, message", [
@@ -161,12 +169,14 @@ def test_simulate_refuses_bad_input_in_one_line_writing_nothing(argv, message, r
 
 # ----------------------------------------------------------------------------- export-fmu
 def test_export_fmu_resolves_packaged_models_and_diagrams(installed_rig, tmp_path, capsys):
-    code, out, err = _run(capsys, "export-fmu", "servo_pi", "--fmi", "2", "--out", tmp_path)
+    with pytest.warns(ToolkitWarning, match="rig_servo_pi has no Outports"):
+        code, out, err = _run(capsys, "export-fmu", "servo_pi", "--fmi", "2", "--out", tmp_path)
     assert code == 0, err
     assert "FMI 2.0, CoSimulation, " in out and "fmpy validation: no problems" in out
     assert validate_fmu(str(tmp_path / "rig_servo_pi_fmi2.fmu")) == []
-    code, out, err = _run(capsys, "export-fmu", "rig:servo", "--fmi", "3", "--fixed-step",
-                          "0.002", "--out", tmp_path)
+    with pytest.warns(ToolkitWarning, match="unit 'rpm' of output 'speed_rpm'"):
+        code, out, err = _run(capsys, "export-fmu", "rig:servo", "--fmi", "3", "--fixed-step",
+                              "0.002", "--out", tmp_path)
     assert code == 0, err
     assert "FMI 3.0, ModelExchange + CoSimulation, 2 states, 1 inputs" in out
     assert validate_fmu(str(tmp_path / "RigServo_fmi3.fmu")) == []

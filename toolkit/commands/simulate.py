@@ -4,11 +4,13 @@
 
     toolkit simulate cart_pole:balance initial_tilt          # a diagram, set up by an experiment
     toolkit simulate cart_pole heavy_pole --duration 2       # the model alone, driven by its inputs
+    toolkit simulate force_disturbance                       # the diagram the experiment names
     toolkit simulate my_loop.py:pi_loop --duration 3 --set kp.k=4 --rerun save
     toolkit simulate E4 --controller enn-fpd                 # a package's own spelling
 
 DIAGRAM_OR_MODEL is ``NAME`` (see ``toolkit list``), ``PACKAGE:NAME`` or ``FILE.py:FACTORY``;
-EXPERIMENT is one of its package's experiments or an experiment TOML file. A diagram is built
+EXPERIMENT is one of its package's experiments or an experiment TOML file; an experiment of a
+package alone runs the diagram (or model) it names. A diagram is built
 by its package for the experiment; a model alone runs with the experiment's duration, sample
 time, start values, parameters and inputs (:func:`toolkit.open_loop.simulate_model`; without an
 experiment, give ``--duration``: the sample time is then 1 ms). ``--set NAME=VALUE`` overrides
@@ -105,6 +107,25 @@ def _experiment(found, ref: str | None):
     return found.package.experiment(ref)
 
 
+def _target(registry, args: argparse.Namespace):
+    """(the model or diagram to run, the experiment's name): DIAGRAM_OR_MODEL, or an experiment
+    of an installed package alone when it names the diagram (or model) that runs it."""
+    from toolkit.errors import PackageError
+    from toolkit.packages import Found
+
+    try:
+        return registry.find(args.target), args.experiment
+    except PackageError:
+        if args.experiment is None:
+            for pkg in registry.packages():
+                if args.target in pkg.experiment_files():
+                    exp = pkg.experiment(args.target)
+                    for kind in ("diagram", "model"):
+                        if getattr(exp, kind, None):
+                            return Found(pkg, kind, getattr(exp, kind)), args.target
+        raise
+
+
 def _model_settings(model, overrides: dict) -> dict[str, dict]:
     """``--set`` on a model alone: each NAME is a parameter, a state (start) or an input."""
     tables = {"parameters": {}, "start": {}, "inputs": {}}
@@ -154,7 +175,8 @@ def signal_summary(result: SimResult) -> str:
         info, data = result.info[name], result[name]
         for i in range(info.width):
             column = data[:, i] if data.ndim > 1 else data
-            rows.append((info.column(i), f"{column[-1]:.6g}", f"{np.max(np.abs(column)):.6g}",
+            label = name if info.width == 1 else info.column(i)
+            rows.append((label, f"{column[-1]:.6g}", f"{np.max(np.abs(column)):.6g}",
                          info.units[i] if i < len(info.units) else ""))
     shown = rows[:MAX_PRINTED_COMPONENTS]
     w = [max([len(r[i]) for r in shown] + [len(h)]) for i, h in
@@ -191,8 +213,8 @@ def run(args: argparse.Namespace) -> int:
     refuse_foreign_options(args, None, args.target, SimulationError)
     overrides = overrides_from(args.set)
     # Load and check everything before anything runs or is written.
-    found = Registry().find(args.target)
-    exp = _experiment(found, args.experiment)
+    found, experiment = _target(Registry(), args)
+    exp = _experiment(found, experiment)
     progress = not args.no_progress
     meta = {"package": found.package.name, "target": f"{found.package.name}:{found.name}"}
     if found.kind == "model":
