@@ -45,6 +45,17 @@ def full_package():
 
 def bare():
     return ModelPackage("bare", "a package without a report", models={"servo": servo})
+
+
+def clashing():
+    from toolkit.packages import CommandHook
+
+    def options(group):
+        group.add_argument("--own")
+        group.add_argument("--duration")   # the command's own option: a clash
+
+    return ModelPackage("clash", models={"servo": servo}, commands={"simulate": CommandHook(
+        run=lambda args: 0, handles=lambda args: False, options=options)})
 '''
 
 SPIN_UP = """description = "1 A from rest, a lighter rotor"
@@ -142,6 +153,22 @@ def test_simulate_an_installed_package_by_name_prints_its_metrics(installed_rig,
     assert out.startswith("rig:servo, experiment spin_up: model RigServo alone; 0.2 s")
     assert np.array_equal(SimResult.load(tmp_path / "e" / "servo_spin_up.npz")["w"],
                           SimResult.load(tmp_path / "m" / "servo_spin_up.npz")["w"])
+
+
+def test_a_package_option_that_clashes_is_left_out_with_a_warning(rig, tmp_path, capsys,
+                                                                 monkeypatch):
+    monkeypatch.syspath_prepend(str(rig[0].parent))
+    ep = EntryPoint("clash", "rig:clashing", ENTRY_POINT_GROUP)
+    monkeypatch.setattr("toolkit.packages.entry_points", lambda: [ep])
+    with pytest.warns(ToolkitWarning, match=r"model package 'clash' \(entry point clash = "
+                      r"rig:clashing\): its simulate options are left out: argument "
+                      r"--duration: conflicting option string: --duration"):
+        code, _, err = _run(capsys, "simulate", "clash:servo", "--duration", "0.01", "--own",
+                            "x", "--out", tmp_path, "--no-progress")
+    # --own was added before the clash; it is the package's, so a run it does not handle
+    # refuses it.
+    assert code == 1 and "--own does not apply to clash:servo: it is an option of model " \
+        "package 'clash'; remove it" in err
 
 
 @pytest.mark.parametrize("argv, message", [

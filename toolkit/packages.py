@@ -26,6 +26,7 @@ package, the entry point or file, the line and the name at fault.
 
 from __future__ import annotations
 
+import argparse
 import importlib.util
 import inspect
 import sys
@@ -255,13 +256,19 @@ PACKAGE_OPTIONS = "package_options"
 
 def add_package_options(parser, command: str) -> None:
     """Add every installed package's options of ``command`` to ``parser`` (an argument group
-    per package) and record, in ``args.package_options``, which package each belongs to."""
+    per package) and record, in ``args.package_options``, which package each belongs to. An
+    option that clashes with one already there (the command's, another package's) is left out,
+    with a :class:`ToolkitWarning`."""
     owned: dict[str, tuple[str, str, Any, str | None]] = {}
     for pkg, hook in hooks_of(command):
         if hook.options is None:
             continue
         before = len(parser._actions)
-        hook.options(parser.add_argument_group(f"options of model package {pkg.name}"))
+        try:
+            hook.options(parser.add_argument_group(f"options of model package {pkg.name}"))
+        except argparse.ArgumentError as exc:  # one package must not break the command line
+            warnings.warn(f"model package {pkg.name!r} ({pkg.source}): its {command} options "
+                          f"are left out: {exc}", ToolkitWarning, stacklevel=2)
         for action in parser._actions[before:]:
             owned[action.dest] = (pkg.name, action.option_strings[0], action.default,
                                   hook.refusals.get(action.dest))

@@ -22,13 +22,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping
 
+# sha256_of: for code that imports it with build_plant (toolkit.commands.build_plant forwards).
 from toolkit.commands.build import (ModelBuild, build_model, collect_warnings,  # noqa: F401
                                     sha256_of, summary_text)
 from toolkit.commands.simulate import (add_run_arguments, completed, output_stem,
                                        overrides_from)
-from toolkit.errors import FmiError, ReportError, ScenarioError
+from toolkit.errors import ReportError, ScenarioError
 from toolkit.metrics import format_metric, summarize, summary_units
-from toolkit.model import FinalizedModel
 from toolkit.models.wheeled_robot import fig1
 from toolkit.models.wheeled_robot.plant import (DEFAULT_PARAMETER_SET, VARIANTS,
                                                 wheeled_robot_plant)
@@ -300,8 +300,7 @@ def export_source(args: argparse.Namespace):
     from toolkit.commands.export_fmu import OPTION_REASONS, refuse_options
 
     factory, takes = NAMED_MODELS[_export_name(args)]
-    reasons = {**{k: v for k, v in OPTION_REASONS.items()},
-               **{k: (f"--{k}", why) for k, why in EXPORT_REFUSALS.items()}}
+    reasons = {**OPTION_REASONS, **{k: (f"--{k}", why) for k, why in EXPORT_REFUSALS.items()}}
     refuse_options(args, takes, args.model, reasons)
     return factory(args)
 
