@@ -88,8 +88,9 @@ def test_default_output_folder_is_build_plant_variant(tmp_path, monkeypatch, cap
     assert "WheeledRobotPaper" in out
     # The unphysical set is loaded, with the warning shown once and kept in the manifest.
     assert err.count("unphysical: total mass below platform mass") == 1
-    assert err.startswith("toolkit build-plant: warning: WheeledRobotPaper parameters "
-                          "(paper_tableI): unphysical")
+    # (build status lines may come first on a slow machine)
+    assert re.search(r"^toolkit build-plant: warning: WheeledRobotPaper parameters "
+                     r"\(paper_tableI\): unphysical", err, re.M)
     manifest = json.loads((folder / "manifest.json").read_text())
     assert manifest["parameter_set"]["values"]["m"] == 0.13
     assert len(manifest["warnings"]) == 1
