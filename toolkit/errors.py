@@ -58,5 +58,10 @@ class LinearizationError(ToolkitError):
     """A linearization or trim cannot be done (unknown name, no equilibrium, missing extra)."""
 
 
+class SensitivityError(ToolkitError):
+    """A sensitivity or tuning request is malformed (unknown or structural parameter, unknown
+    metric, infeasible bounds, an objective that is not finite)."""
+
+
 class ToolkitWarning(UserWarning):
     """A legal but suspicious input, e.g. an unphysical parameter set loaded on request."""
