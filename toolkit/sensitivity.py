@@ -356,7 +356,7 @@ def _not_a_parameter(flat: FlatDiagram, name: str) -> SensitivityError:
         return SensitivityError(
             f"{name!r} is {what} of diagram {flat.name}, not a runtime parameter; the "
             f"parameters of block {block!r}: {', '.join(own) or '(none)'}")
-    if block in _blocks_of(flat):
+    if block in _blocks_of(flat) and not did_you_mean(name, flat.params.names()):
         return SensitivityError(
             f"{name!r} is not a runtime parameter of diagram {flat.name}: block {block!r} has "
             f"the runtime parameters {', '.join(own) or '(none)'}; anything else of it is "
