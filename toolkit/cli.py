@@ -20,6 +20,8 @@ COMMANDS = (
     "view",
     "report",
     "linearize",
+    "sensitivity",
+    "tune",
 )
 
 

@@ -297,6 +297,38 @@ class Run:
                    self.t0, self.name)
 
 
+def package_run(diagram: str, experiment: str | None = None, duration: float | None = None,
+                base=None) -> tuple[str, Run, Diagram | FlatDiagram]:
+    """``(label, Run, diagram)`` of a registered diagram (``NAME``, ``PACKAGE:NAME`` or
+    ``FILE.py:FACTORY``) for ``experiment`` (one of the package's, or a ``.toml`` file; None:
+    the diagram's default), ``duration`` [s] overriding the experiment's. Relative files are
+    taken relative to the folder ``base`` when given."""
+    from pathlib import Path
+
+    from toolkit.experiment import load_experiment
+    from toolkit.packages import Registry
+
+    head, sep, tail = diagram.rpartition(":")
+    if sep and head.endswith(".py") and base is not None and not Path(head).is_absolute():
+        diagram = f"{Path(base) / head}:{tail}"
+    found = Registry().find(diagram, ("diagram",))
+    if experiment is None:
+        exp = None
+    elif experiment.endswith(".toml"):
+        file = Path(experiment)
+        exp = load_experiment(file if base is None or file.is_absolute() else Path(base) / file)
+    else:
+        exp = found.package.experiment(experiment)
+    built = found.build(exp)
+    flat = built if isinstance(built, FlatDiagram) else built.flatten()
+    duration = duration if duration is not None else getattr(exp, "duration", None)
+    if duration is None:
+        raise SensitivityError(f"diagram {found.name!r} runs without an experiment: give its "
+                               "duration in seconds")
+    label = getattr(exp, "name", None) or flat.name
+    return label, Run.of(flat, duration=duration, name=label), built
+
+
 # ----------------------------------------------------------------------- parameter selection
 @dataclass(frozen=True)
 class Selection:
@@ -1009,6 +1041,6 @@ def sensitivity(run: Run, metrics: Sequence[str | Metric] | str, parameters: Seq
                        nonsmooth_operations(diagram if diagram is not None else run.flat))
 
 
-__all__ = ["Metric", "KINDS", "parse_metric", "Run", "Selection", "select_parameters",
+__all__ = ["Metric", "KINDS", "parse_metric", "Run", "package_run", "Selection", "select_parameters",
            "RunDerivatives", "Sensitivity", "sensitivity", "choose_mode", "Counts",
            "nonsmooth_operations", "MEMORY_BUDGET", "FORWARD_BLOCK", "MODES"]

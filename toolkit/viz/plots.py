@@ -568,3 +568,37 @@ def bode_plot(omega: np.ndarray, magnitude: np.ndarray, phase: np.ndarray,
         if title:
             ax_mag.set_title(title)
     return _save(fig, path, formats)
+
+
+# ------------------------------------------------------------------------------ sensitivities
+def sensitivity_bars(parameters: Sequence[str], relative: Sequence[float],
+                     gradient: Sequence[float], *, path: Path | str, metric: str = "J",
+                     title: str | None = None, formats: Sequence[str] = ("png",)
+                     ) -> SavedFigure:
+    """Horizontal bars of the relative sensitivity p/J·∂J/∂p [-] of each parameter, largest
+    |value| on top, with ∂J/∂p written beside each bar (where the metric is 0 the relative
+    sensitivity is undefined: the bar is left out and the label says n/a)."""
+    rel = np.asarray(relative, dtype=float)
+    grad = np.asarray(gradient, dtype=float)
+    if rel.shape != (len(parameters),) or grad.shape != rel.shape or not len(parameters):
+        raise SimulationError(f"sensitivity_bars: {len(parameters)} parameters, "
+                              f"{rel.size} relative sensitivities and {grad.size} gradients; "
+                              "give one of each per parameter")
+    order = sorted(range(rel.size), key=lambda j: abs(rel[j]) if np.isfinite(rel[j]) else -1.0)
+    with matplotlib.rc_context(_STYLE):
+        fig = _new_figure((PANEL_SIZE[0], max(2.0, 0.32 * rel.size + 1.2)))
+        ax = fig.add_subplot()
+        values = [rel[j] if np.isfinite(rel[j]) else 0.0 for j in order]
+        colors = [RUN_COLORS[0] if v >= 0 else RUN_COLORS[1] for v in values]
+        ax.barh(range(len(order)), values, color=colors)
+        ax.set_yticks(range(len(order)), [parameters[j] for j in order])
+        ax.axvline(0.0, color="0.3", linewidth=0.8)
+        for row, j in enumerate(order):
+            label = f" ∂J/∂p = {grad[j]:.3g}" + ("" if np.isfinite(rel[j]) else " (n/a)")
+            ax.annotate(label, (0.0, row), xytext=(3, 0), textcoords="offset points",
+                        va="center", fontsize=8)
+        ax.set_xlabel(f"relative sensitivity p/J ∂J/∂p of {metric} [-]")
+        ax.grid(axis="y", visible=False)
+        if title:
+            ax.set_title(title)
+    return _save(fig, path, formats)
