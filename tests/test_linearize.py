@@ -366,9 +366,16 @@ def test_cli_errors_are_one_line(argv, message, capsys):
     assert message in err and err.count("\n") == 1
 
 
-def test_cli_model_argument_must_be_file_and_factory(capsys):
-    assert main(["linearize", "cart_pole"]) == 1
-    assert "give FILE.py:FACTORY" in capsys.readouterr().err
+def test_cli_model_argument_is_a_registered_name_or_file_and_factory(capsys):
+    assert main(["linearize", "cart_pole", "--at", "theta=0"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("linearization of model CartPole") and "continuous time" in out
+    assert main(["linearize", "cart_pole:balance", "--outputs", "plant.state"]) == 0
+    assert "linearization of diagram CartPoleBalance" in capsys.readouterr().out
+    assert main(["linearize", "cart_pol"]) == 1
+    err = capsys.readouterr().err
+    assert "no installed package offers a model or diagram 'cart_pol'" in err
+    assert "did you mean 'cart_pole'?" in err and err.count("\n") == 1
     assert main(["linearize", f"{HERE}:cartpole"]) == 1
     assert "has no function 'cartpole' (did you mean 'cart_pole'?)" in capsys.readouterr().err
 

@@ -2,11 +2,13 @@
 
 ::
 
-    toolkit linearize cart_pole.py:cart_pole --at theta=0,F=0
+    toolkit linearize cart_pole --at theta=0,F=0
+    toolkit linearize cart_pole:balance --outputs plant.state
     toolkit linearize cart_pole.py:cart_pole --at theta=0.1 --trim F=0,x=0 --out build/linear
     toolkit linearize loop.py:first_order --outputs x.y --params gains.toml
 
-MODEL is ``FILE.py:FACTORY``, a function of no arguments in a Python file that returns a
+MODEL is a model or diagram of an installed package (``NAME`` or ``PACKAGE:NAME``, see ``toolkit
+list``) or ``FILE.py:FACTORY``, a function of no arguments in a Python file that returns a
 finalized Model (linearized in continuous time) or a Diagram / FlatDiagram (linearized as the
 sampled system of one step). ``--at NAME=VALUE,...`` sets states and inputs (the rest keep their
 start values); ``--params`` a TOML file with a ``[parameters]`` table (a model's parameter file,
@@ -28,14 +30,12 @@ from toolkit.paths import atomic_write, writable_dir
 
 
 def resolve_model(spec: str):
-    """The model or diagram that MODEL names (the one place a registry lookup plugs in)."""
-    from toolkit.commands.export_fmu import load_factory
+    """The model or diagram that MODEL names: ``NAME`` or ``PACKAGE:NAME`` of an installed model
+    package (see ``toolkit list``; a diagram is built for its default experiment), or
+    ``FILE.py:FACTORY``, a function in a Python file returning a model or a diagram."""
+    from toolkit.packages import find
 
-    file_part, _, factory = spec.rpartition(":")
-    if not file_part.endswith(".py") or not factory:
-        raise LinearizationError(f"MODEL {spec!r}: give FILE.py:FACTORY, a Python file and a "
-                                 "function in it that returns a finalized Model or a Diagram")
-    return load_factory(spec)
+    return find(spec, ("model", "diagram")).build()
 
 
 def parse_assignments(text: str, option: str, values_required: bool = True) -> dict:
@@ -136,7 +136,8 @@ def register(subparsers) -> None:
         "equilibrium first (--trim). Prints A, B, C, D with names and the poles; --out writes "
         "pole-zero, step and Bode figures (needs the python-control extra).")
     p.add_argument("model", metavar="MODEL",
-                   help="FILE.py:FACTORY returning a finalized Model or a Diagram")
+                   help="NAME or PACKAGE:NAME of a registered model or diagram (toolkit list), "
+                   "or FILE.py:FACTORY returning a finalized Model or a Diagram")
     p.add_argument("--at", default=None, metavar="NAME=VALUE,...",
                    help="states and inputs of the point (others: their start values)")
     p.add_argument("--params", type=Path, default=None, metavar="FILE.toml",
