@@ -12,8 +12,9 @@ from toolkit.cli import main
 from toolkit.errors import ExperimentError
 from toolkit.experiment import InputTable
 from toolkit.fmi.export import build_fmu
-from toolkit.models.cart_pole.control import (FORCE_LIMIT, POLE_BAND, balance_diagram,
-                                              balance_metrics, care, linearization, lqr_gain)
+from toolkit.models.cart_pole.control import (DESIGN_LIMITS, FORCE_LIMIT, POLE_BAND,
+                                              balance_diagram, balance_metrics, care,
+                                              linearization, lqr_gain)
 from toolkit.models.cart_pole.plant import (PARAMETERS, build_model, cart_pole_plant,
                                             textbook_accelerations)
 from toolkit.open_loop import simulate_model
@@ -168,3 +169,29 @@ def test_the_model_builds_fresh_each_time():
     m = build_model()
     m.output("cart_speed_kmh", 3.6 * m.symbol("v"), unit="km/h")
     assert m.finalize().ny == 4
+
+
+def test_the_lqr_is_designed_by_python_control_and_numpy_gives_the_same_gain():
+    import control
+
+    plant = cart_pole_plant()
+    by_control, by_numpy = lqr_gain(plant, "control"), lqr_gain(plant, "numpy")
+    a, b = linearization(plant)
+    q = np.diag([1.0 / DESIGN_LIMITS[n] ** 2 for n in ("x", "theta", "v", "omega")])
+    r = np.array([[1.0 / DESIGN_LIMITS["F"] ** 2]])
+    assert np.array_equal(by_control, np.asarray(control.lqr(a, b, q, r)[0]))
+    assert np.max(np.abs(by_control - by_numpy)) <= 1e-9 * np.max(np.abs(by_control))
+    assert np.array_equal(lqr_gain(plant), by_control)   # auto: python-control when installed
+
+
+def test_without_python_control_the_numpy_design_is_used(monkeypatch):
+    import sys
+
+    from toolkit.errors import ModelError
+
+    plant = cart_pole_plant()
+    by_numpy = lqr_gain(plant, "numpy")
+    monkeypatch.setitem(sys.modules, "control", None)   # import control now raises ImportError
+    assert np.array_equal(lqr_gain(plant), by_numpy)
+    with pytest.raises(ModelError, match=r"python-control is not installed; pip install"):
+        lqr_gain(plant, "control")
