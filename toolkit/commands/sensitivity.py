@@ -37,7 +37,7 @@ def apply_values(run, path: Path):
 
 
 def _safe(text: str) -> str:
-    return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in text).strip("_")
+    return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in text).strip("_")
 
 
 def run(args: argparse.Namespace) -> int:
