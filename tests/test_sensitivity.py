@@ -116,7 +116,7 @@ def test_adjoint_cost_is_a_small_multiple_of_a_run_whatever_the_parameter_count(
         eng = RunDerivatives(run, ["ise(x.y)"], names)
         _, _, grad, mode = eng.evaluate([{0: 1.0}], mode="adjoint")
         assert mode == "adjoint" and grad.shape == (1, count)
-        lib = run.flat.cache[("sensitivity", "adjoint", 0)]
+        lib = run.flat.cache[("sensitivity", "adjoint", ())]
         step, adjoint = lib.instructions("step"), lib.instructions("adjoint")
         # operations executed by the gradient / by one plain run of the same steps
         costs[count] = (eng.counts.step * step + eng.counts.adjoint * adjoint) / (n * step)

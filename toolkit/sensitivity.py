@@ -39,6 +39,7 @@ error) or a smoothed stand-in for a non-smooth one (``pnorm`` and ``softpeak`` f
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import math
 import re
 from dataclasses import dataclass, field
@@ -576,7 +577,7 @@ done:
 
 _TANGENT = """
 /* Tangent pass: samples k0..k0+n-1 carrying dx (NX x ND, column-major) for the parameter
-   directions dp (NP x ND); metric columns into g_out (n x m) and their tangents into dg_out
+   directions (compiled in; dp holds the seed of each, ND values); metric columns into g_out (n x m) and their tangents into dg_out
    (n x m x ND). 0 ok, 1 non-finite state or tangent (*bad), 2 failure. */
 int {name}_sens_tangent(const double* x0, const double* dx0, double t0, long k0, double dt,
                         const double* p, const double* u, long n, const double* dp,
@@ -652,14 +653,19 @@ class _Library:
         return self.functions[role].n_instructions()
 
 
-def _compile(flat: FlatDiagram, kind: str, nd: int = 0) -> _Library:
-    key = ("sensitivity", kind, nd)
+def _compile(flat: FlatDiagram, kind: str, directions: tuple[int, ...] = ()) -> _Library:
+    """The adjoint library, or the tangent library for the parameter ``directions`` (indices
+    into p, one per direction: compiled in, so the tangent code holds only their terms)."""
+    nd = len(directions)
+    key = ("sensitivity", kind, directions)
     if key in flat.cache:
         return flat.cache[key]
     t, x, u, p = _symbols(flat)
     x_next, y, sig = flat.step(t, x, u, p)
     name = flat.name
     lib_name = f"{name}_sens_{kind}" + (str(nd) if nd else "")
+    if directions:
+        lib_name += "_" + hashlib.sha256(repr(directions).encode()).hexdigest()[:10]
     fns: dict[str, ca.Function] = {}
     if kind == "adjoint":
         lam, mu = ca.SX.sym("lam", flat.nx), ca.SX.sym("mu", flat.n_signals)
@@ -671,11 +677,13 @@ def _compile(flat: FlatDiagram, kind: str, nd: int = 0) -> _Library:
                                      [grad[:flat.nx], grad[flat.nx:]], {"cse": True})
         body = _ADJOINT
     else:
-        dx, dp = ca.SX.sym("dx", flat.nx, nd), ca.SX.sym("dp", flat.n_params, nd)
+        dx = ca.SX.sym("dx", flat.nx, nd)
+        dp = ca.SX.sym("dp", ca.Sparsity.triplet(flat.n_params, nd, list(directions),
+                                                 list(range(nd))))
         both = ca.jtimes(ca.vertcat(x_next, sig), ca.vertcat(x, p), ca.vertcat(dx, dp))
-        fns["tangent"] = ca.Function(f"{name}_stan{nd}", [t, x, u, p, dx, dp],
-                                     [x_next, both[:flat.nx, :], sig, both[flat.nx:, :]],
-                                     {"cse": True})
+        fns["tangent"] = ca.Function(f"{name}_stan", [t, x, u, p, dx, dp],
+                                     [x_next, ca.densify(both[:flat.nx, :]), sig,
+                                      ca.densify(both[flat.nx:, :])], {"cse": True})
         body = _TANGENT
     out_dir = build_dir() / "codegen" / lib_name
     code = generate_c(list(fns.values()), lib_name, out_dir)
@@ -683,7 +691,7 @@ def _compile(flat: FlatDiagram, kind: str, nd: int = 0) -> _Library:
                       "w2);" for f in fns.values())
     fmt = dict(name=name, lib=lib_name, nx=flat.nx, nu=flat.nu, np=flat.n_params,
                nsig=flat.n_signals, nd=max(nd, 1), fwd=f"{name}_sfwd", adj=f"{name}_sadj",
-               tan=f"{name}_stan{nd}")
+               tan=f"{name}_stan")
     driver = out_dir / f"{lib_name}_driver.c"
     write_if_changed(driver, (_COMMON.format(sizes=sizes, **fmt) + body.format(**fmt)).encode())
     shared = compile_shared([code.c_file, driver], lib_name)
@@ -884,9 +892,7 @@ class RunDerivatives:
         passes over blocks of :data:`FORWARD_BLOCK` parameter directions."""
         p = np.ascontiguousarray(self.run.p if theta is None else self.full_parameters(theta))
         n, m, nx, nsel = self.run.n_steps, self.cols.size, self.flat.nx, len(self.selection)
-        nd = next(b for b in (1, 2, 4, 8, 16, 32) if b >= min(nsel, FORWARD_BLOCK))
-        lib = _compile(self.flat, "tangent", nd)
-        fn = getattr(lib.lib, f"{self.flat.name}_sens_tangent")
+        nd = min(nsel, FORWARD_BLOCK)
         g = np.zeros((n, m))
         dg = np.zeros((n, m, nsel))
         pp = p if p.size else np.zeros(1)
@@ -898,15 +904,17 @@ class RunDerivatives:
         with InterruptFlag() as stop:
             for first in range(0, nsel, nd):
                 dirs = self.selection.index[first:first + nd]
-                dp = np.zeros((nd, max(self.flat.n_params, 1)))
-                dp[np.arange(dirs.size), dirs] = 1.0   # column-major NP x ND = row-major ND x NP
+                lib = _compile(self.flat, "tangent", tuple(int(i) for i in dirs))
+                fn = getattr(lib.lib, f"{self.flat.name}_sens_tangent")
+                dp = np.ones(dirs.size)
                 x = np.ascontiguousarray(self.run.x0, dtype=float).copy() if nx else np.zeros(1)
-                dx = np.zeros((nd, max(nx, 1)))
+                dx = np.zeros((dirs.size, max(nx, 1)))
                 x_last, dx_last = np.zeros_like(x), np.zeros_like(dx)
                 done = 0
                 while done < n:
                     k = min(CHUNK, n - done)
-                    out, dout = np.zeros((k, max(m, 1))), np.zeros((k, max(m, 1), nd))
+                    out = np.zeros((k, max(m, 1)))
+                    dout = np.zeros((k, max(m, 1), dirs.size))
                     status = fn(_ptr(x), _ptr(dx), self.run.t0, done, self.flat.sample_time,
                                 _ptr(pp), _ptr(u), k, _ptr(dp), _lptr(cols), m, _ptr(x_last),
                                 _ptr(dx_last), _ptr(out), _ptr(dout), ctypes.byref(bad))
@@ -914,7 +922,7 @@ class RunDerivatives:
                         raise _failed(self.run, status, done + max(bad.value, 0),
                                       "state or its tangent")
                     g[done:done + k] = out[:, :m]
-                    dg[done:done + k, :, first:first + dirs.size] = dout[:, :m, :dirs.size]
+                    dg[done:done + k, :, first:first + dirs.size] = dout[:, :m]
                     x, dx, done = x_last.copy(), dx_last.copy(), done + k
                     progress_done += k
                     report(progress_done, final=progress_done == report.total)
@@ -951,14 +959,16 @@ class RunDerivatives:
 
 
 def choose_mode(mode: str, n_parameters: int, n_scalars: int) -> str:
-    """``forward`` or ``adjoint`` for ``mode`` (``auto``: forward while the parameters are no
-    more than twice the scalars, measured by ``benchmarks/gradient_cost.py``)."""
+    """``forward`` or ``adjoint`` for ``mode``. ``auto``: forward only when there are fewer
+    parameters than scalar functions. ``benchmarks/gradient_cost.py`` measures one tangent
+    direction at about the cost of one backward pass (each 2–3 runs), so forward mode pays
+    once per parameter and the adjoint once per scalar."""
     if mode not in MODES:
         raise SensitivityError(f"mode {mode!r}: choose one of {', '.join(MODES)}"
                                + did_you_mean(str(mode), MODES))
     if mode != "auto":
         return mode
-    return "forward" if n_parameters <= 2 * max(n_scalars, 1) else "adjoint"
+    return "forward" if n_parameters < n_scalars else "adjoint"
 
 
 # ----------------------------------------------------------------------------- the result
