@@ -36,6 +36,7 @@ BENCHMARKS = (
     ("fmu_speed.py", [],
      "The Co-Simulation FMU's doStep called through ctypes against the plain C loop of the same "
      "RK4 step, and `fmpy.simulate_fmu` of our FMU against CasADi's own exported FMU."),
+    ("gradient_cost.py", ["--repeats", "3"], "Cost of the gradient of a run metric in runs: forward vs adjoint vs central finite differences, 1, 10 and 100 parameters (`toolkit.sensitivity`)."),
     ("rerun_logging.py", ["--result", "build/benchmarks/E4_enn_fpd.npz"],
      "Bulk logging of a finished E4 run with ENN+fuzzy, all signals (`send_columns`), against "
      "per-sample `log`."),

@@ -156,7 +156,7 @@ def test_cli_writes_a_loadable_parameter_set_and_the_comparison(tmp_path, capsys
     ('[[constraint]]\nmetric = "peak(k.y)"\nmin = 2.0\nmax = 1.0\n', '"k.k" = { min = 0.1 }',
      r"min 2 > max 1, no value can satisfy it"),
     ("", '"plant.a" = { min = -5000.0, max = 1.0, start = -1000.0 }',
-     r"the objective is not finite at the start|became non-finite"),
+     r"tune.toml:\d+: the objective is not finite at the start: .*became non-finite"),
 ])
 def test_bad_specs_are_one_line_errors(tmp_path, extra, parameters, message):
     spec = SPEC.format(q=Q, r=R, extra=extra, solver="").replace(

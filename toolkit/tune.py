@@ -259,9 +259,10 @@ class Problem:
             try:
                 engine = RunDerivatives(run, metrics, sel)
             except SensitivityError as exc:
-                term = next(t for t in spec.objective + spec.constraints
-                            if t.metric.signal in str(exc) or t.metric.text in str(exc))
-                raise _err(term.where, f"run {label!r}: {exc}") from None
+                term = next((t for t in spec.objective + spec.constraints
+                             if t.metric.text in str(exc)), None)
+                raise _err(term.where if term else spec.where(), f"run {label!r}: {exc}") \
+                    from None
             index = {m.text: i for i, m in enumerate(engine.metrics)}
             objective = {}
             for t in spec.objective:
@@ -561,14 +562,19 @@ def tune(spec: TuneSpec, *, runs=None, report: Callable[[str], None] = print) ->
     objective is not finite at the start."""
     runs = runs if runs is not None else build_runs(spec)
     problem = Problem(spec, runs)
-    f0, g0, df0, dg0 = problem.evaluate(problem.start, gradient=True)
+    try:
+        f0, g0, df0, dg0 = problem.evaluate(problem.start, gradient=True)
+    except SensitivityError as exc:
+        raise _err(spec.where("parameters"), f"the objective is not finite at the start: "
+                   f"{exc}") from None
     if not np.isfinite(f0) or not np.all(np.isfinite(df0)):
-        raise _err(spec.where("objective"), f"the objective is not finite at the start "
+        raise _err(spec.where("parameters"), f"the objective is not finite at the start "
                    f"(value {f0}, gradient {df0.tolist()}); choose a start where every run "
                    "and metric is defined")
-    bad_g = [t.metric.text for t, v in zip(spec.constraints, g0) if not np.isfinite(v)]
+    bad_g = [t for t, v in zip(spec.constraints, g0) if not np.isfinite(v)]
     if bad_g:
-        raise _err(spec.where("constraint"), f"constraint {bad_g[0]} is not finite at the start")
+        raise _err(bad_g[0].where, f"constraint {bad_g[0].metric.text} is not finite at the "
+                   "start")
     starts = []
     for k, theta0 in enumerate(_draws(problem, spec.solver["starts"], spec.solver["seed"])):
         label = f"start {k + 1}/{spec.solver['starts']}"
