@@ -31,8 +31,8 @@ def mass_spring_damper():
 def servo(limit=None):
     """PD position control of a mass–spring–damper: e = r − (x, v), f = K e (optionally limited)."""
     d = Diagram("msd_servo", 0.01)
-    plant = PlantBlock("plant", mass_spring_damper(), inputs={"f": ["f"]}, outputs={"pos": ["x"], "vel": ["v"],
-                                                               "state": ["x", "v"]})
+    plant = PlantBlock("plant", mass_spring_damper(), inputs={"f": ["f"]},
+                       outputs={"pos": ["x"], "vel": ["v"], "state": ["x", "v"]})
     d.add(plant, Constant("r", [1.0, 0.0]), Sum("e", "+-", width=2),
           Gain("K", [[6.0, 2.5]]))
     d.connect("r.y", "e.u1")

@@ -17,15 +17,17 @@ in generated C loops (compiled once per diagram structure, cached like ``simulat
   one extra forward step per sample), then one backward pass per scalar runs the step's reverse
   derivative ``λ_k = ∂step/∂x ᵀ λ_k+1 + ∂s_k/∂x ᵀ μ_k`` and sums ``∂/∂p``; its cost does not
   depend on the number of parameters;
-* **forward** (few parameters): the tangent of the state for a block of up to
-  :data:`FORWARD_BLOCK` parameter directions is carried along the run; every metric's gradient
-  comes from the same pass, at a cost proportional to the number of parameters.
+* **forward** (fewer parameters than metrics): the tangent of the state for blocks of up to
+  :data:`FORWARD_BLOCK` parameter directions is carried along the run (the tangent code is
+  compiled for the chosen directions only); every metric's gradient comes from the same pass,
+  at a cost proportional to the number of parameters.
 
 Per-sample seeds ``μ_k = ∂J/∂s_k`` come from the metric in numpy after the forward pass, so the
-compiled code does not depend on the metric. The C loops were preferred to CasADi ``mapaccum``
-graphs: a reverse-mode ``mapaccum`` keeps the whole trajectory with no checkpointing and its
-derivative graph is rebuilt and recompiled for every run length (see ``benchmarks/
-gradient_cost.py`` for the measured costs of the chosen loops).
+compiled code does not depend on the metric. CasADi ``mapaccum`` graphs were not chosen (and not
+measured): the run length is part of a ``mapaccum``'s structure, so every duration would be
+another compiled graph, and its reverse mode keeps the whole trajectory, with no
+checkpointing. The C loops compile once per diagram structure; ``benchmarks/gradient_cost.py``
+measures what a gradient costs in runs.
 
 Honesty about smoothness: the step is differentiated as it is. At a kink of a non-smooth block
 (Saturation, Switch, min/max of fuzzy rules) CasADi's derivative is that of the active branch, a
@@ -361,7 +363,8 @@ def select_parameters(flat: FlatDiagram, names: Sequence[str]) -> Selection:
         raise SensitivityError("no parameters chosen; give block.param names, e.g. --params k.k")
     comp, units, index = flat.params.component_names(), [], []
     unit_of = [u for slot in flat.params for u in
-               (slot.units if len(slot.units) == slot.width else (slot.units or ("",)) * slot.width)]
+               (slot.units if len(slot.units) == slot.width
+                else (slot.units or ("",)) * slot.width)]
     chosen: list[str] = []
     for name in names:
         name = str(name).strip()
@@ -577,7 +580,8 @@ done:
 
 _TANGENT = """
 /* Tangent pass: samples k0..k0+n-1 carrying dx (NX x ND, column-major) for the parameter
-   directions (compiled in; dp holds the seed of each, ND values); metric columns into g_out (n x m) and their tangents into dg_out
+   directions (compiled in; dp holds the seed of each, ND values); metric columns into g_out
+   (n x m) and their tangents into dg_out
    (n x m x ND). 0 ok, 1 non-finite state or tangent (*bad), 2 failure. */
 int {name}_sens_tangent(const double* x0, const double* dx0, double t0, long k0, double dt,
                         const double* p, const double* u, long n, const double* dp,
@@ -754,7 +758,8 @@ class RunDerivatives:
     weighted sums of the metrics. ``counts`` tallies the compiled evaluations.
     """
 
-    def __init__(self, run: Run, metrics: Sequence[str | Metric], selection: Selection | Sequence[str],
+    def __init__(self, run: Run, metrics: Sequence[str | Metric],
+                 selection: Selection | Sequence[str],
                  *, stride: int | None = None, progress: bool | Callable = False):
         self.run = run
         self.metrics = [parse_metric(m) for m in metrics]
@@ -1051,6 +1056,7 @@ def sensitivity(run: Run, metrics: Sequence[str | Metric] | str, parameters: Seq
                        nonsmooth_operations(diagram if diagram is not None else run.flat))
 
 
-__all__ = ["Metric", "KINDS", "parse_metric", "Run", "package_run", "Selection", "select_parameters",
+__all__ = ["Metric", "KINDS", "parse_metric", "Run", "package_run", "Selection",
+           "select_parameters",
            "RunDerivatives", "Sensitivity", "sensitivity", "choose_mode", "Counts",
            "nonsmooth_operations", "MEMORY_BUDGET", "FORWARD_BLOCK", "MODES"]

@@ -147,5 +147,5 @@ def balance_metrics(result) -> dict[str, float]:
             "pole_band": POLE_BAND}
 
 
-__all__ = ["DESIGN_LIMITS", "LQR_METHODS", "FORCE_LIMIT", "POLE_BAND", "linearization", "care", "lqr_gain",
-           "balance_diagram", "balance_metrics"]
+__all__ = ["DESIGN_LIMITS", "LQR_METHODS", "FORCE_LIMIT", "POLE_BAND", "linearization", "care",
+           "lqr_gain", "balance_diagram", "balance_metrics"]
