@@ -118,6 +118,24 @@ max = 1.5
     assert any("smoothed stand-in for peak(k.y)" in note for note in result.notes)
 
 
+def test_a_constraint_holds_on_every_experiment_it_applies_to(tmp_path):
+    for name, duration in (("short", 2.0), ("long", 20.0)):
+        (tmp_path / f"{name}.toml").write_text(f"duration = {duration}\nsample_time = {DT}\n")
+    extra = """
+[[constraint]]
+metric = "final(plant.y)"
+max = 1e-4
+"""
+    spec = SPEC.format(q=Q, r=R, extra=extra, solver="").replace(
+        "duration = 20.0", 'experiments = ["short.toml", "long.toml"]')
+    result = tune(load_spec(write(tmp_path, spec=spec)), report=lambda s: None)
+    checks = {run: (value, ok) for run, _, value, ok, _, _ in result.constraint_checks}
+    assert set(checks) == {"short", "long"} and all(ok for _, ok in checks.values())
+    # x(2 s) = (1 − dt (a + b k))^200 ≤ 1e-4 needs k ≥ 3.5, above the unconstrained optimum
+    assert checks["short"][0] == pytest.approx(1e-4, rel=1e-3)
+    assert result.theta[0] > discrete_lqr_gain()
+
+
 def test_nonsmooth_blocks_are_named_in_the_notes(tmp_path):
     spec = SPEC.format(q=Q, r=R, extra="", solver="max_iter = 5").replace(
         "loop.py:loop", "loop.py:limited_loop")

@@ -244,6 +244,9 @@ class Problem:
                                f"the spec's runs ({', '.join(sorted(known))})"
                                + did_you_mean(e, known))
         self.engines, self.plans = [], []
+        #: one constraint row per (constraint, run it applies to)
+        self.rows = [(k, label) for k, t in enumerate(spec.constraints) for label in self.labels
+                     if t.applies(label)]
         selection = None
         for label, run, _ in runs:
             try:
@@ -269,14 +272,14 @@ class Problem:
                 if t.applies(label):
                     objective[index[t.metric.text]] = objective.get(index[t.metric.text], 0.0) \
                         + t.weight
-            cons = [(k, {index[t.metric.text]: 1.0}) for k, t in enumerate(spec.constraints)
-                    if t.applies(label)]
+            cons = [(row, {index[spec.constraints[k].metric.text]: 1.0})
+                    for row, (k, owner) in enumerate(self.rows) if owner == label]
             self.engines.append(engine)
             self.plans.append((objective, cons))
         self.selection = selection
         self.lower, self.upper, self.start = self._bounds(runs[0][1])
-        self.lbg = np.array([t.lower for t in spec.constraints])
-        self.ubg = np.array([t.upper for t in spec.constraints])
+        self.lbg = np.array([spec.constraints[k].lower for k, _ in self.rows])
+        self.ubg = np.array([spec.constraints[k].upper for k, _ in self.rows])
         self.evaluations = 0
         self._cache: dict[tuple, tuple] = {}
 
@@ -305,7 +308,7 @@ class Problem:
 
     @property
     def ng(self) -> int:
-        return len(self.spec.constraints)
+        return len(self.rows)
 
     def evaluate(self, theta, gradient: bool = True):
         """``(f, g, ∂f/∂θ, ∂g/∂θ)`` at ``theta`` (the derivatives None without ``gradient``)."""
@@ -571,10 +574,12 @@ def tune(spec: TuneSpec, *, runs=None, report: Callable[[str], None] = print) ->
         raise _err(spec.where("parameters"), f"the objective is not finite at the start "
                    f"(value {f0}, gradient {df0.tolist()}); choose a start where every run "
                    "and metric is defined")
-    bad_g = [t for t, v in zip(spec.constraints, g0) if not np.isfinite(v)]
+    bad_g = [(spec.constraints[k], label) for (k, label), v in zip(problem.rows, g0)
+             if not np.isfinite(v)]
     if bad_g:
-        raise _err(bad_g[0].where, f"constraint {bad_g[0].metric.text} is not finite at the "
-                   "start")
+        term, label = bad_g[0]
+        raise _err(term.where, f"constraint {term.metric.text} is not finite at the start of "
+                   f"run {label!r}")
     starts = []
     for k, theta0 in enumerate(_draws(problem, spec.solver["starts"], spec.solver["seed"])):
         label = f"start {k + 1}/{spec.solver['starts']}"
@@ -585,7 +590,8 @@ def tune(spec: TuneSpec, *, runs=None, report: Callable[[str], None] = print) ->
         solver = ca.nlpsol("tune", "ipopt", {"x": x, "f": f, "g": g}, {
             "ipopt.hessian_approximation": "limited-memory", "ipopt.print_level": 0,
             "ipopt.tol": spec.solver["tol"], "ipopt.max_iter": spec.solver["max_iter"],
-            "ipopt.sb": "yes", "print_time": False, "iteration_callback": iterations,
+            "ipopt.constr_viol_tol": FEASIBILITY_TOLERANCE / 100, "ipopt.sb": "yes",
+            "print_time": False, "iteration_callback": iterations,
             "error_on_fail": False})
         try:
             sol = solver(x0=theta0, lbx=problem.lower, ubx=problem.upper,
