@@ -47,6 +47,9 @@ BENCHMARKS = (
      "E4 with ENN+fuzzy and 1, 10, 100, 1,000 obstacles beside the route: cold build time "
      "(plan + wire, flatten, generate C + compile) and µs per sample; the build must not grow "
      "faster than the number of obstacles. At 100 obstacles also the field unrolled, as before."),
+    ("gradient_cost.py", ["--repeats", "3"],
+     "Cost of the gradient of a run metric in runs: forward vs adjoint vs central finite "
+     "differences, 1, 10 and 100 parameters (`toolkit.sensitivity`)."),
     ("rerun_logging.py", ["--result", "build/benchmarks/E4_enn_fpd.npz"],
      "Bulk logging of a finished E4 run with ENN+fuzzy, all signals (`send_columns`), against "
      "per-sample `log`."),

@@ -21,6 +21,8 @@ COMMANDS = (
     "report",
     "linearize",
     "sweep",
+    "sensitivity",
+    "tune",
 )
 
 
