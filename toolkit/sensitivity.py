@@ -53,9 +53,10 @@ import numpy as np
 from toolkit.codegen import compile_shared, generate_c
 from toolkit.diagram import Diagram, FlatDiagram
 from toolkit.errors import SensitivityError, SimulationError
-from toolkit.model import did_you_mean
+from toolkit.names import did_you_mean
 from toolkit.paths import build_dir, write_if_changed
-from toolkit.simulate import InterruptFlag, Progress, step_count
+from toolkit.progress import InterruptFlag, Progress
+from toolkit.simulate import step_count
 
 #: Most bytes the adjoint stores as trajectory (states); above it, checkpointing every ~√N.
 MEMORY_BUDGET = 256 * 2**20

@@ -46,7 +46,7 @@ import numpy as np
 
 from toolkit.diagram import Diagram, FlatDiagram
 from toolkit.errors import SensitivityError, ToolkitError
-from toolkit.model import did_you_mean
+from toolkit.names import did_you_mean
 from toolkit.parameters import key_line, read_toml
 from toolkit.sensitivity import (MODES, Metric, Run, RunDerivatives, nonsmooth_operations,
                                  package_run, parse_metric, select_parameters)
