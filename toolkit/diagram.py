@@ -176,7 +176,23 @@ class Slot:
 
     def info(self, name: str | None = None) -> SignalInfo:
         """This slot as a :class:`SignalInfo` (optionally under another name)."""
-        return SignalInfo(name or self.name, self.components(), self.units, self.description)
+        return signal_info(name or self.name, self.labels, self.units, self.description)
+
+
+def signal_info(name: str, labels: Sequence[str], units: Sequence[str], description: str,
+                start: int = 0, stop: int | None = None) -> SignalInfo:
+    """The :class:`SignalInfo` ``name`` of components ``start:stop`` (default: all) of a port or
+    slot with these component ``labels`` (``()``: unlabelled) and per-component ``units``. A
+    slice keeps the labels (or indices) of its components; one unlabelled component of a
+    vector is a scalar (component ``""``)."""
+    width = len(units)
+    stop = width if stop is None else stop
+    comps = component_labels(labels, width)
+    if (start, stop) != (0, width):
+        comps = comps[start:stop]
+        if len(comps) == 1 and not labels:
+            comps = ("",)
+    return SignalInfo(name, tuple(comps), tuple(units[start:stop]), description)
 
 
 class Layout:
@@ -370,13 +386,8 @@ class FlatDiagram:
             cols = np.concatenate([np.arange(a, b) for a, b in self.outport_sources[ref]])
             return cols, self.outputs[ref].info()
         slot, a, b = self.signals.locate(ref)
-        if (a, b) == (slot.start, slot.stop):
-            return np.arange(a, b), slot.info()
-        i, j = a - slot.start, b - slot.start
-        comps = slot.components()[i:j] if slot.width > 1 else ("",)
-        if len(comps) == 1 and not slot.labels:
-            comps = ("",)
-        return np.arange(a, b), SignalInfo(ref, tuple(comps), slot.units[i:j], slot.description)
+        return np.arange(a, b), signal_info(ref, slot.labels, slot.units, slot.description,
+                                            a - slot.start, b - slot.start)
 
     def summary(self) -> str:
         """A short text of the layouts (sizes and names)."""
@@ -519,6 +530,21 @@ class Diagram:
         self._endpoint(source, "source", where)
         self.recorded[name] = source
         return self
+
+    def recorded_info(self) -> dict[str, SignalInfo]:
+        """``{name: SignalInfo}`` of every recorded signal (:meth:`record`), in record order.
+
+        Components, units and description are those of the output port it records (the block's
+        declaration, sliced as recorded): the same a run's SimResult, its CSV header and the
+        diagram's FMU outputs carry, known without flattening the diagram.
+        """
+        info = {}
+        for name, source in self.recorded.items():
+            ep = self._endpoint(source, "source", f"diagram {self.name!r}: recorded {name!r}")
+            port = self.blocks[ep.block].outputs[ep.port]
+            info[name] = signal_info(name, port.labels, port.units(), port.description,
+                                     ep.start, ep.stop)
+        return info
 
     # ------------------------------------------------------------------------------ checks
     def drivers(self, block: str, port: str) -> list[Connection]:
