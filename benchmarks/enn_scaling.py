@@ -52,7 +52,7 @@ def _one(n: int, shape: str, repeats: int) -> dict:
     compiled = compile_step(flat)
     seconds = time.perf_counter() - start
     x0, p = fig1.run_vectors(build, flat)
-    record = fig1.recorded_signals(len(build.scenario.obstacles))
+    record = flat.recorded
     run = lambda steps: simulate(flat, steps, x0=x0, p=p, record=record,  # noqa: E731
                                  progress=False)
     probe = time.perf_counter()

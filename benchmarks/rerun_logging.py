@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
-from toolkit.models.wheeled_robot.signals import SIGNALS, clearance_info
+from toolkit.models.wheeled_robot import fig1
 from toolkit.result import SimResult
 from toolkit.viz.rerun import DEFAULT_LAYOUT, log_results
 
@@ -57,7 +57,7 @@ def e4_like_run(duration: float = 8.0, dt: float = 1e-3) -> SimResult:
         "q": np.column_stack([zx - D * np.cos(phi), zy - D * np.sin(phi), phi, 10 * t, 9 * t]),
         "wheel_rates": np.tile([10.0, 9.0], (n, 1)), "clearance": rho,
     }
-    info = {k: SIGNALS.get(k) or clearance_info(len(E4_OBSTACLES)) for k in signals}
+    info = fig1.build_diagram("E4").recorded_info()   # the E4_OBSTACLES of the shipped E4
     metadata = {"scenario": {"name": "E4", "obstacles": [list(o) for o in E4_OBSTACLES],
                              "influence_width": RHO0, "desired_clearance": RHO_D,
                              "goal": [2.0, 2.0, 0.785]},

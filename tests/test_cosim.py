@@ -29,7 +29,6 @@ from toolkit.fmi.cosim import (DiagramParticipant, FmuParticipant, SampledSource
 from toolkit.fmi.export import build_fmu
 from toolkit.models.wheeled_robot import cosim, fig1
 from toolkit.models.wheeled_robot.plant import wheeled_robot_plant
-from toolkit.models.wheeled_robot.signals import SIGNALS
 from toolkit.result import SimResult
 from toolkit.simulate import simulate
 
@@ -229,8 +228,9 @@ def test_controller_diagram_cuts_the_plant_out():
     assert flat.inputs.component_names() == ["Z.x", "Z.y", "Z.phi", "wheel_rates.R",
                                              "wheel_rates.L"]
     outports = flat.outputs.names()
-    signals = list(cosim.controller_signals(2))
-    assert set(signals) == set(SIGNALS) - {"Z", "q", "wheel_rates"} | {"clearance"}
+    signals = list(cosim.controller_signals(build))
+    assert list(cosim.plant_signals(build)) == ["Z", "q", "wheel_rates"]
+    assert set(signals) | {"Z", "q", "wheel_rates"} == set(build.diagram.recorded)
     assert outports[:3] == ["tau", "tau_held", "Z_d"]  # tau (to the plant) is also recorded
     assert outports == [name + held for name in dict.fromkeys(["tau", *signals])
                         for held in ("", "_held")]
@@ -266,7 +266,8 @@ def test_cosim_command_writes_the_run_and_prints_differences(tmp_path, capsys):
     assert code == 0, err
     stem = tmp_path / f"{SCENARIO}_pd_cosim"
     result = SimResult.load(stem.with_suffix(".npz"))
-    assert len(result) == 300 and set(result.names) == set(SIGNALS) | {"clearance"}
+    assert len(result) == 300
+    assert result.info == fig1.build_diagram(SCENARIO, "pd").recorded_info()
     assert result.metadata["engine"] == "cosimulation"
     assert result.metadata["cosimulation"]["participants"][0]["fmi_version"] == "3.0"
     assert stem.with_suffix(".csv").read_text().startswith("# scenario_name = E4")

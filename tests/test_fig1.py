@@ -16,12 +16,17 @@ from toolkit.errors import ScenarioError, ToolkitWarning
 from toolkit.models.wheeled_robot import fig1
 from toolkit.models.wheeled_robot.elman import layout_for
 from toolkit.models.wheeled_robot.scenario import SCENARIO_DIR, load_scenario
-from toolkit.models.wheeled_robot.signals import METADATA_KEYS, SIGNALS, clearance_info
+from toolkit.models.wheeled_robot.signals import METADATA_KEYS
+from toolkit.result import SignalInfo
 from toolkit.simulate import simulate, simulate_python
 
 TABLE_III_KP = np.array([3000.0, 2000.0, 1000.0])
 TABLE_III_KD = np.array([80.0, 60.0, 15.0])
 OBSTACLE_RUNS = [(s, c) for s in ("E3", "E4") for c in ("pd", "enn_fpd")]
+#: The public signal names of a Fig. 1 run (metrics, figures, report, Rerun and CSV readers use
+#: them); the diagram declares them, this only checks that they stay.
+PUBLIC_SIGNALS = {"Z", "Z_d", "Zdot", "Zdot_d", "F", "F_d", "tau", "S", "Phi_P", "Phi_F", "Kp_P",
+                  "Kd_P", "Kp_F", "Kd_F", "q", "wheel_rates"}
 
 
 @pytest.fixture(scope="module")
@@ -108,12 +113,21 @@ def test_state_layout_is_324_for_per_axis(e4_build):
                       "enn_force.c": 8, "enn_force.phi_filt": 3}
 
 
-def test_run_records_exactly_the_signal_contract(full_runs):
+def test_run_records_the_diagram_signals_with_their_port_declarations(full_runs):
     result = full_runs[("E4", "pd")]
-    assert set(result.names) == set(SIGNALS) | {"clearance"}
-    for name in SIGNALS:
-        assert result.info[name] == SIGNALS[name]
-    assert result.info["clearance"] == clearance_info(2)
+    assert set(result.names) == PUBLIC_SIGNALS | {"clearance"}
+    assert result.info == fig1.build_diagram("E4", "pd").recorded_info()
+    # what the ports declare, as the CSV header and the FMU outputs show it
+    assert result.info["Z"] == SignalInfo(
+        "Z", ("x", "y", "phi"), ("m", "m", "rad"),
+        "task-point pose (point P_d, or P0 with option task_point, and heading)")
+    assert result.info["Kp_F"] == SignalInfo("Kp_F", ("x", "y", "phi"), ("1/s2",) * 3,
+                                             "force-branch proportional gains")
+    assert result.info["S"] == SignalInfo(
+        "S", ("",), ("1",), "selection switch: 1 position control, 0 force control")
+    assert result.info["clearance"] == SignalInfo(
+        "clearance", ("o0", "o1"), ("m", "m"),
+        "clearance of the task point to each obstacle surface")
     meta = result.metadata
     assert set(METADATA_KEYS) <= set(meta)
     assert meta["scenario"] == load_scenario("E4").metadata()
@@ -143,16 +157,16 @@ def test_start_state_task_point_at_start_at_rest(e4_build):
 
 def test_no_obstacles_no_clearance_and_no_path():
     result = fig1.run("E1", "pd", duration=0.2, progress=False)
-    assert "clearance" not in result.names and set(result.names) == set(SIGNALS)
+    assert "clearance" not in result.names and set(result.names) == PUBLIC_SIGNALS
     assert result.metadata["path"] is None
 
 
-def test_on_chunk_gets_the_contract_signals_in_pieces():
+def test_on_chunk_gets_the_recorded_signals_in_pieces():
     parts = []
     result = fig1.run("E4", "fpd", duration=2.5, progress=False, on_chunk=parts.append)
     assert len(parts) >= 2 and sum(len(p) for p in parts) == 2500
     assert np.array_equal(np.concatenate([p.time for p in parts]), result.time)
-    assert parts[0].info["Z"] == SIGNALS["Z"] and parts[0].metadata["controller"] == "fpd"
+    assert parts[0].info == result.info and parts[0].metadata["controller"] == "fpd"
     for name in result.names:
         assert np.array_equal(np.concatenate([p[name] for p in parts]), result[name])
 
@@ -383,17 +397,6 @@ def test_diagram_svg_draws_every_wire(tmp_path):
                   "switch.S -&gt; law.S"):
         assert f"<title>{title}</title>" in text
     assert text.count("<title>") >= 40 + 1
-
-
-def test_a_signal_off_the_contract_is_refused():
-    from toolkit.errors import DiagramError
-    from toolkit.result import SignalInfo, SimResult
-
-    wrong = SimResult(np.zeros(2), {"Z": np.zeros((2, 3))},
-                      {"Z": SignalInfo("Z", ("x", "y", "phi"), ("m", "m", "deg"))})
-    with pytest.raises(DiagramError, match=r"signal Z: the diagram gives components .* in "
-                                           r"\('m', 'm', 'deg'\), the signal contract says"):
-        fig1._with_contract_info(wrong)
 
 
 def test_axle_task_point_follows_the_path_tangent():

@@ -18,7 +18,7 @@ from PIL import Image
 from rerun.chunk import RrdReader
 
 from toolkit.cli import main as cli_main
-from toolkit.models.wheeled_robot.signals import SIGNALS, clearance_info
+from toolkit.models.wheeled_robot import fig1
 from toolkit.result import SimResult
 from toolkit.viz import rerun as tvr
 from toolkit.viz.rerun import LiveSink, RerunError, log_results
@@ -62,7 +62,7 @@ def arc_run(controller: str, duration: float = 2.0, dt: float = 1e-3, wobble: fl
         "q": np.column_stack([x, y, phi, 11.0 * t, 9.0 * t]),
         "wheel_rates": np.tile([11.0, 9.0], (n, 1)), "clearance": rho[:, None],
     }
-    info = {k: SIGNALS.get(k) or clearance_info(1) for k in signals}
+    info = fig1.build_diagram("E3").recorded_info()   # E3 has one obstacle, as here
     metadata = {
         "scenario": {"name": name, "obstacles": [list(OBSTACLE)], "influence_width": RHO0,
                      "desired_clearance": 0.27172, "goal": [2.0, 2.0, 0.785]},

@@ -8,7 +8,7 @@ import pytest
 from toolkit.cli import main
 from toolkit.commands.simulate import metrics_text, output_stem, parse_setting
 from toolkit.models.wheeled_robot.scenario import SCENARIO_DIR
-from toolkit.models.wheeled_robot.signals import SIGNALS
+from toolkit.models.wheeled_robot import fig1
 from toolkit.result import SimResult
 
 
@@ -24,7 +24,8 @@ def test_writes_npz_and_documented_csv_and_prints_metrics(tmp_path, capsys):
     assert code == 0, err
     npz, csv = tmp_path / "E4_enn_fpd.npz", tmp_path / "E4_enn_fpd.csv"
     result = SimResult.load(npz)
-    assert len(result) == 1500 and set(result.names) == set(SIGNALS) | {"clearance"}
+    assert len(result) == 1500
+    assert result.info == fig1.build_diagram("E4", "enn_fpd").recorded_info()
     assert result.metadata["controller"] == "enn_fpd"
     assert result.metadata["scenario"]["options"]["enn_learning_rate"] == 0.005
     assert result.metadata["parameters"]["enn_position.eta"] == 0.005

@@ -194,8 +194,9 @@ class ReferenceGenerator(Block):
                         else float(initial_heading))
                 self.add_discrete_state("phi_r", phi0, unit="rad",
                                         description="feasible heading of the reference")
-        _labelled(self, "Z_d", 3, _POSE_UNITS, "reference pose", output=True, depends_on=[])
-        _labelled(self, "Zdot_d", 3, _POSE_RATE_UNITS, "reference velocity", output=True,
+        _labelled(self, "Z_d", 3, _POSE_UNITS, "reference task-point pose", output=True,
+                  depends_on=[])
+        _labelled(self, "Zdot_d", 3, _POSE_RATE_UNITS, "reference task-point velocity", output=True,
                   depends_on=[])
         _labelled(self, "Zddot_d", 3, _POSE_ACC_UNITS, "reference acceleration", output=True,
                   depends_on=[])
@@ -301,7 +302,8 @@ class VirtualForceField(Block):
         super().__init__(name)
         _labelled(self, "Z", 3, _POSE_UNITS, "task-point pose")
         self.n_obstacles = _add_field_params(self, obstacles, stiffness, influence_width)
-        _labelled(self, "F", 3, _FORCE_UNITS, "virtual force and heading", output=True)
+        _labelled(self, "F", 3, _FORCE_UNITS, "virtual contact force (x, y) and heading",
+                  output=True)
         if self.n_obstacles:
             self.add_output("clearance", self.n_obstacles, unit="m",
                             labels=tuple(f"o{i}" for i in range(self.n_obstacles)),
@@ -342,7 +344,7 @@ class ForceReference(Block):
             self.add_param("setpoint", _vector(name, "setpoint", setpoint, 3), unit=("N", "N", "rad"),
                            description="constant force set-point")
         deps = {"F_d": ["Z_d"], "Fdot_d": ["Zdot_d"], "Fddot_d": ["Zddot_d"]}
-        for port, units, text in (("F_d", _FORCE_UNITS, "desired force"),
+        for port, units, text in (("F_d", _FORCE_UNITS, "desired force (x, y) and heading"),
                                   ("Fdot_d", _FORCE_RATE_UNITS, "desired force rate"),
                                   ("Fddot_d", _FORCE_ACC_UNITS, "desired force acceleration")):
             _labelled(self, port, 3, units, text, output=True,
@@ -389,7 +391,8 @@ class SelectionSwitch(Block):
             s_deps = ["delta"]
         if selection == "rc":
             _labelled(self, "F", 3, _FORCE_UNITS, "virtual force (its xy part is the normal)")
-        self.add_output("S", 1, unit="1", description="1 position control, 0 force control",
+        self.add_output("S", 1, unit="1",
+                        description="selection switch: 1 position control, 0 force control",
                         depends_on=s_deps)
         self.add_output("Sel", 9, unit="1", description="selection matrix, column-major",
                         depends_on=s_deps + (["F"] if selection == "rc" else []))
@@ -465,14 +468,15 @@ class FuzzyGainScheduler(Block):
 
     E = 3e/e_s, EC = 3ė/ė_s; ΔKp, ΔKd from the 7×7 rule tables of :mod:`.fuzzy`. The parameter
     ``fuzzy_gain`` (default 0.3 = ±30 %) set to 0 gives the fixed Table III gains K0 — the PD
-    and ENN_PD configurations use this instead of another code path.
+    and ENN_PD configurations use this instead of another code path. ``branch`` (e.g.
+    ``"position"``) names the loop it serves in its outputs' descriptions.
     """
 
     kind = "fuzzy_pd"
 
     def __init__(self, name: str, *, kp0=KP0, kd0=KD0, error_scale=POSITION_ERROR_SCALE,
                  rate_scale=POSITION_RATE_SCALE, fuzzy_gain: float = 0.3,
-                 error_units=_POSE_UNITS, rate_units=_POSE_RATE_UNITS):
+                 error_units=_POSE_UNITS, rate_units=_POSE_RATE_UNITS, branch: str = ""):
         super().__init__(name)
         _labelled(self, "e", 3, error_units, "error")
         _labelled(self, "edot", 3, rate_units, "error rate")
@@ -486,8 +490,9 @@ class FuzzyGainScheduler(Block):
                        unit=tuple(rate_units), description="error-rate normalisation ė_s")
         self.add_param("fuzzy_gain", fuzzy_gain, unit="1",
                        description="relative gain range (0: fixed K0)")
-        _labelled(self, "Kp", 3, ("1/s2",) * 3, "proportional gains", output=True)
-        _labelled(self, "Kd", 3, ("1/s",) * 3, "derivative gains", output=True)
+        of = f"{branch}-branch " if branch else ""
+        _labelled(self, "Kp", 3, ("1/s2",) * 3, f"{of}proportional gains", output=True)
+        _labelled(self, "Kd", 3, ("1/s",) * 3, f"{of}derivative gains", output=True)
 
     def output(self, ctx: Context) -> dict[str, ca.SX]:
         p = ctx.p
@@ -507,6 +512,7 @@ class ElmanCompensator(Block):
     Options: ``enn_out`` "per_axis" (B = I₃, 147 weights) or "broadcast" (B = [1,1,1]ᵀ, 129);
     ``seed`` of the U(−0.1, 0.1) start weights (W2 = b2 = 0, so Φ = 0 at the start). Parameter
     ``enable`` = 0 switches the network off (Φ ≡ 0, no learning) without another code path.
+    ``branch`` (e.g. ``"force"``) names the loop it serves in the description of Φ.
 
     ``code_shape``: "inline" (SX, every scalar operation a line of C), "called" (MX matrix
     operations in an MX step: loops in C, see ``Block.called``) or "auto": inline up to
@@ -525,7 +531,7 @@ class ElmanCompensator(Block):
                  learning_rate: float = 0.002, phi_max: float = 0.3, filter_time: float = 0.1,
                  error_scale=POSITION_ERROR_SCALE, rate_scale=POSITION_RATE_SCALE,
                  enable: float = 1.0, error_units=_POSE_UNITS, rate_units=_POSE_RATE_UNITS,
-                 code_shape: str = "auto"):
+                 code_shape: str = "auto", branch: str = ""):
         super().__init__(name)
         try:
             self.layout = layout_for(enn_out, n_hidden)
@@ -557,8 +563,9 @@ class ElmanCompensator(Block):
         self.add_param("edot_scale", _vector(name, "rate_scale", rate_scale, 3, positive=True),
                        unit=tuple(rate_units), description="error-rate normalisation ė_s")
         self.add_param("enable", enable, unit="1", description="1 on, 0 off (Φ ≡ 0)")
-        _labelled(self, "Phi", 3, error_units, "compensation in physical units", output=True,
-                  depends_on=["e", "edot"])
+        _labelled(self, "Phi", 3, error_units,
+                  f"{branch} ENN compensation (physical units)" if branch
+                  else "compensation in physical units", output=True, depends_on=["e", "edot"])
 
     def called(self) -> bool:
         return self.code_shape == "called"

@@ -22,9 +22,10 @@ The loop is cut at the plant (see :func:`controller_diagram`)::
 
 The master's ordering (:mod:`toolkit.fmi.cosim`) gives τ_k = g(x_c,k, y(t_k)) to the plant over
 [t_k, t_k+1] exactly as the monolithic diagram does, so the co-simulation reproduces
-:func:`~toolkit.models.wheeled_robot.fig1.run` up to floating-point round-off. The result is a
-SimResult under the signal contract (:mod:`.signals`): plant-side signals (Z, wheel_rates, q)
-come from the plant FMU, the others from the controller's Outports.
+:func:`~toolkit.models.wheeled_robot.fig1.run` up to floating-point round-off. The result holds
+the signals the Fig. 1 diagram records, with the components, units and descriptions of its ports
+(``build.diagram.recorded_info()``): those the plant block produces (Z, wheel_rates, q) come
+from the plant FMU, the others from the controller's Outports.
 
 ``fmucontainer`` (:func:`pack_container`, :func:`run_container`) steps its FMUs itself: each
 FMU's outputs are read *after* its doStep. Stepped in sequence (controller, then plant), the
@@ -59,12 +60,9 @@ from toolkit.result import SimResult
 from . import fig1
 from .fig1 import LAW, PLANT, Fig1Build
 from .scenario import Scenario
-from .signals import SIGNALS, clearance_info
 
 #: How the controller takes part in a co-simulation.
 CONTROLLER_AS = ("compiled", "fmu")
-#: Contract signals read from the plant FMU (the rest come from the controller).
-PLANT_SIGNALS = ("Z", "wheel_rates", "q")
 #: Participant names (also the prefixes of variables in connections and container outputs).
 PLANT_PARTICIPANT, CONTROLLER_PARTICIPANT = "plant", "controller"
 #: Suffix of the held (one-sample delayed) copy of every controller output.
@@ -82,10 +80,27 @@ def check_controller_as(value: str) -> str:
     return text
 
 
-def controller_signals(n_obstacles: int) -> dict[str, str]:
-    """``{contract signal: diagram signal}`` of the signals the controller side records."""
-    return {name: ref for name, ref in fig1.recorded_signals(n_obstacles).items()
-            if name not in PLANT_SIGNALS}
+def _source(name: str, ref: str) -> tuple[str, str]:
+    """``(block, port)`` of the recorded signal ``name`` = ``"block.port"``."""
+    block, port = ref.split(".", 1)
+    if "[" in port:
+        raise ScenarioError(f"recorded signal {name!r} = {ref!r}: a co-simulation records whole "
+                            f"ports; record {block}.{port.split('[')[0].strip()} instead")
+    return block, port
+
+
+def plant_signals(build: Fig1Build) -> dict[str, str]:
+    """``{recorded signal: "plant.port"}`` of the recorded signals the plant block produces
+    (in a co-simulation they come from the plant FMU)."""
+    return {name: ref for name, ref in build.diagram.recorded.items()
+            if _source(name, ref)[0] == PLANT}
+
+
+def controller_signals(build: Fig1Build) -> dict[str, str]:
+    """``{recorded signal: "block.port"}`` of the recorded signals every other block produces
+    (the controller side of the cut)."""
+    return {name: ref for name, ref in build.diagram.recorded.items()
+            if _source(name, ref)[0] != PLANT}
 
 
 # ---------------------------------------------------------------------------------- diagram
@@ -123,7 +138,7 @@ def controller_diagram(build: Fig1Build) -> Diagram:
         if c.src.block == PLANT:
             src = f"{c.src.port}.y" + (str(c.src)[len(c.src.port_name):] if c.src.sliced else "")
         d.connect(src, str(c.dst))
-    sources = {TAU_PORT: TAU_SOURCE, **controller_signals(len(build.scenario.obstacles))}
+    sources = {TAU_PORT: TAU_SOURCE, **controller_signals(build)}
     for name, ref in sources.items():
         block, port = ref.split(".", 1)
         spec = full.blocks[block].outputs[port]
@@ -251,32 +266,22 @@ def connections(build: Fig1Build, flat: FlatDiagram, *, held: bool = False
 
 
 # --------------------------------------------------------------------------------- results
-def _contract_info(name: str, n_obstacles: int):
-    return clearance_info(n_obstacles) if name == "clearance" else SIGNALS[name]
-
-
-def _under_contract(result: SimResult, n_obstacles: int) -> SimResult:
-    """Give every signal the contract's SignalInfo (checking widths and units agree)."""
-    for name in result.names:
-        contract = _contract_info(name, n_obstacles)
-        got = result.info[name]
-        if got.width != contract.width or (any(got.units) and got.units != contract.units):
-            raise ScenarioError(
-                f"co-simulated signal {name}: {got.width} components in {got.units}, the signal "
-                f"contract says {contract.width} in {contract.units}; fix the FMU variables or "
-                "models/wheeled_robot/signals.py")
-        result.info[name] = contract
-    return result
+def _as_recorded(result: SimResult, build: Fig1Build) -> SimResult:
+    """``result`` with the components, units and descriptions the diagram's ports give its
+    signals (the FMU variables name them after the plant's model variables)."""
+    info = build.diagram.recorded_info()
+    return SimResult(result.time, result.data, {name: info[name] for name in result.names},
+                     result.metadata)
 
 
 def _record(build: Fig1Build) -> dict[str, tuple[str, object]]:
-    """The contract signals, in the order of fig1.run: plant side from the plant FMU."""
+    """The recorded signals, in the order of fig1.run: the plant's from the plant FMU."""
     plant = build.diagram.blocks[PLANT]
+    on_plant = plant_signals(build)
     record = {}
-    for name in fig1.recorded_signals(len(build.scenario.obstacles)):
-        if name in PLANT_SIGNALS:
-            # The plant block's output ports carry the contract's names (fig1.RECORDED).
-            port = fig1.RECORDED[name].split(".", 1)[1]
+    for name, ref in build.diagram.recorded.items():
+        if name in on_plant:
+            port = _source(name, ref)[1]
             record[name] = (PLANT_PARTICIPANT, list(plant.output_variables(port)))
         else:
             record[name] = (CONTROLLER_PARTICIPANT, name)
@@ -298,7 +303,8 @@ def run(scenario: Scenario | str | Path, controller: str, *, fmi_version: int = 
     ``fmi_version`` (2 or 3) is that of the FMUs; ``controller_as`` is ``"compiled"`` (the
     controller's step in process) or ``"fmu"`` (the controller as a second FMU). ``duration``
     [s], ``overrides``, ``progress`` and ``on_chunk`` as in :func:`fig1.run`. Returns the
-    SimResult of the signal contract; ``metadata["cosimulation"]`` names the participants.
+    SimResult of the diagram's recorded signals (as :func:`fig1.run`);
+    ``metadata["cosimulation"]`` names the participants.
     """
     version = check_fmi_version(fmi_version)
     how = check_controller_as(controller_as)
@@ -316,18 +322,17 @@ def run(scenario: Scenario | str | Path, controller: str, *, fmi_version: int = 
     else:
         ctrl = FmuParticipant(CONTROLLER_PARTICIPANT, controller_fmu(build, version),
                               start=controller_start(build, flat))
-    n_obstacles = len(scen.obstacles)
     metadata = dict(build.metadata, scenario=scen.metadata(), controller_as=how,
                     fmi_version=version)
     sink = None
     if on_chunk is not None:
         def sink(part: SimResult) -> None:
-            on_chunk(_under_contract(part, n_obstacles))
+            on_chunk(_as_recorded(part, build))
     result = cosimulate([plant, ctrl], connections(build, flat),
                         step_size=scen.sample_time, duration=scen.duration,
                         record=_record(build), progress=progress, on_chunk=sink,
                         metadata=metadata, name=f"{build.diagram.name} co-simulation")
-    return _under_contract(result, n_obstacles)
+    return _as_recorded(result, build)
 
 
 # ------------------------------------------------------------------------------- container
@@ -352,7 +357,7 @@ def _output_of_state(model, name: str) -> str:
 
 
 def container_signals(build: Fig1Build, flat: FlatDiagram) -> dict[str, list[tuple[str, str]]]:
-    """Per contract signal, its container outputs as ``(exposed name, "fmu.variable")`` pairs.
+    """Per recorded signal, its container outputs as ``(exposed name, "fmu.variable")`` pairs.
 
     Plant-side signals read plant outputs (a state through the output equal to it); the
     controller side reads the held outputs. Exposed names are ``plant_<var>`` and
@@ -400,7 +405,7 @@ def pack(scenario: Scenario | str | Path, controller: str = "enn_fpd", *,
 def run_container(scenario: Scenario | str | Path, controller: str, *, fmi_version: int = 3,
                   duration: float | None = None, overrides: Mapping | None = None,
                   container: ContainerBuild | None = None) -> SimResult:
-    """Simulate the :func:`pack`-ed container with fmpy; the SimResult of the signal contract.
+    """Simulate the :func:`pack`-ed container with fmpy; the SimResult of the recorded signals.
 
     fmpy records the container's outputs at t_0 .. t_N. Plant-side signals at t_k are row k;
     the controller's held outputs at t_k+1 are its signals of t_k, so they are taken from row
@@ -425,18 +430,18 @@ def run_container(scenario: Scenario | str | Path, controller: str, *, fmi_versi
     data = {name: np.column_stack([raw[exposed][rows[source.split(".")[0]], 0]
                                    for exposed, source in pairs])
             for name, pairs in signals.items()}
-    n_obstacles = len(scen.obstacles)
-    info = {name: _contract_info(name, n_obstacles) for name in data}
+    info = build.diagram.recorded_info()
     metadata = dict(build.metadata, scenario=scen.metadata(), engine="fmucontainer via fmpy",
                     container={"path": str(container.path),
                                "description": str(container.description),
                                "fmi_version": version, "order": list(container.order),
                                "mode": "sequential" if container.sequential else "parallel"})
-    return SimResult(raw.time[:n], data, info, metadata)
+    return SimResult(raw.time[:n], data, {name: info[name] for name in data}, metadata)
 
 
-__all__ = ["CONTROLLER_AS", "PLANT_SIGNALS", "HELD", "check_controller_as",
-           "check_fmi_version", "controller_signals", "controller_diagram", "controller_flat",
+__all__ = ["CONTROLLER_AS", "HELD", "check_controller_as",
+           "check_fmi_version", "plant_signals", "controller_signals", "controller_diagram",
+           "controller_flat",
            "controller_vectors", "fmu_dir", "plant_fmu", "controller_fmu", "plant_start",
            "controller_start", "connections", "run", "container_path", "container_signals",
            "pack", "run_container"]

@@ -38,8 +38,11 @@ axle midpoint P0 in the derived plant, P_d in the paper plant) | ``reference.phi
 heading; path reference only) | ``enn_position.w`` (147), ``.c`` (8), ``.phi_filt`` (3) |
 ``enn_force.w``, ``.c``, ``.phi_filt``.
 
-A run records exactly the signals of :mod:`.signals` (names, components, units, descriptions)
-and the metadata keys ``scenario``, ``controller``, ``path``, ``robot`` and ``sample_time``.
+A run records the signals :func:`assemble` names with ``Diagram.record`` (:func:`_record`);
+their components, units and descriptions are those of the block ports they come from
+(``build.diagram.recorded_info()``), and the same names, units and descriptions are the CSV
+columns, the SimResult signals and the outputs of the diagram's FMU. A run also carries the
+metadata keys of :data:`.signals.METADATA_KEYS`.
 """
 
 from __future__ import annotations
@@ -60,7 +63,7 @@ import numpy as np
 
 from toolkit.blocks.plant import PlantBlock, PortSpec
 from toolkit.diagram import INTEGRATORS, Diagram, FlatDiagram
-from toolkit.errors import DiagramError, ScenarioError, ToolkitError, ToolkitWarning
+from toolkit.errors import ScenarioError, ToolkitError, ToolkitWarning
 from toolkit.model import did_you_mean
 from toolkit.parameters import key_line
 from toolkit.result import SimResult
@@ -75,7 +78,6 @@ from .elman import OUTPUT_MODES, layout_for
 from .path import sample_path, segment_slots
 from .plant import VARIANTS, controller_model, wheeled_robot_plant
 from .scenario import DEFAULT_OPTIONS, SELECTIONS, Scenario, load_scenario
-from .signals import SIGNALS, clearance_info
 
 #: The controller configurations of the paper's comparison (spec §7).
 CONTROLLERS = ("pd", "fpd", "enn_pd", "enn_fpd")
@@ -95,17 +97,6 @@ PLANT, REFERENCE, FORCE_REFERENCE, FORCE_FIELD = "plant", "reference", "force_re
 SWITCH, ERRORS, LAW = "switch", "errors", "law"
 FUZZY_POSITION, FUZZY_FORCE = "fuzzy_position", "fuzzy_force"
 ENN_POSITION, ENN_FORCE = "enn_position", "enn_force"
-
-#: Recorded signal (the :mod:`.signals` contract) -> diagram signal it is read from.
-RECORDED = {
-    "Z": f"{PLANT}.Z", "Z_d": f"{REFERENCE}.Z_d", "Zdot": f"{ERRORS}.Zdot",
-    "Zdot_d": f"{REFERENCE}.Zdot_d", "F": f"{FORCE_FIELD}.F", "F_d": f"{FORCE_REFERENCE}.F_d",
-    "tau": f"{LAW}.tau", "S": f"{SWITCH}.S", "Phi_P": f"{ENN_POSITION}.Phi",
-    "Phi_F": f"{ENN_FORCE}.Phi", "Kp_P": f"{FUZZY_POSITION}.Kp", "Kd_P": f"{FUZZY_POSITION}.Kd",
-    "Kp_F": f"{FUZZY_FORCE}.Kp", "Kd_F": f"{FUZZY_FORCE}.Kd", "q": f"{PLANT}.q",
-    "wheel_rates": f"{PLANT}.wheel_rates",
-}
-CLEARANCE_SIGNAL = f"{FORCE_FIELD}.clearance"
 
 TASK_POINTS = ("P_d", "P0")
 C_HAT_CHOICES = ("zero", "model")
@@ -282,8 +273,8 @@ class Fig1Build:
 
     ``structure`` is hashable and equal for two builds exactly when their flattened steps are
     the same Function (only parameters and initial states may differ; the diagram's display
-    name is not part of it, its ``code_name`` is derived from it); ``metadata`` holds the run
-    metadata of the signal contract (scenario, controller, path, robot).
+    name is not part of it, its ``code_name`` is derived from it); ``metadata`` holds the
+    metadata of a run (scenario, controller, path, robot; see :data:`.signals.METADATA_KEYS`).
     """
 
     diagram: Diagram
@@ -402,11 +393,14 @@ def assemble(scenario: Scenario | str | Path, controller: str = "enn_fpd",
     plant = PlantBlock(
         PLANT, plant_model, inputs={"tau": ["tau_R", "tau_L"]},
         outputs={
-            "Z": PortSpec(z_outputs + ["phi_task"], ("x", "y", "phi"), SIGNALS["Z"].description),
+            "Z": PortSpec(z_outputs + ["phi_task"], ("x", "y", "phi"),
+                          "task-point pose (point P_d, or P0 with option task_point, and "
+                          "heading)"),
             "wheel_rates": PortSpec(["wheel_rate_R", "wheel_rate_L"], ("R", "L"),
-                                    SIGNALS["wheel_rates"].description),
+                                    "wheel angular rates"),
             "q": PortSpec(["x_axle", "y_axle", "phi", "theta_R", "theta_L"],
-                          ("x", "y", "phi", "theta_R", "theta_L"), SIGNALS["q"].description),
+                          ("x", "y", "phi", "theta_R", "theta_L"),
+                          "plant configuration: axle midpoint (x, y), heading, wheel angles"),
         },
         x0=_start_configuration(scenario, heading, opt["plant_variant"], opt["task_point"],
                                 plant_values))
@@ -427,12 +421,13 @@ def assemble(scenario: Scenario | str | Path, controller: str = "enn_fpd",
         SelectionSwitch(SWITCH, scenario.mode, scenario.selection),
         TaskErrors(ERRORS, geometry=geometry, stiffness=k_e),
         FuzzyGainScheduler(FUZZY_POSITION, error_scale=POSITION_ERROR_SCALE,
-                           rate_scale=POSITION_RATE_SCALE, **gains),
+                           rate_scale=POSITION_RATE_SCALE, branch="position", **gains),
         ElmanCompensator(ENN_POSITION, seed=opt["enn_seed_position"],
                          error_scale=POSITION_ERROR_SCALE, rate_scale=POSITION_RATE_SCALE,
-                         **enn),
-        FuzzyGainScheduler(FUZZY_FORCE, **gains, **force_units),
-        ElmanCompensator(ENN_FORCE, seed=opt["enn_seed_force"], **enn, **force_units),
+                         branch="position", **enn),
+        FuzzyGainScheduler(FUZZY_FORCE, branch="force", **gains, **force_units),
+        ElmanCompensator(ENN_FORCE, seed=opt["enn_seed_force"], branch="force", **enn,
+                         **force_units),
         HybridForcePositionLaw(LAW, ctrl.D_hat, C_hat=opt["C_hat"],
                                C_hat_coefficient=ctrl.coriolis_coefficient,
                                h_hat=opt["load"], h_ff=opt["h_ff"], stiffness=k_e,
@@ -444,8 +439,7 @@ def assemble(scenario: Scenario | str | Path, controller: str = "enn_fpd",
                       f"{scenario.name} ({scenario.mode}, {scenario.reference} reference)")
     diagram.add(*blocks)
     _wire(diagram, scenario)
-    for name, source in recorded_signals(len(obstacles)).items():
-        diagram.record(name, source)   # what a run records, and the outputs of its FMU
+    _record(diagram)
     diagram.check()
 
     structure = _structure(diagram, scenario)
@@ -506,6 +500,23 @@ def _wire(d: Diagram, scenario: Scenario) -> None:
     c(f"{LAW}.tau", f"{PLANT}.tau")
 
 
+def _record(d: Diagram) -> None:
+    """Name the signals a run records (and the outputs of the diagram's FMU) by the names the
+    metrics, figures, report and Rerun layout use; their components, units and descriptions are
+    the ports' (the clearance to each obstacle only where there are obstacles)."""
+    for name, source in (
+            ("Z", f"{PLANT}.Z"), ("Z_d", f"{REFERENCE}.Z_d"), ("Zdot", f"{ERRORS}.Zdot"),
+            ("Zdot_d", f"{REFERENCE}.Zdot_d"), ("F", f"{FORCE_FIELD}.F"),
+            ("F_d", f"{FORCE_REFERENCE}.F_d"), ("tau", f"{LAW}.tau"), ("S", f"{SWITCH}.S"),
+            ("Phi_P", f"{ENN_POSITION}.Phi"), ("Phi_F", f"{ENN_FORCE}.Phi"),
+            ("Kp_P", f"{FUZZY_POSITION}.Kp"), ("Kd_P", f"{FUZZY_POSITION}.Kd"),
+            ("Kp_F", f"{FUZZY_FORCE}.Kp"), ("Kd_F", f"{FUZZY_FORCE}.Kd"), ("q", f"{PLANT}.q"),
+            ("wheel_rates", f"{PLANT}.wheel_rates")):
+        d.record(name, source)
+    if "clearance" in d.blocks[FORCE_FIELD].outputs:
+        d.record("clearance", f"{FORCE_FIELD}.clearance")
+
+
 def _structure(d: Diagram, scenario: Scenario) -> tuple:
     """Everything the step Function depends on besides parameter and initial-state values (the
     path's segment tables are parameters sized by the obstacle count, part of the layout)."""
@@ -542,8 +553,9 @@ _FLAT_CACHE: "OrderedDict[tuple, FlatDiagram]" = OrderedDict()
 
 
 def _flat_of(build: Fig1Build, progress: bool = False) -> FlatDiagram:
-    """The flattened step of ``build``'s structure, under ``build``'s diagram name (the copy
-    shares the step and its compiled library with every build of the structure)."""
+    """The flattened step of ``build``'s structure, under ``build``'s diagram name and with the
+    signals it records (the copy shares the step and its compiled library with every build of
+    the structure)."""
     flat = _FLAT_CACHE.get(build.structure)
     if flat is None:
         started = time.perf_counter()
@@ -560,8 +572,11 @@ def _flat_of(build: Fig1Build, progress: bool = False) -> FlatDiagram:
             _FLAT_CACHE.popitem(last=False)
     else:
         _FLAT_CACHE.move_to_end(build.structure)
-    if (flat.name, flat.description) != (build.diagram.name, build.diagram.description):
-        flat = replace(flat, name=build.diagram.name, description=build.diagram.description)
+    if (flat.name, flat.description, list(flat.recorded.items())) != \
+            (build.diagram.name, build.diagram.description, list(build.diagram.recorded.items())):
+        # What a diagram records selects columns of the step's signals, not the step itself.
+        flat = replace(flat, name=build.diagram.name, description=build.diagram.description,
+                       recorded=dict(build.diagram.recorded))
     return flat
 
 
@@ -633,29 +648,6 @@ def experiment(scenario: Scenario | str | Path, controller: str = "enn_fpd", *,
     return Experiment(build.structure, flat, x0, p, build)
 
 
-def recorded_signals(n_obstacles: int) -> dict[str, str]:
-    """``{contract signal name: diagram signal}`` for a scenario with ``n_obstacles``."""
-    record = dict(RECORDED)
-    if n_obstacles:
-        record["clearance"] = CLEARANCE_SIGNAL
-    return record
-
-
-def _with_contract_info(result: SimResult) -> SimResult:
-    """Give every signal the contract's SignalInfo (checking components and units agree)."""
-    for name in result.names:
-        contract = (clearance_info(result.info[name].width) if name == "clearance"
-                    else SIGNALS[name])
-        got = result.info[name]
-        if (got.components, got.units) != (contract.components, contract.units):
-            raise DiagramError(
-                f"signal {name}: the diagram gives components {got.components} in "
-                f"{got.units}, the signal contract says {contract.components} in "
-                f"{contract.units}; fix the block port or models/wheeled_robot/signals.py")
-        result.info[name] = contract
-    return result
-
-
 def run(scenario: Scenario | str | Path | Fig1Build, controller: str, *,
         duration: float | None = None,
         overrides: dict | None = None, progress: bool = True,
@@ -666,7 +658,8 @@ def run(scenario: Scenario | str | Path | Fig1Build, controller: str, *,
     (``{"enn_learning_rate": 0.005}``, see :func:`with_overrides`). The task point starts at
     the scenario's start pose, at rest. ``progress`` shows a status line on stderr;
     ``on_chunk(part)`` receives each chunk of new samples (e.g. a Rerun live sink). Returns the
-    :class:`SimResult` of the signal contract (:mod:`.signals`). ``scenario`` may also be the
+    :class:`SimResult` of the diagram's recorded signals (:func:`_record`), with the
+    components, units and descriptions of their ports. ``scenario`` may also be the
     :class:`Fig1Build` of an earlier :func:`assemble` (built with this ``controller`` and its
     overrides), so that a caller who checked the build first does not build (and warn) twice.
     """
@@ -674,14 +667,8 @@ def run(scenario: Scenario | str | Path | Fig1Build, controller: str, *,
     build, flat, x0, p = exp.build, exp.flat, exp.x0, exp.p
     scen = build.scenario if duration is None else build.scenario.with_duration(duration)
     metadata = dict(build.metadata, scenario=scen.metadata())
-    chunk_sink = None
-    if on_chunk is not None:
-        def chunk_sink(part: SimResult) -> None:
-            on_chunk(_with_contract_info(part))
-    result = simulate(flat, duration=scen.duration, x0=x0, p=p,
-                      record=recorded_signals(len(scen.obstacles)), progress=progress,
-                      on_chunk=chunk_sink, metadata=metadata)
-    return _with_contract_info(result)
+    return simulate(flat, duration=scen.duration, x0=x0, p=p, record=flat.recorded,
+                    progress=progress, on_chunk=on_chunk, metadata=metadata)
 
 
 def diagram_svg(scenario: Scenario | str | Path, path: Path | str) -> Path:
@@ -694,8 +681,7 @@ def connection_table(scenario: Scenario | str | Path) -> str:
     return build_diagram(scenario).connection_table()
 
 
-__all__ = ["CONTROLLERS", "CONFIGURATIONS", "CONTROLLER_DESCRIPTIONS", "RECORDED", "Fig1Build",
+__all__ = ["CONTROLLERS", "CONFIGURATIONS", "CONTROLLER_DESCRIPTIONS", "Fig1Build",
            "Experiment", "experiment", "assemble", "build_diagram", "flat_diagram", "run",
            "run_vectors", "diagram_svg",
-           "connection_table", "check_controller", "check_options", "with_overrides",
-           "recorded_signals"]
+           "connection_table", "check_controller", "check_options", "with_overrides"]
