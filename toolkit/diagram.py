@@ -56,7 +56,7 @@ from toolkit.blocks.library import Inport, Outport
 from toolkit.diagram_render import write_svg
 from toolkit.errors import DiagramError
 from toolkit.graph import depth_first
-from toolkit.layout import Layout, Slot
+from toolkit.layout import Layout, Slot, signal_info
 from toolkit.layout import build_layout as _layout
 from toolkit.names import check_prefix_name, did_you_mean
 from toolkit.result import SignalInfo
@@ -210,13 +210,8 @@ class FlatDiagram:
             cols = np.concatenate([np.arange(a, b) for a, b in self.outport_sources[ref]])
             return cols, self.outputs[ref].info()
         slot, a, b = self.signals.locate(ref)
-        if (a, b) == (slot.start, slot.stop):
-            return np.arange(a, b), slot.info()
-        i, j = a - slot.start, b - slot.start
-        comps = slot.components()[i:j] if slot.width > 1 else ("",)
-        if len(comps) == 1 and not slot.labels:
-            comps = ("",)
-        return np.arange(a, b), SignalInfo(ref, tuple(comps), slot.units[i:j], slot.description)
+        return np.arange(a, b), signal_info(ref, slot.labels, slot.units, slot.description,
+                                            a - slot.start, b - slot.start)
 
     def summary(self) -> str:
         """A short text of the layouts (sizes and names)."""
@@ -359,6 +354,21 @@ class Diagram:
         self._endpoint(source, "source", where)
         self.recorded[name] = source
         return self
+
+    def recorded_info(self) -> dict[str, SignalInfo]:
+        """``{name: SignalInfo}`` of every recorded signal (:meth:`record`), in record order.
+
+        Components, units and description are those of the output port it records (the block's
+        declaration, sliced as recorded): the same a run's SimResult, its CSV header and the
+        diagram's FMU outputs carry, known without flattening the diagram.
+        """
+        info = {}
+        for name, source in self.recorded.items():
+            ep = self._endpoint(source, "source", f"diagram {self.name!r}: recorded {name!r}")
+            port = self.blocks[ep.block].outputs[ep.port]
+            info[name] = signal_info(name, port.labels, port.units(), port.description,
+                                     ep.start, ep.stop)
+        return info
 
     # ------------------------------------------------------------------------------ checks
     def drivers(self, block: str, port: str) -> list[Connection]:

@@ -61,7 +61,23 @@ class Slot:
 
     def info(self, name: str | None = None) -> SignalInfo:
         """This slot as a :class:`SignalInfo` (optionally under another name)."""
-        return SignalInfo(name or self.name, self.components(), self.units, self.description)
+        return signal_info(name or self.name, self.labels, self.units, self.description)
+
+
+def signal_info(name: str, labels: Sequence[str], units: Sequence[str], description: str,
+                start: int = 0, stop: int | None = None) -> SignalInfo:
+    """The :class:`SignalInfo` ``name`` of components ``start:stop`` (default: all) of a port or
+    slot with these component ``labels`` (``()``: unlabelled) and per-component ``units``. A
+    slice keeps the labels (or indices) of its components; one unlabelled component of a
+    vector is a scalar (component ``""``)."""
+    width = len(units)
+    stop = width if stop is None else stop
+    comps = component_labels(labels, width)
+    if (start, stop) != (0, width):
+        comps = comps[start:stop]
+        if len(comps) == 1 and not labels:
+            comps = ("",)
+    return SignalInfo(name, tuple(comps), tuple(units[start:stop]), description)
 
 
 class Layout:
