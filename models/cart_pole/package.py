@@ -14,11 +14,12 @@ EXPERIMENTS = Path(__file__).resolve().parent / "experiments"
 
 
 def package() -> ModelPackage:
-    """The cart–pole as a model package: the plant, the balance loop, three experiments."""
+    """The cart–pole as a model package: plant, balance loop, three experiments, report."""
     from toolkit.models.cart_pole.control import balance_diagram, balance_metrics
     from toolkit.models.cart_pole.plant import cart_pole_plant
+    from toolkit.models.cart_pole.report import write_report
 
     return ModelPackage(
         "cart_pole", "inverted pendulum on a cart, balanced by LQR state feedback",
         models={"cart_pole": cart_pole_plant}, diagrams={"balance": balance_diagram},
-        experiments=EXPERIMENTS, metrics=balance_metrics)
+        experiments=EXPERIMENTS, metrics=balance_metrics, report=write_report)
