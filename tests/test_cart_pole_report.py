@@ -11,7 +11,9 @@ import pytest
 
 from toolkit import metrics
 from toolkit.cli import main
-from toolkit.models.cart_pole.control import POLE_BAND, linearization, lqr_gain
+from toolkit.linearize import linearize
+from toolkit.models.cart_pole.control import (POLE_BAND, balance_diagram, linearization,
+                                              lqr_gain)
 from toolkit.models.cart_pole.plant import cart_pole_plant
 from toolkit.models.cart_pole.report import (MARKDOWN, number, response_start,
                                              textbook_difference)
@@ -81,6 +83,10 @@ def test_the_design_numbers_are_the_packages(report):
     assert f"{number(closed[0].real)}, " in text.split("Closed-loop poles")[1].split("\n")[0]
     assert all(z.real < 0 for z in closed)
     assert "all in the left half plane" in text
+    sampled = linearize(balance_diagram())
+    radius = np.max(np.abs(np.linalg.eigvals(sampled.A)))
+    assert radius < 1
+    assert f"spectral radius {number(radius)} (< 1: stable)" in text
     worst = textbook_difference()
     assert worst <= 1e-12
     assert f"= {number(worst)} (within 1e-12)" in text

@@ -140,6 +140,14 @@ def design() -> Design:
     return Design(lin, np.atleast_2d(np.asarray(lqr_gain(plant), dtype=float)))
 
 
+def sampled_closed_loop() -> LinearSystem:
+    """The balance diagram as built from library blocks (nominal plant, no experiment),
+    linearized at the upright rest as the sampled system it runs as (Ts = its sample time)."""
+    from toolkit.models.cart_pole.control import balance_diagram
+
+    return linearize(balance_diagram())
+
+
 # ------------------------------------------------------------------------------- experiments
 def response_start(experiment: Experiment) -> float:
     """Time [s] the response metrics start from: the last change of the disturbance (the end
@@ -295,6 +303,16 @@ def _write(out: Path, rerun: bool) -> list[Path]:
     doc.paragraph(f"Closed-loop poles of A − B_F K [1/s]: {_pole_list(closed)} — "
                   f"{'all in the left half plane' if np.all(closed.real < 0) else 'NOT stable'}"
                   ".")
+    sampled = sampled_closed_loop()
+    z = sampled.poles()
+    radius = float(np.max(np.abs(z)))
+    doc.paragraph(f"The loop as built from library blocks (diagram `{DIAGRAM}`), linearized by "
+                  f"`toolkit.linearize` as the sampled system it runs as (Ts = "
+                  f"{sampled.sample_time:g} s): z-plane poles {_pole_list(z)}, spectral radius "
+                  f"{number(radius)} ({'< 1: stable' if radius < 1 else '≥ 1: NOT stable'}); "
+                  f"as s-plane poles ln(z)/Ts: {_pole_list(np.log(z) / sampled.sample_time)} "
+                  "[1/s]; they differ from the continuous design above because the loop holds "
+                  "the force over each step.")
 
     doc.heading("Experiments")
     doc.paragraph(f"Each experiment runs the diagram `{DIAGRAM}` through "
@@ -360,6 +378,7 @@ def _write(out: Path, rerun: bool) -> list[Path]:
 
 
 __all__ = ["MARKDOWN", "number", "derived_equations", "textbook_difference", "Design", "design",
+           "sampled_closed_loop",
            "response_start", "window", "run_metrics", "run_experiment", "FmuCheck", "FMU_OUTPUTS",
            "fmu_check",
            "rerun_layout", "write_report"]
