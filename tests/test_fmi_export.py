@@ -42,6 +42,7 @@ def test_archive_layout(case, version):
     sources = {n.split("/", 1)[1] for n in names if n.startswith("sources/")}
     expected = {"fmu_core.c", "fmu_core.h", f"fmi{version}_functions.c", "fmu_model.h",
                 f"{ident}_functions.c", f"{ident}_functions.h",
+                f"{ident}_derivatives.c", f"{ident}_derivatives.h",
                 f"fmi{version}Functions.h", f"fmi{version}FunctionTypes.h",
                 "fmi2TypesPlatform.h" if version == 2 else "fmi3PlatformTypes.h"}
     if version == 3:

@@ -1,9 +1,12 @@
 """C code generation and compilation of casadi Functions, with a content-hash cache.
 
 ``generate_c`` writes one translation unit (``NAME.c`` + ``NAME.h``) holding several Functions;
-``compile_shared`` turns C sources into a shared library with the system compiler (``CC`` is
-respected), caching by a hash of the sources, the compiler's identity and the flags; and
-``load_functions`` loads the compiled Functions back through ``casadi.external``.
+``compile_shared`` turns C sources (and object files) into a shared library with the system
+compiler (``CC`` is respected), caching by a hash of the sources, the compiler's identity and the
+flags; ``compile_object`` compiles one source into an object file under the same cache, so code
+shared by several libraries (an FMU's model code, linked with each FMI version's runtime) is
+compiled once; and ``load_functions`` loads the compiled Functions back through
+``casadi.external``.
 
 Generated C is byte-identical for identical Functions (CasADi's generator is deterministic and we
 add nothing time- or path-dependent).
@@ -18,8 +21,10 @@ compiled (e.g. a long simulation of a large closed-loop step) may pass ``opt_fla
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
+import re
 import shlex
 import shutil
 import subprocess
@@ -168,6 +173,13 @@ def find_compiler(cc: str | None = None) -> list[str]:
 
 
 def _compiler_identity(cmd: list[str]) -> str:
+    return _identity_of(tuple(cmd))
+
+
+@functools.lru_cache(maxsize=8)
+def _identity_of(cmd: tuple[str, ...]) -> str:
+    # Once per process and compiler: an export asks for it for every object it links.
+    cmd = list(cmd)
     try:
         res = subprocess.run(cmd + ["--version"], capture_output=True, text=True, timeout=30)
         return (res.stdout.splitlines() or [""])[0]
@@ -175,63 +187,153 @@ def _compiler_identity(cmd: list[str]) -> str:
         raise CodegenError(f"C compiler {cmd[0]!r} does not run: {exc}") from None
 
 
-def compile_shared(sources: Iterable[Path | str], name: str, *, cc: str | None = None,
-                   opt_flags: Sequence[str] | None = None, extra_flags: Sequence[str] = (),
-                   include_dirs: Sequence[Path | str] = (), cache_dir: Path | str | None = None,
-                   ) -> SharedLibrary:
-    """Compile C ``sources`` into ``lib<name>.so`` under the cache, or reuse a cached build.
+_QUOTED_INCLUDE = re.compile(rb'^[ \t]*#[ \t]*include[ \t]*"([^"]+)"', re.MULTILINE)
 
-    The cache key hashes every source's bytes, every header in ``include_dirs`` next to them,
-    the compiler's identity and all flags, so any change rebuilds and nothing stale is reused.
-    On failure the compiler's message is shown with the file at fault.
+
+def _quoted_headers(source: Path, include_dirs: Sequence[Path]) -> list[Path]:
+    """The local headers ``source`` includes with ``#include "..."``, recursively, in order.
+
+    Looked up as the compiler does: next to the including file, then in ``include_dirs``.
     """
-    sources = [Path(s) for s in sources]
-    for s in sources:
-        if not s.is_file():
-            raise CodegenError(f"C source {s} does not exist")
-    cmd = find_compiler(cc)
-    opt = tuple(opt_flags if opt_flags is not None else DEFAULT_OPT_FLAGS)
-    flags = opt + BASE_FLAGS + tuple(extra_flags)
-    incs = [Path(d) for d in include_dirs]
-    identity = _compiler_identity(cmd)
+    found: list[Path] = []
+    todo = [source]
+    while todo:
+        current = todo.pop(0)
+        for name in _QUOTED_INCLUDE.findall(current.read_bytes()):
+            for folder in [current.parent, *include_dirs]:
+                candidate = folder / name.decode()
+                if candidate.is_file():
+                    if candidate not in found:
+                        found.append(candidate)
+                        todo.append(candidate)
+                    break
+    return found
+
+
+def _cache_key(cmd: list[str], identity: str, flags: Sequence[str],
+               parts: Iterable[tuple[str, bytes]]) -> str:
     h = hashlib.sha256()
     h.update(identity.encode())
     h.update(" ".join(cmd).encode())
     h.update("\0".join(flags).encode())
-    for s in sources:
-        h.update(s.name.encode() + b"\0" + s.read_bytes())
-    for d in [s.parent for s in sources] + incs:
-        for hdr in sorted(Path(d).glob("*.h")):
-            h.update(hdr.name.encode() + b"\0" + hdr.read_bytes())
-    digest = h.hexdigest()
-    cache = Path(cache_dir) if cache_dir else build_dir() / "cache"
-    lib = cache / digest[:20] / f"lib{name}.so"
-    if lib.is_file():
-        return SharedLibrary(lib, digest, True, cmd[0], flags, identity)
-    lib.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=lib.parent, prefix=f".lib{name}.", suffix=".so")
+    for name, data in parts:
+        h.update(name.encode() + b"\0" + data)
+    return h.hexdigest()
+
+
+def _run_compiler(argv: list[str], target: Path, what: str, inputs: Sequence[Path]) -> None:
+    """Run the compiler ``argv`` writing ``target`` (atomically: temp file, then rename)."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.stem}.",
+                               suffix=target.suffix)
     os.close(fd)
-    argv = cmd + list(flags) + [f"-I{d}" for d in incs] + [str(s) for s in sources] + [
-        "-o", tmp, "-lm"]
-    source_bytes = sum(s.stat().st_size for s in sources)
+    argv = [*argv, "-o", tmp]
+    cmd = argv[0]
     try:
-        with BuildStatus(f"compiling lib{name}.so ({len(sources)} C file"
-                         f"{'s' if len(sources) != 1 else ''}, {source_bytes / 1e6:.1f} MB, "
-                         f"{' '.join([cmd[0], *opt])})"):
+        with BuildStatus(what):
             res = subprocess.run(argv, capture_output=True, text=True)
     except OSError as exc:
         Path(tmp).unlink(missing_ok=True)
-        raise CodegenError(f"C compiler {cmd[0]!r} could not be started: {exc}") from None
+        raise CodegenError(f"C compiler {cmd!r} could not be started: {exc}") from None
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
     if res.returncode != 0:
         Path(tmp).unlink(missing_ok=True)
         msg = (res.stderr or res.stdout).strip().splitlines()
         shown = "\n".join(msg[:40]) + (f"\n... ({len(msg) - 40} more lines)" if len(msg) > 40 else "")
         raise CodegenError(
-            f"compiling {', '.join(str(s) for s in sources)} failed (exit {res.returncode}) with\n"
+            f"compiling {', '.join(str(s) for s in inputs)} failed (exit {res.returncode}) with\n"
             f"  {' '.join(argv)}\n{shown}"
         )
     os.chmod(tmp, 0o777 & ~current_umask())   # mkstemp made it private to its owner
-    os.replace(tmp, lib)
+    os.replace(tmp, target)
+
+
+@dataclass(frozen=True)
+class ObjectFile:
+    """A compiled object file, and whether it came from the cache."""
+
+    path: Path
+    digest: str
+    cache_hit: bool
+    flags: tuple[str, ...]
+
+
+#: Flags every object file for a shared library needs.
+OBJECT_FLAGS: tuple[str, ...] = ("-fPIC", "-std=c99")
+
+
+def compile_object(source: Path | str, *, cc: str | None = None,
+                   opt_flags: Sequence[str] | None = None, extra_flags: Sequence[str] = (),
+                   include_dirs: Sequence[Path | str] = (), cache_dir: Path | str | None = None,
+                   ) -> ObjectFile:
+    """Compile one C ``source`` into a position-independent object file, or reuse a cached one.
+
+    The cache key hashes the source's bytes (not its name or folder), the local headers it
+    includes (``#include "..."``, recursively), the compiler's identity and all flags: the same
+    code generated under different names or folders compiles once. Link the object into a
+    library with ``compile_shared(..., objects=[obj.path])``.
+    """
+    source = Path(source)
+    if not source.is_file():
+        raise CodegenError(f"C source {source} does not exist")
+    cmd = find_compiler(cc)
+    opt = tuple(opt_flags if opt_flags is not None else DEFAULT_OPT_FLAGS)
+    flags = opt + OBJECT_FLAGS + tuple(extra_flags)
+    incs = [Path(d) for d in include_dirs]
+    identity = _compiler_identity(cmd)
+    parts = [("source", source.read_bytes())] + [
+        (hdr.name, hdr.read_bytes()) for hdr in _quoted_headers(source, incs)]
+    digest = _cache_key(cmd, identity, flags, parts)
+    cache = Path(cache_dir) if cache_dir else build_dir() / "cache"
+    obj = cache / digest[:20] / f"{source.stem}.o"
+    if obj.is_file():
+        return ObjectFile(obj, digest, True, flags)
+    _run_compiler(cmd + list(flags) + [f"-I{d}" for d in incs] + ["-c", str(source)], obj,
+                  f"compiling {source.name} ({source.stat().st_size / 1e6:.1f} MB, "
+                  f"{' '.join([cmd[0], *opt])})", [source])
+    return ObjectFile(obj, digest, False, flags)
+
+
+def compile_shared(sources: Iterable[Path | str], name: str, *, cc: str | None = None,
+                   opt_flags: Sequence[str] | None = None, extra_flags: Sequence[str] = (),
+                   include_dirs: Sequence[Path | str] = (), cache_dir: Path | str | None = None,
+                   objects: Sequence[Path | str] = ()) -> SharedLibrary:
+    """Compile C ``sources`` into ``lib<name>.so`` under the cache, or reuse a cached build.
+
+    ``objects`` (e.g. from :func:`compile_object`) are linked in as they are. The cache key
+    hashes every source's and object's bytes, every header in ``include_dirs`` and next to
+    the sources, the compiler's identity and all flags, so any change rebuilds and nothing
+    stale is reused. On failure the compiler's message is shown with the file at fault.
+    """
+    sources = [Path(s) for s in sources]
+    objects = [Path(o) for o in objects]
+    for s in sources + objects:
+        if not s.is_file():
+            raise CodegenError(f"{'C source' if s in sources else 'object file'} {s} does "
+                               "not exist")
+    cmd = find_compiler(cc)
+    opt = tuple(opt_flags if opt_flags is not None else DEFAULT_OPT_FLAGS)
+    flags = opt + BASE_FLAGS + tuple(extra_flags)
+    incs = [Path(d) for d in include_dirs]
+    identity = _compiler_identity(cmd)
+    parts = [(s.name, s.read_bytes()) for s in sources + objects]
+    for d in [s.parent for s in sources] + incs:
+        parts += [(hdr.name, hdr.read_bytes()) for hdr in sorted(Path(d).glob("*.h"))]
+    digest = _cache_key(cmd, identity, flags, parts)
+    cache = Path(cache_dir) if cache_dir else build_dir() / "cache"
+    lib = cache / digest[:20] / f"lib{name}.so"
+    if lib.is_file():
+        return SharedLibrary(lib, digest, True, cmd[0], flags, identity)
+    source_bytes = sum(s.stat().st_size for s in sources)
+    _run_compiler(cmd + list(flags) + [f"-I{d}" for d in incs] + [str(s) for s in sources]
+                  + [str(o) for o in objects] + ["-lm"], lib,
+                  f"compiling lib{name}.so ({len(sources)} C file"
+                  f"{'s' if len(sources) != 1 else ''}, {source_bytes / 1e6:.1f} MB"
+                  + (f", {len(objects)} object file{'s' if len(objects) != 1 else ''}"
+                     if objects else "") + f", {' '.join([cmd[0], *opt])})",
+                  sources + objects)
     return SharedLibrary(lib, digest, False, cmd[0], flags, identity)
 
 

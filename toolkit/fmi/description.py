@@ -94,6 +94,9 @@ class FmuSystem:
     dynamics: ca.Function
     output: ca.Function | None = None
     sample_time: float | None = None
+    #: Names the generated C (default: ``name``): systems of one structure share a code name,
+    #: so their FMUs share compiled model code (a diagram's ``FlatDiagram.c_name``).
+    code_name: str = ""
 
     def __post_init__(self):
         where = f"system {self.name}"
@@ -174,7 +177,7 @@ def system_from_model(model: FinalizedModel) -> FmuSystem:
 def sampled_system(name: str, step: ca.Function, *, states: Sequence[Variable],
                    inputs: Sequence[Variable], outputs: Sequence[Variable],
                    parameters: Sequence[Variable] = (), parameter_values: Sequence[float] = (),
-                   sample_time: float, description: str = "") -> FmuSystem:
+                   sample_time: float, description: str = "", code_name: str = "") -> FmuSystem:
     """A discrete-time :class:`FmuSystem`: ``step(t, x, u, p) -> (x_next, y, ...)`` every ``sample_time`` s.
 
     Extra outputs of ``step`` after ``y`` are ignored. The sizes of ``step``'s inputs and outputs
@@ -184,7 +187,7 @@ def sampled_system(name: str, step: ca.Function, *, states: Sequence[Variable],
         name=name, description=description, sampled=True, states=tuple(states),
         inputs=tuple(inputs), outputs=tuple(outputs), parameters=tuple(parameters),
         parameter_values=tuple(float(v) for v in parameter_values), dynamics=step,
-        output=None, sample_time=sample_time)
+        output=None, sample_time=sample_time, code_name=code_name)
 
 
 def _layout_variables(layout, kind: str, values) -> tuple[Variable, ...]:
@@ -243,7 +246,7 @@ def system_from_diagram(diagram) -> FmuSystem:
         t, x, u, p = (ca.SX.sym("t"), ca.SX.sym("x", flat.nx), ca.SX.sym("u", flat.nu),
                       ca.SX.sym("p", flat.n_params))
         x_next, y, signals = flat.step(t, x, u, p)
-        step = ca.Function(f"{flat.name}_with_recorded", [t, x, u, p],
+        step = ca.Function(f"{flat.c_name}_with_recorded", [t, x, u, p],
                            [x_next, ca.vertcat(y, signals[columns])], ["t", "x", "u", "p"],
                            ["x_next", "y"])
     # The step already has the runtime's argument order (t, x, u, p).
@@ -251,7 +254,7 @@ def system_from_diagram(diagram) -> FmuSystem:
         flat.name, step, states=_layout_variables(flat.states, "state", flat.x0),
         inputs=_layout_variables(flat.inputs, "input", flat.u0), outputs=outputs,
         parameters=params, parameter_values=[v.value for v in params],
-        sample_time=flat.sample_time, description=flat.description)
+        sample_time=flat.sample_time, description=flat.description, code_name=flat.c_name)
 
 
 def as_system(source) -> FmuSystem:
@@ -865,7 +868,8 @@ def render_model_header(md: ModelDescription, functions: dict[str, str],
     """The generated C header ``fmu_model.h``: sizes, value references, tables, Function names.
 
     ``functions`` maps runtime slots (``dynamics``, ``output``, ``rk4``, ``fwd``, ``adj``, plus
-    ``header``: the generated header to include) to the C names of the generated Functions;
+    ``header``: the generated header to include, or ``headers``: a list of them) to the C names
+    of the generated Functions;
     ``work`` holds the maximal casadi work sizes ``sz_arg``, ``sz_res``, ``sz_iw``, ``sz_w``.
     """
     s = md.sizes
@@ -878,7 +882,7 @@ def render_model_header(md: ModelDescription, functions: dict[str, str],
         "fmu_core.c only. */",
         f"#ifndef {guard}", f"#define {guard}", "",
         "#include <math.h>",
-        f'#include "{functions["header"]}"', "",
+        *(f'#include "{h}"' for h in functions.get("headers") or [functions["header"]]), "",
         f"#define FMU_MODEL_IDENTIFIER {_c_string(md.model_identifier)}",
         f"#define FMU_MODEL_NAME {_c_string(md.model_name)}",
         f"#define FMU_INSTANTIATION_TOKEN {_c_string(md.instantiation_token)}",

@@ -9,11 +9,17 @@ Steps (no network, no tool beyond the C compiler and the Python dependencies):
 1. :func:`toolkit.fmi.description.describe` builds the model description;
 2. :func:`fmu_functions` builds the casadi Functions the runtime calls (the model's ``ode`` and
    ``out``, one classic RK4 step, forward and reverse AD), generated to C by
-   :func:`toolkit.codegen.generate_c`;
-3. the generated header ``fmu_model.h``, the runtime of ``fmu/`` and the FMI headers shipped
-   with fmpy are gathered in ``sources/``; :func:`toolkit.codegen.compile_shared` compiles them
-   with hidden visibility, so only the FMI API is exported;
-4. ``modelDescription.xml`` (and ``sources/buildDescription.xml`` for FMI 3.0), the binary and
+   :func:`toolkit.codegen.generate_c` as two translation units: the model code
+   (``<id>_functions.c``) and its derivatives (``<id>_derivatives.c``);
+3. each unit is compiled once per structure into an object file cached by content
+   (:func:`toolkit.codegen.compile_object`): the Functions are named after the system's code
+   name (a diagram's structure, not its scenario), so FMI 2.0 and 3.0 of one structure, and
+   every parameter set or placement of it, share the two objects;
+4. the generated header ``fmu_model.h`` (values, tables), the runtime of ``fmu/`` and the FMI
+   headers shipped with fmpy are gathered in ``sources/``;
+   :func:`toolkit.codegen.compile_shared` compiles the runtime and links it with the model
+   objects, all with hidden visibility, so only the FMI API is exported;
+5. ``modelDescription.xml`` (and ``sources/buildDescription.xml`` for FMI 3.0), the binary and
    the sources are zipped (fixed timestamps: identical inputs give an identical archive) into a
    temporary file that is renamed into place.
 
@@ -23,15 +29,17 @@ exported as Co-Simulation only: each doStep of one sample time executes one step
 
 from __future__ import annotations
 
+import os
 import shutil
 import zipfile
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
 import fmpy
 
-from toolkit.codegen import compile_shared, generate_c
+from toolkit.codegen import ObjectFile, compile_object, compile_shared, generate_c
 from toolkit.errors import FmiError
 from toolkit.fmi.description import (FmuSystem, ModelDescription, as_system, describe,
                                      render_build_description, render_fmi2_xml, render_fmi3_xml,
@@ -48,6 +56,15 @@ RUNTIME_SOURCES = {2: "fmi2_functions.c", 3: "fmi3_functions.c"}
 CORE_FILES = ("fmu_core.c", "fmu_core.h")
 #: Only the FMI API leaves the shared library; everything else (runtime, casadi code) is hidden.
 VISIBILITY_FLAGS = ("-fvisibility=hidden",)
+#: Runtime slots whose Functions go into the derivative unit ``<id>_derivatives.c``.
+DERIVATIVE_SLOTS = ("fwd", "adj")
+#: Optimisation of the derivative unit. Measured by ``benchmarks/fmu_export.py`` on the Fig. 1
+#: closed loop (ENN + fuzzy, gcc 12): its forward and reverse AD (0.57 + 0.59 MB of C) compile
+#: in 3.5 + 2.9 s at -O0 against 23 + 41 s at -O1 (gcc's register allocation of long
+#: straight-line code); a directional derivative is asked for far less often than a step is
+#: taken, so the derivatives trade run time for a build an order of magnitude quicker. The
+#: model code (the step, RK4, ode, out) keeps the toolkit's default, -O1.
+DERIVATIVE_OPT_FLAGS = ("-O0",)
 # 1980-01-01, the earliest zip timestamp: the archive does not depend on when it was built.
 _ZIP_TIME = (1980, 1, 1, 0, 0, 0)
 
@@ -136,6 +153,44 @@ def fmu_functions(system: FmuSystem, identifier: str) -> dict[str, ca.Function]:
 
 
 
+@dataclass(frozen=True)
+class _ModelUnit:
+    """One translation unit of generated model code, as shipped and as compiled."""
+
+    functions: dict[str, ca.Function]  # by runtime slot
+    c_file: str  # its name in sources/
+    header: str
+    object: ObjectFile
+
+
+def _compile_model_code(system: FmuSystem, ident: str, sources: Path,
+                        cc: str | None) -> list[_ModelUnit]:
+    """Generate the model code and its derivatives, write them to ``sources/`` as
+    ``<ident>_functions.c/.h`` and ``<ident>_derivatives.c/.h``, and compile each (cached).
+
+    The code is generated under the system's code name, so its bytes (and the objects' cache
+    keys) do not depend on the FMU's identifier, the FMI version or the parameter values.
+    """
+    code_name = system.code_name or system.name
+    functions = fmu_functions(system, code_name)
+    groups = {"functions": {k: f for k, f in functions.items() if k not in DERIVATIVE_SLOTS},
+              "derivatives": {k: f for k, f in functions.items() if k in DERIVATIVE_SLOTS}}
+    generated = build_dir() / "fmu" / "code" / code_name
+    jobs = []
+    for unit, group in groups.items():
+        code = generate_c(list(group.values()), f"{code_name}_{unit}", generated)
+        for path, suffix in ((code.c_file, ".c"), (code.h_file, ".h")):
+            write_if_changed(sources / f"{ident}_{unit}{suffix}", path.read_bytes())
+        opt = DERIVATIVE_OPT_FLAGS if unit == "derivatives" else None
+        jobs.append((group, f"{ident}_{unit}", code.c_file, opt))
+    # The units are independent: compile them side by side (two cores halve a cold build).
+    with ThreadPoolExecutor(max_workers=min(len(jobs), os.cpu_count() or 1)) as pool:
+        objects = list(pool.map(lambda job: compile_object(
+            job[2], cc=cc, opt_flags=job[3], extra_flags=VISIBILITY_FLAGS), jobs))
+    return [_ModelUnit(group, f"{stem}.c", f"{stem}.h", obj)
+            for (group, stem, _, _), obj in zip(jobs, objects)]
+
+
 def _zip_bytes(entries: dict[str, bytes]) -> bytes:
     import io
 
@@ -159,10 +214,11 @@ def build_fmu(source, fmi_version: int = 3, out_dir: Path | str | None = None, *
                   model_identifier=model_identifier)
     ident = md.model_identifier
     runtime_files = set(RUNTIME_SOURCES.values()) | set(CORE_FILES) | {"fmu_model.h"}
-    if {f"{ident}_functions.c", f"{ident}_functions.h"} & runtime_files:
+    clash = sorted({f"{ident}_{unit}.{ext}" for unit in ("functions", "derivatives")
+                    for ext in "ch"} & runtime_files)
+    if clash:
         raise FmiError(f"model identifier {ident!r} would name the generated code "
-                       f"{ident}_functions.c, a file of the FMU runtime; choose another "
-                       "identifier")
+                       f"{clash[0]}, a file of the FMU runtime; choose another identifier")
     out_dir = Path(out_dir) if out_dir is not None else build_dir() / "fmu"
     # Checked before the (slow) code generation and compilation.
     try:
@@ -174,10 +230,10 @@ def build_fmu(source, fmi_version: int = 3, out_dir: Path | str | None = None, *
     sources = work / "sources"
     sources.mkdir(parents=True, exist_ok=True)
 
-    functions = fmu_functions(system, ident)
-    code = generate_c(list(functions.values()), f"{ident}_functions", sources)
+    units = _compile_model_code(system, ident, sources, cc)
+    functions = {slot: fn for unit in units for slot, fn in unit.functions.items()}
     slots = {slot: fn.name() for slot, fn in functions.items()}
-    slots["header"] = code.h_file.name
+    slots["headers"] = [unit.header for unit in units]
     work_sizes = {key: max(getattr(fn, key)() for fn in functions.values())
                   for key in ("sz_arg", "sz_res", "sz_iw", "sz_w")}
     write_if_changed(sources / "fmu_model.h",
@@ -188,18 +244,25 @@ def build_fmu(source, fmi_version: int = 3, out_dir: Path | str | None = None, *
     headers = fmi_headers_dir()
     for name in FMI_HEADERS[version]:
         write_if_changed(sources / name, (headers / name).read_bytes())
-    c_files = [RUNTIME_SOURCES[version], "fmu_core.c", code.c_file.name]
+    c_files = [RUNTIME_SOURCES[version], "fmu_core.c"] + [unit.c_file for unit in units]
     if version == 3:
         write_if_changed(sources / "buildDescription.xml",
                           render_build_description(md, c_files).encode())
     # Stale files of an earlier build (another FMI version's headers, say) must not ship.
     shipped = set(c_files) | set(CORE_FILES) | set(FMI_HEADERS[version]) | {
-        "fmu_model.h", code.h_file.name} | ({"buildDescription.xml"} if version == 3 else set())
+        "fmu_model.h", *(unit.header for unit in units)} | (
+        {"buildDescription.xml"} if version == 3 else set())
     for stale in sorted(p for p in sources.iterdir() if p.name not in shipped):
         stale.unlink()
 
-    library = compile_shared([sources / f for f in c_files], ident, cc=cc,
-                             include_dirs=[sources], extra_flags=VISIBILITY_FLAGS)
+    # Only fmu_core.c (it includes fmu_model.h: this FMU's values and tables) is compiled per
+    # FMU; the FMI version's layer does not see the model and, like the model code, comes as
+    # an object cached by content.
+    layer = compile_object(sources / RUNTIME_SOURCES[version], cc=cc, include_dirs=[sources],
+                           extra_flags=VISIBILITY_FLAGS)
+    library = compile_shared([sources / "fmu_core.c"], ident, cc=cc, include_dirs=[sources],
+                             extra_flags=VISIBILITY_FLAGS,
+                             objects=[layer.path] + [unit.object.path for unit in units])
     xml = render_fmi2_xml(md, c_files) if version == 2 else render_fmi3_xml(md)
     entries = {"modelDescription.xml": xml.encode(),
                f"binaries/{_platform(version)}/{ident}.so": library.path.read_bytes()}
