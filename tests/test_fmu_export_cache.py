@@ -10,6 +10,7 @@ import subprocess
 import zipfile
 
 import numpy as np
+import pytest
 from fmpy import read_model_description, simulate_fmu
 
 import toolkit.codegen
@@ -114,3 +115,49 @@ def test_one_fmu_reproduces_another_experiments_run(tmp_path):
     # and it is not E4's run
     own = simulate(e4.flat, STEPS, x0=e4.x0, p=e4.p, record=e4.flat.recorded, progress=False)
     assert np.max(np.abs(own["Z"] - run["Z"])) > 1e-3
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_tunable_parameter_changed_between_steps(version, tmp_path):
+    """FMI 2.0 and 3.0 let an importer set a tunable parameter between Co-Simulation steps
+    (StepComplete / Step Mode): fmpy changes the gain after 5 samples and the FMU follows the
+    toolkit's step with the new gain from then on."""
+    from fmpy import extract
+    from fmpy.fmi2 import FMU2Slave
+    from fmpy.fmi3 import FMU3Slave
+
+    from fmu_cases import servo_diagram
+
+    b = build_fmu(servo_diagram(), version, tmp_path)
+    md = read_model_description(str(b.path))
+    ref = {v.name: v for v in md.modelVariables}
+    assert (ref["kp.k"].causality, ref["kp.k"].variability) == ("parameter", "tunable")
+    flat = servo_diagram().flatten()
+    kwargs = dict(unzipDirectory=extract(str(b.path), str(tmp_path / "x")),
+                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName="tuned")
+    if version == 2:
+        fmu = FMU2Slave(guid=md.guid, **kwargs)
+        fmu.instantiate()
+        fmu.setupExperiment(startTime=0.0)
+        set_real, get_real = fmu.setReal, fmu.getReal
+    else:
+        fmu = FMU3Slave(guid=md.guid, **kwargs)
+        fmu.instantiate()
+        set_real, get_real = fmu.setFloat64, fmu.getFloat64
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    dt, p, x = flat.sample_time, np.array(flat.p0, dtype=float), np.array(flat.x0, dtype=float)
+    angle = [ref["angle"].valueReference]
+    worst = 0.0
+    for k in range(12):
+        if k == 5:
+            set_real([ref["kp.k"].valueReference], [9.0])   # in StepComplete / Step Mode
+            p[flat.params.component_names().index("kp.k")] = 9.0
+        x_next, y, _ = flat.evaluate(k * dt, x, p=p)
+        worst = max(worst, abs(get_real(angle)[0] - float(y[0])))
+        fmu.doStep(k * dt, dt)
+        x = x_next
+    fmu.terminate()
+    fmu.freeInstance()
+    assert worst <= 1e-14
+    assert abs(p[0] - flat.p0[0]) > 1   # the run did change the gain
