@@ -161,3 +161,43 @@ def test_tunable_parameter_changed_between_steps(version, tmp_path):
     fmu.freeInstance()
     assert worst <= 1e-14
     assert abs(p[0] - flat.p0[0]) > 1   # the run did change the gain
+
+
+def _with_xml(fmu, target, edit):
+    """A copy of the FMU archive ``fmu`` at ``target`` with ``edit(xml)`` as its description."""
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(target, "w") as dst:
+        for info in src.infolist():
+            data = src.read(info)
+            if info.filename == "modelDescription.xml":
+                edited = edit(data.decode()).encode()
+                assert edited != data, "the edit must change the description"
+                data = edited
+            dst.writestr(info, data)
+    return target
+
+
+def test_validation_parses_a_list_of_names_once(tmp_path, monkeypatch):
+    """fmpy's grammar check of the names runs once per list of names; everything else (and
+    a name fmpy has not seen) is checked on every call."""
+    import fmpy.validation
+
+    from fmu_cases import source
+
+    fmu = build_fmu(source("servo"), 2, tmp_path, model_identifier="servo_names").path
+    assert validate_fmu(fmu) == []
+    real = fmpy.validation._validate_variable_names
+    parsed = []
+    monkeypatch.setattr(fmpy.validation, "_validate_variable_names",
+                        lambda md: parsed.append(len(md.modelVariables)) or real(md))
+    other_values = _with_xml(fmu, tmp_path / "values.fmu",
+                             lambda xml: xml.replace('start="4.0"', 'start="5.0"', 1))
+    assert validate_fmu(other_values) == [] and parsed == []   # names known: not parsed
+    broken_structure = _with_xml(fmu, tmp_path / "structure.fmu",
+                                 lambda xml: xml.replace("<ModelStructure>", "<ModelStructur>"))
+    assert validate_fmu(broken_structure) != []                # the schema is still checked
+    bad_name = _with_xml(fmu, tmp_path / "name.fmu",
+                         lambda xml: xml.replace('name="kp.k"', 'name="kp..k"'))
+    problems = validate_fmu(bad_name)
+    assert parsed == [len(read_model_description(str(bad_name)).modelVariables)]
+    assert len(problems) == 1 and '"kp..k"' in problems[0] and "not a legal variable name" \
+        in problems[0]

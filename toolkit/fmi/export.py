@@ -29,6 +29,7 @@ exported as Co-Simulation only: each doStep of one sample time executes one step
 
 from __future__ import annotations
 
+import hashlib
 import os
 import shutil
 import zipfile
@@ -291,10 +292,42 @@ def export_fmu(model, fmi_version: int = 3, out_dir: Path | str | None = None, *
 
 
 def validate_fmu(path: Path | str) -> list[str]:
-    """The problems fmpy's validator finds in the FMU at ``path`` (empty list: none)."""
-    from fmpy.validation import validate_fmu as fmpy_validate
+    """The problems fmpy's validator finds in the FMU at ``path`` (empty list: none).
 
-    return list(fmpy_validate(str(path)))
+    The same checks as ``fmpy.validation.validate_fmu`` (file paths, XML schema, variable
+    names, ModelStructure, start values, causality/variability, units), with one saving: the
+    check of the variable names against the FMI grammar depends on nothing but the names, and
+    fmpy parses each name with an Earley parser (~20 ms a name: 10 s for the ~500 variables of
+    a closed loop with a neural network), so a list of names fmpy has passed once is
+    remembered (a marker under the build cache, keyed by fmpy's version, the naming convention
+    and the names) and not parsed again. Every other check runs on every call.
+    """
+    from fmpy.model_description import ValidationError, read_model_description
+    from fmpy.validation import validate_model_description
+
+    path = Path(path)
+    problems = []
+    if path.is_file():
+        with zipfile.ZipFile(path) as zf:
+            problems = [f'The file path "{info.orig_filename}" contains a backslash.'
+                        for info in zf.filelist if "\\" in info.orig_filename]
+    try:
+        md = read_model_description(str(path), validate=True, validate_variable_names=False,
+                                    validate_model_structure=True)
+    except ValidationError as exc:   # as fmpy's validate_fmu: these replace the path problems
+        return list(exc.problems)
+    except Exception as exc:  # fmpy reports any failure to read the FMU as its problem
+        return [str(exc)]
+    key = hashlib.sha256("\0".join([fmpy.__version__, md.variableNamingConvention or "", *(
+        v.name for v in md.modelVariables)]).encode()).hexdigest()
+    marker = build_dir() / "cache" / "fmpy-valid-names" / key[:32]
+    if not marker.is_file():
+        name_problems = validate_model_description(md, validate_variable_names=True)
+        if name_problems:
+            return name_problems
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(marker, b"")
+    return problems
 
 
 def unpack_fmu(path: Path | str, target: Path | str) -> Path:
