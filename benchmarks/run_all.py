@@ -36,6 +36,9 @@ BENCHMARKS = (
     ("fmu_speed.py", [],
      "The Co-Simulation FMU's doStep called through ctypes against the plain C loop of the same "
      "RK4 step, and `fmpy.simulate_fmu` of our FMU against CasADi's own exported FMU."),
+    ("fmu_export.py", [],
+     "`toolkit export-fmu fig1` (both FMI versions) cold, warm and for another placement of "
+     "the obstacles: model code compiled once per structure against the old per-FMU build."),
     ("obstacle_scaling.py", [],
      "E4 with ENN+fuzzy and 1, 10, 100, 1,000 obstacles beside the route: cold build time "
      "(plan + wire, flatten, generate C + compile) and µs per sample; the build must not grow "
