@@ -59,12 +59,14 @@ CORE_FILES = ("fmu_core.c", "fmu_core.h")
 VISIBILITY_FLAGS = ("-fvisibility=hidden",)
 #: Runtime slots whose Functions go into the derivative unit ``<id>_derivatives.c``.
 DERIVATIVE_SLOTS = ("fwd", "adj")
-#: Optimisation of the derivative unit. Measured by ``benchmarks/fmu_export.py`` on the Fig. 1
-#: closed loop (ENN + fuzzy, gcc 12): its forward and reverse AD (0.57 + 0.59 MB of C) compile
-#: in 3.5 + 2.9 s at -O0 against 23 + 41 s at -O1 (gcc's register allocation of long
-#: straight-line code); a directional derivative is asked for far less often than a step is
-#: taken, so the derivatives trade run time for a build an order of magnitude quicker. The
-#: model code (the step, RK4, ode, out) keeps the toolkit's default, -O1.
+#: Optimisation of the derivative unit. Measured on the Fig. 1 closed loop (E4, ENN + fuzzy,
+#: gcc 12, ``cc -c`` of each Function's C alone, one run each on the shared 2-core machine): its
+#: forward and reverse AD (0.57 + 0.59 MB of C) compile in 3.5 + 2.9 s at -O0 against 23 + 41 s
+#: at -O1 (85 % of it gcc's register allocation of long straight-line code), the step (0.16 MB)
+#: in 2.0 s against 3.6 s. A directional derivative is asked for far less often than a step is
+#: taken, so the derivatives trade run time for a build an order of magnitude quicker; the model
+#: code (the step, RK4, ode, out) keeps the toolkit's default, -O1. ``benchmarks/fmu_export.py``
+#: measures the whole export against the old single -O1 build.
 DERIVATIVE_OPT_FLAGS = ("-O0",)
 # 1980-01-01, the earliest zip timestamp: the archive does not depend on when it was built.
 _ZIP_TIME = (1980, 1, 1, 0, 0, 0)
