@@ -40,7 +40,8 @@ from pathlib import Path
 import casadi as ca
 import fmpy
 
-from toolkit.codegen import ObjectFile, compile_object, compile_shared, generate_c
+from toolkit.codegen import (ObjectFile, compile_object, compile_shared, default_opt_flags,
+                             generate_c)
 from toolkit.errors import FmiError
 from toolkit.fmi.description import (FmuSystem, ModelDescription, as_system, describe,
                                      render_build_description, render_fmi2_xml, render_fmi3_xml,
@@ -184,7 +185,9 @@ def _compile_model_code(system: FmuSystem, ident: str, sources: Path,
         code = generate_c(list(group.values()), f"{code_name}_{unit}", generated)
         for path, suffix in ((code.c_file, ".c"), (code.h_file, ".h")):
             write_if_changed(sources / f"{ident}_{unit}{suffix}", path.read_bytes())
-        opt = DERIVATIVE_OPT_FLAGS if unit == "derivatives" else None
+        # the model code as the simulation compiles it (loops of called blocks get -O3)
+        opt = DERIVATIVE_OPT_FLAGS if unit == "derivatives" else \
+            default_opt_flags(list(group.values()))
         jobs.append((group, f"{ident}_{unit}", code.c_file, opt))
     # The units are independent: compile them side by side (two cores halve a cold build).
     with ThreadPoolExecutor(max_workers=min(len(jobs), os.cpu_count() or 1)) as pool:
