@@ -23,9 +23,10 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
+from toolkit.models.wheeled_robot.rerun_layout import LAYOUT
 from toolkit.models.wheeled_robot.signals import SIGNALS, clearance_info
 from toolkit.result import SimResult
-from toolkit.viz.rerun import DEFAULT_LAYOUT, LiveSink, log_results
+from toolkit.viz.rerun import LiveSink, log_results
 
 #: E4 of the spec (§3): obstacles (x, y, R) [m], influence width rho0 and desired clearance [m].
 E4_OBSTACLES = ((0.6, 0.65, 0.2), (1.4, 1.35, 0.2))
@@ -76,7 +77,7 @@ def log_per_sample(result: SimResult, path: Path) -> None:
     rec = rr.RecordingStream("toolkit_benchmark_per_sample")
     rec.save(str(path))
     panels = [(p.path, [(s.signal, s.component) for s in p.series if s.signal in result])
-              for p in DEFAULT_LAYOUT.panels]
+              for p in LAYOUT.panels]
     columns = {}
     for path_, series in panels:
         cols = []
@@ -117,7 +118,7 @@ def stream(parts: list[SimResult], path: Path, url: str | None, probe: bool = Tr
     """
     start = time.perf_counter()
     sink = LiveSink("connect" if url and probe else "save", path=path,
-                    url=url if probe else None, notify=lambda text: None)
+                    url=url if probe else None, notify=lambda text: None, layout=LAYOUT)
     if url and not probe:
         sink.viewer_url = url   # as if the probe had answered: the sink opens a GrpcSink
     with sink:
@@ -144,11 +145,12 @@ def main() -> None:
           f"({'file ' + str(args.result) if args.result else 'E4-shaped synthetic run'})")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        log_results({"ENN+fuzzy": result}, tmp / "warmup.rrd")  # imports, first-call setup
+        # imports, first-call setup
+        log_results({"ENN+fuzzy": result}, tmp / "warmup.rrd", layout=LAYOUT)
         bulk = []
         for i in range(args.repeat):
             start = time.perf_counter()
-            log_results({"ENN+fuzzy": result}, tmp / f"bulk{i}.rrd")
+            log_results({"ENN+fuzzy": result}, tmp / f"bulk{i}.rrd", layout=LAYOUT)
             bulk.append(time.perf_counter() - start)
         start = time.perf_counter()
         log_per_sample(result, tmp / "per_sample.rrd")

@@ -5,6 +5,7 @@ obstacle, dips into its influence zone (so S switches to force control and back)
 """
 
 import argparse
+import functools
 import io
 import signal
 import socket
@@ -21,10 +22,15 @@ from PIL import Image
 from rerun.chunk import RrdReader
 
 from toolkit.cli import main as cli_main
+from toolkit.models.wheeled_robot import rerun_layout as robot_rerun
 from toolkit.models.wheeled_robot.signals import SIGNALS, clearance_info
 from toolkit.result import SimResult
 from toolkit.viz import rerun as tvr
-from toolkit.viz.rerun import LiveSink, RerunError, log_results
+from toolkit.viz.rerun import RerunError
+
+# These runs are the robot's: every recording here is made with the robot package's layout.
+LiveSink = functools.partial(tvr.LiveSink, layout=robot_rerun.LAYOUT)
+log_results = functools.partial(tvr.log_results, layout=robot_rerun.LAYOUT)
 
 # Any API misuse rerun reports as a warning fails the test.
 pytestmark = pytest.mark.filterwarnings("error::rerun.error_utils.RerunWarning")
@@ -167,7 +173,7 @@ def test_bulk_recording_holds_every_signal_of_every_run(runs, bulk):
             assert entity["rows"]["step"] == list(range(n))
             assert entity["rows"]["sim_time"] == list(np.rint(res.time * 1e9).astype(int))
             np.testing.assert_array_equal(scalars(entity), np.column_stack(columns))
-    assert len([e for e in rec if e.startswith("/signals/")]) == 2 * len(tvr.FIG1_PANELS)
+    assert len([e for e in rec if e.startswith("/signals/")]) == 2 * len(robot_rerun.FIG1_PANELS)
 
 
 def test_bulk_series_are_named_with_run_and_unit(bulk):
@@ -208,7 +214,7 @@ def test_bulk_map_draws_robot_task_point_trajectory_and_force(runs, bulk):
     assert wheels == [[0.0, 0.25], [0.0, -0.25]]
 
 
-DEFAULT_SCALE = tvr.DEFAULT_LAYOUT.force_arrow_scale
+DEFAULT_SCALE = robot_rerun.LAYOUT.map.arrow_scale
 
 
 def test_bulk_scene_has_obstacles_zones_path_and_a_y_up_map(runs, bulk):
@@ -532,7 +538,7 @@ def test_same_picture_tolerates_renderer_noise_only():
 def test_screenshot_without_vulkan_names_the_driver_to_install(bulk, tmp_path, monkeypatch,
                                                                   capsys):
     monkeypatch.setenv("VK_ICD_FILENAMES", "/nonexistent")   # the loader finds no driver
-    monkeypatch.setattr(tvr, "_free_port", _viewer_must_not_start)
+    monkeypatch.setattr(tvr.viewer, "_free_port", _viewer_must_not_start)
     png = tmp_path / "shot.png"
     assert cli_main(["view", str(bulk[0]), "--screenshot", str(png)]) == 1
     err = capsys.readouterr().err.strip()
@@ -553,7 +559,7 @@ def test_screenshot_of_an_incomplete_recording_says_so_before_the_viewer_starts(
     whole = bulk[0].read_bytes()
     bad.write_bytes(whole[:len(whole) // 2] if damage == "truncated"
                     else Path(sys.executable).read_bytes()[:100_000])
-    monkeypatch.setattr(tvr, "_free_port", _viewer_must_not_start)
+    monkeypatch.setattr(tvr.viewer, "_free_port", _viewer_must_not_start)
     assert cli_main(["view", str(bad), "--screenshot", str(tmp_path / "shot.png")]) == 1
     err = capsys.readouterr().err
     assert f"{bad}: not a complete recording" in err
@@ -573,8 +579,8 @@ time.sleep(0.5)
 sys.exit(101)
 """)
     fake.chmod(0o755)
-    monkeypatch.setattr(tvr, "rerun_executable", lambda: fake)
-    monkeypatch.setattr(tvr, "renderer_problem", lambda: None)
+    monkeypatch.setattr(tvr.viewer, "rerun_executable", lambda: fake)
+    monkeypatch.setattr(tvr.viewer, "renderer_problem", lambda: None)
     assert cli_main(["view", str(bulk[0]), "--screenshot", str(tmp_path / "shot.png")]) == 1
     err = capsys.readouterr().err
     assert "no screenshot: the headless viewer stopped (exit code 101)" in err
@@ -605,7 +611,7 @@ def test_view_screenshot_into_an_unusable_folder_fails_before_the_viewer_starts(
     def no_viewer(*args, **kwargs):
         raise AssertionError("the viewer must not start")
 
-    monkeypatch.setattr(tvr, "_free_port", no_viewer)   # the first step of starting a viewer
+    monkeypatch.setattr(tvr.viewer, "_free_port", no_viewer)   # the first step of starting a viewer
     blocker = tmp_path / "taken"
     blocker.write_text("a file, not a folder")
     assert cli_main(["view", str(bulk[0]), "--screenshot", str(blocker / "shot.png")]) == 1

@@ -57,4 +57,11 @@ def package() -> ModelPackage:
         "differential-drive robot under Elman-fuzzy hybrid force/position control (the paper)",
         models={"wheeled_robot": wheeled_robot, "wheeled_robot_paper": wheeled_robot_paper},
         diagrams={"fig1": fig1, "fig1_controller": fig1_controller},
-        experiments=SCENARIO_DIR, load_experiment=load_scenario)
+        experiments=SCENARIO_DIR, load_experiment=load_scenario, rerun_layout=rerun_layout)
+
+
+def rerun_layout():
+    """The robot's Rerun layout (map and Figs. 2–9 panels); imported when a recording is made."""
+    from toolkit.models.wheeled_robot.rerun_layout import LAYOUT
+
+    return LAYOUT

@@ -1340,12 +1340,14 @@ def write_recordings(rep: Reproduction, figures: Path, *, previous: Path | None 
     """
     from toolkit.viz import rerun as rerun_viz
 
+    from .rerun_layout import LAYOUT
+
     say = notify or (lambda text: None)
     files = {}
     for name in SCENARIOS:
         runs = {CONTROLLER_LABELS[c]: rep.result(name, c) for c in CONTROLLERS}
         files[name] = rerun_viz.log_results(runs, recordings_dir() / f"{name}.rrd",
-                                            application_id=f"toolkit_{name}",
+                                            layout=LAYOUT, application_id=f"toolkit_{name}",
                                             recording_name=f"{name}, four controllers")
     say(f"Rerun recordings in {recordings_dir()}; headless viewer screenshot of "
         f"{SCREENSHOT_SCENARIO} ...")

@@ -37,7 +37,7 @@ from toolkit.commands.simulate import (add_scenario_arguments, completed, output
                                        overrides_from, run_duration)
 from toolkit.errors import FmiError, ScenarioError
 from toolkit.fmi.cosim import compare_results
-from toolkit.models.wheeled_robot import cosim, fig1
+from toolkit.models.wheeled_robot import cosim, fig1, rerun_layout
 from toolkit.paths import build_dir, writable_dir
 from toolkit.result import SimResult
 from toolkit.viz.rerun import add_rerun_arguments, sink_from_args
@@ -163,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
           f"with the controller {side}; {duration:g} s at {scenario.sample_time * 1e3:g} ms",
           flush=True)
     options = dict(duration=args.duration, overrides=overrides, progress=not args.no_progress)
-    sink = sink_from_args(args, stem.with_suffix(".rrd"))
+    sink = sink_from_args(args, stem.with_suffix(".rrd"), layout=rerun_layout.LAYOUT)
     with sink if sink is not None else contextlib.nullcontext():
         result = completed(cosim.run(scenario, controller, fmi_version=version,
                                      controller_as=how,

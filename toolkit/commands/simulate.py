@@ -22,7 +22,7 @@ from pathlib import Path
 
 from toolkit.errors import ScenarioError
 from toolkit.metrics import format_metric, summarize, summary_units
-from toolkit.models.wheeled_robot import fig1
+from toolkit.models.wheeled_robot import fig1, rerun_layout
 from toolkit.paths import build_dir, writable_dir
 from toolkit.result import SimResult
 from toolkit.simulate import step_count
@@ -105,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
     duration = run_duration(args, scenario)
     print(f"{scenario.name}, {controller}: {fig1.CONTROLLER_DESCRIPTIONS[controller]}; "
           f"{duration:g} s at {scenario.sample_time * 1e3:g} ms", flush=True)
-    sink = sink_from_args(args, stem.with_suffix(".rrd"))
+    sink = sink_from_args(args, stem.with_suffix(".rrd"), layout=rerun_layout.LAYOUT)
     if sink is None:
         result = completed(fig1.run(build, controller, duration=args.duration,
                                     progress=not args.no_progress))
