@@ -262,6 +262,29 @@ def test_bulk_file_passes_rerun_verify_and_carries_a_blueprint(bulk):
             "Map (x right, y up) [m]"} <= titles
 
 
+def test_bulk_map_bounds_cover_zones_path_goal_and_robot_with_a_margin(runs, bulk):
+    reader = RrdReader(bulk[0])
+    bounds = [chunk.to_record_batch().column("VisualBounds2D:range").to_pylist()[-1][0]
+              for chunk in reader.stream(store=reader.blueprints()[0])
+              if chunk.entity_path.endswith("/VisualBounds2D")]
+    ox, oy, rad = OBSTACLE
+    reach = rad + max(RHO0, runs["PD"].metadata["scenario"]["desired_clearance"])
+    points = [[ox - reach, oy - reach], [ox + reach, oy + reach], [2.0, 2.0]]   # zones, goal
+    points += runs["PD"].metadata["path"]
+    for res in runs.values():
+        points += res["Z"][:, :2].tolist()
+        # the robot drawing reaches hypot(r, l/2 + r/10) from its axle midpoint
+        body = np.hypot(0.3, 0.25 + 0.03)
+        q = res["q"][:, :2]
+        points += (q - body).tolist() + (q + body).tolist()
+    low, high = np.min(points, axis=0), np.max(points, axis=0)
+    pad = max(0.08 * float(np.max(high - low)), 0.1)
+    # the view draws /world through its y flip: its y range is mirrored
+    assert len(bounds) == 1
+    np.testing.assert_allclose(bounds[0]["x_range"], [low[0] - pad, high[0] + pad], rtol=1e-12)
+    np.testing.assert_allclose(bounds[0]["y_range"], [-high[1] - pad, -low[1] + pad], rtol=1e-12)
+
+
 # -------------------------------------------------------------------------------- live streaming
 
 

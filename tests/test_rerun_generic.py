@@ -65,6 +65,7 @@ def test_default_layout_has_one_panel_per_block_and_unit(result):
 def test_log_results_without_a_layout_records_every_component_per_block(result, recording):
     path, rec = recording
     assert path.name == "pi.rrd"
+    assert rec["/__properties"]["static"]["RecordingInfo:name"] == ["pi_loop"]
     assert not any(e.startswith("/world") for e in rec)   # no map without a package layout
     cart = rec["/signals/cart/m/run"]
     assert cart["static"]["SeriesLines:names"] == ["run: y.x [m]", "run: y.y [m]"]

@@ -160,7 +160,7 @@ def scene(result: SimResult, label: str) -> tuple:
     if path:
         shapes.append(MapStrips("path", (path,), c["path"], radius=0.003, draw_order=8.0))
     if goal:
-        shapes.append(MapPoints("goal", (goal,), 0.02, c["goal"], labels=("goal",)))
+        shapes.append(MapPoints("goal", (goal,), 0.02, c["goal"], labels=("goal",), reach=0.0))
     return tuple(shapes)
 
 

@@ -53,7 +53,11 @@ class Panel:
 
 @dataclass(frozen=True)
 class MapPoints:
-    """Points or discs: ``positions`` ((x, y), ...), ``radii`` (one, or one per point) [m]."""
+    """Points or discs: ``positions`` ((x, y), ...), ``radii`` (one, or one per point) [m].
+
+    ``reach`` is how far each point extends for the map's bounds [m] (None: its radius; 0 for
+    a marker whose size should not widen the view).
+    """
 
     name: str
     positions: tuple[tuple[float, float], ...]
@@ -62,6 +66,7 @@ class MapPoints:
     labels: tuple[str, ...] | None = None
     show_labels: bool | None = None
     draw_order: float | None = None
+    reach: float | None = None
 
 
 @dataclass(frozen=True)
@@ -202,7 +207,9 @@ def default_layout(results: SimResult | Iterable[SimResult]) -> RerunLayout:
     Each block is a tab; each of its units one view, titled with the block and its ports;
     each signal component one series, labelled ``port.component`` (the unit is added to the
     series name when it is logged). Signals of every given result appear, in order of first
-    appearance. Discrete signals are found as the runs are logged (``switches=None``).
+    appearance. Discrete signals are found as the runs are logged (``switches=None``); the
+    recording is named after ``metadata["diagram"]`` (what :func:`~toolkit.simulate.simulate`
+    writes).
     """
     results = [results] if isinstance(results, SimResult) else list(results)
     if not results:
@@ -232,7 +239,7 @@ def default_layout(results: SimResult | Iterable[SimResult]) -> RerunLayout:
                        info.components[i])
                 for name, port, info, i in members)
             panels.append(Panel(path, f"{block}: {', '.join(ports)}", series, block))
-    return RerunLayout(panels=tuple(panels), switches=None)
+    return RerunLayout(panels=tuple(panels), switches=None, name_key="diagram")
 
 
 def discrete_values(column: np.ndarray) -> set[float] | None:

@@ -80,7 +80,7 @@ def scene_extent(shapes: Sequence[MapShape]) -> Extent:
     box = Extent()
     for shape in shapes:
         if isinstance(shape, MapPoints):
-            box.add(shape.positions, reach=shape.radii)
+            box.add(shape.positions, reach=shape.radii if shape.reach is None else shape.reach)
         elif isinstance(shape, MapStrips):
             for strip in shape.strips:
                 box.add(strip)
