@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from toolkit.blocks import Constant, Gain, Integrator, Step, Sum, Switch
+from toolkit.cli import main as cli_main
 from toolkit.diagram import Diagram
-from toolkit.result import SimResult
+from toolkit.result import SignalInfo, SimResult
 from toolkit.simulate import simulate
 from toolkit.viz import rerun as tvr
 
@@ -56,10 +57,20 @@ def test_default_layout_has_one_panel_per_block_and_unit(result):
     paths = [p.path for p in layout.panels]
     assert "plant/V" in paths and "cart/m" in paths and "vel/m_s" in paths
     assert "mode/unitless" in paths and len(paths) == len(set(paths))
-    assert layout.groups[0] == "r" and layout.map is None and layout.switches is None
+    # 13 views of a small diagram share one tab; titles name the block and its ports
+    assert layout.groups == ("Signals",) and layout.map is None and layout.switches is None
+    assert [p.title for p in layout.panels][:2] == ["r: y", "e: y"]
     cart = next(p for p in layout.panels if p.path == "cart/m")
     assert [(s.label, s.signal, s.component) for s in cart.series] == [
         ("y.x", "cart.y", "x"), ("y.y", "cart.y", "y")]
+
+
+def test_a_large_diagram_gets_one_tab_per_block():
+    t = np.arange(3) * 0.1
+    names = [f"b{i}.y" for i in range(tvr.layout.ONE_TAB_PANELS + 1)]
+    res = SimResult(t, {n: np.zeros((3, 1)) for n in names},
+                    {n: SignalInfo.make(n, 1, "m") for n in names}, {})
+    assert tvr.default_layout(res).groups == tuple(n[:-2] for n in names)
 
 
 def test_log_results_without_a_layout_records_every_component_per_block(result, recording):
@@ -103,8 +114,10 @@ def test_non_finite_values_are_events_and_live_chunks_find_the_switch_late(resul
     assert f"user run: signal 'plant.y' is not finite from t = {bad.time[700]:g} s" in texts
 
 
-def test_the_default_recording_passes_rerun_verify(recording):
+def test_the_default_recording_passes_rerun_verify_also_through_toolkit_view(recording, capsys):
     tvr.verify(recording[0])
+    assert cli_main(["view", str(recording[0]), "--verify"]) == 0
+    assert "rerun rrd verify accepts the file" in capsys.readouterr().out
 
 
 def test_a_layout_hook_that_returns_no_layout_is_refused(result, tmp_path):

@@ -199,12 +199,16 @@ def slug(text: str) -> str:
 
 #: Tab of the signals that belong to no block (a diagram's Outports, a plain model's outputs).
 NO_BLOCK = "outputs"
+#: Up to this many views share one tab (:data:`ALL_SIGNALS`); more get one tab per block.
+ONE_TAB_PANELS = 16
+ALL_SIGNALS = "Signals"
 
 
 def default_layout(results: SimResult | Iterable[SimResult]) -> RerunLayout:
     """The layout of any result: per block (``block.port`` names) one panel per unit.
 
-    Each block is a tab; each of its units one view, titled with the block and its ports;
+    Each block and unit is one view, titled with the block and its ports (in one tab up to
+    :data:`ONE_TAB_PANELS` views, else one tab per block);
     each signal component one series, labelled ``port.component`` (the unit is added to the
     series name when it is logged). Signals of every given result appear, in order of first
     appearance. Discrete signals are found as the runs are logged (``switches=None``); the
@@ -239,6 +243,8 @@ def default_layout(results: SimResult | Iterable[SimResult]) -> RerunLayout:
                        info.components[i])
                 for name, port, info, i in members)
             panels.append(Panel(path, f"{block}: {', '.join(ports)}", series, block))
+    if len(panels) <= ONE_TAB_PANELS:   # a small diagram reads best at one glance
+        panels = [Panel(p.path, p.title, p.series, ALL_SIGNALS) for p in panels]
     return RerunLayout(panels=tuple(panels), switches=None, name_key="diagram")
 
 

@@ -426,7 +426,8 @@ def blueprint(layout: RerunLayout, runs: Sequence[RunLog],
                                     name=p.title + _unit_suffix(present[p.path]))
                  for p in layout.panels if p.group == group and p.path in present]
         if views:
-            tabs.append(rrb.Grid(*views, name=group, grid_columns=3 if len(views) > 4 else 2))
+            tabs.append(rrb.Grid(*views, name=group,
+                                 grid_columns=4 if len(views) > 9 else 3 if len(views) > 4 else 2))
     events = rrb.TextLogView(origin="/events", name="Events")
     if layout.map is None:
         root = rrb.Vertical(rrb.Tabs(*tabs, active_tab=0), events, row_shares=[4, 1]) \
