@@ -30,6 +30,7 @@ from toolkit.commands.simulate import (add_run_arguments, completed, output_stem
 from toolkit.errors import ReportError, ScenarioError
 from toolkit.metrics import format_metric, summarize, summary_units
 from toolkit.models.wheeled_robot import fig1
+from toolkit.models.wheeled_robot.rerun_layout import LAYOUT as ROBOT_LAYOUT
 from toolkit.models.wheeled_robot.plant import (DEFAULT_PARAMETER_SET, VARIANTS,
                                                 wheeled_robot_plant)
 from toolkit.models.wheeled_robot.scenario import available
@@ -127,7 +128,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     duration = run_duration(args, scenario)
     print(f"{scenario.name}, {controller}: {fig1.CONTROLLER_DESCRIPTIONS[controller]}; "
           f"{duration:g} s at {scenario.sample_time * 1e3:g} ms", flush=True)
-    sink = sink_from_args(args, stem.with_suffix(".rrd"))
+    sink = sink_from_args(args, stem.with_suffix(".rrd"), layout=ROBOT_LAYOUT)
     if sink is None:
         result = completed(fig1.run(build, controller, duration=args.duration,
                                     progress=not args.no_progress))

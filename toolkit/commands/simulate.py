@@ -189,16 +189,6 @@ def signal_summary(result: SimResult) -> str:
     return "\n".join(lines)
 
 
-def signal_layout(names: list[str]):
-    """A Rerun layout of one time-series panel per signal (every component), grouped in tabs
-    by block: for a package that brings no layout of its own."""
-    from toolkit.viz.rerun import Panel, RerunLayout, Series
-
-    return RerunLayout(panels=tuple(
-        Panel(name.replace(".", "/"), name, (Series(name, name),), name.partition(".")[0])
-        for name in names))
-
-
 def run(args: argparse.Namespace) -> int:
     """Run ``toolkit simulate`` with parsed ``args``; returns the exit code."""
     from toolkit.diagram import Diagram
@@ -230,7 +220,6 @@ def run(args: argparse.Namespace) -> int:
         if exp is not None:
             exp.check(model)
         what = f"model {model.name} alone"
-        recorded = [v.name for v in model.states + model.outputs + model.inputs]
 
         def execute(on_chunk):
             return simulate_model(model, exp, duration=duration, sample_time=sample_time,
@@ -246,7 +235,6 @@ def run(args: argparse.Namespace) -> int:
         step_count(sample_time, duration=duration, error=SimulationError)
         p, x0 = _diagram_settings(flat, overrides)
         what = f"diagram {flat.name}"
-        recorded = list(flat.recorded) or flat.signals.names() + flat.outputs.names()
         if exp is not None:
             meta["experiment"] = exp.name
 
@@ -259,8 +247,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"{found.package.name}:{found.name}"
           + (f", experiment {exp.name}" if exp is not None else "")
           + f": {what}; {duration:g} s at {sample_time * 1e3:g} ms", flush=True)
-    layout = found.package.rerun_layout or signal_layout(recorded)
-    sink = sink_from_args(args, stem.with_suffix(".rrd"), layout)
+    # the package's own layout, else the default one (views by block and unit, switch events)
+    sink = sink_from_args(args, stem.with_suffix(".rrd"), found.package.rerun_layout)
     if sink is None:
         result = completed(execute(None))
     else:
