@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import re
 import subprocess
 import sys
 import time
@@ -60,6 +61,11 @@ BENCHMARKS = (
                         "--runs", "200", "--shell-runs", "3"],
      "200 cart–pole runs (7 parameters ±20 %) as one process per run, `simulate` per run, "
      "`toolkit sweep` batched in one process and on a LocalCluster of 2 workers."),
+    ("sweep_speed.py", ["--diagram", "wheeled_robot:fig1", "--experiment", "E4", "--runs", "1000",
+                        "--shell-runs", "3", "--key", "plant.m", "--key", "plant.I",
+                        "--key", "plant.r"],
+     "1,000 E4 runs with ENN+fuzzy (8 s at 1 ms; mass, inertia and wheel radius ±20 %) the same "
+     "four ways: the issue's targets are (d) ≤ 1.25 × the ideal and (d) ≥ 1.8 × faster than (c)."),
 )
 
 
@@ -75,12 +81,30 @@ def run(script: str, args: list[str]) -> tuple[str, float, int]:
     return out, time.perf_counter() - start, res.returncode
 
 
+def _heading(script: str, extra: list[str]) -> str:
+    """A section's heading: the script, and its arguments where one script runs twice."""
+    twice = sum(b[0] == script for b in BENCHMARKS) > 1
+    return f"{script} {' '.join(extra)}" if twice else script
+
+
+def _sections(text: str) -> dict[str, str]:
+    """``{script: its section}`` of an earlier benchmarks.md (``## `script.py` `` headings)."""
+    found: dict[str, str] = {}
+    parts = re.split(r"^## `([^`]+)`$", text, flags=re.M)
+    for script, body in zip(parts[1::2], parts[2::2]):
+        found[script] = f"## `{script}`" + body.rstrip("\n") + "\n"
+    return found
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--only", action="append", help="run only this benchmark (repeatable)")
+    parser.add_argument("--only", action="append", help="run only this benchmark (repeatable); "
+                        "the other sections of an existing --out file are kept as they are")
     parser.add_argument("--out", default=str(ROOT / "reports" / "benchmarks.md"))
     args = parser.parse_args(argv)
     chosen = [b for b in BENCHMARKS if not args.only or b[0].removesuffix(".py") in args.only]
+    out_path = Path(args.out)
+    earlier = _sections(out_path.read_text()) if args.only and out_path.is_file() else {}
     lines = [
         "# Benchmarks",
         "",
@@ -89,8 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         "times are not.",
         "",
         f"Machine: {platform.machine()}, {os.cpu_count()} cores, Python "
-        f"{platform.python_version()}, {platform.platform()}; "
-        f"run on {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
+        f"{platform.python_version()}, {platform.platform()}. Each section says when it ran.",
         "",
     ]
     failed = 0
@@ -98,13 +121,20 @@ def main(argv: list[str] | None = None) -> int:
     subprocess.run([sys.executable, "-m", "toolkit.cli", "simulate", "E4", "--controller",
                     "enn-fpd", "--out", str(ROOT / "build" / "benchmarks"), "--no-progress"],
                    cwd=ROOT, check=True, capture_output=True)
-    for script, extra, what in chosen:
+    for script, extra, what in BENCHMARKS:
+        if (script, extra, what) not in chosen:
+            section = earlier.get(_heading(script, extra)) or earlier.get(script)
+            if section:
+                lines += [section]
+            continue
         print(f"running {script} ...", file=sys.stderr, flush=True)
+        when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
         out, seconds, code = run(script, extra)
         failed += code != 0
-        lines += [f"## `{script}`", "", what, "", f"`python benchmarks/{script} {' '.join(extra)}`"
-                  f" ({seconds:.0f} s{', FAILED' if code else ''}):", "", "```", out, "```", ""]
-    Path(args.out).write_text("\n".join(lines))
+        lines += [f"## `{_heading(script, extra)}`", "", what, "", f"`python benchmarks/{script} {' '.join(extra)}`"
+                  f" (run on {when}, {seconds:.0f} s{', FAILED' if code else ''}):", "", "```",
+                  out, "```", ""]
+    out_path.write_text("\n".join(lines))
     print(f"wrote {args.out}", file=sys.stderr)
     return 1 if failed else 0
 
