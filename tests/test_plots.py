@@ -2,6 +2,7 @@
 
 import math
 import struct
+from pathlib import Path
 
 import matplotlib.image
 import numpy as np
@@ -9,6 +10,7 @@ import pytest
 
 from toolkit.errors import ScenarioError, SimulationError
 from toolkit.result import SignalInfo, SimResult
+from toolkit.models.wheeled_robot import figures
 from toolkit.viz import plots
 
 DT = 1e-3
@@ -94,14 +96,15 @@ def test_figures_are_byte_identical_when_redrawn(runs, tmp_path):
                                        formats=("png", "svg"))
     for p, q in zip(first.paths, second.paths):
         assert p.read_bytes() == q.read_bytes()
-    cyl_a = plots.path_3d(runs, OBSTACLES, 0.3, path=tmp_path / "c", formats=("png", "svg"))
-    cyl_b = plots.path_3d(runs, OBSTACLES, 0.3, path=tmp_path / "d", formats=("png", "svg"))
+    cyl_a = figures.path_3d(runs, OBSTACLES, 0.3, path=tmp_path / "c", formats=("png", "svg"))
+    cyl_b = figures.path_3d(runs, OBSTACLES, 0.3, path=tmp_path / "d", formats=("png", "svg"))
     for p, q in zip(cyl_a.paths, cyl_b.paths):
         assert p.read_bytes() == q.read_bytes()
 
 
 def test_compare_errors_plots_force_error(runs, tmp_path):
-    saved = plots.compare_errors(runs, "x", title="Fig. 5: F_x error", path=tmp_path / "fig5")
+    saved = plots.compare_errors(runs, "x", signal="F", reference="F_d",
+                                 title="Fig. 5: F_x error", path=tmp_path / "fig5")
     check_png(saved, plots.PANEL_SIZE)
     ax = saved.figure.axes[0]
     assert ax.get_ylabel() == "F_d.x − F.x [N]"
@@ -114,7 +117,7 @@ def test_compare_errors_plots_force_error(runs, tmp_path):
 # ------------------------------------------------------------------------------------ paths
 def test_path_3d_draws_cylinders_and_time_axis(runs, tmp_path):
     planned = runs["PD"]["Z_d"][:, :2]
-    saved = plots.path_3d(runs, OBSTACLES, 0.3, planned_path=planned, title="Fig. 10",
+    saved = figures.path_3d(runs, OBSTACLES, 0.3, planned_path=planned, title="Fig. 10",
                           path=tmp_path / "fig10")
     check_png(saved, (6.4, 5.2))
     ax = saved.figure.axes[0]
@@ -130,7 +133,7 @@ def test_path_3d_draws_cylinders_and_time_axis(runs, tmp_path):
 
 
 def test_path_top_view_draws_obstacles_zones_and_clearance_circles(runs, tmp_path):
-    saved = plots.path_top_view(runs, OBSTACLES, 0.3, desired_clearance=0.272,
+    saved = figures.path_top_view(runs, OBSTACLES, 0.3, desired_clearance=0.272,
                                 planned_path=runs["PD"]["Z_d"][:, :2], path=tmp_path / "top")
     check_png(saved, (5.6, 5.0))
     ax = saved.figure.axes[0]
@@ -143,7 +146,7 @@ def test_path_top_view_draws_obstacles_zones_and_clearance_circles(runs, tmp_pat
 
 # ------------------------------------------------------------------------ obstacle signals
 def test_clearance_over_time_has_reference_lines(runs, tmp_path):
-    saved = plots.clearance_over_time(runs, 0.272, influence_width=0.3, path=tmp_path / "clr")
+    saved = figures.clearance_over_time(runs, 0.272, influence_width=0.3, path=tmp_path / "clr")
     check_png(saved, plots.PANEL_SIZE)
     ax = saved.figure.axes[0]
     assert ax.get_ylabel() == "clearance ρ [m]"
@@ -156,7 +159,7 @@ def test_clearance_over_time_has_reference_lines(runs, tmp_path):
 
 
 def test_switch_signal_one_panel_per_run(runs, tmp_path):
-    saved = plots.switch_signal(runs, title="Selection switch S", path=tmp_path / "s")
+    saved = figures.switch_signal(runs, title="Selection switch S", path=tmp_path / "s")
     check_png(saved, (6.4, 3.1))
     axes = saved.figure.axes
     assert len(axes) == 2
@@ -167,7 +170,7 @@ def test_switch_signal_one_panel_per_run(runs, tmp_path):
 
 
 def test_learned_compensation_grid(runs, tmp_path):
-    saved = plots.learned_compensation(runs, path=tmp_path / "phi")
+    saved = figures.learned_compensation(runs, path=tmp_path / "phi")
     check_png(saved, (9.6, 5.1))
     axes = saved.figure.axes
     assert [ax.get_ylabel() for ax in axes] == [
@@ -199,7 +202,7 @@ def test_empty_or_wrong_results_are_refused(runs, tmp_path):
     with pytest.raises(SimulationError, match="compare_time_series: no runs given"):
         plots.compare_time_series({}, "Z", "x", path=tmp_path / "x")
     with pytest.raises(SimulationError, match="run 'PD' is a dict, not a SimResult"):
-        plots.switch_signal({"PD": {}}, path=tmp_path / "x")
+        figures.switch_signal({"PD": {}}, path=tmp_path / "x")
 
 
 def test_unknown_signal_and_component_are_named(runs, tmp_path):
@@ -207,7 +210,7 @@ def test_unknown_signal_and_component_are_named(runs, tmp_path):
         plots.compare_time_series(runs, "Zed", "x", path=tmp_path / "x")
     with pytest.raises(SimulationError, match=r"signal 'F' has no component 'z'; it has "
                                               r"\('x', 'y', 'phi'\)"):
-        plots.compare_errors(runs, "z", path=tmp_path / "x")
+        plots.compare_errors(runs, "z", signal="F", reference="F_d", path=tmp_path / "x")
     assert not list(tmp_path.iterdir())       # nothing written on failure
 
 
@@ -217,9 +220,10 @@ def test_bad_format_obstacle_and_planned_path_are_refused(runs, tmp_path):
         plots.compare_time_series(runs, "Z", "x", path=tmp_path / "x", formats=("pdf",))
     with pytest.raises(ScenarioError, match=r"obstacle 1 is \(0.3, 0.9, -0.2\): give \(x \[m\], "
                                             r"y \[m\], radius \[m\]\) with a positive radius"):
-        plots.path_3d(runs, [OBSTACLES[0], (0.3, 0.9, -0.2)], 0.3, path=tmp_path / "x")
+        figures.path_3d(runs, [OBSTACLES[0], (0.3, 0.9, -0.2)], 0.3, path=tmp_path / "x")
     with pytest.raises(ScenarioError, match=r"planned path has shape \(4,\): give at least two"):
-        plots.path_top_view(runs, OBSTACLES, 0.3, planned_path=[0, 1, 2, 3], path=tmp_path / "x")
+        figures.path_top_view(runs, OBSTACLES, 0.3, planned_path=[0, 1, 2, 3],
+                              path=tmp_path / "x")
 
 
 def test_sweep_inputs_are_checked(tmp_path):
@@ -231,3 +235,39 @@ def test_sweep_inputs_are_checked(tmp_path):
         plots.sweep_plot([1.0], {}, path=tmp_path / "x")
     with pytest.raises(SimulationError, match="signal_grid: no signals given"):
         plots.signal_grid({"a": synthetic_run(0.0, 0.01)}, [], path=tmp_path / "x")
+
+
+def test_generic_figures_draw_a_users_own_signal_names(tmp_path):
+    # The primitives know no robot: a user's planar signal "pos" (east, north) and state "mode".
+    t = np.arange(0.0, 1.0, 0.01)
+    run = SimResult(t, {"pos": np.column_stack([np.cos(t), np.sin(t)]),
+                        "mode": (t > 0.5).astype(float)[:, None]},
+                    {"pos": SignalInfo("pos", ("east", "north"), ("m", "m")),
+                     "mode": SignalInfo("mode", ("on",), ("",))}, {"sample_time": 0.01})
+    disc = plots.Disc(0.5, 0.5, 0.1, {"facecolor": "0.5"})
+    key = plots.LegendKey("patch", "pond", {"facecolor": "0.5"})
+    top = plots.map_view({"walk": run}, path=tmp_path / "map", signal="pos",
+                         components=("east", "north"), discs=[disc], legend_keys=[key])
+    labels = [t.get_text() for t in top.figure.axes[0].get_legend().get_texts()]
+    assert labels == ["walk", "pond"] and len(top.figure.axes[0].patches) == 1
+    cylinders = plots.paths_3d({"walk": run}, path=tmp_path / "3d", signal="pos",
+                               components=("east", "north"),
+                               discs=[plots.Disc(0.5, 0.5, 0.1, {"color": "0.5", "alpha": 0.3})])
+    assert cylinders.png.is_file()
+    limits = plots.components_with_limits(
+        {"walk": run}, path=tmp_path / "lim", signal="pos", ylabel="position [m]",
+        limits=[plots.HLine(0.0, "ground", {"color": "black"})])
+    assert [t.get_text() for t in limits.figure.axes[0].get_legend().get_texts()] == [
+        "walk, east", "walk, north", "ground"]
+    steps = plots.state_steps({"walk": run}, path=tmp_path / "st", signal="mode",
+                              states={0.0: "off", 1.0: "on"})
+    assert [t.get_text() for t in steps.figure.axes[0].get_yticklabels()] == ["off", "on"]
+    with pytest.raises(SimulationError, match="kind 'blob'"):
+        plots.LegendKey("blob", "x", {}).handle()
+
+
+def test_plots_module_names_no_robot_signal_or_obstacle():
+    # Layering: the robot's figures live in models/wheeled_robot/figures.py.
+    source = Path(plots.__file__).read_text("utf-8")
+    for word in ("obstacle", "clearance", "Phi_", '"Z"', '"Z_d"', '"F_d"', '"tau"', '"S"'):
+        assert word not in source, word

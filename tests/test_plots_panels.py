@@ -3,7 +3,7 @@
 import numpy as np
 
 from toolkit.result import SignalInfo, SimResult
-from toolkit.viz import plots
+from toolkit.models.wheeled_robot import figures
 
 
 def _runs():
@@ -17,7 +17,7 @@ def _runs():
 
 
 def test_panels_stack_one_signal_each_with_the_reference_lines_in_the_first(tmp_path):
-    saved = plots.clearance_over_time(_runs(), 0.27, influence_width=0.3, path=tmp_path / "c",
+    saved = figures.clearance_over_time(_runs(), 0.27, influence_width=0.3, path=tmp_path / "c",
                                       panels=[("near", "task point"), ("far", "wheels")])
     axes = saved.figure.axes
     assert [ax.get_title() for ax in axes] == ["task point", "wheels"]

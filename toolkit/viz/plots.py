@@ -1,11 +1,12 @@
 """Report figures with matplotlib: the only module of the toolkit that imports matplotlib.
 
-Generic building blocks for comparing runs (``{label: SimResult}``) by signal name: time series
-with a dashed reference, error curves, the three-dimensional (x(t), y(t), t) path with obstacles as
-vertical cylinders, a top view, clearance, the selection switch, learned compensations and
-parameter sweeps::
+Generic building blocks for comparing runs (``{label: SimResult}``) by the signal names the caller
+picks: time series with a dashed reference, error curves, the three-dimensional (x(t), y(t), t)
+paths of a planar position with discs as vertical cylinders, a top view over discs, every
+component of a signal against reference lines, a discrete state as steps, signal grids, parameter
+sweeps and linear-system plots (a model package composes its own figures from these)::
 
-    saved = compare_time_series({"PD": pd, "ENN+fuzzy": enn}, "Z", "x", reference="Z_d",
+    saved = compare_time_series({"A": run_a, "B": run_b}, "pos", "x", reference="pos_ref",
                                 path=build_dir() / "report" / "fig2_x")
     saved.paths      # (…/fig2_x.png,)           saved.figure  # the matplotlib Figure
 
@@ -20,7 +21,7 @@ from __future__ import annotations
 import io
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Mapping, Sequence
+from typing import Mapping, Sequence
 
 import matplotlib
 import numpy as np
@@ -39,11 +40,11 @@ DPI = 120
 #: Size of a single-panel figure [inch]: readable at report width with 10 pt text.
 PANEL_SIZE = (6.4, 3.6)
 
-#: Run colours; grey and red are kept for obstacles, references and limits.
+#: Run colours; grey and red are left for what the runs are drawn against (references, limits).
 RUN_COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown", "tab:pink",
               "tab:olive", "tab:cyan")
-OBSTACLE_COLOR = "0.35"
-ZONE_COLOR = "tab:red"
+#: Colour of limits drawn against the runs (e.g. a Nyquist frequency).
+LIMIT_COLOR = "tab:red"
 
 _STYLE = {
     "font.size": 10, "axes.titlesize": 11, "axes.labelsize": 10, "legend.fontsize": 9,
@@ -138,32 +139,6 @@ def _finish_time_axes(ax, title: str | None, ylabel: str) -> None:
     ax.legend(loc="best")
 
 
-def _obstacle_list(obstacles: Iterable[Sequence[float]]) -> list[tuple[float, float, float]]:
-    checked = []
-    for i, obstacle in enumerate(obstacles):
-        values = tuple(float(v) for v in obstacle)
-        if len(values) != 3 or not values[2] > 0.0:
-            raise ScenarioError(
-                f"obstacle {i} is {tuple(obstacle)!r}: give (x [m], y [m], radius [m]) with a "
-                "positive radius")
-        checked.append(values)
-    return checked
-
-
-def _planar(res: SimResult, signal: str) -> tuple[np.ndarray, np.ndarray]:
-    return res.component(signal, "x"), res.component(signal, "y")
-
-
-def _planned(planned_path) -> np.ndarray | None:
-    if planned_path is None:
-        return None
-    points = np.asarray(planned_path, dtype=float)
-    if points.ndim != 2 or points.shape[1] != 2 or len(points) < 2:
-        raise ScenarioError(
-            f"planned path has shape {points.shape}: give at least two (x, y) points [m]")
-    return points
-
-
 # --------------------------------------------------------------------------------- time series
 def compare_time_series(results: Mapping[str, SimResult], signal: str, component: str, *,
                         path: Path | str, reference: str | None = None, ylabel: str | None = None,
@@ -171,8 +146,7 @@ def compare_time_series(results: Mapping[str, SimResult], signal: str, component
                         ) -> SavedFigure:
     """One signal component of several runs on the same axes, the reference dashed.
 
-    Figs. 2–4 (x, y, φ) and 8–9 (wheel angles) of the paper. ``reference`` names a signal with
-    the same components (e.g. ``"Z_d"``), drawn from the first run. The y label defaults to the
+    ``reference`` names a signal with the same components, drawn from the first run. The y label defaults to the
     signal's name and unit.
     """
     with matplotlib.rc_context(_STYLE):
@@ -190,11 +164,10 @@ def compare_time_series(results: Mapping[str, SimResult], signal: str, component
 
 
 def compare_errors(results: Mapping[str, SimResult], component: str, *, path: Path | str,
-                   signal: str = "F", reference: str = "F_d", ylabel: str | None = None,
+                   signal: str, reference: str, ylabel: str | None = None,
                    title: str | None = None, formats: Sequence[str] = ("png",)) -> SavedFigure:
-    """The error ``reference − signal`` of one component for several runs (default e_F = F_d − F).
+    """The error ``reference − signal`` of one component for several runs.
 
-    Figs. 5–7 of the paper (force errors); works on any signal pair, e.g. ``"Z"``/``"Z_d"``.
     Angle components are wrapped as in :func:`toolkit.metrics.tracking_error`.
     """
     with matplotlib.rc_context(_STYLE):
@@ -213,7 +186,68 @@ def compare_errors(results: Mapping[str, SimResult], component: str, *, path: Pa
     return _save(fig, path, formats)
 
 
-# ----------------------------------------------------------------------------------- paths
+# ----------------------------------------------------------------------------------- maps
+@dataclass(frozen=True)
+class Disc:
+    """A circle of the plane, centre (x, y) and ``radius`` [m], drawn with matplotlib ``style``.
+
+    ``style`` holds :class:`matplotlib.patches.Circle` keywords (``facecolor``, ``edgecolor``,
+    ``alpha``, ``fill``, ``linestyle``, ``linewidth``), e.g. ``{"facecolor": "0.35", "alpha":
+    0.6}``; in :func:`paths_3d` a disc stands as a vertical cylinder of ``style["color"]`` and
+    ``style["alpha"]``.
+    """
+
+    x: float
+    y: float
+    radius: float
+    style: Mapping[str, object]
+
+
+@dataclass(frozen=True)
+class LegendKey:
+    """A legend entry for something drawn without a line of its own: a ``patch`` or a ``line``.
+
+    ``style`` holds :class:`~matplotlib.patches.Patch` (``facecolor``, ``alpha``) or
+    :class:`~matplotlib.lines.Line2D` (``color``, ``linestyle``, ``linewidth``) keywords.
+    """
+
+    kind: str
+    label: str
+    style: Mapping[str, object]
+
+    def handle(self):
+        if self.kind == "patch":
+            return Patch(label=self.label, **self.style)
+        if self.kind == "line":
+            return Line2D([], [], label=self.label, **self.style)
+        raise SimulationError(f"legend key {self.label!r} has kind {self.kind!r}: use 'patch' or "
+                              "'line'")
+
+
+@dataclass(frozen=True)
+class HLine:
+    """A horizontal reference line at ``value`` (signal units), its ``label`` and line ``style``."""
+
+    value: float
+    label: str
+    style: Mapping[str, object]
+
+
+def _planar(res: SimResult, signal: str, components: Sequence[str]) -> tuple[np.ndarray,
+                                                                           np.ndarray]:
+    return res.component(signal, components[0]), res.component(signal, components[1])
+
+
+def _planned(planned_path) -> np.ndarray | None:
+    if planned_path is None:
+        return None
+    points = np.asarray(planned_path, dtype=float)
+    if points.ndim != 2 or points.shape[1] != 2 or len(points) < 2:
+        raise ScenarioError(
+            f"planned path has shape {points.shape}: give at least two (x, y) points [m]")
+    return points
+
+
 def _cylinder(ax, x: float, y: float, radius: float, height: float, color: str, alpha: float):
     angle = np.linspace(0.0, 2.0 * np.pi, 49)
     heights = np.array([0.0, height])
@@ -225,38 +259,32 @@ def _cylinder(ax, x: float, y: float, radius: float, height: float, color: str, 
                 color=color, alpha=min(1.0, 2.5 * alpha), linewidth=0.8)
 
 
-def _obstacle_legend(influence_width: float) -> list:
-    return [Patch(facecolor=OBSTACLE_COLOR, alpha=0.6, label="obstacle"),
-            Patch(facecolor=ZONE_COLOR, alpha=0.15,
-                  label=f"influence zone (ρ0 = {influence_width:g} m)")]
+def paths_3d(results: Mapping[str, SimResult], *, path: Path | str, signal: str,
+             components: Sequence[str] = ("x", "y"), discs: Sequence[Disc] = (),
+             legend_keys: Sequence[LegendKey] = (), planned_path=None,
+             planned_label: str = "planned path (t = 0 plane)", title: str | None = None,
+             formats: Sequence[str] = ("png",)) -> SavedFigure:
+    """Three-dimensional (x(t), y(t), t) paths of a planar position ``signal``, discs as cylinders.
 
-
-def path_3d(results: Mapping[str, SimResult], obstacles: Iterable[Sequence[float]],
-            influence_width: float, *, path: Path | str, planned_path=None, signal: str = "Z",
-            title: str | None = None, formats: Sequence[str] = ("png",)) -> SavedFigure:
-    """Three-dimensional (x(t), y(t), t) paths with obstacles as vertical cylinders.
-
-    Figs. 10–13 of the paper. ``obstacles`` are (x, y, radius) [m]; each stands as a cylinder from
-    t = 0 to the end of the longest run, inside a translucent cylinder of radius R + ρ0 (the
-    influence zone, ``influence_width`` ρ0 [m]). ``planned_path`` ((m, 2) points [m]) is drawn
-    dashed in the t = 0 plane. ``signal`` must have components ``x`` and ``y``.
+    ``components`` name the plane's two coordinates [m]; each of ``discs`` (drawn in order)
+    stands from t = 0 to the end of the longest run; ``planned_path`` ((m, 2) points [m]) is
+    drawn dashed in the t = 0 plane; ``legend_keys`` follow the runs in the legend.
     """
     with matplotlib.rc_context(_STYLE):
-        colors = _check_results(results, "path_3d")
-        obstacle_list = _obstacle_list(obstacles)
+        colors = _check_results(results, "paths_3d")
         planned = _planned(planned_path)
         fig = _new_figure((6.4, 5.2))
         ax = fig.add_subplot(projection="3d")
         t_end = max(float(res.time[-1]) for res in results.values())
-        for ox, oy, radius in obstacle_list:
-            _cylinder(ax, ox, oy, radius + influence_width, t_end, ZONE_COLOR, 0.08)
-            _cylinder(ax, ox, oy, radius, t_end, OBSTACLE_COLOR, 0.45)
+        for disc in discs:
+            _cylinder(ax, disc.x, disc.y, disc.radius, t_end, disc.style["color"],
+                      disc.style["alpha"])
         handles = []
         if planned is not None:
             handles += ax.plot(planned[:, 0], planned[:, 1], np.zeros(len(planned)), color="black",
-                               linestyle="--", linewidth=1.0, label="planned path (t = 0 plane)")
+                               linestyle="--", linewidth=1.0, label=planned_label)
         for label, res in results.items():
-            x, y = _planar(res, signal)
+            x, y = _planar(res, signal, components)
             handles += ax.plot(x, y, res.time, color=colors[label], label=label)
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
@@ -265,51 +293,38 @@ def path_3d(results: Mapping[str, SimResult], obstacles: Iterable[Sequence[float
         ax.view_init(elev=22, azim=-58)
         if title:
             ax.set_title(title)
-        ax.legend(handles=handles + (_obstacle_legend(influence_width) if obstacle_list else []),
-                  loc="upper left")
+        ax.legend(handles=handles + [key.handle() for key in legend_keys], loc="upper left")
     return _save(fig, path, formats)
 
 
-def path_top_view(results: Mapping[str, SimResult], obstacles: Iterable[Sequence[float]],
-                  influence_width: float, *, path: Path | str, planned_path=None,
-                  desired_clearance: float | None = None, signal: str = "Z",
-                  title: str | None = None, formats: Sequence[str] = ("png",)) -> SavedFigure:
-    """Top view (x, y) of the paths with obstacle discs, influence zones and ρ_d circles.
+def map_view(results: Mapping[str, SimResult], *, path: Path | str, signal: str,
+             components: Sequence[str] = ("x", "y"), discs: Sequence[Disc] = (),
+             legend_keys: Sequence[LegendKey] = (), planned_path=None,
+             planned_label: str = "planned path", title: str | None = None,
+             formats: Sequence[str] = ("png",)) -> SavedFigure:
+    """Top view (x, y) of the paths of a planar position ``signal`` over circles of the plane.
 
-    ``obstacles`` (x, y, radius) [m]; ``influence_width`` ρ0 [m]; ``desired_clearance`` ρ_d [m]
-    draws the circle of radius R + ρ_d the planned path follows. Each run's start is a dot and its
-    end a cross.
+    ``discs`` are drawn in order under the paths; each run's start is a dot and its end a cross;
+    ``planned_path`` ((m, 2) points [m]) is dashed; ``legend_keys`` follow the runs in the legend.
     """
     with matplotlib.rc_context(_STYLE):
-        colors = _check_results(results, "path_top_view")
-        obstacle_list = _obstacle_list(obstacles)
+        colors = _check_results(results, "map_view")
         planned = _planned(planned_path)
         fig = _new_figure((5.6, 5.0))
         ax = fig.add_subplot()
-        for ox, oy, radius in obstacle_list:
-            ax.add_patch(Circle((ox, oy), radius + influence_width, facecolor=ZONE_COLOR,
-                                alpha=0.12, edgecolor="none"))
-            ax.add_patch(Circle((ox, oy), radius + influence_width, fill=False,
-                                edgecolor=ZONE_COLOR, linestyle="--", linewidth=0.8))
-            ax.add_patch(Circle((ox, oy), radius, facecolor=OBSTACLE_COLOR, alpha=0.6))
-            if desired_clearance is not None:
-                ax.add_patch(Circle((ox, oy), radius + desired_clearance, fill=False,
-                                    edgecolor="black", linestyle=":", linewidth=0.9))
+        for disc in discs:
+            ax.add_patch(Circle((disc.x, disc.y), disc.radius, **disc.style))
         handles = []
         if planned is not None:
             handles += ax.plot(planned[:, 0], planned[:, 1], color="black", linestyle="--",
-                               linewidth=1.0, label="planned path")
+                               linewidth=1.0, label=planned_label)
         for label, res in results.items():
-            x, y = _planar(res, signal)
+            x, y = _planar(res, signal, components)
             handles += ax.plot(x, y, color=colors[label], label=label)
             ax.plot(x[:1], y[:1], marker="o", color=colors[label], linestyle="none")
             ax.plot(x[-1:], y[-1:], marker="x", markersize=8, color=colors[label],
                     linestyle="none")
-        if obstacle_list:
-            handles += _obstacle_legend(influence_width)
-            if desired_clearance is not None:
-                handles.append(Line2D([], [], color="black", linestyle=":", linewidth=0.9,
-                                      label=f"desired clearance ρ_d = {desired_clearance:.3g} m"))
+        handles += [key.handle() for key in legend_keys]
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
@@ -319,37 +334,37 @@ def path_top_view(results: Mapping[str, SimResult], obstacles: Iterable[Sequence
     return _save(fig, path, formats)
 
 
-# ------------------------------------------------------------------------- obstacle signals
-def clearance_over_time(results: Mapping[str, SimResult], desired_clearance: float, *,
-                        path: Path | str, influence_width: float | None = None,
-                        signal: str = "clearance", title: str | None = None,
-                        formats: Sequence[str] = ("png",),
-                        panels: Sequence[tuple[str, str]] = ()) -> SavedFigure:
-    """Clearance ρ_i(t) to each obstacle for several runs, with the ρ_d and 0 (collision) lines.
+# ------------------------------------------------------------------ components and limits
+def components_with_limits(results: Mapping[str, SimResult], *, path: Path | str, signal: str,
+                           ylabel: str, references: Sequence[HLine] = (),
+                           limits: Sequence[HLine] = (),
+                           component_label: str = "{label}, {component}",
+                           title: str | None = None, formats: Sequence[str] = ("png",),
+                           panels: Sequence[tuple[str, str]] = ()) -> SavedFigure:
+    """Every component of ``signal`` for several runs, with horizontal reference lines.
 
-    ``desired_clearance`` ρ_d [m] is dashed; ``influence_width`` ρ0 [m], if given, dotted. Runs
-    differ by colour, obstacles by line style. ``panels`` = ``[(signal, heading), ...]`` draws
-    one panel per clearance signal (stacked, one time axis; e.g. several points of a body), ρ_d
-    and ρ0 in the first, the collision line in each; by default one panel of ``signal``.
+    Runs differ by colour, components by line style (a one-component signal is labelled by the
+    run alone, otherwise by ``component_label``). ``panels`` = ``[(signal, heading), ...]``
+    draws one panel per signal (stacked, one time axis), ``references`` in the first and
+    ``limits`` in each; by default one panel of ``signal`` with both.
     """
     with matplotlib.rc_context(_STYLE):
-        colors = _check_results(results, "clearance_over_time")
+        colors = _check_results(results, "components_with_limits")
         if not panels:
             fig = _new_figure()
             ax = fig.add_subplot()
-            _clearance_lines(ax, results, signal, colors)
-            _clearance_references(ax, desired_clearance, influence_width)
-            _finish_time_axes(ax, title, "clearance ρ [m]")
+            _component_lines(ax, results, signal, colors, component_label)
+            _hlines(ax, [*references, *limits])
+            _finish_time_axes(ax, title, ylabel)
             return _save(fig, path, formats)
         fig = _new_figure((PANEL_SIZE[0] * 1.25, 1.8 + 2.6 * len(panels)))
         axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
         for k, (ax, (name, heading)) in enumerate(zip(axes, panels)):
-            _clearance_lines(ax, results, name, colors)
-            _clearance_references(ax, desired_clearance if k == 0 else None,
-                                  influence_width if k == 0 else None)
+            _component_lines(ax, results, name, colors, component_label)
+            _hlines(ax, [*references, *limits] if k == 0 else limits)
             ax.set_title(heading, fontsize="medium")
-            ax.set_ylabel("clearance ρ [m]")
-        # below the panels: many runs × obstacles would hide the curves inside one
+            ax.set_ylabel(ylabel)
+        # below the panels: many runs × components would hide the curves inside one
         fig.legend(*axes[0].get_legend_handles_labels(), loc="outside lower center",
                    fontsize="small", ncol=3)
         axes[-1].set_xlabel("time t [s]")
@@ -358,43 +373,44 @@ def clearance_over_time(results: Mapping[str, SimResult], desired_clearance: flo
     return _save(fig, path, formats)
 
 
-_CLEARANCE_STYLES = ("-", "-.", (0, (5, 1.5, 1, 1.5, 1, 1.5)), (0, (1, 1)))
+_COMPONENT_STYLES = ("-", "-.", (0, (5, 1.5, 1, 1.5, 1, 1.5)), (0, (1, 1)))
 
 
-def _clearance_lines(ax, results: Mapping[str, SimResult], signal: str,
-                     colors: Mapping[str, str]) -> None:
-    """One line per run and obstacle (component) of the clearance ``signal``."""
+def _component_lines(ax, results: Mapping[str, SimResult], signal: str,
+                     colors: Mapping[str, str], component_label: str) -> None:
+    """One line per run and component of ``signal``."""
     for label, res in results.items():
         values = res[signal]   # an unknown signal raises the error that lists the recorded ones
         components = res.info[signal].components
         for k, component in enumerate(components):
-            name = label if len(components) == 1 else f"{label}, obstacle {component}"
+            name = label if len(components) == 1 else component_label.format(
+                label=label, component=component)
             ax.plot(res.time, values[:, k], color=colors[label],
-                    linestyle=_CLEARANCE_STYLES[k % len(_CLEARANCE_STYLES)], label=name)
+                    linestyle=_COMPONENT_STYLES[k % len(_COMPONENT_STYLES)], label=name)
 
 
-def _clearance_references(ax, desired_clearance: float | None,
-                          influence_width: float | None) -> None:
-    if desired_clearance is not None:
-        ax.axhline(desired_clearance, color="black", linestyle="--", linewidth=1.0,
-                   label=f"desired ρ_d = {desired_clearance:.3g} m")
-    if influence_width is not None:
-        ax.axhline(influence_width, color="0.4", linestyle=":", linewidth=1.0,
-                   label=f"zone edge ρ0 = {influence_width:g} m")
-    ax.axhline(0.0, color=ZONE_COLOR, linewidth=1.2, label="collision (ρ = 0)")
+def _hlines(ax, lines: Sequence[HLine]) -> None:
+    for line in lines:
+        ax.axhline(line.value, label=line.label, **line.style)
 
 
-def switch_signal(results: Mapping[str, SimResult], *, path: Path | str, signal: str = "S",
-                  title: str | None = None, formats: Sequence[str] = ("png",)) -> SavedFigure:
-    """The selection switch S(t) of each run as a step plot, one panel per run (1 position, 0 force)."""
+def state_steps(results: Mapping[str, SimResult], *, path: Path | str, signal: str,
+                states: Mapping[float, str], title: str | None = None,
+                formats: Sequence[str] = ("png",)) -> SavedFigure:
+    """A discrete-state signal of each run as a step plot, one panel per run.
+
+    ``states`` maps each level to its tick label, e.g. ``{0.0: "off", 1.0: "on"}``.
+    """
     with matplotlib.rc_context(_STYLE):
-        colors = _check_results(results, "switch_signal")
+        colors = _check_results(results, "state_steps")
+        levels = sorted(states)
+        margin = 0.15 * (levels[-1] - levels[0] or 1.0)
         fig = _new_figure((6.4, 1.1 + 1.0 * len(results)))
         axes = fig.subplots(len(results), 1, sharex=True, squeeze=False)[:, 0]
         for ax, (label, res) in zip(axes, results.items()):
             ax.step(res.time, res[signal][:, 0], where="post", color=colors[label], label=label)
-            ax.set_ylim(-0.15, 1.15)
-            ax.set_yticks([0.0, 1.0], ["0 force", "1 position"])
+            ax.set_ylim(levels[0] - margin, levels[-1] + margin)
+            ax.set_yticks(levels, [states[v] for v in levels])
             ax.set_ylabel(signal)
             ax.legend(loc="center right")
         axes[-1].set_xlabel("time t [s]")
@@ -413,7 +429,7 @@ def signal_grid(results: Mapping[str, SimResult], signals: Sequence[str], *, pat
     with matplotlib.rc_context(_STYLE):
         colors = _check_results(results, "signal_grid")
         if not signals:
-            raise SimulationError("signal_grid: no signals given; name at least one, e.g. 'Phi_P'")
+            raise SimulationError("signal_grid: no signals given; name at least one")
         first = _first(results)
         widths = [first[s].shape[1] for s in signals]
         columns = max(widths)
@@ -436,20 +452,12 @@ def signal_grid(results: Mapping[str, SimResult], signals: Sequence[str], *, pat
     return _save(fig, path, formats)
 
 
-def learned_compensation(results: Mapping[str, SimResult], *, path: Path | str,
-                         signals: Sequence[str] = ("Phi_P", "Phi_F"),
-                         title: str | None = "Learned ENN compensation Φ",
-                         formats: Sequence[str] = ("png",)) -> SavedFigure:
-    """The ENN compensations Φ_P (position) and Φ_F (force) per task axis, for several runs."""
-    return signal_grid(results, signals, path=path, title=title, formats=formats)
-
-
 # ----------------------------------------------------------------------------------- sweeps
 def sweep_plot(parameter_values: Sequence[float], series: Mapping[str, Sequence[float]], *,
                path: Path | str, xlabel: str = "learning rate η [-]", ylabel: str = "metric",
                baselines: Mapping[str, float] | None = None, log_x: bool = True,
                title: str | None = None, formats: Sequence[str] = ("png",)) -> SavedFigure:
-    """Metric(s) against a swept parameter (default: the ENN learning rate η on a log axis).
+    """Metric(s) against a swept parameter (on a log axis unless ``log_x`` is false).
 
     ``series`` maps a label to one metric value per parameter value; ``baselines`` (e.g. the PD
     controller's value of the same metric) are drawn as dashed horizontal lines.
@@ -591,9 +599,9 @@ def bode_plot(omega: np.ndarray, magnitude: np.ndarray, phase: np.ndarray,
                 k += 1
         for ax in (ax_mag, ax_phase):
             if nyquist is not None:
-                ax.axvline(nyquist, color=ZONE_COLOR, linestyle="--", linewidth=1.0)
+                ax.axvline(nyquist, color=LIMIT_COLOR, linestyle="--", linewidth=1.0)
         if nyquist is not None:
-            ax_mag.plot([], [], color=ZONE_COLOR, linestyle="--", label="Nyquist frequency")
+            ax_mag.plot([], [], color=LIMIT_COLOR, linestyle="--", label="Nyquist frequency")
         ax_mag.set_ylabel("magnitude [dB]")
         ax_phase.set_ylabel("phase [deg]")
         ax_phase.set_xlabel("frequency ω [rad/s]")
