@@ -15,6 +15,7 @@ from .reproduction_runs import (BASELINE, CONTROLLER_LABELS, METHOD, OBSTACLE_SC
                                 REPEAT_SCENARIO, Reproduction, RunSpec)
 from .scenario import Scenario
 
+
 # ---------------------------------------------------------------------------------- Tier A
 #: Spec §1.5 table, as printed: D11, D12, the eigenvalues of D and the Coriolis coefficient
 #: per (parameter set, variant). Kept as text: the printed digits set the tolerance of A1.

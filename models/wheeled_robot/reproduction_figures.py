@@ -8,7 +8,7 @@ from pathlib import Path
 from toolkit.result import SimResult
 from toolkit.viz import plots
 
-from . import figures
+from . import figures as robot
 from .body import with_body_signals
 from .reproduction_checks import POSE_IAE, _num
 from .reproduction_runs import (BASELINE, CONTROLLER_LABELS, CONTROLLERS, METHOD,
@@ -74,7 +74,7 @@ def paper_figures(rep: Reproduction, folder: Path) -> dict[str, list[FigureFile]
         for controller in (BASELINE, METHOD):
             label = CONTROLLER_LABELS[controller]
             result = rep.result(name, controller)
-            saved = figures.path_3d({label: result}, _obstacles(scenario), scenario.influence_width,
+            saved = robot.path_3d({label: result}, _obstacles(scenario), scenario.influence_width,
                                   planned_path=_planned_path(result),
                                   path=folder / f"fig{number}_{name}_{controller}_path3d",
                                   title=f"Fig. {number} — {name} {label}: (x(t), y(t), t)")
@@ -105,7 +105,7 @@ def extra_figures(rep: Reproduction, folder: Path) -> list[tuple[str, str, list[
         if not scenario.obstacles or scenario.mode != "hybrid":
             continue
         runs = {CONTROLLER_LABELS[c]: rep.result(name, c) for c in CONTROLLERS}
-        saved = figures.path_top_view(runs, _obstacles(scenario), scenario.influence_width,
+        saved = robot.path_top_view(runs, _obstacles(scenario), scenario.influence_width,
                                     planned_path=_planned_path(rep.result(name, METHOD)),
                                     desired_clearance=scenario.desired_clearance,
                                     path=folder / f"top_{name}", formats=("png", "svg"),
@@ -123,7 +123,7 @@ def extra_figures(rep: Reproduction, folder: Path) -> list[tuple[str, str, list[
             runs.update({f"{CONTROLLER_LABELS[c]}, body kept clear":
                          with_body_signals(rep.variant(name, c)) for c in (BASELINE, METHOD)})
         radius = scenario.options["body_radius"]
-        saved = figures.clearance_over_time(
+        saved = robot.clearance_over_time(
             runs, scenario.desired_clearance, influence_width=scenario.influence_width,
             path=folder / f"clearance_{name}", title=f"{name} — clearance to the obstacles",
             panels=[("clearance_task", "task point P_d (the point the avoidance protects)"),
@@ -138,7 +138,7 @@ def extra_figures(rep: Reproduction, folder: Path) -> list[tuple[str, str, list[
             + ". Below zero the part is inside the obstacle.")))
     runs = {f"{name} {CONTROLLER_LABELS[c]}": rep.result(name, c)
             for name in OBSTACLE_SCENARIOS for c in (BASELINE, METHOD)}
-    saved = figures.switch_signal(runs, path=folder / "switch_E3_E4",
+    saved = robot.switch_signal(runs, path=folder / "switch_E3_E4",
                                 title="Selection switch S (1 position, 0 force)")
     clearance.append(_figure(saved, "The switch S of eq. (18): force control inside an "
                              "influence zone, position control elsewhere."))
@@ -146,7 +146,7 @@ def extra_figures(rep: Reproduction, folder: Path) -> list[tuple[str, str, list[
     learned = []
     for names in (("E1", "E2"), OBSTACLE_SCENARIOS):
         runs = {f"{n} ENN+fuzzy": rep.result(n, METHOD) for n in names}
-        saved = figures.learned_compensation(runs, path=folder / f"learned_{'_'.join(names)}",
+        saved = robot.learned_compensation(runs, path=folder / f"learned_{'_'.join(names)}",
                                            title=f"Learned ENN compensation Φ, "
                                            f"{' and '.join(names)}")
         learned.append(_figure(saved, f"{' and '.join(names)} — the compensations Φ_P "

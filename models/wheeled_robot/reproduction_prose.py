@@ -14,6 +14,7 @@ from .reproduction_runs import (BASELINE, CONTROLLERS, METHOD, OBSTACLE_SCENARIO
                                 RunSpec)
 from .scenario import DEFAULT_OPTIONS, Scenario
 
+
 # ------------------------------------------------------------------------------------ claims
 @dataclass(frozen=True)
 class Claim:

@@ -48,6 +48,7 @@ class Sweep:
 LEARNING_RATE_SWEEP = Sweep("enn_learning_rate", (0.0005, 0.001, 0.002, 0.005, 0.01),
                             ("E1", "E3"), METHOD, "ENN learning rate η [-]")
 
+
 # ---------------------------------------------------------------------------------- runs
 @dataclass(frozen=True)
 class RunSpec:
