@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from toolkit import metrics
+from toolkit.models.wheeled_robot import metrics as wr_metrics
 from toolkit.codegen import generate_c
 from toolkit.errors import ScenarioError, ToolkitWarning
 from toolkit.models.wheeled_robot import fig1
@@ -87,7 +88,7 @@ def test_a7_generated_c_is_byte_identical_between_two_builds(tmp_path):
 @pytest.mark.parametrize("key", OBSTACLE_RUNS, ids=lambda k: f"{k[0]}-{k[1]}")
 def test_a8_obstacle_avoidance_acceptance(full_runs, key):
     result = full_runs[key]
-    summary = metrics.summarize(result)
+    summary = wr_metrics.summarize(result)
     assert result.time.size == 8000 and summary["duration"] == pytest.approx(8.0)
     assert not summary["collision"]
     assert summary["rho_err"] <= 0.01, summary["rho_min"]
@@ -418,11 +419,12 @@ def test_hybrid_scenario_without_obstacles_runs_as_pure_position_control(tmp_pat
     assert scenario.mode == "hybrid" and scenario.obstacles == ()
     result = fig1.run(path, "pd", duration=6.0, progress=False)
     assert "clearance" not in result
-    assert np.all(result["S"] == 1.0) and metrics.switch_count(result) == 0
+    assert np.all(result["S"] == 1.0) and wr_metrics.switch_count(result) == 0
     assert np.all(result["F"][:, :2] == 0.0)
     z = result["Z"]
     assert np.max(np.abs(z[:, 0] - z[:, 1])) < 5e-3      # along the diagonal to (2, 2)
-    assert metrics.final_position_error(result) < 5e-3   # PD with the uncompensated load
+    # PD with the uncompensated load
+    assert metrics.final_position_error(result, "Z", "Z_d") < 5e-3
 
 
 def test_scenario_names_with_odd_characters_make_legal_diagram_names(tmp_path):

@@ -2,11 +2,13 @@
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from toolkit import metrics
+from toolkit.models.wheeled_robot import metrics as wr_metrics
 from toolkit.errors import SimulationError
 from toolkit.result import SignalInfo, SimResult
 
@@ -41,7 +43,7 @@ def first_order():
 
 
 def test_first_order_iae_is_tau_times_step(first_order):
-    values = metrics.iae(first_order)
+    values = metrics.iae(first_order, "Z", "Z_d")
     for k, c in enumerate(POSE):
         # rectangle rule on e^{-t/τ}: τ·(1 + T_s/(2τ)) to second order
         assert values[c] == pytest.approx(TAU * abs(STEP[k]), rel=1.1e-3)
@@ -49,23 +51,23 @@ def test_first_order_iae_is_tau_times_step(first_order):
 
 
 def test_first_order_ise_is_half_tau_times_step_squared(first_order):
-    values = metrics.ise(first_order)
+    values = metrics.ise(first_order, "Z", "Z_d")
     for k, c in enumerate(POSE):
         assert values[c] == pytest.approx(TAU * STEP[k] ** 2 / 2, rel=2.1e-3)
 
 
 def test_first_order_settling_time_is_tau_ln50(first_order):
-    values = metrics.settling_time(first_order)
+    values = metrics.settling_time(first_order, "Z", "Z_d")
     for c in POSE:
         assert values[c] == pytest.approx(TAU * math.log(50), abs=DT)
         assert values[c] >= TAU * math.log(50)
 
 
 def test_first_order_has_no_overshoot_and_no_steady_state_error(first_order):
-    assert metrics.overshoot(first_order) == {"x": 0.0, "y": 0.0, "phi": 0.0}
-    ess = metrics.steady_state_error(first_order)
+    assert metrics.overshoot(first_order, "Z", "Z_d") == {"x": 0.0, "y": 0.0, "phi": 0.0}
+    ess = metrics.steady_state_error(first_order, "Z", "Z_d")
     assert max(ess.values()) < 3 * math.exp(-9.0 / TAU)   # last 10 %: t ≥ 9 s
-    assert metrics.steady_state_error_norm(first_order) == pytest.approx(
+    assert metrics.steady_state_error_norm(first_order, "Z", "Z_d") == pytest.approx(
         math.hypot(*ess.values()), rel=1e-15)
 
 
@@ -81,17 +83,19 @@ def ramp_lag():
 
 def test_ramp_errors_are_constant_lag(ramp_lag):
     res, lag, n = ramp_lag
-    assert metrics.iae(res)["x"] == pytest.approx(lag[0] * n * DT, rel=1e-12)
-    assert metrics.steady_state_error(res)["y"] == pytest.approx(lag[1], rel=1e-12)
-    assert metrics.final_position_error(res) == pytest.approx(math.hypot(lag[0], lag[1]), rel=1e-12)
+    assert metrics.iae(res, "Z", "Z_d")["x"] == pytest.approx(lag[0] * n * DT, rel=1e-12)
+    assert metrics.steady_state_error(res, "Z", "Z_d")["y"] == pytest.approx(lag[1], rel=1e-12)
+    assert metrics.final_position_error(res, "Z", "Z_d") == pytest.approx(
+        math.hypot(lag[0], lag[1]), rel=1e-12)
 
 
 def test_ramp_error_never_settles_and_formats_as_greater_than_T(ramp_lag):
     res, _, n = ramp_lag
-    settle = metrics.settling_time(res)
+    settle = metrics.settling_time(res, "Z", "Z_d")
     assert settle["x"] == math.inf and settle["y"] == math.inf
     assert settle["phi"] == 0.0                      # zero error: inside the band from the start
-    assert metrics.overshoot(res)["phi"] != metrics.overshoot(res)["phi"]   # nan: no step
+    phi_overshoot = metrics.overshoot(res, "Z", "Z_d")["phi"]
+    assert phi_overshoot != phi_overshoot   # nan: no step
     assert metrics.format_metric("t_settle_x", settle["x"], metrics.run_duration(res)) == "> 2"
 
 
@@ -111,8 +115,8 @@ def test_ramp_path_length_and_peak_speed():
     velocity = np.array([3.0, 4.0, 0.0])
     z = np.outer(t, velocity)
     res = pose_run(t, z, z, Zdot=(np.tile(velocity, (t.size, 1)), POSE, ("m/s", "m/s", "rad/s")))
-    assert metrics.path_length(res) == pytest.approx(5.0 * t[-1], rel=1e-12)
-    assert metrics.peak_speed(res) == pytest.approx(5.0, rel=1e-15)
+    assert metrics.path_length(res, "Z") == pytest.approx(5.0 * t[-1], rel=1e-12)
+    assert metrics.peak_speed(res, "Zdot") == pytest.approx(5.0, rel=1e-15)
 
 
 # ---------------------------------------------------------------------- second-order step
@@ -153,8 +157,9 @@ def test_second_order_overshoot_and_settling_time(set_point):
     z_d = np.column_stack([np.full_like(t, set_point), zeros, zeros])
     res = pose_run(t, z, z_d)
     expected_overshoot = 100 * math.exp(-ZETA * math.pi / math.sqrt(1 - ZETA ** 2))   # 37.23 %
-    assert metrics.overshoot(res)["x"] == pytest.approx(expected_overshoot, abs=1e-3)
-    assert metrics.settling_time(res)["x"] == pytest.approx(analytic_settling_time(), abs=DT)
+    assert metrics.overshoot(res, "Z", "Z_d")["x"] == pytest.approx(expected_overshoot, abs=1e-3)
+    assert metrics.settling_time(res, "Z", "Z_d")["x"] == pytest.approx(analytic_settling_time(),
+                                                                       abs=DT)
 
 
 def test_heading_error_is_wrapped():
@@ -162,8 +167,9 @@ def test_heading_error_is_wrapped():
     z = np.tile([0.0, 0.0, -math.pi + 0.1], (3, 1))
     z_d = np.tile([0.0, 0.0, math.pi - 0.1], (3, 1))
     res = pose_run(t, z, z_d)
-    assert metrics.tracking_error(res)[:, 2] == pytest.approx(-0.2, abs=1e-12)
-    assert metrics.tracking_error(res, wrap_angles=False)[:, 2] == pytest.approx(2 * math.pi - 0.2)
+    assert metrics.tracking_error(res, "Z", "Z_d")[:, 2] == pytest.approx(-0.2, abs=1e-12)
+    assert metrics.tracking_error(res, "Z", "Z_d", wrap_angles=False)[:, 2] == pytest.approx(
+        2 * math.pi - 0.2)
 
 
 # ------------------------------------------------------------------------ heading oscillation
@@ -175,8 +181,9 @@ def test_heading_oscillation_of_a_sine_is_its_rms_and_of_a_drift_is_zero():
     zeros = np.zeros_like(t)
     res = pose_run(t, np.column_stack([zeros, zeros, wobble]), np.zeros((t.size, 3)),
                    drift=(np.column_stack([zeros, zeros, drift]), POSE, POSE_UNITS))
-    assert metrics.heading_oscillation(res) == pytest.approx(amplitude / math.sqrt(2), rel=2e-3)
-    assert metrics.heading_oscillation(res, "drift") == pytest.approx(0.0, abs=1e-12)
+    assert metrics.heading_oscillation(res, "Z", "phi") == pytest.approx(amplitude / math.sqrt(2),
+                                                                       rel=2e-3)
+    assert metrics.heading_oscillation(res, "drift", "phi") == pytest.approx(0.0, abs=1e-12)
 
 
 def test_heading_oscillation_of_a_short_run_names_the_window():
@@ -184,7 +191,7 @@ def test_heading_oscillation_of_a_short_run_names_the_window():
     res = pose_run(t, np.zeros((t.size, 3)), np.zeros((t.size, 3)))
     with pytest.raises(SimulationError, match=r"run lasts 1\.2 s: heading oscillation needs "
                                               r"samples in \[1 s, T - 0\.5 s\]"):
-        metrics.heading_oscillation(res)
+        metrics.heading_oscillation(res, "Z", "phi")
 
 
 # ----------------------------------------------------------------------- wheel undulation
@@ -195,7 +202,7 @@ def test_total_variation_of_monotone_and_zigzag_wheel_angles():
     zigzag = np.interp(t, [0.0, 1.0, 2.0, t[-1]], [0.0, 3.0, 1.0, 4.0])
     q = np.column_stack([np.zeros((t.size, 3)), monotone, zigzag])
     res = run(t, {"q": (q, ("x", "y", "phi", "theta_R", "theta_L"), ("m", "m", "rad", "rad", "rad"))})
-    tv = metrics.wheel_undulation(res)
+    tv = wr_metrics.wheel_undulation(res)
     assert tv["theta_R"] == pytest.approx(1.0, rel=1e-12)
     assert tv["theta_L"] == pytest.approx(2.0, rel=1e-12)
 
@@ -204,7 +211,7 @@ def test_total_variation_of_a_wheel_that_returns_or_rests():
     t = np.arange(5) * DT
     q = np.column_stack([[0, 1, 2, 1, 0], [0, 0, 0, 0, 0]])
     res = run(t, {"w": (q, ("a", "b"), ("rad", "rad"))})
-    tv = metrics.wheel_undulation(res, "w", ("a", "b"))
+    tv = metrics.total_variation(res, "w", ("a", "b"))
     assert tv["a"] == math.inf and math.isnan(tv["b"])
 
 
@@ -213,8 +220,8 @@ def test_control_effort_and_peak_torque_of_constant_torques():
     t = np.arange(500) * DT
     tau = np.tile([3.0, -4.0], (t.size, 1))
     res = run(t, {"tau": (tau, ("R", "L"), ("N.m", "N.m"))})
-    assert metrics.control_effort(res) == pytest.approx(25.0 * 500 * DT, rel=1e-12)
-    assert metrics.peak_magnitude(res) == 4.0
+    assert metrics.control_effort(res, "tau") == pytest.approx(25.0 * 500 * DT, rel=1e-12)
+    assert metrics.peak_magnitude(res, "tau") == 4.0
 
 
 # ------------------------------------------------------------------------ circle and obstacles
@@ -241,21 +248,22 @@ def circle():
 
 def test_circle_path_length_and_speed(circle):
     # 3999 chords of 1/4000 of a lap each
-    assert metrics.path_length(circle) == pytest.approx(
+    assert metrics.path_length(circle, "Z") == pytest.approx(
         3999 * 2 * RADIUS * math.sin(math.pi / 4000), rel=1e-12)
-    assert metrics.peak_speed(circle) == pytest.approx(RADIUS * OMEGA_C, rel=1e-12)
+    assert metrics.peak_speed(circle, "Zdot") == pytest.approx(RADIUS * OMEGA_C, rel=1e-12)
 
 
 def test_circle_clearance_collision_and_zone_time(circle):
-    assert metrics.min_clearance(circle, "first") == pytest.approx(0.7, abs=1e-12)
-    assert not metrics.collided(circle, "first")
-    assert metrics.clearance_error(circle, signal="first") == pytest.approx(0.7 - 0.272, abs=1e-12)
+    assert wr_metrics.min_clearance(circle, "first") == pytest.approx(0.7, abs=1e-12)
+    assert not wr_metrics.collided(circle, "first")
+    assert wr_metrics.clearance_error(circle, signal="first") == pytest.approx(0.7 - 0.272,
+                                                                             abs=1e-12)
     # inside the 0.9 m zone of obstacle 0 while |p − o| < 1.2: cos(angle) > (5 − 1.44)/4
     half_angle = math.acos((5 - 1.2 ** 2) / 4)
-    assert metrics.time_in_zones(circle, signal="first") == pytest.approx(
+    assert wr_metrics.time_in_zones(circle, signal="first") == pytest.approx(
         4.0 * half_angle / math.pi, abs=2 * DT)
-    assert metrics.min_clearance(circle) == pytest.approx(-0.1, abs=1e-12)
-    assert metrics.collided(circle)
+    assert wr_metrics.min_clearance(circle) == pytest.approx(-0.1, abs=1e-12)
+    assert wr_metrics.collided(circle)
 
 
 def test_clearance_metrics_without_scenario_metadata_name_the_argument():
@@ -263,10 +271,10 @@ def test_clearance_metrics_without_scenario_metadata_name_the_argument():
     res = run(t, {"clearance": (np.ones((3, 1)), ("o0",), ("m",))})
     with pytest.raises(SimulationError, match="no scenario.desired_clearance: pass "
                                               "desired_clearance= explicitly"):
-        metrics.clearance_error(res)
+        wr_metrics.clearance_error(res)
     with pytest.raises(SimulationError, match="no scenario.influence_width: pass influence_width="):
-        metrics.time_in_zones(res)
-    assert metrics.clearance_error(res, desired_clearance=0.25) == pytest.approx(0.75)
+        wr_metrics.time_in_zones(res)
+    assert wr_metrics.clearance_error(res, desired_clearance=0.25) == pytest.approx(0.75)
 
 
 # ---------------------------------------------------------------------------------- switch
@@ -275,8 +283,8 @@ def test_switch_count_of_hard_and_smoothed_switches():
     smooth = np.array([1, 0.9, 0.6, 0.4, 0.1, 0.3, 0.7, 1.0])      # 1 → 0 → 1 through ramps
     t = np.arange(hard.size) * DT
     res = run(t, {"S": (hard, ("",), ("1",)), "S_smooth": (smooth, ("",), ("1",))})
-    assert metrics.switch_count(res) == 4
-    assert metrics.switch_count(res, "S_smooth") == 2
+    assert wr_metrics.switch_count(res) == 4
+    assert wr_metrics.switch_count(res, "S_smooth") == 2
 
 
 # ------------------------------------------------------------------------------------ summary
@@ -304,8 +312,8 @@ def fig1_like_run(with_obstacles=True):
 
 def test_summarize_agrees_with_the_single_metrics_and_round_trips_through_json():
     res = fig1_like_run()
-    summary = metrics.summarize(res)
-    assert summary["IAE_x"] == metrics.iae(res)["x"]
+    summary = wr_metrics.summarize(res)
+    assert summary["IAE_x"] == metrics.iae(res, "Z", "Z_d")["x"]
     assert summary["IAE_F_x"] == metrics.iae(res, "F", "F_d")["x"] == pytest.approx(2 * 3.0)
     assert summary["ess_F_norm"] == pytest.approx(2 * math.sqrt(2), rel=1e-6)
     assert summary["t_settle_y"] == pytest.approx(TAU * math.log(50), abs=DT)
@@ -331,9 +339,9 @@ def test_summarize_agrees_with_the_single_metrics_and_round_trips_through_json()
 
 
 def test_summary_keys_are_stable_when_optional_signals_are_missing():
-    full = metrics.summarize(fig1_like_run())
+    full = wr_metrics.summarize(fig1_like_run())
     bare = fig1_like_run(with_obstacles=False).select(["Z", "Z_d"])
-    summary = metrics.summarize(bare)
+    summary = wr_metrics.summarize(bare)
     assert list(summary) == list(full)
     for key in ("rho_min", "IAE_F_x", "tau_max", "TV_theta_L", "switches", "v_max"):
         assert math.isnan(summary[key]), key
@@ -342,19 +350,19 @@ def test_summary_keys_are_stable_when_optional_signals_are_missing():
 
 def test_summary_units_name_every_key():
     res = fig1_like_run()
-    units = metrics.summary_units(res)
-    assert list(units) == list(metrics.summarize(res))
+    units = wr_metrics.summary_units(res)
+    assert list(units) == list(wr_metrics.summarize(res))
     assert units["IAE_x"] == "m·s" and units["IAE_phi"] == "rad·s"
     assert units["ISE_F_y"] == "N²·s" and units["effort"] == "(N.m)²·s"
     assert units["ess_norm"] == "m, rad" and units["t_settle_x"] == "s"
 
 
 def test_metrics_table_is_markdown_with_readable_cells():
-    pd_run, enn_run = metrics.summarize(fig1_like_run()), metrics.summarize(fig1_like_run())
+    pd_run, enn_run = wr_metrics.summarize(fig1_like_run()), wr_metrics.summarize(fig1_like_run())
     enn_run["collision"] = True
     table = metrics.metrics_table({"PD": pd_run, "ENN|fuzzy": enn_run},
                                   keys=["IAE_x", "t_settle_F_x", "collision", "switches", "v_max"],
-                                  units=metrics.summary_units(fig1_like_run()))
+                                  units=wr_metrics.summary_units(fig1_like_run()))
     lines = table.splitlines()
     assert lines[0] == "| metric | unit | PD | ENN\\|fuzzy |"
     assert lines[1] == "| --- | --- | --- | --- |"
@@ -389,6 +397,35 @@ def test_unknown_signal_is_named():
 
 def test_bad_steady_state_fraction_and_empty_table_are_refused():
     with pytest.raises(SimulationError, match=r"steady-state fraction 0 must lie in \(0, 1\]"):
-        metrics.steady_state_error(fig1_like_run(), fraction=0)
+        metrics.steady_state_error(fig1_like_run(), "Z", "Z_d", fraction=0)
     with pytest.raises(SimulationError, match="metrics_table got no runs"):
         metrics.metrics_table({})
+
+
+# ------------------------------------------------------------------------------- layering
+def test_generic_metrics_work_on_a_users_own_signal_names():
+    # A user's model with its own names: position "pos" (east, north) against "goal", input "u".
+    t = np.arange(0.0, 2.0, DT)
+    goal = np.tile([1.0, -2.0], (t.size, 1))
+    pos = goal * (1.0 - np.exp(-t / TAU))[:, None]
+    res = run(t, {"pos": (pos, ("east", "north"), ("m", "m")),
+                  "goal": (goal, ("east", "north"), ("m", "m")),
+                  "u": (np.full((t.size, 1), 3.0), ("force",), ("N",))}, {"sample_time": DT})
+    iae = metrics.iae(res, "pos", "goal")
+    assert set(iae) == {"east", "north"}
+    assert iae["north"] == pytest.approx(2.0 * DT * np.exp(-t / TAU).sum(), rel=1e-12)
+    assert metrics.settling_time(res, "pos", "goal")["east"] == pytest.approx(
+        TAU * math.log(50.0), abs=DT)
+    assert metrics.control_effort(res, "u") == pytest.approx(9.0 * t.size * DT, rel=1e-12)
+    assert metrics.path_length(res, "pos", ("east", "north")) > 0.0
+    entries = metrics.error_entries(res, "pos", "goal", "", ("east", "north"))
+    assert [key for key, _, _ in entries][:2] == ["IAE_east", "IAE_north"]
+    assert dict((k, u) for k, _, u in entries)["IAE_east"] == "m·s"
+
+
+def test_toolkit_metrics_names_no_robot_signal():
+    # The robot's signal names and obstacle metrics live in models/wheeled_robot/metrics.py.
+    source = Path(metrics.__file__).read_text("utf-8")
+    for word in ('"Z"', '"Z_d"', '"F_d"', '"tau"', '"q"', '"S"', "theta_", "clearance",
+                 "obstacle"):
+        assert word not in source, word

@@ -29,13 +29,13 @@ from __future__ import annotations
 
 from typing import Callable
 
-from toolkit.metrics import summarize, summary_units
 from toolkit.result import SimResult
 
 from . import fig1
 from .body import SUMMARY_UNITS as BODY_SUMMARY_UNITS
 from .body import body_clearance
 from .body import summary as body_summary
+from .metrics import summarize, summary_units
 from .reproduction_checks import (A5_STEPS, A5_TOLERANCE, A8_CLEARANCE_ERROR, A8_FINAL_ERROR,
                                   A8_SWITCHES, A8_TORQUE, BETTER, EIGENVALUE_TOLERANCE,
                                   FORCE_COMPONENTS, PLANAR_FORCE_IAE, PLANAR_IAE, POSE_IAE,

@@ -123,7 +123,7 @@ class Reproduction:
     body: dict[str, BodyClearance] = field(default_factory=dict)
 
     def metric(self, scenario: str, controller: str, key: str) -> float:
-        """One metric of a plain run (see :func:`toolkit.metrics.summarize` for the keys)."""
+        """One metric of a plain run (see :func:`.metrics.summarize` for the keys)."""
         return self.summaries[RunSpec(scenario, controller).key][key]
 
     def result(self, scenario: str, controller: str) -> SimResult:

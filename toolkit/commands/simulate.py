@@ -21,8 +21,9 @@ import tomllib
 from pathlib import Path
 
 from toolkit.errors import ScenarioError
-from toolkit.metrics import format_metric, summarize, summary_units
+from toolkit.metrics import format_metric
 from toolkit.models.wheeled_robot import fig1
+from toolkit.models.wheeled_robot.metrics import summarize, summary_units
 from toolkit.paths import build_dir, writable_dir
 from toolkit.result import SimResult
 from toolkit.simulate import step_count
