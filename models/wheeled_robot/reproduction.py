@@ -31,6 +31,7 @@ from typing import Callable
 
 from toolkit.result import SimResult
 
+# Most names below are re-exported: `toolkit report` and the tests use them from here.
 from . import fig1
 from .body import SUMMARY_UNITS as BODY_SUMMARY_UNITS
 from .body import body_clearance
