@@ -5,7 +5,7 @@ The generic commands hand these calls to the package (:class:`toolkit.packages.C
 * ``toolkit simulate SCENARIO --controller pd|fpd|enn-pd|enn-fpd`` (and ``toolkit simulate
   fig1 SCENARIO``): a scenario through the compiled Fig. 1 diagram; writes
   ``<out>/<scenario>_<controller>.npz`` and ``.csv``, prints the key metrics of spec §7.3
-  (:func:`toolkit.metrics.summarize`), streams into ``.rrd`` with ``--rerun``;
+  (:func:`toolkit.models.wheeled_robot.metrics.summarize`), streams into ``.rrd`` with ``--rerun``;
 * ``toolkit export-fmu wheeled_robot|fig1|fig1_controller`` with ``--variant``, ``--scenario``
   and ``--controller``;
 * ``toolkit report`` (no PACKAGE: this package's report is the default): the paper
@@ -28,8 +28,9 @@ from toolkit.commands.build import (ModelBuild, build_model, collect_warnings,  
 from toolkit.commands.simulate import (add_run_arguments, completed, output_stem,
                                        overrides_from)
 from toolkit.errors import ReportError, ScenarioError
-from toolkit.metrics import format_metric, summarize, summary_units
+from toolkit.metrics import format_metric
 from toolkit.models.wheeled_robot import fig1
+from toolkit.models.wheeled_robot.metrics import summarize, summary_units
 from toolkit.models.wheeled_robot.rerun_layout import LAYOUT as ROBOT_LAYOUT
 from toolkit.models.wheeled_robot.plant import (DEFAULT_PARAMETER_SET, VARIANTS,
                                                 wheeled_robot_plant)
