@@ -57,17 +57,18 @@ def test_specs_load_and_name_only_runtime_parameters_shared_by_the_configuration
         assert fixed["min"] == fixed["max"] == pd.p[select_parameters(flat, [name]).index][0]
 
 
-def _tuned(controller: str, names, paper, tuned) -> tuning.Tuned:
+def _tuned(controller: str, names, paper, tuned, held=()) -> tuning.Tuned:
     return tuning.Tuned(controller, f"{controller}.toml", tuple(names), tuple(paper),
                         tuple(tuned), 2.0, 1.5, 0.0, ("Solve_Succeeded",), 12, 30.0,
                         {"E1": {"ise(errors.e_P)": (2.0, 1.5)}},
-                        ("non-smooth blocks: fuzzy_position (fmin)",))
+                        ("non-smooth blocks: fuzzy_position (fmin)",), tuple(held))
 
 
 def test_section_renders_from_a_result_object(tmp_path: Path):
     result = tuning.TuningResult(
         {"enn_fpd": _tuned("enn_fpd", ["enn_position.eta"], [0.002], [0.0071]),
-         "pd": _tuned("pd", ["fuzzy_position.K_P0[0]"], [3000.0], [4200.0])},
+         "pd": _tuned("pd", ["fuzzy_position.K_P0[0]", "enn_position.enable"], [3000.0, 0.0],
+                      [4200.0, 0.0], held=["enn_position.enable"])},
         [Check("B1", "E1 |e_ss| halves", FAIL, "ratio 0.9"),
          Check("B5", "E1 heading oscillation", PASS, "")],
         [Check("B1", "E1 |e_ss| halves", PASS, "ratio 0.4"),
@@ -82,6 +83,8 @@ def test_section_renders_from_a_result_object(tmp_path: Path):
     assert "`enn_position.eta` | 0.002 | 0.0071" in text
     assert "`fuzzy_position.K_P0[0]` | 3000 | 4200" in text
     assert "-25.0 %" in text and "read from the cache" in text
+    assert "Held by the configuration (bounds min = max): PD `enn_position.enable` = 0" in text
+    assert "| `enn_position.enable` |" not in text
     assert "Still failing with the best values found: B5" in text
 
 
@@ -93,3 +96,12 @@ def test_cache_key_follows_the_spec_text():
     assert tuning.cache_key(spec) != tuning.cache_key(
         dataclasses.replace(spec, text=spec.text + "\n# changed"))
     assert tuning.cache_key(spec) != tuning.cache_key(dataclasses.replace(spec, duration=1.0))
+
+
+def test_a_shortened_report_says_how_to_get_the_tuned_comparison(tmp_path: Path):
+    class Shortened:           # what the hook reads of a --quick reproduction
+        duration_scale = 0.2
+
+    doc = Document(tmp_path / "r.md", "r")
+    tuning.write_tuning_section(doc, Shortened())
+    assert "run `toolkit report` for the comparison with both controllers tuned" in doc.text()

@@ -1791,6 +1791,8 @@ def write_report(out: Path | str, rep: Reproduction, *, rerun: bool = True,
                 doc.figure(fig.image, fig.caption, extra=fig.extra)
         _write_body(doc, rep)
         _write_sweep(doc, rep, sweep)
+        from .tuning import write_tuning_section   # imported here: tuning imports this module
+        write_tuning_section(doc, rep, notify=say)
         _write_recordings(doc, recordings)
         _write_metrics(doc, rep, json_file, csv_file)
         _write_checks(doc, rep)

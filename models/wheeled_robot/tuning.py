@@ -49,8 +49,13 @@ SPECS = {METHOD: SPEC_DIR / "enn_fpd.toml", BASELINE: SPEC_DIR / "pd.toml"}
 #: Scenarios the Tier B checks read (E2 is evaluated with the tuned values, not tuned on).
 EVALUATED = ("E1", "E2", "E3", "E4")
 CACHE_FORMAT = "toolkit.WheeledRobotTuning/1"
-#: Sources whose change invalidates the cached tunings (besides the model package itself).
-_TOOLKIT_SOURCES = ("sensitivity.py", "tune.py", "simulate.py", "codegen.py", "diagram.py")
+#: Sources whose change invalidates the cached tunings: what builds, compiles, runs and tunes
+#: the Fig. 1 step (not the report's own modules, so editing the report's text keeps the
+#: cache; bump :data:`CACHE_FORMAT` when :func:`run_tuning` changes what it stores).
+_MODEL_SOURCES = ("blocks.py", "body.py", "elman.py", "fig1.py", "force_field.py", "fuzzy.py",
+                  "kinematics.py", "path.py", "plant.py", "scenario.py", "signals.py")
+_TOOLKIT_SOURCES = ("sensitivity.py", "tune.py", "simulate.py", "codegen.py", "diagram.py",
+                    "diagram_calls.py", "model.py", "parameters.py")
 
 
 @dataclass(frozen=True)
@@ -71,15 +76,17 @@ class Tuned:
     seconds: float                         # wall time of the tuning (compiles included)
     checks: Mapping[str, Mapping[str, tuple[float, float]]]   # run -> metric -> (before, after)
     notes: tuple[str, ...]
+    held: tuple[str, ...] = ()             # components fixed by min = max (the configuration)
 
     def free(self) -> list[tuple[str, float, float]]:
         """``(name, paper value, tuned value)`` of the parameters the solver could move."""
-        return [(n, a, b) for n, a, b in zip(self.names, self.paper, self.tuned)]
+        return [(n, a, b) for n, a, b in zip(self.names, self.paper, self.tuned)
+                if n not in self.held]
 
     @classmethod
     def from_json(cls, data: dict) -> "Tuned":
         data = dict(data)
-        for key in ("names", "paper", "tuned", "statuses", "notes"):
+        for key in ("names", "paper", "tuned", "statuses", "notes", "held"):
             data[key] = tuple(data[key])
         data["checks"] = {r: {m: tuple(v) for m, v in c.items()} for r, c in
                           data["checks"].items()}
@@ -114,8 +121,10 @@ def cache_key(spec: TuneSpec) -> str:
     h.update(spec.text.encode())
     h.update(repr((spec.duration, spec.experiments)).encode())
     package = Path(__file__).parent
-    files = sorted(package.glob("*.py")) + sorted(SCENARIO_DIR.glob("*.toml"))
-    files += [Path(toolkit.__file__).parent / name for name in _TOOLKIT_SOURCES]
+    files = [package / name for name in _MODEL_SOURCES] + sorted(SCENARIO_DIR.glob("*.toml"))
+    files += sorted((package / "params").glob("*.toml"))
+    base = Path(toolkit.__file__).parent
+    files += [base / name for name in _TOOLKIT_SOURCES] + sorted((base / "blocks").glob("*.py"))
     for file in files:
         h.update(file.name.encode())
         h.update(file.read_bytes())
@@ -150,11 +159,17 @@ def run_tuning(controller: str, spec: TuneSpec, *, report: Callable[[str], None]
                   float(before), float(after), float(result.violation),
                   tuple(s.status for s in result.starts),
                   int(sum(s.iterations for s in result.starts)),
-                  time.perf_counter() - started, checks, tuple(result.notes))
+                  time.perf_counter() - started, checks, tuple(result.notes),
+                  tuple(n for n in result.names if _held(spec, n)))
     file.parent.mkdir(parents=True, exist_ok=True)
     write_if_changed(file, json.dumps({"format": CACHE_FORMAT,
                                        "tuned": dataclasses.asdict(tuned)}, indent=1).encode())
     return tuned, False
+
+
+def _held(spec: TuneSpec, component: str) -> bool:
+    entry = spec.parameters.get(component.partition("[")[0])
+    return entry is not None and entry["min"] == entry["max"]
 
 
 def _tuned_build(scenario: str, controller: str, values: Mapping[str, float]):
@@ -276,6 +291,12 @@ def section_markdown(result: TuningResult, doc: Document) -> None:
         rows += [[CONTROLLER_LABELS[c], f"`{n}`", _g(a), _g(b)] for n, a, b in t.free()]
     doc.table(["controller", "parameter", "paper value", "tuned value"], rows,
               ["l", "l", "r", "r"])
+    held = [c for c, t in result.tuned.items() if t.held]
+    if held:
+        doc.paragraph("Held by the configuration (bounds min = max): " + "; ".join(
+            f"{CONTROLLER_LABELS[c]} " + ", ".join(
+                f"`{n}` = {_g(v)}" for n, v in zip(t.names, t.tuned) if n in t.held)
+            for c, t in result.tuned.items() if c in held) + ".")
     notes = sorted({n for t in result.tuned.values() for n in t.notes})
     if notes:
         doc.paragraph("Smoothness of the gradients: " + " ".join(
@@ -285,19 +306,21 @@ def section_markdown(result: TuningResult, doc: Document) -> None:
                   f"(`build/wr_tuning`); this section took {result.seconds:.0f} s.")
 
 
-#: Whether the report's tuning section runs with ``--quick`` (it compiles three adjoint loops
-#: and runs two optimisations: minutes, so the quick report and the test suite skip it).
-IN_QUICK_REPORT = False
+#: Whether ``toolkit report`` includes the tuned comparison (only for full-duration runs: it
+#: compiles three adjoint loops and runs two optimisations, minutes without the cache; a
+#: shortened report, ``--quick`` or ``--duration-scale``, says how to get it instead).
+IN_REPORT = True
 
 
 def write_tuning_section(doc: Document, rep: Reproduction, *,
                          notify: Callable[[str], None] | None = None) -> None:
     """The report's hook: tune both controllers (cached) and write the section into ``doc``;
     with a shortened reproduction (``--quick``) only a line saying how to get it."""
-    if rep.duration_scale < 1.0 and not IN_QUICK_REPORT:
+    if rep.duration_scale < 1.0 or not IN_REPORT:
         doc.heading("What the paper could have had: both controllers tuned")
-        doc.paragraph("Skipped in this shortened report (`--quick`): run `toolkit report` for "
-                      "the tuned comparison (cached in `build/wr_tuning`).")
+        doc.paragraph("Not computed for this report (shortened runs, `--quick`): run "
+                      "`toolkit report` for the comparison with both controllers tuned "
+                      "(cached in `build/wr_tuning`).")
         return
     section_markdown(evaluate(rep, notify=notify), doc)
 
