@@ -2,14 +2,14 @@
 finite differences, the tuning specs against the compiled step's runtime parameters, and the
 report section rendered from a result object."""
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from toolkit.models.wheeled_robot import fig1, tuning
 from toolkit.report import FAIL, PASS, Check, Document
-from toolkit.sensitivity import RunDerivatives, Run, select_parameters
+from toolkit.sensitivity import Run, RunDerivatives, select_parameters
 
 #: A short E1 horizon [s]: enough for the fuzzy PD and the ENN to act, fast to differentiate.
 SHORT = 0.05
@@ -90,8 +90,6 @@ def test_section_renders_from_a_result_object(tmp_path: Path):
 
 def test_cache_key_follows_the_spec_text():
     spec = tuning.load_specs()["pd"]
-    import dataclasses
-
     assert tuning.cache_key(spec) == tuning.cache_key(dataclasses.replace(spec))
     assert tuning.cache_key(spec) != tuning.cache_key(
         dataclasses.replace(spec, text=spec.text + "\n# changed"))

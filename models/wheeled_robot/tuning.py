@@ -27,7 +27,7 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Mapping, Sequence
+from typing import Callable, Mapping
 
 import numpy as np
 
@@ -77,6 +77,7 @@ class Tuned:
     checks: Mapping[str, Mapping[str, tuple[float, float]]]   # run -> metric -> (before, after)
     notes: tuple[str, ...]
     held: tuple[str, ...] = ()             # components fixed by min = max (the configuration)
+    budget: str = ""                       # "2 starts × at most 15 IPOPT iterations"
 
     def free(self) -> list[tuple[str, float, float]]:
         """``(name, paper value, tuned value)`` of the parameters the solver could move."""
@@ -143,7 +144,7 @@ def run_tuning(controller: str, spec: TuneSpec, *, report: Callable[[str], None]
     if use_cache and file.exists():
         data = json.loads(file.read_text())
         if data.get("format") == CACHE_FORMAT:
-            return Tuned.from_json(data["tuned"]), True
+            return dataclasses.replace(Tuned.from_json(data["tuned"]), budget=_budget(spec)), True
     started = time.perf_counter()
     result = tune(spec, report=report)
     checks = {c.run: {m: (float(c.before[m]), float(c.after[m])) for m in c.before}
@@ -160,11 +161,16 @@ def run_tuning(controller: str, spec: TuneSpec, *, report: Callable[[str], None]
                   tuple(s.status for s in result.starts),
                   int(sum(s.iterations for s in result.starts)),
                   time.perf_counter() - started, checks, tuple(result.notes),
-                  tuple(n for n in result.names if _held(spec, n)))
+                  tuple(n for n in result.names if _held(spec, n)), _budget(spec))
     file.parent.mkdir(parents=True, exist_ok=True)
     write_if_changed(file, json.dumps({"format": CACHE_FORMAT,
                                        "tuned": dataclasses.asdict(tuned)}, indent=1).encode())
     return tuned, False
+
+
+def _budget(spec: TuneSpec) -> str:
+    return (f"{spec.solver['starts']} starts × at most {spec.solver['max_iter']} IPOPT "
+            "iterations each")
 
 
 def _held(spec: TuneSpec, component: str) -> bool:
@@ -260,7 +266,7 @@ def section_markdown(result: TuningResult, doc: Document) -> None:
         f"(`{t_pd.spec}`) its gains K_P0, K_D0; both on E1, E3 and E4 with the same "
         "objective (ISE of the position error, plus 0.01 × ISE of the force error on E3/E4), "
         "the same clearance constraint (soft minimum of the clearance ≥ 0 on E3/E4) and the "
-        "same budget (starts, iterations). The tuned values are then run on E1–E4 by plain "
+        f"same budget ({t_enn.budget}). The tuned values are then run on E1–E4 by plain "
         "simulation and Tier B is evaluated again"
         + (f" (runs at {result.duration_scale:g} of the spec's durations)"
            if result.duration_scale < 1 else "") + ".")
@@ -279,6 +285,8 @@ def section_markdown(result: TuningResult, doc: Document) -> None:
     if failing:
         doc.paragraph("Still failing with the best values found: " + "; ".join(
             f"{c.id}: {c.detail}" for c in failing) + ".")
+    doc.paragraph("The objective of each controller at its paper values and at its tuned values, "
+                  "by plain simulation (no AD, the exact forms of smoothed metrics):")
     doc.table(["controller", "objective, paper values", "objective, tuned", "change",
                "IPOPT per start", "iterations", "time [s]"],
               [[CONTROLLER_LABELS[c], _g(t.objective_before), _g(t.objective_after),
