@@ -11,11 +11,16 @@ of the same compiled Fig. 1 step, so the two specs differ only in what is free a
 (``fuzzy_gain = 0``, ``enable = 0`` make it PD).
 
 The tunings are cached in ``build/wr_tuning`` by the content of the specs, the scenarios and
-the source of the model package and of the toolkit's simulation and tuning modules, so a
-report run with nothing changed reads them back. :func:`evaluate` then runs E1–E4 with the
-tuned parameters of both and re-evaluates the Tier B checks
+parameter sets, and the sources that build, compile, run and tune the Fig. 1 step (not the
+report's own modules), so a report run with nothing changed reads them back (about 2 s for the
+section instead of 3–6 min). :func:`evaluate` then runs E1–E4 with the tuned parameters of
+both and re-evaluates the Tier B checks
 (:func:`~toolkit.models.wheeled_robot.reproduction.tier_b_checks`);
-:func:`write_tuning_section` writes the report's section.
+:func:`write_tuning_section` is the report's hook (full-duration reports only, see
+:data:`IN_REPORT`). Where the gradient is only a subgradient (the fuzzy min/max, the
+switches and saturations of the reference, force field and selection) the section lists it
+from :func:`toolkit.sensitivity.nonsmooth_operations`, and every objective it shows comes from
+plain simulation.
 """
 
 from __future__ import annotations
