@@ -137,7 +137,8 @@ def test_cli_prints_one_line_and_exits_1(folder, tmp_path, capsys):
     # Scenario options do not apply to a connection file.
     good = loop_file(folder, folder / "MsdPlant.fmu", name="cli_good.toml")
     assert main(["cosim", str(good), "--controller", "pd", "--out", str(tmp_path)]) == 1
-    assert "--controller apply to robot scenarios" in capsys.readouterr().err
+    assert (f"--controller does not apply to {good} (a connection file): it selects the "
+            "controller of a wheeled-robot scenario; remove it") in capsys.readouterr().err
 
 
 def test_package_diagram_with_experiment_and_bad_values(folder):

@@ -137,15 +137,14 @@ def test_ctrl_c_stops_between_steps_and_keeps_the_samples():
 
 
 def test_cosim_command_writes_nothing_when_interrupted(tmp_path, capsys, monkeypatch):
-    import toolkit.commands.cosim as command
-
-    run = command.cosim.run
+    # The robot's spelling of the command calls its co-simulation through the module.
+    run = cosim.run
 
     def run_interrupted_after_first_chunk(*args, **kwargs):
         kwargs["on_chunk"] = lambda part: os.kill(os.getpid(), signal.SIGINT)
         return run(*args, **kwargs)
 
-    monkeypatch.setattr(command.cosim, "run", run_interrupted_after_first_chunk)
+    monkeypatch.setattr(cosim, "run", run_interrupted_after_first_chunk)
     code = main(["cosim", SCENARIO, "--controller", "pd", "--duration", "1", "--out",
                  str(tmp_path), "--no-progress"])
     assert code == 130 and "interrupted" in capsys.readouterr().err
@@ -154,16 +153,14 @@ def test_cosim_command_writes_nothing_when_interrupted(tmp_path, capsys, monkeyp
 
 def test_cosim_command_interrupted_in_the_monolithic_run_writes_nothing(tmp_path, capsys,
                                                                        monkeypatch):
-    import toolkit.commands.cosim as command
-
-    run = command.fig1.run
+    run = fig1.run
 
     def monolithic_interrupted(*args, **kwargs):   # as if Ctrl-C stopped the comparison run
         result = run(*args, **kwargs)
         result.metadata["interrupted"] = True
         return result
 
-    monkeypatch.setattr(command.fig1, "run", monolithic_interrupted)
+    monkeypatch.setattr(fig1, "run", monolithic_interrupted)
     code = main(["cosim", SCENARIO, "--controller", "pd", "--duration", "0.05", "--out",
                  str(tmp_path), "--no-progress"])
     assert code == 130
@@ -306,6 +303,13 @@ def test_cosim_command_reports_bad_choices(tmp_path, capsys):
     assert "controller-as 'container' is not one of compiled, fmu" in capsys.readouterr().err
     assert main(["cosim", SCENARIO, "--controller", "pid", "--out", str(tmp_path)]) == 1
     assert "unknown controller 'pid'" in capsys.readouterr().err
+    # Neither a setup nor a name the robot's package answers to: its names, the nearest first.
+    assert main(["cosim", "E44", "--controller", "pd", "--out", str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("toolkit cosim: error: SETUP 'E44' is not a connection file (.toml "
+                          "with [[participant]] tables) or an .fmu file, nor a name a model "
+                          "package answers to (wheeled_robot: E1, E2, ") and err.count("\n") == 1
+    assert err.endswith("(did you mean 'E4'?)\n")
     assert not any(tmp_path.iterdir())  # nothing written
 
 

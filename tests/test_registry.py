@@ -23,9 +23,9 @@ from toolkit.simulate import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: Modules of toolkit/ that still import toolkit.models when imported (the robot's commands,
-#: to be moved behind the registry). A module leaving this list must be removed from it.
-STILL_IMPORT_THE_ROBOT = {"toolkit.commands.cosim"}
+#: Modules of toolkit/ that still import toolkit.models when imported: none (the robot's
+#: commands are its package's hooks). A module that starts to again must be fixed, not listed.
+STILL_IMPORT_THE_ROBOT: set[str] = set()
 
 #: Imports each module named on the command line in a fresh fork of one process that has loaded
 #: the third-party libraries only, and prints {module: imported toolkit.models?} as JSON.

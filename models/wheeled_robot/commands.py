@@ -6,6 +6,9 @@ The generic commands hand these calls to the package (:class:`toolkit.packages.C
   fig1 SCENARIO``): a scenario through the compiled Fig. 1 diagram; writes
   ``<out>/<scenario>_<controller>.npz`` and ``.csv``, prints the key metrics of spec §7.3
   (:func:`toolkit.metrics.summarize`), streams into ``.rrd`` with ``--rerun``;
+* ``toolkit cosim SCENARIO --controller ... [--fmi 2|3] [--controller-as compiled|fmu]``: the
+  plant as an FMU closed around the controller, compared with the monolithic run
+  (:func:`run_cosim`);
 * ``toolkit export-fmu wheeled_robot|fig1|fig1_controller`` with ``--variant``, ``--scenario``
   and ``--controller``;
 * ``toolkit report`` (no PACKAGE: this package's report is the default): the paper
@@ -16,6 +19,7 @@ The generic commands hand these calls to the package (:class:`toolkit.packages.C
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import time
 from dataclasses import dataclass
@@ -139,6 +143,78 @@ def run_simulate(args: argparse.Namespace) -> int:
     npz = result.save(stem.with_suffix(".npz"))
     csv = result.to_csv(stem.with_suffix(".csv"))
     print(metrics_text(result))
+    written = [npz, csv] + ([sink.path] if sink is not None else [])
+    print("wrote " + ", ".join(str(p) for p in written))
+    return 0
+
+
+# --------------------------------------------------------------------------------- cosim
+#: Defaults of the robot's co-simulation options (None on the command line: not given).
+COSIM_DEFAULTS = {"controller": DEFAULT_CONTROLLER, "fmi": "3", "controller_as": "compiled"}
+#: Why a robot co-simulation option does not apply, by option (shown when given anyway).
+COSIM_REFUSALS = {
+    "controller": "it selects the controller of a wheeled-robot scenario",
+    "controller_as": "it selects how a wheeled-robot scenario's controller runs (compiled or "
+                     "as an FMU)",
+}
+
+
+def cosim_options(group) -> None:
+    """The robot's options of ``toolkit cosim``: ``--controller`` and ``--controller-as``."""
+    group.add_argument("--controller", default=None, metavar="|".join(CONTROLLER_CHOICES),
+                       help="scenarios of the wheeled robot: " + CONTROLLER_HELP)
+    group.add_argument("--controller-as", default=None, metavar="compiled|fmu",
+                       help="scenarios of the wheeled robot: run the controller compiled in "
+                       "process (default) or as a second FMU")
+
+
+def cosims(args: argparse.Namespace) -> bool:
+    """Whether a ``toolkit cosim`` call is a scenario's: a shipped scenario's name or a TOML
+    file that is not a connection file (the scenario reader names what is wrong with it)."""
+    return args.target in available() or args.target.endswith(".toml")
+
+
+def run_cosim(args: argparse.Namespace) -> int:
+    """``toolkit cosim SCENARIO [--controller ...] [--fmi 2|3] [--controller-as compiled|fmu]``:
+    the plant is exported as a Co-Simulation FMU and stepped through fmpy by the master; the
+    controller (every other Fig. 1 block) runs compiled in process or as a second FMU. Then the
+    monolithic simulation of the same scenario runs and the largest absolute difference of every
+    recorded signal is printed: with the master's ordering both compute the same thing, so the
+    differences are round-off. Writes ``<out>/<scenario>_<controller>_cosim.npz`` and ``.csv``;
+    with ``--rerun`` the co-simulation streams into ``<out>/<scenario>_<controller>_cosim.rrd``
+    chunk by chunk. Returns the exit code."""
+    from toolkit.commands.cosim import difference_table
+    from toolkit.models.wheeled_robot import cosim
+
+    options = {k: getattr(args, k) if getattr(args, k, None) is not None else default
+               for k, default in COSIM_DEFAULTS.items()}
+    controller = fig1.check_controller(options["controller"])
+    how = cosim.check_controller_as(options["controller_as"])
+    version = cosim.check_fmi_version(options["fmi"])
+    overrides = overrides_from(args.set)
+    # Load and check everything before anything is built, run or written.
+    scenario = fig1.assemble(args.target, controller, overrides).scenario
+    out_dir = writable_dir(args.out if args.out is not None else build_dir() / "runs",
+                           ScenarioError)
+    stem = output_stem(out_dir, scenario.name, f"{controller}_cosim")
+    duration = run_duration(args, scenario)
+    side = "compiled in process" if how == "compiled" else f"an FMU (FMI {version}.0)"
+    print(f"{scenario.name}, {controller}: co-simulation of the plant FMU (FMI {version}.0) "
+          f"with the controller {side}; {duration:g} s at {scenario.sample_time * 1e3:g} ms",
+          flush=True)
+    run_options = dict(duration=args.duration, overrides=overrides,
+                       progress=not args.no_progress)
+    sink = sink_from_args(args, stem.with_suffix(".rrd"))
+    with sink if sink is not None else contextlib.nullcontext():
+        result = completed(cosim.run(scenario, controller, fmi_version=version,
+                                     controller_as=how,
+                                     on_chunk=sink.on_chunk if sink is not None else None,
+                                     **run_options))
+    # Before any file is written: a Ctrl-C during the monolithic run writes none.
+    monolithic = completed(fig1.run(scenario, controller, **run_options))
+    npz = result.save(stem.with_suffix(".npz"))
+    csv = result.to_csv(stem.with_suffix(".csv"))
+    print(difference_table(result, monolithic))
     written = [npz, csv] + ([sink.path] if sink is not None else [])
     print("wrote " + ", ".join(str(p) for p in written))
     return 0
@@ -395,6 +471,8 @@ def command_hooks() -> dict:
             run_simulate, handles=simulates, options=simulate_options,
             refusals={"controller": "it selects the controller of a wheeled-robot scenario"},
             names=tuple(available())),
+        "cosim": CommandHook(run_cosim, handles=cosims, options=cosim_options,
+                             refusals=COSIM_REFUSALS, names=tuple(available())),
         "export-fmu": CommandHook(export_source, handles=exports, options=export_options,
                                   refusals=EXPORT_REFUSALS, names=tuple(NAMED_MODELS)),
         "report": CommandHook(
@@ -407,4 +485,4 @@ def command_hooks() -> dict:
 
 __all__ = ["command_hooks", "register_build_plant", "build_plant", "PlantBuild",
            "metrics_text", "KEY_METRICS", "add_scenario_arguments", "run_duration",
-           "run_simulate", "export_source", "run_report", "NAMED_MODELS"]
+           "run_simulate", "run_cosim", "export_source", "run_report", "NAMED_MODELS"]

@@ -4,7 +4,7 @@
 
     toolkit cosim loop.toml                 # a connection file: participants and wiring
     toolkit cosim plant.fmu --duration 2    # one FMU alone, inputs held at their start values
-    toolkit cosim E4 --controller enn-fpd   # the wheeled robot: plant FMU + its controller
+    toolkit cosim E4 --controller enn-fpd   # a package's own spelling (the wheeled robot's)
     toolkit cosim E3 --controller pd --fmi 2 --controller-as fmu --duration 2
 
 **Connection file** (format: :mod:`toolkit.fmi.connections`): the participants (FMUs made by
@@ -16,34 +16,31 @@ with the master's ordering (a Model Exchange FMU, a foreign FMU with feedthrough
 runs in the master only; ``--no-container`` skips it. Writes ``<out>/<file>_cosim.npz`` and
 ``.csv`` (the master's run), default ``<out>`` = ``build/runs``.
 
-**A scenario of the robot** (anything else): the plant is exported as a Co-Simulation FMU and
-stepped through fmpy by the master; the controller (every other Fig. 1 block) runs compiled in
-process or as a second FMU. Then the monolithic simulation of the same scenario runs and the
-largest absolute difference of every recorded signal is printed: with the master's ordering
-both compute the same thing, so the differences are round-off. Writes
-``<out>/<scenario>_<controller>_cosim.npz`` and ``.csv``; with ``--rerun`` the co-simulation
-streams into ``<out>/<scenario>_<controller>_cosim.rrd`` chunk by chunk.
+**A package's own spelling** (anything else): a package may answer to names of its own
+(``ModelPackage.commands["cosim"]``), with options of its own, and runs them itself; the
+wheeled robot's scenarios (``toolkit cosim E4 --controller enn-fpd``) export the plant as a
+Co-Simulation FMU, close it around the controller and print the agreement with the monolithic
+run (:func:`difference_table`).
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 
 import tomllib
 from pathlib import Path
 
-from toolkit.commands.simulate import (add_scenario_arguments, completed, output_stem,
-                                       overrides_from, run_duration)
-from toolkit.errors import FmiError, ScenarioError
+from toolkit.commands.simulate import add_run_arguments, completed, output_stem
+from toolkit.errors import FmiError
 from toolkit.fmi.cosim import compare_results
-from toolkit.models.wheeled_robot import cosim, fig1
+from toolkit.names import did_you_mean
+from toolkit.packages import add_package_options, handler_of, hooks_of, refuse_foreign_options
 from toolkit.paths import build_dir, writable_dir
 from toolkit.result import SimResult
-from toolkit.viz.rerun import add_rerun_arguments, sink_from_args
+from toolkit.viz.rerun import add_rerun_arguments
 
-#: Defaults of the scenario form, applied there only (the connection-file form refuses them).
-SCENARIO_DEFAULTS = {"controller": "enn-fpd", "fmi": "3", "controller_as": "compiled"}
+#: What the positional argument may be besides a package's own spelling.
+SETUP_HELP = "a connection file (.toml with [[participant]] tables) or an .fmu file"
 
 
 def difference_table(cosimulated: SimResult, monolithic: SimResult) -> str:
@@ -73,10 +70,11 @@ def agreement_table(diffs: dict[str, float], reference: SimResult, against: str)
 
 
 def kind_of(target: str) -> str:
-    """``fmu``, ``connections`` or ``scenario``: what the positional argument names.
+    """``fmu``, ``connections`` or ``package``: what the positional argument names.
 
     An ``.fmu`` file is an FMU; a TOML file with ``[[participant]]`` or ``[[connection]]``
-    tables is a connection file; anything else is a robot scenario (a name or a scenario file).
+    tables is a connection file; anything else is for a package's own spelling (a name, or a
+    TOML file in a package's format, whose reader names the file and line at fault).
     """
     path = Path(target)
     if path.suffix.lower() == ".fmu":
@@ -85,10 +83,10 @@ def kind_of(target: str) -> str:
         try:
             data = tomllib.loads(path.read_text(encoding="utf-8"))
         except (UnicodeDecodeError, tomllib.TOMLDecodeError, OSError):
-            return "scenario"  # the scenario reader names the file and line at fault
+            return "package"
         if "participant" in data or "connection" in data:
             return "connections"
-    return "scenario"
+    return "package"
 
 
 def run_setup(args: argparse.Namespace, kind: str) -> int:
@@ -96,17 +94,18 @@ def run_setup(args: argparse.Namespace, kind: str) -> int:
     from toolkit.fmi.connections import (container_obstacle, fmu_setup, load_connections,
                                          open_setup, run_container, run_master)
 
-    given = [f"--{k.replace('_', '-')}" for k in ("controller", "controller_as", "set", "rerun")
-             if getattr(args, k, None) is not None]
+    what = "an FMU" if kind == "fmu" else "a connection file"
+    refuse_foreign_options(args, None, f"{args.target} ({what})", FmiError)
+    given = [f"--{k}" for k in ("set", "rerun") if getattr(args, k, None) is not None]
     if given:
-        raise FmiError(f"{args.scenario}: {', '.join(given)} apply to robot scenarios, not to "
-                       f"{'an FMU' if kind == 'fmu' else 'a connection file'}; set values in the "
-                       "connection file instead")
+        raise FmiError(f"{args.target}: {', '.join(given)} apply to a package's own spellings "
+                       f"(e.g. a scenario), not to {what}; set values in the connection file "
+                       "instead")
     if args.no_validate and kind != "fmu":
-        raise FmiError(f"{args.scenario}: --no-validate applies to an FMU alone; in a "
+        raise FmiError(f"{args.target}: --no-validate applies to an FMU alone; in a "
                        "connection file write validate = false in the FMU's [[participant]]")
-    setup = (fmu_setup(args.scenario, stop_time=args.duration, validate=not args.no_validate)
-             if kind == "fmu" else load_connections(args.scenario))
+    setup = (fmu_setup(args.target, stop_time=args.duration, validate=not args.no_validate)
+             if kind == "fmu" else load_connections(args.target))
     if args.duration is not None and kind != "fmu":
         from dataclasses import replace
 
@@ -115,7 +114,7 @@ def run_setup(args: argparse.Namespace, kind: str) -> int:
 
     step_count(setup.step_size, duration=setup.duration, error=FmiError)
     out_dir = writable_dir(args.out if args.out is not None else build_dir() / "runs", FmiError)
-    stem = output_stem(out_dir, Path(args.scenario).stem, "cosim")
+    stem = output_stem(out_dir, Path(args.target).stem, "cosim")
     opened = open_setup(setup)
     names = ", ".join(f"{p.name} ({p.kind})" for p in opened.participants)
     print(f"{setup.path.name}: {names}; {setup.duration:g} s in macro steps of "
@@ -140,74 +139,61 @@ def run_setup(args: argparse.Namespace, kind: str) -> int:
     return 0
 
 
+def _spellings() -> tuple[str, list[str]]:
+    """(``package: name, ...`` per package, every name) of the installed packages' cosim
+    hooks."""
+    hooks = [(pkg, hook) for pkg, hook in hooks_of("cosim") if hook.names]
+    text = "; ".join(f"{pkg.name}: {', '.join(hook.names)}" for pkg, hook in hooks)
+    return text, [name for _, hook in hooks for name in hook.names]
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``toolkit cosim`` with parsed ``args``; returns the exit code."""
-    kind = kind_of(args.scenario)
-    if kind != "scenario":
+    kind = kind_of(args.target)
+    if kind != "package":
         return run_setup(args, kind)
-    for key, default in SCENARIO_DEFAULTS.items():
-        if getattr(args, key) is None:
-            setattr(args, key, default)
-    controller = fig1.check_controller(args.controller)
-    how = cosim.check_controller_as(args.controller_as)
-    version = cosim.check_fmi_version(args.fmi)
-    overrides = overrides_from(args.set)
-    # Load and check everything before anything is built, run or written.
-    scenario = fig1.assemble(args.scenario, controller, overrides).scenario
-    out_dir = writable_dir(args.out if args.out is not None else build_dir() / "runs",
-                           ScenarioError)
-    stem = output_stem(out_dir, scenario.name, f"{controller}_cosim")
-    duration = run_duration(args, scenario)
-    side = "compiled in process" if how == "compiled" else f"an FMU (FMI {version}.0)"
-    print(f"{scenario.name}, {controller}: co-simulation of the plant FMU (FMI {version}.0) "
-          f"with the controller {side}; {duration:g} s at {scenario.sample_time * 1e3:g} ms",
-          flush=True)
-    options = dict(duration=args.duration, overrides=overrides, progress=not args.no_progress)
-    sink = sink_from_args(args, stem.with_suffix(".rrd"))
-    with sink if sink is not None else contextlib.nullcontext():
-        result = completed(cosim.run(scenario, controller, fmi_version=version,
-                                     controller_as=how,
-                                     on_chunk=sink.on_chunk if sink is not None else None,
-                                     **options))
-    # Before any file is written: a Ctrl-C during the monolithic run writes none.
-    monolithic = completed(fig1.run(scenario, controller, **options))
-    npz = result.save(stem.with_suffix(".npz"))
-    csv = result.to_csv(stem.with_suffix(".csv"))
-    print(difference_table(result, monolithic))
-    written = [npz, csv] + ([sink.path] if sink is not None else [])
-    print("wrote " + ", ".join(str(p) for p in written))
-    return 0
+    handler = handler_of("cosim", args)
+    if handler is not None:
+        pkg, hook = handler
+        refuse_foreign_options(args, pkg.name, args.target, FmiError)
+        return int(hook.run(args) or 0)
+    if Path(args.target).suffix.lower() == ".toml" and Path(args.target).is_file():
+        # No package reads it: the connection-file reader says what it lacks, with the line.
+        return run_setup(args, "connections")
+    text, names = _spellings()
+    raise FmiError(f"SETUP {args.target!r} is not {SETUP_HELP}"
+                   + (f", nor a name a model package answers to ({text})" if names else "")
+                   + did_you_mean(args.target, names))
 
 
 def register(subparsers) -> None:
     """Add the ``cosim`` subcommand."""
     p = subparsers.add_parser(
         "cosim",
-        help="co-simulate FMUs and diagrams wired by a connection file (or a robot scenario)",
-        description="SCENARIO is a connection file (TOML with [[participant]] and "
+        help="co-simulate FMUs and diagrams wired by a connection file (or a package's own "
+        "spelling, e.g. a scenario)",
+        description="SETUP is a connection file (TOML with [[participant]] and "
         "[[connection]] tables: FMUs from any tool, Co-Simulation or Model Exchange, and "
-        "package diagrams), an .fmu file (run alone), or a robot scenario. A connection file "
-        "runs in the fixed-step master and in an fmucontainer container, and the agreement of "
-        "the two is printed; a robot scenario runs with the plant as an FMU and is compared "
-        "with the monolithic run. Writes <out>/<name>_cosim.npz and .csv.",
+        "package diagrams), an .fmu file (run alone), or a package's own spelling. A connection "
+        "file runs in the fixed-step master and in an fmucontainer container, and the agreement "
+        "of the two is printed; writes <out>/<name>_cosim.npz and .csv. Model packages may add "
+        "spellings and options of their own (listed below).",
     )
-    add_scenario_arguments(p)
-    for action in p._actions:  # the positional takes more here than a scenario
-        if action.dest == "scenario":
-            action.help = ("a connection file (.toml with [[participant]] tables), an .fmu "
-                           "file, or a robot scenario (E1 ... E4, E3rc, E4rc, E3lit, or its "
-                           ".toml file)")
-    p.set_defaults(controller=None)
+    own = _spellings()[0]
+    p.add_argument("target", metavar="SETUP",
+                   help=SETUP_HELP + ", or a package's own spelling" + (f" ({own})" if own else ""))
+    add_run_arguments(p, set_help="a package's spelling: override one of its settings "
+                      "(repeatable), e.g. --set enn_learning_rate=0.005; a connection file "
+                      "sets its values itself")
     p.add_argument("--fmi", default=None, choices=["2", "3"], metavar="2|3",
-                   help="FMI version of the FMUs (default 3; for a connection file: the "
-                   "container's, default the lowest of its FMUs)")
-    p.add_argument("--controller-as", default=None, metavar="compiled|fmu",
-                   help="run the controller compiled in process (default) or as a second FMU")
+                   help="FMI version of the FMUs (connection file: the container's, default the "
+                   "lowest of its FMUs; a package's spelling: its default)")
     p.add_argument("--no-container", action="store_true",
                    help="connection file or FMU: run the master only, not fmucontainer")
     p.add_argument("--no-validate", action="store_true",
                    help="FMU alone: run it even if fmpy's validator rejects it")
     add_rerun_arguments(p)
+    add_package_options(p, "cosim")
     p.set_defaults(func=run)
 
 
