@@ -74,6 +74,28 @@ def test_no_module_of_toolkit_imports_the_model_packages_when_imported():
         f"fixed (remove from the list): {sorted(STILL_IMPORT_THE_ROBOT - importing)}")
 
 
+def test_toolkit_asks_its_forwarding_modules_for_no_forwarded_name():
+    """A command module's ``__getattr__`` forwards names it lacks to the installed packages' hook
+    modules (for old imports of a package's helpers): toolkit/ importing one, even inside a
+    function, would import a package by the back door."""
+    import ast
+    import importlib
+
+    checked = 0
+    for path in sorted((ROOT / "toolkit").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if not (isinstance(node, ast.ImportFrom) and node.level == 0
+                    and (node.module or "").startswith("toolkit.")):
+                continue
+            defined = vars(importlib.import_module(node.module))
+            if "__getattr__" in defined:
+                checked += 1
+                forwarded = [a.name for a in node.names if a.name not in defined]
+                assert not forwarded, (f"{path.relative_to(ROOT)}:{node.lineno}: imports "
+                                       f"{', '.join(forwarded)} forwarded by {node.module}")
+    assert checked > 0   # toolkit/commands/simulate.py forwards and is imported from
+
+
 # ------------------------------------------------------------------------------- discovery
 def test_the_shipped_packages_are_found_by_entry_point():
     eps = {ep.name: ep.value for ep in entry_points()}

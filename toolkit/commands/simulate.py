@@ -50,7 +50,9 @@ DEFAULT_SAMPLE_TIME = 1e-3
 MAX_PRINTED_COMPONENTS = 24
 
 # Helpers a package's simulate hook defines (e.g. ``metrics_text``), for code that imported
-# them from here before the package's spelling moved into the package.
+# them from here before the package's spelling moved into the package. Lazy and generic: only a
+# name this module lacks loads the installed packages, so importing it imports none of them;
+# toolkit/ itself asks it for none (tests/test_registry.py checks the imports).
 __getattr__ = forwarding_getattr(__name__, lambda packages: [
     pkg.hook("simulate").run for pkg in packages if pkg.hook("simulate") is not None])
 
