@@ -297,6 +297,27 @@ def test_cosim_command_writes_the_run_and_prints_differences(tmp_path, capsys):
     assert f"wrote {stem.with_suffix('.npz')}" in out
 
 
+def test_cosim_recording_has_the_layout_of_the_scenarios_simulate_recording(tmp_path, capsys,
+                                                                             monkeypatch):
+    """Both robot spellings stream into Rerun with the same layout (whatever the package's is)."""
+    from toolkit.models.wheeled_robot import commands
+
+    layouts = {}
+    real = commands.sink_from_args
+
+    def recording_sink(args, path, layout=None):
+        layouts[path.stem] = layout
+        return real(args, path, layout)
+
+    monkeypatch.setattr(commands, "sink_from_args", recording_sink)
+    for command in ("simulate", "cosim"):
+        assert main([command, SCENARIO, "--controller", "pd", "--duration", "0.01", "--out",
+                     str(tmp_path / command), "--no-progress", "--rerun", "save"]) == 0
+    capsys.readouterr()
+    assert set(layouts) == {f"{SCENARIO}_pd", f"{SCENARIO}_pd_cosim"}
+    assert len({id(layout) for layout in layouts.values()}) == 1, layouts
+
+
 def test_cosim_command_reports_bad_choices(tmp_path, capsys):
     assert main(["cosim", SCENARIO, "--controller-as", "container", "--out",
                  str(tmp_path)]) == 1
