@@ -50,6 +50,7 @@ def fig1_controller(scenario=None):
 
 def package() -> ModelPackage:
     """The wheeled robot as a model package."""
+    from toolkit.models.wheeled_robot.robustness import run_metrics
     from toolkit.models.wheeled_robot.scenario import SCENARIO_DIR, load_scenario
 
     return ModelPackage(
@@ -57,4 +58,4 @@ def package() -> ModelPackage:
         "differential-drive robot under Elman-fuzzy hybrid force/position control (the paper)",
         models={"wheeled_robot": wheeled_robot, "wheeled_robot_paper": wheeled_robot_paper},
         diagrams={"fig1": fig1, "fig1_controller": fig1_controller},
-        experiments=SCENARIO_DIR, load_experiment=load_scenario)
+        experiments=SCENARIO_DIR, load_experiment=load_scenario, metrics=run_metrics)

@@ -1753,13 +1753,15 @@ def _write_howto(doc: Document) -> None:
 
 
 def write_report(out: Path | str, rep: Reproduction, *, rerun: bool = True,
-                 notify: Callable[[str], None] | None = None) -> WrittenReport:
+                 notify: Callable[[str], None] | None = None,
+                 mc_runs: int | None = None) -> WrittenReport:
     """Write the report folder ``out`` (atomically replacing an earlier report).
 
     Holds :data:`REPORT_NAME`, ``figures/`` (PNG, SVG for the diagram and the top views),
     ``metrics.csv`` and ``metrics.json``. ``rerun`` also writes one recording per scenario under
     ``build/rerun/report`` and a viewer screenshot. Fig. 1 is drawn from the real wiring of
-    the E3 diagram.
+    the E3 diagram. ``mc_runs``: samples per controller of the robustness Monte Carlo
+    (:func:`.robustness.mc_runs`).
     """
     say = notify or (lambda text: None)
     with ReportFolder(out) as folder:
@@ -1791,6 +1793,8 @@ def write_report(out: Path | str, rep: Reproduction, *, rerun: bool = True,
                 doc.figure(fig.image, fig.caption, extra=fig.extra)
         _write_body(doc, rep)
         _write_sweep(doc, rep, sweep)
+        from .robustness import write_section as write_robustness   # its own Monte Carlo
+        write_robustness(doc, rep, figures_dir, runs=mc_runs, notify=say)
         _write_recordings(doc, recordings)
         _write_metrics(doc, rep, json_file, csv_file)
         _write_checks(doc, rep)

@@ -36,6 +36,12 @@ def _scale(text: str) -> float:
     return value
 
 
+def _positive_int(text: str) -> int:
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"--mc-runs {text!r} must be a whole number >= 1")
+    return int(text)
+
+
 def _summary_lines(title: str, checks: list[Check]) -> list[str]:
     lines = [f"{title}: {tally_text(checks)}"]
     for check in checks:
@@ -63,7 +69,8 @@ def run(args: argparse.Namespace) -> int:
     notify(f"plant {plant.plant.name} built in {plant.out_dir}: "
            f"{kinds.count('fmu')} FMUs, C sources and library (manifest.json)")
     rep = reproduction.reproduce(scale, progress=True, notify=notify)
-    written = reproduction.write_report(args.out, rep, rerun=not args.no_rerun, notify=notify)
+    written = reproduction.write_report(args.out, rep, rerun=not args.no_rerun, notify=notify,
+                                        mc_runs=args.mc_runs)
     elapsed = time.perf_counter() - started
     lines = [f"plant: {plant.out_dir} (C, shared library, FMI 2.0 and 3.0 FMUs)",
              f"report: {written.markdown}"]
@@ -99,4 +106,7 @@ def register(subparsers) -> None:
                         help="shortened runs for a smoke test (duration scale 0.2)")
     p.add_argument("--no-rerun", action="store_true",
                    help="do not write Rerun recordings or the viewer screenshot")
+    p.add_argument("--mc-runs", type=_positive_int, default=None, metavar="N",
+                   help="samples per controller of the robustness Monte Carlo of E3 and E4 "
+                   "(default 1000; 20 with --quick)")
     p.set_defaults(func=run)

@@ -100,15 +100,20 @@ def _metric_columns(flat: FlatDiagram, metric: MetricSpec, where: str) -> tuple[
 
 
 def build_target(found, experiment, variant, spec: SweepSpec, use_package_metrics: bool,
-                 diagram_name: str) -> Target:
-    """Build, flatten and compile ``variant`` (a :class:`Variant` or None for the default)."""
+                 diagram_name: str, flats: dict | None = None) -> Target:
+    """Build, flatten and compile ``variant`` (a :class:`Variant` or None for the default).
+    ``flats`` (diagram name -> FlatDiagram) lets variants of one diagram share one flattening."""
     from toolkit.diagram import Diagram
     from toolkit.simulate import step_count
 
     package = found.package
     name = variant.diagram if variant is not None and variant.diagram else diagram_name
-    diagram = package.diagram(name, experiment)
-    flat = diagram.flatten() if isinstance(diagram, Diagram) else diagram
+    flat = (flats or {}).get(name)
+    if flat is None:
+        diagram = package.diagram(name, experiment)
+        flat = diagram.flatten() if isinstance(diagram, Diagram) else diagram
+        if flats is not None:
+            flats[name] = flat
     duration = spec.duration or getattr(experiment, "duration", None)
     if duration is None:
         raise SweepError(f"{spec.path}: how long is a run? give duration = SECONDS in the sweep "

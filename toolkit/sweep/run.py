@@ -66,6 +66,7 @@ class BatchTask:
     record: dict
     metrics: tuple
     state_names: list[str]
+    param_names: list[str]       # component names of p, for the hook's run metadata
     package_metrics: object      # the package's hook ``result -> {name: value}``, or None
     seed: int
 
@@ -79,13 +80,18 @@ def _reduce(how: str, x: np.ndarray, dt: float) -> float:
                   "iae": lambda v: np.sum(np.abs(v)) * dt}[how](a))
 
 
-def measure(task: BatchTask, kept: np.ndarray, rows: int, dt: float) -> dict[str, float]:
-    """Every metric of one run from its kept signal rows."""
+def measure(task: BatchTask, kept: np.ndarray, rows: int, dt: float,
+            p: np.ndarray | None = None) -> dict[str, float]:
+    """Every metric of one run from its kept signal rows; ``p`` (the run's parameter vector)
+    goes to the package's hook as ``result.metadata["parameters"]`` ({component name: value}),
+    since a metric may depend on a swept parameter (an obstacle's sampled position)."""
     out: dict[str, float] = {}
     time_s = task.t0 + np.arange(rows) * dt
+    metadata = {"sample_time": dt}
+    if p is not None:
+        metadata["parameters"] = dict(zip(task.param_names, map(float, p)))
     result = SimResult(time_s, {n: kept[:rows, cols] for n, (cols, _) in task.record.items()},
-                       {n: info for n, (_, info) in task.record.items()},
-                       {"sample_time": dt})
+                       {n: info for n, (_, info) in task.record.items()}, metadata)
     for spec, cols in task.metrics:
         spec: MetricSpec
         if spec.reduce:
@@ -117,7 +123,8 @@ def execute_batch(lib: BatchLibrary, task: BatchTask) -> list[dict]:
         status = int(outcome.status[i])
         if status == STATUS_OK:
             try:
-                row.update(measure(task, outcome.recorded[i], task.n_steps, lib.sample_time))
+                row.update(measure(task, outcome.recorded[i], task.n_steps, lib.sample_time,
+                                   task.p[i]))
             except Exception as exc:  # a metric failing on one run must not stop the sweep
                 row.update(status="error", message=f"{type(exc).__name__}: {exc}")
         else:
@@ -281,7 +288,7 @@ def _batches(targets, n_design, values, around, todo: np.ndarray, spec, hook, se
             x0, p, u, used = run_vectors(t, values, around, chunk - i * n_design)
             tasks.append(BatchTask(name, chunk, x0, p, u, used, t.n_steps, t.t0, t.columns,
                                    t.record, t.metrics, t.flat.states.component_names(),
-                                   hook if t.package_hook else None, seed))
+                                   t.flat.params.component_names(), hook if t.package_hook else None, seed))
     return tasks
 
 
@@ -308,8 +315,9 @@ def run_sweep(settings: SweepSettings) -> SweepOutcome:
     hook = found.package.metrics is not None and spec.package_metrics
     variants = spec.variants or (None,)
     targets: dict[str, Target] = {}
+    flats: dict = {}   # variants differing only in runtime values share one flattened diagram
     for v in variants:
-        t = build_target(found, experiment, v, spec, hook, found.name)
+        t = build_target(found, experiment, v, spec, hook, found.name, flats)
         targets[t.variant] = t
     first = next(iter(targets.values()))
     widths = {a.key: first.slices[a.key].width for a in spec.axes}
