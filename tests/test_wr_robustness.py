@@ -140,3 +140,60 @@ def test_run_metrics_body_clearance_matches_the_body_module():
     # the left wheel (y = +0.25) passes nearest: at x = 0.4 it is 0.2236 from the centre
     assert m["rho_min_wheel"] == pytest.approx(math.hypot(0.1, 0.2) - 0.2)
     assert m["collision_body"] == 0.0 and m["collision_task"] == 0.0
+
+
+PACKAGE = '''
+from pathlib import Path
+
+from toolkit.blocks import Constant, Gain, Integrator, Sum
+from toolkit.diagram import Diagram
+from toolkit.packages import ModelPackage
+
+CALLS = Path(__file__).with_name("calls.txt")
+
+
+def build(experiment=None):
+    with CALLS.open("a") as f:
+        f.write("built\\n")
+    d = Diagram("wr_robustness_loop", sample_time=1e-3)
+    d.add(Constant("r", 1.0), Sum("e", "+-", continuous_time=True),
+          Gain("k", 2.0, continuous_time=True), Integrator("x"))
+    d.connect("r.y", "e.u1")
+    d.connect("e.y", "k.u")
+    d.connect("k.y", "x.u")
+    d.connect("x.y", "e.u2")
+    return d
+
+
+def hook(result):
+    return {"k_seen": result.metadata["parameters"]["k.k"]}
+
+
+def loop():
+    return ModelPackage("wr_loop", diagrams={"loop": build}, metrics=hook)
+'''
+
+
+def test_a_sweep_shows_the_hook_each_runs_parameters_and_flattens_once(tmp_path):
+    from toolkit.sweep.run import SweepSettings, read_table, run_sweep
+
+    (tmp_path / "pkg.py").write_text(PACKAGE)
+    (tmp_path / "s.toml").write_text('''duration = 0.01
+runs = 3
+[random."k.k"]
+distribution = "uniform"
+low = 1.0
+high = 3.0
+[[variant]]
+name = "a"
+set = { "r.value" = 1.0 }
+[[variant]]
+name = "b"
+set = { "r.value" = 2.0 }
+''')
+    run_sweep(SweepSettings(f"{tmp_path / 'pkg.py'}:loop", None, tmp_path / "s.toml",
+                            tmp_path / "out", workers=0, progress=False))
+    rows = read_table(tmp_path / "out").to_pylist()
+    assert len(rows) == 6 and all(r["k_seen"] == r["k.k"] for r in rows)
+    # both variants differ only in runtime values: the diagram is built and flattened once
+    assert (tmp_path / "calls.txt").read_text().count("built") == 1
