@@ -115,6 +115,8 @@ def test_the_section_shows_the_counts_and_percentiles_of_the_table(tmp_path):
     assert line.split("|")[3 + p50 + 1].strip() == "9" and line.rstrip().endswith("| 3 / 4 |")
     line = next(l for l in text.splitlines() if l.startswith("| E3 | PD |") and "ρ_d" in l)
     assert line.split("|")[-3 - len(rb.PERCENTILES) + p50 + 1].strip() == "0.05"
+    assert "* E3, ENN+fuzzy: 1 of 4 runs failed: run 7: failed\n" in text
+    assert "* E3, PD: 0 of 4 runs failed\n" in text
     assert (tmp_path / "robustness.png").stat().st_size > 0
 
 

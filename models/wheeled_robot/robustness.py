@@ -337,6 +337,7 @@ def section(doc, results: Sequence[MonteCarlo], figure_file: Path | None) -> Non
                          f"{c.holds} / {c.total}", _n(share, 3) + " %", c.failed))
     doc.table(("scenario", "claim", "holds when", "Tier B", "holds in", "share", "failed"),
               rows)
+    doc.bullets(failure_lines(results))
     doc.paragraph(f"Distributions over the samples (good runs only): percentiles "
                   f"{', '.join(f'P{q}' for q in PERCENTILES)}. ρ_min is the smallest clearance "
                   "to the real (sampled) obstacles over the run; ρ_d is the desired clearance; "
@@ -356,6 +357,25 @@ def section(doc, results: Sequence[MonteCarlo], figure_file: Path | None) -> Non
     if figure_file is not None:
         doc.figure(figure_file, "Monte Carlo distributions per scenario and controller (boxes: "
                    "quartiles, whiskers: P5–P95; red: contact, green dashed: ρ_d).")
+
+
+def failure_lines(results: Sequence[MonteCarlo]) -> list[str]:
+    """One line per scenario and controller: how many runs failed, and how (the first three)."""
+    lines = []
+    for mc in results:
+        for c in (BASELINE, METHOD):
+            bad = [r for r in mc.of(c) if not _ok(r)]
+            text = f"{mc.scenario}, {LABELS[c]}: {len(bad)} of {len(mc.of(c))} runs failed"
+            shown = []
+            for r in bad[:3]:
+                at = (f" at t = {r['fail_time']:.3f} s" if r.get("fail_time") is not None
+                      else "")
+                signal = f" ({r['fail_signal']})" if r.get("fail_signal") else ""
+                shown.append(f"run {r['run']}: {r['status']}{at}{signal}"
+                             + (f", {r['message']}" if r.get("message") else ""))
+            lines.append(text + (": " + "; ".join(shown) if shown else "")
+                         + (" ..." if len(bad) > 3 else ""))
+    return lines
 
 
 def mc_runs(rep, runs: int | None) -> int:
@@ -393,4 +413,4 @@ def write_section(doc, rep, figures_dir: Path, *, runs: int | None = None,
 
 __all__ = ["run_metrics", "sweep_file", "MonteCarlo", "run_monte_carlo", "PairClaim", "CLAIMS",
            "pairs", "ClaimCount", "claim_counts", "percentiles", "metric_values", "figure",
-           "section", "write_section", "mc_runs", "SCENARIOS", "DEFAULT_RUNS", "QUICK_RUNS"]
+           "section", "failure_lines", "write_section", "mc_runs", "SCENARIOS", "DEFAULT_RUNS", "QUICK_RUNS"]
