@@ -199,3 +199,25 @@ set = { "r.value" = 2.0 }
     assert len(rows) == 6 and all(r["k_seen"] == r["k.k"] for r in rows)
     # both variants differ only in runtime values: the diagram is built and flattened once
     assert (tmp_path / "calls.txt").read_text().count("built") == 1
+
+
+def test_the_hook_on_an_unperturbed_run_gives_the_reports_metrics(tmp_path):
+    from toolkit.metrics import summarize
+    from toolkit.models.wheeled_robot import fig1
+    from toolkit.models.wheeled_robot.body import summary
+    from toolkit.sweep.run import SweepSettings, read_table, run_sweep
+
+    pd = ", ".join(f'"{k}" = 0.0' for k in ("fuzzy_position.fuzzy_gain", "fuzzy_force.fuzzy_gain",
+                                             "enn_position.enable", "enn_force.enable"))
+    (tmp_path / "nominal.toml").write_text(
+        f'duration = 2.0\n[[variant]]\nname = "pd"\nset = {{ {pd} }}\n')
+    run_sweep(SweepSettings("wheeled_robot:fig1", "E3", tmp_path / "nominal.toml",
+                            tmp_path / "out", workers=0, progress=False))
+    (row,) = read_table(tmp_path / "out").to_pylist()
+    single = fig1.run("E3", "pd", duration=2.0, progress=False)
+    report = {**summarize(single), **summary(single)}
+    expected = {"IAE_xy": report["IAE_x"] + report["IAE_y"],
+                "IAE_F": report["IAE_F_x"] + report["IAE_F_y"], "tau_max": report["tau_max"],
+                "v_max": report["v_max"], "rho_min_task": report["rho_min_task"],
+                "rho_min_wheel": report["rho_min_wheel"], "rho_min_body": report["rho_min_body"]}
+    assert {k: row[k] for k in expected} == pytest.approx(expected, rel=1e-9, abs=1e-12)
