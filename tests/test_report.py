@@ -30,7 +30,7 @@ EXTRA_FIGURES = (
     [f"top_{n}.{ext}" for n in ("E3", "E4", "E3rc", "E4rc", "E3lit") for ext in ("png", "svg")]
     + ["clearance_E3.png", "clearance_E4.png", "switch_E3_E4.png", "learned_E1_E2.png",
        "learned_E3_E4.png", "sweep_E1_IAE_sum.png", "sweep_E1_ess_norm.png",
-       "sweep_E3_IAE_sum.png", "sweep_E3_ess_norm.png"])
+       "sweep_E3_IAE_sum.png", "sweep_E3_ess_norm.png", "robustness.png"])
 #: The headless viewer's picture: in the report wherever a Vulkan driver is installed.
 VIEWER_FIGURE = f"rerun_{reproduction.SCREENSHOT_SCENARIO}.png"
 

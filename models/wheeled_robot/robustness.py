@@ -300,6 +300,8 @@ def figure(results: Sequence[MonteCarlo], path: Path) -> Path:
                    showfliers=True, flierprops={"markersize": 2})
         ax.set_xticks(range(1, len(names) + 1), names, fontsize=7)
         ax.set_title(f"{label} [{unit}]", fontsize=9)
+        if key in ("e_rms_xy", "tau_max"):
+            ax.set_yscale("log")   # heavy tails: runs that leave the path reach metres, kN·m
         if key.startswith("rho_min"):
             ax.axhline(0.0, color="r", lw=0.8)
         if key == "rho_min_task":
