@@ -300,7 +300,8 @@ def figure(results: Sequence[MonteCarlo], path: Path) -> Path:
                    showfliers=True, flierprops={"markersize": 2})
         ax.set_xticks(range(1, len(names) + 1), names, fontsize=7)
         ax.set_title(f"{label} [{unit}]", fontsize=9)
-        if key in ("e_rms_xy", "tau_max"):
+        if key in ("e_rms_xy", "tau_max") and any(d.size for d in data) and \
+                all(d.min() > 0 for d in data if d.size):
             ax.set_yscale("log")   # heavy tails: runs that leave the path reach metres, kN·m
         if key.startswith("rho_min"):
             ax.axhline(0.0, color="r", lw=0.8)
