@@ -202,8 +202,8 @@ set = { "r.value" = 2.0 }
 
 
 def test_the_hook_on_an_unperturbed_run_gives_the_reports_metrics(tmp_path):
-    from toolkit.metrics import summarize
     from toolkit.models.wheeled_robot import fig1
+    from toolkit.models.wheeled_robot.reproduction import summarize   # what the report uses
     from toolkit.models.wheeled_robot.body import summary
     from toolkit.sweep.run import SweepSettings, read_table, run_sweep
 
