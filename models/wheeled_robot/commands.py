@@ -399,8 +399,14 @@ def _scale(text: str) -> float:
     return value
 
 
+def _positive_int(text: str) -> int:
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"--mc-runs {text!r} must be a whole number >= 1")
+    return int(text)
+
+
 def report_options(group) -> None:
-    """The reproduction report's options: --duration-scale | --quick, --no-rerun."""
+    """The reproduction report's options: --duration-scale | --quick, --no-rerun, --mc-runs."""
     length = group.add_mutually_exclusive_group()
     length.add_argument("--duration-scale", type=_scale, default=1.0, metavar="F",
                         help="scale every run's duration by F in (0, 1] (default 1: the spec's "
@@ -409,6 +415,9 @@ def report_options(group) -> None:
                         help="shortened runs for a smoke test (duration scale 0.2)")
     group.add_argument("--no-rerun", action="store_true",
                        help="do not write Rerun recordings or the viewer screenshot")
+    group.add_argument("--mc-runs", type=_positive_int, default=None, metavar="N",
+                       help="samples per controller of the robustness Monte Carlo of E3 and E4 "
+                       "(default 1000; 20 with --quick)")
 
 
 def _summary_lines(title: str, checks) -> list[str]:
@@ -447,7 +456,8 @@ def run_report(args: argparse.Namespace) -> int:
     notify(f"plant {plant.plant.name} built in {plant.out_dir}: "
            f"{kinds.count('fmu')} FMUs, C sources and library (manifest.json)")
     rep = reproduction.reproduce(scale, progress=True, notify=notify)
-    written = reproduction.write_report(out, rep, rerun=not args.no_rerun, notify=notify)
+    written = reproduction.write_report(out, rep, rerun=not args.no_rerun, notify=notify,
+                                        mc_runs=args.mc_runs)
     elapsed = time.perf_counter() - started
     lines = [f"plant: {plant.out_dir} (C, shared library, FMI 2.0 and 3.0 FMUs)",
              f"report: {written.markdown}"]
@@ -481,7 +491,8 @@ def command_hooks() -> dict:
             run_report, options=report_options, default=True,
             refusals={"duration_scale": "it scales the wheeled robot's reproduction runs",
                       "quick": "it shortens the wheeled robot's reproduction runs",
-                      "no_rerun": "it leaves out the wheeled robot's Rerun recordings"}),
+                      "no_rerun": "it leaves out the wheeled robot's Rerun recordings",
+                      "mc_runs": "it sizes the wheeled robot's robustness Monte Carlo"}),
     }
 
 

@@ -55,6 +55,7 @@ def fig1_controller(scenario=None):
 def package() -> ModelPackage:
     """The wheeled robot as a model package."""
     from toolkit.models.wheeled_robot.commands import command_hooks, register_build_plant
+    from toolkit.models.wheeled_robot.robustness import run_metrics
     from toolkit.models.wheeled_robot.scenario import SCENARIO_DIR, load_scenario
 
     return ModelPackage(
@@ -64,7 +65,7 @@ def package() -> ModelPackage:
         diagrams={"fig1": fig1, "fig1_controller": fig1_controller},
         experiments=SCENARIO_DIR, load_experiment=load_scenario,
         commands=command_hooks(), subcommands={"build-plant": register_build_plant},
-        rerun_layout=rerun_layout)
+        rerun_layout=rerun_layout, metrics=run_metrics)
 
 
 def rerun_layout():
