@@ -65,6 +65,8 @@ def test_another_placement_compiles_no_model_code(tmp_path, monkeypatch):
 def test_fmi2_and_fmi3_of_one_structure_compile_the_model_code_once(tmp_path, monkeypatch):
     from fmu_cases import source
 
+    # a compile cache of its own: another test may have compiled the FMI 3 layer already
+    monkeypatch.setenv("TOOLKIT_BUILD_DIR", str(tmp_path / "build"))
     build_fmu(source("servo"), 2, tmp_path, model_identifier="servo_once")
     calls = _compiled_files(monkeypatch, allowed=("fmu_core.c", "fmi3_functions.c"))
     build_fmu(source("servo"), 3, tmp_path, model_identifier="servo_once")

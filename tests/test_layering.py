@@ -241,3 +241,28 @@ def test_the_old_import_locations_still_work():
     for (old, name), new in MOVED.items():
         moved = getattr(importlib.import_module(new), name)
         assert getattr(importlib.import_module(old), name) is moved, (old, name)
+
+
+#: Third-party libraries whose API moves between releases, and the only modules that import them.
+OWNERS = {"matplotlib": ("toolkit/viz/plots.py",), "rerun": ("toolkit/viz/rerun/",),
+          "fmpy": ("toolkit/fmi/",), "dask": ("toolkit/sweep/run.py",),
+          "distributed": ("toolkit/sweep/run.py",)}
+
+
+def test_only_their_owner_modules_import_matplotlib_rerun_fmpy_and_dask():
+    strays = []
+    for folder in ("toolkit", "models"):
+        for path in sorted((ROOT / folder).rglob("*.py")):
+            rel = path.relative_to(ROOT).as_posix()
+            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+                if isinstance(node, ast.Import):
+                    tops = [a.name.split(".")[0] for a in node.names]
+                elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                    tops = [node.module.split(".")[0]]
+                else:
+                    continue
+                for top in tops:
+                    if top in OWNERS and not rel.startswith(OWNERS[top]):
+                        strays.append(f"{rel}:{node.lineno} imports {top} (only "
+                                      f"{', '.join(OWNERS[top])} may)")
+    assert not strays, "\n".join(strays)

@@ -205,10 +205,8 @@ def fmu_check(package, out_dir: Path, name: str = FMU_EXPERIMENT) -> FmuCheck:
     """Export the balance loop of experiment ``name`` (state and force recorded as outputs)
     as an FMI 3 FMU into ``out_dir``, validate it with fmpy and replay it in fmpy's
     Co-Simulation against ``simulate`` of the same diagram."""
-    from fmpy import simulate_fmu
-    from fmpy.validation import validate_fmu
-
-    from toolkit.fmi.export import build_fmu
+    from toolkit.fmi.cosim import simulate_with_fmpy
+    from toolkit.fmi.export import build_fmu, validate_fmu
 
     exp = package.check_experiment(name)
     diagram = package.diagram(DIAGRAM, exp)
@@ -217,16 +215,15 @@ def fmu_check(package, out_dir: Path, name: str = FMU_EXPERIMENT) -> FmuCheck:
     ours = simulate(diagram.flatten(), duration=exp.duration, progress=False)
     fmu = build_fmu(diagram, 3, out_dir, fixed_step=exp.sample_time,
                     stop_time=exp.duration).path
-    problems = tuple(str(p) for p in validate_fmu(str(fmu)))
+    problems = tuple(str(p) for p in validate_fmu(fmu))
     columns = {signal: [f"{signal}.{c}" if c else signal for c in ours.info[source].components]
                for signal, source in FMU_OUTPUTS.items()}
-    res = simulate_fmu(str(fmu), fmi_type="CoSimulation", stop_time=exp.duration,
-                       output_interval=exp.sample_time,
-                       output=[c for cols in columns.values() for c in cols])
+    res = simulate_with_fmpy(fmu, step_size=exp.sample_time, duration=exp.duration,
+                             outputs=[c for cols in columns.values() for c in cols])
     n = len(ours)
     difference = {}
     for signal, cols in columns.items():
-        got = np.column_stack([res[c][:n] for c in cols])
+        got = np.column_stack([np.ravel(res[c])[:n] for c in cols])
         difference[signal] = float(np.max(np.abs(got - ours[FMU_OUTPUTS[signal]])))
     return FmuCheck(Path(fmu), problems, difference)
 

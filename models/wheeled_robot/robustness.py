@@ -283,37 +283,23 @@ def _n(value: float, digits: int = 4) -> str:
 
 def figure(results: Sequence[MonteCarlo], path: Path) -> Path:
     """Box plots of the distribution metrics, per scenario and controller, into ``path``."""
-    import matplotlib
+    from toolkit.viz.plots import BoxPanel, HLine, box_panels
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    keys = [m for m in DISTRIBUTION_METRICS if m[0] != "IAE_xy"]
-    fig, axes = plt.subplots(1, len(keys), figsize=(3.0 * len(keys), 3.6))
-    for ax, (key, label, unit) in zip(axes, keys):
-        data, names = [], []
-        for mc in results:
-            for c in (BASELINE, METHOD):
-                data.append(metric_values(mc.of(c), key, mc.desired_clearance))
-                names.append(f"{mc.scenario}\n{LABELS[c]}")
-        ax.boxplot([d if d.size else np.array([np.nan]) for d in data], whis=(5, 95),
-                   showfliers=True, flierprops={"markersize": 2})
-        ax.set_xticks(range(1, len(names) + 1), names, fontsize=7)
-        ax.set_title(f"{label} [{unit}]", fontsize=9)
-        if key in ("e_rms_xy", "tau_max") and any(d.size for d in data) and \
-                all(d.min() > 0 for d in data if d.size):
-            ax.set_yscale("log")   # heavy tails: runs that leave the path reach metres, kN·m
+    panels = []
+    for key, label, unit in (m for m in DISTRIBUTION_METRICS if m[0] != "IAE_xy"):
+        groups = {f"{mc.scenario}\n{LABELS[c]}": metric_values(mc.of(c), key, mc.desired_clearance)
+                  for mc in results for c in (BASELINE, METHOD)}
+        lines = []
         if key.startswith("rho_min"):
-            ax.axhline(0.0, color="r", lw=0.8)
-        if key == "rho_min_task":
-            for mc in results[:1]:
-                ax.axhline(mc.desired_clearance, color="g", lw=0.8, ls="--")
-        ax.grid(alpha=0.3)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+            lines.append(HLine(0.0, "obstacle surface", {"color": "r", "lw": 0.8}))
+        if key == "rho_min_task" and results:
+            lines.append(HLine(results[0].desired_clearance, "desired clearance",
+                               {"color": "g", "lw": 0.8, "ls": "--"}))
+        # heavy tails: runs that leave the path reach metres, kN·m
+        panels.append(BoxPanel(f"{label} [{unit}]", groups, tuple(lines),
+                               log=key in ("e_rms_xy", "tau_max")))
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    return box_panels(panels, path=path).paths[0]
 
 
 def section(doc, results: Sequence[MonteCarlo], figure_file: Path | None) -> None:

@@ -720,3 +720,41 @@ def sensitivity_bars(parameters: Sequence[str], relative: Sequence[float],
         if title:
             ax.set_title(title)
     return _save(fig, path, formats)
+
+
+# --------------------------------------------------------------------------- distributions
+@dataclass(frozen=True)
+class BoxPanel:
+    """One panel of :func:`box_panels`: a box per group (``{label: values}``), its ``title``
+    (with unit), horizontal reference lines, and a log scale where every value is positive and
+    ``log`` asks for it (heavy tails)."""
+
+    title: str
+    groups: Mapping[str, Sequence[float]]
+    lines: Sequence[HLine] = ()
+    log: bool = False
+
+
+def box_panels(panels: Sequence[BoxPanel], *, path: Path | str,
+               whis: tuple[float, float] = (5, 95), formats: Sequence[str] = ("png",)
+               ) -> SavedFigure:
+    """Side-by-side box plots (whiskers at the ``whis`` percentiles, outliers as dots), one
+    panel per :class:`BoxPanel`; an empty group is drawn as an empty box."""
+    if not panels:
+        raise SimulationError(f"box_panels: no panels to draw into {path}")
+    with matplotlib.rc_context(_STYLE):
+        fig = _new_figure((3.0 * len(panels), 3.6))
+        axes = fig.subplots(1, len(panels), squeeze=False)[0]
+        for ax, panel in zip(axes, panels):
+            data = [np.asarray(v, dtype=float) for v in panel.groups.values()]
+            ax.boxplot([d if d.size else np.array([np.nan]) for d in data], whis=whis,
+                       showfliers=True, flierprops={"markersize": 2})
+            ax.set_xticks(range(1, len(data) + 1), list(panel.groups), fontsize=7)
+            ax.set_title(panel.title, fontsize=9)
+            if panel.log and any(d.size for d in data) and \
+                    all(d.min() > 0 for d in data if d.size):
+                ax.set_yscale("log")
+            for line in panel.lines:
+                ax.axhline(line.value, label=line.label, **line.style)
+            ax.grid(alpha=0.3)
+    return _save(fig, path, formats)
