@@ -13,7 +13,7 @@ build-plant: $(STAMP)
 	$(VENV)/bin/toolkit build-plant
 
 test: $(STAMP)
-	$(VENV)/bin/python -m pytest
+	$(VENV)/bin/python -m pytest -n 2
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
