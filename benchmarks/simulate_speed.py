@@ -133,13 +133,13 @@ def limit_loop(flat, code, n: int, chunk: int, repeats: int = 1,
 #include <stdio.h>
 #include <stdlib.h>
 #include <time.h>
-#include "{flat.name}.h"
+#include "{flat.c_name}.h"
 {_c_array("x0", flat.x0)}
 {_c_array("p0", flat.p0)}
 {_c_array("u0", flat.u0)}
 int main(void) {{
   casadi_int sz_arg, sz_res, sz_iw, sz_w;
-  {flat.name}_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+  {flat.c_name}_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
   const casadi_real** arg = malloc(sizeof(casadi_real*) * (sz_arg > 4 ? sz_arg : 4));
   casadi_real** res = malloc(sizeof(casadi_real*) * (sz_res > 3 ? sz_res : 3));
   casadi_int* iw = malloc(sizeof(casadi_int) * (sz_iw + 1));
@@ -155,7 +155,7 @@ int main(void) {{
     t = (double) k * {flat.sample_time!r};
     arg[0] = &t; arg[1] = x; arg[2] = u0; arg[3] = p0;
     res[0] = xn; res[1] = 0; res[2] = sig + (k % {rows}L) * {flat.n_signals};
-    {flat.name}(arg, res, iw, w, 0);
+    {flat.c_name}(arg, res, iw, w, 0);
     tmp = x; x = xn; xn = tmp;
   }}
   clock_gettime(CLOCK_MONOTONIC, &t1);

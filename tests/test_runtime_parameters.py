@@ -223,3 +223,23 @@ def test_unrolled_and_looped_field_agree_bit_for_bit(monkeypatch):
         values.append([np.asarray(v) for v in f([0.5, 0.45, 0.2], rows.ravel())])
     assert values[0][2] > 0   # inside some influence zone: the force is not trivially zero
     assert all(np.array_equal(a, b) for a, b in zip(*values))
+
+
+def test_unrolled_and_looped_path_tables_agree_bit_for_bit(monkeypatch):
+    from toolkit.models.wheeled_robot import path as path_module
+
+    e4 = load_scenario("E4")
+    planned = plan_path(e4.start, e4.goal, [(o.x, o.y, o.radius) for o in e4.obstacles], RHO_D)
+    tables = path_tables(planned, *segment_slots(len(e4.obstacles)))
+    assert len(planned.segments) >= 3   # lines and arcs both take part
+    s = ca.SX.sym("s")
+    grid = np.linspace(-0.1, tables.span[1] + 0.1, 301)
+    values = []
+    for inline_up_to in (100, 0):
+        monkeypatch.setattr(path_module, "INLINE_ROWS", inline_up_to)
+        point, tangent, curvature = evaluate_tables(
+            ca.DM(tables.lines.ravel()), ca.DM(tables.arcs.ravel()), tables.span[1], s,
+            len(tables.lines), len(tables.arcs))
+        f = ca.Function("p", [s], [ca.vertcat(point, tangent, curvature)])
+        values.append(np.hstack([np.asarray(f(v)) for v in grid]))
+    assert np.array_equal(values[0], values[1])

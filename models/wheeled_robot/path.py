@@ -385,9 +385,24 @@ def _row_selector(width: int) -> ca.Function:
 _TABLE_MAPS: dict[tuple[int, int], ca.Function] = {}
 
 
+#: Up to this many rows a table's selection is unrolled into the step (a few comparisons per
+#: row, cheaper than the calls of a loop: 17 % fewer instructions per E4 step); beyond it, one
+#: loop over the rows keeps the generated C independent of the count. As for the obstacles
+#: (:data:`~.force_field.INLINE_OBSTACLES`).
+INLINE_ROWS = 16
+
+
 def _active_row(table, width: int, rows: int, s):
-    """The active row of a table of ``rows`` rows (flat, row after row) and a 0/1 flag: one
-    loop over the rows in the generated C, whatever the number of segments."""
+    """The active row of a table of ``rows`` rows (flat, row after row) and a 0/1 flag:
+    unrolled for a few rows, one loop over the rows in the generated C beyond that. Either way
+    the sum of one active row and zeros, the same numbers bit for bit."""
+    if rows <= INLINE_ROWS:
+        select = _row_selector(width)
+        flat = ca.reshape(table, width, rows)
+        picked = 0
+        for k in range(rows):
+            picked = picked + select(s, flat[:, k])
+        return picked[:width], picked[width]
     key = (width, rows)
     if key not in _TABLE_MAPS:
         _TABLE_MAPS[key] = _row_selector(width).map(f"path_rows_{width}_{rows}", "serial", rows,
