@@ -5,13 +5,15 @@
 (b) one process calling ``toolkit.simulate.simulate`` once per run (and measuring it);
 (c) ``toolkit sweep`` batched in this process (``--workers 0``);
 (d) ``toolkit sweep`` batched on a running LocalCluster of 2 workers (and, for scale, the
-    whole call that starts and stops its own cluster).
+    whole call that starts and stops its own cluster);
+(e) two plain processes batching half of the runs each at the same time: no dask, the
+    machine's own ceiling for two busy cores (a shared host's cores slow down when both work).
 
 The sweep draws every scalar parameter of the diagram with a non-zero value uniformly within
-±20 % (or the keys given with ``--key``). "Compute of one run" is the time the compiled loop
-itself takes per run (measured inside the C batch loop); the issue's targets are (d) ≤ 1.25 ×
-that × N / 2 cores, and (d) ≥ 1.8 × faster than (c) on 2 cores. (c) and (d) must give the same
-table (checked)::
+±20 % (or the keys given with ``--key``). "Compute of one run" is a run's own work: its time
+inside the C batch loop and its metrics (the table's ``wall_time``); the issue's targets are
+(d) ≤ 1.25 × that × N / 2 cores, and (d) ≥ 1.8 × faster than (c) on 2 cores. (c) and (d)
+alternate, best of ``--repeats`` each, and must give the same table (checked)::
 
     python benchmarks/sweep_speed.py --diagram cart_pole:balance --experiment initial_tilt
 """
@@ -69,8 +71,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--runs", type=int, default=200, help="runs of (b), (c), (d)")
     parser.add_argument("--shell-runs", type=int, default=4, help="runs of (a), one process each")
     parser.add_argument("--key", action="append", help="a parameter to perturb (repeatable)")
+    parser.add_argument("--repeats", type=int, default=2,
+                        help="alternating runs of (c) and (d); the best of each is shown")
     parser.add_argument("--single", help=argparse.SUPPRESS)   # (a): one run in this process
+    parser.add_argument("--half", nargs=3, help=argparse.SUPPRESS)   # (e): SWEEP OUT SEED
     args = parser.parse_args(argv)
+    if args.half:
+        from toolkit.sweep.run import SweepSettings, run_sweep
+
+        sweep, out, seed = args.half
+        run_sweep(SweepSettings(args.diagram, args.experiment, Path(sweep), Path(out),
+                                runs=args.runs // 2, seed=int(seed), workers=0, progress=False))
+        return 0
     if args.single:
         import json
 
@@ -100,22 +112,40 @@ def main(argv: list[str] | None = None) -> int:
 
     # (c) first: it compiles (cached for the others) and gives the values every way runs
     sweep_with(0, "warm")
-    c, c_wall = sweep_with(0, "batched")
+    _, d_cold = sweep_with(2, "cold")   # a LocalCluster started and stopped by the sweep
+    from dask.distributed import LocalCluster
+
+    # (c) and (d) alternate, best of --repeats each (the machine's speed drifts by tens of per
+    # cent within a minute); (d) on a running cluster whose workers have run a sweep once
+    # (imports, library loaded), as a long sweep's batches find them after the first
+    c = d = None
+    with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=":0",
+                      silence_logs=40) as cluster:
+        sweep_with(None, "warm_cluster", cluster.scheduler_address)
+        for i in range(args.repeats):
+            c_i, c_wall_i = sweep_with(0, f"batched{i}")
+            d_i, d_wall_i = sweep_with(None, f"cluster{i}", cluster.scheduler_address)
+            if c is None or c_i.seconds < c.seconds:
+                c, c_wall = c_i, c_wall_i
+            if d is None or d_i.seconds < d.seconds:
+                d, d_wall = d_i, d_wall_i
+            # (e) the machine's own two-core ceiling: two plain processes, no dask, each
+            # batching half of the runs at the same time
+            halves = [tmp / f"half{i}{h}" for h in "ab"]
+            procs = [subprocess.Popen([sys.executable, __file__, "--diagram", args.diagram,
+                                       "--experiment", args.experiment or "", "--runs",
+                                       str(args.runs), "--half", str(sweep), str(out), str(h)])
+                     for h, out in enumerate(halves)]
+            if any(p.wait() for p in procs):
+                raise SystemExit("(e): a plain process failed")
+            busy = float(np.mean(np.concatenate([pq.read_table(out / "results.parquet").column(
+                "wall_time").to_numpy() for out in halves])))
+            e_busy = busy if i == 0 else min(e_busy, busy)
     table = pq.read_table(c.table_path)
     rows = table.to_pylist()
     compute = float(np.mean(table.column("wall_time").to_numpy()))
     target_compute = c.targets[next(iter(c.targets))]
     per_run_c = c.seconds / args.runs
-
-    _, d_cold = sweep_with(2, "cold")   # a LocalCluster started and stopped by the sweep
-    from dask.distributed import LocalCluster
-
-    # (d) on a running cluster whose workers have run a sweep once (imports, library loaded),
-    # as a long sweep's batches find them after the first
-    with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=":0",
-                      silence_logs=40) as cluster:
-        sweep_with(None, "warm_cluster", cluster.scheduler_address)
-        d, d_wall = sweep_with(None, "cluster", cluster.scheduler_address)
     same = [{k: v for k, v in r.items() if k != "wall_time"} for r in rows] == \
         [{k: v for k, v in r.items() if k != "wall_time"}
          for r in pq.read_table(d.table_path).to_pylist()]
@@ -140,7 +170,8 @@ def main(argv: list[str] | None = None) -> int:
     ideal = compute * n / 2
     print(f"{args.diagram} {args.experiment or ''}: {n} runs of {target_compute.n_steps} samples "
           f"({flat.nx} states), {len(keys)} parameters drawn ±20 %")
-    print(f"compute of one run (inside the compiled loop): {compute * 1e3:.3f} ms")
+    print(f"compute of one run (the compiled loop and its metrics): {compute * 1e3:.3f} ms; "
+          f"(c) and (d) best of {args.repeats} alternating")
     print()
     print(f"{'way':<44}{'per run [ms]':>14}{'N runs [s]':>12}{'vs (c)':>9}")
     for label, per_run in (("(a) one process per run (shell loop)", a),
@@ -149,10 +180,17 @@ def main(argv: list[str] | None = None) -> int:
                            ("(d) batched, LocalCluster of 2 workers", d.seconds / n)):
         print(f"{label:<44}{per_run * 1e3:>14.3f}{per_run * n:>12.2f}"
               f"{per_run / per_run_c:>9.2f}")
+    d_busy = float(np.mean(pq.read_table(d.table_path).column("wall_time").to_numpy()))
     print()
     print(f"(d) against the ideal compute x N / 2 cores ({ideal:.2f} s): "
           f"{d.seconds / ideal:.2f} (target <= 1.25)")
     print(f"(d) speed-up over (c): {c.seconds / d.seconds:.2f} (target >= 1.8 on 2 cores)")
+    print(f"compute of one run with both cores busy: {d_busy * 1e3:.3f} ms in (d)'s workers, "
+          f"{e_busy * 1e3:.3f} ms in (e) two plain processes without dask (alone: "
+          f"{compute * 1e3:.3f} ms)")
+    print(f"so the machine's two-core ceiling is {2 * compute / e_busy:.2f}x; (d) spends "
+          f"{d.seconds / (d_busy * n / 2):.2f}x the compute its workers did (dask's own "
+          f"overhead: scheduling, idle tail, the client's writes)")
     print(f"whole calls incl. compile check: (c) {c_wall:.2f} s, (d) {d_wall:.2f} s, (d) with "
           f"its own cold LocalCluster (start, imports, stop) {d_cold:.2f} s; tables of (c) and "
           f"(d) {'equal' if same else 'DIFFER'}")

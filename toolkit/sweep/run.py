@@ -280,7 +280,9 @@ def _batches(targets, n_design, values, around, todo: np.ndarray, spec, hook, se
         runs = per_variant[name]
         if not runs.size:
             continue
-        size = spec.batch_size or max(1, min(64, math.ceil(todo.size / (4 * max(n_workers, 1)))))
+        # about 16 batches per worker: the last batches finish close together (the tail a
+        # worker waits idle is one small batch), and a killed sweep loses little
+        size = spec.batch_size or max(1, min(64, math.ceil(todo.size / (16 * max(n_workers, 1)))))
         limit = max(1, BATCH_BYTES // max(1, 8 * t.n_steps * max(t.columns.size, 1)))
         size = min(size, limit)
         for a in range(0, runs.size, size):

@@ -10,7 +10,7 @@
     objective = "max_abs_theta"   # what --keep worst/best ranks by (smaller is better)
     package_metrics = true        # the package's metrics hook (default true, if it has one)
     record = ["plant.tip"]        # further signals a run keeps for the metrics (optional)
-    batch_size = 16               # runs per batch (default: about 4 batches per worker)
+    batch_size = 16               # runs per batch (default: about 16 batches per worker)
 
     [grid]                        # every combination of these
     "plant.l" = [0.4, 0.5, 0.6]
