@@ -209,14 +209,15 @@ def test_cli_factory_errors(tmp_path, capsys):
     assert main(["export-fmu", f"{models}:pendulm"]) == 1
     assert "has no function 'pendulm' (did you mean 'pendulum'?)" in capsys.readouterr().err
     assert main(["export-fmu", f"{models}:pendulum"]) == 1
-    assert "pendulum() failed: ValueError: no pendulum today" in capsys.readouterr().err
+    assert re.search(r"pendulum\(\) failed at .*bad_models.py:2: ValueError: no pendulum today",
+                     capsys.readouterr().err)
     assert main(["export-fmu", f"{models}:not_a_model"]) == 1
     assert "cannot build an FMU from a int" in capsys.readouterr().err
     broken = tmp_path / "broken.py"
     broken.write_text("def (:\n")
     assert main(["export-fmu", f"{broken}:anything"]) == 1
     err = capsys.readouterr().err
-    assert f"importing {broken} failed: SyntaxError" in err and "line 1" in err
+    assert f"importing {broken} failed at {broken}:1: SyntaxError" in err
 
 
 def test_cli_plant_variant_and_parameters(tmp_path, capsys):

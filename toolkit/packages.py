@@ -358,6 +358,39 @@ def load_entry_point(ep: metadata.EntryPoint) -> ModelPackage:
     return package
 
 
+def run_factory(spec: str) -> tuple[Path, str, Callable, object]:
+    """Import ``FILE.py`` of ``FILE.py:FACTORY`` and call ``FACTORY()``: (path, factory name,
+    factory, what it returned). Every failure is a :class:`PackageError` naming the file and,
+    for an exception in the user's code, the file:line it was raised at."""
+    file_part, _, factory_name = spec.rpartition(":")
+    path = Path(file_part)
+    if not file_part.endswith(".py") or not factory_name:
+        raise PackageError(f"{spec!r} is not FILE.py:FACTORY")
+    if not path.is_file():
+        raise PackageError(f"file {path} does not exist")
+    module_name = f"toolkit_user_file_{abs(hash(str(path.resolve())))}"
+    module_spec = importlib.util.spec_from_file_location(module_name, path)
+    module = importlib.util.module_from_spec(module_spec)
+    try:
+        module_spec.loader.exec_module(module)
+    except Exception as exc:  # the user's file: where it failed, not our traceback
+        raise PackageError(f"importing {path} failed at {_failure_site(exc)}: "
+                           f"{type(exc).__name__}: {exc}") from exc
+    factory = getattr(module, factory_name, None)
+    if not callable(factory):
+        names = [n for n, v in vars(module).items() if callable(v) and not n.startswith("_")]
+        raise PackageError(f"{path} has no function {factory_name!r}"
+                           + did_you_mean(factory_name, names))
+    try:
+        made = factory()
+    except ToolkitError:
+        raise
+    except Exception as exc:
+        raise PackageError(f"{path}: {factory_name}() failed at {_failure_site(exc)}: "
+                           f"{type(exc).__name__}: {exc}") from exc
+    return path, factory_name, factory, made
+
+
 def load_file(spec: str) -> ModelPackage:
     """The package of ``FILE.py:FACTORY``: the factory's model, diagram or whole package.
 
@@ -366,33 +399,8 @@ def load_file(spec: str) -> ModelPackage:
     """
     from toolkit.diagram import Diagram, FlatDiagram
 
-    file_part, _, factory_name = spec.rpartition(":")
-    path = Path(file_part)
-    if not file_part.endswith(".py") or not factory_name:
-        raise PackageError(f"{spec!r} is not FILE.py:FACTORY")
-    if not path.is_file():
-        raise PackageError(f"{spec!r}: file {path} does not exist")
-    module_name = f"toolkit_user_file_{abs(hash(str(path.resolve())))}"
-    module_spec = importlib.util.spec_from_file_location(module_name, path)
-    module = importlib.util.module_from_spec(module_spec)
+    path, factory_name, factory, made = run_factory(spec)
     label = f"file {path}"
-    try:
-        module_spec.loader.exec_module(module)
-    except Exception as exc:
-        raise PackageError(f"{label}: importing it failed at {_failure_site(exc)}: "
-                           f"{type(exc).__name__}: {exc}") from exc
-    factory = getattr(module, factory_name, None)
-    if not callable(factory):
-        names = [n for n, v in vars(module).items() if callable(v) and not n.startswith("_")]
-        raise PackageError(f"{label} has no function {factory_name!r}"
-                           + did_you_mean(factory_name, names))
-    try:
-        made = factory()
-    except ToolkitError:
-        raise
-    except Exception as exc:
-        raise PackageError(f"{label}: {factory_name}() failed at {_failure_site(exc)}: "
-                           f"{type(exc).__name__}: {exc}") from exc
     source = f"{path}:{factory_name}"
     if isinstance(made, ModelPackage):
         made.source = made.source or source

@@ -27,13 +27,13 @@ from __future__ import annotations
 
 import argparse
 import difflib
-import importlib.util
 import math
 from pathlib import Path
 
-from toolkit.errors import FmiError, ToolkitError
+from toolkit.errors import FmiError, PackageError
 from toolkit.names import did_you_mean
-from toolkit.packages import add_package_options, handler_of, refuse_foreign_options
+from toolkit.packages import (add_package_options, handler_of, refuse_foreign_options,
+                              run_factory)
 
 #: Default Co-Simulation step [s] of a continuous-time model.
 DEFAULT_FIXED_STEP = 1e-3
@@ -60,31 +60,10 @@ def refuse_options(args: argparse.Namespace, takes, what: str, reasons=None) -> 
 
 def load_factory(spec: str):
     """The object returned by ``FILE.py:FACTORY()`` (a model, diagram or FMU system)."""
-    file_part, _, factory_name = spec.rpartition(":")
-    path = Path(file_part)
-    if not file_part or not factory_name or path.suffix != ".py":
-        raise FmiError(f"MODEL {spec!r} is not FILE.py:FACTORY")
-    if not path.is_file():
-        raise FmiError(f"MODEL {spec!r}: file {path} does not exist")
-    module_spec = importlib.util.spec_from_file_location(f"toolkit_user_model_{path.stem}", path)
-    module = importlib.util.module_from_spec(module_spec)
     try:
-        module_spec.loader.exec_module(module)
-    except Exception as exc:  # the user's file: report where it failed, not our traceback
-        raise FmiError(f"MODEL {spec!r}: importing {path} failed: "
-                       f"{type(exc).__name__}: {exc}") from exc
-    factory = getattr(module, factory_name, None)
-    if not callable(factory):
-        names = [n for n, v in vars(module).items() if callable(v) and not n.startswith("_")]
-        raise FmiError(f"MODEL {spec!r}: {path} has no function {factory_name!r}"
-                       + did_you_mean(factory_name, names))
-    try:
-        return factory()
-    except ToolkitError:
-        raise
-    except Exception as exc:
-        raise FmiError(f"MODEL {spec!r}: {factory_name}() failed: "
-                       f"{type(exc).__name__}: {exc}") from exc
+        return run_factory(spec)[3]
+    except PackageError as exc:
+        raise FmiError(f"MODEL {spec!r}: {exc}") from exc
 
 
 def _unknown_model(ref: str, packages) -> FmiError:
