@@ -36,8 +36,9 @@ MOVED = {
     **{("toolkit.codegen", n): "toolkit.progress" for n in ("BuildStatus", "STATUS_AFTER")},
     **{("toolkit.diagram", n): "toolkit.layout" for n in ("Slot", "Layout")},
     ("toolkit.diagram", "depth_first"): "toolkit.graph",
-    **{("toolkit.blocks.base", n): "toolkit.layout" for n in ("component_labels",
-                                                              "per_component_units")},
+    ("toolkit.blocks.base", "per_component_units"): "toolkit.layout",
+    **{(m, "component_labels"): "toolkit.names" for m in ("toolkit.blocks.base",
+                                                          "toolkit.layout")},
 }
 
 

@@ -42,7 +42,7 @@ from toolkit.codegen import compile_shared, generate_c
 from toolkit.diagram import FlatDiagram
 from toolkit.errors import SimulationError
 from toolkit.paths import build_dir, current_umask, write_if_changed
-from toolkit.simulate import NON_FINITE_TEST
+from toolkit.simulate import NON_FINITE_TEST, WORK_ALLOCATION
 
 STATUS_OK, STATUS_NON_FINITE, STATUS_STEP_FAILED, STATUS_NO_MEMORY = 0, 1, 2, -1
 
@@ -79,13 +79,7 @@ void {name}_batch(long K, const double* x0, double t0, double dt, const double* 
   long r, k, c;
   int i, mem;
   {name}_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
-  arg = (const casadi_real**) malloc(sizeof(casadi_real*) * (sz_arg > 4 ? sz_arg : 4));
-  res = (casadi_real**) malloc(sizeof(casadi_real*) * (sz_res > 3 ? sz_res : 3));
-  iw = (casadi_int*) malloc(sizeof(casadi_int) * (sz_iw > 1 ? sz_iw : 1));
-  w = (casadi_real*) malloc(sizeof(casadi_real) * (sz_w > 1 ? sz_w : 1));
-  x_now = (double*) malloc(sizeof(double) * (NX > 1 ? NX : 1));
-  x_new = (double*) malloc(sizeof(double) * (NX > 1 ? NX : 1));
-  sig = (double*) malloc(sizeof(double) * (NSIG > 1 ? NSIG : 1));
+{allocate}  sig = (double*) malloc(sizeof(double) * (NSIG > 1 ? NSIG : 1));
   if (!arg || !res || !iw || !w || !x_now || !x_new || !sig) {{
     for (r = 0; r < K; ++r) {{ status[r] = -1; bad_step[r] = -1; seconds[r] = 0.0; }}
     goto done;
@@ -148,7 +142,8 @@ def _opt_flags(flat: FlatDiagram, opt_flags: Sequence[str] | None) -> Sequence[s
 def batch_driver_source(flat: FlatDiagram) -> str:
     """C source of the batch loop ``NAME_batch`` for ``flat`` (deterministic text)."""
     return _DRIVER.format(name=_c_name(flat), nx=flat.nx, nu=flat.nu, np=flat.n_params,
-                          nsig=flat.n_signals, non_finite=textwrap.indent(NON_FINITE_TEST, "  "))
+                          nsig=flat.n_signals, allocate=WORK_ALLOCATION,
+                          non_finite=textwrap.indent(NON_FINITE_TEST, "  "))
 
 
 @dataclass(frozen=True)

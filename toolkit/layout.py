@@ -2,7 +2,7 @@
 
 The state, parameter, input, output and signal vectors of a flattened diagram are each a
 :class:`Layout`; blocks declare ports, states and parameters whose component names come from
-:func:`component_labels`. A bottom module: it imports only errors, names and the
+:func:`~toolkit.names.component_labels`. A bottom module: it imports only errors, names and the
 :class:`~toolkit.result.SignalInfo` a slot describes itself as.
 """
 
@@ -15,7 +15,7 @@ from typing import Iterable, Iterator, Mapping, Sequence
 import numpy as np
 
 from toolkit.errors import SimulationError
-from toolkit.names import did_you_mean
+from toolkit.names import component_labels, did_you_mean
 from toolkit.result import SignalInfo
 
 _INDEXED = re.compile(r"^(.*)\[\s*(\d+)\s*(?:(:)\s*(\d+)\s*)?\]$")
@@ -24,13 +24,6 @@ _INDEXED = re.compile(r"^(.*)\[\s*(\d+)\s*(?:(:)\s*(\d+)\s*)?\]$")
 def per_component_units(unit: str | Sequence[str], width: int) -> tuple[str, ...]:
     """One unit per component from one unit for all or a sequence of units."""
     return (unit,) * width if isinstance(unit, str) else tuple(unit)
-
-
-def component_labels(labels: Sequence[str], width: int) -> tuple[str, ...]:
-    """Component names: the labels, else ``""`` for a scalar and ``"0".."n-1"`` for a vector."""
-    if labels:
-        return tuple(labels)
-    return ("",) if width == 1 else tuple(str(i) for i in range(width))
 
 
 @dataclass(frozen=True)

@@ -1,5 +1,5 @@
-"""Names: what a legal name is, and the did-you-mean hint every error message about a name ends
-with.
+"""Names: what a legal name is, the names of a vector's components, and the did-you-mean hint
+every error message about a name ends with.
 
 A bottom module: it imports nothing from the toolkit but :mod:`toolkit.errors`, so every layer
 (models, blocks, diagrams, results, FMI, commands, model packages) can use it without reaching
@@ -11,7 +11,7 @@ from __future__ import annotations
 import difflib
 import keyword
 import re
-from typing import Iterable
+from typing import Iterable, Sequence
 
 from toolkit.errors import ModelError
 
@@ -47,4 +47,11 @@ def check_prefix_name(name: str, what: str, error: type[Exception] = ModelError)
                     "between letters and digits, e.g. " + repr(re.sub("_+", "_", name).strip("_")))
 
 
-__all__ = ["IDENTIFIER", "did_you_mean", "check_name", "check_prefix_name"]
+def component_labels(labels: Sequence[str], width: int) -> tuple[str, ...]:
+    """Component names: the labels, else ``""`` for a scalar and ``"0".."n-1"`` for a vector."""
+    if labels:
+        return tuple(labels)
+    return ("",) if width == 1 else tuple(str(i) for i in range(width))
+
+
+__all__ = ["IDENTIFIER", "did_you_mean", "check_name", "check_prefix_name", "component_labels"]

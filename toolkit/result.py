@@ -23,6 +23,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from toolkit.errors import SimulationError
+from toolkit.names import component_labels
 from toolkit.paths import atomic_write
 
 FORMAT = "toolkit.SimResult/1"
@@ -45,8 +46,7 @@ class SignalInfo:
     def make(name: str, width: int, units: str | Sequence[str] = "", description: str = "",
              components: Sequence[str] | None = None) -> "SignalInfo":
         """Build a SignalInfo; ``units`` may be one unit for all components."""
-        comps = tuple(components) if components else (
-            ("",) if width == 1 else tuple(str(i) for i in range(width)))
+        comps = component_labels(components or (), width)
         if len(comps) != width:
             raise SimulationError(f"signal {name!r}: {len(comps)} component names for width {width}")
         us = (units,) * width if isinstance(units, str) else tuple(units)

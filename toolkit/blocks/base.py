@@ -46,8 +46,8 @@ import casadi as ca
 import numpy as np
 
 from toolkit.errors import DiagramError
-from toolkit.layout import component_labels, per_component_units
-from toolkit.names import check_name, did_you_mean
+from toolkit.layout import per_component_units
+from toolkit.names import check_name, component_labels, did_you_mean
 
 
 @dataclass(frozen=True)

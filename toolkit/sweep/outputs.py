@@ -151,7 +151,8 @@ def write_outputs(outcome, keep) -> list[Path]:
             from toolkit.viz.rerun import log_results
 
             kept_files.append(log_results(results, folder / "kept.rrd",
-                                          layout=overlay_layout(outcome, results),
+                                          # the package's, else the generic per-block one
+                                          layout=outcome.rerun_layout,
                                           application_id="toolkit_sweep",
                                           recording_name=outcome.out.name))
     files += kept_files
@@ -159,19 +160,6 @@ def write_outputs(outcome, keep) -> list[Path]:
     atomic_write(summary, _summary(outcome, table, metrics, value_cols, counts, files,
                                    kept_files).encode())
     return [outcome.table_path, summary] + files
-
-
-def overlay_layout(outcome, results: dict[str, SimResult]):
-    """The package's Rerun layout, or one time-series panel per signal of the kept runs."""
-    from toolkit.viz.rerun import Panel, RerunLayout, Series
-
-    package_layout = getattr(outcome, "rerun_layout", None)
-    if package_layout is not None:
-        return package_layout
-    first = next(iter(results.values()))
-    panels = tuple(Panel(f"sweep/{_slug(name)}", name, (Series(name, name),), "Kept runs")
-                   for name in first.names)
-    return RerunLayout(panels=panels)
 
 
 def _columns_of(outcome, key: str) -> list[str]:
