@@ -43,7 +43,9 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, help="random seed (overrides seed =)")
     p.add_argument("--out", type=Path, help="output folder (default build/sweeps/<sweep file>)")
     p.add_argument("--workers", type=_workers,
-                   help="local dask workers (default: one per core; 0: this process, no dask)")
+                   help="local dask workers (default: one per core; 0: this process, no dask, "
+                   "the faster choice when the whole sweep computes in seconds: starting a "
+                   "local cluster takes about 3 s)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="an existing dask scheduler, "
                    "e.g. tcp://127.0.0.1:8786")
     p.add_argument("--resume", action="store_true", help="complete an interrupted sweep in --out")
