@@ -1,15 +1,16 @@
 """The cart–pole package: derived equations, LQR balance, experiments, FMUs under fmpy."""
 
 import json
+import warnings
 
 import casadi as ca
 import numpy as np
 import pytest
-from fmpy import simulate_fmu
+from fmpy import read_model_description, simulate_fmu
 from fmpy.validation import validate_fmu
 
 from toolkit.cli import main
-from toolkit.errors import ExperimentError
+from toolkit.errors import ExperimentError, ToolkitWarning
 from toolkit.experiment import InputTable
 from toolkit.fmi.export import build_fmu
 from toolkit.models.cart_pole.control import (DESIGN_LIMITS, FORCE_LIMIT, POLE_BAND,
@@ -155,13 +156,21 @@ def test_the_closed_loop_fmu_reproduces_simulate_in_fmpy_cs(package, tmp_path):
     d = package.diagram("balance", exp)
     n = exp.n_steps()
     ours = simulate(d.flatten(), duration=exp.duration, progress=False)
-    fmu = build_fmu(d, 3, tmp_path, fixed_step=exp.sample_time, stop_time=exp.duration).path
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ToolkitWarning)   # the shipped diagram has outputs
+        fmu = build_fmu(d, 3, tmp_path, fixed_step=exp.sample_time, stop_time=exp.duration).path
     assert validate_fmu(str(fmu)) == []
+    outputs = [v.name for v in read_model_description(str(fmu)).modelVariables
+               if v.causality == "output"]
+    assert outputs == [f"state.{c}" for c in ("x", "theta", "v", "omega")] + ["force"]
     states = [f"plant.x.{name}" for name in ("x", "theta", "v", "omega")]
     res = simulate_fmu(str(fmu), fmi_type="CoSimulation", stop_time=exp.duration,
-                       output_interval=exp.sample_time, output=states)
+                       output_interval=exp.sample_time, output=states + outputs)
     got = np.column_stack([res[name][:n] for name in states])
     assert np.max(np.abs(got - ours["plant.state"])) <= 1e-12
+    got = np.column_stack([res[name][:n] for name in outputs])
+    assert np.max(np.abs(got - np.column_stack([ours["plant.state"], ours["force_limit.y"]]))) \
+        <= 1e-12
 
 
 def test_the_model_builds_fresh_each_time():

@@ -95,6 +95,10 @@ def lqr_gain(model: FinalizedModel | None = None, method: str = "auto") -> np.nd
     return np.linalg.solve(r, b.T @ care(a, b, q, r))
 
 
+#: The balance loop's recorded signals (the outputs of its FMU): name -> block output.
+RECORDED = {"state": "plant.state", "force": "force_limit.y"}
+
+
 def balance_diagram(experiment: Experiment | None = None) -> Diagram:
     """The cart–pole balanced by LQR state feedback, set up by an experiment.
 
@@ -134,6 +138,8 @@ def balance_diagram(experiment: Experiment | None = None) -> Diagram:
     d.connect("state_feedback.y", "force_limit.u")
     d.connect("force_limit.y", "plant.F")
     d.connect("push.y", "plant.F_dist")
+    for name, source in RECORDED.items():   # a run's named signals and the FMU's outputs
+        d.record(name, source)
     return d
 
 

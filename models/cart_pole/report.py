@@ -29,7 +29,7 @@ import numpy as np
 from toolkit import metrics
 from toolkit.experiment import Experiment, InputTable
 from toolkit.linearize import LinearSystem, linearize
-from toolkit.models.cart_pole.control import (DESIGN_LIMITS, FORCE_LIMIT, POLE_BAND,
+from toolkit.models.cart_pole.control import (DESIGN_LIMITS, FORCE_LIMIT, POLE_BAND, RECORDED,
                                               balance_metrics, lqr_gain)
 from toolkit.models.cart_pole.plant import (PARAMETERS, STATES, cart_pole_plant,
                                             equations_of_motion, textbook_accelerations)
@@ -46,7 +46,7 @@ CHECK_POINTS, CHECK_SEED = 1000, 20240
 #: The experiment whose closed loop is exported and replayed in fmpy.
 FMU_EXPERIMENT = "force_disturbance"
 #: Signals of a balance run: the plant state, the actuator force.
-STATE, FORCE = "plant.state", "force_limit.y"
+STATE, FORCE = RECORDED["state"], RECORDED["force"]
 
 
 def number(value: float) -> str:
@@ -197,21 +197,19 @@ class FmuCheck:
     max_difference: dict[str, float]
 
 
-#: The FMU's outputs: recorded signal name -> the diagram's block output.
-FMU_OUTPUTS = {"state": STATE, "force": FORCE}
+#: The FMU's outputs: the balance diagram's recorded signals (name -> block output).
+FMU_OUTPUTS = RECORDED
 
 
 def fmu_check(package, out_dir: Path, name: str = FMU_EXPERIMENT) -> FmuCheck:
-    """Export the balance loop of experiment ``name`` (state and force recorded as outputs)
-    as an FMI 3 FMU into ``out_dir``, validate it with fmpy and replay it in fmpy's
-    Co-Simulation against ``simulate`` of the same diagram."""
+    """Export the balance loop of experiment ``name`` (its recorded state and force are the
+    FMU's outputs) as an FMI 3 FMU into ``out_dir``, validate it with fmpy and replay it in
+    fmpy's Co-Simulation against ``simulate`` of the same diagram."""
     from toolkit.fmi.cosim import simulate_with_fmpy
     from toolkit.fmi.export import build_fmu, validate_fmu
 
     exp = package.check_experiment(name)
     diagram = package.diagram(DIAGRAM, exp)
-    for signal, source in FMU_OUTPUTS.items():
-        diagram.record(signal, source)
     ours = simulate(diagram.flatten(), duration=exp.duration, progress=False)
     fmu = build_fmu(diagram, 3, out_dir, fixed_step=exp.sample_time,
                     stop_time=exp.duration).path
