@@ -246,17 +246,9 @@ def test_unphysical_plant_warning_is_given_once(tmp_path):
 
 # ------------------------------------------------------------------------ memory of a run
 def _small_loop():
-    from toolkit.blocks import Constant, Gain, Integrator, Sum
-    from toolkit.diagram import Diagram
+    from test_batch import first_order
 
-    d = Diagram("memory_loop", sample_time=1e-3)
-    d.add(Constant("r", 1.0), Sum("e", "+-", continuous_time=True),
-          Gain("k", 2.0, continuous_time=True), Integrator("x"))
-    d.connect("r.y", "e.u1")
-    d.connect("e.y", "k.u")
-    d.connect("k.y", "x.u")
-    d.connect("x.y", "e.u2")
-    return d.flatten()
+    return first_order("memory_loop")
 
 
 def test_a_run_too_large_for_memory_is_refused_before_it_starts(monkeypatch):
