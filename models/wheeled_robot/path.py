@@ -20,6 +20,7 @@ goal changes numbers, not the compiled code.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from dataclasses import dataclass
@@ -373,6 +374,7 @@ def path_tables(path: PlannedPath, n_lines: int | None = None,
                       np.array([path.length, breakpoints[-1]]))
 
 
+@functools.lru_cache(maxsize=None)
 def _row_selector(width: int) -> ca.Function:
     """(s, row) -> [row; 1] when the row is active at arc length s, else zeros: summed over a
     table's rows this gives the active row (and a flag), one exact copy of its numbers."""
