@@ -169,10 +169,21 @@ def test_a_non_expression_is_refused_clearly():
         m.der(x, "fast")
 
 
-@pytest.mark.parametrize("bad", ["2x", "a b", "x.y", "th[0]", "class", "", "ü"])
+@pytest.mark.parametrize("bad", ["2x", "a b", "x..y", ".x", "x.", "a.2b", "th[0]", "class",
+                                 "a.class", "", "ü"])
 def test_illegal_names_are_rejected(bad):
     with pytest.raises(ModelError, match=r"state name .* is not a legal identifier: use a letter"):
         Model("M").state(bad)
+
+
+def test_hierarchical_variable_names_are_legal():
+    m = Model("M")
+    x = m.state("motor.inertia.phi", start=0.5)
+    m.der(x, -x)
+    m.output("motor.inertia.phi_twice", 2 * x)
+    fm = m.finalize()
+    assert [v.name for v in fm.states] == ["motor.inertia.phi"]
+    assert fm.evaluate_out([0.5]).tolist() == [1.0]
 
 
 def test_illegal_model_name():

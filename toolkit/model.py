@@ -30,7 +30,7 @@ import numpy as np
 
 from toolkit.errors import ModelError, ParameterError, ToolkitWarning
 # did_you_mean and the name checks live in toolkit.names; re-exported for older imports
-from toolkit.names import check_name, check_prefix_name, did_you_mean
+from toolkit.names import check_name, check_prefix_name, check_variable_name, did_you_mean
 from toolkit.parameters import check_values, load_parameter_file
 
 #: Kinds of model variables, in the order they appear in generated artefacts.
@@ -75,12 +75,18 @@ class Model:
         self._param_sets: dict[str, Path | Mapping[str, float]] = {}
         self._validators: list[Callable[[Mapping[str, float]], list[str]]] = []
         self._finalized = False
+        self._t = ca.SX.sym("t")
+
+    @property
+    def time(self) -> ca.SX:
+        """The symbol of time [s], for equations that depend on it explicitly."""
+        return self._t
 
     # ----------------------------------------------------------------------------- declarations
     def _declare(self, name: str, kind: str, **attrs) -> ca.SX:
         if self._finalized:
             raise ModelError(f"model {self.name} is finalized: cannot add {kind} {name!r}")
-        check_name(name, kind)
+        check_variable_name(name, kind)
         if name in self._vars:
             other = self._vars[name].kind
             raise ModelError(f"model {self.name}: {kind} {name!r} is already declared as a {other}")
@@ -232,42 +238,46 @@ class Model:
 
     def _check_symbols(self) -> None:
         """Every symbol of every equation is one of this model's (not just named like one)."""
-        for where, expr in self._equations():
-            for s in ca.symvar(expr):
-                sname = s.name()
-                if sname in self._sym and ca.is_equal(s, self._sym[sname]):
-                    continue
-                if sname in self._vars:
-                    kind = self._vars[sname].kind
-                    raise ModelError(
-                        f"model {self.name}: {where} uses a symbol named {sname!r} that is not "
-                        f"this model's {kind} {sname!r} but a different symbol with the same "
-                        f"name (from another Model or casadi.SX.sym); use the symbol that "
-                        f"{kind}({sname!r}, ...) returned, or m.symbol({sname!r})")
-                raise ModelError(
-                    f"model {self.name}: {where} uses the symbol {sname!r}, which is not "
-                    "declared in this model" + did_you_mean(sname, self._vars)
-                    + "; declare it as a parameter, state, input or output, or substitute it")
+        equations = self._equations()
+        if not equations:
+            return
+        mine = {s.element_hash() for s in self._sym.values()} | {self._t.element_hash()}
+        everything = ca.vertcat(*(e for _, e in equations))
+        strangers = [s for s in ca.symvar(everything) if s.element_hash() not in mine]
+        if not strangers:
+            return
+        s = strangers[0]
+        where = next(w for w, e in equations if ca.depends_on(e, s))
+        sname = s.name()
+        if sname in self._vars:
+            kind = self._vars[sname].kind
+            raise ModelError(
+                f"model {self.name}: {where} uses a symbol named {sname!r} that is not "
+                f"this model's {kind} {sname!r} but a different symbol with the same "
+                f"name (from another Model or casadi.SX.sym); use the symbol that "
+                f"{kind}({sname!r}, ...) returned, or m.symbol({sname!r})")
+        raise ModelError(
+            f"model {self.name}: {where} uses the symbol {sname!r}, which is not "
+            "declared in this model" + did_you_mean(sname, self._vars)
+            + "; declare it as a parameter, state, input or output, or substitute it")
 
     def _resolve_outputs(self) -> None:
         """Substitute outputs used in later outputs and in der() by their expressions.
 
         An output can only use outputs declared before it (its own symbol does not exist yet
-        when its expression is given), so one pass in declaration order resolves every chain.
+        when its expression is given), so one sequential substitution in declaration order
+        resolves every chain (linear in the size of the expressions).
         """
-        resolved: dict[str, ca.SX] = {}
-        syms: list[ca.SX] = []
-        for name in self._order["output"]:
-            expr = self._out_expr[name]
-            if syms:
-                expr = ca.substitute(expr, ca.vertcat(*syms),
-                                     ca.vertcat(*(resolved[n] for n in resolved)))
-            resolved[name] = expr
-            syms.append(self._sym[name])
-        if syms:
-            out_syms, out_exprs = ca.vertcat(*syms), ca.vertcat(*resolved.values())
-            self._der = {k: ca.substitute(e, out_syms, out_exprs) for k, e in self._der.items()}
-        self._out_expr = resolved
+        names = self._order["output"]
+        if not names:
+            return
+        syms = [self._sym[n] for n in names]
+        exprs = [self._out_expr[n] for n in names]
+        ders = list(self._der)
+        resolved, (xdot,) = ca.substitute_inplace(
+            syms, exprs, [_vec([self._der[k] for k in ders])], False)
+        self._out_expr = dict(zip(names, resolved))
+        self._der = {k: xdot[i] for i, k in enumerate(ders)}
 
 
 def _vec(syms: list[ca.SX]) -> ca.SX:
@@ -305,7 +315,7 @@ class FinalizedModel:
         self.parameter_set_name = "default"
         self.p = np.array([v.value for v in self.parameters.values()], dtype=float)
 
-        t = ca.SX.sym("t")
+        t = m._t
         x = _vec([m._sym[n] for n in m._order["state"]])
         u = _vec([m._sym[n] for n in m._order["input"]])
         p = _vec([m._sym[n] for n in m._order["parameter"]])

@@ -34,6 +34,17 @@ def check_name(name: str, what: str) -> None:
         )
 
 
+def check_variable_name(name: str, what: str) -> None:
+    """:func:`check_name` for each dot-separated part: a model variable may carry a
+    hierarchical name (``motor.inertia.w``), as in a Modelica result file."""
+    if not isinstance(name, str) or not all(
+            IDENTIFIER.match(part) and not keyword.iskeyword(part) for part in name.split(".")):
+        raise ModelError(
+            f"{what} name {name!r} is not a legal identifier: use a letter followed by letters, "
+            "digits or underscores (no spaces or brackets; not a Python keyword), or such names "
+            "joined by single dots for a hierarchical name (motor.inertia.w)")
+
+
 def check_prefix_name(name: str, what: str, error: type[Exception] = ModelError) -> None:
     """:func:`check_name`, plus what CasADi demands of a name that generated Function names
     start with (``NAME_ode``, ``NAME_fmu_step``): no ``__`` and no trailing ``_``."""
@@ -54,4 +65,4 @@ def component_labels(labels: Sequence[str], width: int) -> tuple[str, ...]:
     return ("",) if width == 1 else tuple(str(i) for i in range(width))
 
 
-__all__ = ["IDENTIFIER", "did_you_mean", "check_name", "check_prefix_name", "component_labels"]
+__all__ = ["IDENTIFIER", "did_you_mean", "check_name", "check_variable_name", "check_prefix_name", "component_labels"]

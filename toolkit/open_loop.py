@@ -28,8 +28,14 @@ from toolkit.result import SimResult
 PLANT = "plant"
 
 
+def _safe(name: str) -> str:
+    """A model variable's name as part of a block or port name (a hierarchical name's dots
+    become underscores)."""
+    return name.replace(".", "_")
+
+
 def _source_name(input_name: str) -> str:
-    return f"input_{input_name}"
+    return f"input_{_safe(input_name)}"
 
 
 def input_source(name: str, given: float | InputTable, *, unit: str = "", what: str = ""
@@ -64,13 +70,18 @@ def open_loop_diagram(model: FinalizedModel, sample_time: float, *,
                 description=f"{model.name} alone, driven by its inputs")
     observed = [v.name for v in model.states] + [v.name for v in model.outputs]
     # Port names are prefixed: the block's own state is called x, and a model may be too.
-    d.add(PlantBlock(PLANT, model, inputs={f"in_{n}": [n] for n in known},
-                     outputs={f"out_{n}": [n] for n in observed}, x0=dict(start or {})))
+    ports = [f"in_{_safe(n)}" for n in known] + [f"out_{_safe(n)}" for n in observed]
+    if len(set(ports)) != len(ports):
+        clash = next(p for p in ports if ports.count(p) > 1)
+        raise SimulationError(f"model {model.name}: two variables map to the port {clash!r} "
+                              "(names that differ only in '.' against '_'); rename one")
+    d.add(PlantBlock(PLANT, model, inputs={f"in_{_safe(n)}": [n] for n in known},
+                     outputs={f"out_{_safe(n)}": [n] for n in observed}, x0=dict(start or {})))
     for var in model.inputs:
         source = input_source(_source_name(var.name), inputs.get(var.name, var.start),
                               unit=var.unit, what=var.name)
         d.add(source)
-        d.connect(f"{source.name}.y", f"{PLANT}.in_{var.name}")
+        d.connect(f"{source.name}.y", f"{PLANT}.in_{_safe(var.name)}")
     return d
 
 
@@ -105,7 +116,7 @@ def simulate_model(model: FinalizedModel, experiment: Experiment | None = None, 
         model = model.with_parameters(parameters)
     d = open_loop_diagram(model, sample_time, inputs=inputs, start=start,
                           integrator=integrator, substeps=substeps)
-    record = {v.name: f"{PLANT}.out_{v.name}" for v in model.states + model.outputs}
+    record = {v.name: f"{PLANT}.out_{_safe(v.name)}" for v in model.states + model.outputs}
     record.update({v.name: f"{_source_name(v.name)}.y" for v in model.inputs})
     meta = {"model": model.name, "parameter_set": model.parameter_set_name}
     if experiment is not None:

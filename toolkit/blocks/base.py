@@ -47,7 +47,7 @@ import numpy as np
 
 from toolkit.errors import DiagramError
 from toolkit.layout import per_component_units
-from toolkit.names import check_name, component_labels, did_you_mean
+from toolkit.names import check_name, check_variable_name, component_labels, did_you_mean
 
 
 @dataclass(frozen=True)
@@ -155,7 +155,9 @@ class Block:
 
     # ---------------------------------------------------------------------------- declaration
     def _check_new(self, name: str, what: str) -> None:
-        check_name(name, f"{what} of block {self.name!r}")
+        # a parameter may carry a model's hierarchical name (plant.motor.R)
+        check = check_variable_name if what == "parameter" else check_name
+        check(name, f"{what} of block {self.name!r}")
         taken = (self.inputs, self.outputs, self.discrete_states, self.continuous_states,
                  self.params)
         if any(name in d for d in taken):

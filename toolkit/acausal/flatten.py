@@ -1,0 +1,243 @@
+"""Flatten a component hierarchy into one list of variables and residual equations.
+
+Names are hierarchical, as in a Modelica result file: ``motor.inertia.w``, ``r1.p.v``. Each
+``connect`` scope (a component and its direct sub-components) yields the connection equations
+of its connection sets; a sub-component's physical connector connected nowhere gets zero flow,
+a RealInput connected nowhere becomes an input of the model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+
+from toolkit.acausal.component import (TIME, Component, ConnectorInstance, VarInfo, _equation,
+                                       _label, info_of)
+from toolkit.errors import ModelError
+
+
+@dataclass
+class Equation:
+    """A residual equation ``residual == 0`` and where it came from."""
+
+    residual: ca.SX
+    owner: str                  # the component's hierarchical name ('' for the root)
+    origin: str                 # 'equation 2 of R1 (Resistor)', 'connect(a.p, b.n): potentials'
+
+    def text(self, width: int = 70) -> str:
+        s = str(self.residual)
+        return s if len(s) <= width else s[:width - 3] + "..."
+
+
+@dataclass
+class FlatVar:
+    """A variable of the flat system with its hierarchical ``name``."""
+
+    name: str
+    info: VarInfo
+
+    @property
+    def sym(self) -> ca.SX:
+        return self.info.sym
+
+
+@dataclass
+class FlatSystem:
+    """Everything the structural pipeline needs, in declaration order."""
+
+    name: str
+    description: str
+    unknowns: list[FlatVar] = field(default_factory=list)
+    inputs: list[FlatVar] = field(default_factory=list)
+    parameters: list[FlatVar] = field(default_factory=list)
+    equations: list[Equation] = field(default_factory=list)
+    names: dict[int, str] = field(default_factory=dict)     # element hash -> full name
+    owner_of: dict[int, str] = field(default_factory=dict)  # element hash -> component path
+
+    def name_of(self, sym) -> str:
+        return self.names.get(sym.element_hash(), sym.name())
+
+
+def _components(root: Component) -> list[Component]:
+    """Every component, parents before children (iteratively: hierarchies can be deep)."""
+    out, stack = [], [root]
+    while stack:
+        c = stack.pop()
+        out.append(c)
+        stack.extend(reversed(list(c._children.values())))
+    return out
+
+
+def _full(comp: Component, local: str) -> str:
+    p = comp.path()
+    return f"{p}.{local}" if p else local
+
+
+class _UnionFind:
+    def __init__(self):
+        self.parent: dict[int, int] = {}
+
+    def find(self, k: int) -> int:
+        root = k
+        while self.parent.setdefault(root, root) != root:
+            root = self.parent[root]
+        while self.parent[k] != root:
+            self.parent[k], k = root, self.parent[k]
+        return root
+
+    def union(self, a: int, b: int) -> None:
+        ra, rb = self.find(a), self.find(b)
+        if ra != rb:
+            self.parent[rb] = ra
+
+
+def flatten(root: Component, name: str, description: str = "") -> FlatSystem:
+    """The flat system of ``root`` (the model's name is ``name``)."""
+    flat = FlatSystem(name, description)
+    comps = _components(root)
+    bound: list[tuple[ca.SX, ca.SX]] = []
+    sinks_in_parent: set[int] = set()
+    # connection scopes first: which inputs are driven from their parent
+    scope_eqs: list[Equation] = []
+    for comp in comps:
+        scope_eqs += _scope_equations(comp, comp is root, sinks_in_parent)
+    for comp in comps:
+        for local, sym in comp._own.items():
+            info = info_of(sym)
+            full = _full(comp, local)
+            fv = FlatVar(full, info)
+            flat.names[sym.element_hash()] = full
+            flat.owner_of[sym.element_hash()] = comp.path()
+            if info.kind == "parameter":
+                if isinstance(info.value, ca.SX):
+                    bound.append((sym, info.value))
+                else:
+                    flat.parameters.append(fv)
+            elif info.kind == "input" and sym.element_hash() not in sinks_in_parent:
+                flat.inputs.append(fv)
+            else:
+                flat.unknowns.append(fv)
+        for cname, conn in comp._connectors.items():
+            for k, sym in conn.symbols.items():
+                full = _full(comp, f"{cname}.{k}")
+                flat.names[sym.element_hash()] = full
+                flat.owner_of[sym.element_hash()] = comp.path()
+                flat.unknowns.append(FlatVar(full, info_of(sym)))
+        eqs = list(comp.equations() or []) + list(comp._extra_equations)
+        for k, eq in enumerate(eqs):
+            where = f"equation {k + 1} of {comp.describe()}"
+            flat.equations.append(Equation(_equation(eq, where), comp.path(), where))
+    flat.equations += scope_eqs
+    if bound:
+        syms = [s for s, _ in bound]
+        vdef, ex = ca.substitute_inplace(syms, [e for _, e in bound],
+                                         [ca.vertcat(*(q.residual for q in flat.equations))],
+                                         False)
+        res = ex[0]
+        for k, q in enumerate(flat.equations):
+            q.residual = res[k]
+    _check_symbols(flat)
+    return flat
+
+
+def _scope_equations(comp: Component, is_root: bool, sinks: set[int]) -> list[Equation]:
+    """Connection equations of the connect() statements of ``comp``."""
+    uf = _UnionFind()
+    ends: dict[int, Any] = {}
+    for c in comp._connections:
+        ka, kb = _key(c.a), _key(c.b)
+        ends[ka], ends[kb] = c.a, c.b
+        uf.union(ka, kb)
+    sets: dict[int, list] = {}
+    for k, end in ends.items():
+        sets.setdefault(uf.find(k), []).append(end)
+    eqs: list[Equation] = []
+    for members in sets.values():
+        members.sort(key=lambda e: _order_key(e, comp))
+        if isinstance(members[0], ConnectorInstance):
+            eqs += _physical_set(comp, members)
+        else:
+            eqs += _signal_set(comp, members, sinks)
+    connected = {k for k in ends}
+    # a sub-component's connector connected nowhere carries no flow; so does the root's own
+    holders = list(comp._children.values()) + ([comp] if is_root else [])
+    for child in holders:
+        for conn in child._connectors.values():
+            if id(conn) in connected and child is not comp:
+                continue
+            for f in conn.type.flows():
+                eqs.append(Equation(conn.symbols[f], comp.path(),
+                                    f"{conn.path() or conn.name} is not connected: zero flow {f}"))
+    return eqs
+
+
+def _key(end) -> int:
+    return id(end) if isinstance(end, ConnectorInstance) else end.element_hash()
+
+
+def _order_key(end, comp) -> tuple:
+    return (0 if isinstance(end, ConnectorInstance) and end.owner is comp else 1, _label(end))
+
+
+def _physical_set(comp: Component, members: list[ConnectorInstance]) -> list[Equation]:
+    names = ", ".join(_label(m) for m in members)
+    where = f"connect({names})"
+    first, eqs = members[0], []
+    for pot in first.type.potentials():
+        for m in members[1:]:
+            eqs.append(Equation(m.symbols[pot] - first.symbols[pot], comp.path(),
+                                f"{where}: equal {pot}"))
+    for flow in first.type.flows():
+        total = 0
+        for m in members:
+            sign = -1 if m.owner is comp else 1
+            total = total + sign * m.symbols[flow]
+        eqs.append(Equation(ca.SX(total), comp.path(), f"{where}: {flow} sums to zero"))
+    return eqs
+
+
+def _signal_set(comp: Component, members: list, sinks: set[int]) -> list[Equation]:
+    """One source drives every sink of a set of causal signals."""
+    sources, sink_list = [], []
+    for m in members:
+        info = info_of(m)
+        own = info.owner is comp
+        # inside the component its own input is a source and its own output a sink
+        is_source = (info.kind == "input") == own
+        (sources if is_source else sink_list).append(m)
+    names = ", ".join(_label(m) for m in members)
+    if len(sources) != 1:
+        what = "no signal source (an output)" if not sources else \
+            f"{len(sources)} sources ({', '.join(_label(s) for s in sources)})"
+        raise ModelError(f"{comp.describe()}: connect({names}) has {what}; a signal set needs "
+                         "exactly one RealOutput (or the component's own RealInput) driving it")
+    src = sources[0]
+    eqs = []
+    for s in sink_list:
+        info = info_of(s)
+        if info.kind == "input":
+            sinks.add(s.element_hash())
+        eqs.append(Equation(s - src, comp.path(), f"connect({_label(src)}, {_label(s)})"))
+    return eqs
+
+
+def _check_symbols(flat: FlatSystem) -> None:
+    """Every symbol of every equation belongs to this system."""
+    known = set(flat.names) | {TIME.element_hash()} | {
+        fv.info.der.element_hash() for fv in flat.unknowns if fv.info.der is not None}
+    allres = ca.vertcat(*(q.residual for q in flat.equations)) if flat.equations else ca.SX(0, 1)
+    strangers = [s for s in ca.symvar(allres) if s.element_hash() not in known]
+    if not strangers:
+        return
+    s = strangers[0]
+    for q in flat.equations:
+        if ca.depends_on(q.residual, s):
+            info = info_of(s)
+            whose = ""
+            if info is not None and isinstance(info.owner, Component):
+                whose = f" (declared by a {info.owner.kind_name()} that is not part of {flat.name})"
+            raise ModelError(f"{flat.name}: {q.origin} uses the symbol {s.name()!r}{whose}; add "
+                             "that component to the system, or use this component's own symbols")
+    raise ModelError(f"{flat.name}: an equation uses the unknown symbol {s.name()!r}")
