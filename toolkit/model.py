@@ -76,6 +76,7 @@ class Model:
         self._validators: list[Callable[[Mapping[str, float]], list[str]]] = []
         self._finalized = False
         self._t = ca.SX.sym("t")
+        self._by_hash: dict[int, str] = {}
 
     @property
     def time(self) -> ca.SX:
@@ -101,6 +102,7 @@ class Model:
         sym = ca.SX.sym(name)
         self._vars[name] = var
         self._sym[name] = sym
+        self._by_hash[sym.element_hash()] = name
         self._order[kind].append(name)
         return sym
 
@@ -191,9 +193,8 @@ class Model:
 
     def _name_of(self, sym) -> str:
         sym = self._expression(sym, "der()'s state")
-        for name, s in self._sym.items():
-            if sym.shape == (1, 1) and ca.is_equal(s, sym):
-                return name
+        if sym.shape == (1, 1) and sym.is_symbolic() and sym.element_hash() in self._by_hash:
+            return self._by_hash[sym.element_hash()]
         raise ModelError(f"model {self.name}: {sym} is not a declared variable of this model")
 
     # ------------------------------------------------------------------------------- finalize

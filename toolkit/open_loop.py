@@ -121,8 +121,39 @@ def simulate_model(model: FinalizedModel, experiment: Experiment | None = None, 
     meta = {"model": model.name, "parameter_set": model.parameter_set_name}
     if experiment is not None:
         meta["experiment"] = experiment.name
-    return simulate(d.flatten(), duration=duration, record=record, progress=progress,
-                    metadata=meta, **options)
+    try:
+        return simulate(d.flatten(), duration=duration, record=record, progress=progress,
+                        metadata=meta, **options)
+    except SimulationError as exc:
+        why = _diagnosis(model, exc)
+        if why is None:
+            raise
+        err = SimulationError(f"{exc}; {why}")
+        err.__dict__.update(exc.__dict__)
+        raise err from None
+
+
+def _diagnosis(model: FinalizedModel, exc: SimulationError) -> str | None:
+    """What a model that can explain itself (an acausal one) says of the last finite sample
+    of a run that failed."""
+    diagnose = getattr(model, "diagnose", None)
+    partial = getattr(exc, "partial_result", None)
+    if diagnose is None or partial is None:
+        return None
+    import numpy as np
+    try:
+        xs = np.column_stack([np.asarray(partial[v.name], dtype=float).reshape(-1)
+                              for v in model.states])
+        us = np.column_stack([np.asarray(partial[v.name], dtype=float).reshape(-1)
+                              for v in model.inputs]) if model.inputs else None
+    except (KeyError, ValueError):
+        return None
+    good = np.flatnonzero(np.all(np.isfinite(xs), axis=1))
+    if not good.size:
+        return None
+    k = good[-1]
+    u = us[k] if us is not None else model.u0
+    return diagnose(float(partial.time[k]), xs[k], u, model.p)
 
 
 __all__ = ["simulate_model", "open_loop_diagram", "input_source", "PLANT"]

@@ -536,8 +536,12 @@ class _Compiler:
             if not ca.depends_on(coef, s):
                 e0 = ca.substitute(e, s, ca.SX(0))
                 self._define(s, -e0 / coef if not coef.is_one() else -e0)
+                # a coefficient of other unknowns may vanish at run time (diagnosis)
+                varying = not coef.is_constant() and bool(ca.symvar(coef)) and any(
+                    info_of(v) is None or info_of(v).kind != "parameter"
+                    for v in ca.symvar(coef))
                 self.block_info.append(dict(size=1, kind="explicit", variables=names,
-                                            eqs=eq_ids, vars=var_ids))
+                                            eqs=eq_ids, vars=var_ids, varying=varying))
                 return
         # tearing: solve what can be solved in sequence, tear the rest
         block_vars = set(range(len(var_ids)))
@@ -582,7 +586,7 @@ class _Compiler:
             for s, d in zip(torn_syms, torn_defs):
                 self._define(s, d)
             self.block_info.append(dict(size=len(var_ids), kind="explicit", variables=names,
-                                        eqs=eq_ids, vars=var_ids))
+                                        eqs=eq_ids, vars=var_ids, varying=True))
             return
         r_exprs = [res[r] for r in resid_rows]
         if torn_syms:
@@ -604,7 +608,7 @@ class _Compiler:
             self._define(s, d)
         self.block_info.append(dict(size=len(var_ids), kind=kind, variables=names, eqs=eq_ids,
                                     vars=var_ids, tears=[names[k] for k in tears],
-                                    residual=rv, tear_syms=tv))
+                                    varying=True))
 
     def _newton(self, rv: ca.SX, tv: ca.SX, unknowns: list[Unknown]) -> ca.SX:
         free = [s for s in ca.symvar(rv) if not any(ca.is_equal(s, t) for t in
@@ -772,50 +776,69 @@ class _Compiler:
 
     # ---------------------------------------------------------------------- diagnosis
     def diagnose_function(self, fm: FinalizedModel):
-        """``diagnose(t, x, u, p)``: in words, the first block whose solution is not finite at
-        that point (a Newton solve that did not converge, a singular linear block)."""
-        owner = [None] * len(self.defs_syms)
-        k = 0
-        for b in self.block_info:
-            for _ in b["vars"]:
-                owner[k] = b
-                k += 1
+        """``diagnose(t, x, u, p)``: in words, the block of equations that fails or nearly
+        fails at that point: a solution that is not finite (a Newton solve that did not
+        converge, a division by zero) or a Jacobian that has become (nearly) singular compared
+        with the start values. None when every block is well determined there."""
+        blocks = [b for b in self.block_info if b["kind"] != "explicit" or b["varying"]]
         cache: dict[str, ca.Function] = {}
         name = self.flat.name
+        s = fm.symbols
 
-        def values() -> ca.Function:
+        def function() -> ca.Function:
             if "f" not in cache:
-                _, (vals,) = ca.substitute_inplace(self.defs_syms, list(self.defs_exprs),
-                                                   [_vec(self.defs_syms)], False)
+                jacs = [ca.densify(ca.vec(ca.jacobian(
+                    _vec(self.eqs[r].residual for r in b["eqs"]),
+                    _vec(self.vars[j].sym for j in b["vars"])))) for b in blocks]
+                _, out = ca.substitute_inplace(self.defs_syms, list(self.defs_exprs),
+                                               [_vec(self.defs_syms)] + jacs, False)
                 src = _vec([self.vars[j].sym for j in self.states]
                            + [fv.sym for fv in self.flat.inputs]
                            + [fv.sym for fv in self.flat.parameters] + [TIME])
-                dst = _vec(list(self.state_syms_model) + list(ca.vertsplit(fm.symbols["u"]))
-                           + list(ca.vertsplit(fm.symbols["p"])) + [fm.symbols["t"]])
-                vals = ca.substitute(vals, src, dst)
-                s = fm.symbols
-                cache["f"] = ca.Function("diagnose", [s["t"], s["x"], s["u"], s["p"]], [vals])
+                dst = _vec(list(self.state_syms_model) + list(ca.vertsplit(s["u"]))
+                           + list(ca.vertsplit(s["p"])) + [s["t"]])
+                out = ca.substitute(out, [src], [dst])
+                cache["f"] = ca.Function("diagnose", [s["t"], s["x"], s["u"], s["p"]], out)
+                cache["ref"] = None
             return cache["f"]
 
-        def diagnose(t, x, u, p) -> str | None:
-            vals = np.array(values()(t, x, u, p)).ravel()
-            bad = np.flatnonzero(~np.isfinite(vals))
-            if not bad.size:
-                return None
-            b = owner[bad[0]]
+        def smallest(jv: np.ndarray, size: int) -> float:
+            m = np.asarray(jv, dtype=float).reshape(size, size, order="F")
+            if not np.all(np.isfinite(m)):
+                return math.nan
+            return float(np.linalg.svd(m, compute_uv=False).min())
+
+        def describe(b: dict, t: float, how: str) -> str:
             eqs = "; ".join(self.eqs[r].origin for r in b["eqs"][:4])
-            how = {"newton": "Newton's method found no solution for",
-                   "linear": "the linear equations are singular for",
-                   "explicit": "the equation cannot be solved (division by zero) for"}[b["kind"]]
             hint = ""
-            if self.dummies and any(self.vars[j].order > 0 or j in self.dummies
-                                    for j in b["vars"]):
-                hint = ("; the selected states " + ", ".join(self.st.states)
-                        + " no longer determine the other variables here (the motion left the "
-                        "region where they are valid): prefer other states with "
-                        "state_select='prefer' on their variables")
-            return (f"{name}: at t = {float(t):.9g} s {how} {', '.join(b['variables'])} "
-                    f"({eqs}){hint}")
+            if self.dummies:
+                hint = ("; the selected states " + ", ".join(self.st.states) + " no longer "
+                        "determine the other variables there (the motion left the region where "
+                        "that choice is valid): make other variables states with "
+                        "state_select='prefer', or start elsewhere")
+            return (f"{name}: at t = {t:.9g} s {how} {', '.join(b['variables'])} ({eqs}){hint}")
+
+        def diagnose(t, x, u, p) -> str | None:
+            f = function()
+            vals, *jacs = (np.array(a).ravel() for a in f.call([t, x, u, p]))
+            if cache["ref"] is None:
+                ref = [np.array(a).ravel() for a in f.call([0.0, fm.x0, fm.u0, fm.p])[1:]]
+                cache["ref"] = [smallest(j, len(b["vars"])) for j, b in zip(ref, blocks)]
+            k = 0
+            for b in self.block_info:
+                n = len(b["vars"])
+                if not np.all(np.isfinite(vals[k:k + n])):
+                    return describe(b, float(t), "the equations have no finite solution for")
+                k += n
+            worst, which = math.inf, None
+            for b, jv, ref in zip(blocks, jacs, cache["ref"]):
+                sv = smallest(jv, len(b["vars"]))
+                ratio = sv / ref if ref and math.isfinite(ref) and ref > 0 else sv
+                if not math.isfinite(ratio) or ratio < worst:
+                    worst, which = (ratio if math.isfinite(ratio) else -1.0), b
+            if which is not None and worst < 1e-2:
+                return describe(which, float(t), "the Jacobian is (nearly) singular for")
+            return None
 
         return diagnose
 
