@@ -6,6 +6,7 @@ in-process cache of fig1 plus the module fixtures below).
 """
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -14,9 +15,11 @@ from toolkit import metrics
 from toolkit.models.wheeled_robot import metrics as wr_metrics
 from toolkit.codegen import generate_c
 from toolkit.errors import ScenarioError, ToolkitWarning
+from toolkit.models.wheeled_robot import blocks as wr_blocks
 from toolkit.models.wheeled_robot import fig1
 from toolkit.models.wheeled_robot.elman import layout_for
-from toolkit.models.wheeled_robot.scenario import SCENARIO_DIR, load_scenario
+from toolkit.models.wheeled_robot.path import segment_slots
+from toolkit.models.wheeled_robot.scenario import SCENARIO_DIR, Obstacle, load_scenario
 from toolkit.models.wheeled_robot.signals import METADATA_KEYS
 from toolkit.result import SignalInfo
 from toolkit.simulate import simulate, simulate_python
@@ -436,3 +439,45 @@ def test_scenario_names_with_odd_characters_make_legal_diagram_names(tmp_path):
     path.write_text(text)
     result = fig1.run(path, "pd", duration=0.01, progress=False)
     assert result.metadata["diagram"] == "fig1_my_E3_copy"
+
+
+# ------------------------------------------------------------------ path-table capacity
+def _three_obstacles(third, name):
+    """E4 with a third obstacle: off the route (a 5-segment path) or in the way (7 segments)."""
+    e4 = load_scenario("E4")
+    return replace(e4, name=name, obstacles=e4.obstacles + (Obstacle(*third),))
+
+
+def test_placements_of_as_many_obstacles_share_one_compiled_step(tmp_path):
+    """Two three-obstacle placements whose paths have 5 and 7 segments are one structure: one
+    code name, one flattened step in the process and byte-identical C (the compile cache is
+    keyed by the C source's bytes), so the second placement builds nothing."""
+    aside, in_the_way = (_three_obstacles((1.5, 0.3, 0.1), "aside"),
+                         _three_obstacles((1.85, 1.62, 0.05), "in_the_way"))
+    builds = [fig1.assemble(s, "pd") for s in (aside, in_the_way)]
+    assert [len(b.diagram.blocks["reference"].path.segments) for b in builds] == [5, 7]
+    assert builds[0].structure == builds[1].structure
+    assert builds[0].diagram.code_name == builds[1].diagram.code_name
+    assert builds[0].diagram.blocks["reference"].path_rows == segment_slots(3) == (4, 3)
+    fig1._FLAT_CACHE.clear()
+    assert fig1.experiment(aside, "pd").flat.step is fig1.experiment(in_the_way, "pd").flat.step
+    texts = [generate_c([b.diagram.flatten().step], b.diagram.code_name, tmp_path / str(k))
+             .c_file.read_bytes() for k, b in enumerate(builds)]
+    assert texts[0] == texts[1]
+
+
+def test_padding_rows_of_the_path_tables_leave_a_run_unchanged(monkeypatch):
+    """The 5-segment path in tables for every path around 3 obstacles (4 lines, 3 arcs) runs
+    bit for bit as in tables of exactly its 3 lines and 2 arcs."""
+    aside = _three_obstacles((1.5, 0.3, 0.1), "aside")
+    padded = fig1.experiment(aside, "enn_fpd")
+    assert padded.build.diagram.blocks["reference"].path_rows == (4, 3)
+    monkeypatch.setattr(wr_blocks, "table_rows", lambda path, n: (3, 2))
+    tight = fig1.experiment(replace(aside, name="aside_tight"), "enn_fpd")
+    assert tight.build.diagram.blocks["reference"].path_rows == (3, 2)
+    assert tight.structure != padded.structure
+    runs = [simulate(exp.flat, 6000, x0=exp.x0, p=exp.p, progress=False)
+            for exp in (tight, padded)]
+    assert runs[0]["force_field.F"][:, :2].any()   # the run meets the obstacles' fields
+    assert all(np.array_equal(runs[0][n], runs[1][n]) for n in runs[0].names)
+    assert runs[0].metadata["x_final"] == runs[1].metadata["x_final"]

@@ -8,8 +8,10 @@ import pytest
 
 from toolkit.errors import ScenarioError
 from toolkit.models.wheeled_robot.force_field import desired_clearance
-from toolkit.models.wheeled_robot.path import (Arc, Line, evaluate_path, min_jerk, path_reference,
-                                               plan_path, sample_path)
+from toolkit.models.wheeled_robot.path import (CAPACITY_STEP, Arc, Line, PlannedPath,
+                                               evaluate_path, min_jerk, path_reference,
+                                               plan_path, sample_path, segment_slots,
+                                               table_rows)
 
 RHO_D = desired_clearance(100.0, 0.30, 2 * math.sqrt(2))
 E3 = [(1.0, 1.05, 0.2)]
@@ -219,3 +221,24 @@ def test_close_obstacles_on_opposite_sides_are_passed_on_one_side():
     # The spec's scenarios keep the side rule (E4: a slalom, opposite directions).
     e4 = [s for s in plan_path((0, 0), (2, 2), E4, RHO_D).segments if hasattr(s, "sweep")]
     assert [a.direction for a in e4] == [1, -1]
+
+
+def _chain_of(bypassed: int) -> PlannedPath:
+    """A path's segment list bypassing ``bypassed`` obstacles (line, arc, line, ..., line); the
+    table capacity depends only on how many lines and arcs it has."""
+    line, arc = Line((0.0, 0.0), (1.0, 0.0)), Arc((1.0, 1.0), 1.0, -math.pi / 2, 0.5)
+    return PlannedPath((line,) + (arc, line) * bypassed)
+
+
+def test_path_table_capacity_depends_on_the_obstacle_count_then_grows_in_steps():
+    # Up to 8 obstacles: room for every path around them, whichever it is.
+    for n in range(CAPACITY_STEP + 1):
+        assert {table_rows(_chain_of(b), n) for b in range(n + 1)} == {segment_slots(n)}
+    # Beyond: room for 8, 16, 32, ... bypassed obstacles, never more than there are.
+    assert table_rows(_chain_of(0), 1000) == table_rows(_chain_of(8), 1000) == (9, 8)
+    assert table_rows(_chain_of(9), 1000) == table_rows(_chain_of(16), 1000) == (17, 16)
+    assert table_rows(_chain_of(17), 1000) == (33, 32)
+    assert table_rows(_chain_of(9), 12) == table_rows(_chain_of(12), 12) == (13, 12)
+    # A dropped zero-length arc leaves two lines in a row: the lines still fit.
+    two_lines = PlannedPath((Line((0.0, 0.0), (1.0, 0.0)),) * 11)
+    assert table_rows(two_lines, 20) == (17, 16)

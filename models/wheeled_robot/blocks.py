@@ -30,7 +30,7 @@ from .elman import distribution_matrix, layout_for
 from .force_field import desired_clearance, obstacle_rows, virtual_force
 from .kinematics import point_jacobian, point_jacobian_dot, pseudo_inverse
 from .path import (PlannedPath, evaluate_tables, min_jerk, path_tables, plan_path,
-                   tables_reference)
+                   table_rows, tables_reference)
 
 # Spec defaults (Appendix A) ----------------------------------------------------------------
 #: Robot geometry of Table I: wheel radius r, wheel distance l, task-point offset d [m].
@@ -149,10 +149,11 @@ class ReferenceGenerator(Block):
       φ_r integrated by RK4 per sample from φ̇_r = (−sinφ_r ẋ_r + cosφ_r ẏ_r)/d, starting at the
       first segment's direction (or ``initial_heading`` [rad]). The goal heading is unused.
       The path's segments are parameters (``path_lines``, ``path_arcs``, ``path_span``: see
-      :class:`~.path.PathTables`), as many rows as the planned path has lines and arcs, or
-      ``path_rows`` = (lines, arcs) rows (e.g. :func:`~.path.segment_slots` of the obstacle
-      count: room for every path around them). Another start, goal, clearance or obstacle
-      placement is then a new parameter vector, not a new compiled step.
+      :class:`~.path.PathTables`), padded to the capacity of the obstacle count
+      (:func:`~.path.table_rows`), or to ``path_rows`` = (lines, arcs) rows (e.g.
+      :func:`~.path.segment_slots` of the obstacle count: room for every path around them).
+      Another start, goal, clearance or obstacle placement is then a new parameter vector,
+      not a new compiled step.
     """
 
     kind = "reference"
@@ -180,7 +181,8 @@ class ReferenceGenerator(Block):
             if clearance is None:
                 clearance = desired_clearance(STIFFNESS, INFLUENCE_WIDTH, DESIRED_NORMAL_FORCE)
             self.path = plan_path(start, goal, obstacles, clearance)
-            self._add_path_params(self.path, path_rows)
+            self._add_path_params(self.path, path_rows or table_rows(
+                self.path, len(obstacle_rows(obstacles))))
             if task_offset < 0:
                 raise DiagramError(f"block {name!r}: the task-point offset d must be >= 0 m, "
                                    f"got {task_offset!r}")
@@ -201,11 +203,11 @@ class ReferenceGenerator(Block):
         _labelled(self, "Zddot_d", 3, _POSE_ACC_UNITS, "reference acceleration", output=True,
                   depends_on=[])
 
-    def _add_path_params(self, path: PlannedPath, rows: tuple[int, int] | None) -> None:
-        """The planned path as parameters: the table sizes are structure, the segments' numbers
-        tunable (moving an obstacle or the start compiles nothing while the path keeps its
-        number of lines and arcs)."""
-        tables = path_tables(path, *(rows or (None, None)))
+    def _add_path_params(self, path: PlannedPath, rows: tuple[int, int]) -> None:
+        """The planned path as parameters: the table sizes (``rows``) are structure, the
+        segments' numbers tunable (moving an obstacle or the start compiles nothing while the
+        path fits the tables)."""
+        tables = path_tables(path, *rows)
         self.path_rows = (len(tables.lines), len(tables.arcs))
         self.add_param("path_span", tables.span, unit="m",
                        description="path length L and arc length at the end of the last segment")

@@ -337,10 +337,12 @@ def assemble(scenario: Scenario | str | Path, controller: str = "enn_fpd",
     """Wire the Fig. 1 diagram for ``scenario`` (a Scenario, name or TOML path) and controller.
 
     ``overrides`` are option overrides (see :func:`with_overrides`). The planned path's segment
-    tables have as many rows as the path has lines and arcs; ``path_capacity`` sizes them for
-    every path around the scenario's obstacles instead (one structure for any placement of
-    them, at the cost of evaluating the padding rows). Raises :class:`ScenarioError` for an
-    unknown controller or an unusable option.
+    tables are padded to the capacity of the obstacle count (:func:`.path.table_rows`: room for
+    every path around up to 8 obstacles, so any placement of them is one structure; beyond, room
+    grown in steps of 8, 16, 32, ... bypassed obstacles); ``path_capacity`` sizes them for every
+    path around any number of obstacles (one structure for every placement, at the cost of
+    evaluating a padding row per obstacle). Raises :class:`ScenarioError` for an unknown
+    controller or an unusable option.
     """
     controller = check_controller(controller)
     scenario = with_overrides(_scenario(scenario), overrides)
@@ -519,7 +521,8 @@ def _record(d: Diagram) -> None:
 
 def _structure(d: Diagram, scenario: Scenario) -> tuple:
     """Everything the step Function depends on besides parameter and initial-state values (the
-    path's segment tables are parameters sized by the obstacle count, part of the layout)."""
+    path's segment tables are parameters sized by the capacity of the obstacle count, part of
+    the layout)."""
     layout = tuple(
         (b, type(blk).__name__,
          tuple((n, q.width) for n, q in blk.params.items()),
@@ -630,10 +633,10 @@ def experiment(scenario: Scenario | str | Path, controller: str = "enn_fpd", *,
 
     Every number of the scenario (start pose, goal, obstacles, clearance, path segments, gains,
     learning rates, plant parameters) lands in ``x0`` or ``p``; only the structure (blocks,
-    widths, number of obstacles and path segments, controller configuration options) selects
+    widths, number of obstacles, path-table capacity, controller configuration options) selects
     the step. ``path_capacity`` (see :func:`assemble`) makes the structure independent of how
-    many obstacles the path bypasses. ``progress`` reports the flattening of a new structure on
-    stderr.
+    many obstacles the path bypasses, also beyond 8 obstacles. ``progress`` reports the
+    flattening of a new structure on stderr.
     """
     if isinstance(scenario, Fig1Build):
         build = scenario

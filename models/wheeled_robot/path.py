@@ -13,9 +13,9 @@ share their tangent (C¹).
 
 Evaluation is CasADi SX on the path's numbers (:class:`PathTables`, runtime parameters of a
 compiled step): the segment is selected by arc length, and the arc length follows the min-jerk
-law s(t) = L·s_mj(t/T_r). The table sizes are the path's numbers of lines and arcs (or room for
-every path around n obstacles, :func:`segment_slots`), so moving an obstacle, the start or the
-goal changes numbers, not the compiled code.
+law s(t) = L·s_mj(t/T_r). The table sizes are a capacity of the obstacle count (room for every
+path around up to 8 obstacles, growing in steps beyond, :func:`table_rows`), padded with inert
+rows, so moving an obstacle, the start or the goal changes numbers, not the compiled code.
 """
 
 from __future__ import annotations
@@ -321,10 +321,34 @@ LINE_WIDTH = 8
 ARC_WIDTH = 9
 
 
+#: The path tables have room for every path around up to this many obstacles; beyond, for
+#: paths bypassing up to the next of 8, 16, 32, ... of them (see :func:`table_rows`).
+CAPACITY_STEP = 8
+
+
 def segment_slots(n_obstacles: int) -> tuple[int, int]:
     """(line rows, arc rows) of the path tables for ``n_obstacles``: every path the planner can
     return around them fits (n + 1 lines, n arcs), so the table sizes are structure, not data."""
     return n_obstacles + 1, n_obstacles
+
+
+def table_rows(path: PlannedPath, n_obstacles: int) -> tuple[int, int]:
+    """(line rows, arc rows) of the path tables of ``path``, planned around ``n_obstacles``: the
+    capacity that makes the table sizes depend on the obstacle count, not on the placement.
+
+    Up to :data:`CAPACITY_STEP` obstacles, room for every path around them
+    (:func:`segment_slots`): any placement of them fits the same tables. With more obstacles
+    the room grows in steps, so that a path bypassing a few of many obstacles does not evaluate
+    a padding row per obstacle: room for paths bypassing up to the next of 8, 16, 32, ...
+    obstacles that holds this one (at most all of them). Each bypassed obstacle adds at most one
+    arc and one line, so room for b obstacles is b + 1 lines and b arcs.
+    """
+    lines = sum(isinstance(s, Line) for s in path.segments)
+    needed = max(len(path.segments) - lines, lines - 1, 0)
+    room = CAPACITY_STEP
+    while room < needed:
+        room *= 2
+    return segment_slots(max(needed, min(room, n_obstacles)))
 
 
 @dataclass(frozen=True)
