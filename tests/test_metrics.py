@@ -93,10 +93,40 @@ def test_ramp_error_never_settles_and_formats_as_greater_than_T(ramp_lag):
     res, _, n = ramp_lag
     settle = metrics.settling_time(res, "Z", "Z_d")
     assert settle["x"] == math.inf and settle["y"] == math.inf
-    assert settle["phi"] == 0.0                      # zero error: inside the band from the start
-    phi_overshoot = metrics.overshoot(res, "Z", "Z_d")["phi"]
-    assert phi_overshoot != phi_overshoot   # nan: no step
     assert metrics.format_metric("t_settle_x", settle["x"], metrics.run_duration(res)) == "> 2"
+
+
+def test_without_an_initial_error_overshoot_and_settling_time_are_both_undefined():
+    """A run along a path starts on its reference: e(0) = 0, then the error grows and decays
+    (or stays, or stays zero). Neither metric has a step to measure against: both nan."""
+    t = np.arange(0.0, 4.0, DT)
+    bump = 0.05 * np.sin(math.pi * t / 2.0) ** 2 * (t < 2.0)     # leaves 0, comes back to 0
+    lag = 0.02 * (1.0 - np.exp(-t / TAU))                      # leaves 0, never comes back
+    z_d = np.column_stack([t, 0.5 * t, np.full(t.size, 0.3)])
+    z = z_d - np.column_stack([bump, lag, np.zeros(t.size)])   # phi: no error at all
+    res = pose_run(t, z, z_d)
+    settle, over = metrics.settling_time(res, "Z", "Z_d"), metrics.overshoot(res, "Z", "Z_d")
+    for c in POSE:
+        assert math.isnan(settle[c]) and math.isnan(over[c]), c
+        assert metrics.format_metric(f"t_settle_{c}", settle[c], 4.0) == "n/a"
+        assert metrics.format_metric(f"overshoot_{c}", over[c], 4.0) == "n/a"
+    assert "no initial error" in metrics.NO_STEP
+    # With an initial error (a decaying one here) both are defined again.
+    stepped = pose_run(t, z_d - 0.1 * np.exp(-t / TAU)[:, None], z_d)
+    assert metrics.settling_time(stepped, "Z", "Z_d")["x"] == pytest.approx(TAU * math.log(50),
+                                                                            abs=DT)
+    assert metrics.overshoot(stepped, "Z", "Z_d")["x"] == 0.0
+
+
+def test_a_path_run_summary_leaves_overshoot_and_settling_undefined_alike():
+    res = fig1_like_run()
+    path_like = SimResult(res.time, {**res.data, "Z": res["Z_d"] - 0.01 * np.sin(res.time)[:, None],
+                                     "F": res["F_d"] - 0.01 * np.sin(res.time)[:, None]},
+                          dict(res.info), dict(res.metadata))
+    summary = wr_metrics.summarize(path_like)
+    for c in POSE:
+        for key in (f"overshoot_{c}", f"t_settle_{c}", f"overshoot_F_{c}", f"t_settle_F_{c}"):
+            assert math.isnan(summary[key]), key
 
 
 def test_rectangle_rule_on_a_ramp_error_is_exact():

@@ -187,8 +187,11 @@ def summarize(result: SimResult, names: SignalNames = SignalNames(),
     ...); ``heading_osc``; ``TV_<wheel>``; ``effort``, ``tau_max``; ``rho_min``, ``rho_err``,
     ``collision`` (bool), ``t_zone``, ``switches`` (int); ``path_length``, ``v_max``,
     ``e_final_xy``. Units: :func:`summary_units`. Undefined values are ``nan`` (missing signal,
-    no step, run too short), a settling time that never happens is ``inf``; :mod:`json` writes
-    them as ``NaN`` and ``Infinity`` and reads them back.
+    run too short, and the overshoot and settling time alike of a component without an initial
+    error, :data:`toolkit.metrics.NO_STEP`: every component of a path run, which starts on its
+    reference), a settling time that never happens is ``inf``; :mod:`json` writes them as
+    ``NaN`` and ``Infinity`` and reads them back. A table prints ``nan`` as "n/a" and ``inf``
+    settling as "> T" (:func:`toolkit.metrics.format_metric`).
 
     ``desired_clearance`` ρ_d and ``influence_width`` ρ0 [m] default to the run's scenario
     metadata.
