@@ -6,7 +6,7 @@ robot's :mod:`toolkit.models.wheeled_robot.metrics`)::
 
     iae(res, "pos", "pos_ref")        # {"x": ..., "y": ...}  [m.s, m.s], e = pos_ref - pos
     iae(res, "err")                   # no reference: the signal itself is the error
-    settling_time(res, "pos", "pos_ref")["x"]   # [s], math.inf if the error never settles
+    settling_time(res, "pos", "pos_ref")["x"]   # [s], inf: never settles, nan: no step
     control_effort(res, "u")          # ∫‖u‖² dt
     total_variation(res, "angle", ("left", "right"))
     print(metrics_table({"A": summary_a, "B": summary_b}))
@@ -18,7 +18,11 @@ Conventions shared by all metrics:
 * integrals use the rectangle rule with the sample time T_s: each sample holds for one T_s
   (zero-order hold, as the discrete controller applies it);
 * "the last 10 % of the run" is the last ``round(0.1 n)`` of its ``n`` samples;
-* times are measured from the first sample of the run.
+* times are measured from the first sample of the run;
+* overshoot and settling time are those of a step, measured against the initial error e(0):
+  a component without one (e(0) = 0, e.g. a run along a path that starts where the robot
+  stands) has no step to overshoot or settle from, and both are ``nan`` (:data:`NO_STEP`
+  says why; :func:`format_metric` prints "n/a").
 """
 
 from __future__ import annotations
@@ -35,6 +39,9 @@ from toolkit.result import SimResult
 SETTLING_BAND = 0.02
 #: Fraction of the run, at its end, over which the steady-state error is averaged [-].
 STEADY_STATE_FRACTION = 0.1
+#: Why :func:`overshoot` and :func:`settling_time` are ``nan`` for a component (the one rule
+#: for both): they are measured against the initial error, and it is zero.
+NO_STEP = "no initial error (e(0) = 0): no step to overshoot or settle from"
 
 
 # ----------------------------------------------------------------------------------- basics
@@ -136,7 +143,8 @@ def overshoot(result: SimResult, signal: str, reference: str | None = None
     100·max(0, max_t −sign(e(0))·e(t)) / |e(0)|: how far the error crosses zero, in per cent of
     the initial error. For a constant set-point z_d this is exactly 100·max(0, max_t z − z_d) /
     |z_d − z(0)| for a rising step and its mirror image for a falling one. A component whose
-    initial error is zero has no step, and its overshoot is ``nan``.
+    initial error is zero has no step, and its overshoot is ``nan`` (:data:`NO_STEP`), as its
+    :func:`settling_time` is.
     """
     check_run(result)
     err = tracking_error(result, signal, reference)
@@ -156,7 +164,9 @@ def settling_time(result: SimResult, signal: str, reference: str | None = None,
     """Time after which |e_i| ≤ band·|e_i(0)| for the rest of the run, per component [s].
 
     ``math.inf`` when the last sample is still outside the band (report it as "> T", see
-    :func:`format_metric`); 0 when the error never leaves the band.
+    :func:`format_metric`); 0 when the error never leaves the band. A component whose initial
+    error is zero has no step and no band (it would shrink to 0): its settling time is ``nan``
+    (:data:`NO_STEP`), as its :func:`overshoot` is.
     """
     check_run(result)
     err = np.abs(tracking_error(result, signal, reference))
@@ -164,7 +174,9 @@ def settling_time(result: SimResult, signal: str, reference: str | None = None,
     values = []
     for k in range(err.shape[1]):
         outside = np.flatnonzero(err[:, k] > band * err[0, k])
-        if outside.size == 0:
+        if err[0, k] == 0.0:
+            values.append(math.nan)
+        elif outside.size == 0:
             values.append(0.0)
         elif outside[-1] == len(result) - 1:
             values.append(math.inf)
@@ -314,7 +326,8 @@ def error_entries(result: SimResult, signal: str | None, reference: str | None, 
 
 # ----------------------------------------------------------------------------------- tables
 def format_metric(key: str, value: float, duration: float | None = None, digits: int = 4) -> str:
-    """One metric as table text: 4 significant digits, "yes"/"no" for flags, "n/a" for nan.
+    """One metric as table text: 4 significant digits, "yes"/"no" for flags, "n/a" for nan
+    (undefined: e.g. the overshoot and settling time of a component without an initial error).
 
     An infinite settling time (key ``t_settle_*``) reads "> T" with the run ``duration`` T [s].
     """
