@@ -112,3 +112,29 @@ def test_paper_avoidance_lets_the_inner_wheel_in_and_the_option_keeps_it_out(sce
     rho_d = load_scenario(scenario).desired_clearance
     # footprint ≥ ρ_d − d up to the tracking error (the task point tracks within millimetres)
     assert kept.minimum("footprint") > rho_d - 0.2 and kept.wheels > rho_d - 0.2
+
+
+def test_simulate_prints_the_body_clearance_beside_the_task_point(tmp_path, capsys):
+    """A user's three-obstacle scenario: the task point keeps its clearance ("collision no"),
+    while the inner wheel runs almost 3 cm into the third obstacle; the run summary says both,
+    with the numbers of :func:`body.summary` (as the report computes them)."""
+    from toolkit.cli import main
+
+    text = (SCENARIO_DIR / "E4.toml").read_text().replace('name = "E4"', 'name = "three"')
+    scenario = tmp_path / "three.toml"
+    scenario.write_text(text + "\n[[obstacle]]\nx = 1.85\ny = 1.62\nradius = 0.05\n")
+    code = main(["simulate", str(scenario), "--controller", "pd", "--out", str(tmp_path),
+                 "--no-progress"])
+    out = capsys.readouterr().out
+    assert code == 0
+    lines = {line.split()[0]: line.split()[1:] for line in out.splitlines()
+             if line.startswith("  ")}
+    assert lines["collision"] == ["no", "task", "point"]
+    assert lines["body_collision"][0] == "yes"
+    expected = body.summary(SimResult.load(tmp_path / "three_pd.npz"))
+    assert expected["rho_min_task"] > 0.25 and -0.03 < expected["rho_min_wheel"] < -0.02
+    for key, printed in (("rho_min", "rho_min_task"), ("rho_min_wheel", "rho_min_wheel"),
+                         ("rho_min_body", "rho_min_body")):
+        assert float(lines[key][0]) == pytest.approx(expected[printed], rel=1e-3), key
+    assert " ".join(lines["rho_min_wheel"][1:]) == "m nearer wheel contact point"
+    assert " ".join(lines["rho_min_body"][1:]) == "m footprint circle, radius 0.25 m"

@@ -34,6 +34,9 @@ from toolkit.commands.simulate import (add_run_arguments, completed, output_stem
 from toolkit.errors import ReportError, ScenarioError
 from toolkit.metrics import format_metric
 from toolkit.models.wheeled_robot import fig1
+from toolkit.models.wheeled_robot.body import SUMMARY_UNITS as BODY_UNITS
+from toolkit.models.wheeled_robot.body import body_clearance
+from toolkit.models.wheeled_robot.body import summary as body_summary
 from toolkit.models.wheeled_robot.metrics import summarize, summary_units
 from toolkit.models.wheeled_robot.rerun_layout import LAYOUT as ROBOT_LAYOUT
 from toolkit.models.wheeled_robot.plant import (DEFAULT_PARAMETER_SET, VARIANTS,
@@ -49,8 +52,15 @@ PACKAGE = "wheeled_robot"
 # ------------------------------------------------------------------------------- simulate
 #: Metrics printed after a run, in this order (those a run cannot define are left out).
 KEY_METRICS = ("IAE_x", "IAE_y", "IAE_phi", "ess_norm", "e_final_xy", "IAE_F_x", "IAE_F_y",
-               "ess_F_norm", "tau_max", "effort", "rho_min", "rho_err", "collision", "t_zone",
-               "switches", "v_max", "path_length")
+               "ess_F_norm", "tau_max", "effort", "rho_min", "rho_err", "collision",
+               "rho_min_wheel", "rho_min_body", "body_collision", "t_zone", "switches", "v_max",
+               "path_length")
+#: What the clearance and collision lines measure: the avoidance protects the task point only,
+#: the body's lines say what the wheels and the footprint did (:mod:`.body`, as the report).
+METRIC_NOTES = {"rho_min": "task point", "rho_err": "task point", "collision": "task point",
+                "rho_min_wheel": "nearer wheel contact point",
+                "rho_min_body": "footprint circle, radius {radius:g} m",
+                "body_collision": "a wheel or the footprint circle"}
 #: Controller spellings on the command line (hyphens; underscores are accepted too).
 CONTROLLER_CHOICES = tuple(c.replace("_", "-") for c in fig1.CONTROLLERS)
 DEFAULT_CONTROLLER = "enn-fpd"
@@ -62,8 +72,16 @@ CONTROLLER_HELP = ("controller configuration: pd (Table III gains), fpd (fuzzy P
 
 
 def metrics_text(result: SimResult) -> str:
-    """The key metrics of a run as aligned ``name  value unit`` lines."""
+    """The key metrics of a run as aligned ``name  value unit  note`` lines: the task point's
+    clearance and collision (what the avoidance protects) beside the body's (wheel contact
+    points and footprint circle, :func:`.body.summary`), each line saying which it is."""
     summary, units = summarize(result), summary_units(result)
+    notes = dict(METRIC_NOTES)
+    if "q" in result and "l" in (result.metadata.get("robot") or {}):
+        summary.update(body_summary(result))
+        units.update(BODY_UNITS)
+        notes["rho_min_body"] = notes["rho_min_body"].format(
+            radius=body_clearance(result).body_radius)
     duration = summary.get("duration")
     rows = []
     for key in KEY_METRICS:
@@ -72,10 +90,12 @@ def metrics_text(result: SimResult) -> str:
         text = format_metric(key, summary[key], duration)
         if text == "n/a":
             continue
-        rows.append((key, text, units.get(key, "")))
-    width = max((len(k) for k, _, _ in rows), default=0)
-    vwidth = max((len(v) for _, v, _ in rows), default=0)
-    return "\n".join(f"  {k:<{width}}  {v:>{vwidth}} {u}".rstrip() for k, v, u in rows)
+        rows.append((key, text, units.get(key, ""), notes.get(key, "")))
+    width = max((len(k) for k, *_ in rows), default=0)
+    vwidth = max((len(v) for _, v, *_ in rows), default=0)
+    uwidth = max((len(u) for _, _, u, n in rows if n), default=0)
+    return "\n".join(f"  {k:<{width}}  {v:>{vwidth}} {u:<{uwidth}}  {n}".rstrip()
+                     for k, v, u, n in rows)
 
 
 def run_duration(args: argparse.Namespace, scenario) -> float:
