@@ -743,7 +743,7 @@ def test_bad_targets_are_refused(text, message):
 def test_verify_rejects_a_file_that_is_not_a_recording(tmp_path):
     bad = tmp_path / "bad.rrd"
     bad.write_bytes(b"not a recording")
-    with pytest.raises(RerunError, match="bad.rrd: rerun rrd verify rejects the file"):
+    with pytest.raises(RerunError, match="bad.rrd: not a complete recording"):
         tvr.verify(bad)
 
 

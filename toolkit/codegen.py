@@ -197,6 +197,17 @@ def _run_compiler(argv: list[str], target: Path, what: str, inputs: Sequence[Pat
     if res.returncode != 0:
         Path(tmp).unlink(missing_ok=True)
         msg = (res.stderr or res.stdout).strip().splitlines()
+        import errno
+
+        full = next((m for m in msg if os.strerror(errno.ENOSPC) in m), None)
+        if full is not None:   # not the code's fault: say so, and where
+            where = re.search(r"(/[^\s:]+)\s*:\s*" + os.strerror(errno.ENOSPC), full)
+            place = where.group(1) if where else str(target.parent)
+            raise CodegenError(
+                f"the disk is full (OSError ENOSPC, {os.strerror(errno.ENOSPC)}) at {place}: "
+                f"compiling {', '.join(str(s) for s in inputs)} could not write there; free "
+                "space on that disk (or point TMPDIR or TOOLKIT_BUILD_DIR elsewhere) and run "
+                "again")
         shown = "\n".join(msg[:40]) + (f"\n... ({len(msg) - 40} more lines)" if len(msg) > 40 else "")
         raise CodegenError(
             f"compiling {', '.join(str(s) for s in inputs)} failed (exit {res.returncode}) with\n"

@@ -44,6 +44,8 @@ from toolkit.names import did_you_mean
 
 #: The entry-point group a model package registers itself in.
 ENTRY_POINT_GROUP = "toolkit.model_packages"
+#: Sample time [s] of a model run alone without an experiment (as ``toolkit simulate``'s).
+MODEL_SAMPLE_TIME = 1e-3
 
 
 def _where_defined(obj) -> str:
@@ -430,6 +432,34 @@ class Found:
             return self.package.model(self.name)
         return self.package.diagram(self.name, experiment)
 
+    def runnable(self, experiment=None):
+        """A diagram that runs what was found: the diagram built for ``experiment``, or the
+        model alone in its open-loop diagram (:func:`toolkit.open_loop.open_loop_diagram`, see
+        :meth:`model_note`) with the experiment's sample time, parameters, start values and
+        inputs (without an experiment: every start value, a sample time of
+        :data:`MODEL_SAMPLE_TIME`)."""
+        if self.kind == "diagram":
+            return self.package.diagram(self.name, experiment)
+        from toolkit.open_loop import open_loop_diagram
+
+        model = self.package.model(self.name)
+        if not isinstance(experiment, Experiment):
+            return open_loop_diagram(model, MODEL_SAMPLE_TIME)
+        experiment.check(model)
+        if experiment.parameters:
+            model = model.with_parameters(experiment.parameters)
+        return open_loop_diagram(model, experiment.sample_time, inputs=experiment.inputs,
+                                 start=experiment.start)
+
+    def model_note(self) -> str:
+        """For a model, one line saying how its open-loop diagram names it ('' for a diagram)."""
+        if self.kind != "model":
+            return ""
+        return (f"note: {self.name!r} is a model: it runs alone, driven by its inputs, as block "
+                "'plant' of an open-loop diagram: its parameters are plant.NAME, its start "
+                "values plant.x, its states and outputs the signals plant.out_NAME, its inputs "
+                "the constants input_NAME.value")
+
 
 class Registry:
     """Every installed model package, loaded on first use (one registry per command run)."""
@@ -514,6 +544,21 @@ def find(ref: str, kinds: tuple[str, ...] = ("model", "diagram")) -> Found:
     return Registry().find(ref, kinds)
 
 
+def find_runnable(ref: str, registry: Registry | None = None) -> Found:
+    """The diagram ``ref`` names or, when there is none, the model (which
+    :meth:`Found.runnable` runs alone); a name that is neither is refused as such."""
+    head, sep, tail = ref.rpartition(":")
+    if sep and head.endswith(".py"):   # the file runs once
+        return Registry._one(load_file(ref), tail, ("diagram", "model"), ref)
+    registry = registry or Registry()
+    for kinds in (("diagram",), ("model",)):
+        try:
+            return registry.find(ref, kinds)
+        except PackageError:
+            pass
+    return registry.find(ref, ("diagram", "model"))   # raises, naming both kinds
+
+
 def find_model(ref: str) -> FinalizedModel:
     """The FinalizedModel ``ref`` names (``NAME``, ``PACKAGE:NAME`` or ``FILE.py:FACTORY``)."""
     return find(ref, ("model",)).build()
@@ -522,4 +567,5 @@ def find_model(ref: str) -> FinalizedModel:
 __all__ = ["ENTRY_POINT_GROUP", "ModelPackage", "CommandHook", "hooks_of", "handler_of",
            "add_package_options", "refuse_foreign_options", "installed_packages",
            "forwarding_getattr", "Registry", "Found", "entry_points",
-           "load_entry_point", "load_file", "find", "find_model"]
+           "load_entry_point", "load_file", "find", "find_model", "find_runnable",
+           "MODEL_SAMPLE_TIME"]

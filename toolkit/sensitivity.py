@@ -249,6 +249,12 @@ def parse_metric(text: str | Metric) -> Metric:
         except ValueError:
             raise SensitivityError(f"metric {text!r}: option {key} = {raw!r} is not a "
                                    "number") from None
+        # start and stop may be open (-inf, inf); nothing may be NaN
+        if math.isnan(value) or (math.isinf(value) and key not in ("start", "stop")):
+            raise SensitivityError(f"metric {text!r}: option {key} = {raw} is not a finite "
+                                   "number; give one")
+        if key == "beta" and value <= 0:
+            raise SensitivityError(f"metric {text!r}: beta must be > 0 (1/units of the signal)")
         options.append((key, value))
     return Metric(kind, inner[0], tuple(options))
 
@@ -302,20 +308,24 @@ class Run:
 
 
 def package_run(diagram: str, experiment: str | None = None, duration: float | None = None,
-                base=None) -> tuple[str, Run, Diagram | FlatDiagram]:
+                base=None, note=None) -> tuple[str, Run, Diagram | FlatDiagram]:
     """``(label, Run, diagram)`` of a registered diagram (``NAME``, ``PACKAGE:NAME`` or
     ``FILE.py:FACTORY``) for ``experiment`` (one of the package's, or a ``.toml`` file; None:
     the diagram's default), ``duration`` [s] overriding the experiment's. Relative files are
-    taken relative to the folder ``base`` when given."""
+    taken relative to the folder ``base`` when given. A model runs alone in its open-loop
+    diagram (:meth:`toolkit.packages.Found.runnable`); ``note(text)`` is then told how that
+    diagram names the model's parameters and signals."""
     from pathlib import Path
 
     from toolkit.experiment import load_experiment
-    from toolkit.packages import Registry
+    from toolkit.packages import find_runnable
 
     head, sep, tail = diagram.rpartition(":")
     if sep and head.endswith(".py") and base is not None and not Path(head).is_absolute():
         diagram = f"{Path(base) / head}:{tail}"
-    found = Registry().find(diagram, ("diagram",))
+    found = find_runnable(diagram)
+    if found.kind == "model" and note is not None:
+        note(found.model_note())
     if experiment is None:
         exp = None
     elif experiment.endswith(".toml"):
@@ -323,12 +333,12 @@ def package_run(diagram: str, experiment: str | None = None, duration: float | N
         exp = load_experiment(file if base is None or file.is_absolute() else Path(base) / file)
     else:
         exp = found.package.experiment(experiment)
-    built = found.build(exp)
+    built = found.runnable(exp)
     flat = built if isinstance(built, FlatDiagram) else built.flatten()
     duration = duration if duration is not None else getattr(exp, "duration", None)
     if duration is None:
-        raise SensitivityError(f"diagram {found.name!r} runs without an experiment: give its "
-                               "duration in seconds")
+        raise SensitivityError(f"{found.kind} {found.name!r} runs without an experiment: give "
+                               "its duration in seconds")
     label = getattr(exp, "name", None) or flat.name
     return label, Run.of(flat, duration=duration, name=label), built
 

@@ -215,13 +215,14 @@ def load_spec(path: Path | str) -> TuneSpec:
 
 
 # ------------------------------------------------------------------------------------ runs
-def build_runs(spec: TuneSpec) -> list[tuple[str, Run, Diagram | FlatDiagram]]:
+def build_runs(spec: TuneSpec, note=None) -> list[tuple[str, Run, Diagram | FlatDiagram]]:
     """``(experiment name, Run, diagram)`` of every experiment of ``spec`` (one run named after
-    the diagram when it lists none); relative files are relative to the spec's folder."""
+    the diagram when it lists none); relative files are relative to the spec's folder. A
+    model runs alone (see :func:`toolkit.sensitivity.package_run`; ``note`` hears how, once)."""
     base = spec.path.parent if spec.path is not None else None
     try:
-        return [package_run(spec.diagram, name, spec.duration, base)
-                for name in spec.experiments or (None,)]
+        return [package_run(spec.diagram, name, spec.duration, base, note if i == 0 else None)
+                for i, name in enumerate(spec.experiments or (None,))]
     except SensitivityError as exc:
         raise _err(spec.where("diagram"), str(exc)) from None
 

@@ -37,7 +37,7 @@ def package_lines(pkg: ModelPackage, check: bool = False) -> tuple[list[str], li
         for name in names:
             try:
                 if check and kind == "model":
-                    about = pkg.model(name).summary().splitlines()[0]
+                    about = _checked_model(pkg, name)
                 elif check and kind == "experiment":
                     about = getattr(pkg.check_experiment(name), "description", "")
                 else:
@@ -49,9 +49,28 @@ def package_lines(pkg: ModelPackage, check: bool = False) -> tuple[list[str], li
     return lines, errors
 
 
+def _checked_model(pkg: ModelPackage, name: str) -> str:
+    """Build model ``name`` and load each of its parameter sets (a missing or bad file raises);
+    the first line of its summary. Plausibility warnings of a set are not errors here."""
+    import warnings
+
+    from toolkit.errors import ToolkitWarning
+
+    model = pkg.model(name)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ToolkitWarning)
+        for set_name in model.parameter_sets:
+            try:
+                model.with_parameters(set_name)
+            except ToolkitError as exc:
+                raise type(exc)(f"model package {pkg.name!r}: model {name!r}: parameter set "
+                                f"{set_name!r}: {exc}") from None
+    return model.summary().splitlines()[0]
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``toolkit list`` with parsed ``args``."""
-    if args.file:
+    if args.file is not None:
         packages, failed = [load_file(args.file)], []
     else:
         registry = Registry()

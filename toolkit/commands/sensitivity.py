@@ -29,11 +29,30 @@ def apply_values(run, path: Path):
     from toolkit.commands.linearize import diagram_parameters
     from toolkit.errors import LinearizationError
 
+    import numpy as np
+
+    from toolkit.parameters import key_line
+
     try:
         values = diagram_parameters(path, run.flat)
     except LinearizationError as exc:
         raise SensitivityError(str(exc)) from None
+    for key, value in values.items():
+        bad = ~np.isfinite(np.asarray(value, dtype=float))
+        if bad.any():
+            line = key_line(path.read_text(), key, "parameters") or key_line(
+                path.read_text(), key.rsplit(".", 1)[-1], "parameters")
+            what = "not a number (NaN)" if np.isnan(np.asarray(value, dtype=float)).any() \
+                else "not finite"
+            raise SensitivityError(f"{path}:{line or '?'}: parameter {key!r} = {value} is "
+                                   f"{what}; give a finite value")
     return run.with_parameters(run.flat.params.vector(run.p, values))
+
+
+def _note(text: str) -> None:
+    import sys
+
+    print(text, file=sys.stderr, flush=True)
 
 
 def _safe(text: str) -> str:
@@ -50,7 +69,8 @@ def run(args: argparse.Namespace) -> int:
         raise SensitivityError("give at least one --metric KIND(SIGNAL), e.g. --metric "
                                "'ise(error.y)'")
     params = [p.strip() for p in args.params.split(",") if p.strip()]
-    label, sim, diagram = package_run(args.diagram, args.experiment, args.duration)
+    label, sim, diagram = package_run(args.diagram, args.experiment, args.duration,
+                                      note=_note)
     if args.values is not None:
         sim = apply_values(sim, args.values)
     result = sensitivity(sim, args.metric, params, mode=args.mode, progress=not args.no_progress,
@@ -86,7 +106,8 @@ def register(subparsers) -> None:
         "(forward mode for few parameters, adjoint for many) and rank the parameters by "
         "relative sensitivity p/J dJ/dp.")
     p.add_argument("diagram", metavar="DIAGRAM",
-                   help="NAME, PACKAGE:NAME or FILE.py:FACTORY of a diagram")
+                   help="NAME, PACKAGE:NAME or FILE.py:FACTORY of a diagram, or of a model "
+                   "(it runs alone, driven by its inputs)")
     p.add_argument("experiment", metavar="EXPERIMENT", nargs="?", default=None,
                    help="an experiment of the diagram's package or a .toml file")
     p.add_argument("--metric", action="append", default=None, metavar="KIND(SIGNAL)",

@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
     spec = load_spec(args.spec)
     out = writable_dir(args.out if args.out is not None else build_dir() / "tune",
                        SensitivityError)
-    runs = build_runs(spec)
+    runs = build_runs(spec, note=_progress)
     if args.values is not None:
         runs = [(label, apply_values(r, args.values), d) for label, r, d in runs]
     result = tune(spec, runs=runs, report=_progress)

@@ -18,37 +18,8 @@ from toolkit.names import did_you_mean
 from toolkit.paths import atomic_write
 from toolkit.result import SimResult
 from toolkit.sweep.plan import run_vectors
-from toolkit.sweep.spec import SweepError
-
-_KEEP = re.compile(r"^(worst|best):(\d+)$|^failed$|^run:(\d+)$")
-_FILTER = re.compile(r"^([^<>]+?)\s*([<>])\s*([-+0-9.eE]+)$")
-_FIXED = ("run", "variant", "seed", "status", "fail_step", "fail_time", "fail_signal",
-          "message", "wall_time")
-
-
-def keep_spec(text: str) -> list[tuple]:
-    """``worst:5,best:5,failed,run:17,x_peak>0.2`` as ``[("worst", 5), ("best", 5),
-    ("failed", 0), ("run", 17), ("filter", "x_peak", ">", 0.2)]``."""
-    items: list[tuple] = []
-    for part in (p.strip() for p in text.split(",")):
-        m = _KEEP.match(part)
-        f = _FILTER.match(part)
-        if f and not m:
-            try:
-                items.append(("filter", f.group(1), f.group(2), float(f.group(3))))
-                continue
-            except ValueError:
-                pass
-        if not m:
-            raise SweepError(f"--keep {text}: {part!r} is not worst:N, best:N, failed, run:I or "
-                             "METRIC>VALUE / METRIC<VALUE")
-        if part == "failed":
-            items.append(("failed", 0))
-        elif m.group(3):
-            items.append(("run", int(m.group(3))))
-        else:
-            items.append((m.group(1), int(m.group(2))))
-    return items
+from toolkit.sweep.spec import FIXED_COLUMNS as _FIXED
+from toolkit.sweep.spec import SweepError, keep_spec  # noqa: F401  (keep_spec: re-exported)
 
 
 def choose(table, items, objective: str | None, metrics: list[str]) -> list[int]:
@@ -56,7 +27,7 @@ def choose(table, items, objective: str | None, metrics: list[str]) -> list[int]
     rows = table.to_pylist()
     ok = [r for r in rows if r["status"] == "ok"]
     chosen: list[int] = []
-    key = objective or (metrics[0] if metrics else None)
+    key = objective
     for kind, n, *rest in items:
         if kind == "filter":
             if n not in table.column_names:
@@ -72,9 +43,13 @@ def choose(table, items, objective: str | None, metrics: list[str]) -> list[int]
                 raise SweepError(f"--keep run:{n}: the sweep has runs 0..{len(rows) - 1}")
             picked = [n]
         else:
-            if key is None or key not in table.column_names:
+            if key is None:
                 raise SweepError(f"--keep {kind}:{n}: rank by which metric? set objective = in "
                                  f"the sweep file (metrics: {', '.join(metrics) or 'none'})")
+            if key not in table.column_names:
+                raise SweepError(f"--keep {kind}:{n}: the objective {key!r} is not a column of "
+                                 "the table" + did_you_mean(key, metrics)
+                                 + f"; metrics: {', '.join(metrics) or 'none'}")
             ranked = sorted(ok, key=lambda r: (r[key] if r[key] is not None else math.inf))
             if kind == "worst":
                 fails = [r["run"] for r in rows if r["status"] != "ok"]

@@ -9,6 +9,7 @@ with the runtime values it could have meant.
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -110,7 +111,8 @@ def build_target(found, experiment, variant, spec: SweepSpec, use_package_metric
     name = variant.diagram if variant is not None and variant.diagram else diagram_name
     flat = (flats or {}).get(name)
     if flat is None:
-        diagram = package.diagram(name, experiment)
+        diagram = found.runnable(experiment) if name == found.name else \
+            package.diagram(name, experiment)
         flat = diagram.flatten() if isinstance(diagram, Diagram) else diagram
         if flats is not None:
             flats[name] = flat
@@ -155,6 +157,45 @@ def build_target(found, experiment, variant, spec: SweepSpec, use_package_metric
     return target
 
 
+def random_count(spec: SweepSpec, runs: int | None) -> int:
+    """Draws of the [random.*] axes per grid and list point (1 without random axes)."""
+    if runs is not None and not spec.random_axes:
+        raise SweepError(f"{spec.path}: --runs / runs = {runs} only applies to [random.*] axes, "
+                         "and this sweep has none (its grid and lists fix the runs)")
+    n_random = (runs or spec.runs or 0) if spec.random_axes else 1
+    if n_random < 1:
+        raise SweepError(f"{spec.where('random')}: [random.*] axes need runs = N in the file or "
+                         "--runs N")
+    return n_random
+
+
+def design_count(spec: SweepSpec, runs: int | None) -> int:
+    """How many design points :func:`design` draws (runs of each variant)."""
+    lists = [a for a in spec.axes if a.kind == "list"]
+    return math.prod(len(a.values) for a in spec.axes if a.kind == "grid") \
+        * (len(lists[0].values) if lists else 1) * random_count(spec, runs)
+
+
+#: Bytes a sweep holds per run besides its vectors: the run's id (a Python int in a list and
+#: an array), and per table column a Python float in a dict of the table's rows.
+RUN_BYTES = 48
+CELL_BYTES = 150
+
+
+def sweep_memory(n_design: int, widths: dict[str, int], targets: dict[str, Target],
+                 n_metrics: int) -> int:
+    """Bytes a sweep of ``n_design`` points for each of ``targets`` plans to hold at once: the
+    draws (quantiles, values and a temporary of each, 8 bytes a component), every run's start,
+    parameter and input vectors, its id, and its row of the table (the swept values, the fixed
+    columns and ``n_metrics`` metrics) as Python objects."""
+    width = sum(widths.values())
+    total = n_design * len(targets)
+    vectors = sum(8 * (t.flat.nx + t.flat.n_params + t.flat.nu) for t in targets.values())
+    columns = 9 + width + n_metrics
+    return 4 * 8 * n_design * width + n_design * vectors \
+        + total * (RUN_BYTES + CELL_BYTES * columns)
+
+
 def design(spec: SweepSpec, widths: dict[str, int], runs: int | None, seed: int
            ) -> tuple[int, dict[str, np.ndarray], dict[str, str]]:
     """The design points shared by every variant: ``(count, {key: count x width draws},
@@ -163,13 +204,7 @@ def design(spec: SweepSpec, widths: dict[str, int], runs: int | None, seed: int
     grid = [a for a in spec.axes if a.kind == "grid"]
     lists = [a for a in spec.axes if a.kind == "list"]
     randoms = spec.random_axes
-    if runs is not None and not randoms:
-        raise SweepError(f"{spec.path}: --runs / runs = {runs} only applies to [random.*] axes, "
-                         "and this sweep has none (its grid and lists fix the runs)")
-    n_random = (runs or spec.runs or 0) if randoms else 1
-    if randoms and n_random < 1:
-        raise SweepError(f"{spec.where('random')}: [random.*] axes need runs = N in the file or "
-                         "--runs N")
+    n_random = random_count(spec, runs)
     points: list[dict[str, np.ndarray]] = []
     list_len = len(lists[0].values) if lists else 1
     for combo in itertools.product(*[a.values for a in grid]):
@@ -227,5 +262,6 @@ def run_vectors(target: Target, values: dict[str, np.ndarray], around: dict[str,
     return mats["x0"], mats["p"], mats["u"], used
 
 
-__all__ = ["Target", "Slice", "resolve_key", "build_target", "design", "value_columns",
+__all__ = ["Target", "Slice", "resolve_key", "build_target", "design", "design_count",
+           "random_count", "sweep_memory", "value_columns",
            "run_vectors", "STRUCTURAL"]

@@ -24,8 +24,10 @@ import numpy as np
 
 from toolkit.batch import STATUS_NON_FINITE, STATUS_OK, BatchLibrary, run_batch
 from toolkit.result import SimResult
-from toolkit.sweep.plan import Target, build_target, design, run_vectors
-from toolkit.sweep.spec import MetricSpec, SweepError, SweepSpec, load_sweep
+from toolkit.sweep.plan import (Target, build_target, design, design_count, run_vectors,
+                                sweep_memory, value_columns)
+from toolkit.sweep.spec import (FIXED_COLUMNS, MetricSpec, SweepError, SweepSpec, check_columns,
+                                keep_spec, load_sweep, named_columns)
 
 #: Seconds to wait for a scheduler before saying it is unreachable.
 CONNECT_TIMEOUT = 5.0
@@ -287,16 +289,23 @@ def _batches(targets, n_design, values, around, todo: np.ndarray, spec, hook, se
         size = min(size, limit)
         for a in range(0, runs.size, size):
             chunk = runs[a:a + size]
-            x0, p, u, used = run_vectors(t, values, around, chunk - i * n_design)
-            tasks.append(BatchTask(name, chunk, x0, p, u, used, t.n_steps, t.t0, t.columns,
-                                   t.record, t.metrics, t.flat.states.component_names(),
-                                   t.flat.params.component_names(), hook if t.package_hook else None, seed))
+            tasks.append(_task(t, chunk, chunk - i * n_design, values, around, hook, seed))
     return tasks
+
+
+def _task(t: Target, runs: np.ndarray, rows: np.ndarray, values, around, hook, seed
+          ) -> BatchTask:
+    """The batch of ``runs`` (design ``rows``) of ``t``."""
+    x0, p, u, used = run_vectors(t, values, around, rows)
+    return BatchTask(t.variant, runs, x0, p, u, used, t.n_steps, t.t0, t.columns, t.record,
+                     t.metrics, t.flat.states.component_names(), t.flat.params.component_names(),
+                     hook if t.package_hook else None, seed)
 
 
 def run_sweep(settings: SweepSettings) -> SweepOutcome:
     """Run (or ``resume``) the sweep ``settings`` describes; returns where the table is."""
-    from toolkit.packages import find
+    from toolkit.packages import find_runnable
+    from toolkit.simulate import check_memory, format_bytes
 
     try:
         import pyarrow  # noqa: F401
@@ -308,13 +317,19 @@ def run_sweep(settings: SweepSettings) -> SweepOutcome:
     if settings.runs is not None and settings.runs < 1:
         raise SweepError(f"--runs must be positive, got {settings.runs}")
     out = Path(settings.out)
+    manifest_path = out / "sweep.json"
+    if settings.resume and not manifest_path.is_file():
+        raise SweepError(f"--resume: {out} holds no sweep (no {manifest_path.name}); start one "
+                         "by running the same command without --resume")
     _check_writable(out)
     if settings.scheduler:
         _probe(settings.scheduler)   # before compiling anything
-    manifest_path = out / "sweep.json"
-    found = find(settings.diagram, ("diagram",))
+    found = find_runnable(settings.diagram)
+    if found.kind == "model" and settings.progress:
+        print(found.model_note(), file=sys.stderr)
     experiment = found.package.experiment(settings.experiment) if settings.experiment else None
     hook = found.package.metrics is not None and spec.package_metrics
+    named = named_columns(spec, keep_spec(settings.keep) if settings.keep else [], hook)
     variants = spec.variants or (None,)
     targets: dict[str, Target] = {}
     flats: dict = {}   # variants differing only in runtime values share one flattened diagram
@@ -329,7 +344,15 @@ def run_sweep(settings: SweepSettings) -> SweepOutcome:
                 raise SweepError(f"{spec.where(a.key, a.kind)}: {a.key!r} is "
                                  f"{t.slices[a.key].width} wide in variant {t.variant} but "
                                  f"{widths[a.key]} in {first.variant}")
+    n_design = design_count(spec, settings.runs)
+    need = sweep_memory(n_design, widths, targets, len(spec.metrics))
+    check_memory(need, f"a sweep of {n_design * len(targets):,} runs (their draws, vectors and "
+                 f"table rows, {format_bytes(need / (n_design * len(targets)))} a run)",
+                 "sweep fewer runs (--runs, runs =, a coarser grid) or split the sweep",
+                 SweepError)
     n_design, values, around = design(spec, widths, settings.runs, seed)
+    if named:
+        _check_named(targets, values, around, spec, named, found.package.metrics, seed)
     total = n_design * len(targets)
     manifest = {"sweep_file": str(settings.sweep_file), "sweep_sha256": spec.digest(),
                 "diagram": settings.diagram, "experiment": settings.experiment, "seed": seed,
@@ -384,6 +407,25 @@ def run_sweep(settings: SweepSettings) -> SweepOutcome:
     failed = sum(s != "ok" for s in table.column("status").to_pylist())
     return SweepOutcome(out, table_path, total, failed, seconds, targets, spec, values, around,
                         n_design, found.package.rerun_layout)
+
+
+def _check_named(targets, values, around, spec: SweepSpec, named, hook, seed) -> None:
+    """Refuse, before the sweep runs, an objective or ``--keep`` column the table will not
+    have. Columns the file declares are known; a function's dict or the package's hook gives
+    its names only when it runs: then the first run of the first variant runs here first."""
+    first = next(iter(targets.values()))
+    columns = list(FIXED_COLUMNS) + [c for a in spec.axes
+                                     for c in value_columns(a.key, first.slices[a.key].width)]
+    columns += [m.name for m in spec.metrics]
+    if all(name in columns for name, _ in named):
+        return
+    if first.package_hook or any(m.function for m in spec.metrics):
+        run = np.zeros(1, dtype=np.int64)
+        row = execute_batch(first.library, _task(first, run, run, values, around, hook, seed))[0]
+        if row["status"] != "ok":
+            return   # nothing to learn from a failed run: the kept runs are chosen at the end
+        columns += [c for c in row if c not in columns]
+    check_columns(named, columns)
 
 
 def _warm_up() -> None:

@@ -383,6 +383,70 @@ def load_sweep(path: Path | str) -> SweepSpec:
                      tuple(variants), metrics)
 
 
+# ------------------------------------------------------------------------------ --keep
+_KEEP = re.compile(r"^(worst|best):(\d+)$|^failed$|^run:(\d+)$")
+_FILTER = re.compile(r"^([^<>]+?)\s*([<>])\s*([-+0-9.eE]+)$")
+#: Columns of every sweep table besides the swept values and the metrics.
+FIXED_COLUMNS = ("run", "variant", "seed", "status", "fail_step", "fail_time", "fail_signal",
+                 "message", "wall_time")
+
+
+def keep_spec(text: str) -> list[tuple]:
+    """``worst:5,best:5,failed,run:17,x_peak>0.2`` as ``[("worst", 5), ("best", 5),
+    ("failed", 0), ("run", 17), ("filter", "x_peak", ">", 0.2)]``."""
+    items: list[tuple] = []
+    for part in (p.strip() for p in text.split(",")):
+        m = _KEEP.match(part)
+        f = _FILTER.match(part)
+        if f and not m:
+            try:
+                items.append(("filter", f.group(1), f.group(2), float(f.group(3))))
+                continue
+            except ValueError:
+                pass
+        if not m:
+            raise SweepError(f"--keep {text}: {part!r} is not worst:N, best:N, failed, run:I or "
+                             "METRIC>VALUE / METRIC<VALUE")
+        if part == "failed":
+            items.append(("failed", 0))
+        elif m.group(3):
+            items.append(("run", int(m.group(3))))
+        else:
+            items.append((m.group(1), int(m.group(2))))
+    return items
+
+
+def named_columns(spec: SweepSpec, keep: list[tuple], hook: bool = False
+                  ) -> list[tuple[str, str]]:
+    """``(name, where)`` of every table column the sweep file's objective and ``keep`` name
+    (``where`` says who names it, for messages). A ``worst``/``best`` without an objective is
+    refused: it would have nothing to rank by. ``hook``: the package's metrics hook adds
+    metrics."""
+    named = []
+    if spec.objective is not None:
+        named.append((spec.objective, f"{spec.where('objective')}: objective"))
+    for kind, n, *rest in keep:
+        if kind in ("worst", "best") and spec.objective is None:
+            raise SweepError(f"--keep {kind}:{n} ranks the runs by the sweep file's objective, "
+                             f"and {spec.path} sets none; add objective = \"METRIC\" (one of "
+                             f"its metrics: {', '.join(m.name for m in spec.metrics) or 'none'}"
+                             + (", or of the package's metrics hook" if hook else "")
+                             + ") or keep by failed, run:I or METRIC>VALUE")
+        if kind == "filter":
+            named.append((n, f"--keep {n}{rest[0]}{rest[1]:g}"))
+    return named
+
+
+def check_columns(named: list[tuple[str, str]], columns: list[str]) -> None:
+    """Raise for the first of ``named`` (see :func:`named_columns`) not among ``columns``."""
+    metrics = [c for c in columns if c not in FIXED_COLUMNS]
+    for name, where in named:
+        if name not in columns:
+            raise SweepError(f"{where}: {name!r} is not a column of the sweep's table"
+                             + did_you_mean(name, columns)
+                             + f"; its metrics and swept values: {', '.join(metrics) or 'none'}")
+
+
 # ------------------------------------------------------------------------------------ drawing
 def _unit_draws(rng: np.random.Generator, n: int, width: int, sampling: str) -> np.ndarray:
     """``n x width`` numbers in (0, 1): independent, or a Latin hypercube (one per stratum)."""
@@ -426,5 +490,6 @@ def random_draws(spec: SweepSpec, widths: dict[str, int], runs: int, seed: int
     return out
 
 
-__all__ = ["SweepError", "SweepSpec", "Axis", "Variant", "MetricSpec", "load_sweep", "draw",
+__all__ = ["SweepError", "SweepSpec", "keep_spec", "named_columns", "check_columns",
+           "FIXED_COLUMNS", "Axis", "Variant", "MetricSpec", "load_sweep", "draw",
            "random_draws", "line_of", "SAMPLINGS", "DISTRIBUTIONS", "REDUCTIONS", "AROUND"]

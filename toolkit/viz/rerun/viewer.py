@@ -136,6 +136,11 @@ VULKAN_PACKAGE = "mesa-vulkan-drivers"
 
 def _existing_rrd(rrd: Path | str) -> Path:
     rrd = Path(rrd)
+    if rrd.is_dir():
+        inside = sorted(p.name for p in rrd.glob("*.rrd"))[:3]
+        raise RerunError(f"{rrd} is a folder, not a recording: give a .rrd file"
+                         + (f" in it ({', '.join(inside)}{', ...' if len(inside) == 3 else ''})"
+                            if inside else " (this folder holds none)"))
     if not rrd.is_file():
         raise RerunError(f"{rrd}: no such recording; write one with `toolkit simulate --rerun "
                          "save` or `toolkit report`")
@@ -168,11 +173,35 @@ def check_complete(rrd: Path | str) -> Path:
     return rrd
 
 
-def verify(rrd: Path | str, timeout: float = 60.0) -> None:
-    """Check a recording with ``rerun rrd verify``; raise RerunError with its output if it fails."""
+#: ``rerun rrd verify``'s time limit: a base [s] plus the slowest rate it is given [bytes/s]
+#: (measured: about 16 MB/s alone on one core, about 4 MB/s on a shared machine).
+VERIFY_SECONDS = 60.0
+VERIFY_RATE = 2**20
+
+
+def verify_timeout(size: int) -> float:
+    """Seconds ``rerun rrd verify`` is given for a file of ``size`` bytes."""
+    return VERIFY_SECONDS + size / VERIFY_RATE
+
+
+def verify(rrd: Path | str, timeout: float | None = None) -> None:
+    """Check a recording: whole (:func:`check_complete`: an empty or cut file is refused), then
+    ``rerun rrd verify`` within ``timeout`` [s] (default: :func:`verify_timeout` of its size);
+    raise RerunError with its output if it fails."""
     rrd = _existing_rrd(rrd)
-    proc = subprocess.run([str(rerun_executable()), "rrd", "verify", str(rrd)],
-                          capture_output=True, text=True, timeout=timeout)
+    size = rrd.stat().st_size
+    if size == 0:
+        raise RerunError(f"{rrd}: an empty file (0 bytes), not a recording; write it again "
+                         "(`toolkit simulate --rerun save`, `toolkit report`)")
+    check_complete(rrd)
+    timeout = verify_timeout(size) if timeout is None else timeout
+    try:
+        proc = subprocess.run([str(rerun_executable()), "rrd", "verify", str(rrd)],
+                              capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        raise RerunError(f"{rrd}: rerun rrd verify did not finish within {timeout:.0f} s (the "
+                         f"file has {size / 2**20:.0f} MiB); the machine may be busy: try again "
+                         "when it is idle") from None
     if proc.returncode != 0:
         raise RerunError(f"{rrd}: rerun rrd verify rejects the file: "
                          f"{(proc.stderr or proc.stdout).strip()[-2000:]}")
