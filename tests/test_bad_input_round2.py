@@ -286,3 +286,27 @@ def test_a_full_disk_while_compiling_is_reported_as_a_full_disk(tmp_path):
     with pytest.raises(CodegenError, match=r"^the disk is full \(OSError ENOSPC, No space left "
                        r"on device\) at /tmp/ccA1.s: compiling .*a.c could not write there"):
         compile_object(source, cc=str(cc))
+
+
+def test_a_full_disk_while_a_sweep_writes_is_reported_with_the_path(diagram, tmp_path, capsys,
+                                                                     monkeypatch):
+    import errno
+    import os
+
+    import pyarrow.parquet
+
+    file = _sweep_file(tmp_path, SWEEP)
+    out = tmp_path / "out"
+    assert main(["sweep", diagram, str(file), "--workers", "0", "--out", str(out)]) == 0
+    for part in sorted((out / "parts").glob("part-*.parquet"))[1:]:
+        part.unlink()   # as if the sweep had been killed
+    capsys.readouterr()
+
+    def full(table, where, **kw):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(pyarrow.parquet, "write_table", full)
+    _refused(capsys, ["sweep", diagram, file, "--workers", "0", "--out", out, "--resume"],
+             f"cannot write {out / 'parts'}/part-", "the disk is full (OSError ENOSPC",
+             "then complete the sweep with --resume")
+    assert not [p for p in (out / "parts").iterdir() if p.name.startswith(".")]

@@ -3,7 +3,8 @@
 A tuning spec (TOML)::
 
     description = "PD gains of the servo"
-    diagram = "servo.py:servo_loop"      # NAME, PACKAGE:NAME or FILE.py:FACTORY (relative here)
+    diagram = "servo.py:servo_loop"      # NAME, PACKAGE:NAME or FILE.py:FACTORY (relative here);
+                                         # a model runs alone (its parameters plant.NAME)
     experiments = ["step", "push"]       # optional: the package's experiments or .toml files
     duration = 5.0                       # [s]: runs without experiments (or override theirs)
 

@@ -6,8 +6,10 @@
         --params state_feedback.k,plant.m_pole --out build/sens
     toolkit sensitivity loop.py:loop --duration 10 --metric "peak(k.y)" --params k.k --mode forward
 
-DIAGRAM is a registered diagram (``NAME``, ``PACKAGE:NAME``) or ``FILE.py:FACTORY``; EXPERIMENT
-one of its package's experiments or a ``.toml`` file (without one, ``--duration`` is needed).
+DIAGRAM is a registered diagram (``NAME``, ``PACKAGE:NAME``) or ``FILE.py:FACTORY``, or a model:
+it runs alone, driven by its inputs, as block ``plant`` (parameters ``plant.NAME``, signals
+``plant.out_NAME``); EXPERIMENT one of its package's experiments or a ``.toml`` file (without
+one, ``--duration`` is needed).
 Each ``--metric`` (repeatable) is ``KIND(SIGNAL[, option=value])`` (see
 :mod:`toolkit.sensitivity`); ``--params`` the runtime parameters ``block.param`` to
 differentiate by; ``--values FILE.toml`` sets parameter values first (a ``[parameters]`` table,

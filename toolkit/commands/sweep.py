@@ -9,7 +9,11 @@
 
 Writes ``OUT/results.parquet`` (one row per run), ``OUT/parts/`` (one file per finished batch),
 the kept runs' signals (``OUT/kept/*.npz`` and one Rerun recording overlaying them), figures and
-``OUT/summary.md``. See :mod:`toolkit.sweep.spec` for the sweep file.
+``OUT/summary.md``. See :mod:`toolkit.sweep.spec` for the sweep file. A model (not a diagram)
+runs alone in its open-loop diagram (:meth:`toolkit.packages.Found.runnable`): its parameters
+are ``plant.NAME``, its start values ``x0:plant.x``, its states and outputs the signals
+``plant.out_NAME``, its inputs ``input_NAME.value``. The objective and the ``--keep`` columns
+are checked before the first run.
 """
 
 from __future__ import annotations
@@ -37,8 +41,9 @@ def register(sub) -> None:
                        description="Many runs of one package diagram, batched, on dask, into a "
                        "Parquet table (one row per run), with figures and a summary.")
     p.add_argument("names", nargs="+", metavar="DIAGRAM [EXPERIMENT] SWEEP.toml",
-                   help="the diagram (NAME, PACKAGE:NAME or FILE.py:FACTORY), optionally one of "
-                   "its package's experiments, and the sweep file")
+                   help="the diagram (NAME, PACKAGE:NAME or FILE.py:FACTORY; a model runs "
+                   "alone, driven by its inputs, as block 'plant'), optionally one of its "
+                   "package's experiments, and the sweep file")
     p.add_argument("--runs", type=int, help="draws of the [random.*] axes (overrides runs =)")
     p.add_argument("--seed", type=int, help="random seed (overrides seed =)")
     p.add_argument("--out", type=Path, help="output folder (default build/sweeps/<sweep file>)")

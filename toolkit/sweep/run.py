@@ -144,16 +144,38 @@ def execute_batch(lib: BatchLibrary, task: BatchTask) -> list[dict]:
 
 
 # ----------------------------------------------------------------------------- the table
-def _write_part(folder: Path, rows: list[dict]) -> Path:
-    import pyarrow as pa
+def write_failure(path: Path, exc: OSError, then: str = "complete the sweep with --resume"
+                  ) -> SweepError:
+    """A failed write of ``path`` in words: a full disk called one (ENOSPC), with the path,
+    and what to do: free space, then ``then``."""
+    import errno
+
+    full = exc.errno == errno.ENOSPC or os.strerror(errno.ENOSPC) in str(exc)
+    reason = f"the disk is full (OSError ENOSPC, {os.strerror(errno.ENOSPC)})" if full \
+        else (exc.strerror or str(exc))
+    return SweepError(f"cannot write {path}: {reason}; free space there (or choose another "
+                      f"--out), then {then}")
+
+
+def _write_table(table, target: Path) -> Path:
+    """Write ``table`` as Parquet to ``target`` atomically (a temporary file, then a rename)."""
     import pyarrow.parquet as pq
 
-    folder.mkdir(parents=True, exist_ok=True)
-    target = folder / f"part-{rows[0]['run']:07d}.parquet"
-    tmp = folder / f".{target.name}.{os.getpid()}.tmp"
-    pq.write_table(pa.Table.from_pylist(rows), tmp)
-    os.replace(tmp, target)
+    tmp = target.parent / f".{target.name}.{os.getpid()}.tmp"
+    try:
+        pq.write_table(table, tmp)
+        os.replace(tmp, target)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise write_failure(target, exc) from None
     return target
+
+
+def _write_part(folder: Path, rows: list[dict]) -> Path:
+    import pyarrow as pa
+
+    folder.mkdir(parents=True, exist_ok=True)
+    return _write_table(pa.Table.from_pylist(rows), folder / f"part-{rows[0]['run']:07d}.parquet")
 
 
 def read_table(out: Path):
@@ -328,7 +350,8 @@ def run_sweep(settings: SweepSettings) -> SweepOutcome:
     if found.kind == "model" and settings.progress:
         print(found.model_note(), file=sys.stderr)
     experiment = found.package.experiment(settings.experiment) if settings.experiment else None
-    hook = found.package.metrics is not None and spec.package_metrics
+    # the package's hook measures its diagrams (as toolkit simulate's), not a model alone
+    hook = found.package.metrics is not None and spec.package_metrics and found.kind == "diagram"
     named = named_columns(spec, keep_spec(settings.keep) if settings.keep else [], hook)
     variants = spec.variants or (None,)
     targets: dict[str, Target] = {}
@@ -374,8 +397,12 @@ def run_sweep(settings: SweepSettings) -> SweepOutcome:
         out.mkdir(parents=True, exist_ok=True)
         if not manifest_path.exists():
             tmp = manifest_path.with_suffix(".tmp")
-            tmp.write_text(json.dumps(manifest, indent=1))
-            os.replace(tmp, manifest_path)
+            try:
+                tmp.write_text(json.dumps(manifest, indent=1))
+                os.replace(tmp, manifest_path)
+            except OSError as exc:
+                tmp.unlink(missing_ok=True)
+                raise write_failure(manifest_path, exc, "run the sweep again") from None
         table = read_table(out)
         done = set(table.column("run").to_pylist()) if table is not None else set()
         todo = np.array([r for r in range(total) if r not in done], dtype=np.int64)
@@ -398,12 +425,7 @@ def run_sweep(settings: SweepSettings) -> SweepOutcome:
         if cluster is not None:
             cluster.close()
     table = read_table(out)
-    import pyarrow.parquet as pq
-
-    table_path = out / "results.parquet"
-    tmp = out / ".results.parquet.tmp"
-    pq.write_table(table, tmp)
-    os.replace(tmp, table_path)
+    table_path = _write_table(table, out / "results.parquet")
     failed = sum(s != "ok" for s in table.column("status").to_pylist())
     return SweepOutcome(out, table_path, total, failed, seconds, targets, spec, values, around,
                         n_design, found.package.rerun_layout)
@@ -451,4 +473,5 @@ def _run_on_dask(client, targets, tasks, out: Path, progress: _Progress) -> None
 
 
 __all__ = ["SweepSettings", "SweepOutcome", "BatchTask", "run_sweep", "execute_batch",
+           "write_failure",
            "read_table", "measure", "CONNECT_TIMEOUT"]
