@@ -187,7 +187,9 @@ def sweep_memory(n_design: int, widths: dict[str, int], targets: dict[str, Targe
     """Bytes a sweep of ``n_design`` points for each of ``targets`` plans to hold at once: the
     draws (quantiles, values and a temporary of each, 8 bytes a component), every run's start,
     parameter and input vectors, its id, and its row of the table (the swept values, the fixed
-    columns and ``n_metrics`` metrics) as Python objects."""
+    columns and ``n_metrics`` metrics) as Python objects. Measured: 100,000 runs of a
+    two-state loop with one swept value and one metric (1.8 KiB a run estimated) took 2.0 KiB
+    a run of peak resident memory above a 10-run sweep's."""
     width = sum(widths.values())
     total = n_design * len(targets)
     vectors = sum(8 * (t.flat.nx + t.flat.n_params + t.flat.nu) for t in targets.values())
