@@ -83,6 +83,49 @@ def test_input_driven_twice():
         d.connect("other.y", "i.u")
 
 
+def test_a_piece_overlapping_several_names_the_one_connected_first():
+    d = Diagram("pieces", 0.1).add(Constant("a", [1.0, 2.0]), Constant("b", [3.0, 4.0]),
+                                   Constant("c", [5.0, 6.0]), Outport("o", 4))
+    d.connect("a.y", "o.u[2:4]")
+    d.connect("b.y", "o.u[0:2]")
+    with pytest.raises(DiagramError, match=re.escape(
+            "input o.u[1:3] is driven twice: o.u[2:4] is already driven by a.y")):
+        d.connect("c.y", "o.u[1:3]")
+    assert [str(c) for c in d.drivers("o", "u")] == ["b.y -> o.u[0:2]", "a.y -> o.u[2:4]"]
+    d.check()  # the refused wire left nothing behind
+
+
+class _CountedPasses(list):
+    """A list of connections that counts the passes made over it."""
+
+    passes = 0
+
+    def __iter__(self):
+        self.passes += 1
+        return super().__iter__()
+
+
+def test_wiring_checking_and_flattening_make_a_fixed_number_of_passes_over_the_wires(tmp_path):
+    """No per-connection or per-input scan of the connections (it made wiring quadratic)."""
+    d = Diagram("many", 1e-3)
+    copies = 40
+    for k in range(copies):
+        d.add(Constant(f"r{k}", 1.0), Sum(f"e{k}", "+-"), Gain(f"g{k}", 2.0), Integrator(f"x{k}"))
+    d.connections = _CountedPasses(d.connections)
+    for k in range(copies):
+        d.connect(f"r{k}.y", f"e{k}.u1")
+        d.connect(f"e{k}.y", f"g{k}.u")
+        d.connect(f"g{k}.y", f"x{k}.u")
+        d.connect(f"x{k}.y", f"e{k}.u2")
+    assert len(d.connections) == 4 * copies
+    assert d.connections.passes == 0  # connect() looks up the input's wires, scans none
+    for what in (d.check, d.connection_table, lambda: d.render_svg(tmp_path / "many.svg"),
+                 d.flatten):
+        d.connections.passes = 0
+        what()
+        assert d.connections.passes <= 5, what
+
+
 def test_duplicate_block_name():
     d = chain()
     with pytest.raises(DiagramError, match="duplicate block name 'g' \\(a Gain is already called "

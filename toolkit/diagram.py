@@ -42,6 +42,7 @@ those blocks' MX Functions between SX stages that hold the rest (:mod:`toolkit.d
 
 from __future__ import annotations
 
+import bisect
 import math
 import re
 from dataclasses import dataclass, field
@@ -262,6 +263,11 @@ class Diagram:
         self.blocks: dict[str, Block] = {}
         self.connections: list[Connection] = []
         self.recorded: dict[str, str] = {}
+        # the connections into each input port, ordered by destination component (their
+        # components never overlap); rebuilt from ``connections`` if that list was changed
+        # by hand (see _into)
+        self._drivers: dict[tuple[str, str], list[Connection]] = {}
+        self._indexed = 0
 
     # ---------------------------------------------------------------------------- building
     def add(self, *blocks: Block) -> "Diagram":
@@ -333,13 +339,24 @@ class Diagram:
                 raise DiagramError(
                     f"{where}: width mismatch: {s} is {s.width} wide, {d} is {d.width} wide; "
                     "connect a slice (e.g. 'block.port[0:2]') or fix the port widths")
-            for c in self.connections:
-                if c.dst.port_name == d.port_name and c.dst.start < d.stop and d.start < c.dst.stop:
-                    raise DiagramError(
-                        f"{where}: input {d} is driven twice: {c.dst} is already driven by "
-                        f"{c.src}; an input takes exactly one source (remove one connection, "
-                        "or add the signals with a Sum block)")
-            self.connections.append(Connection(s, d))
+            into = self._into().setdefault((d.block, d.port), [])
+            # the pieces already driving the port that overlap d: a run just before the first
+            # piece that starts at or after d.stop (pieces are disjoint and sorted)
+            k = bisect.bisect_left(into, d.stop, key=lambda c: c.dst.start)
+            overlap = []
+            while k > 0 and into[k - 1].dst.stop > d.start:
+                k -= 1
+                overlap.append(into[k])
+            if overlap:
+                c = min(overlap, key=self._position)  # the one connected first
+                raise DiagramError(
+                    f"{where}: input {d} is driven twice: {c.dst} is already driven by "
+                    f"{c.src}; an input takes exactly one source (remove one connection, "
+                    "or add the signals with a Sum block)")
+            c = Connection(s, d)
+            into.insert(k, c)
+            self.connections.append(c)
+            self._indexed += 1
         return self
 
     def record(self, name: str, source: str) -> "Diagram":
@@ -373,23 +390,38 @@ class Diagram:
     # ------------------------------------------------------------------------------ checks
     def drivers(self, block: str, port: str) -> list[Connection]:
         """The connections into ``block.port``, ordered by destination component."""
-        return sorted((c for c in self.connections
-                       if c.dst.block == block and c.dst.port == port), key=lambda c: c.dst.start)
+        return list(self._into().get((block, port), ()))
+
+    def _into(self) -> dict[tuple[str, str], list[Connection]]:
+        """``{(block, input): its connections ordered by destination component}``."""
+        if self._indexed != len(self.connections):  # the list was changed by hand
+            self._drivers = {}
+            for c in self.connections:
+                self._drivers.setdefault((c.dst.block, c.dst.port), []).append(c)
+            for into in self._drivers.values():
+                into.sort(key=lambda c: c.dst.start)
+            self._indexed = len(self.connections)
+        return self._drivers
+
+    def _position(self, c: Connection) -> int:
+        """Where ``c`` is in :attr:`connections` (only for an error message: a scan)."""
+        return next(k for k, other in enumerate(self.connections) if other is c)
 
     def _port_graph(self) -> dict[tuple[str, str, str], list[tuple[str, str, str]]]:
         """Nodes ("out"|"in", block, port); edges: wires, and feedthrough inside blocks."""
         graph: dict[tuple[str, str, str], list[tuple[str, str, str]]] = {}
         for b, block in self.blocks.items():
+            through = {o: set(block.feedthrough(o)) for o in block.outputs}
             for i in block.inputs:
-                graph[("in", b, i)] = [("out", b, o) for o in block.outputs
-                                       if i in block.feedthrough(o)]
+                graph[("in", b, i)] = [("out", b, o) for o in block.outputs if i in through[o]]
             for o in block.outputs:
                 graph[("out", b, o)] = []
+        wired: dict[tuple[str, str, str], dict] = {}  # insertion-ordered sets of inputs
         for c in self.connections:
-            node = ("in", c.dst.block, c.dst.port)
-            edges = graph[("out", c.src.block, c.src.port)]
-            if node not in edges:
-                edges.append(node)
+            wired.setdefault(("out", c.src.block, c.src.port), {})[
+                ("in", c.dst.block, c.dst.port)] = None
+        for node, inputs in wired.items():
+            graph[node] = list(inputs)
         return graph
 
     def algebraic_loops(self) -> list[list[str]]:
@@ -558,8 +590,10 @@ class _Flattener:
         return {n: self._slice(vec, layout[f"{b}.{n}"]) for n in decls}
 
     def _input(self, b: str, port: str, lookup) -> ca.SX:
-        pieces = [lookup(c.src.block, c.src.port)[c.src.start:c.src.stop]
-                  for c in self.drivers[(b, port)]]
+        drivers = self.drivers[(b, port)]
+        if len(drivers) == 1 and not drivers[0].src.sliced:  # the usual wire: the signal itself
+            return lookup(drivers[0].src.block, drivers[0].src.port)
+        pieces = [lookup(c.src.block, c.src.port)[c.src.start:c.src.stop] for c in drivers]
         return ca.vertcat(*pieces)
 
     def build(self) -> FlatDiagram:
@@ -570,11 +604,12 @@ class _Flattener:
               for b, blk in blocks.items()}
         pv = {b: self._block_values(b, self.p, self.params, blk.params)
               for b, blk in blocks.items()}
-        levels = d.evaluation_levels()
-        order = sorted({lv for lv in levels.values()})
-        batches = [(b, [o for o in blk.outputs if levels[(b, o)] == lv])
-                   for lv in order for b, blk in blocks.items()]
-        batches = [(b, outs) for b, outs in batches if outs and not isinstance(blocks[b], Inport)]
+        # (block, its outputs of one level): by level, then in block and port order
+        by_level: dict[int, dict[str, list[str]]] = {}
+        for (b, o), lv in d.evaluation_levels().items():
+            by_level.setdefault(lv, {}).setdefault(b, []).append(o)
+        batches = [(b, outs) for lv in sorted(by_level) for b, outs in by_level[lv].items()
+                   if not isinstance(blocks[b], Inport)]
 
         # 1. outputs at t_k
         sig: dict[tuple[str, str], ca.SX] = {}

@@ -35,32 +35,42 @@ def _columns(d: "Diagram") -> dict[str, int]:
     """
     dynamic = {b for b, blk in d.blocks.items()
                if blk.inputs and blk.outputs and not any(blk.feedthrough(o) for o in blk.outputs)}
-    succ: dict[str, list[str]] = {b: [] for b in d.blocks}
+    # successor lists as insertion-ordered sets (dicts): one wire or many, one edge
+    succ: dict[str, dict[str, None]] = {b: {} for b in d.blocks}
     for c in d.connections:
-        if c.src.block not in dynamic and c.dst.block not in succ[c.src.block]:
-            succ[c.src.block].append(c.dst.block)
+        if c.src.block not in dynamic:
+            succ[c.src.block][c.dst.block] = None
     roots = [b for b, blk in d.blocks.items() if not blk.inputs] + list(d.blocks)
-    forward: dict[str, list[str]] = {b: [] for b in d.blocks}
+    forward: dict[str, dict[str, None]] = {b: {} for b in d.blocks}
     for kind, src, dst, _ in depth_first(succ, roots):
         if kind != "back":
-            forward[src].append(dst)
+            forward[src][dst] = None
     for c in d.connections:  # a dynamic block still comes after what it feeds, when it can
         if c.src.block in dynamic and c.dst.block not in forward[c.src.block]:
             if not _reaches(forward, c.dst.block, c.src.block):
-                forward[c.src.block].append(c.dst.block)
-    col = {b: 0 for b in d.blocks}
-    changed = True
-    while changed:  # longest path on a DAG: relax until stable (|V| rounds at most)
-        changed = False
-        for b in d.blocks:
-            for n in forward[b]:
-                if col[n] < col[b] + 1:
-                    col[n] = col[b] + 1
-                    changed = True
+                forward[c.src.block][c.dst.block] = None
+    return _longest_paths(forward)
+
+
+def _longest_paths(dag: dict[str, dict[str, None]]) -> dict[str, int]:
+    """``{node: length of the longest path into it}`` of a DAG (Kahn's order, linear)."""
+    indeg = dict.fromkeys(dag, 0)
+    for succ in dag.values():
+        for n in succ:
+            indeg[n] += 1
+    col = dict.fromkeys(dag, 0)
+    ready = [b for b, k in indeg.items() if k == 0]
+    while ready:
+        b = ready.pop()
+        for n in dag[b]:
+            col[n] = max(col[n], col[b] + 1)
+            indeg[n] -= 1
+            if indeg[n] == 0:
+                ready.append(n)
     return col
 
 
-def _reaches(graph: dict[str, list[str]], start: str, goal: str) -> bool:
+def _reaches(graph: dict[str, dict[str, None]], start: str, goal: str) -> bool:
     seen, todo = {start}, [start]
     while todo:
         node = todo.pop()
@@ -81,7 +91,9 @@ def svg_text(d: "Diagram") -> str:
     """The SVG document (deterministic text) picturing ``d``."""
     col = _columns(d)
     n_cols = max(col.values(), default=0) + 1
-    columns = [[b for b in d.blocks if col[b] == k] for k in range(n_cols)]
+    columns: list[list[str]] = [[] for _ in range(n_cols)]
+    for b in d.blocks:
+        columns[col[b]].append(b)
     preds: dict[str, list[str]] = {b: [] for b in d.blocks}
     for c in d.connections:
         preds[c.dst.block].append(c.src.block)
@@ -104,15 +116,22 @@ def svg_text(d: "Diagram") -> str:
     in_lanes: dict[tuple[int, str], int] = {}
     over: dict[str, int] = {}
     under: dict[str, int] = {}
+    lane_count = dict.fromkeys(range(-1, n_cols), 0)  # out and in lanes of each gap
+    n_out = dict.fromkeys(range(n_cols), 0)
+    n_in = dict.fromkeys(range(-1, n_cols), 0)
     for c in d.connections:
         cs, cd, src = col[c.src.block], col[c.dst.block], c.src.port_name
-        out_lanes.setdefault((cs, src), sum(1 for g, _ in out_lanes if g == cs))
+        if (cs, src) not in out_lanes:
+            out_lanes[(cs, src)] = n_out[cs]
+            n_out[cs] += 1
+            lane_count[cs] += 1
         if cd != cs + 1:
-            in_lanes.setdefault((cd - 1, src), sum(1 for g, _ in in_lanes if g == cd - 1))
+            if (cd - 1, src) not in in_lanes:
+                in_lanes[(cd - 1, src)] = n_in[cd - 1]
+                n_in[cd - 1] += 1
+                lane_count[cd - 1] += 1
             channel = over if cd > cs else under
             channel.setdefault(src, len(channel))
-    lane_count = {g: sum(1 for k, _ in out_lanes if k == g) + sum(1 for k, _ in in_lanes if k == g)
-                  for g in range(-1, n_cols)}
     gap = {g: max(COL_GAP, 32 + LANE * lane_count[g]) for g in range(-1, n_cols)}
     left = MARGIN + (LANE * lane_count[-1] + 16 if lane_count[-1] else 0)
     col_x = [left]

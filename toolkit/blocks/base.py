@@ -391,6 +391,8 @@ class BlockExpressions:
     outputs: dict[str, ca.SX]
     updates: dict[str, ca.SX]
     derivatives: dict[str, ca.SX]
+    #: the Functions :meth:`instantiate` evaluates, by expressions and symbols substituted
+    _substitutions: dict = field(default_factory=dict, repr=False, compare=False)
 
     @classmethod
     def build(cls, block: Block, dt: float) -> "BlockExpressions":
@@ -444,18 +446,30 @@ class BlockExpressions:
     def instantiate(self, exprs: Sequence[ca.SX], *, t=None, u: Mapping[str, ca.SX] = {},
                     xd: Mapping[str, ca.SX] = {}, xc: Mapping[str, ca.SX] = {},
                     p: Mapping[str, ca.SX] = {}) -> list[ca.SX]:
-        """``exprs`` with the given values substituted for the local symbols."""
-        syms, vals = [], []
+        """``exprs`` with the given values substituted for the local symbols.
+
+        What ``ca.substitute`` does (evaluate a Function of the symbols on the values), keeping
+        the Function: a diagram instantiates a block at every integrator stage.
+        """
+        syms, vals, names = [], [], [t is not None]
         if t is not None:
             syms.append(self.t)
-            vals.append(ca.SX(t))
+            vals.append(_sx(t))
         for local, given in ((self.u, u), (self.xd, xd), (self.xc, xc), (self.p, p)):
+            names.append(tuple(given))
             for n, v in given.items():
                 syms.append(local[n])
-                vals.append(ca.SX(v))
+                vals.append(_sx(v))
         if not exprs:
             return []
-        return list(ca.substitute(list(exprs), syms, vals)) if syms else list(exprs)
+        if not syms:
+            return list(exprs)
+        key = (tuple(map(id, exprs)), tuple(names))
+        if key not in self._substitutions:
+            # the entry keeps the expressions alive, so no other object takes their ids
+            self._substitutions[key] = (tuple(exprs), ca.Function(
+                "substitute", syms, list(exprs), {"allow_free": True}))
+        return list(self._substitutions[key][1].call(vals, True))
 
     def evaluate(self, what: str, t, u, xd, xc, p) -> dict[str, np.ndarray]:
         """Numeric values of ``what`` (``output``, ``update``, ``derivative``) at given values."""
@@ -553,6 +567,12 @@ def _as_sx(value) -> ca.SX:
     if isinstance(value, ca.DM):
         return ca.SX(value)
     return ca.SX(ca.DM(np.asarray(value, dtype=float)))
+
+
+def _sx(value) -> ca.SX:
+    """``value`` as SX (an SX as it is: converting one again costs more than the substitution
+    it goes into)."""
+    return value if isinstance(value, ca.SX) else ca.SX(value)
 
 
 def _vec(value) -> np.ndarray:
