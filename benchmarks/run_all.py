@@ -51,6 +51,11 @@ BENCHMARKS = (
      "E4 with ENN+fuzzy and 1, 10, 100, 1,000 obstacles beside the route: cold build time "
      "(plan + wire, flatten, generate C + compile) and µs per sample; the build must not grow "
      "faster than the number of obstacles. At 100 obstacles also the field unrolled, as before."),
+    ("diagram_scaling.py", [],
+     "Wiring a block diagram of N = 10, 100, 1,000 copies of a PI + first-order plant loop "
+     "(9 library blocks, 11 connections each): building, `check()`, the connection table, the "
+     "SVG and `flatten()`, each per copy; a per-copy ratio near 1 between sizes is linear "
+     "growth, one near the size ratio quadratic."),
     ("gradient_cost.py", ["--repeats", "3"],
      "Cost of the gradient of a run metric in runs: forward vs adjoint vs central finite "
      "differences, 1, 10 and 100 parameters (`toolkit.sensitivity`)."),

@@ -51,6 +51,12 @@ def test_enn_and_obstacle_scaling(tmp_path):
     assert "| 20 |" in out and "build time grows no faster" in out
 
 
+def test_diagram_scaling(tmp_path):
+    out = run_benchmark(tmp_path, "diagram_scaling.py", "--copies", "2", "4")
+    assert "| 4 | 36 | 44 |" in out
+    assert "2 -> 4 copies (2x): time per copy build" in out
+
+
 def test_gradient_cost(tmp_path):
     out = run_benchmark(tmp_path, "gradient_cost.py", "--filters", "10", "--steps", "100",
                         "--repeats", "1")

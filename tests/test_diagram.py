@@ -123,7 +123,20 @@ def test_wiring_checking_and_flattening_make_a_fixed_number_of_passes_over_the_w
                  d.flatten):
         d.connections.passes = 0
         what()
-        assert d.connections.passes <= 5, what
+        assert d.connections.passes <= 8, what  # a scan per wire or input: 120 or more
+
+
+def test_graph_walks_strong_components_longest_paths_and_the_cycle_of_a_back_edge():
+    from toolkit.graph import depth_first, longest_paths, on_path, strong_components
+
+    graph = {"a": ["b"], "b": ["c"], "c": ["a", "d"], "d": ["e"], "e": ["d"], "f": []}
+    comp = strong_components(graph)
+    assert comp["a"] == comp["b"] == comp["c"] != comp["d"] == comp["e"] != comp["f"]
+    assert longest_paths({"a": ["b", "c"], "b": ["c"], "c": [], "d": ["c"]}) == {
+        "a": 0, "b": 1, "c": 2, "d": 0}
+    cycles = [path[on_path(path, dst):] for kind, _, dst, path in depth_first(graph, graph)
+              if kind == "back"]
+    assert cycles == [["a", "b", "c"], ["d", "e"]]
 
 
 def test_duplicate_block_name():

@@ -56,7 +56,7 @@ from toolkit.blocks.base import Block, BlockExpressions
 from toolkit.blocks.library import Inport, Outport
 from toolkit.diagram_render import write_svg
 from toolkit.errors import DiagramError
-from toolkit.graph import depth_first
+from toolkit.graph import depth_first, longest_paths, on_path
 from toolkit.layout import Layout, Slot, signal_info
 from toolkit.layout import build_layout as _layout
 from toolkit.names import check_prefix_name, did_you_mean
@@ -431,7 +431,7 @@ class Diagram:
         for kind, _, dst, path in depth_first(graph, graph):
             if kind != "back":
                 continue
-            cycle = path[path.index(dst):]
+            cycle = path[on_path(path, dst):]
             first = next(k for k, n in enumerate(cycle) if n[0] == "out")
             cycle = cycle[first:] + cycle[:first]
             if frozenset(cycle) not in seen:
@@ -514,21 +514,7 @@ class Diagram:
     def evaluation_levels(self) -> dict[tuple[str, str], int]:
         """``(block, output) -> level``: an output is evaluated after all lower levels."""
         graph = self._port_graph()
-        indeg = {n: 0 for n in graph}
-        for n, edges in graph.items():
-            for m in edges:
-                indeg[m] += 1
-        level = {n: 0 for n in graph}
-        ready = [n for n in graph if indeg[n] == 0]
-        while ready:
-            nxt = []
-            for n in ready:
-                for m in graph[n]:
-                    level[m] = max(level[m], level[n] + 1)
-                    indeg[m] -= 1
-                    if indeg[m] == 0:
-                        nxt.append(m)
-            ready = nxt
+        level = longest_paths(graph)
         return {(b, p): level[(k, b, p)] for (k, b, p) in graph if k == "out"}
 
     def flatten(self) -> FlatDiagram:

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 from xml.sax.saxutils import escape, quoteattr
 
-from toolkit.graph import depth_first
+from toolkit.graph import depth_first, longest_paths, strong_components
 from toolkit.paths import atomic_write
 
 if TYPE_CHECKING:
@@ -45,39 +45,32 @@ def _columns(d: "Diagram") -> dict[str, int]:
     for kind, src, dst, _ in depth_first(succ, roots):
         if kind != "back":
             forward[src][dst] = None
-    for c in d.connections:  # a dynamic block still comes after what it feeds, when it can
+    # a dynamic block still comes after what it feeds, when it can: unless that closes a loop,
+    # which only a wire inside one strong component of all the wiring can do
+    every = {b: {**nexts} for b, nexts in forward.items()}
+    for c in d.connections:
+        if c.src.block in dynamic:
+            every[c.src.block][c.dst.block] = None
+    comp = strong_components(every)
+    for c in d.connections:
         if c.src.block in dynamic and c.dst.block not in forward[c.src.block]:
-            if not _reaches(forward, c.dst.block, c.src.block):
+            if not _reaches(forward, c.dst.block, c.src.block, comp):
                 forward[c.src.block][c.dst.block] = None
-    return _longest_paths(forward)
+    return longest_paths(forward)
 
 
-def _longest_paths(dag: dict[str, dict[str, None]]) -> dict[str, int]:
-    """``{node: length of the longest path into it}`` of a DAG (Kahn's order, linear)."""
-    indeg = dict.fromkeys(dag, 0)
-    for succ in dag.values():
-        for n in succ:
-            indeg[n] += 1
-    col = dict.fromkeys(dag, 0)
-    ready = [b for b, k in indeg.items() if k == 0]
-    while ready:
-        b = ready.pop()
-        for n in dag[b]:
-            col[n] = max(col[n], col[b] + 1)
-            indeg[n] -= 1
-            if indeg[n] == 0:
-                ready.append(n)
-    return col
-
-
-def _reaches(graph: dict[str, dict[str, None]], start: str, goal: str) -> bool:
+def _reaches(graph: dict[str, dict[str, None]], start: str, goal: str, comp: dict) -> bool:
+    """Whether ``start`` reaches ``goal`` in ``graph``, searched inside their strong component
+    ``comp`` of a graph holding ``graph`` (a path between them never leaves it)."""
+    if comp[start] != comp[goal]:
+        return False
     seen, todo = {start}, [start]
     while todo:
         node = todo.pop()
         if node == goal:
             return True
         for n in graph[node]:
-            if n not in seen:
+            if n not in seen and comp[n] == comp[goal]:
                 seen.add(n)
                 todo.append(n)
     return False
