@@ -82,9 +82,15 @@ def step_with_calls(fl: "_Flattener", sig: dict, x_next_inline: dict) -> ca.Func
     lookup = lambda b, o: sig[(b, o)]  # noqa: E731
     inputs = {b: {i: fl._input(b, i, lookup) for i in blocks[b].inputs} for b in calls}
     own = {b: [ph[(b, o)] for o in blocks[b].outputs] for b in calls}
+    every_own = ca.vertcat(*(s for b in calls for s in own[b]))
+    owner = [b for b in calls for s in own[b] for _ in range(s.numel())]  # by element
 
     def needs(exprs) -> set[str]:
-        return {c for c in calls if any(ca.depends_on(e, s) for e in exprs for s in own[c])}
+        """The calls whose outputs ``exprs`` depend on (one dependency sweep for all)."""
+        exprs = [e for e in exprs if e.numel()]
+        if not exprs or not owner:
+            return set()
+        return {owner[k] for k in ca.jacobian_sparsity(ca.vertcat(*exprs), every_own).get_col()}
 
     feedthrough = {b: [i for i in blk.inputs if any(i in blk.feedthrough(o) for o in blk.outputs)]
                    for b, blk in ((b, blocks[b]) for b in calls)}
