@@ -8,7 +8,7 @@ N = 10, 100 and 1,000 copies in one diagram the script times building it (blocks
 checks again), and prints each per copy: the per-copy times of a linear implementation stay
 flat as N grows (ratio ~1), a quadratic one grows with N::
 
-    .venv/bin/python benchmarks/diagram_scaling.py [--copies 10 100 1000] [--repeats 1]
+    .venv/bin/python benchmarks/diagram_scaling.py [--copies 10 100 1000] [--repeats 3]
 """
 
 from __future__ import annotations
@@ -83,7 +83,7 @@ def measure(copies: int, repeats: int) -> dict[str, float]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--copies", type=int, nargs="+", default=[10, 100, 1000])
-    parser.add_argument("--repeats", type=int, default=1, help="timed builds per size (best)")
+    parser.add_argument("--repeats", type=int, default=3, help="timed builds per size (best)")
     args = parser.parse_args(argv)
     loops(1).flatten()  # imports and CasADi's first Function outside the timings
     rows = []
@@ -105,6 +105,12 @@ def main(argv: list[str] | None = None) -> int:
         ratios = ", ".join(f"{s} {(tb[s] / b) / (ta[s] / a):.2f}x" for s in STAGES)
         print(f"{a:,} -> {b:,} copies ({b / a:g}x): time per copy {ratios} "
               "(1x: linear; the size ratio: quadratic)")
+    if len(rows) > 1:
+        (a, ta), (b, tb) = rows[0], rows[-1]
+        stage = max(STAGES, key=lambda s: (tb[s] / b) / (ta[s] / a))
+        print(f"\nlargest growth of the time per copy from {a:,} to {b:,} copies: {stage} "
+              f"{(tb[stage] / b) / (ta[stage] / a):.2f}x (linear: about 1x, quadratic: "
+              f"{b / a:g}x)")
     return 0
 
 

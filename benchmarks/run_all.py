@@ -4,7 +4,7 @@ Each benchmark measures its alternatives side by side in one run and prints rati
 numbers of one table come from the same moment of the (noisy, shared) machine. This script only
 collects them::
 
-    .venv/bin/python benchmarks/run_all.py            # all of them, ~4 minutes
+    .venv/bin/python benchmarks/run_all.py            # all of them, ~5 minutes
     .venv/bin/python benchmarks/run_all.py --only simulate_speed
 """
 

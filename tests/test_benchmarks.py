@@ -52,9 +52,10 @@ def test_enn_and_obstacle_scaling(tmp_path):
 
 
 def test_diagram_scaling(tmp_path):
-    out = run_benchmark(tmp_path, "diagram_scaling.py", "--copies", "2", "4")
+    out = run_benchmark(tmp_path, "diagram_scaling.py", "--copies", "2", "4", "--repeats", "1")
     assert "| 4 | 36 | 44 |" in out
     assert "2 -> 4 copies (2x): time per copy build" in out
+    assert "largest growth of the time per copy from 2 to 4 copies" in out
 
 
 def test_gradient_cost(tmp_path):
