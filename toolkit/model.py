@@ -324,30 +324,56 @@ class FinalizedModel:
         y = _vec([m._out_expr[n] for n in m._order["output"]])
         self.symbols = {"t": t, "x": x, "u": u, "p": p, "xdot": xdot, "y": y}
         args, names = [t, x, u, p], ["t", "x", "u", "p"]
-        fn = lambda kind, ins, outs, inames, onames: ca.Function(  # noqa: E731
-            f"{m.name}_{kind}", ins, outs, inames, onames
-        )
-        self.ode = fn("ode", args, [xdot], names, ["xdot"])
-        self.out = fn("out", args, [y], names, ["y"])
-        self.ode_jac = fn("ode_jac", args, [ca.jacobian(xdot, x), ca.jacobian(xdot, u)],
-                          names, ["dxdot_dx", "dxdot_du"])
-        self.out_jac = fn("out_jac", args, [ca.jacobian(y, x), ca.jacobian(y, u)],
-                          names, ["dy_dx", "dy_du"])
-        dx, du = ca.SX.sym("dx", x.numel()), ca.SX.sym("du", u.numel())
-        xu, dxu = ca.vertcat(x, u), ca.vertcat(dx, du)
-        self.ode_fwd = fn("ode_fwd", args + [dx, du], [ca.jtimes(xdot, xu, dxu)],
-                          names + ["dx", "du"], ["dxdot"])
-        self.out_fwd = fn("out_fwd", args + [dx, du], [ca.jtimes(y, xu, dxu)],
-                          names + ["dx", "du"], ["dy"])
-        xbar, ybar = ca.SX.sym("xdot_bar", xdot.numel()), ca.SX.sym("y_bar", y.numel())
-        adj_x = ca.jtimes(xdot, xu, xbar, True)
-        adj_y = ca.jtimes(y, xu, ybar, True)
-        nx = x.numel()
-        self.ode_adj = fn("ode_adj", args + [xbar], [adj_x[:nx], adj_x[nx:]],
-                          names + ["xdot_bar"], ["x_bar", "u_bar"])
-        self.out_adj = fn("out_adj", args + [ybar], [adj_y[:nx], adj_y[nx:]],
-                          names + ["y_bar"], ["x_bar", "u_bar"])
+        self.ode = ca.Function(f"{m.name}_ode", args, [xdot], names, ["xdot"])
+        self.out = ca.Function(f"{m.name}_out", args, [y], names, ["y"])
+        # the derivative functions are built on first use (shared by with_parameters copies):
+        # a model with thousands of outputs need not pay for dy/dx unless someone asks
+        self._derivatives = {}
         return self
+
+    def _derivative(self, kind: str) -> ca.Function:
+        cache = self._derivatives
+        if kind in cache:
+            return cache[kind]
+        sym = self.symbols
+        t, x, u, p, xdot, y = (sym[k] for k in ("t", "x", "u", "p", "xdot", "y"))
+        args, names = [t, x, u, p], ["t", "x", "u", "p"]
+        fn = lambda ins, outs, inames, onames: ca.Function(  # noqa: E731
+            f"{self.name}_{kind}", ins, outs, inames, onames)
+        expr = xdot if kind.startswith("ode") else y
+        xu = ca.vertcat(x, u)
+        if kind.endswith("_jac"):
+            f = fn(args, [ca.jacobian(expr, x), ca.jacobian(expr, u)], names,
+                   ["dxdot_dx", "dxdot_du"] if kind == "ode_jac" else ["dy_dx", "dy_du"])
+        elif kind.endswith("_fwd"):
+            dx, du = ca.SX.sym("dx", x.numel()), ca.SX.sym("du", u.numel())
+            f = fn(args + [dx, du], [ca.jtimes(expr, xu, ca.vertcat(dx, du))],
+                   names + ["dx", "du"], ["dxdot" if kind == "ode_fwd" else "dy"])
+        else:
+            bar_name = "xdot_bar" if kind == "ode_adj" else "y_bar"
+            bar = ca.SX.sym(bar_name, expr.numel())
+            adj = ca.jtimes(expr, xu, bar, True)
+            nx = x.numel()
+            f = fn(args + [bar], [adj[:nx], adj[nx:]], names + [bar_name], ["x_bar", "u_bar"])
+        cache[kind] = f
+        return f
+
+    ode_jac = property(lambda self: self._derivative("ode_jac"),
+                       doc="``(t, x, u, p) -> (dxdot_dx, dxdot_du)``")
+    out_jac = property(lambda self: self._derivative("out_jac"),
+                       doc="``(t, x, u, p) -> (dy_dx, dy_du)``")
+    ode_fwd = property(lambda self: self._derivative("ode_fwd"),
+                       doc="``(t, x, u, p, dx, du) -> dxdot`` (forward mode)")
+    out_fwd = property(lambda self: self._derivative("out_fwd"),
+                       doc="``(t, x, u, p, dx, du) -> dy`` (forward mode)")
+    ode_adj = property(lambda self: self._derivative("ode_adj"),
+                       doc="``(t, x, u, p, xdot_bar) -> (x_bar, u_bar)`` (reverse mode)")
+    out_adj = property(lambda self: self._derivative("out_adj"),
+                       doc="``(t, x, u, p, y_bar) -> (x_bar, u_bar)`` (reverse mode)")
+
+    def feedthrough(self) -> ca.Sparsity:
+        """The structure of dy/du: which outputs depend directly on which inputs."""
+        return ca.jacobian_sparsity(self.symbols["y"], self.symbols["u"])
 
     # --------------------------------------------------------------------------------- tables
     @property

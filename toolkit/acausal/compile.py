@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from toolkit.acausal.component import STATE_SELECT, TIME, Component, VarInfo, info_of
+from toolkit.acausal.component import COMPILER, STATE_SELECT, TIME, Component, VarInfo, info_of
 from toolkit.acausal.flatten import Equation, FlatSystem, flatten
 from toolkit.acausal.structure import (IndexReductionError, Matcher, dm_parts, max_matching,
                                        pantelides, tarjan)
@@ -153,53 +153,39 @@ class _Aliases:
         return True
 
 
-def _eliminate_aliases(flat: FlatSystem, known: ca.SX):
-    """Aliases out. Returns (kept variable indices, kept equations, substitution lists)."""
+def _eliminate_aliases(flat: FlatSystem, known: tuple):
+    """Aliases out. Returns (kept variable indices, kept equations, substitution lists).
+
+    Connection equations arrive as alias records and go straight into the union-find; the
+    other equations are examined in bulk (a handful of CasADi calls for the whole system, not
+    a few per equation): a row with one or two unknowns, no derivative, constant coefficients
+    and a constant (or known) remainder is an alias or a binding.
+    """
     uv = [fv.info for fv in flat.unknowns]
     n = len(uv)
     syms = [i.sym for i in uv]
+    index = {s.element_hash(): j for j, s in enumerate(syms)}
     differentiated = [i.der is not None for i in uv]
     rank = [(differentiated[j], STATE_SELECT.index(uv[j].state_select), uv[j].fixed, -j)
             for j in range(n)]
     al = _Aliases(n, rank)
-    x = _vec(syms)
-    ders = _vec(i.der for i in uv if i.der is not None)
-    res = _vec(q.residual for q in flat.equations)
-    sp_x = ca.jacobian_sparsity(res, x)
-    sp_d = ca.jacobian_sparsity(res, ders) if ders.numel() else None
-    rows = _rows_of(sp_x)
-    drows = _rows_of(sp_d) if sp_d is not None else [[] for _ in rows]
-    index = {s.element_hash(): j for j, s in enumerate(syms)}
     kept_eqs: list[Equation] = []
-    for q, row, drow in zip(flat.equations, rows, drows):
-        if drow or not 1 <= len(row) <= 2:
-            kept_eqs.append(q)
+    general: list[Equation] = []
+    for q in flat.equations:
+        if q.alias is None:
+            general.append(q)
             continue
-        e = q.residual
-        vs = [syms[j] for j in row]
-        jac = ca.jacobian(e, _vec(vs))
-        if not jac.is_constant():
-            kept_eqs.append(q)
-            continue
-        coef = [float(jac[0, k]) for k in range(len(vs))]
-        if any(abs(abs(c) - 1.0) > 0 for c in coef):
-            kept_eqs.append(q)
-            continue
-        rest = ca.simplify(e - sum(c * v for c, v in zip(coef, vs)))
-        done = False
-        if len(row) == 2:
-            if rest.is_zero():
-                done = al.union(row[0], row[1], -coef[1] / coef[0])
+        a, b, k = q.alias
+        ja = index.get(a.element_hash())
+        if b is None:
+            done = ja is not None and al.bind(ja, ca.SX(k))
         else:
-            # a = -rest/coef, a known expression (parameters, inputs, time, numbers)
-            j = row[0]
-            bad_der = differentiated[j] and ca.depends_on(rest, known[1]) if known[1].numel() \
-                else False
-            if not bad_der:
-                done = al.bind(j, -rest / coef[0])
+            jb = index.get(b.element_hash())
+            done = ja is not None and jb is not None and al.union(ja, jb, k)
         if not done:
-            kept_eqs.append(q)
-    # substitution of every eliminated variable (and its derivative)
+            kept_eqs.append(q.materialize())
+    if general:
+        kept_eqs += _bulk_aliases(general, syms, uv, differentiated, al, known)
     kept = []
     sub_from, sub_to = [], []
     alias_of: dict[int, tuple[int, float]] = {}
@@ -219,10 +205,10 @@ def _eliminate_aliases(flat: FlatSystem, known: ca.SX):
             uv[r].der = ca.SX.sym(f"der({syms[r].name()})")
     for j, (r, s) in alias_of.items():
         sub_from.append(syms[j])
-        sub_to.append(s * syms[r])
+        sub_to.append(syms[r] if s == 1.0 else s * syms[r])
         if uv[j].der is not None:
             sub_from.append(uv[j].der)
-            sub_to.append(s * uv[r].der)
+            sub_to.append(uv[r].der if s == 1.0 else s * uv[r].der)
     for j, b in bound_of.items():
         sub_from.append(syms[j])
         sub_to.append(b)
@@ -232,9 +218,63 @@ def _eliminate_aliases(flat: FlatSystem, known: ca.SX):
     if sub_from and kept_eqs:
         new = ca.substitute([_vec(q.residual for q in kept_eqs)], [_vec(sub_from)],
                             [_vec(sub_to)])[0]
-        for k, q in enumerate(kept_eqs):
-            q.residual = new[k]
+        for q, r in zip(kept_eqs, ca.vertsplit(new)):
+            q.residual = r
     return kept, kept_eqs, sub_from, sub_to, alias_of, bound_of
+
+
+def _bulk_aliases(eqs: list[Equation], syms: list, uv: list, differentiated: list,
+                  al: "_Aliases", known: tuple) -> list[Equation]:
+    """The equations of ``eqs`` that are not aliases or bindings (those go into ``al``)."""
+    x = _vec(syms)
+    ders = _vec(i.der for i in uv if i.der is not None)
+    kvec = _vec([known[0], known[1], known[2]])
+    res = _vec(q.residual for q in eqs)
+    rows = _rows_of(ca.jacobian_sparsity(res, x))
+    drows = _rows_of(ca.jacobian_sparsity(res, ders)) if ders.numel() else [[]] * len(rows)
+    cand = [r for r in range(len(eqs)) if not drows[r] and 1 <= len(rows[r]) <= 2]
+    if not cand:
+        return list(eqs)
+    rc = res[cand]
+    jc = ca.jacobian(rc, x)
+    rest = rc - ca.mtimes(jc, x)
+    everything = _vec([x, ders, kvec])
+    jnz = jc.nz[:] if jc.nnz() else ca.SX(0, 1)
+    jdep = _rows_of(ca.jacobian_sparsity(jnz, everything)) if jc.nnz() else []
+    rdep_x = _rows_of(ca.jacobian_sparsity(rest, _vec([x, ders])))
+    rdep_k = _rows_of(ca.jacobian_sparsity(rest, kvec))
+    zeros = ca.DM.zeros(everything.numel())
+    jval = np.array(ca.Function("alias_coefficients", [everything], [jnz])(zeros)).ravel()         if jc.nnz() else np.zeros(0)
+    rval = np.array(ca.Function("alias_remainders", [everything], [rest])(zeros)).ravel()
+    sp = jc.sparsity()
+    colind, rowidx = sp.colind(), sp.row()
+    coef: dict[int, list[tuple[int, float, bool]]] = {}
+    for c in range(sp.size2()):
+        for k in range(colind[c], colind[c + 1]):
+            coef.setdefault(rowidx[k], []).append((c, float(jval[k]), not jdep[k]))
+    keep = set(range(len(eqs)))
+    for i, r in enumerate(cand):
+        terms = coef.get(i, [])
+        if rdep_x[i] or not terms or not all(const for _, _, const in terms):
+            continue
+        done = False
+        if len(terms) == 2:
+            (ja, ca_, _), (jb, cb, _) = terms
+            if abs(abs(ca_) - 1) == 0 and abs(abs(cb) - 1) == 0 and not rdep_k[i]                     and rval[i] == 0.0:
+                done = al.union(ja, jb, -cb / ca_)
+        elif len(terms) == 1:
+            ja, c0, _ = terms[0]
+            if c0 != 0.0:
+                depends_on_input = bool(rdep_k[i]) and known[1].numel() and any(
+                    1 <= k <= known[1].numel() for k in rdep_k[i])
+                if not (differentiated[ja] and depends_on_input):
+                    value = ca.SX(-rval[i] / c0) if not rdep_k[i] else -rest[i] / c0
+                    done = al.bind(ja, value)
+        if done:
+            keep.discard(r)
+    return [eqs[r] for r in sorted(keep)]
+
+
 
 
 # ------------------------------------------------------------------------------- compile
@@ -848,5 +888,7 @@ def _der_unit(unit: str, order: int) -> str:
         return f"1/s{order if order > 1 else ''}"
     return f"{unit}/s{order if order > 1 else ''}"
 
+
+COMPILER[:] = [compile_component]
 
 __all__ = ["compile_component", "Structure"]

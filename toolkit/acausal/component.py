@@ -159,8 +159,11 @@ TIME = ca.SX.sym("time")
 
 def info_of(sym) -> VarInfo | None:
     """The registry entry of a declared scalar symbol, or None."""
-    if isinstance(sym, ca.SX) and sym.numel() == 1 and sym.is_symbolic():
-        return _REGISTRY.get(sym.element_hash())
+    if isinstance(sym, ca.SX):
+        try:
+            return _REGISTRY.get(sym.element_hash())
+        except RuntimeError:      # not a scalar
+            return None
     return None
 
 
@@ -173,6 +176,8 @@ def _as_sx(expr, where: str) -> ca.SX:
     if isinstance(expr, ca.MX):
         raise ModelError(f"{where} is a casadi MX expression; components are written with the SX "
                          "symbols of their declarations")
+    if isinstance(expr, ca.SX):
+        return expr
     try:
         return ca.SX(expr)
     except (NotImplementedError, TypeError, RuntimeError, ValueError):
@@ -588,11 +593,17 @@ class System(Component):
         object.__setattr__(self, "description", description)
 
 
+#: The compiler of components, registered by :mod:`toolkit.acausal.compile` when the package is
+#: imported (the compiler depends on this module, never the other way round).
+COMPILER: list = []
+
+
 def _finalize(self, name: str | None = None, **options):
     """Compile this component into a :class:`toolkit.model.FinalizedModel` (see
-    :func:`toolkit.acausal.compile.compile_component`)."""
-    from toolkit.acausal.compile import compile_component
-    return compile_component(self, name=name, **options)
+    :func:`toolkit.acausal.compile.compile_component` for the options)."""
+    if not COMPILER:
+        raise ModelError("the acausal compiler is not loaded: import toolkit.acausal")
+    return COMPILER[0](self, name=name, **options)
 
 
 Component.finalize = _finalize  # type: ignore[attr-defined]

@@ -20,11 +20,24 @@ from toolkit.errors import ModelError
 
 @dataclass
 class Equation:
-    """A residual equation ``residual == 0`` and where it came from."""
+    """A residual equation ``residual == 0`` and where it came from.
 
-    residual: ca.SX
+    A connection equation between two variables is kept as ``alias = (a, b, k)`` meaning
+    ``a = k*b`` (``b`` None: ``a = k``), and becomes an SX residual only if the alias
+    elimination cannot use it: building SX expressions is the cost that dominates flattening.
+    """
+
+    residual: ca.SX | None
     owner: str                  # the component's hierarchical name ('' for the root)
     origin: str                 # 'equation 2 of R1 (Resistor)', 'connect(a.p, b.n): potentials'
+    alias: tuple | None = None
+
+    def materialize(self) -> "Equation":
+        """Give an alias equation its residual."""
+        if self.residual is None:
+            a, b, k = self.alias
+            self.residual = a - (k if b is None else k * b)
+        return self
 
     def text(self, width: int = 70) -> str:
         s = str(self.residual)
@@ -132,12 +145,11 @@ def flatten(root: Component, name: str, description: str = "") -> FlatSystem:
     flat.equations += scope_eqs
     if bound:
         syms = [s for s, _ in bound]
+        own = [q for q in flat.equations if q.residual is not None]
         vdef, ex = ca.substitute_inplace(syms, [e for _, e in bound],
-                                         [ca.vertcat(*(q.residual for q in flat.equations))],
-                                         False)
-        res = ex[0]
-        for k, q in enumerate(flat.equations):
-            q.residual = res[k]
+                                         [ca.vertcat(*(q.residual for q in own))], False)
+        for q, r in zip(own, ca.vertsplit(ex[0])):
+            q.residual = r
     _check_symbols(flat)
     return flat
 
@@ -168,8 +180,9 @@ def _scope_equations(comp: Component, is_root: bool, sinks: set[int]) -> list[Eq
             if id(conn) in connected and child is not comp:
                 continue
             for f in conn.type.flows():
-                eqs.append(Equation(conn.symbols[f], comp.path(),
-                                    f"{conn.path() or conn.name} is not connected: zero flow {f}"))
+                eqs.append(Equation(None, comp.path(),
+                                    f"{conn.path() or conn.name} is not connected: zero flow {f}",
+                                    alias=(conn.symbols[f], None, 0.0)))
     return eqs
 
 
@@ -187,9 +200,14 @@ def _physical_set(comp: Component, members: list[ConnectorInstance]) -> list[Equ
     first, eqs = members[0], []
     for pot in first.type.potentials():
         for m in members[1:]:
-            eqs.append(Equation(m.symbols[pot] - first.symbols[pot], comp.path(),
-                                f"{where}: equal {pot}"))
+            eqs.append(Equation(None, comp.path(), f"{where}: equal {pot}",
+                                alias=(m.symbols[pot], first.symbols[pot], 1.0)))
     for flow in first.type.flows():
+        if len(members) == 2:
+            s0, s1 = (-1.0 if m.owner is comp else 1.0 for m in members)
+            eqs.append(Equation(None, comp.path(), f"{where}: {flow} sums to zero",
+                                alias=(members[1].symbols[flow], first.symbols[flow], -s0 * s1)))
+            continue
         total = 0
         for m in members:
             sign = -1 if m.owner is comp else 1
@@ -219,7 +237,8 @@ def _signal_set(comp: Component, members: list, sinks: set[int]) -> list[Equatio
         info = info_of(s)
         if info.kind == "input":
             sinks.add(s.element_hash())
-        eqs.append(Equation(s - src, comp.path(), f"connect({_label(src)}, {_label(s)})"))
+        eqs.append(Equation(None, comp.path(), f"connect({_label(src)}, {_label(s)})",
+                            alias=(s, src, 1.0)))
     return eqs
 
 
@@ -227,13 +246,14 @@ def _check_symbols(flat: FlatSystem) -> None:
     """Every symbol of every equation belongs to this system."""
     known = set(flat.names) | {TIME.element_hash()} | {
         fv.info.der.element_hash() for fv in flat.unknowns if fv.info.der is not None}
-    allres = ca.vertcat(*(q.residual for q in flat.equations)) if flat.equations else ca.SX(0, 1)
+    own = [q.residual for q in flat.equations if q.residual is not None]
+    allres = ca.vertcat(*own) if own else ca.SX(0, 1)
     strangers = [s for s in ca.symvar(allres) if s.element_hash() not in known]
     if not strangers:
         return
     s = strangers[0]
     for q in flat.equations:
-        if ca.depends_on(q.residual, s):
+        if q.residual is not None and ca.depends_on(q.residual, s):
             info = info_of(s)
             whose = ""
             if info is not None and isinstance(info.owner, Component):

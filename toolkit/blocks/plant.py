@@ -144,7 +144,7 @@ class PlantBlock(Block):
         if groups is None:
             groups = {"y": [v.name for v in m.outputs]} if m.ny else {}
         out_index = {v.name: v.index for v in m.outputs}
-        dy_du = m.out_jac.sparsity_out(1)
+        dy_du = m.feedthrough()
         ports = {}
         for port, group in groups.items():
             spec = self._spec(group)
