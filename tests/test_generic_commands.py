@@ -219,7 +219,8 @@ def test_an_unknown_model_lists_the_nearest_package_then_the_others(installed_ri
     assert code == 1
     assert "MODEL 'servo_p' is neither a known model (servo, servo_pi) nor FILE.py:FACTORY " \
         "(did you mean 'servo_pi'?); package cart_pole offers cart_pole, balance; package " \
-        "wheeled_robot offers wheeled_robot, fig1, fig1_controller (see toolkit list)" in err
+        "drivetrain offers drivetrain, speed_loop; package wheeled_robot offers wheeled_robot, " \
+        "fig1, fig1_controller (see toolkit list)" in err
 
 
 # -------------------------------------------------------------------------------- report

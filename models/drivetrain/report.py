@@ -10,8 +10,8 @@ under ``fmu/`` (a run's Rerun recording: ``toolkit simulate drivetrain:speed_loo
 3. the PI design of :mod:`toolkit.models.drivetrain.control` and the sampled loop's poles;
 4. every experiment of the package simulated with :func:`toolkit.simulate.simulate`: metrics
    and figures of the load speed, the armature current and the shaft torsion;
-5. the FMU check: the plant exported as an FMI 3 FMU, fmpy's validator, fmpy's Co-Simulation
-   and Model Exchange (CVode) runs against ``simulate``.
+5. the FMU check: the plant exported as an FMI 3 FMU, fmpy's validator, and fmpy's
+   Co-Simulation run against ``simulate_model`` (the tests also run its Model Exchange).
 
 Every number in the text comes from these runs; nothing random is unseeded and no time or path
 of the machine is written, so two runs give the same markdown.
@@ -116,39 +116,26 @@ class FmuCheck:
 
     path: Path
     problems: tuple[str, ...]
-    co_simulation: dict[str, float]     # RK4 at the same step as simulate_model
-    model_exchange: dict[str, float]    # CVode (rtol 1e-10) against RK4 at a tenth the step
+    max_difference: dict[str, float]    # fmpy's Co-Simulation (RK4) against simulate_model
 
 
 def fmu_check(out_dir: Path) -> FmuCheck:
     """Export the plant as an FMI 3 FMU (RK4 step :data:`FMU_STEP` for Co-Simulation), validate
-    it with fmpy, and run it in fmpy from rest with :data:`FMU_INPUTS`: Co-Simulation against
-    ``simulate_model`` at the same step, Model Exchange (CVode) against ``simulate_model`` with
-    ten RK4 substeps per sample."""
-    from fmpy import simulate_fmu
-    from fmpy.validation import validate_fmu
-
-    from toolkit.fmi.export import build_fmu
+    it, and run its Co-Simulation in fmpy from rest with the inputs held at
+    :data:`FMU_INPUTS` (their start values) against ``simulate_model`` at the same step."""
+    from toolkit.fmi.cosim import simulate_with_fmpy
+    from toolkit.fmi.export import build_fmu, validate_fmu
 
     plant = drivetrain_plant()
     duration = FMU_SAMPLES * FMU_STEP
     fmu = build_fmu(plant, 3, out_dir, fixed_step=FMU_STEP, stop_time=duration).path
-    problems = tuple(str(p) for p in validate_fmu(str(fmu)))
-    names = list(FMU_INPUTS)
-    signals = np.array([(t, *FMU_INPUTS.values()) for t in (0.0, duration)],
-                       dtype=[("time", float)] + [(n, float) for n in names])
-    differences = []
-    for kind, substeps, options in (("CoSimulation", 1, {}),
-                                    ("ModelExchange", 10, {"solver": "CVode",
-                                                           "relative_tolerance": 1e-10})):
-        ours = simulate_model(plant, duration=duration, sample_time=FMU_STEP, substeps=substeps,
-                              inputs=FMU_INPUTS)
-        res = simulate_fmu(str(fmu), fmi_type=kind, stop_time=duration,
-                           output_interval=FMU_STEP, input=signals, output=list(FMU_SIGNALS),
-                           **options)
-        differences.append({s: float(np.max(np.abs(res[s][:FMU_SAMPLES] - ours[s][:, 0])))
-                            for s in FMU_SIGNALS})
-    return FmuCheck(Path(fmu), problems, *differences)
+    problems = tuple(str(p) for p in validate_fmu(fmu))
+    ours = simulate_model(plant, duration=duration, sample_time=FMU_STEP, inputs=FMU_INPUTS)
+    res = simulate_with_fmpy(fmu, step_size=FMU_STEP, n_steps=FMU_SAMPLES,
+                             outputs=list(FMU_SIGNALS), start_values=FMU_INPUTS)
+    return FmuCheck(Path(fmu), problems,
+                    {s: float(np.max(np.abs(res[s][:FMU_SAMPLES, 0] - ours[s][:, 0])))
+                     for s in FMU_SIGNALS})
 
 
 # ------------------------------------------------------------------------------------ layout
@@ -295,19 +282,19 @@ def _write(out: Path) -> list[Path]:
 
     doc.heading("FMU")
     check = fmu_check(out / "fmu")
-    inputs = ", ".join(f"{k} = {number(v)}" for k, v in FMU_INPUTS.items())
+    units = {v.name: v.unit for v in drivetrain_plant().inputs}
+    inputs = ", ".join(f"{k} = {number(v)} {units[k]}" for k, v in FMU_INPUTS.items())
     doc.paragraph(f"The plant exported as an FMI 3 FMU ({doc.link(check.path, check.path.name)}"
                   "; Model Exchange and Co-Simulation). fmpy's `validate_fmu`: "
                   + ("no problems" if not check.problems else
                      f"{len(check.problems)} problems: " + "; ".join(check.problems))
-                  + f". Run from rest with {inputs} for {number(FMU_SAMPLES * FMU_STEP)} s; "
-                  "max |fmpy − simulate| per signal:")
-    doc.table(["signal", f"Co-Simulation (RK4, {FMU_STEP:g} s)",
-               "Model Exchange (CVode, rtol 1e-10)"],
-              [(f"`{s}`", number(check.co_simulation[s]), number(check.model_exchange[s]))
-               for s in FMU_SIGNALS], align=["l", "r", "r"])
+                  + f". Its Co-Simulation (RK4 at {FMU_STEP:g} s) run by fmpy from rest with "
+                  f"{inputs} for {number(FMU_SAMPLES * FMU_STEP)} s, against `simulate_model` "
+                  "at the same step, max |difference| per signal:")
+    doc.table(["signal", "max |fmpy − simulate|"],
+              [(f"`{s}`", number(check.max_difference[s])) for s in FMU_SIGNALS],
+              align=["l", "r"])
     written.append(check.path)
-
     return [doc.write(), *written]
 
 
