@@ -1,6 +1,6 @@
 """The drivetrain package: the acausal plant against its hand-derived ODE, the PI speed loop, and
-every generic command on it (list, simulate, export-fmu with fmpy, linearize, sweep, tune,
-report)."""
+every generic command on it (list, simulate with a Rerun recording and view, export-fmu with
+fmpy, linearize, sweep, tune, report)."""
 
 import re
 import tomllib
@@ -168,8 +168,11 @@ def test_toolkit_list_shows_the_drivetrain(capsys):
 
 def test_toolkit_simulate_runs_the_speed_loop_with_the_load_step(capsys, tmp_path):
     code, out, err = _run(capsys, "simulate", "drivetrain:speed_loop", "load_step", "--out",
-                          tmp_path, "--no-progress")
+                          tmp_path, "--rerun", "save", "--no-progress")
     assert code == 0, err
+    rrd = tmp_path / "speed_loop_load_step.rrd"
+    code, view, err = _run(capsys, "view", rrd, "--verify")
+    assert code == 0 and "rerun rrd verify accepts the file" in view, err
     assert "drivetrain:speed_loop, experiment load_step: diagram Drivetrain_speed_loop; 1 s " \
            "at 1 ms" in out
     res = SimResult.load(tmp_path / "speed_loop_load_step.npz")

@@ -20,13 +20,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from toolkit import metrics
 from toolkit.blocks import Gain, Integrator, PlantBlock, PortSpec, Saturation, Step, Sum
 from toolkit.diagram import Diagram
 from toolkit.errors import ExperimentError
 from toolkit.experiment import Experiment
-from toolkit import metrics
-from toolkit.open_loop import input_source
 from toolkit.models.drivetrain.plant import drivetrain_plant
+from toolkit.open_loop import input_source
+from toolkit.result import SimResult
 
 #: The load speed the reference steps to [rad/s] (motor: 200 rad/s, 1,910 rpm) and when [s].
 SPEED_REFERENCE = 20.0
@@ -113,8 +114,6 @@ def speed_loop(experiment: Experiment | None = None) -> Diagram:
 
 def _after(result, start: float, end: float = np.inf):
     """The part of ``result`` with start ≤ t < end [s] (same signals and metadata)."""
-    from toolkit.result import SimResult
-
     eps = 1e-9 * max(1.0, abs(start))
     keep = (result.time >= start - eps) & (result.time < end - eps)
     return SimResult(result.time[keep], {n: a[keep] for n, a in result.data.items()},

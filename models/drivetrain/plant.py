@@ -2,10 +2,10 @@
 
 A DC motor drives a load inertia through an ideal gear and an elastic shaft::
 
-    motor.v ─► ┌ DCMotor ─────────────────────────────┐
-               │ src ─ r ─ l ─ emf ═ rotor ═ flange   │ ═ gear ═ shaft ═ load ═ load_torque ◄─ load_torque.tau
-               │  └──── g (ground) ─┘                 │   (N:1)  (c, d)  (J)
-               └──────────────────────────────────────┘
+    motor.v ─► ┌ DCMotor ───────────────────────────┐
+               │ src ─ r ─ l ─ emf ═ rotor ═ flange │ ═ gear ═ shaft ═ load ═ load_torque
+               │  └──── g (ground) ─┘               │   (N:1)  (c, d)  (J)       ▲
+               └────────────────────────────────────┘                    load_torque.tau
 
 :class:`DCMotor` is a component of its own (armature circuit: SignalVoltage, Resistor, Inductor,
 EMF, Ground; rotor: Inertia) with the terminal voltage ``v`` as input and the rotor's ``flange``
