@@ -38,9 +38,8 @@ def chain(n: int):
     for k in range(n):
         spring = s.add(**{f"spring{k}": T.Spring(c=100.0 + k % 7)})
         mass = s.add(**{f"mass{k}": T.Mass(m=1.0 + (k % 3) * 0.1)})
-        damper = s.add(**{f"damper{k}": T.Damper(d=0.5)})
-        s.connect(prev, spring.flange_a, damper.flange_a)
-        s.connect(spring.flange_b, damper.flange_b, mass.flange_a)
+        s.connect(prev, spring.flange_a)
+        s.connect(spring.flange_b, mass.flange_a)
         prev = mass.flange_b
     s.connect(prev, s.force.flange)
     return s
@@ -71,14 +70,12 @@ def hand_chain(n: int):
     f = m.input("f", unit="N")
     cs = [m.parameter(f"c{k}", 100.0 + k % 7) for k in range(n)]
     ms = [m.parameter(f"m{k}", 1.0 + (k % 3) * 0.1) for k in range(n)]
-    ds = [m.parameter(f"d{k}", 0.5) for k in range(n)]
     s = [m.state(f"s{k}") for k in range(n)]
     v = [m.state(f"v{k}") for k in range(n)]
     for k in range(n):
-        left = (s[k] - (s[k - 1] if k else 0)), (v[k] - (v[k - 1] if k else 0))
-        pull = -(cs[k] * left[0] + ds[k] * left[1])
+        pull = -cs[k] * (s[k] - (s[k - 1] if k else 0))
         if k + 1 < n:
-            pull = pull + cs[k + 1] * (s[k + 1] - s[k]) + ds[k + 1] * (v[k + 1] - v[k])
+            pull = pull + cs[k + 1] * (s[k + 1] - s[k])
         else:
             pull = pull + f
         m.der(s[k], v[k])

@@ -556,6 +556,19 @@ class _Compiler:
         succ = [[m.match_col[c] for c in row if c != m.match_row[r]] for r, row in
                 enumerate(rows_w)]
         blocks = tarjan(len(self.eqs), succ)
+        # the coefficient of each equation in its matched variable, for all equations at once
+        # (one Jacobian instead of one per block), and which of them vary with the unknowns
+        wsyms = _vec(self.vars[j].sym for j in w)
+        diag_rows = list(range(len(self.eqs)))
+        diag_cols = [m.match_row[r] for r in diag_rows]
+        jac = ca.jacobian(_vec(q.residual for q in self.eqs), wsyms)
+        sp = jac.sparsity()
+        nz = [sp.get_nz(r, c) for r, c in zip(diag_rows, diag_cols)]
+        jnz = jac.nz[:] if jac.nnz() else ca.SX(0, 1)
+        own = _vec([jnz[k] if k >= 0 else ca.SX(0) for k in nz])
+        varies = _rows_of(ca.jacobian_sparsity(own, wsyms)) if own.numel() else []
+        self._coefficient = {r: (own[i], bool(varies[i]), wpos[w[diag_cols[i]]] in varies[i])
+                             for i, r in enumerate(diag_rows)}
         self.defs_syms: list[ca.SX] = []
         self.defs_exprs: list[ca.SX] = []
         self.block_info: list[dict] = []
@@ -572,14 +585,11 @@ class _Compiler:
         names = [self.vars[j].label() for j in var_ids]
         if len(var_ids) == 1:
             e, s = res[0], syms[0]
-            coef = ca.jacobian(e, s)
-            if not ca.depends_on(coef, s):
+            coef, varying, nonlinear = self._coefficient[eq_ids[0]]
+            if not nonlinear:
                 e0 = ca.substitute(e, s, ca.SX(0))
                 self._define(s, -e0 / coef if not coef.is_one() else -e0)
                 # a coefficient of other unknowns may vanish at run time (diagnosis)
-                varying = not coef.is_constant() and bool(ca.symvar(coef)) and any(
-                    info_of(v) is None or info_of(v).kind != "parameter"
-                    for v in ca.symvar(coef))
                 self.block_info.append(dict(size=1, kind="explicit", variables=names,
                                             eqs=eq_ids, vars=var_ids, varying=varying))
                 return
@@ -775,25 +785,28 @@ class _Compiler:
         names = fixed_names + [f"{st} = {start[k]:g} (its start value)" for k, st in
                                ((k, self._state_name(self.states[k])) for k in extra)]
         gv = _vec(eq)
-        f = ca.Function("init", [xs, self.u, self.p, TIME], [gv, ca.jacobian(gv, xs)])
-        x = start.copy()
-        for _ in range(50):
-            r, jac = f(x, u0, p0, 0.0)
-            r, jac = np.array(r).ravel(), np.array(jac)
-            if not np.all(np.isfinite(r)):
-                break
-            dx, *_ = np.linalg.lstsq(jac, r, rcond=None)
-            x = x - dx
-            if np.max(np.abs(dx), initial=0.0) <= 1e-13 * (1 + np.max(np.abs(x), initial=0)):
-                break
-        r = np.array(f(x, u0, p0, 0.0)[0]).ravel()
+        f = ca.Function("init", [xs, self.u, self.p, TIME], [gv])
+        # every state is matched to one fixed start or its own start value: a square system
+        # (redundant fixed starts are only checked), solved by Newton with a sparse LU
+        square = [r for r in range(len(eq)) if r >= len(fixed_rows) or m.match_row[r] != -1]
+        solve = ca.rootfinder("initial_values", "newton",
+                              ca.Function("g", [xs, _vec([self.u, self.p, TIME])],
+                                          [gv[square]]),
+                              {"linear_solver": "csparse", "error_on_fail": False,
+                               "abstol": 1e-13, "max_iter": 100})
+        x = np.array(solve(start, ca.vertcat(u0, p0, 0.0))).ravel()
+        r = np.array(f(x, u0, p0, 0.0)).ravel()
         scale = 1e-8 * (1 + np.abs([self._start_of(n) for n in names]))
-        bad = [names[k] for k in range(len(r)) if not (abs(r[k]) <= scale[k])]
+        bad = [k for k in range(len(r)) if not (abs(r[k]) <= scale[k])]
         if bad:
-            raise ModelError(f"{flat.name}: the fixed start values {', '.join(bad)} conflict "
-                             "(no state satisfies them all together with the equations); fix "
-                             "fewer of them (guess(...) instead of a number) or make them "
-                             "consistent")
+            # name the fixed starts that compete for the same states
+            involved = set(bad)
+            shared = {c for k in bad if k < len(rows) for c in rows[k]}
+            involved |= {k for k in range(len(fixed_rows)) if shared & set(rows[k])}
+            raise ModelError(f"{flat.name}: the fixed start values "
+                             f"{', '.join(names[k] for k in sorted(involved))} conflict (no "
+                             "state satisfies them all together with the equations); fix fewer "
+                             "of them (guess(...) instead of a number) or make them consistent")
         return x
 
     @staticmethod
