@@ -44,10 +44,8 @@ def _run(argv: list[str], folder: Path, what: str) -> subprocess.CompletedProces
     return res
 
 
-def test_the_walkthrough_runs_as_written(tmp_path):
-    blocks = _blocks(_section(README.read_text(encoding="utf-8"), WALKTHROUGH))
-    kinds = [kind for kind, _ in blocks]
-    assert kinds.count("sh") >= 2 and "python" in kinds and "toml" in kinds, kinds
+def _execute(blocks: list[tuple[str, str]], tmp_path: Path) -> str:
+    """Write the file blocks, then run the python blocks and the sh lines in order."""
     outputs = []
     for kind, body in blocks:
         header = FILE_HEADER.match(body.splitlines()[0])
@@ -68,7 +66,14 @@ def test_the_walkthrough_runs_as_written(tmp_path):
                     outputs.append(_run(shlex.split(command), tmp_path, repr(command)).stdout)
         else:
             pytest.fail(f"a {kind} block without a '# FILE' header line: {first!r}")
-    text = "\n".join(outputs)
+    return "\n".join(outputs)
+
+
+def test_the_walkthrough_runs_as_written(tmp_path):
+    blocks = _blocks(_section(README.read_text(encoding="utf-8"), WALKTHROUGH))
+    kinds = [kind for kind, _ in blocks]
+    assert kinds.count("sh") >= 2 and "python" in kinds and "toml" in kinds, kinds
+    text = _execute(blocks, tmp_path)
     # What the commands say they did, and what they wrote.
     assert "plant.position" in text                                  # the loop's signals
     assert "fmpy validation: no problems" in text                    # export-fmu
@@ -80,6 +85,16 @@ def test_the_walkthrough_runs_as_written(tmp_path):
                  "build/sweep/results.parquet", "build/sweep/summary.md",
                  "build/tune/tune_parameters.toml"):
         assert (tmp_path / path).is_file(), path
+
+
+def test_the_acausal_section_runs_as_written(tmp_path):
+    blocks = _blocks(_section(README.read_text(encoding="utf-8"),
+                              "## Model like Modelica: components and connectors"))
+    text = _execute(blocks, tmp_path)
+    assert "['l.i', " in text and "['v.v']" in text                  # states and the input
+    assert "fmpy validation: no problems" in text                    # export-fmu
+    assert "poles" in text                                           # linearize
+    assert (tmp_path / "build/fmu/DCMotor_fmi2.fmu").is_file()
 
 
 @pytest.mark.parametrize("heading", ["## The Model API in five lines", "## Block diagrams"])
