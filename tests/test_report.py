@@ -179,6 +179,25 @@ def test_two_reproductions_give_byte_identical_metrics(tiny):
         reproduction.metrics_document(second), digits=None)
 
 
+#: What the toolkit's Vulkan probe says on a machine without a usable driver: the bare machine
+#: (no loader libvulkan.so.1) or a loader whose driver is hidden (VK_ICD_FILENAMES).
+NO_VULKAN_REASONS = ("the Vulkan loader libvulkan.so.1 is not installed",
+                     "the Vulkan loader finds no driver, VK_ERROR_INCOMPATIBLE_DRIVER",
+                     "the Vulkan loader finds no driver, VK_ERROR_INITIALIZATION_FAILED")
+
+
+def hide_vulkan_driver(monkeypatch) -> str:
+    """Hide any Vulkan driver from the viewer (a bare machine has none anyway); the one-line
+    problem the toolkit's own probe reports for this machine then."""
+    from toolkit.viz.rerun import VULKAN_PACKAGE, renderer_problem
+
+    monkeypatch.setenv("VK_ICD_FILENAMES", "/nonexistent")
+    problem = renderer_problem()
+    assert problem in [f"no Vulkan driver for the headless viewer ({reason}); install one, "
+                       f"e.g. `apt-get install {VULKAN_PACKAGE}`" for reason in NO_VULKAN_REASONS]
+    return problem
+
+
 def test_without_vulkan_the_report_says_in_one_line_that_the_picture_is_missing(
         tiny, tmp_path, monkeypatch):
     from toolkit.viz import rerun as rerun_viz
@@ -192,14 +211,12 @@ def test_without_vulkan_the_report_says_in_one_line_that_the_picture_is_missing(
         m.setattr(rerun_viz, "screenshot", earlier_screenshot)
         reproduction.write_report(out, tiny)
     assert (out / "figures" / VIEWER_FIGURE).is_file()
-    monkeypatch.setenv("VK_ICD_FILENAMES", "/nonexistent")   # now the loader finds no driver
+    problem = hide_vulkan_driver(monkeypatch)
     written = reproduction.write_report(out, tiny)
     text = written.markdown.read_text(encoding="utf-8")
     missing = [line for line in text.splitlines() if "No viewer screenshot" in line]
-    assert missing == [
-        "No viewer screenshot in this report: no Vulkan driver for the headless viewer (the "
-        "Vulkan loader finds no driver, VK_ERROR_INCOMPATIBLE_DRIVER); install one, e.g. "
-        "`apt-get install mesa-vulkan-drivers`, and run `toolkit report` again."]
+    assert missing == [f"No viewer screenshot in this report: {problem}, and run `toolkit "
+                       "report` again."]
     assert written.recordings.message == missing[0]
     # the stale picture is gone and nothing links to it
     assert not (out / "figures" / VIEWER_FIGURE).exists() and VIEWER_FIGURE not in text
