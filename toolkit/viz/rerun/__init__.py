@@ -10,7 +10,8 @@ unit, one series per signal component, events where a discrete signal switches).
   and map shapes, :func:`default_layout` (no rerun calls);
 * :mod:`.recording` — one run's entities and the blueprint;
 * :mod:`.live` — :class:`LiveSink`, :func:`log_results`, the ``--rerun`` option;
-* :mod:`.viewer` — targets and URLs, :func:`verify`, :func:`open_viewer`, :func:`screenshot`.
+* :mod:`.viewer` — targets and URLs, :func:`verify`, :func:`open_viewer`, :func:`screenshot`,
+  :func:`recording_digest` (what a recording holds, without Rerun's ids and times).
 
 Entity paths::
 
@@ -41,15 +42,16 @@ from .live import LiveSink, add_rerun_arguments, log_results, sink_from_args
 from .recording import RUN_COLOURS, SIM_TIME, STEP
 from .viewer import (DEFAULT_URL, MODES, PROBE_TIMEOUT, VULKAN_PACKAGE, NoRendererError,
                      RerunTarget, check_complete, has_display, normalise_url, open_viewer,
-                     parse_target, renderer_problem, rerun_executable, same_picture,
-                     screenshot, verify, viewer_listening)
+                     parse_target, recording_digest, renderer_problem, rerun_executable,
+                     same_picture, screenshot, verify, viewer_listening)
 
 __all__ = [
     "Body", "DEFAULT_URL", "LiveSink", "MAX_DISCRETE_VALUES", "MODES", "MapArrows", "MapBoxes",
     "MapLayout", "MapPoints", "MapStrips", "NoRendererError", "PROBE_TIMEOUT", "Panel",
     "RUN_COLOURS", "RerunError", "RerunLayout", "RerunTarget", "SIM_TIME", "STEP", "Series",
     "VULKAN_PACKAGE", "add_rerun_arguments", "check_complete", "default_layout", "has_display",
-    "log_results", "normalise_url", "open_viewer", "parse_target", "renderer_problem",
+    "log_results", "normalise_url", "open_viewer", "parse_target", "recording_digest",
+    "renderer_problem",
     "rerun_executable", "same_picture", "screenshot", "sink_from_args", "verify", "viewer",
     "viewer_listening",
 ]

@@ -10,6 +10,7 @@ run is one chunk); :func:`blueprint` arranges what the runs logged. Entity paths
 
 from __future__ import annotations
 
+import uuid
 from typing import Mapping, NamedTuple, Sequence
 
 import numpy as np
@@ -436,10 +437,28 @@ def blueprint(layout: RerunLayout, runs: Sequence[RunLog],
         right = rrb.Tabs(*tabs, active_tab=0) if tabs else rrb.TextLogView(origin="/events")
         root = rrb.Horizontal(rrb.Vertical(_map_view(layout.map, runs, scene_box), events,
                                            row_shares=[4, 1]), right, column_shares=[2, 3])
+    _stable_ids(root, repr(([(r.slug, tuple(r.panel_units), r.has_trajectory) for r in runs],
+                            scene_box is None)))
     return rrb.Blueprint(root, rrb.TimePanel(timeline=SIM_TIME, play_state="following",
                                              state="collapsed"),
                          rrb.BlueprintPanel(state="collapsed"),
                          rrb.SelectionPanel(state="collapsed"))
+
+
+#: Namespace of the blueprint's view and container ids (:func:`_stable_ids`).
+_BLUEPRINT_IDS = uuid.UUID("5b0c1f3e-7d52-4c8e-9a61-2f4e8d0b7a39")
+
+
+def _stable_ids(item, seed: str, position: str = "root") -> None:
+    """Give the views and containers of a blueprint tree ids made from ``seed`` (what the
+    blueprint shows) and their position in the tree. Rerun draws random ids, so two
+    recordings of the same runs would differ (see :func:`~toolkit.viz.rerun.viewer.
+    recording_digest`); a blueprint for other runs gets other ids, so one sent later into the
+    same recording leaves nothing of an earlier one in its views."""
+    item.id = uuid.uuid5(_BLUEPRINT_IDS, f"{seed}/{position}")
+    if isinstance(item, rrb.Container):
+        for i, child in enumerate(item.contents):
+            _stable_ids(child, seed, f"{position}/{i}")
 
 
 def _map_view(lay: MapLayout, runs: Sequence[RunLog], scene_box: Extent | None):

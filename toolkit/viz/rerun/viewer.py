@@ -8,6 +8,7 @@ renderer check that explains a machine without Vulkan.
 from __future__ import annotations
 
 import functools
+import hashlib
 import importlib.util
 import io
 import os
@@ -24,6 +25,8 @@ from typing import NamedTuple
 from urllib.parse import urlparse
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
 from rerun.chunk import RrdReader
 
 from toolkit.errors import RerunError
@@ -166,6 +169,92 @@ def check_complete(rrd: Path | str) -> Path:
                          f"finished recording has: cut short, or its writer did not finish); "
                          f"{again}")
     return rrd
+
+
+#: Columns of a recording that say when it was written, not what it holds.
+_WALL_CLOCK_COLUMNS = ("log_time", "RecordingInfo:start_time")
+#: Mantissa bits of a float64 (of 52) and a float32 (of 23) that :func:`recording_digest`
+#: keeps: about 7 and 5 significant digits, far below what a picture shows, far above the
+#: last-bit differences of the same computation on two machines.
+_DIGEST_BITS = {64: 22, 32: 16}
+
+
+def recording_digest(rrd: Path | str) -> str:
+    """A SHA-256 of what a recording holds, the same for two recordings of the same data.
+
+    A ``.rrd`` file is not byte-identical between two writes of the same runs: Rerun gives
+    every recording, chunk and row a fresh id, stamps the recording's start time and the
+    blueprint's ``log_time``, and batches logged rows into chunks as they come. The digest
+    covers the decoded content instead: per store (recording, blueprint), entity path,
+    timelines and component, the logged cells with their index values, in logging order,
+    independent of how rows were grouped into chunks; row and chunk ids and wall-clock columns
+    are left out. Floats keep :data:`_DIGEST_BITS` of their mantissa (rounded), so a
+    last-bit difference between machines does not change it. Blueprint ids are part of the
+    content: :func:`~toolkit.viz.rerun.recording.blueprint` makes them stable.
+    """
+    rrd = check_complete(rrd)
+    reader = RrdReader(rrd)
+    cells: dict[tuple, list[list[pa.Array]]] = {}
+    for store in reader.recordings() + reader.blueprints():
+        for chunk in reader.stream(store=store):
+            batch = chunk.to_record_batch()
+            fields = [(f, batch.column(i)) for i, f in enumerate(batch.schema)
+                      if f.name not in _WALL_CLOCK_COLUMNS]
+            kind = {f.name: (f.metadata or {}).get(b"rerun:kind", b"").decode()
+                    for f, _ in fields}
+            index = [(f, c) for f, c in fields if kind[f.name] == "index"]
+            for f, column in fields:
+                if kind[f.name] != "data":
+                    continue
+                logged = column.is_valid()
+                key = (store.kind, chunk.entity_path, tuple(i.name for i, _ in index), f.name,
+                       str(f.type))
+                cells.setdefault(key, []).append(
+                    [c.filter(logged) for _, c in index] + [column.filter(logged)])
+    digest = hashlib.sha256(b"toolkit.RecordingDigest/1")
+    for key in sorted(cells):
+        digest.update(repr(key).encode())
+        for parts in zip(*cells[key]):
+            _digest_array(digest, pa.concat_arrays(list(parts)))
+    return digest.hexdigest()
+
+
+def _digest_array(digest, array) -> None:
+    """Feed an Arrow array's values (nulls, lengths, leaves; floats rounded) into ``digest``."""
+    kind = array.type
+    digest.update(f"{kind}:{len(array)}".encode())
+    digest.update(np.asarray(array.is_valid(), dtype=np.uint8).tobytes())
+    if pa.types.is_floating(kind):
+        values = np.asarray(array.fill_null(0).to_numpy(zero_copy_only=False))
+        width = values.dtype.itemsize * 8
+        if width in _DIGEST_BITS:   # round half up in the mantissa's kept bits
+            drop = {64: 52, 32: 23}[width] - _DIGEST_BITS[width]
+            unsigned = np.dtype(f"u{width // 8}")
+            bits = values.view(unsigned).copy()
+            finite = np.isfinite(values)
+            half, keep = unsigned.type(1 << (drop - 1)), unsigned.type(~((1 << drop) - 1)
+                                                                       % (1 << width))
+            bits[finite] = (bits[finite] + half) & keep
+            values = bits
+        digest.update(values.tobytes())
+    elif pa.types.is_boolean(kind):
+        digest.update(np.asarray(array.fill_null(False), dtype=np.uint8).tobytes())
+    elif pa.types.is_integer(kind) or pa.types.is_temporal(kind):
+        if pa.types.is_temporal(kind):
+            array = array.cast(pa.int64())
+        digest.update(np.asarray(array.fill_null(0).to_numpy(zero_copy_only=False)).tobytes())
+    elif pa.types.is_list(kind) or pa.types.is_large_list(kind) \
+            or pa.types.is_fixed_size_list(kind):
+        lengths = (pc.list_value_length(array).fill_null(0) if len(array)
+                   else pa.array([], pa.int64()))
+        digest.update(np.asarray(lengths.to_numpy(zero_copy_only=False),
+                                 dtype=np.int64).tobytes())
+        _digest_array(digest, array.flatten())
+    elif pa.types.is_struct(kind):
+        for field in array.flatten():
+            _digest_array(digest, field)
+    else:   # strings, binary, unions: small columns
+        digest.update(repr(array.to_pylist()).encode())
 
 
 def verify(rrd: Path | str, timeout: float = 60.0) -> None:
