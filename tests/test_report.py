@@ -16,6 +16,7 @@ from toolkit.models.wheeled_robot import fig1, reproduction
 from toolkit.report import (FAIL, MARKER_NAME, PASS, TESTED, Check, Document, ReportError,
                             ReportFolder, broken_links, compare_numbers, csv_text, json_text,
                             markdown_links, markdown_table, write_csv, write_json)
+from toolkit.viz import rerun as rerun_viz
 
 SCALE = 0.1
 
@@ -33,6 +34,8 @@ EXTRA_FIGURES = (
        "sweep_E3_IAE_sum.png", "sweep_E3_ess_norm.png", "robustness.png"])
 #: The headless viewer's picture: in the report wherever a Vulkan driver is installed.
 VIEWER_FIGURE = f"rerun_{reproduction.SCREENSHOT_SCENARIO}.png"
+#: Beside it, the digest of the recording it shows.
+VIEWER_SOURCE = f"rerun_{reproduction.SCREENSHOT_SCENARIO}.json"
 
 
 @pytest.fixture(scope="module")
@@ -71,6 +74,13 @@ def test_progress_per_run_and_printed_summary(run_report):
     assert re.search(r"^Tier B \(paper claims, not gating\): ", stdout, re.M)
     assert re.search(r"^  B11  (PASS|FAIL|N/A) ", stdout, re.M)
     assert f"{n} runs in " in stdout and "(durations scaled by 0.1)" in stdout
+    # wall times on the console and under the build folder, never in the report
+    timings = reproduction.timings_file()
+    assert re.search(rf"toolkit report: wall times \(not in the report; also in "
+                     rf"{re.escape(str(timings))}\): plant and FMUs [\d.]+ s, runs [\d.]+ s, "
+                     rf"figures [\d.]+ s", stderr)
+    assert set(json.loads(timings.read_text(encoding="utf-8"))["seconds"]) >= {
+        "plant and FMUs", "runs", "figures", "robustness section"}
 
 
 def test_controllers_are_the_diagram_configurations():
@@ -81,12 +91,15 @@ def test_every_figure_and_table_exists(report, vulkan):
     out, code = report
     assert code == 0          # shortened runs never gate, even where A8 cannot hold
     figures = out / "figures"
-    expected = PAPER_FIGURES + EXTRA_FIGURES + ([VIEWER_FIGURE] if vulkan else [])
+    expected = PAPER_FIGURES + EXTRA_FIGURES + ([VIEWER_FIGURE, VIEWER_SOURCE] if vulkan else [])
     for name in expected:
         path = figures / name
-        assert path.is_file() and path.stat().st_size > 1000, name
+        assert path.is_file() and path.stat().st_size > (100 if name == VIEWER_SOURCE
+                                                          else 1000), name
         if name.endswith(".png"):
             assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+        elif name.endswith(".json"):
+            assert json.loads(path.read_text(encoding="utf-8"))["image"] == VIEWER_FIGURE
         else:
             assert path.read_text(encoding="utf-8").lstrip().startswith(("<?xml", "<svg")), name
     assert sorted(p.name for p in figures.iterdir()) == sorted(expected)
@@ -198,28 +211,70 @@ def hide_vulkan_driver(monkeypatch) -> str:
     return problem
 
 
-def test_without_vulkan_the_report_says_in_one_line_that_the_picture_is_missing(
-        tiny, tmp_path, monkeypatch):
-    from toolkit.viz import rerun as rerun_viz
-
-    def earlier_screenshot(rrd, png, **options):
+def earlier_report(out, tiny, monkeypatch):
+    """A report written where a Vulkan driver was: its screenshot (a stand-in picture) and the
+    digest of the recording it shows beside it."""
+    def screenshot(rrd, png, **options):
         png.write_bytes(b"\x89PNG\r\n\x1a\n an earlier machine's picture")
         return png
 
+    with monkeypatch.context() as m:
+        m.setattr(rerun_viz, "screenshot", screenshot)
+        return reproduction.write_report(out, tiny)
+
+
+def folder_bytes(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_a_report_written_twice_is_byte_identical_and_holds_no_wall_times(
+        tiny, tmp_path, monkeypatch):
     out = tmp_path / "reports"
-    with monkeypatch.context() as m:   # an earlier report, written where a driver was
-        m.setattr(rerun_viz, "screenshot", earlier_screenshot)
-        reproduction.write_report(out, tiny)
-    assert (out / "figures" / VIEWER_FIGURE).is_file()
+    first = earlier_report(out, tiny, monkeypatch)
+    files = folder_bytes(out)
+    assert f"figures/{VIEWER_FIGURE}" in files and f"figures/{VIEWER_SOURCE}" in files
+    assert json.loads(files[f"figures/{VIEWER_SOURCE}"])["recording_digest"] == \
+        rerun_viz.recording_digest(first.recordings.files[reproduction.SCREENSHOT_SCENARIO])
+    second = earlier_report(out, tiny, monkeypatch)
+    # Every recording is written anew (fresh Rerun ids and times), the report is the same.
+    assert folder_bytes(out) == files
+    text = files[reproduction.REPORT_NAME].decode("utf-8")
+    assert not re.search(r"\btook \d|\(seed \d+, \d", text)
+    # The wall times are on the console and in an untracked file under the build folder.
+    timings = json.loads(reproduction.timings_file().read_text(encoding="utf-8"))
+    assert timings["seconds"] == pytest.approx(second.timings, abs=1e-3)
+    assert set(second.timings) >= {
+        "figures", "Rerun recordings and screenshot", "robustness section"}
+    assert any(k.startswith("robustness Monte Carlo E4") for k in second.timings)
+
+
+def test_without_vulkan_the_screenshot_stays_until_its_recording_changes(tiny, tmp_path,
+                                                                          monkeypatch):
+    """Without a driver the screenshot of an unchanged recording stays as it is; once the
+    recording differs from the one it was rendered from, one line says the picture is
+    missing (the line the toolkit's own probe gives for this machine)."""
+    out = tmp_path / "reports"
+    earlier_report(out, tiny, monkeypatch)
+    before = folder_bytes(out)
     problem = hide_vulkan_driver(monkeypatch)
+    written = reproduction.write_report(out, tiny)
+    assert written.recordings.kept and written.recordings.message == ""
+    assert folder_bytes(out) == before       # picture, digest and the report's text unchanged
+    assert f"figures/{VIEWER_FIGURE}" in markdown_links(written.markdown.read_text("utf-8"))
+    # The picture was rendered from another recording than the one written now.
+    source = out / "figures" / VIEWER_SOURCE
+    stored = json.loads(source.read_text(encoding="utf-8"))
+    source.write_text(json.dumps({**stored, "recording_digest": "0" * 64}), encoding="utf-8")
     written = reproduction.write_report(out, tiny)
     text = written.markdown.read_text(encoding="utf-8")
     missing = [line for line in text.splitlines() if "No viewer screenshot" in line]
     assert missing == [f"No viewer screenshot in this report: {problem}, and run `toolkit "
                        "report` again."]
-    assert written.recordings.message == missing[0]
+    assert written.recordings.message == missing[0] and not written.recordings.kept
     # the stale picture is gone and nothing links to it
     assert not (out / "figures" / VIEWER_FIGURE).exists() and VIEWER_FIGURE not in text
+    assert not source.exists() and VIEWER_SOURCE not in text
     assert set(written.recordings.files) == set(reproduction.SCENARIOS)
     assert all(p.is_file() for p in written.recordings.files.values())
     assert broken_links(written.markdown) == []
@@ -270,7 +325,8 @@ def test_a_tier_a_failure_on_full_runs_sets_the_exit_status(tiny, tmp_path, monk
                                + tiny.tier_a[8:])
     monkeypatch.setattr(reproduction, "reproduce", lambda *args, **kwargs: full)
     monkeypatch.setattr("toolkit.models.wheeled_robot.tuning.IN_REPORT", False)   # minutes
-    assert cli.main(["report", "--no-rerun", "--out", str(tmp_path / "r")]) == 1
+    assert cli.main(["report", "--no-rerun", "--mc-runs", "2", "--out",
+                     str(tmp_path / "r")]) == 1
     assert "  A8   FAIL   E3 and E4 limits" in capsys.readouterr().out
     assert (tmp_path / "r" / reproduction.REPORT_NAME).is_file()   # written all the same
 

@@ -64,8 +64,8 @@ def _tuned(controller: str, names, paper, tuned, held=()) -> tuning.Tuned:
                         ("non-smooth blocks: fuzzy_position (fmin)",), tuple(held))
 
 
-def test_section_renders_from_a_result_object(tmp_path: Path):
-    result = tuning.TuningResult(
+def _result(cached: bool = True, seconds: float = 3.0) -> tuning.TuningResult:
+    return tuning.TuningResult(
         {"enn_fpd": _tuned("enn_fpd", ["enn_position.eta"], [0.002], [0.0071]),
          "pd": _tuned("pd", ["fuzzy_position.K_P0[0]", "enn_position.enable"], [3000.0, 0.0],
                       [4200.0, 0.0], held=["enn_position.enable"])},
@@ -73,19 +73,36 @@ def test_section_renders_from_a_result_object(tmp_path: Path):
          Check("B5", "E1 heading oscillation", PASS, "")],
         [Check("B1", "E1 |e_ss| halves", PASS, "ratio 0.4"),
          Check("B5", "E1 heading oscillation", FAIL, "ENN+fuzzy 0.2, PD 0.1")],
-        1.0, True, 3.0)
+        1.0, cached, seconds)
+
+
+def test_section_renders_from_a_result_object(tmp_path: Path):
     doc = Document(tmp_path / "r.md", "r")
-    tuning.section_markdown(result, doc)
+    tuning.section_markdown(_result(), doc)
     text = doc.text()
     assert "| B1 | E1 |e_ss| halves |" in text.replace("\\|", "|")
     assert f"{FAIL} | {PASS}" in text and f"{PASS} | {FAIL}" in text
     assert "B1 fail → pass" in text.replace(FAIL, "fail").replace(PASS, "pass")
     assert "`enn_position.eta` | 0.002 | 0.0071" in text
     assert "`fuzzy_position.K_P0[0]` | 3000 | 4200" in text
-    assert "-25.0 %" in text and "read from the cache" in text
+    assert "-25.0 %" in text and "cached in `build/wr_tuning`" in text
     assert "Held by the configuration (bounds min = max): PD `enn_position.enable` = 0" in text
     assert "| `enn_position.enable` |" not in text
     assert "Still failing with the best values found: B5" in text
+
+
+def test_the_section_holds_no_wall_time_and_not_whether_the_cache_answered(tmp_path: Path):
+    texts = []
+    for cached, seconds, tuned_seconds in ((True, 3.0, 30.0), (False, 181.0, 126.0)):
+        result = _result(cached, seconds)
+        result.tuned = {c: dataclasses.replace(t, seconds=tuned_seconds)
+                        for c, t in result.tuned.items()}
+        doc = Document(tmp_path / "r.md", "r")
+        tuning.section_markdown(result, doc)
+        texts.append(doc.text())
+    assert texts[0] == texts[1]
+    assert "took" not in texts[0] and "time [s]" not in texts[0]
+    assert "computed" not in texts[0] and "read from the cache" not in texts[0]
 
 
 def test_cache_key_follows_the_spec_text():

@@ -455,10 +455,14 @@ def run_report(args: argparse.Namespace) -> int:
     kinds = [a["kind"] for a in plant.manifest["artefacts"]]
     notify(f"plant {plant.plant.name} built in {plant.out_dir}: "
            f"{kinds.count('fmu')} FMUs, C sources and library (manifest.json)")
+    timings = {"plant and FMUs": time.perf_counter() - started}
     rep = reproduction.reproduce(scale, progress=True, notify=notify)
+    timings["runs"] = time.perf_counter() - started - timings["plant and FMUs"]
     written = reproduction.write_report(out, rep, rerun=not args.no_rerun, notify=notify,
-                                        mc_runs=args.mc_runs)
+                                        mc_runs=args.mc_runs, timings=timings)
     elapsed = time.perf_counter() - started
+    notify(f"wall times (not in the report; also in {reproduction.timings_file()}): "
+           + ", ".join(f"{name} {seconds:.1f} s" for name, seconds in written.timings.items()))
     lines = [f"plant: {plant.out_dir} (C, shared library, FMI 2.0 and 3.0 FMUs)",
              f"report: {written.markdown}"]
     if written.recordings is not None:

@@ -55,10 +55,12 @@ from .reproduction_runs import (BASELINE, BODY_CLEAR, CONTROLLER_LABELS, CONTROL
                                 REPEAT_SCENARIO, SCENARIOS, Reproduction, RunSpec, Sweep,
                                 _identical, body_clear_plan, run_plan, scaled_duration, sweep_key)
 from .reproduction_write import (FIGURES_DIR, METRICS_CSV, METRICS_FORMAT, METRICS_JSON,
-                                 MODEL_DOCUMENT, REPORT_NAME, SCREENSHOT_SCENARIO, TABLE_KEYS,
+                                 MODEL_DOCUMENT, REPORT_NAME, SCREENSHOT_NAME,
+                                 SCREENSHOT_SCENARIO, SCREENSHOT_SOURCE_NAME, TABLE_KEYS,
                                  Recordings, WrittenReport, _verdict_rows, body_rows,
                                  metrics_document, metrics_rows, recordings_dir,
-                                 write_recordings, write_report)
+                                 screenshot_source, shown_recording, timings_file,
+                                 write_recordings, write_report, write_timings)
 from .scenario import DEFAULT_OPTIONS, load_scenario
 
 

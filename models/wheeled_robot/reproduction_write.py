@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import math
-from dataclasses import dataclass
+import shutil
+import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
@@ -41,15 +44,54 @@ METRICS_FORMAT = "toolkit.PaperReproductionMetrics/1"
 # ---------------------------------------------------------------------------------- Rerun
 #: Scenario whose recording the report shows as a headless screenshot of the Rerun viewer.
 SCREENSHOT_SCENARIO = "E4"
+#: The screenshot, and beside it the digest of the recording it shows (in the figures folder).
+SCREENSHOT_NAME = f"rerun_{SCREENSHOT_SCENARIO}.png"
+SCREENSHOT_SOURCE_NAME = f"rerun_{SCREENSHOT_SCENARIO}.json"
+SCREENSHOT_SOURCE_FORMAT = "toolkit.ScreenshotSource/1"
 
 
 @dataclass(frozen=True)
 class Recordings:
-    """Rerun recordings of the report (one per scenario, under build/) and the screenshot."""
+    """Rerun recordings of the report (one per scenario, under build/) and the screenshot,
+    with ``source``, the file beside it that names the recording it shows (its digest);
+    ``kept`` when the viewer could not render and the previous screenshot shows the same
+    recording."""
 
     files: dict[str, Path]
     screenshot: Path | None
     message: str
+    source: Path | None = None
+    kept: bool = False
+
+
+def screenshot_source(png: Path, rrd: Path, digest: str) -> Path:
+    """Write the JSON beside ``png`` naming the recording it was rendered from; returns it.
+
+    ``digest`` is :func:`toolkit.viz.rerun.recording_digest` of ``rrd`` (a ``.rrd`` file is
+    never byte-identical between two writes of the same runs: Rerun stamps fresh ids and
+    times into it; the digest covers what it holds)."""
+    return write_json(png.with_name(SCREENSHOT_SOURCE_NAME), {
+        "format": SCREENSHOT_SOURCE_FORMAT, "image": png.name, "recording": rrd.name,
+        "recording_digest": digest,
+        "digest_of": "the recording's decoded content: every logged cell with its timelines, "
+                     "without Rerun's ids and wall-clock times, floats rounded to about 7 "
+                     "significant digits (toolkit.viz.rerun.recording_digest)"})
+
+
+def shown_recording(figures: Path | None) -> str | None:
+    """The digest of the recording the screenshot in ``figures`` shows (None: no screenshot,
+    or no readable record of its recording beside it)."""
+    if figures is None or not (figures / SCREENSHOT_NAME).is_file():
+        return None
+    try:
+        data = json.loads((figures / SCREENSHOT_SOURCE_NAME).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(data, dict) or data.get("format") != SCREENSHOT_SOURCE_FORMAT \
+            or data.get("image") != SCREENSHOT_NAME:
+        return None
+    digest = data.get("recording_digest")
+    return digest if isinstance(digest, str) else None
 
 
 def recordings_dir() -> Path:
@@ -60,12 +102,14 @@ def recordings_dir() -> Path:
 def write_recordings(rep: Reproduction, figures: Path, *, previous: Path | None = None,
                      notify: Callable[[str], None] | None = None) -> Recordings:
     """One recording per scenario (all four controllers side by side), and a headless
-    screenshot of the viewer showing :data:`SCREENSHOT_SCENARIO` into ``figures``.
+    screenshot of the viewer showing :data:`SCREENSHOT_SCENARIO` into ``figures``, with the
+    digest of that recording beside it (:func:`screenshot_source`).
 
-    A machine on which the viewer cannot render (no Vulkan driver) or whose viewer fails gets
-    no screenshot; the reason, in one line, is returned for the report. A screenshot showing
-    the same picture as the one in the ``previous`` figures folder keeps its bytes (renderers
-    differ in single pixels between machines). Failing to write a recording is an error.
+    A screenshot showing the same picture as the one in the ``previous`` figures folder keeps
+    its bytes (renderers differ in single pixels between machines). Where the viewer cannot
+    render (no Vulkan driver) or fails, the previous screenshot is kept if it shows the same
+    recording (the same digest); otherwise there is no screenshot, and the reason, in one
+    line, is returned for the report. Failing to write a recording is an error.
     """
     from toolkit.viz import rerun as rerun_viz
 
@@ -80,16 +124,32 @@ def write_recordings(rep: Reproduction, figures: Path, *, previous: Path | None 
                                             recording_name=f"{name}, four controllers")
     say(f"Rerun recordings in {recordings_dir()}; headless viewer screenshot of "
         f"{SCREENSHOT_SCENARIO} ...")
-    name = f"rerun_{SCREENSHOT_SCENARIO}.png"
+    rrd = files[SCREENSHOT_SCENARIO]
+    digest = rerun_viz.recording_digest(rrd)
     try:
-        shot = rerun_viz.screenshot(files[SCREENSHOT_SCENARIO], figures / name,
-                                    like=previous / name if previous is not None else None)
-    except rerun_viz.NoRendererError as exc:
-        return Recordings(files, None, f"No viewer screenshot in this report: {exc.problem}, "
-                          "and run `toolkit report` again.")
+        shot = rerun_viz.screenshot(rrd, figures / SCREENSHOT_NAME,
+                                    like=previous / SCREENSHOT_NAME if previous else None)
     except rerun_viz.RerunError as exc:
-        return Recordings(files, None, f"No viewer screenshot in this report: {exc}")
-    return Recordings(files, shot, "")
+        no_renderer = isinstance(exc, rerun_viz.NoRendererError)
+        why = exc.problem if no_renderer else str(exc)
+        shown = shown_recording(previous)
+        if shown == digest:
+            shot = figures / SCREENSHOT_NAME
+            shutil.copyfile(previous / SCREENSHOT_NAME, shot)
+            say(f"no new viewer screenshot ({why}); the {SCREENSHOT_SCENARIO} recording is "
+                "unchanged, so the report keeps the screenshot of it")
+            return Recordings(files, shot, "", screenshot_source(shot, rrd, digest), kept=True)
+        if shown is not None:
+            say(f"the previous screenshot shows another {SCREENSHOT_SCENARIO} recording than "
+                "this one; the report says why there is no new one instead")
+        elif previous is not None and (previous / SCREENSHOT_NAME).is_file():
+            say(f"the previous screenshot does not name the recording it shows (no "
+                f"{SCREENSHOT_SOURCE_NAME} beside it); the report says why there is no new "
+                "one instead")
+        return Recordings(files, None, f"No viewer screenshot in this report: {why}, and run "
+                          "`toolkit report` again." if no_renderer else
+                          f"No viewer screenshot in this report: {why}")
+    return Recordings(files, shot, "", screenshot_source(shot, rrd, digest))
 
 
 # ------------------------------------------------------------------------ metrics files
@@ -153,11 +213,29 @@ TABLE_KEYS = {
 # ---------------------------------------------------------------------------------- report
 @dataclass(frozen=True)
 class WrittenReport:
-    """Where :func:`write_report` put the report, and the recordings it wrote."""
+    """Where :func:`write_report` put the report, the recordings it wrote, and how long its
+    parts took (``timings`` [s], also in :func:`timings_file`; never in the report)."""
 
     folder: Path
     markdown: Path
     recordings: Recordings | None
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def timings_file() -> Path:
+    """``build/report/timings.json``: the wall times of the last report (the report itself
+    depends on its inputs only, so two runs of the same code write the same files)."""
+    return build_dir() / "report" / "timings.json"
+
+
+def write_timings(timings: Mapping[str, float], notes: Mapping[str, str] | None = None) -> Path:
+    """Write ``timings`` [s] (and ``notes``, e.g. whether the tuning came from the cache) to
+    :func:`timings_file`; returns it."""
+    path = timings_file()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return write_json(path, {"format": "toolkit.ReportTimings/1",
+                             "seconds": {k: round(v, 3) for k, v in timings.items()},
+                             "notes": dict(notes or {})}, digits=None)
 
 
 def _verdict_rows(rep: Reproduction) -> list[tuple[str, str, str, str]]:
@@ -439,7 +517,8 @@ def _write_recordings(doc: Document, recordings: Recordings | None) -> None:
         + f" in `{_shown(recordings_dir())}`. Open one with `toolkit view FILE.rrd`.")
     if recordings.screenshot is not None:
         doc.figure(recordings.screenshot, f"The Rerun viewer with the {SCREENSHOT_SCENARIO} "
-                   "recording, rendered headless.")
+                   "recording, rendered headless; the JSON names the recording it shows (its "
+                   "digest).", extra=[recordings.source] if recordings.source else ())
     else:
         doc.paragraph(recordings.message)
 
@@ -485,16 +564,25 @@ def _write_howto(doc: Document) -> None:
 
 def write_report(out: Path | str, rep: Reproduction, *, rerun: bool = True,
                  notify: Callable[[str], None] | None = None,
-                 mc_runs: int | None = None) -> WrittenReport:
+                 mc_runs: int | None = None,
+                 timings: Mapping[str, float] | None = None) -> WrittenReport:
     """Write the report folder ``out`` (atomically replacing an earlier report).
 
     Holds :data:`REPORT_NAME`, ``figures/`` (PNG, SVG for the diagram and the top views),
     ``metrics.csv`` and ``metrics.json``. ``rerun`` also writes one recording per scenario under
     ``build/rerun/report`` and a viewer screenshot. Fig. 1 is drawn from the real wiring of
     the E3 diagram. ``mc_runs``: samples per controller of the robustness Monte Carlo
-    (:func:`.robustness.mc_runs`).
+    (:func:`.robustness.mc_runs`). Wall times go to :func:`timings_file` (with ``timings``
+    measured before, e.g. the runs), never into the report.
     """
     say = notify or (lambda text: None)
+    seconds, notes = dict(timings or {}), {}
+    clock = [time.perf_counter()]
+
+    def lap(name: str) -> None:
+        now = time.perf_counter()
+        seconds[name], clock[0] = now - clock[0], now
+
     with ReportFolder(out) as folder:
         root = folder.path
         figures_dir = root / FIGURES_DIR
@@ -504,9 +592,11 @@ def write_report(out: Path | str, rep: Reproduction, *, rerun: bool = True,
         paper = paper_figures(rep, figures_dir)
         extra = extra_figures(rep, figures_dir)
         sweep = sweep_figures(rep, figures_dir)
+        lap("figures")
         recordings = (write_recordings(rep, figures_dir, notify=say,
                                        previous=Path(out).absolute() / FIGURES_DIR)
                       if rerun else None)
+        lap("Rerun recordings and screenshot")
         json_file = write_json(root / METRICS_JSON, metrics_document(rep))
         columns, rows = metrics_rows(rep)
         csv_file = write_csv(root / METRICS_CSV, columns, rows)
@@ -525,18 +615,27 @@ def write_report(out: Path | str, rep: Reproduction, *, rerun: bool = True,
         _write_body(doc, rep)
         _write_sweep(doc, rep, sweep)
         from .tuning import write_tuning_section   # imported here: tuning imports this module
-        write_tuning_section(doc, rep, notify=say)
+        tuning = write_tuning_section(doc, rep, notify=say)
+        if tuning is not None:
+            notes["tuning"] = "read from the cache" if tuning.cached else "computed"
+        lap("tuning section")
         from .robustness import write_section as write_robustness   # its own Monte Carlo
-        write_robustness(doc, rep, figures_dir, runs=mc_runs, notify=say)
+        for mc in write_robustness(doc, rep, figures_dir, runs=mc_runs, notify=say):
+            seconds[f"robustness Monte Carlo {mc.scenario} ({mc.runs} samples)"] = mc.seconds
+        lap("robustness section")
         _write_recordings(doc, recordings)
         _write_metrics(doc, rep, json_file, csv_file)
         _write_checks(doc, rep)
         _write_assumptions(doc, rep)
         _write_howto(doc)
         doc.write()
+    lap("the rest of the report")
+    write_timings(seconds, notes)
     destination = Path(out).absolute()
     if recordings is not None and recordings.screenshot is not None:
         # it was written into the staging folder, which is now the destination
-        recordings = Recordings(recordings.files, destination / FIGURES_DIR
-                                / recordings.screenshot.name, recordings.message)
-    return WrittenReport(destination, destination / REPORT_NAME, recordings)
+        moved = destination / FIGURES_DIR
+        recordings = Recordings(recordings.files, moved / recordings.screenshot.name,
+                                recordings.message, moved / recordings.source.name,
+                                recordings.kept)
+    return WrittenReport(destination, destination / REPORT_NAME, recordings, seconds)

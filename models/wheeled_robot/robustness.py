@@ -306,8 +306,7 @@ def section(doc, results: Sequence[MonteCarlo], figure_file: Path | None) -> Non
     """Write the section "Robustness of the paper's claims" of ``results`` into ``doc`` (a
     :class:`toolkit.report.Document`)."""
     doc.heading("Robustness of the paper's claims")
-    n = ", ".join(f"{mc.scenario}: {mc.runs} samples (seed {mc.seed}, {mc.seconds:.0f} s)"
-                  for mc in results)
+    n = ", ".join(f"{mc.scenario}: {mc.runs} samples (seed {mc.seed})" for mc in results)
     doc.paragraph(
         "A Monte Carlo per obstacle scenario, both controllers run on every sample (so each "
         "claim compares them in the same sampled world), through `toolkit sweep` with the "

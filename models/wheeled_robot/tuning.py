@@ -294,12 +294,12 @@ def section_markdown(result: TuningResult, doc: Document) -> None:
     doc.paragraph("The objective of each controller at its paper values and at its tuned values, "
                   "by plain simulation (no AD, the exact forms of smoothed metrics):")
     doc.table(["controller", "objective, paper values", "objective, tuned", "change",
-               "IPOPT per start", "iterations", "time [s]"],
+               "IPOPT per start", "iterations"],
               [[CONTROLLER_LABELS[c], _g(t.objective_before), _g(t.objective_after),
                 f"{100 * (t.objective_after / t.objective_before - 1):+.1f} %"
-                if t.objective_before else "—", ", ".join(t.statuses), str(t.iterations),
-                f"{t.seconds:.0f}"] for c, t in result.tuned.items()],
-              ["l", "r", "r", "r", "l", "r", "r"])
+                if t.objective_before else "—", ", ".join(t.statuses), str(t.iterations)]
+               for c, t in result.tuned.items()],
+              ["l", "r", "r", "r", "l", "r"])
     rows = []
     for c, t in result.tuned.items():
         rows += [[CONTROLLER_LABELS[c], f"`{n}`", _g(a), _g(b)] for n, a, b in t.free()]
@@ -316,8 +316,10 @@ def section_markdown(result: TuningResult, doc: Document) -> None:
         doc.paragraph("Smoothness of the gradients: " + " ".join(
             n if n.endswith(".") else n + "." for n in notes) + " The optimum is checked by "
             "plain simulation without smoothing (the objective columns above).")
-    doc.paragraph(f"Tuning {'read from the cache' if result.cached else 'computed'} "
-                  f"(`build/wr_tuning`); this section took {result.seconds:.0f} s.")
+    # Whether the cache answered, and how long it took, depend on the machine, not on the
+    # inputs: `toolkit report` prints them and writes them to build/report/timings.json.
+    doc.paragraph("The tuned values are cached in `build/wr_tuning`, keyed by the tuning "
+                  "specs, the scenarios and the sources they depend on.")
 
 
 #: Whether ``toolkit report`` includes the tuned comparison (only for full-duration runs: it
@@ -327,16 +329,24 @@ IN_REPORT = True
 
 
 def write_tuning_section(doc: Document, rep: Reproduction, *,
-                         notify: Callable[[str], None] | None = None) -> None:
+                         notify: Callable[[str], None] | None = None) -> TuningResult | None:
     """The report's hook: tune both controllers (cached) and write the section into ``doc``;
-    with a shortened reproduction (``--quick``) only a line saying how to get it."""
+    returns the result (None: with a shortened reproduction, ``--quick``, only a line saying
+    how to get it)."""
     if rep.duration_scale < 1.0 or not IN_REPORT:
         doc.heading("What the paper could have had: both controllers tuned")
         doc.paragraph("Not computed for this report (shortened runs, `--quick`): run "
                       "`toolkit report` for the comparison with both controllers tuned "
                       "(cached in `build/wr_tuning`).")
-        return
-    section_markdown(evaluate(rep, notify=notify), doc)
+        return None
+    result = evaluate(rep, notify=notify)
+    if notify is not None:
+        notify(f"tuning both controllers: {'read from the cache' if result.cached else 'computed'}"
+               f" in {result.seconds:.0f} s (" + ", ".join(
+                   f"{CONTROLLER_LABELS[c]} tuned in {t.seconds:.0f} s"
+                   for c, t in result.tuned.items()) + ")")
+    section_markdown(result, doc)
+    return result
 
 
 __all__ = ["SPECS", "Tuned", "TuningResult", "load_specs", "cache_key", "run_tuning",
