@@ -193,7 +193,8 @@ def test_capacitors_in_parallel_index_two():
     s.connect(s.c1.n, s.c2.n, s.src.n, s.g.p)
     fm = s.finalize()
     assert fm.nx == 1 and fm.structure.n_differentiated > 0
-    _check_ode(fm, lambda q: {fm.states[0].name: (q["src.v"] - q[fm.states[0].name]) / (10.0 * 0.4)})
+    state = fm.states[0].name
+    _check_ode(fm, lambda q: {state: (q["src.v"] - q[state]) / (10.0 * 0.4)})
     assert fm.x0.tolist() == [1.0]        # the fixed start of c1 reached the chosen state
     res = simulate_model(fm, duration=1.0, sample_time=1e-3, inputs={"src.v": 2.0})
     t = res.time
@@ -396,3 +397,25 @@ def test_an_acausal_plant_sits_in_a_diagram_under_a_causal_controller():
     assert final == pytest.approx(290.0 + 50.0 * 10.0 / 51.0, abs=1e-3)   # P-control offset
     assert re.fullmatch(r"plant\.body\.C", [n for n in d.flatten().params.names()
                                              if n.endswith("body.C")][0])
+
+
+def test_a_newton_solve_without_a_solution_stops_the_run_naming_its_variables():
+    from toolkit.acausal import RealInput
+
+    class SquareRoot(Component):
+        """z solves z**2 = u (no real solution for u < 0); x integrates z."""
+
+        u = RealInput("1")
+        z = Variable("1", start=1.0)
+        x = Variable("1")
+
+        def equations(self):
+            return [self.z ** 2 == self.u, der(self.x) == self.z]
+
+    fm = SquareRoot("root").finalize()
+    assert [b["kind"] for b in fm.structure.blocks if "z" in b["variables"]] == ["newton"]
+    ok = simulate_model(fm, duration=1.0, sample_time=1e-2, inputs={"u": 4.0})
+    assert ok["x"].ravel()[-1] == pytest.approx(2.0 * ok.time[-1], abs=1e-9)
+    with pytest.raises(SimulationError, match=r"root: at t = 0 s the equations have no finite "
+                                              r"solution for z \(equation 1 of root"):
+        simulate_model(fm, duration=1.0, sample_time=1e-2, inputs={"u": -1.0})

@@ -32,9 +32,9 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from toolkit.acausal.component import COMPILER, STATE_SELECT, TIME, Component, VarInfo, info_of
+from toolkit.acausal.component import COMPILER, STATE_SELECT, TIME, Component, VarInfo
 from toolkit.acausal.flatten import Equation, FlatSystem, flatten
-from toolkit.acausal.structure import (IndexReductionError, Matcher, dm_parts, max_matching,
+from toolkit.acausal.structure import (IndexReductionError, dm_parts, max_matching,
                                        pantelides, tarjan)
 from toolkit.errors import ModelError
 from toolkit.model import FinalizedModel, Model
@@ -701,7 +701,6 @@ class _Compiler:
         # every flat variable as an expression of states, inputs, parameters and time
         state_syms = [self.vars[j].sym for j in self.states]
         xdot = [self.vars[self.vars[j].der].sym for j in self.states]
-        order0 = {v.sym.element_hash(): v for v in self.vars if v.order == 0}
         every = []
         for fv in flat.unknowns:
             every.append(fv.sym)
