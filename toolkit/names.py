@@ -65,4 +65,5 @@ def component_labels(labels: Sequence[str], width: int) -> tuple[str, ...]:
     return ("",) if width == 1 else tuple(str(i) for i in range(width))
 
 
-__all__ = ["IDENTIFIER", "did_you_mean", "check_name", "check_variable_name", "check_prefix_name", "component_labels"]
+__all__ = ["IDENTIFIER", "did_you_mean", "check_name", "check_variable_name",
+           "check_prefix_name", "component_labels"]

@@ -244,7 +244,8 @@ def _bulk_aliases(eqs: list[Equation], syms: list, uv: list, differentiated: lis
     rdep_x = _rows_of(ca.jacobian_sparsity(rest, _vec([x, ders])))
     rdep_k = _rows_of(ca.jacobian_sparsity(rest, kvec))
     zeros = ca.DM.zeros(everything.numel())
-    jval = np.array(ca.Function("alias_coefficients", [everything], [jnz])(zeros)).ravel()         if jc.nnz() else np.zeros(0)
+    coefficients = ca.Function("alias_coefficients", [everything], [jnz])
+    jval = np.array(coefficients(zeros)).ravel() if jc.nnz() else np.zeros(0)
     rval = np.array(ca.Function("alias_remainders", [everything], [rest])(zeros)).ravel()
     sp = jc.sparsity()
     colind, rowidx = sp.colind(), sp.row()
@@ -260,7 +261,8 @@ def _bulk_aliases(eqs: list[Equation], syms: list, uv: list, differentiated: lis
         done = False
         if len(terms) == 2:
             (ja, ca_, _), (jb, cb, _) = terms
-            if abs(abs(ca_) - 1) == 0 and abs(abs(cb) - 1) == 0 and not rdep_k[i]                     and rval[i] == 0.0:
+            unit = abs(ca_) == 1.0 and abs(cb) == 1.0
+            if unit and not rdep_k[i] and rval[i] == 0.0:
                 done = al.union(ja, jb, -cb / ca_)
         elif len(terms) == 1:
             ja, c0, _ = terms[0]
