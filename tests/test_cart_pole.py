@@ -1,6 +1,9 @@
 """The cart–pole package: derived equations, LQR balance, experiments, FMUs under fmpy."""
 
 import json
+import os
+import subprocess
+import sys
 import warnings
 
 import casadi as ca
@@ -180,27 +183,27 @@ def test_the_model_builds_fresh_each_time():
     assert m.finalize().ny == 4
 
 
-def test_the_lqr_is_designed_by_python_control_and_numpy_gives_the_same_gain():
+def test_the_lqr_gain_equals_python_controls_lqr():
     import control
 
     plant = cart_pole_plant()
-    by_control, by_numpy = lqr_gain(plant, "control"), lqr_gain(plant, "numpy")
     a, b = linearization(plant)
     q = np.diag([1.0 / DESIGN_LIMITS[n] ** 2 for n in ("x", "theta", "v", "omega")])
     r = np.array([[1.0 / DESIGN_LIMITS["F"] ** 2]])
-    assert np.array_equal(by_control, np.asarray(control.lqr(a, b, q, r)[0]))
-    assert np.max(np.abs(by_control - by_numpy)) <= 1e-9 * np.max(np.abs(by_control))
-    assert np.array_equal(lqr_gain(plant), by_control)   # auto: python-control when installed
+    by_control = np.asarray(control.lqr(a, b, q, r)[0], dtype=float)
+    k = lqr_gain(plant)
+    assert k.shape == by_control.shape == (1, 4)
+    assert np.max(np.abs(k - by_control)) <= 1e-9 * np.max(np.abs(by_control))
 
 
-def test_without_python_control_the_numpy_design_is_used(monkeypatch):
-    import sys
-
-    from toolkit.errors import ModelError
-
-    plant = cart_pole_plant()
-    by_numpy = lqr_gain(plant, "numpy")
-    monkeypatch.setitem(sys.modules, "control", None)   # import control now raises ImportError
-    assert np.array_equal(lqr_gain(plant), by_numpy)
-    with pytest.raises(ModelError, match=r"python-control is not installed; pip install"):
-        lqr_gain(plant, "control")
+def test_simulating_the_balance_loop_does_not_import_python_control(tmp_path):
+    # python-control takes over a second to import; the gain is designed without it
+    script = ("import sys; from toolkit.cli import main; "
+              f"code = main(['simulate', 'balance', 'initial_tilt', '--duration', '0.05', "
+              f"'--out', {str(tmp_path / 'runs')!r}, '--no-progress']); "
+              "print(sorted(m for m in sys.modules if m.split('.')[0] == 'control')); "
+              "sys.exit(code)")
+    res = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True,
+                         text=True, env=dict(os.environ, TOOLKIT_BUILD_DIR=str(tmp_path / "b")))
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.splitlines()[-1] == "[]"

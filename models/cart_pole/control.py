@@ -3,10 +3,10 @@
 The gain comes from the plant itself: the model is linearized at the upright equilibrium by
 :func:`toolkit.linearize.linearize` (CasADi's exact Jacobians), and K minimises ∫ xᵀQx + RF² dt
 with Q and R from Bryson's rule — each state and the force weighted by one over the square of
-the excursion the design allows (:data:`DESIGN_LIMITS`). The LQR is designed by python-control
-(``control.lqr``) when the optional extra is installed; without it the Riccati equation is
-solved in numpy from the stable invariant subspace of the Hamiltonian matrix (the same gain to
-round-off, checked by the tests).
+the excursion the design allows (:data:`DESIGN_LIMITS`). The Riccati equation is solved in
+numpy from the stable invariant subspace of the Hamiltonian matrix (:func:`care`): building the
+diagram imports no python-control (over a second of imports); the tests check the gain against
+python-control's ``control.lqr`` to 1e-9.
 
 The diagram ``CartPoleBalance``::
 
@@ -39,10 +39,6 @@ POLE_BAND = 2 * DESIGN_LIMITS["theta"]
 SAMPLE_TIME = 1e-3
 
 
-#: How :func:`lqr_gain` solves the Riccati equation: python-control when installed, else numpy.
-LQR_METHODS = ("auto", "control", "numpy")
-
-
 def linearization(model: FinalizedModel) -> tuple[np.ndarray, np.ndarray]:
     """(A, B) of ẋ = A x + B F at the upright equilibrium (x = 0, inputs 0) of ``model``."""
     from toolkit.linearize import linearize
@@ -69,29 +65,14 @@ def care(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarr
     return 0.5 * (p + p.T)
 
 
-def lqr_gain(model: FinalizedModel | None = None, method: str = "auto") -> np.ndarray:
+def lqr_gain(model: FinalizedModel | None = None) -> np.ndarray:
     """The 1×4 LQR gain K [N/m, N/rad, N.s/m, N.s/rad] of F = −K x for ``model`` (default:
-    the nominal plant), weights from :data:`DESIGN_LIMITS`. ``method``: ``"control"``
-    (python-control's ``lqr``), ``"numpy"`` (:func:`care`) or ``"auto"`` (python-control when
-    it is installed)."""
-    if method not in LQR_METHODS:
-        raise ModelError(f"lqr_gain: method {method!r} is not one of {', '.join(LQR_METHODS)}")
+    the nominal plant), weights from :data:`DESIGN_LIMITS`: K = R⁻¹BᵀP with P from
+    :func:`care`."""
     model = model or cart_pole_plant()
     a, b = linearization(model)
     q = np.diag([1.0 / DESIGN_LIMITS[name] ** 2 for name, _, _ in STATES])
     r = np.array([[1.0 / DESIGN_LIMITS["F"] ** 2]])
-    if method != "numpy":
-        try:
-            import control
-        except ImportError:
-            if method == "control":
-                from toolkit.linearize import CONTROL_EXTRA
-
-                raise ModelError(f"lqr_gain(method='control'): python-control is not "
-                                 f"installed; {CONTROL_EXTRA}") from None
-        else:
-            k, _, _ = control.lqr(a, b, q, r)
-            return np.asarray(k, dtype=float)
     return np.linalg.solve(r, b.T @ care(a, b, q, r))
 
 
@@ -153,5 +134,5 @@ def balance_metrics(result) -> dict[str, float]:
             "pole_band": POLE_BAND}
 
 
-__all__ = ["DESIGN_LIMITS", "LQR_METHODS", "FORCE_LIMIT", "POLE_BAND", "linearization", "care",
-           "lqr_gain", "balance_diagram", "balance_metrics"]
+__all__ = ["DESIGN_LIMITS", "FORCE_LIMIT", "POLE_BAND", "linearization", "care", "lqr_gain",
+           "balance_diagram", "balance_metrics"]
