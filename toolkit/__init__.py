@@ -3,16 +3,57 @@
 The public entry points are re-exported here::
 
     from toolkit import Model, Diagram, simulate, SimResult, ToolkitError
+
+They are imported on first use (PEP 562), so that ``import toolkit`` — and every ``toolkit``
+command, which imports this package first — costs nothing beyond what the command itself uses.
 """
+
+from __future__ import annotations
+
+import importlib
+import sys
+import types
 
 __version__ = "0.1.0"
 
-from toolkit.errors import ToolkitError, ToolkitWarning  # noqa: E402
-from toolkit.model import Model, FinalizedModel  # noqa: E402
-from toolkit.result import SimResult, SignalInfo  # noqa: E402
-from toolkit.diagram import Diagram, FlatDiagram  # noqa: E402
-from toolkit.simulate import simulate  # noqa: E402
-from toolkit.linearize import linearize, trim, LinearSystem, OperatingPoint  # noqa: E402
+#: Re-exported name -> the module that defines it.
+_EXPORTS = {
+    "ToolkitError": "toolkit.errors", "ToolkitWarning": "toolkit.errors",
+    "Model": "toolkit.model", "FinalizedModel": "toolkit.model",
+    "SimResult": "toolkit.result", "SignalInfo": "toolkit.result",
+    "Diagram": "toolkit.diagram", "FlatDiagram": "toolkit.diagram",
+    "simulate": "toolkit.simulate",
+    "linearize": "toolkit.linearize", "trim": "toolkit.linearize",
+    "LinearSystem": "toolkit.linearize", "OperatingPoint": "toolkit.linearize",
+}
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))
+
+
+class _Package(types.ModuleType):
+    """``toolkit.simulate`` and ``toolkit.linearize`` are functions named like their modules.
+    Importing such a module binds it as an attribute of this package; the attribute stays the
+    function, as the re-export promises."""
+
+    def __setattr__(self, name: str, value) -> None:
+        if isinstance(value, types.ModuleType) and value.__name__ == f"{__name__}.{name}" \
+                and _EXPORTS.get(name) == value.__name__:
+            value = getattr(value, name)
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _Package
 
 __all__ = ["Model", "FinalizedModel", "Diagram", "FlatDiagram", "simulate", "SimResult",
            "SignalInfo", "ToolkitError", "ToolkitWarning", "__version__"]

@@ -26,8 +26,11 @@ COMMANDS = (
 )
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with every subcommand registered."""
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The argument parser. For a command line that names one of the toolkit's own commands
+    (``argv[0]``), only that command is registered, so that a command imports what it needs
+    and no more; otherwise (``--help``, a package's own command, a misspelt name, no ``argv``)
+    every command is."""
     parser = argparse.ArgumentParser(
         prog="toolkit",
         description="Model-based design toolkit: symbolic plants, compiled block diagrams, "
@@ -35,6 +38,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"toolkit {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    named = {mod.replace("_", "-"): mod for mod in COMMANDS}.get(argv[0]) if argv else None
+    if named:
+        importlib.import_module(f"toolkit.commands.{named}").register(sub)
+        return parser
     for mod in COMMANDS:
         importlib.import_module(f"toolkit.commands.{mod}").register(sub)
     from toolkit.packages import installed_packages
@@ -49,7 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point: run a subcommand; a ToolkitError prints one clear message and exits 1."""
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()

@@ -2,6 +2,9 @@
 
     [project.entry-points."toolkit.model_packages"]
     cart_pole = "toolkit.models.cart_pole.package:package"
+
+Every ``toolkit`` command (``--help`` and ``list`` too) reads this; the plant, the controller
+and the report are imported by the functions below when a command uses them.
 """
 
 from __future__ import annotations
@@ -13,13 +16,37 @@ from toolkit.packages import ModelPackage
 EXPERIMENTS = Path(__file__).resolve().parent / "experiments"
 
 
-def package() -> ModelPackage:
-    """The cart–pole as a model package: plant, balance loop, three experiments, report."""
-    from toolkit.models.cart_pole.control import balance_diagram, balance_metrics
+def cart_pole():
+    """The cart–pole plant, finalized, with the default parameters (m_pole = 0.1 kg)."""
     from toolkit.models.cart_pole.plant import cart_pole_plant
+
+    return cart_pole_plant()
+
+
+def balance(experiment=None):
+    """The cart–pole balanced by LQR state feedback, set up by an experiment."""
+    from toolkit.models.cart_pole.control import balance_diagram
+
+    return balance_diagram(experiment)
+
+
+def metrics(result) -> dict[str, float]:
+    """Peak |θ| [rad], peak |x| [m], peak |F| [N] and final |θ| [rad] of a balance run."""
+    from toolkit.models.cart_pole.control import balance_metrics
+
+    return balance_metrics(result)
+
+
+def report(out_dir, **options):
+    """Write the cart–pole report into the folder ``out_dir``; returns the files written."""
     from toolkit.models.cart_pole.report import write_report
 
+    return write_report(out_dir, **options)
+
+
+def package() -> ModelPackage:
+    """The cart–pole as a model package: plant, balance loop, three experiments, report."""
     return ModelPackage(
         "cart_pole", "inverted pendulum on a cart, balanced by LQR state feedback",
-        models={"cart_pole": cart_pole_plant}, diagrams={"balance": balance_diagram},
-        experiments=EXPERIMENTS, metrics=balance_metrics, report=write_report)
+        models={"cart_pole": cart_pole}, diagrams={"balance": balance},
+        experiments=EXPERIMENTS, metrics=metrics, report=report)

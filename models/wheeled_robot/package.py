@@ -15,6 +15,9 @@ are in :mod:`~toolkit.models.wheeled_robot.commands`.
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Mapping
+
 from toolkit.packages import ModelPackage
 
 #: The scenario the diagrams are built for when none is given.
@@ -54,8 +57,6 @@ def fig1_controller(scenario=None):
 
 def package() -> ModelPackage:
     """The wheeled robot as a model package."""
-    from toolkit.models.wheeled_robot.commands import command_hooks, register_build_plant
-    from toolkit.models.wheeled_robot.robustness import run_metrics
     from toolkit.models.wheeled_robot.scenario import SCENARIO_DIR, load_scenario
 
     return ModelPackage(
@@ -64,8 +65,40 @@ def package() -> ModelPackage:
         models={"wheeled_robot": wheeled_robot, "wheeled_robot_paper": wheeled_robot_paper},
         diagrams={"fig1": fig1, "fig1_controller": fig1_controller},
         experiments=SCENARIO_DIR, load_experiment=load_scenario,
-        commands=command_hooks(), subcommands={"build-plant": register_build_plant},
+        commands=_Commands("hooks"), subcommands=_Commands("subcommands"),
         rerun_layout=rerun_layout, metrics=run_metrics)
+
+
+class _Commands(Mapping):
+    """The package's command hooks or its own commands, from :mod:`.commands`: imported when a
+    command asks for them (``toolkit list`` never does)."""
+
+    def __init__(self, which: str):
+        self.which = which
+
+    @functools.cached_property
+    def _table(self) -> dict:
+        from toolkit.models.wheeled_robot import commands
+
+        if self.which == "subcommands":
+            return {"build-plant": commands.register_build_plant}
+        return commands.command_hooks()
+
+    def __getitem__(self, name: str):
+        return self._table[name]
+
+    def __iter__(self):
+        return iter(self._table)
+
+    def __len__(self) -> int:
+        return len(self._table)
+
+
+def run_metrics(result):
+    """Per-run metrics of a Fig. 1 sweep run (:func:`.robustness.run_metrics`)."""
+    from toolkit.models.wheeled_robot.robustness import run_metrics as metrics
+
+    return metrics(result)
 
 
 def rerun_layout():

@@ -32,7 +32,6 @@ from pathlib import Path
 
 from toolkit.commands.simulate import add_run_arguments, completed, output_stem
 from toolkit.errors import FmiError
-from toolkit.fmi.cosim import compare_results
 from toolkit.names import did_you_mean
 from toolkit.packages import add_package_options, handler_of, hooks_of, refuse_foreign_options
 from toolkit.paths import build_dir, writable_dir
@@ -45,6 +44,8 @@ SETUP_HELP = "a connection file (.toml with [[participant]] tables) or an .fmu f
 
 def difference_table(cosimulated: SimResult, monolithic: SimResult) -> str:
     """Aligned lines ``signal  max|Δ|  (of max|x|)  units`` for every signal both results hold."""
+    from toolkit.fmi.cosim import compare_results
+
     diffs = compare_results(cosimulated, monolithic)
     rows = []
     for name, diff in diffs.items():

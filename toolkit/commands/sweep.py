@@ -17,8 +17,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from toolkit.sweep.spec import SweepError
-
 
 def _workers(text: str) -> int:
     try:
@@ -59,6 +57,7 @@ def run(args: argparse.Namespace) -> int:
     from toolkit.paths import build_dir
     from toolkit.sweep.outputs import keep_spec, write_outputs
     from toolkit.sweep.run import SweepSettings, run_sweep
+    from toolkit.sweep.spec import SweepError
 
     names = list(args.names)
     if not 2 <= len(names) <= 3 or not names[-1].endswith(".toml"):

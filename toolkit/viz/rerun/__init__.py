@@ -1,7 +1,7 @@
 """Rerun recordings of simulation runs: layouts, bulk and live logging, viewer, screenshot.
 
 Only this package imports ``rerun`` (the Rerun API moves between releases; every ``rr.`` call
-lives here). It works on any :class:`~toolkit.result.SimResult`. Which signals it draws, and
+lives here), and only when a recording is made or read. It works on any :class:`~toolkit.result.SimResult`. Which signals it draws, and
 how, comes from a :class:`RerunLayout`: a model package states its own (panels, a 2-D map,
 switch meanings); any other run gets :func:`default_layout` (one view per block and
 unit, one series per signal component, events where a discrete signal switches).
@@ -9,7 +9,8 @@ unit, one series per signal component, events where a discrete signal switches).
 * :mod:`.layout` — :class:`RerunLayout`, :class:`Panel`, :class:`Series`, :class:`MapLayout`
   and map shapes, :func:`default_layout` (no rerun calls);
 * :mod:`.recording` — one run's entities and the blueprint;
-* :mod:`.live` — :class:`LiveSink`, :func:`log_results`, the ``--rerun`` option;
+* :mod:`.live` — :class:`LiveSink`, :func:`log_results`;
+* :mod:`.options` — the ``--rerun`` option (without the SDK: every command registers it);
 * :mod:`.viewer` — targets and URLs, :func:`verify`, :func:`open_viewer`, :func:`screenshot`.
 
 Entity paths::
@@ -30,19 +31,37 @@ Typical use::
     screenshot("build/rerun/E4.rrd", "build/rerun/E4.png")     # headless viewer
 """
 
-import rerun as rr  # noqa: F401  (tests replace rr.spawn / rr.GrpcSink through this name)
-
 from toolkit.errors import RerunError
 
 from . import viewer
 from .layout import (MAX_DISCRETE_VALUES, Body, MapArrows, MapBoxes, MapLayout, MapPoints,
                      MapStrips, Panel, RerunLayout, Series, default_layout)
-from .live import LiveSink, add_rerun_arguments, log_results, sink_from_args
-from .recording import RUN_COLOURS, SIM_TIME, STEP
+from .options import add_rerun_arguments, sink_from_args
 from .viewer import (DEFAULT_URL, MODES, PROBE_TIMEOUT, VULKAN_PACKAGE, NoRendererError,
                      RerunTarget, check_complete, has_display, normalise_url, open_viewer,
                      parse_target, renderer_problem, rerun_executable, same_picture,
                      screenshot, verify, viewer_listening)
+
+#: Names whose modules import the Rerun SDK, imported on first use (PEP 562): the commands
+#: register ``--rerun`` and the layouts are built without it. ``rr`` is the SDK itself (tests
+#: replace ``rr.spawn`` / ``rr.GrpcSink`` through this name).
+_WITH_SDK = {"LiveSink": ".live", "log_results": ".live", "RUN_COLOURS": ".recording",
+             "SIM_TIME": ".recording", "STEP": ".recording"}
+
+
+def __getattr__(name: str):
+    if name == "rr":
+        import rerun
+
+        return rerun
+    if name not in _WITH_SDK:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(_WITH_SDK[name], __name__), name)
+    globals()[name] = value
+    return value
+
 
 __all__ = [
     "Body", "DEFAULT_URL", "LiveSink", "MAX_DISCRETE_VALUES", "MODES", "MapArrows", "MapBoxes",

@@ -1,4 +1,4 @@
-"""Recordings as runs are computed (:class:`LiveSink`) or after (:func:`log_results`); ``--rerun``.
+"""Recordings as runs are computed (:class:`LiveSink`) or after (:func:`log_results`).
 
 Without a layout a recording gets :func:`~toolkit.viz.rerun.layout.default_layout` of its
 first run; a model package passes its own (its ``rerun_layout``).
@@ -6,7 +6,6 @@ first run; a model package passes its own (its ``rerun_layout``).
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import uuid
@@ -294,32 +293,3 @@ def log_results(results: Mapping[str, SimResult] | SimResult, path: Path | str |
         for label, result in results.items():
             sink.on_chunk(result, label=str(label))
     return sink.path
-
-
-# -------------------------------------------------------------------------------- command line
-
-
-def add_rerun_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add ``--rerun save|spawn|connect[=URL]`` to a command (``args.rerun``: RerunTarget)."""
-
-    def parse(text: str) -> RerunTarget:
-        try:
-            return parse_target(text)
-        except RerunError as exc:
-            raise argparse.ArgumentTypeError(str(exc)) from None
-
-    parser.add_argument(
-        "--rerun", type=parse, default=None, metavar="save|spawn|connect[=URL]",
-        help="stream the run to a Rerun recording as it is computed: save (file only), spawn "
-        "(start a viewer), connect[=URL] (running viewer, default " + DEFAULT_URL + "); the "
-        ".rrd file is always written")
-
-
-def sink_from_args(args: argparse.Namespace, path: Path | str,
-                   layout: LayoutArg = None) -> LiveSink | None:
-    """The LiveSink the ``--rerun`` option asks for (None without ``--rerun``)."""
-    target = getattr(args, "rerun", None)
-    if target is None:
-        return None
-    return LiveSink(target, path=path, layout=layout)
-

@@ -24,7 +24,6 @@ from typing import NamedTuple
 from urllib.parse import urlparse
 
 import numpy as np
-from rerun.chunk import RrdReader
 
 from toolkit.errors import RerunError
 from toolkit.paths import atomic_write, writable_dir
@@ -153,6 +152,8 @@ def check_complete(rrd: Path | str) -> Path:
     """
     rrd = _existing_rrd(rrd)
     again = "write it again (`toolkit simulate --rerun save`, `toolkit report`)"
+    from rerun.chunk import RrdReader
+
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
