@@ -2,7 +2,10 @@
 
 Each command runs in a fresh process, the commands alternating round by round so that the
 numbers of one table come from the same moment of a (noisy, shared) machine; the table gives
-the best and the median wall time of ``--repeats`` rounds. ``import casadi, numpy`` is the
+the best and the median wall time of ``--repeats`` rounds, and the best CPU time (user +
+system: what a busy shared machine inflates least). Python writes and reuses its bytecode
+caches, as in a user's shell (``PYTHONDONTWRITEBYTECODE`` is dropped for the runs: without the
+caches every run compiles the toolkit's modules again, some 0.4 s). ``import casadi, numpy`` is the
 floor: every command that builds a model imports both. The warm ``simulate`` is the cart–pole
 balance run of ``initial_tilt`` with its library already compiled (a first round compiles it,
 untimed)::
@@ -16,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -31,15 +35,17 @@ def toolkit_command() -> list[str]:
     return [str(script)] if script.is_file() else [sys.executable, "-m", "toolkit.cli"]
 
 
-def wall_time(argv: list[str], cwd: Path, env: dict[str, str]) -> float:
-    """Seconds from starting ``argv`` to its exit; it must succeed."""
+def timed(argv: list[str], cwd: Path, env: dict[str, str]) -> tuple[float, float]:
+    """(wall, CPU) seconds of running ``argv`` to its exit; it must succeed."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     res = subprocess.run(argv, cwd=cwd, env=env, stdout=subprocess.DEVNULL,
                          stderr=subprocess.PIPE, text=True)
     elapsed = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if res.returncode != 0:
         raise SystemExit(f"{' '.join(argv)} failed ({res.returncode}):\n{res.stderr}")
-    return elapsed
+    return elapsed, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
 def main() -> None:
@@ -49,7 +55,7 @@ def main() -> None:
     toolkit = toolkit_command()
     with tempfile.TemporaryDirectory(prefix="toolkit-startup-") as tmp:
         tmp = Path(tmp)
-        env = dict(os.environ)
+        env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
         env.setdefault("TOOLKIT_BUILD_DIR", str(tmp / "build"))
         rows = {
             "toolkit --help": toolkit + ["--help"],
@@ -59,17 +65,18 @@ def main() -> None:
                 toolkit + ["simulate", "balance", "initial_tilt", "--out", str(tmp / "runs"),
                            "--no-progress"],
         }
-        for argv in rows.values():   # compile the run's library, fill the OS's file cache
-            wall_time(argv, tmp, env)
-        times: dict[str, list[float]] = {name: [] for name in rows}
+        for argv in rows.values():   # compile the run's library, fill the caches
+            timed(argv, tmp, env)
+        times: dict[str, list[tuple[float, float]]] = {name: [] for name in rows}
         for _ in range(args.repeats):
             for name, argv in rows.items():
-                times[name].append(wall_time(argv, tmp, env))
+                times[name].append(timed(argv, tmp, env))
     print(f"Start-up, {args.repeats} rounds, {sys.platform}, Python {sys.version.split()[0]}\n")
-    print("| command | best [s] | median [s] |")
-    print("|---|---:|---:|")
+    print("| command | wall, best [s] | wall, median [s] | CPU, best [s] |")
+    print("|---|---:|---:|---:|")
     for name, values in times.items():
-        print(f"| `{name}` | {min(values):.3f} | {statistics.median(values):.3f} |")
+        wall, cpu = zip(*values)
+        print(f"| `{name}` | {min(wall):.3f} | {statistics.median(wall):.3f} | {min(cpu):.3f} |")
 
 
 if __name__ == "__main__":
