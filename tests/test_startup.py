@@ -83,6 +83,12 @@ def test_a_named_command_is_registered_alone_else_every_command(capsys):
     everything = commands([])
     assert {"list", "simulate", "export-fmu", "build-plant"} <= everything
     assert commands(["--help"]) == commands(["build-plant"]) == everything
+    with pytest.raises(SystemExit):   # the toolkit's own help: every command and its help line
+        main(["--help"])
+    out = capsys.readouterr().out
+    for line in ("list       list the installed model packages", "simulate   simulate a package",
+                 "build-plant\n               generate and compile the wheeled-robot plant"):
+        assert line in out
     with pytest.raises(SystemExit):
         main(["simulte"])
     err = capsys.readouterr().err

@@ -26,11 +26,40 @@ COMMANDS = (
 )
 
 
+class _Listed(Exception):
+    """Raised by :class:`_Listing` once a command has added its parser."""
+
+
+class _Listing:
+    """The subparsers as ``register(sub)`` sees them for the toolkit's own help, which shows
+    each command's name and help line only: the command adds its parser, and its ``register``
+    stops there (before the options, and the model packages' options, that its own help
+    shows)."""
+
+    def __init__(self, sub):
+        self._sub = sub
+
+    def __getattr__(self, name: str):
+        return getattr(self._sub, name)
+
+    def add_parser(self, *args, **kwargs):
+        self._sub.add_parser(*args, **kwargs)
+        raise _Listed
+
+
+def _register(register, sub) -> None:
+    try:
+        register(sub)
+    except _Listed:
+        pass
+
+
 def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
-    """The argument parser. For a command line that names one of the toolkit's own commands
-    (``argv[0]``), only that command is registered, so that a command imports what it needs
-    and no more; otherwise (``--help``, a package's own command, a misspelt name, no ``argv``)
-    every command is."""
+    """The argument parser, with what ``argv`` needs, so that a command imports what it needs
+    and no more: for a command line that names one of the toolkit's own commands
+    (``argv[0]``), that command; for the toolkit's own help (no command, or an option first),
+    every command's name and help line; otherwise (a package's own command, a misspelt name,
+    ``argv`` None) every command in full."""
     parser = argparse.ArgumentParser(
         prog="toolkit",
         description="Model-based design toolkit: symbolic plants, compiled block diagrams, "
@@ -42,15 +71,16 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     if named:
         importlib.import_module(f"toolkit.commands.{named}").register(sub)
         return parser
+    adds = _Listing(sub) if argv is not None and (not argv or argv[0].startswith("-")) else sub
     for mod in COMMANDS:
-        importlib.import_module(f"toolkit.commands.{mod}").register(sub)
+        _register(importlib.import_module(f"toolkit.commands.{mod}").register, adds)
     from toolkit.packages import installed_packages
 
     for pkg in installed_packages():
         for name, register in pkg.subcommands.items():
             if name in sub.choices:  # a package cannot replace a command, nor another's
                 continue
-            register(sub)
+            _register(register, adds)
     return parser
 
 
