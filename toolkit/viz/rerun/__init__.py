@@ -1,10 +1,11 @@
 """Rerun recordings of simulation runs: layouts, bulk and live logging, viewer, screenshot.
 
 Only this package imports ``rerun`` (the Rerun API moves between releases; every ``rr.`` call
-lives here), and only when a recording is made or read. It works on any :class:`~toolkit.result.SimResult`. Which signals it draws, and
-how, comes from a :class:`RerunLayout`: a model package states its own (panels, a 2-D map,
-switch meanings); any other run gets :func:`default_layout` (one view per block and
-unit, one series per signal component, events where a discrete signal switches).
+lives here), and only when a recording is made or read. It works on any
+:class:`~toolkit.result.SimResult`. Which signals it draws, and how, comes from a
+:class:`RerunLayout`: a model package states its own (panels, a 2-D map, switch meanings); any
+other run gets :func:`default_layout` (one view per block and unit, one series per signal
+component, events where a discrete signal switches).
 
 * :mod:`.layout` — :class:`RerunLayout`, :class:`Panel`, :class:`Series`, :class:`MapLayout`
   and map shapes, :func:`default_layout` (no rerun calls);
