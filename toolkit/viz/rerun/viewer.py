@@ -25,9 +25,6 @@ from typing import NamedTuple
 from urllib.parse import urlparse
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.compute as pc
-from rerun.chunk import RrdReader
 
 from toolkit.errors import RerunError
 from toolkit.paths import atomic_write, writable_dir
@@ -161,6 +158,8 @@ def check_complete(rrd: Path | str) -> Path:
     """
     rrd = _existing_rrd(rrd)
     again = "write it again (`toolkit simulate --rerun save`, `toolkit report`)"
+    from rerun.chunk import RrdReader
+
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
@@ -208,9 +207,13 @@ def recording_digest(rrd: Path | str) -> str:
     last-bit difference between machines does not change it. Blueprint ids are part of the
     content: :func:`~toolkit.viz.rerun.recording.blueprint` makes them stable.
     """
+    from rerun.chunk import RrdReader
+
     rrd = check_complete(rrd)
     reader = RrdReader(rrd)
-    cells: dict[tuple, list[list[pa.Array]]] = {}
+    import pyarrow as pa
+
+    cells: dict[tuple, list[list]] = {}
     for store in reader.recordings() + reader.blueprints():
         for chunk in reader.stream(store=store):
             batch = chunk.to_record_batch()
@@ -237,6 +240,9 @@ def recording_digest(rrd: Path | str) -> str:
 
 def _digest_array(digest, array) -> None:
     """Feed an Arrow array's values (nulls, lengths, leaves; floats rounded) into ``digest``."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
     kind = array.type
     digest.update(f"{kind}:{len(array)}".encode())
     digest.update(np.asarray(array.is_valid(), dtype=np.uint8).tobytes())
