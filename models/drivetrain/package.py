@@ -18,14 +18,42 @@ TUNING = HERE / "tuning" / "pi_gains.toml"
 SWEEP = HERE / "sweeps" / "load_variation.toml"
 
 
-def package() -> ModelPackage:
-    """The drivetrain as a model package: acausal plant, PI speed loop, experiments, report."""
-    from toolkit.models.drivetrain.control import speed_loop, speed_metrics
+def drivetrain():
+    """The drivetrain plant, compiled from its acausal components (cached per process)."""
     from toolkit.models.drivetrain.plant import drivetrain_plant
-    from toolkit.models.drivetrain.report import rerun_layout, write_report
+    return drivetrain_plant()
 
+
+def speed_loop(experiment=None):
+    """The PI speed loop around the drivetrain, set up by an experiment."""
+    from toolkit.models.drivetrain.control import speed_loop as build
+    return build(experiment)
+
+
+def metrics(result) -> dict[str, float]:
+    """Overshoot, settling, ISE, load-step drop and recovery, peak current and torsion."""
+    from toolkit.models.drivetrain.control import speed_metrics
+    return speed_metrics(result)
+
+
+def rerun_layout():
+    """The Rerun layout of a speed-loop run."""
+    from toolkit.models.drivetrain.report import rerun_layout as layout
+    return layout()
+
+
+def report(out_dir, **options):
+    """Write the drivetrain report into the folder ``out_dir``; returns the files written."""
+    from toolkit.models.drivetrain.report import write_report
+    return write_report(out_dir, **options)
+
+
+def package() -> ModelPackage:
+    """The drivetrain as a model package: acausal plant, PI speed loop, experiments, report.
+
+    Every ``toolkit`` command reads this; the plant, the controller and the report are imported
+    by the functions above when a command uses them."""
     return ModelPackage(
         "drivetrain", "24 V DC motor, gear and elastic shaft from acausal components, PI speed "
-        "control", models={"drivetrain": drivetrain_plant}, diagrams={"speed_loop": speed_loop},
-        experiments=EXPERIMENTS, metrics=speed_metrics, rerun_layout=rerun_layout,
-        report=write_report)
+        "control", models={"drivetrain": drivetrain}, diagrams={"speed_loop": speed_loop},
+        experiments=EXPERIMENTS, metrics=metrics, rerun_layout=rerun_layout, report=report)
