@@ -51,6 +51,15 @@ BENCHMARKS = (
      "E4 with ENN+fuzzy and 1, 10, 100, 1,000 obstacles beside the route: cold build time "
      "(plan + wire, flatten, generate C + compile) and µs per sample; the build must not grow "
      "faster than the number of obstacles. At 100 obstacles also the field unrolled, as before."),
+    ("acausal_scaling.py", [],
+     "The acausal pipeline against the size of the system: a chain of N masses and springs and "
+     "an RC ladder of N sections, N = 10 to 10,000, each size in its own process: seconds of "
+     "every step (flatten, aliases, matching, index reduction, state selection, BLT and solving, "
+     "the Model, finalize, C generation, a cold compile), C size and peak memory; and the "
+     "N = 1,000 chain's compiled run against the same ODE written by hand with the Model API."),
+    ("startup.py", [],
+     "Start-up of the command line: `toolkit --help`, `toolkit list` and a warm `simulate` "
+     "against `python -c 'import casadi, numpy'`, side by side."),
     ("diagram_scaling.py", [],
      "Wiring a block diagram of N = 10, 100, 1,000 copies of a PI + first-order plant loop "
      "(9 library blocks, 11 connections each): building, `check()`, the connection table, the "

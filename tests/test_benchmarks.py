@@ -58,6 +58,13 @@ def test_diagram_scaling(tmp_path):
     assert "largest growth of the time per copy from 2 to 4 copies" in out
 
 
+def test_acausal_scaling(tmp_path):
+    out = run_benchmark(tmp_path, "acausal_scaling.py", "--sizes", "3", "6", "--speed-n", "5",
+                        "--repeats", "1")
+    assert "| 6 | 12 |" in out and "chain (seconds per step" in out and "ladder" in out
+    assert "chain N = 5, 10 s at 1 ms: acausal" in out and "(goal <= 1.2)" in out
+
+
 def test_gradient_cost(tmp_path):
     out = run_benchmark(tmp_path, "gradient_cost.py", "--filters", "10", "--steps", "100",
                         "--repeats", "1")
