@@ -22,7 +22,6 @@ import subprocess
 import sys
 import tempfile
 import time
-from pathlib import Path
 
 STEPS = ("flatten", "aliases", "matching", "index_reduction", "state_selection",
          "blt_and_solve", "model", "finalize", "generate_c", "compile")
@@ -86,7 +85,7 @@ def hand_chain(n: int):
 def one(kind: str, n: int) -> dict:
     """Build one system and return its timings (run in a fresh process)."""
     os.environ["TOOLKIT_BUILD_DIR"] = tempfile.mkdtemp(prefix="acausal_bench_")
-    from toolkit.codegen import compile_shared, generate_c
+    from toolkit.codegen import compile_shared, default_opt_flags, generate_c
     from toolkit.paths import build_dir
     system = (chain if kind == "chain" else ladder)(n)
     import toolkit.model as tm
@@ -109,7 +108,9 @@ def one(kind: str, n: int) -> dict:
     code = generate_c([model.ode, model.out], model.name, build_dir() / "bench")
     row["generate_c"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    compile_shared([code.c_file], model.name)
+    flags = default_opt_flags([model.ode, model.out])
+    compile_shared([code.c_file], model.name, opt_flags=flags)
+    row["flags"] = " ".join(flags)
     row["compile"] = time.perf_counter() - t0
     row["c_bytes"] = code.c_file.stat().st_size
     row["states"] = model.nx
@@ -145,13 +146,16 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     for kind in ("chain", "ladder"):
         print(f"\n{kind} (seconds per step; x = growth against the previous N)\n")
-        head = ["N", "states", *STEPS, "total", "C kB", "peak MB"]
+        head = ["N", "states", *STEPS, "total", "C kB", "cc flags", "peak MB"]
         print("| " + " | ".join(head) + " |")
         print("|" + "---|" * len(head))
         prev = None
         for n in args.sizes:
             out = subprocess.run([sys.executable, __file__, "--one", kind, str(n)],
-                                 capture_output=True, text=True, check=True)
+                                 capture_output=True, text=True)
+            if out.returncode != 0:
+                print(f"| {n:,} | failed: {out.stderr.strip().splitlines()[-1:]} |")
+                continue
             row = json.loads(out.stdout.strip().splitlines()[-1])
             total = sum(row.get(s, 0.0) for s in STEPS)
             cells = [f"{n:,}", f"{row['states']:,}"]
@@ -159,7 +163,8 @@ def main(argv: list[str] | None = None) -> int:
                 v = row.get(s, 0.0)
                 grow = f" ({v / prev[s]:.0f}x)" if prev and prev.get(s, 0) > 1e-3 else ""
                 cells.append(f"{v:.3f}{grow}")
-            cells += [f"{total:.2f}", f"{row['c_bytes'] / 1e3:,.0f}", f"{row['peak_mb']:,.0f}"]
+            cells += [f"{total:.2f}", f"{row['c_bytes'] / 1e3:,.0f}", row["flags"],
+                      f"{row['peak_mb']:,.0f}"]
             print("| " + " | ".join(cells) + " |", flush=True)
             prev = row
     if args.speed_n:

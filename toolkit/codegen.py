@@ -47,6 +47,12 @@ DEFAULT_OPT_FLAGS: tuple[str, ...] = ("-O1",)
 #: 980 / 336 µs at -O1 / -O3 (-O2: 1.5-2.5x slower than -O3, its vectoriser does not version for
 #: aliasing), and the whole E4 step with two of them compiles in 2.5 s at -O2 and 2.8 s at -O3.
 LOOP_OPT_FLAGS: tuple[str, ...] = ("-O3",)
+#: Straight-line code beyond this many instructions (an acausal system of thousands of
+#: components, every variable an output) compiles at :data:`LARGE_OPT_FLAGS`: gcc's -O1 grows
+#: faster than the size of one huge function (0.9 MB of C: 13.6 s at -O1, 4.9 s at -O0; 9 MB:
+#: minutes at -O1), and such code is dominated by memory traffic, not by what -O1 saves.
+LARGE_INSTRUCTIONS = 300_000
+LARGE_OPT_FLAGS: tuple[str, ...] = ("-O0",)
 #: Flags every shared library needs.
 BASE_FLAGS: tuple[str, ...] = ("-fPIC", "-shared", "-std=c99")
 @dataclass(frozen=True)
@@ -110,9 +116,12 @@ def generate_c(functions: Sequence[ca.Function], name: str, out_dir: Path | str)
 
 def default_opt_flags(functions: Sequence[ca.Function]) -> tuple[str, ...]:
     """Optimisation flags for ``functions``: :data:`DEFAULT_OPT_FLAGS` for straight-line SX
-    code, :data:`LOOP_OPT_FLAGS` when any of them is an MX Function (it has loops)."""
+    code (:data:`LARGE_OPT_FLAGS` beyond :data:`LARGE_INSTRUCTIONS`), :data:`LOOP_OPT_FLAGS`
+    when any of them is an MX Function (it has loops)."""
     if any(not f.is_a("SXFunction") for f in functions):
         return LOOP_OPT_FLAGS
+    if sum(f.n_instructions() for f in functions) > LARGE_INSTRUCTIONS:
+        return LARGE_OPT_FLAGS
     return DEFAULT_OPT_FLAGS
 
 
