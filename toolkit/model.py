@@ -131,6 +131,8 @@ class Model:
                 f"model {self.name}: {where} is a casadi MX expression; a Model is built from SX: "
                 "write it with the SX symbols that parameter(), state(), input() and output() "
                 "return instead of MX symbols")
+        if isinstance(expr, ca.SX):
+            return expr      # SX expressions are values: no copy (thousands of outputs)
         try:
             return ca.SX(expr)
         except (NotImplementedError, TypeError, RuntimeError, ValueError):
