@@ -33,6 +33,7 @@ import numpy as np
 
 from toolkit.result import SimResult
 
+from .blocks import DESIRED_NORMAL_FORCE
 from .body import DEFAULT_BODY_RADIUS, clearances, wheel_contact_points
 
 SWEEP_DIR = Path(__file__).parent / "sweeps"
@@ -77,7 +78,8 @@ def run_metrics(result: SimResult) -> dict[str, float]:
     of the task point, the nearer wheel contact point and the footprint circle (radius
     :data:`~.body.DEFAULT_BODY_RADIUS`) to the run's real obstacles (its sampled
     ``force_field.obstacles``, from ``result.metadata["parameters"]``); ``collision_task``,
-    ``collision_body`` (1.0 / 0.0); ``IAE_xy`` [m·s] and ``e_rms_xy`` [m] of the task point's
+    ``collision_body`` (1.0 / 0.0); ``rho_err_task`` [m] = \|ρ_min − ρ_d\| of the task point
+    (the sweep files' objective, at the spec's desired normal force); ``IAE_xy`` [m·s] and ``e_rms_xy`` [m] of the task point's
     planar tracking error Z_d − Z; ``IAE_F`` [N·s] (x + y of F_d − F); ``tau_max`` [N·m];
     ``v_max`` [m/s] (planar speed of the task point). Runs of a diagram without obstacles or
     without the parameters get only the tracking and torque metrics.
@@ -106,6 +108,12 @@ def run_metrics(result: SimResult) -> dict[str, float]:
                                          clearances(left, obstacles).min()))
         out["rho_min_body"] = float(clearances(q[:, :2], obstacles, DEFAULT_BODY_RADIUS).min())
         out["collision_task"] = float(out["rho_min_task"] <= 0.0)
+        if "force_field.k_e" in parameters and "force_field.rho0" in parameters:
+            # the sweep files' objective: |rho_min - rho_d| with rho_d = rho0 - f_nd / k_e, at
+            # the spec's f_nd = 2*sqrt(2) N (every shipped scenario's; not a runtime parameter)
+            rho_d = parameters["force_field.rho0"] - DESIRED_NORMAL_FORCE / parameters[
+                "force_field.k_e"]
+            out["rho_err_task"] = abs(out["rho_min_task"] - rho_d)
         out["collision_body"] = float(min(out["rho_min_wheel"], out["rho_min_body"]) <= 0.0)
     return out
 
