@@ -47,8 +47,30 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def show_toolkit_warnings() -> None:
+    """Format each :class:`~toolkit.errors.ToolkitWarning` as one line for people (``toolkit:
+    warning: ...``), without the toolkit's file, line and source line; other warnings keep
+    Python's format. (A format, not a ``showwarning``: code that records warnings still does.)"""
+    import warnings
+
+    from toolkit.errors import ToolkitWarning
+
+    if getattr(warnings.formatwarning, "toolkit_lines", False):
+        return
+    python_format = warnings.formatwarning
+
+    def formatwarning(message, category, filename, lineno, line=None):
+        if not issubclass(category, ToolkitWarning):
+            return python_format(message, category, filename, lineno, line)
+        return "toolkit: warning: " + " ".join(str(message).split()) + "\n"
+
+    formatwarning.toolkit_lines = True
+    warnings.formatwarning = formatwarning
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point: run a subcommand; a ToolkitError prints one clear message and exits 1."""
+    show_toolkit_warnings()
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

@@ -442,6 +442,7 @@ class Diagram:
         if problems:
             raise DiagramError(f"diagram {self.name!r} has {len(problems)} problems:\n"
                                + "\n".join(f"  - {p}" for p in problems))
+        warn_unit_mismatches(self)
 
     # ------------------------------------------------------------------------------ display
     def connection_table(self) -> str:
@@ -711,6 +712,26 @@ def _frozen(vec: np.ndarray) -> np.ndarray:
     vec = np.asarray(vec, dtype=float)
     vec.flags.writeable = False
     return vec
+
+
+def warn_unit_mismatches(diagram: Diagram) -> None:
+    """One :class:`ToolkitWarning` line naming every connection whose two ends declare
+    different units (``rad/s -> V``); a port without a unit matches any."""
+    import warnings
+
+    from toolkit.errors import ToolkitWarning
+
+    differ = []
+    for c in diagram.connections:
+        su = _unit_text(diagram.blocks[c.src.block].outputs[c.src.port], c.src)
+        du = _unit_text(diagram.blocks[c.dst.block].inputs[c.dst.port], c.dst)
+        if su and du and su != du:
+            differ.append(f"{c.src} -> {c.dst} ({su} -> {du})")
+    if differ:
+        warnings.warn(f"diagram {diagram.name!r}: units differ on {len(differ)} connection"
+                      f"{'s' if len(differ) > 1 else ''}: {', '.join(differ)}; convert with a "
+                      "Gain (its ports take the units given), or give both ends the same unit",
+                      ToolkitWarning, stacklevel=3)
 
 
 def _unit_text(port, ep: Endpoint) -> str:

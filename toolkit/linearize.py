@@ -651,17 +651,23 @@ def write_figures(lin: LinearSystem, out: Path | str, *,
 
     Files ``<name>_poles_zeros``, ``<name>_step`` and ``<name>_bode`` (each format). Zeros are
     drawn for square systems (python-control computes them only there without slycot). Needs
-    the optional python-control extra. Returns the written paths.
+    the optional python-control extra. A system without inputs or outputs has no step response
+    nor frequency response: only its pole map is drawn (:func:`figures_skipped` says why).
+    Returns the written paths.
     """
     from toolkit.viz import plots
 
+    out = Path(out)
+    kind = f"sampled, Ts = {lin.sample_time:g} s" if lin.is_discrete else "continuous time"
+    if figures_skipped(lin):
+        return list(plots.pole_zero_map(
+            lin.poles(), None, path=out / f"{lin.name}_poles_zeros", discrete=lin.is_discrete,
+            title=f"{lin.name}: poles ({kind})", formats=formats).paths)
     control = _import_control()
     sys = lin.to_control()
-    out = Path(out)
     zeros = lin.zeros() if len(lin.inputs) == len(lin.outputs) else None
     in_labels = [_label(n, u) for n, u in zip(lin.inputs, lin.input_units)]
     out_labels = [_label(n, u) for n, u in zip(lin.outputs, lin.output_units)]
-    kind = f"sampled, Ts = {lin.sample_time:g} s" if lin.is_discrete else "continuous time"
     step = control.step_response(sys, T=_unstable_horizon(lin), squeeze=False)
     freq = control.frequency_response(sys, squeeze=False)
     written = []
@@ -678,6 +684,17 @@ def write_figures(lin: LinearSystem, out: Path | str, *,
         nyquist=np.pi / lin.sample_time if lin.is_discrete else None,
         title=f"{lin.name}: Bode plot ({kind})", formats=formats).paths
     return written
+
+
+def figures_skipped(lin: LinearSystem) -> str | None:
+    """Why :func:`write_figures` draws no step response and Bode plot of ``lin`` (one line), or
+    None when it draws them."""
+    if lin.inputs and lin.outputs:
+        return None
+    missing = "inputs" if not lin.inputs else "outputs"
+    return (f"step response and Bode plot skipped: {lin.kind} {lin.name} has no {missing} "
+            f"(they need at least one{' Inport or input' if missing == 'inputs' else ' output'});"
+            " the matrices, poles and pole map are written")
 
 
 def _unstable_horizon(lin: LinearSystem) -> float | None:
@@ -699,5 +716,5 @@ def _label(name: str, unit: str) -> str:
     return f"{name} [{unit}]" if unit else name
 
 
-__all__ = ["linearize", "trim", "write_figures", "split_point", "LinearSystem", "OperatingPoint",
+__all__ = ["linearize", "trim", "write_figures", "figures_skipped", "split_point", "LinearSystem", "OperatingPoint",
            "control_names", "CONTROL_EXTRA", "TRIM_TOLERANCE"]

@@ -55,9 +55,10 @@ class SignalInfo:
         return SignalInfo(name, comps, us, description)
 
     def column(self, i: int) -> str:
-        """CSV column name of component ``i``: ``Z.x`` (or ``S`` for a scalar)."""
+        """CSV column name of component ``i``: ``Z.x`` (or ``S`` for a scalar, also one whose
+        only component is named after the signal: a model's variable ``x``, not ``x.x``)."""
         c = self.components[i]
-        return f"{self.name}.{c}" if c else self.name
+        return f"{self.name}.{c}" if c and not (self.width == 1 and c == self.name) else self.name
 
 
 @dataclass
@@ -185,12 +186,14 @@ class SimResult:
             for k in range(i.width):
                 col = i.column(k)
                 cols.append(col)
-                unit = f" [{i.units[k]}]" if i.units[k] else ""
-                docs.append(f"# {col}: {i.description}{unit}".rstrip())
+                unit = f"[{i.units[k]}]" if i.units[k] else ""
+                docs.append(" ".join(filter(None, (f"# {col}:", i.description, unit))))
             mats.append(arr)
         table = np.hstack(mats)
         buf = io.StringIO()
-        for key in ("scenario_name", "controller", "diagram"):
+        # a model run alone names its model, not the diagram that wrapped it
+        shown = ("scenario_name", "controller", "model" if "model" in self.metadata else "diagram")
+        for key in shown:
             if key in self.metadata:
                 buf.write(f"# {key} = {self.metadata[key]}\n")
         buf.write("\n".join(docs) + "\n")

@@ -19,7 +19,6 @@ The generic commands hand these calls to the package (:class:`toolkit.packages.C
 from __future__ import annotations
 
 import argparse
-import contextlib
 import sys
 import time
 from dataclasses import dataclass
@@ -30,7 +29,7 @@ from typing import Mapping
 from toolkit.commands.build import (ModelBuild, build_model, collect_warnings,  # noqa: F401
                                     sha256_of, summary_text)
 from toolkit.commands.simulate import (add_run_arguments, completed, output_stem,
-                                       overrides_from)
+                                       overrides_from, publish_run, record_run)
 from toolkit.errors import ReportError, ScenarioError
 from toolkit.metrics import format_metric
 from toolkit.models.wheeled_robot import fig1
@@ -39,10 +38,9 @@ from toolkit.models.wheeled_robot.rerun_layout import LAYOUT as ROBOT_LAYOUT
 from toolkit.models.wheeled_robot.plant import (DEFAULT_PARAMETER_SET, VARIANTS,
                                                 wheeled_robot_plant)
 from toolkit.models.wheeled_robot.scenario import available
-from toolkit.paths import build_dir, writable_dir
+from toolkit.paths import FileSet, build_dir, writable_dir
 from toolkit.result import SimResult
 from toolkit.simulate import step_count
-from toolkit.viz.rerun import sink_from_args
 
 PACKAGE = "wheeled_robot"
 
@@ -124,6 +122,8 @@ def run_simulate(args: argparse.Namespace) -> int:
         scenario_ref = args.target
     controller = fig1.check_controller(args.controller or DEFAULT_CONTROLLER)
     overrides = overrides_from(args.set, ScenarioError)
+    if getattr(args, "params", None) is not None:   # the plant's parameter set, as elsewhere
+        overrides.setdefault("plant_params", str(args.params))
     # Load and check everything before anything runs or is written.
     build = fig1.assemble(scenario_ref, controller, overrides)
     scenario = build.scenario
@@ -133,19 +133,12 @@ def run_simulate(args: argparse.Namespace) -> int:
     duration = run_duration(args, scenario)
     print(f"{scenario.name}, {controller}: {fig1.CONTROLLER_DESCRIPTIONS[controller]}; "
           f"{duration:g} s at {scenario.sample_time * 1e3:g} ms", flush=True)
-    sink = sink_from_args(args, stem.with_suffix(".rrd"), layout=ROBOT_LAYOUT)
-    if sink is None:
-        result = completed(fig1.run(build, controller, duration=args.duration,
-                                    progress=not args.no_progress))
-    else:
-        with sink:
-            result = completed(fig1.run(build, controller, duration=args.duration,
-                                        progress=not args.no_progress,
-                                        on_chunk=sink.on_chunk))
-    npz = result.save(stem.with_suffix(".npz"))
-    csv = result.to_csv(stem.with_suffix(".csv"))
+    with FileSet(stem) as files:   # published together, or the old set stays whole
+        result = record_run(args, files, lambda on_chunk: fig1.run(
+            build, controller, duration=args.duration, progress=not args.no_progress,
+            on_chunk=on_chunk), ROBOT_LAYOUT)
+        written = publish_run(files, result)
     print(metrics_text(result))
-    written = [npz, csv] + ([sink.path] if sink is not None else [])
     print("wrote " + ", ".join(str(p) for p in written))
     return 0
 
@@ -206,18 +199,14 @@ def run_cosim(args: argparse.Namespace) -> int:
           flush=True)
     run_options = dict(duration=args.duration, overrides=overrides,
                        progress=not args.no_progress)
-    sink = sink_from_args(args, stem.with_suffix(".rrd"), layout=ROBOT_LAYOUT)
-    with sink if sink is not None else contextlib.nullcontext():
-        result = completed(cosim.run(scenario, controller, fmi_version=version,
-                                     controller_as=how,
-                                     on_chunk=sink.on_chunk if sink is not None else None,
-                                     **run_options))
-    # Before any file is written: a Ctrl-C during the monolithic run writes none.
-    monolithic = completed(fig1.run(scenario, controller, **run_options))
-    npz = result.save(stem.with_suffix(".npz"))
-    csv = result.to_csv(stem.with_suffix(".csv"))
+    with FileSet(stem) as files:   # published together, or the old set stays whole
+        result = record_run(args, files, lambda on_chunk: cosim.run(
+            scenario, controller, fmi_version=version, controller_as=how, on_chunk=on_chunk,
+            **run_options), ROBOT_LAYOUT)
+        # Before any file is published: a Ctrl-C during the monolithic run writes none.
+        monolithic = completed(fig1.run(scenario, controller, **run_options))
+        written = publish_run(files, result)
     print(difference_table(result, monolithic))
-    written = [npz, csv] + ([sink.path] if sink is not None else [])
     print("wrote " + ", ".join(str(p) for p in written))
     return 0
 

@@ -235,6 +235,12 @@ def with_overrides(scenario: Scenario, overrides: Mapping | None) -> Scenario:
     options, fields = dict(scenario.options), {}
     allowed = list(DEFAULT_OPTIONS) + list(SCENARIO_OVERRIDES)
     for key, value in overrides.items():
+        if key not in allowed and "." in str(key):
+            raise ScenarioError(
+                f"--set {key}: a wheeled-robot scenario run (also fig1 SCENARIO) takes scenario "
+                "options, not block parameters (block.name=VALUE is for the toolkit's diagrams "
+                "run with an experiment); give the plant's parameters with --params "
+                "FILE.toml|NAME (or --set plant_params=...); options: " + ", ".join(allowed))
         if key not in allowed:
             raise ScenarioError(f"override {key!r} is not a scenario option"
                                 + did_you_mean(str(key), allowed)

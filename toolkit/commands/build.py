@@ -253,7 +253,19 @@ def build_packaged_model(ref: str, *, params: str | None = None, experiment: str
     from toolkit.packages import Registry
 
     t0 = time.perf_counter()
-    found = Registry().find(ref, ("model",))
+    registry = Registry()
+    try:
+        found = registry.find(ref, ("model",))
+    except PackageError as not_a_model:
+        try:
+            registry.find(ref, ("diagram",))
+        except PackageError:
+            raise not_a_model from None
+        raise PackageError(f"{ref!r} is a diagram, not a model: toolkit build generates and "
+                           "compiles a model (its C, library and FMUs); export a diagram with "
+                           f"`toolkit export-fmu {ref}`, run it with `toolkit simulate {ref}`, or "
+                           "give build the model the diagram runs (FILE.py:FACTORY returning "
+                           "a finalized Model)") from None
     pkg = found.package
 
     def make() -> FinalizedModel:

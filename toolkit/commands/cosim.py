@@ -30,15 +30,17 @@ import argparse
 import tomllib
 from pathlib import Path
 
-from toolkit.commands.simulate import add_run_arguments, completed, output_stem
+from toolkit.commands.simulate import add_run_arguments, output_stem, publish_run, record_run
 from toolkit.errors import FmiError
 from toolkit.fmi.cosim import compare_results
 from toolkit.names import did_you_mean
 from toolkit.packages import add_package_options, handler_of, hooks_of, refuse_foreign_options
-from toolkit.paths import build_dir, writable_dir
+from toolkit.paths import FileSet, build_dir, writable_dir
 from toolkit.result import SimResult
 from toolkit.viz.rerun import add_rerun_arguments
 
+#: Top-level keys that make a TOML file a connection file (:mod:`toolkit.fmi.connections`).
+CONNECTION_KEYS = ("participant", "connection", "step_size", "stop_time")
 #: What the positional argument may be besides a package's own spelling.
 SETUP_HELP = "a connection file (.toml with [[participant]] tables) or an .fmu file"
 
@@ -73,7 +75,7 @@ def kind_of(target: str) -> str:
     """``fmu``, ``connections`` or ``package``: what the positional argument names.
 
     An ``.fmu`` file is an FMU; a TOML file with ``[[participant]]`` or ``[[connection]]``
-    tables is a connection file; anything else is for a package's own spelling (a name, or a
+    tables, or a connection file's ``step_size`` or ``stop_time``, is a connection file; anything else is for a package's own spelling (a name, or a
     TOML file in a package's format, whose reader names the file and line at fault).
     """
     path = Path(target)
@@ -84,23 +86,22 @@ def kind_of(target: str) -> str:
             data = tomllib.loads(path.read_text(encoding="utf-8"))
         except (UnicodeDecodeError, tomllib.TOMLDecodeError, OSError):
             return "package"
-        if "participant" in data or "connection" in data:
+        # the keys only a connection file has: one without [[participant]] is still one (its
+        # reader says what it lacks), not a package's scenario
+        if any(key in data for key in CONNECTION_KEYS):
             return "connections"
     return "package"
 
 
 def run_setup(args: argparse.Namespace, kind: str) -> int:
     """``toolkit cosim FILE.toml`` / ``FILE.fmu``: master, container, agreement."""
-    from toolkit.fmi.connections import (container_obstacle, fmu_setup, load_connections,
-                                         open_setup, run_container, run_master)
+    from toolkit.fmi.connections import fmu_setup, load_connections, open_setup, run_master
 
     what = "an FMU" if kind == "fmu" else "a connection file"
     refuse_foreign_options(args, None, f"{args.target} ({what})", FmiError)
-    given = [f"--{k}" for k in ("set", "rerun") if getattr(args, k, None) is not None]
-    if given:
-        raise FmiError(f"{args.target}: {', '.join(given)} apply to a package's own spellings "
-                       f"(e.g. a scenario), not to {what}; set values in the connection file "
-                       "instead")
+    if args.set is not None:
+        raise FmiError(f"{args.target}: --set applies to a package's own spellings (e.g. a "
+                       f"scenario), not to {what}; set values in the connection file instead")
     if args.no_validate and kind != "fmu":
         raise FmiError(f"{args.target}: --no-validate applies to an FMU alone; in a "
                        "connection file write validate = false in the FMU's [[participant]]")
@@ -119,8 +120,22 @@ def run_setup(args: argparse.Namespace, kind: str) -> int:
     names = ", ".join(f"{p.name} ({p.kind})" for p in opened.participants)
     print(f"{setup.path.name}: {names}; {setup.duration:g} s in macro steps of "
           f"{setup.step_size * 1e3:g} ms", flush=True)
-    master = completed(run_master(opened, progress=not args.no_progress))
-    # The container runs before anything is written: a failure there leaves no files.
+    files = FileSet(stem)
+    with files:   # the run's files are published together, or the old set stays whole
+        master = record_run(args, files, lambda on_chunk: run_master(
+            opened, progress=not args.no_progress, on_chunk=on_chunk))
+        # The container runs before anything is written: a failure there leaves no files.
+        _run_container(args, setup, opened, master, stem)
+        written = publish_run(files, master)
+    print("wrote " + ", ".join(str(p) for p in written))
+    return 0
+
+
+def _run_container(args, setup, opened, master: SimResult, stem: Path) -> None:
+    """The same setup in an fmucontainer container, and its agreement with the master's run
+    (or why it does not run)."""
+    from toolkit.fmi.connections import container_obstacle, open_setup, run_container
+
     if args.no_container:
         print("fmucontainer: skipped (--no-container)")
     elif (why := container_obstacle(opened)) is not None:
@@ -133,10 +148,6 @@ def run_setup(args: argparse.Namespace, kind: str) -> int:
 
         print(f"fmucontainer ({container.metadata['container']}):")
         print(agreement_table(agreement(master, container), master, "fmucontainer"))
-    npz = master.save(stem.with_suffix(".npz"))
-    csv = master.to_csv(stem.with_suffix(".csv"))
-    print("wrote " + ", ".join(str(p) for p in (npz, csv)))
-    return 0
 
 
 def _spellings() -> tuple[str, list[str]]:

@@ -139,11 +139,13 @@ def _check_times(args: argparse.Namespace) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run ``toolkit export-fmu`` with parsed ``args``."""
     from toolkit.fmi.description import as_system
-    from toolkit.fmi.export import build_fmu, validate_fmu
+    from toolkit.fmi.export import build_fmu, validate_fmu, warn_idle_inports
 
     _check_times(args)
+    model = resolve_model(args)
+    warn_idle_inports(model)
     # Converted (a diagram flattened, its warnings given) once for every FMI version.
-    source = as_system(resolve_model(args))
+    source = as_system(model)
     versions = sorted({int(v) for v in (args.fmi or ["2", "3"])})
     for version in versions:
         build = build_fmu(source, version, args.out, fixed_step=_fixed_step(args),

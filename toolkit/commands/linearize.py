@@ -16,15 +16,17 @@ or a diagram's ``"block.param" = value`` keys). ``--trim NAME[=VALUE],...`` firs
 equilibrium holding the named states and inputs (at VALUE, else at their ``--at`` or start
 value) and solving for all others; ``--trim`` alone holds nothing. Prints the operating point,
 A, B, C, D with row and column names and the poles; ``--out DIR`` also writes the pole-zero map,
-step response and Bode plot (python-control extra) and the printed text.
+step response and Bode plot (python-control extra; a system without inputs gets its pole map
+only, and the command says so) and the printed text.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
-from toolkit.errors import LinearizationError, SimulationError
+from toolkit.errors import LinearizationError, SimulationError, ToolkitError
 from toolkit.parameters import key_line, read_toml
 from toolkit.paths import atomic_write, writable_dir
 
@@ -70,13 +72,14 @@ def _flat_keys(table: dict, prefix: str = "") -> dict:
     return out
 
 
-def diagram_parameters(path: Path, flat) -> dict:
+def diagram_parameters(path: Path, flat,
+                       error: type[ToolkitError] = LinearizationError) -> dict:
     """``{"block.param": value}`` from the ``[parameters]`` table of ``path``, checked against the
-    diagram ``flat``; errors name the file (and line)."""
-    data, text = read_toml(path, LinearizationError)
+    diagram ``flat``; errors (``error``) name the file (and line)."""
+    data, text = read_toml(path, error)
     table = data.get("parameters")
     if not isinstance(table, dict):
-        raise LinearizationError(f"{path}: missing [parameters] table with \"block.param\" = "
+        raise error(f"{path}: missing [parameters] table with \"block.param\" = "
                                  "value lines")
     values = _flat_keys(table)
     for key, value in values.items():
@@ -86,15 +89,36 @@ def diagram_parameters(path: Path, flat) -> dict:
         try:
             flat.parameter_vector({key: value})
         except (SimulationError, ValueError, TypeError) as exc:  # names the parameter at fault
-            raise LinearizationError(f"{where}: {exc}") from None
+            raise error(f"{where}: {exc}") from None
     return values
+
+
+def diagram_parameter_file(params: str, flat, error: type[ToolkitError]) -> dict:
+    """``{"block.param": value}`` of ``--params FILE.toml`` for the diagram ``flat``; a name
+    (a model's parameter set) is an ``error``: a diagram has none of its own."""
+    if not str(params).endswith(".toml"):
+        raise error(f"--params {params}: diagram {flat.name} has no named parameter sets; give a "
+                    "TOML file with a [parameters] table of \"block.param\" = value lines")
+    if not Path(params).is_file():
+        raise error(f"--params {params}: no such file")
+    return diagram_parameters(Path(params), flat, error)
+
+
+def add_params_argument(p: argparse.ArgumentParser) -> None:
+    """``--params NAME|FILE.toml``, with one meaning in every command that runs a model."""
+    p.add_argument("--params", default=None, metavar="NAME|FILE.toml",
+                   help="parameter values: a model's parameter set name or TOML parameter "
+                   "file; for a diagram a TOML file with a [parameters] table of "
+                   "\"block.param\" = value lines")
 
 
 def run(args: argparse.Namespace) -> int:
     """Run ``toolkit linearize`` with parsed ``args``."""
     from toolkit.diagram import Diagram
-    from toolkit.linearize import linearize, split_point, trim, write_figures
+    from toolkit.linearize import figures_skipped, linearize, split_point, trim, write_figures
 
+    if not math.isfinite(args.time):
+        raise LinearizationError(f"--time {args.time}: give a finite time in seconds")
     if args.out is not None:
         writable_dir(args.out, LinearizationError)
     system = resolve_model(args.model)
@@ -105,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
         if hasattr(system, "with_parameters"):
             system = system.with_parameters(args.params)
         else:
-            params = diagram_parameters(args.params, system)
+            params = diagram_parameter_file(args.params, system, LinearizationError)
     x0, u0 = split_point(system, parse_assignments(args.at or "", "--at"))
     texts = []
     if args.trim is not None:
@@ -124,6 +148,8 @@ def run(args: argparse.Namespace) -> int:
         atomic_write(report, (text + "\n").encode())
         for path in [report, *paths]:
             print(f"wrote {path}")
+        if figures_skipped(lin):
+            print(figures_skipped(lin))
     return 0
 
 
@@ -140,8 +166,7 @@ def register(subparsers) -> None:
                    "or FILE.py:FACTORY returning a finalized Model or a Diagram")
     p.add_argument("--at", default=None, metavar="NAME=VALUE,...",
                    help="states and inputs of the point (others: their start values)")
-    p.add_argument("--params", type=Path, default=None, metavar="FILE.toml",
-                   help="parameter values: a TOML file with a [parameters] table")
+    add_params_argument(p)
     p.add_argument("--trim", nargs="?", const="", default=None, metavar="NAME[=VALUE],...",
                    help="find the equilibrium holding these states/inputs (at VALUE, else "
                    "their --at value) and solving for the rest; alone: hold nothing")

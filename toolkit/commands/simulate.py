@@ -39,7 +39,7 @@ from toolkit.errors import SimulationError, ToolkitError
 from toolkit.names import did_you_mean
 from toolkit.packages import (add_package_options, forwarding_getattr, handler_of, hooks_of,
                               refuse_foreign_options)
-from toolkit.paths import build_dir, writable_dir
+from toolkit.paths import FileSet, build_dir, safe_file_name, writable_dir
 from toolkit.result import SimResult
 from toolkit.simulate import step_count
 from toolkit.viz.rerun import add_rerun_arguments, sink_from_args
@@ -73,9 +73,34 @@ def parse_setting(text: str) -> tuple[str, object]:
 
 
 def output_stem(out_dir: Path, scenario_name: str, controller: str) -> Path:
-    """``<out>/<scenario>_<controller>`` (no suffix) with a file-name-safe scenario name."""
-    safe = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in scenario_name)
-    return Path(out_dir) / f"{safe or 'scenario'}_{controller}"
+    """``<out>/<scenario>_<controller>`` (no suffix; the whole name kept, ``E4.v2_pd``) with a
+    file-name-safe name: no path separator, no leading dot (:func:`toolkit.paths.safe_file_name`).
+    Add suffixes with :class:`toolkit.paths.FileSet` (``path(".npz")``), not ``with_suffix``."""
+    return Path(out_dir) / safe_file_name(f"{safe_file_name(scenario_name, 'scenario')}_"
+                                          f"{controller}")
+
+
+def record_run(args: argparse.Namespace, files: FileSet, execute, layout=None) -> SimResult:
+    """``execute(on_chunk)``, streamed into ``<stem>.rrd`` when ``--rerun`` asks (the finished
+    recording is staged in ``files``, published with the others); a Ctrl-C or a failure keeps
+    what was recorded as ``<stem>.partial.rrd`` and writes nothing else."""
+    sink = sink_from_args(args, files.path(".rrd"), layout)
+    if sink is None:
+        return completed(execute(None))
+    sink.deferred = True
+    with sink:
+        result = completed(execute(sink.on_chunk))
+    files.adopt(sink.staged, ".rrd")
+    return result
+
+
+def publish_run(files: FileSet, result: SimResult) -> list[Path]:
+    """Write ``<stem>.npz`` and ``.csv`` aside, then publish them with the recording staged by
+    :func:`record_run`, all together; returns the paths (.npz, .csv, then .rrd if any)."""
+    result.save(files.aside(".npz"))
+    result.to_csv(files.aside(".csv"))
+    published = files.publish()
+    return sorted(published, key=lambda path: path.suffix == ".rrd")
 
 
 def completed(result: SimResult) -> SimResult:
@@ -119,6 +144,16 @@ def _target(registry, args: argparse.Namespace):
     try:
         return registry.find(args.target), args.experiment
     except PackageError:
+        target = Path(args.target)
+        if target.is_dir():
+            raise SimulationError(f"{args.target} is a folder, not a model, diagram or scenario: "
+                                  "give NAME, PACKAGE:NAME, FILE.py:FACTORY or a scenario "
+                                  ".toml file in it") from None
+        if target.is_file() and target.suffix not in (".toml", ".py"):
+            raise SimulationError(f"{args.target} is not a .toml file: a scenario or "
+                                  "experiment file is read only under a name ending in .toml "
+                                  "(a model is NAME, PACKAGE:NAME or FILE.py:FACTORY); rename "
+                                  "it") from None
         if args.experiment is None:
             for pkg in registry.packages():
                 if args.target in pkg.experiment_files():
@@ -127,6 +162,18 @@ def _target(registry, args: argparse.Namespace):
                         if getattr(exp, kind, None):
                             return Found(pkg, kind, getattr(exp, kind)), args.target
         raise
+
+
+def _check_experiment_target(exp, found) -> None:
+    """SimulationError when ``exp`` declares another model (or diagram) than the one run."""
+    for kind in ("model", "diagram"):
+        declared = getattr(exp, kind, None)
+        if kind != found.kind or not declared or declared == found.name:
+            continue
+        raise SimulationError(
+            f"experiment {exp.name} declares {kind} = {declared!r}, not {found.name!r}: run it "
+            f"on its own {kind} (toolkit simulate {declared} {exp.name}), or change {kind} = "
+            "in the experiment file")
 
 
 def _model_settings(model, overrides: dict) -> dict[str, dict]:
@@ -144,12 +191,23 @@ def _model_settings(model, overrides: dict) -> dict[str, dict]:
     return tables
 
 
+def _finite(value) -> bool:
+    """Whether ``value`` is a finite number, or a (nested) list of finite numbers."""
+    if isinstance(value, list):
+        return all(_finite(v) for v in value)
+    return not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
+
+
 def _diagram_settings(flat, overrides: dict) -> tuple[dict, dict]:
     """``--set`` on a diagram: each ``block.name`` is a parameter or a state: (p, x0)."""
     p, x0 = {}, {}
     for key, value in overrides.items():
         if isinstance(value, bool) or not isinstance(value, (int, float, list)):
             raise SimulationError(f"--set {key}={value!r}: give a number (or a list)")
+        if not _finite(value):
+            raise SimulationError(f"--set {key}={value!r}: give a finite number (nan and inf "
+                                  "would run on as nonsense, e.g. a saturation turns nan into "
+                                  "its limit)")
         for layout, table in ((flat.params, p), (flat.states, x0)):
             try:
                 layout.locate(key)
@@ -210,8 +268,12 @@ def run(args: argparse.Namespace) -> int:
     exp = _experiment(found, experiment)
     progress = not args.no_progress
     meta = {"package": found.package.name, "target": f"{found.package.name}:{found.name}"}
+    if exp is not None:
+        _check_experiment_target(exp, found)
     if found.kind == "model":
         model = found.build()
+        if args.params is not None:
+            model = model.with_parameters(args.params)
         if exp is None and args.duration is None:
             raise SimulationError(f"model {found.name!r} alone needs --duration (seconds) or an "
                                   "EXPERIMENT that gives its duration, inputs and start values")
@@ -236,6 +298,10 @@ def run(args: argparse.Namespace) -> int:
         sample_time = flat.sample_time
         step_count(sample_time, duration=duration, error=SimulationError)
         p, x0 = _diagram_settings(flat, overrides)
+        if args.params is not None:
+            from toolkit.commands.linearize import diagram_parameter_file
+
+            p = {**diagram_parameter_file(args.params, flat, SimulationError), **p}
         what = f"diagram {flat.name}"
         if exp is not None:
             meta["experiment"] = exp.name
@@ -249,19 +315,14 @@ def run(args: argparse.Namespace) -> int:
     print(f"{found.package.name}:{found.name}"
           + (f", experiment {exp.name}" if exp is not None else "")
           + f": {what}; {duration:g} s at {sample_time * 1e3:g} ms", flush=True)
-    # the package's own layout, else the default one (views by block and unit, switch events)
-    sink = sink_from_args(args, stem.with_suffix(".rrd"), found.package.rerun_layout)
-    if sink is None:
-        result = completed(execute(None))
-    else:
-        with sink:
-            result = completed(execute(sink.on_chunk))
-    npz = result.save(stem.with_suffix(".npz"))
-    csv = result.to_csv(stem.with_suffix(".csv"))
+    # The run's files are published together: the folder keeps the old set whole until then.
+    with FileSet(stem) as files:
+        # the package's own layout, else the default one (views by block and unit, events)
+        result = record_run(args, files, execute, found.package.rerun_layout)
+        written = publish_run(files, result)
     # A package's metrics read its diagrams' signals; a model alone has its variables only.
     metrics = found.package.metrics if found.kind == "diagram" else None
     print(metrics_lines(metrics(result)) if metrics is not None else signal_summary(result))
-    written = [npz, csv] + ([sink.path] if sink is not None else [])
     print("wrote " + ", ".join(str(p) for p in written))
     return 0
 
@@ -286,7 +347,11 @@ def register(subparsers) -> None:
                    help="an experiment of the package (toolkit list) or an experiment .toml file")
     add_run_arguments(p, set_help="override a diagram parameter or state (block.name=VALUE) or "
                       "a model's parameter, start value or input (repeatable); a package's "
-                      "spelling reads its own settings, e.g. --set enn_learning_rate=0.005")
+                      "spelling (e.g. a wheeled-robot scenario, also fig1 SCENARIO) reads its "
+                      "own settings instead, e.g. --set enn_learning_rate=0.005")
+    from toolkit.commands.linearize import add_params_argument
+
+    add_params_argument(p)
     add_rerun_arguments(p)
     add_package_options(p, "simulate")
     p.set_defaults(func=run)
@@ -318,5 +383,6 @@ def add_run_arguments(p: argparse.ArgumentParser, set_help: str) -> None:
 
 
 __all__ = ["register", "run", "parse_setting", "output_stem", "completed", "overrides_from",
+           "record_run", "publish_run",
            "add_run_arguments", "positive_seconds", "metrics_lines",
            "signal_summary"]

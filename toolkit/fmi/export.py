@@ -210,11 +210,38 @@ def _zip_bytes(entries: dict[str, bytes]) -> bytes:
     return buffer.getvalue()
 
 
+def warn_idle_inports(source) -> None:
+    """One :class:`ToolkitWarning` line naming the Inports of a Diagram ``source`` that drive
+    nothing: each still becomes an input of its FMU, one an importer can set to no effect."""
+    from toolkit.blocks.library import Inport
+    from toolkit.diagram import Diagram
+
+    if not isinstance(source, Diagram):
+        return
+    driving = {c.src.block for c in source.connections}
+    idle = [name for name, block in source.blocks.items()
+            if isinstance(block, Inport) and name not in driving]
+    if idle:
+        import warnings
+
+        from toolkit.errors import ToolkitWarning
+
+        one = len(idle) == 1
+        warnings.warn(f"diagram {source.name}: "
+                      + (f"Inport {idle[0]} drives nothing but becomes an input of the FMU"
+                         if one else f"Inports {', '.join(idle)} drive nothing but become "
+                         "inputs of the FMU")
+                      + ", where setting it changes nothing; connect "
+                      + ("it to a block or remove it" if one else "them or remove them"),
+                      ToolkitWarning, stacklevel=2)
+
+
 def build_fmu(source, fmi_version: int = 3, out_dir: Path | str | None = None, *,
               fixed_step: float = 1e-3, stop_time: float = 10.0, tolerance: float = 1e-6,
               model_identifier: str | None = None, cc: str | None = None) -> FmuBuild:
     """Build the FMU of ``source`` and return the :class:`FmuBuild`; see :func:`export_fmu`."""
     version = check_fmi_version(fmi_version)
+    warn_idle_inports(source)
     system = as_system(source)
     md = describe(system, fixed_step=fixed_step, stop_time=stop_time, tolerance=tolerance,
                   model_identifier=model_identifier)

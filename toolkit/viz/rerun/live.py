@@ -45,6 +45,22 @@ def _recording_name(result: SimResult, layout: RerunLayout | None) -> str | None
     return str(name) if isinstance(name, (str, int)) and str(name) else None
 
 
+def _disconnect(rec: rr.RecordingStream, wait: float | None) -> None:
+    """``rec.disconnect()``; after a failed flush (a file writer that died on a full disk may
+    never return from it) waited for ``wait`` seconds at most, and if it hangs Rerun's exit
+    handler is removed so that the process can still exit (the file is then found cut)."""
+    if wait is None:
+        rec.disconnect()
+        return
+    import threading
+
+    closing = threading.Thread(target=rec.disconnect, daemon=True, name="rerun-disconnect")
+    closing.start()
+    closing.join(wait)
+    if closing.is_alive():
+        rr.unregister_shutdown()
+
+
 def _resolved(layout: LayoutArg) -> RerunLayout | None:
     """A layout argument as a RerunLayout (calling a package's hook), or None."""
     if layout is None or isinstance(layout, RerunLayout):
@@ -107,6 +123,10 @@ class LiveSink:
         self._blueprint_key: tuple | None = None
         self.blueprint_on_close = blueprint_on_close
         self._closed = False
+        #: True: close() leaves the finished recording at ``staged`` (a temporary name) for the
+        #: caller to publish with a run's other files (:class:`toolkit.paths.FileSet`).
+        self.deferred = False
+        self.staged: Path | None = None
         self._prepare_viewer()
 
     # -------------------------------------------------------------------------- viewer side
@@ -150,7 +170,8 @@ class LiveSink:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         # A fresh name the file sink creates itself, so the file gets the usual permissions
         # (mkstemp would make it private to its owner).
-        self._tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.{uuid.uuid4().hex}.tmp")
+        self._tmp = self.path.with_name(
+            f".{self.path.name}.{os.getpid()}.{uuid.uuid4().hex}.tmp.rrd")
         rec = rr.RecordingStream(self.application_id or f"toolkit_{stem}")
         sinks = [rr.FileSink(str(self._tmp))]
         if self.viewer_url:
@@ -240,16 +261,35 @@ class LiveSink:
             self._send_blueprint_if_changed(rec)
         try:
             rec.flush(timeout_sec=10.0)
+            flush_error = None
         except Exception as exc:  # a viewer that vanished must not cost the file
-            self.notify(f"the Rerun viewer did not take all data ({exc}); the file has it")
-        rec.disconnect()
+            flush_error = exc
+        _disconnect(rec, wait=None if flush_error is None else 10.0)
         self._closed = True
+        if not failed:
+            self._check_written()
+        if flush_error is not None and self.viewer_url:
+            self.notify(f"the Rerun viewer did not take all data ({flush_error}); the file has it")
+        if not failed and self.deferred:   # the caller publishes it with the run's other files
+            self.staged = self._tmp
+            return self.path
         target = self.path.with_name(self.path.stem + ".partial.rrd") if failed else self.path
         os.replace(self._tmp, target)
         if failed:
             self.notify(f"{failed}; what was recorded so far is kept in {target}")
         self.path = target
         return target
+
+    def _check_written(self) -> None:
+        """RerunError if the file sink could not write the whole recording (a full disk, a
+        file-size limit): the cut file is removed, a file of the final name stays as it was."""
+        try:
+            viewer.check_complete(self._tmp)
+        except RerunError:
+            self._tmp.unlink(missing_ok=True)
+            raise RerunError(f"{self.path}: the recording could not be written whole (the file "
+                             "was cut short: a full disk or a file-size limit?); free space and "
+                             "run again; an earlier file of that name is unchanged") from None
 
     def __enter__(self) -> "LiveSink":
         return self
