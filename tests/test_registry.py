@@ -460,7 +460,7 @@ def test_toolkit_build_takes_a_file_factory(tmp_path, capsys):
     assert "model MassSpringDamper: 2 states, 1 inputs, 0 outputs, 2 parameters" in \
         capsys.readouterr().out
     assert main(["build", f"{path}:loop"]) == 1
-    assert "has no model 'loop'" in capsys.readouterr().err
+    assert f"'{path}:loop' is a diagram, not a model" in capsys.readouterr().err
 
 
 def _params(tmp_path) -> Path:

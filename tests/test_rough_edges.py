@@ -321,7 +321,8 @@ def _closed_loop(record: bool = True):
     from toolkit.diagram import Diagram
 
     d = Diagram("closed_servo", sample_time=1e-2, description="P control of a pendulum")
-    d.add(Constant("setpoint", 0.3, unit="rad"), Sum("err", "+-", unit="rad"), Gain("kp", 4.0),
+    # in the plant output's unit (deg): Diagram.check warns about a wire between two units
+    d.add(Constant("setpoint", 0.3, unit="deg"), Sum("err", "+-", unit="deg"), Gain("kp", 4.0),
           UnitDelay("hold", 0.0), PlantBlock("plant", pendulum_model()))
     d.connect("setpoint.y", "err.u1")
     d.connect("plant.y", "err.u2")
@@ -348,7 +349,7 @@ def test_a_closed_diagram_exports_its_recorded_signals_as_fmu_outputs(tmp_path):
     outputs = {v.name: v for v in md.modelVariables if v.causality == "output"}
     # a labelled port gives name.label, a scalar the bare name; units from the ports
     assert list(outputs) == ["angle.theta_deg", "error", "torque"]
-    assert (outputs["angle.theta_deg"].unit, outputs["error"].unit) == ("deg", "rad")
+    assert (outputs["angle.theta_deg"].unit, outputs["error"].unit) == ("deg", "deg")
     assert diagram.blocks["plant"].outputs["y"].description == ""  # so the source is named
     assert outputs["angle.theta_deg"].description == "recorded plant.y"
     n = 60
@@ -384,7 +385,7 @@ def test_record_errors_name_the_signal():
         d.record("speed", "plant.yy")
     with pytest.raises(DiagramError, match="recorded signal name 'a b' is not a legal"):
         d.record("a b", "plant.y")
-    d.add(Outport("error", unit="rad"))
+    d.add(Outport("error", unit="deg"))
     d.connect("err.y", "error.u")
     with pytest.raises(DiagramError, match="'error' is both an Outport and a recorded signal"):
         d.flatten()

@@ -189,8 +189,13 @@ def test_toolkit_build_builds_the_users_model(installed):
 def test_toolkit_build_names_a_diagram_or_unknown_model(installed):
     res = _toolkit(installed, "build", "rig:servo_pi")
     assert res.returncode == 1
+    assert res.stderr.strip().startswith(
+        "toolkit build: error: 'rig:servo_pi' is a diagram, not a model: toolkit build generates "
+        "and compiles a model (its C, library and FMUs); export a diagram with `toolkit "
+        "export-fmu rig:servo_pi`")
+    res = _toolkit(installed, "build", "rig:servo_p")
     assert res.stderr.strip() == (
-        "toolkit build: error: 'rig:servo_pi': model package 'rig' has no model 'servo_pi' "
+        "toolkit build: error: 'rig:servo_p': model package 'rig' has no model 'servo_p' "
         "(did you mean 'servo'?); it offers: servo")
 
 

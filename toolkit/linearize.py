@@ -716,5 +716,5 @@ def _label(name: str, unit: str) -> str:
     return f"{name} [{unit}]" if unit else name
 
 
-__all__ = ["linearize", "trim", "write_figures", "figures_skipped", "split_point", "LinearSystem", "OperatingPoint",
-           "control_names", "CONTROL_EXTRA", "TRIM_TOLERANCE"]
+__all__ = ["linearize", "trim", "write_figures", "figures_skipped", "split_point", "LinearSystem",
+           "OperatingPoint", "control_names", "CONTROL_EXTRA", "TRIM_TOLERANCE"]

@@ -75,8 +75,9 @@ def kind_of(target: str) -> str:
     """``fmu``, ``connections`` or ``package``: what the positional argument names.
 
     An ``.fmu`` file is an FMU; a TOML file with ``[[participant]]`` or ``[[connection]]``
-    tables, or a connection file's ``step_size`` or ``stop_time``, is a connection file; anything else is for a package's own spelling (a name, or a
-    TOML file in a package's format, whose reader names the file and line at fault).
+    tables, or a connection file's ``step_size`` or ``stop_time``, is a connection file;
+    anything else is for a package's own spelling (a name, or a TOML file in a package's
+    format, whose reader names the file and line at fault).
     """
     path = Path(target)
     if path.suffix.lower() == ".fmu":

@@ -11,10 +11,11 @@ MODEL is a model or diagram of an installed package (``NAME`` or ``PACKAGE:NAME`
 list``) or ``FILE.py:FACTORY``, a function of no arguments in a Python file that returns a
 finalized Model (linearized in continuous time) or a Diagram / FlatDiagram (linearized as the
 sampled system of one step). ``--at NAME=VALUE,...`` sets states and inputs (the rest keep their
-start values); ``--params`` a TOML file with a ``[parameters]`` table (a model's parameter file,
-or a diagram's ``"block.param" = value`` keys). ``--trim NAME[=VALUE],...`` first finds an
-equilibrium holding the named states and inputs (at VALUE, else at their ``--at`` or start
-value) and solving for all others; ``--trim`` alone holds nothing. Prints the operating point,
+start values); ``--params`` a model's parameter set name, or a TOML file with a
+``[parameters]`` table (a model's parameter file, or a diagram's ``"block.param" = value``
+keys). ``--trim NAME[=VALUE],...`` first finds an equilibrium holding the named states and
+inputs (at VALUE, else at their ``--at`` or start value) and solving for all others; ``--trim``
+alone holds nothing. Prints the operating point,
 A, B, C, D with row and column names and the poles; ``--out DIR`` also writes the pole-zero map,
 step response and Bode plot (python-control extra; a system without inputs gets its pole map
 only, and the command says so) and the printed text.

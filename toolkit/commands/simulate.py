@@ -15,15 +15,19 @@ by its package for the experiment; a model alone runs with the experiment's dura
 time, start values, parameters and inputs (:func:`toolkit.open_loop.simulate_model`; without an
 experiment, give ``--duration``: the sample time is then 1 ms). ``--set NAME=VALUE`` overrides
 a diagram parameter or state (``block.name``), or a model's parameter, start value or constant
-input. A package may answer to spellings of its own (``ModelPackage.commands["simulate"]``,
-the wheeled robot's ``SCENARIO --controller ...``), with options of its own.
+input; ``--params NAME|FILE.toml`` (as in build, export-fmu and linearize) a model's parameter
+set or parameter file, or a diagram's TOML file of ``"block.param" = value`` lines in
+``[parameters]``. A package may answer to spellings of its own
+(``ModelPackage.commands["simulate"]``, the wheeled robot's ``SCENARIO --controller ...``), with
+options of its own.
 
 Writes ``<out>/<name>_<experiment>.npz`` (:meth:`SimResult.save`, self-describing) and ``.csv``
 (one column per recorded signal component; a ``#`` header names every column with its meaning
 and unit), default ``<out>`` = ``build/runs``, and prints the package's metrics (its
-``metrics`` hook, for its diagrams) or the final and peak value of every recorded signal. With ``--rerun`` the
-run is also streamed chunk by chunk into ``<out>/<name>_<experiment>.rrd`` (and a viewer, if
-asked).
+``metrics`` hook, for its diagrams) or the final and peak value of every recorded signal. With
+``--rerun`` the run is also streamed chunk by chunk into ``<out>/<name>_<experiment>.rrd`` (and
+a viewer, if asked). The files are written aside and published together
+(:class:`toolkit.paths.FileSet`): a Ctrl-C or a full disk leaves the previous set whole.
 """
 
 from __future__ import annotations

@@ -231,7 +231,7 @@ def warn_idle_inports(source) -> None:
                       + (f"Inport {idle[0]} drives nothing but becomes an input of the FMU"
                          if one else f"Inports {', '.join(idle)} drive nothing but become "
                          "inputs of the FMU")
-                      + ", where setting it changes nothing; connect "
+                      + f", where setting {'it' if one else 'them'} changes nothing; connect "
                       + ("it to a block or remove it" if one else "them or remove them"),
                       ToolkitWarning, stacklevel=2)
 
