@@ -129,14 +129,16 @@ class FileSet:
             self.discard()
             raise FileNotFoundError(f"{missing[0]} was not written; nothing was published")
         held: list[int] = []
-        main = threading.current_thread() is threading.main_thread()
-        previous = signal.signal(signal.SIGINT, lambda sig, frame: held.append(sig)) if main \
-            else None
+        # Only the main thread can hold Ctrl-C, and only over a handler Python installed.
+        previous = signal.getsignal(signal.SIGINT) \
+            if threading.current_thread() is threading.main_thread() else None
+        if previous is not None:
+            signal.signal(signal.SIGINT, lambda sig, frame: held.append(sig))
         try:
             for final, tmp in self._staged.items():
                 os.replace(tmp, final)
         finally:
-            if main:
+            if previous is not None:
                 signal.signal(signal.SIGINT, previous)
         finals = list(self._staged)
         self._staged.clear()
