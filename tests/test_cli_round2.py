@@ -105,6 +105,18 @@ def test_simulate_takes_params_for_a_model_and_for_a_diagram(user, capsys):
     assert code == 1 and "--params rig2: diagram msd_loop has no named parameter sets" in err
 
 
+def test_export_fmu_params_of_a_diagram_are_its_fmu_defaults(user, capsys):
+    from fmpy import read_model_description
+
+    code, _, err = run(capsys, "export-fmu", "msd.py:loop", "--params", "gains.toml", "--fmi",
+                       "2", "--out", "fmu")
+    assert code == 0, err
+    md = read_model_description(str(user / "fmu" / "msd_loop_fmi2.fmu"))
+    assert {v.name: v.start for v in md.modelVariables}["kp.k"] == "9.0"
+    code, _, err = run(capsys, "export-fmu", "msd.py:loop", "--params", "rig2", "--out", "fmu")
+    assert code == 1 and "--params rig2: diagram msd_loop has no named parameter sets" in err
+
+
 def test_linearize_params_takes_a_name_or_a_file_like_simulate(user, capsys):
     for given in ("stiff.toml", "stiff"):   # the file, the set the model registers
         code, out, err = run(capsys, "linearize", "msd.py:msd", "--params", given)

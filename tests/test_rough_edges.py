@@ -118,8 +118,8 @@ def _export_error(argv, capsys) -> str:
      "(a finalized model): it selects the scenario of the closed loop"),
     (["{file}:pendulum", "--controller", "pd"], "--controller does not apply to {file}:pendulum"),
     (["{file}:pendulum", "--variant", "paper"], "--variant does not apply to {file}:pendulum"),
-    (["{file}:loop", "--params", "{dir}/moon.toml"], "--params does not apply to {file}:loop "
-     "(a Diagram)"),
+    # a diagram takes --params as a file of "block.param" = value lines, as simulate does
+    (["{file}:loop", "--params", "{dir}/moon.toml"], "{dir}/moon.toml:2: no parameter 'g'"),
     (["{file}:loop", "--fixed-step", "0.01"], "--fixed-step does not apply to {file}:loop "
      "(a Diagram): it is the RK4 step of a continuous-time model's Co-Simulation"),
     (["wheeled_robot", "--scenario", "E3"], "--scenario does not apply to wheeled_robot"),

@@ -18,8 +18,9 @@ experiment. A package may answer to names of its own with options of its own
 with fmpy's validator after it is built.
 
 Options apply where they mean something and are refused by name elsewhere: ``--params`` sets
-the parameters of a finalized model, ``--fixed-step`` the Co-Simulation step of a
-continuous-time model (at most ``--stop-time``). A closed diagram's FMU outputs are its
+the parameters of a finalized model (a set name or a TOML file) or of a diagram (a TOML file of
+``"block.param" = value`` lines), as in ``simulate`` and ``linearize``; ``--fixed-step`` the
+Co-Simulation step of a continuous-time model (at most ``--stop-time``). A closed diagram's FMU outputs are its
 Outports and its recorded signals.
 """
 
@@ -39,8 +40,8 @@ from toolkit.packages import (add_package_options, handler_of, refuse_foreign_op
 DEFAULT_FIXED_STEP = 1e-3
 #: The generic options that apply to some sources only: dest -> (flag, why it may not apply).
 OPTION_REASONS = {
-    "params": ("--params", "it sets the parameters of a finalized model (a package's model or "
-                           "a FILE.py:FACTORY returning one)"),
+    "params": ("--params", "it sets the parameters of a finalized model or a diagram (a "
+                           "package's or a FILE.py:FACTORY returning one)"),
     "fixed_step": ("--fixed-step", "it is the RK4 step of a continuous-time model's "
                                    "Co-Simulation; a sampled diagram steps once per sample time"),
 }
@@ -118,10 +119,31 @@ def resolve_model(args: argparse.Namespace):
     what = f"{args.model} ({kind})"
     # A package's options belong to its own names (its hook), not to its other models.
     refuse_foreign_options(args, None, what, FmiError)
-    refuse_options(args, ("params", "fixed_step") if continuous else (), what)
+    from toolkit.diagram import Diagram, FlatDiagram
+
+    diagram = isinstance(source, (Diagram, FlatDiagram))
+    refuse_options(args, ("params", "fixed_step") if continuous else
+                   ("params",) if diagram else (), what)
     if continuous and args.params is not None:
         source = source.with_parameters(args.params)
+    elif args.params is not None:   # a diagram's "block.param" file: the FMU's start values
+        source = _with_parameter_file(source, args.params)
     return source
+
+
+def _with_parameter_file(source, params: str):
+    """The flattened diagram ``source`` with the parameter values of the TOML file ``params``
+    as its defaults (``p0``)."""
+    from dataclasses import replace
+
+    from toolkit.commands.linearize import diagram_parameter_file
+
+    from toolkit.diagram import Diagram
+
+    flat = source.flatten() if isinstance(source, Diagram) else source
+    p0 = flat.parameter_vector(diagram_parameter_file(params, flat, FmiError))
+    p0.flags.writeable = False
+    return replace(flat, p0=p0)
 
 
 def _check_times(args: argparse.Namespace) -> None:
@@ -177,8 +199,9 @@ def register(subparsers) -> None:
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output folder (default: build/fmu)")
     p.add_argument("--params", default=None, metavar="NAME|FILE.toml",
-                   help="a finalized model's parameter set name or TOML file (default: the "
-                   "model's own)")
+                   help="a finalized model's parameter set name or TOML file, or a diagram's "
+                   "TOML file with a [parameters] table of \"block.param\" = value lines: the "
+                   "FMU's default parameter values (default: the model's own)")
     p.add_argument("--fixed-step", type=float, default=None, metavar="SECONDS",
                    help="continuous-time models: default RK4 step of Co-Simulation, a parameter "
                    "of the FMU, at most the stop time (default: 1e-3)")
