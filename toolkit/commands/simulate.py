@@ -92,9 +92,12 @@ def record_run(args: argparse.Namespace, files: FileSet, execute, layout=None) -
     if sink is None:
         return completed(execute(None))
     sink.deferred = True
-    with sink:
-        result = completed(execute(sink.on_chunk))
-    files.adopt(sink.staged, ".rrd")
+    try:
+        with sink:
+            result = completed(execute(sink.on_chunk))
+    finally:   # staged even if a Ctrl-C comes right after: the set then discards it
+        if sink.staged is not None:
+            files.adopt(sink.staged, ".rrd")
     return result
 
 
