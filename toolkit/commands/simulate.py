@@ -175,7 +175,8 @@ def _check_experiment_target(exp, found) -> None:
     """SimulationError when ``exp`` declares another model (or diagram) than the one run."""
     for kind in ("model", "diagram"):
         declared = getattr(exp, kind, None)
-        if kind != found.kind or not declared or declared == found.name:
+        if kind != found.kind or declared in (None, "", found.name,
+                                              f"{found.package.name}:{found.name}"):
             continue
         raise SimulationError(
             f"experiment {exp.name} declares {kind} = {declared!r}, not {found.name!r}: run it "
