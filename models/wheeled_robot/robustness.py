@@ -78,7 +78,7 @@ def run_metrics(result: SimResult) -> dict[str, float]:
     of the task point, the nearer wheel contact point and the footprint circle (radius
     :data:`~.body.DEFAULT_BODY_RADIUS`) to the run's real obstacles (its sampled
     ``force_field.obstacles``, from ``result.metadata["parameters"]``); ``collision_task``,
-    ``collision_body`` (1.0 / 0.0); ``rho_err_task`` [m] = \|ρ_min − ρ_d\| of the task point
+    ``collision_body`` (1.0 / 0.0); ``rho_err_task`` [m] = abs(ρ_min − ρ_d) of the task point
     (the sweep files' objective, at the spec's desired normal force); ``IAE_xy`` [m·s] and ``e_rms_xy`` [m] of the task point's
     planar tracking error Z_d − Z; ``IAE_F`` [N·s] (x + y of F_d − F); ``tau_max`` [N·m];
     ``v_max`` [m/s] (planar speed of the task point). Runs of a diagram without obstacles or
