@@ -104,35 +104,32 @@ def dm_parts(rows: list[list[int]], n_cols: int, m: Matcher) -> tuple[set[int], 
     columns → the rows matched to them), with their columns. Under-determined: columns
     reachable from an unmatched column (column → rows using it → their matched columns).
     """
-    cols_of = [[] for _ in range(n_cols)]
+    cols_of: list[list[int]] = [[] for _ in range(n_cols)]
     for r, row in enumerate(rows):
         for c in row:
             cols_of[c].append(r)
-    over_r = {r for r in range(len(rows)) if m.match_row[r] == -1}
-    over_c: set[int] = set()
-    todo = list(over_r)
-    while todo:
-        r = todo.pop()
-        for c in rows[r]:
-            if c not in over_c:
-                over_c.add(c)
-                nr = m.match_col[c]
-                if nr != -1 and nr not in over_r:
-                    over_r.add(nr)
-                    todo.append(nr)
-    under_c = {c for c in range(n_cols) if m.match_col[c] == -1}
-    under_r: set[int] = set()
-    todo = list(under_c)
-    while todo:
-        c = todo.pop()
-        for r in cols_of[c]:
-            if r not in under_r:
-                under_r.add(r)
-                nc = m.match_row[r]
-                if nc != -1 and nc not in under_c:
-                    under_c.add(nc)
-                    todo.append(nc)
+    over_r, over_c = _alternating(rows, m.match_col,
+                                  {r for r in range(len(rows)) if m.match_row[r] == -1})
+    under_c, under_r = _alternating(cols_of, m.match_row,
+                                    {c for c in range(n_cols) if m.match_col[c] == -1})
     return over_r, over_c, under_r, under_c
+
+
+def _alternating(edges: list[list[int]], matched_to: list[int], start: set[int]
+                 ) -> tuple[set[int], set[int]]:
+    """Nodes reachable from ``start`` by alternating paths (a node → its neighbours → the
+    nodes matched to them), and the neighbours passed."""
+    reached, passed = set(start), set()
+    todo = list(start)
+    while todo:
+        for nb in edges[todo.pop()]:
+            if nb not in passed:
+                passed.add(nb)
+                nxt = matched_to[nb]
+                if nxt != -1 and nxt not in reached:
+                    reached.add(nxt)
+                    todo.append(nxt)
+    return reached, passed
 
 
 def tarjan(n: int, succ: Sequence[Sequence[int]]) -> list[list[int]]:
