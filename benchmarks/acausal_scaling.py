@@ -2,8 +2,10 @@
 sections, for N = 10, 100, 1,000, 10,000 (each size in its own process, for its peak memory).
 
 Prints, per system and N: the seconds of each step (flatten, aliases, matching, index
-reduction, state selection, BLT and solving, building the Model, finalize with its AD
-functions, generating C of ode and out, compiling it cold), the C size, the peak memory, and
+reduction, state selection, BLT and solving, building the Model, finalize, generating C of the
+ODE, compiling it cold: what a simulation needs), the C size of the ODE and of every variable
+as an output (generated, not compiled: gcc takes minutes for one function of megabytes), the
+peak memory, and
 the growth of each column against the previous N (a ratio near 10 per 10x N is linear). At
 N = 1,000 the chain's compiled run is timed against the same ODE written by hand with the
 Model API, side by side (best of alternating repeats)::
@@ -105,14 +107,16 @@ def one(kind: str, n: int) -> dict:
     row["model"] = row.get("model", 0.0)
     row.update(spent)
     t0 = time.perf_counter()
-    code = generate_c([model.ode, model.out], model.name, build_dir() / "bench")
+    code = generate_c([model.ode], model.name, build_dir() / "bench")
     row["generate_c"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    flags = default_opt_flags([model.ode, model.out])
+    flags = default_opt_flags([model.ode])
     compile_shared([code.c_file], model.name, opt_flags=flags)
     row["flags"] = " ".join(flags)
     row["compile"] = time.perf_counter() - t0
     row["c_bytes"] = code.c_file.stat().st_size
+    outputs = generate_c([model.out], f"{model.name}_out", build_dir() / "bench")
+    row["out_c_bytes"] = outputs.c_file.stat().st_size
     row["states"] = model.nx
     row["outputs"] = model.ny
     row["peak_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -146,7 +150,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     for kind in ("chain", "ladder"):
         print(f"\n{kind} (seconds per step; x = growth against the previous N)\n")
-        head = ["N", "states", *STEPS, "total", "C kB", "cc flags", "peak MB"]
+        head = ["N", "states", *STEPS, "total", "C kB", "cc flags", "outputs", "outputs C kB",
+                "peak MB"]
         print("| " + " | ".join(head) + " |")
         print("|" + "---|" * len(head))
         prev = None
@@ -164,6 +169,7 @@ def main(argv: list[str] | None = None) -> int:
                 grow = f" ({v / prev[s]:.0f}x)" if prev and prev.get(s, 0) > 1e-3 else ""
                 cells.append(f"{v:.3f}{grow}")
             cells += [f"{total:.2f}", f"{row['c_bytes'] / 1e3:,.0f}", row["flags"],
+                      f"{row['outputs']:,}", f"{row['out_c_bytes'] / 1e3:,.0f}",
                       f"{row['peak_mb']:,.0f}"]
             print("| " + " | ".join(cells) + " |", flush=True)
             prev = row
