@@ -48,10 +48,11 @@ DEFAULT_OPT_FLAGS: tuple[str, ...] = ("-O1",)
 #: aliasing), and the whole E4 step with two of them compiles in 2.5 s at -O2 and 2.8 s at -O3.
 LOOP_OPT_FLAGS: tuple[str, ...] = ("-O3",)
 #: Straight-line code beyond this many instructions (an acausal system of thousands of
-#: components, every variable an output) compiles at :data:`LARGE_OPT_FLAGS`: gcc's -O1 grows
-#: faster than the size of one huge function (0.9 MB of C: 13.6 s at -O1, 4.9 s at -O0; 9 MB:
-#: minutes at -O1), and such code is dominated by memory traffic, not by what -O1 saves.
-LARGE_INSTRUCTIONS = 300_000
+#: components) compiles at :data:`LARGE_OPT_FLAGS`, as OpenModelica compiles simulation code:
+#: gcc's -O1 grows faster than the size of one huge function (the ODE of a chain of 10,000
+#: masses, 120,000 instructions, 3 MB of C: 63 s at -O1, 24 s at -O0; 0.9 MB of outputs: 13.6 s
+#: against 4.9 s), which then dominates building the model.
+LARGE_INSTRUCTIONS = 100_000
 LARGE_OPT_FLAGS: tuple[str, ...] = ("-O0",)
 #: Flags every shared library needs.
 BASE_FLAGS: tuple[str, ...] = ("-fPIC", "-shared", "-std=c99")
