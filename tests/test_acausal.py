@@ -419,3 +419,20 @@ def test_a_newton_solve_without_a_solution_stops_the_run_naming_its_variables():
     with pytest.raises(SimulationError, match=r"root: at t = 0 s the equations have no finite "
                                               r"solution for z \(equation 1 of root"):
         simulate_model(fm, duration=1.0, sample_time=1e-2, inputs={"u": -1.0})
+
+
+def test_the_same_system_compiles_to_the_same_functions_every_time():
+    def build():
+        s = System("Parallel")
+        s.add(src=E.SignalVoltage(), r=E.Resistor(R=10.0), c1=E.Capacitor(C=0.1, v=1.0),
+              c2=E.Capacitor(C=0.3), g=E.Ground())
+        s.connect(s.src.p, s.r.p); s.connect(s.r.n, s.c1.p, s.c2.p)
+        s.connect(s.c1.n, s.c2.n, s.src.n, s.g.p)
+        return s
+
+    first = build()
+    a, b, c = first.finalize(), first.finalize(), build().finalize()
+    for other in (b, c):
+        assert [v.name for v in other.states] == [v.name for v in a.states]
+        assert other.ode.serialize() == a.ode.serialize()
+        assert other.out.serialize() == a.out.serialize()
