@@ -376,6 +376,11 @@ def test_modifiers_and_declarations_are_checked():
     with pytest.raises(ModelError, match=r"neither a connector of this component nor of one of "
                                          r"its direct sub-components"):
         s.connect(s.r.p, other.p)
+    with pytest.raises(ModelError, match=r"cannot contain 'loop', which is itself or one of its "
+                                         r"parents"):
+        s.add(loop=s)
+    with pytest.raises(ModelError, match=r"already belongs to"):
+        System("Other").add(r=s.r)
 
 
 def test_an_acausal_plant_sits_in_a_diagram_under_a_causal_controller():

@@ -449,6 +449,12 @@ class Component:
 
     def _adopt(self, key: str, child: "Component") -> None:
         check_name(key, "component")
+        ancestor = self
+        while ancestor is not None:
+            if ancestor is child:
+                raise ModelError(f"{self.describe()}: cannot contain {key!r}, which is itself or "
+                                 "one of its parents (a component hierarchy is a tree)")
+            ancestor = ancestor._parent
         if child._parent is not None and child._parent is not self:
             raise ModelError(f"component {child.path()} already belongs to "
                              f"{child._parent.path() or child._parent.kind_name()}; create "
