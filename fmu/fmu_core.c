@@ -19,6 +19,18 @@
 #include <stdlib.h>
 #include <string.h>
 
+#if defined(_WIN32)
+#include <windows.h>
+static SRWLOCK registry_lock = SRWLOCK_INIT;
+#define REGISTRY_LOCK() AcquireSRWLockExclusive(&registry_lock)
+#define REGISTRY_UNLOCK() ReleaseSRWLockExclusive(&registry_lock)
+#else
+#include <pthread.h>
+static pthread_mutex_t registry_lock = PTHREAD_MUTEX_INITIALIZER;
+#define REGISTRY_LOCK() pthread_mutex_lock(&registry_lock)
+#define REGISTRY_UNLOCK() pthread_mutex_unlock(&registry_lock)
+#endif
+
 /* C has no zero-length arrays: a model without inputs still gets one (unused) element. */
 #define ALLOC(n) ((n) > 0 ? (n) : 1)
 
@@ -79,7 +91,37 @@ struct fmu_instance {
     double bar_x[ALLOC(FMU_NX)], bar_u[ALLOC(FMU_NU)], bar_p[ALLOC(FMU_NP)];
     double x_step_start[ALLOC(FMU_NX)], x_scratch[ALLOC(FMU_NX)];
     char message[MESSAGE_SIZE];
+    struct fmu_instance *next_live; /* the registry of live instances */
 };
+
+/* The registry of live instances: fmu_is_instance compares a handle against these pointers
+ * and never dereferences a pointer that is not in it, so a freed (or foreign) handle is refused
+ * without reading freed memory. The only global mutable state; guarded by registry_lock, so
+ * instances may be created, used and freed in several threads. */
+static fmu_instance *live_instances;
+
+static void register_instance(fmu_instance *inst) {
+    REGISTRY_LOCK();
+    inst->next_live = live_instances;
+    live_instances = inst;
+    REGISTRY_UNLOCK();
+}
+
+/* Removes inst from the registry; 1 if it was there. */
+static int unregister_instance(const fmu_instance *inst) {
+    fmu_instance **link;
+    int found = 0;
+    REGISTRY_LOCK();
+    for (link = &live_instances; *link; link = &(*link)->next_live) {
+        if (*link == inst) {
+            *link = inst->next_live;
+            found = 1;
+            break;
+        }
+    }
+    REGISTRY_UNLOCK();
+    return found;
+}
 
 static const double state_start[ALLOC(FMU_NX)] = FMU_STATE_START;
 static const double input_start[ALLOC(FMU_NU)] = FMU_INPUT_START;
@@ -230,12 +272,13 @@ fmu_instance *fmu_instantiate(const char *function, const char *instance_name,
      * failed. fmiXSetDebugLogging can switch them off explicitly. */
     inst->log_mask = logging_on ? FMU_LOG_ALL : FMU_LOG_ERROR;
     reset_values(inst);
+    register_instance(inst);
     return inst;
 }
 
 void fmu_free_instance(fmu_instance *inst) {
     fmu_snapshot *s, *next;
-    if (!fmu_is_instance(inst)) return;
+    if (!inst || !unregister_instance(inst)) return;
     for (s = inst->snapshots; s; s = next) {
         next = s->next;
         s->magic = 0;
@@ -249,7 +292,18 @@ void fmu_free_instance(fmu_instance *inst) {
 void *fmu_environment(const fmu_instance *inst) { return inst->environment; }
 
 int fmu_is_instance(const fmu_instance *inst) {
-    return inst != NULL && inst->magic == INSTANCE_MAGIC;
+    const fmu_instance *live;
+    int found = 0;
+    if (!inst) return 0;
+    REGISTRY_LOCK();
+    for (live = live_instances; live; live = live->next_live) {
+        if (live == inst) {
+            found = 1;
+            break;
+        }
+    }
+    REGISTRY_UNLOCK();
+    return found && inst->magic == INSTANCE_MAGIC;
 }
 
 /* ======================================================================= state machine */
@@ -642,21 +696,30 @@ fmu_status fmu_get_event_indicators(fmu_instance *inst, const char *function,
 
 /* ====================================================================== Co-Simulation */
 
+/* A failed step: back to the state and time of the start of the communication step, and into
+ * the Error mode (FMI 2.0 sec. 4.2.3, FMI 3.0 sec. 4.3.4: after fmiXError only getters, the FMU
+ * state functions, Reset and FreeInstance are allowed). Returns FMU_ERROR. */
+static fmu_status fail_step(fmu_instance *inst, double t) {
+    memcpy(inst->v.x, inst->x_step_start, sizeof inst->v.x);
+    inst->v.time = t;
+    invalidate(inst);
+    inst->v.mode = FMU_MODE_ERROR;
+    return FMU_ERROR;
+}
+
 static fmu_status non_finite_state(fmu_instance *inst, const char *function, double t) {
     int i;
     for (i = 0; i < FMU_NX; i++) {
         if (!isfinite(inst->x_scratch[i])) {
-            memcpy(inst->v.x, inst->x_step_start, sizeof inst->v.x);
-            invalidate(inst);
-            inst->v.mode = FMU_MODE_ERROR;
-            return fmu_error(inst, "%s: state %s became %g in the step from t = %.17g s; the "
-                                   "state is left at the start of the communication step. "
+            fmu_error(inst, "%s: state %s became %g in the step from t = %.17g s; the "
+                            "state is left at the start of the communication step. "
 #if FMU_SAMPLED
-                                   "Check the inputs and parameters",
+                            "Check the inputs and parameters",
 #else
-                                   "Reduce fixed_step or check the inputs and parameters",
+                            "Reduce fixed_step or check the inputs and parameters",
 #endif
-                             function, variable_names[1 + i], inst->x_scratch[i], t);
+                      function, variable_names[1 + i], inst->x_scratch[i], t);
+            return fail_step(inst, t);
         }
     }
     return FMU_OK;
@@ -702,19 +765,17 @@ fmu_status fmu_do_step(fmu_instance *inst, const char *function, double current_
             inst->v.time = ti;
             invalidate(inst);
         }
-        if (ensure_sample(inst, function) != FMU_OK) return FMU_ERROR;
+        if (ensure_sample(inst, function) != FMU_OK) return fail_step(inst, current_time);
         memcpy(inst->x_scratch, inst->dynamics, sizeof inst->x_scratch);
 #else
         inst->v.time = ti;
         clear_io(inst);
         inst->arg[4] = &dt;
         inst->res[0] = inst->x_scratch;
-        if (call(inst, FMU_FN_RK4, function, "the RK4 step") != FMU_OK) return FMU_ERROR;
+        if (call(inst, FMU_FN_RK4, function, "the RK4 step") != FMU_OK)
+            return fail_step(inst, current_time);
 #endif
-        if (non_finite_state(inst, function, current_time) != FMU_OK) {
-            inst->v.time = current_time;
-            return FMU_ERROR;
-        }
+        if (non_finite_state(inst, function, current_time) != FMU_OK) return FMU_ERROR;
         memcpy(inst->v.x, inst->x_scratch, sizeof inst->v.x);
         invalidate(inst);
     }

@@ -7,8 +7,9 @@
  * The instance is opaque to them: only fmu_core.c includes the generated model header
  * (fmu_model.h), so the version layers do not depend on the model.
  *
- * No function keeps global state: everything lives in the instance, so several instances can
- * run in several threads (one thread per instance at a time, as FMI requires).
+ * Everything lives in the instance, so several instances can run in several threads (one
+ * thread per instance at a time, as FMI requires). The one global is the mutex-guarded registry
+ * of live instances that fmu_is_instance consults.
  */
 #ifndef FMU_CORE_H
 #define FMU_CORE_H
@@ -77,7 +78,8 @@ FMU_INTERNAL fmu_instance *fmu_instantiate(const char *function, const char *ins
 FMU_INTERNAL void fmu_free_instance(fmu_instance *inst);
 /* The environment pointer given to fmu_instantiate (the version layer's callback record). */
 FMU_INTERNAL void *fmu_environment(const fmu_instance *inst);
-/* 1 if inst looks like a live instance of this FMU (NULL and freed instances are rejected). */
+/* 1 if inst is a live instance of this FMU: looked up in the registry of live instances, so a
+ * NULL, foreign or freed pointer is rejected without being dereferenced. */
 FMU_INTERNAL int fmu_is_instance(const fmu_instance *inst);
 
 /* ---- state machine and logging ------------------------------------------------------------- */
