@@ -49,9 +49,9 @@ static void fmi2_log(void *environment, const char *instance_name, fmu_status st
                           (fmi2Status)status, category, escaped);
 }
 
-#define BEGIN(name, mask) FMU_BEGIN(c, fmi2Error, name, mask)
-#define BEGIN_ARGS(name, mask, ...) FMU_BEGIN_ARGS(c, fmi2Error, name, mask, __VA_ARGS__)
-#define KIND(name, kind) FMU_REQUIRE_KIND(fmi2Status, name, kind)
+#define BEGIN(mask) FMU_BEGIN(c, fmi2Error, mask)
+#define BEGIN_ARGS(mask, ...) FMU_BEGIN_ARGS(c, fmi2Error, mask, __VA_ARGS__)
+#define KIND(kind) FMU_REQUIRE_KIND(fmi2Status, kind)
 
 /* ============================================================== common functions */
 
@@ -61,9 +61,9 @@ const char *fmi2GetVersion(void) { return fmi2Version; }
 
 fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
                                const fmi2String categories[]) {
-    BEGIN_ARGS("fmi2SetDebugLogging", ANY, "loggingOn=%d, nCategories=%lu", (int)loggingOn,
+    BEGIN_ARGS(ANY, "loggingOn=%d, nCategories=%lu", (int)loggingOn,
                (unsigned long)nCategories);
-    return (fmi2Status)fmu_set_debug_logging(inst, "fmi2SetDebugLogging", loggingOn != fmi2False,
+    return (fmi2Status)fmu_set_debug_logging(inst, function, loggingOn != fmi2False,
                                              nCategories, categories);
 }
 
@@ -80,24 +80,27 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     if (!env) {
         if (functions->logger)
             functions->logger(functions->componentEnvironment, instanceName, fmi2Error,
-                              "logStatusError", "fmi2Instantiate: out of memory");
+                              "logStatusError", "%s: out of memory", __func__);
         return NULL;
     }
     env->functions = *functions;
     if (fmuType != fmi2ModelExchange && fmuType != fmi2CoSimulation) {
-        fmi2_log(env, instanceName ? instanceName : "", FMU_ERROR, "logStatusError",
-                 "fmi2Instantiate: fmuType must be fmi2ModelExchange or fmi2CoSimulation");
+        if (functions->logger)
+            functions->logger(functions->componentEnvironment, instanceName ? instanceName : "",
+                              fmi2Error, "logStatusError",
+                              "%s: fmuType must be fmi2ModelExchange or fmi2CoSimulation",
+                              __func__);
         free(env);
         return NULL;
     }
-    inst = fmu_instantiate("fmi2Instantiate", instanceName,
+    inst = fmu_instantiate(__func__, instanceName,
                            fmuType == fmi2ModelExchange ? FMU_MODEL_EXCHANGE : FMU_CO_SIMULATION,
                            2, fmuGUID, fmi2_log, env, loggingOn != fmi2False);
     if (!inst) {
         free(env);
         return NULL;
     }
-    fmu_log_call(inst, "fmi2Instantiate(fmuType=%d, loggingOn=%d)", (int)fmuType,
+    fmu_log_call(inst, "%s(fmuType=%d, loggingOn=%d)", __func__, (int)fmuType,
                  (int)loggingOn);
     return (fmi2Component)inst;
 }
@@ -106,7 +109,7 @@ void fmi2FreeInstance(fmi2Component c) {
     fmu_instance *inst = (fmu_instance *)c;
     void *env;
     if (!fmu_is_instance(inst)) return;
-    fmu_log_call(inst, "fmi2FreeInstance");
+    fmu_log_call(inst, "%s", __func__);
     env = fmu_environment(inst);
     fmu_free_instance(inst);
     free(env);
@@ -115,7 +118,7 @@ void fmi2FreeInstance(fmi2Component c) {
 fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined,
                                fmi2Real tolerance, fmi2Real startTime,
                                fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
-    BEGIN_ARGS("fmi2SetupExperiment", INST,
+    BEGIN_ARGS(INST,
                "toleranceDefined=%d, tolerance=%g, startTime=%.17g, stopTimeDefined=%d, "
                "stopTime=%.17g", (int)toleranceDefined, tolerance, startTime,
                (int)stopTimeDefined, stopTime);
@@ -125,22 +128,22 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined,
 }
 
 fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
-    BEGIN("fmi2EnterInitializationMode", INST);
+    BEGIN(INST);
     return (fmi2Status)fmu_enter_initialization(inst);
 }
 
 fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
-    BEGIN("fmi2ExitInitializationMode", INIT);
+    BEGIN(INIT);
     return (fmi2Status)fmu_exit_initialization(inst);
 }
 
 fmi2Status fmi2Terminate(fmi2Component c) {
-    BEGIN("fmi2Terminate", MASK_TERMINATE);
+    BEGIN(MASK_TERMINATE);
     return (fmi2Status)fmu_terminate(inst);
 }
 
 fmi2Status fmi2Reset(fmi2Component c) {
-    BEGIN("fmi2Reset", ANY);
+    BEGIN(ANY);
     return (fmi2Status)fmu_reset(inst);
 }
 
@@ -148,91 +151,91 @@ fmi2Status fmi2Reset(fmi2Component c) {
 
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                        fmi2Real value[]) {
-    BEGIN_ARGS("fmi2GetReal", MASK_GET, "nvr=%lu", (unsigned long)nvr);
-    return (fmi2Status)fmu_get_float64(inst, "fmi2GetReal", vr, nvr, value, nvr);
+    BEGIN_ARGS(MASK_GET, "nvr=%lu", (unsigned long)nvr);
+    return (fmi2Status)fmu_get_float64(inst, function, vr, nvr, value, nvr);
 }
 
 fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                           fmi2Integer value[]) {
-    BEGIN_ARGS("fmi2GetInteger", MASK_GET, "nvr=%lu", (unsigned long)nvr);
+    BEGIN_ARGS(MASK_GET, "nvr=%lu", (unsigned long)nvr);
     (void)value;
-    return (fmi2Status)fmu_no_variables_of_type(inst, "fmi2GetInteger", vr, nvr, "Integer");
+    return (fmi2Status)fmu_no_variables_of_type(inst, function, vr, nvr, "Integer");
 }
 
 fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                           fmi2Boolean value[]) {
-    BEGIN_ARGS("fmi2GetBoolean", MASK_GET, "nvr=%lu", (unsigned long)nvr);
+    BEGIN_ARGS(MASK_GET, "nvr=%lu", (unsigned long)nvr);
     (void)value;
-    return (fmi2Status)fmu_no_variables_of_type(inst, "fmi2GetBoolean", vr, nvr, "Boolean");
+    return (fmi2Status)fmu_no_variables_of_type(inst, function, vr, nvr, "Boolean");
 }
 
 fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                          fmi2String value[]) {
-    BEGIN_ARGS("fmi2GetString", MASK_GET, "nvr=%lu", (unsigned long)nvr);
+    BEGIN_ARGS(MASK_GET, "nvr=%lu", (unsigned long)nvr);
     (void)value;
-    return (fmi2Status)fmu_no_variables_of_type(inst, "fmi2GetString", vr, nvr, "String");
+    return (fmi2Status)fmu_no_variables_of_type(inst, function, vr, nvr, "String");
 }
 
 fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                        const fmi2Real value[]) {
-    BEGIN_ARGS("fmi2SetReal", MASK_SET, "nvr=%lu", (unsigned long)nvr);
-    return (fmi2Status)fmu_set_float64(inst, "fmi2SetReal", vr, nvr, value, nvr);
+    BEGIN_ARGS(MASK_SET, "nvr=%lu", (unsigned long)nvr);
+    return (fmi2Status)fmu_set_float64(inst, function, vr, nvr, value, nvr);
 }
 
 fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                           const fmi2Integer value[]) {
-    BEGIN_ARGS("fmi2SetInteger", MASK_SET, "nvr=%lu", (unsigned long)nvr);
+    BEGIN_ARGS(MASK_SET, "nvr=%lu", (unsigned long)nvr);
     (void)value;
-    return (fmi2Status)fmu_no_variables_of_type(inst, "fmi2SetInteger", vr, nvr, "Integer");
+    return (fmi2Status)fmu_no_variables_of_type(inst, function, vr, nvr, "Integer");
 }
 
 fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                           const fmi2Boolean value[]) {
-    BEGIN_ARGS("fmi2SetBoolean", MASK_SET, "nvr=%lu", (unsigned long)nvr);
+    BEGIN_ARGS(MASK_SET, "nvr=%lu", (unsigned long)nvr);
     (void)value;
-    return (fmi2Status)fmu_no_variables_of_type(inst, "fmi2SetBoolean", vr, nvr, "Boolean");
+    return (fmi2Status)fmu_no_variables_of_type(inst, function, vr, nvr, "Boolean");
 }
 
 fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                          const fmi2String value[]) {
-    BEGIN_ARGS("fmi2SetString", MASK_SET, "nvr=%lu", (unsigned long)nvr);
+    BEGIN_ARGS(MASK_SET, "nvr=%lu", (unsigned long)nvr);
     (void)value;
-    return (fmi2Status)fmu_no_variables_of_type(inst, "fmi2SetString", vr, nvr, "String");
+    return (fmi2Status)fmu_no_variables_of_type(inst, function, vr, nvr, "String");
 }
 
 /* ================================================================== FMU state */
 
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
-    BEGIN("fmi2GetFMUstate", ANY);
-    return (fmi2Status)fmu_get_fmu_state(inst, "fmi2GetFMUstate", FMUstate);
+    BEGIN(ANY);
+    return (fmi2Status)fmu_get_fmu_state(inst, function, FMUstate);
 }
 
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
-    BEGIN("fmi2SetFMUstate", ANY);
-    return (fmi2Status)fmu_set_fmu_state(inst, "fmi2SetFMUstate", FMUstate);
+    BEGIN(ANY);
+    return (fmi2Status)fmu_set_fmu_state(inst, function, FMUstate);
 }
 
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
-    BEGIN("fmi2FreeFMUstate", ANY);
-    return (fmi2Status)fmu_free_fmu_state(inst, "fmi2FreeFMUstate", FMUstate);
+    BEGIN(ANY);
+    return (fmi2Status)fmu_free_fmu_state(inst, function, FMUstate);
 }
 
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size) {
-    BEGIN("fmi2SerializedFMUstateSize", ANY);
-    return (fmi2Status)fmu_serialized_size(inst, "fmi2SerializedFMUstateSize", FMUstate, size);
+    BEGIN(ANY);
+    return (fmi2Status)fmu_serialized_size(inst, function, FMUstate, size);
 }
 
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate,
                                  fmi2Byte serializedState[], size_t size) {
-    BEGIN_ARGS("fmi2SerializeFMUstate", ANY, "size=%lu", (unsigned long)size);
-    return (fmi2Status)fmu_serialize(inst, "fmi2SerializeFMUstate", FMUstate,
+    BEGIN_ARGS(ANY, "size=%lu", (unsigned long)size);
+    return (fmi2Status)fmu_serialize(inst, function, FMUstate,
                                      (unsigned char *)serializedState, size);
 }
 
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[],
                                    size_t size, fmi2FMUstate *FMUstate) {
-    BEGIN_ARGS("fmi2DeSerializeFMUstate", ANY, "size=%lu", (unsigned long)size);
-    return (fmi2Status)fmu_deserialize(inst, "fmi2DeSerializeFMUstate",
+    BEGIN_ARGS(ANY, "size=%lu", (unsigned long)size);
+    return (fmi2Status)fmu_deserialize(inst, function,
                                        (const unsigned char *)serializedState, size, FMUstate);
 }
 
@@ -240,9 +243,9 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReferenc
                                         size_t nUnknown, const fmi2ValueReference vKnown_ref[],
                                         size_t nKnown, const fmi2Real dvKnown[],
                                         fmi2Real dvUnknown[]) {
-    BEGIN_ARGS("fmi2GetDirectionalDerivative", MASK_DERIVATIVE, "nUnknown=%lu, nKnown=%lu",
+    BEGIN_ARGS(MASK_DERIVATIVE, "nUnknown=%lu, nKnown=%lu",
                (unsigned long)nUnknown, (unsigned long)nKnown);
-    return (fmi2Status)fmu_directional_derivative(inst, "fmi2GetDirectionalDerivative",
+    return (fmi2Status)fmu_directional_derivative(inst, function,
                                                   vUnknown_ref, nUnknown, vKnown_ref, nKnown,
                                                   dvKnown, dvUnknown);
 }
@@ -250,16 +253,16 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReferenc
 /* ============================================================== Model Exchange */
 
 fmi2Status fmi2EnterEventMode(fmi2Component c) {
-    BEGIN("fmi2EnterEventMode", EVENT | CONT);
-    KIND("fmi2EnterEventMode", FMU_MODEL_EXCHANGE);
+    BEGIN(EVENT | CONT);
+    KIND(FMU_MODEL_EXCHANGE);
     fmu_set_mode(inst, EVENT);
     return fmi2OK;
 }
 
 fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *eventInfo) {
-    BEGIN("fmi2NewDiscreteStates", EVENT);
-    KIND("fmi2NewDiscreteStates", FMU_MODEL_EXCHANGE);
-    if (!eventInfo) return (fmi2Status)fmu_error(inst, "fmi2NewDiscreteStates: eventInfo is NULL");
+    BEGIN(EVENT);
+    KIND(FMU_MODEL_EXCHANGE);
+    if (!eventInfo) return (fmi2Status)fmu_error(inst, "%s: eventInfo is NULL", function);
     /* No discrete states, no time or state events: the event iteration ends at once. */
     eventInfo->newDiscreteStatesNeeded = fmi2False;
     eventInfo->terminateSimulation = fmi2False;
@@ -271,8 +274,8 @@ fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *eventInfo) {
 }
 
 fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c) {
-    BEGIN("fmi2EnterContinuousTimeMode", EVENT);
-    KIND("fmi2EnterContinuousTimeMode", FMU_MODEL_EXCHANGE);
+    BEGIN(EVENT);
+    KIND(FMU_MODEL_EXCHANGE);
     fmu_set_mode(inst, CONT);
     return fmi2OK;
 }
@@ -280,53 +283,53 @@ fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c) {
 fmi2Status fmi2CompletedIntegratorStep(fmi2Component c, fmi2Boolean noSetFMUStatePriorToCurrentPoint,
                                        fmi2Boolean *enterEventMode,
                                        fmi2Boolean *terminateSimulation) {
-    BEGIN("fmi2CompletedIntegratorStep", CONT);
-    KIND("fmi2CompletedIntegratorStep", FMU_MODEL_EXCHANGE);
+    BEGIN(CONT);
+    KIND(FMU_MODEL_EXCHANGE);
     (void)noSetFMUStatePriorToCurrentPoint;
     if (!enterEventMode || !terminateSimulation)
-        return (fmi2Status)fmu_error(inst, "fmi2CompletedIntegratorStep: enterEventMode or "
-                                           "terminateSimulation is NULL");
+        return (fmi2Status)fmu_error(inst, "%s: enterEventMode or "
+                                           "terminateSimulation is NULL", function);
     *enterEventMode = fmi2False;
     *terminateSimulation = fmi2False;
     return fmi2OK;
 }
 
 fmi2Status fmi2SetTime(fmi2Component c, fmi2Real time) {
-    BEGIN_ARGS("fmi2SetTime", EVENT | CONT, "time=%.17g", time);
-    KIND("fmi2SetTime", FMU_MODEL_EXCHANGE);
+    BEGIN_ARGS(EVENT | CONT, "time=%.17g", time);
+    KIND(FMU_MODEL_EXCHANGE);
     return (fmi2Status)fmu_set_time(inst, time);
 }
 
 fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t nx) {
-    BEGIN_ARGS("fmi2SetContinuousStates", CONT, "nx=%lu", (unsigned long)nx);
-    KIND("fmi2SetContinuousStates", FMU_MODEL_EXCHANGE);
-    return (fmi2Status)fmu_set_states(inst, "fmi2SetContinuousStates", x, nx);
+    BEGIN_ARGS(CONT, "nx=%lu", (unsigned long)nx);
+    KIND(FMU_MODEL_EXCHANGE);
+    return (fmi2Status)fmu_set_states(inst, function, x, nx);
 }
 
 fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real derivatives[], size_t nx) {
-    BEGIN_ARGS("fmi2GetDerivatives", MASK_ME_READ, "nx=%lu", (unsigned long)nx);
-    KIND("fmi2GetDerivatives", FMU_MODEL_EXCHANGE);
-    return (fmi2Status)fmu_get_derivatives(inst, "fmi2GetDerivatives", derivatives, nx);
+    BEGIN_ARGS(MASK_ME_READ, "nx=%lu", (unsigned long)nx);
+    KIND(FMU_MODEL_EXCHANGE);
+    return (fmi2Status)fmu_get_derivatives(inst, function, derivatives, nx);
 }
 
 fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real eventIndicators[], size_t ni) {
-    BEGIN_ARGS("fmi2GetEventIndicators", MASK_ME_READ, "ni=%lu", (unsigned long)ni);
-    KIND("fmi2GetEventIndicators", FMU_MODEL_EXCHANGE);
-    return (fmi2Status)fmu_get_event_indicators(inst, "fmi2GetEventIndicators", eventIndicators,
+    BEGIN_ARGS(MASK_ME_READ, "ni=%lu", (unsigned long)ni);
+    KIND(FMU_MODEL_EXCHANGE);
+    return (fmi2Status)fmu_get_event_indicators(inst, function, eventIndicators,
                                                 ni);
 }
 
 fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t nx) {
-    BEGIN_ARGS("fmi2GetContinuousStates", MASK_ME_READ, "nx=%lu", (unsigned long)nx);
-    KIND("fmi2GetContinuousStates", FMU_MODEL_EXCHANGE);
-    return (fmi2Status)fmu_get_states(inst, "fmi2GetContinuousStates", x, nx);
+    BEGIN_ARGS(MASK_ME_READ, "nx=%lu", (unsigned long)nx);
+    KIND(FMU_MODEL_EXCHANGE);
+    return (fmi2Status)fmu_get_states(inst, function, x, nx);
 }
 
 fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x_nominal[], size_t nx) {
-    BEGIN_ARGS("fmi2GetNominalsOfContinuousStates", INST | MASK_ME_READ, "nx=%lu",
+    BEGIN_ARGS(INST | MASK_ME_READ, "nx=%lu",
                (unsigned long)nx);
-    KIND("fmi2GetNominalsOfContinuousStates", FMU_MODEL_EXCHANGE);
-    return (fmi2Status)fmu_get_nominals(inst, "fmi2GetNominalsOfContinuousStates", x_nominal, nx);
+    KIND(FMU_MODEL_EXCHANGE);
+    return (fmi2Status)fmu_get_nominals(inst, function, x_nominal, nx);
 }
 
 /* =============================================================== Co-Simulation */
@@ -334,95 +337,95 @@ fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x_nominal
 fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[],
                                        size_t nvr, const fmi2Integer order[],
                                        const fmi2Real value[]) {
-    BEGIN_ARGS("fmi2SetRealInputDerivatives", INST | INIT | STEP, "nvr=%lu", (unsigned long)nvr);
-    KIND("fmi2SetRealInputDerivatives", FMU_CO_SIMULATION);
+    BEGIN_ARGS(INST | INIT | STEP, "nvr=%lu", (unsigned long)nvr);
+    KIND(FMU_CO_SIMULATION);
     (void)vr;
     (void)order;
     (void)value;
     if (nvr == 0) return fmi2OK;
-    return (fmi2Status)fmu_error(inst, "fmi2SetRealInputDerivatives: this FMU holds inputs "
-                                       "constant over a step (canInterpolateInputs=false)");
+    return (fmi2Status)fmu_error(inst, "%s: this FMU holds inputs "
+                                       "constant over a step (canInterpolateInputs=false)", function);
 }
 
 fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[],
                                         size_t nvr, const fmi2Integer order[],
                                         fmi2Real value[]) {
-    BEGIN_ARGS("fmi2GetRealOutputDerivatives", STEP | TERM | ERR, "nvr=%lu", (unsigned long)nvr);
-    KIND("fmi2GetRealOutputDerivatives", FMU_CO_SIMULATION);
+    BEGIN_ARGS(STEP | TERM | ERR, "nvr=%lu", (unsigned long)nvr);
+    KIND(FMU_CO_SIMULATION);
     (void)vr;
     (void)order;
     (void)value;
     if (nvr == 0) return fmi2OK;
-    return (fmi2Status)fmu_error(inst, "fmi2GetRealOutputDerivatives: this FMU provides no "
-                                       "output derivatives (maxOutputDerivativeOrder=0)");
+    return (fmi2Status)fmu_error(inst, "%s: this FMU provides no "
+                                       "output derivatives (maxOutputDerivativeOrder=0)", function);
 }
 
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                       fmi2Real communicationStepSize,
                       fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
-    BEGIN_ARGS("fmi2DoStep", STEP, "currentCommunicationPoint=%.17g, communicationStepSize=%.17g",
+    BEGIN_ARGS(STEP, "currentCommunicationPoint=%.17g, communicationStepSize=%.17g",
                currentCommunicationPoint, communicationStepSize);
-    KIND("fmi2DoStep", FMU_CO_SIMULATION);
+    KIND(FMU_CO_SIMULATION);
     (void)noSetFMUStatePriorToCurrentPoint;
-    return (fmi2Status)fmu_do_step(inst, "fmi2DoStep", currentCommunicationPoint,
+    return (fmi2Status)fmu_do_step(inst, function, currentCommunicationPoint,
                                    communicationStepSize);
 }
 
 fmi2Status fmi2CancelStep(fmi2Component c) {
-    BEGIN("fmi2CancelStep", ANY);
-    KIND("fmi2CancelStep", FMU_CO_SIMULATION);
-    return (fmi2Status)fmu_error(inst, "fmi2CancelStep: doStep runs synchronously "
+    BEGIN(ANY);
+    KIND(FMU_CO_SIMULATION);
+    return (fmi2Status)fmu_error(inst, "%s: doStep runs synchronously "
                                        "(canRunAsynchronuously=false): there is no pending step "
-                                       "to cancel");
+                                       "to cancel", function);
 }
 
 fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value) {
-    BEGIN_ARGS("fmi2GetStatus", STEP | TERM | ERR, "s=%d", (int)s);
-    KIND("fmi2GetStatus", FMU_CO_SIMULATION);
-    if (!value) return (fmi2Status)fmu_error(inst, "fmi2GetStatus: value is NULL");
+    BEGIN_ARGS(STEP | TERM | ERR, "s=%d", (int)s);
+    KIND(FMU_CO_SIMULATION);
+    if (!value) return (fmi2Status)fmu_error(inst, "%s: value is NULL", function);
     if (s != fmi2DoStepStatus)
-        return (fmi2Status)fmu_error(inst, "fmi2GetStatus: status kind %d is not a fmi2Status "
-                                           "(only fmi2DoStepStatus is)", (int)s);
+        return (fmi2Status)fmu_error(inst, "%s: status kind %d is not a fmi2Status "
+                                           "(only fmi2DoStepStatus is)", function, (int)s);
     /* doStep is synchronous: the last step has finished; a failed one left the Error mode. */
     *value = fmu_mode(inst) == ERR ? fmi2Error : fmi2OK;
     return fmi2OK;
 }
 
 fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value) {
-    BEGIN_ARGS("fmi2GetRealStatus", STEP | TERM | ERR, "s=%d", (int)s);
-    KIND("fmi2GetRealStatus", FMU_CO_SIMULATION);
-    if (!value) return (fmi2Status)fmu_error(inst, "fmi2GetRealStatus: value is NULL");
+    BEGIN_ARGS(STEP | TERM | ERR, "s=%d", (int)s);
+    KIND(FMU_CO_SIMULATION);
+    if (!value) return (fmi2Status)fmu_error(inst, "%s: value is NULL", function);
     if (s != fmi2LastSuccessfulTime)
-        return (fmi2Status)fmu_error(inst, "fmi2GetRealStatus: status kind %d is not a real "
-                                           "status (only fmi2LastSuccessfulTime is)", (int)s);
+        return (fmi2Status)fmu_error(inst, "%s: status kind %d is not a real "
+                                           "status (only fmi2LastSuccessfulTime is)", function, (int)s);
     *value = fmu_time(inst);
     return fmi2OK;
 }
 
 fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value) {
-    BEGIN_ARGS("fmi2GetIntegerStatus", STEP | TERM | ERR, "s=%d", (int)s);
-    KIND("fmi2GetIntegerStatus", FMU_CO_SIMULATION);
+    BEGIN_ARGS(STEP | TERM | ERR, "s=%d", (int)s);
+    KIND(FMU_CO_SIMULATION);
     (void)value;
-    return (fmi2Status)fmu_error(inst, "fmi2GetIntegerStatus: FMI 2.0 defines no integer status "
-                                       "(kind %d)", (int)s);
+    return (fmi2Status)fmu_error(inst, "%s: FMI 2.0 defines no integer status "
+                                       "(kind %d)", function, (int)s);
 }
 
 fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value) {
-    BEGIN_ARGS("fmi2GetBooleanStatus", STEP | TERM | ERR, "s=%d", (int)s);
-    KIND("fmi2GetBooleanStatus", FMU_CO_SIMULATION);
-    if (!value) return (fmi2Status)fmu_error(inst, "fmi2GetBooleanStatus: value is NULL");
+    BEGIN_ARGS(STEP | TERM | ERR, "s=%d", (int)s);
+    KIND(FMU_CO_SIMULATION);
+    if (!value) return (fmi2Status)fmu_error(inst, "%s: value is NULL", function);
     if (s != fmi2Terminated)
-        return (fmi2Status)fmu_error(inst, "fmi2GetBooleanStatus: status kind %d is not a "
-                                           "boolean status (only fmi2Terminated is)", (int)s);
+        return (fmi2Status)fmu_error(inst, "%s: status kind %d is not a "
+                                           "boolean status (only fmi2Terminated is)", function, (int)s);
     *value = fmi2False; /* the FMU never asks to end the simulation */
     return fmi2OK;
 }
 
 fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value) {
-    BEGIN_ARGS("fmi2GetStringStatus", STEP | TERM | ERR, "s=%d", (int)s);
-    KIND("fmi2GetStringStatus", FMU_CO_SIMULATION);
+    BEGIN_ARGS(STEP | TERM | ERR, "s=%d", (int)s);
+    KIND(FMU_CO_SIMULATION);
     (void)value;
-    return (fmi2Status)fmu_error(inst, "fmi2GetStringStatus: fmi2PendingStatus exists only "
+    return (fmi2Status)fmu_error(inst, "%s: fmi2PendingStatus exists only "
                                        "while a step is pending, and doStep never returns "
-                                       "fmi2Pending (kind %d)", (int)s);
+                                       "fmi2Pending (kind %d)", function, (int)s);
 }

@@ -8,6 +8,7 @@
  * Co-Simulation, output derivatives, configuration mode) refuse with a message saying so.
  * See README.md for the semantics.
  */
+#include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -43,9 +44,9 @@ static void fmi3_log(void *environment, const char *instance_name, fmu_status st
         env->log_message(env->environment, (fmi3Status)status, category, message);
 }
 
-#define BEGIN(name, mask) FMU_BEGIN(instance, fmi3Error, name, mask)
-#define BEGIN_ARGS(name, mask, ...) FMU_BEGIN_ARGS(instance, fmi3Error, name, mask, __VA_ARGS__)
-#define KIND(name, kind) FMU_REQUIRE_KIND(fmi3Status, name, kind)
+#define BEGIN(mask) FMU_BEGIN(instance, fmi3Error, mask)
+#define BEGIN_ARGS(mask, ...) FMU_BEGIN_ARGS(instance, fmi3Error, mask, __VA_ARGS__)
+#define KIND(kind) FMU_REQUIRE_KIND(fmi3Status, kind)
 
 /* ============================================================== common functions */
 
@@ -53,10 +54,19 @@ const char *fmi3GetVersion(void) { return fmi3Version; }
 
 fmi3Status fmi3SetDebugLogging(fmi3Instance instance, fmi3Boolean loggingOn, size_t nCategories,
                                const fmi3String categories[]) {
-    BEGIN_ARGS("fmi3SetDebugLogging", ANY, "loggingOn=%d, nCategories=%lu", (int)loggingOn,
+    BEGIN_ARGS(ANY, "loggingOn=%d, nCategories=%lu", (int)loggingOn,
                (unsigned long)nCategories);
-    return (fmi3Status)fmu_set_debug_logging(inst, "fmi3SetDebugLogging", loggingOn, nCategories,
+    return (fmi3Status)fmu_set_debug_logging(inst, function, loggingOn, nCategories,
                                              categories);
+}
+
+/* A message before an instance exists: "<function>: <text>" to the importer's callback. */
+static void early_message(fmi3LogMessageCallback log_message, fmi3InstanceEnvironment environment,
+                          const char *function, const char *text) {
+    char message[512];
+    if (!log_message) return;
+    snprintf(message, sizeof message, "%s: %s", function, text);
+    log_message(environment, fmi3Error, "logStatusError", message);
 }
 
 static fmi3Instance instantiate(const char *function, fmi3String instanceName,
@@ -66,7 +76,7 @@ static fmi3Instance instantiate(const char *function, fmi3String instanceName,
     fmu_instance *inst;
     fmi3_environment *env = (fmi3_environment *)calloc(1, sizeof *env);
     if (!env) {
-        if (logMessage) logMessage(environment, fmi3Error, "logStatusError", "out of memory");
+        early_message(logMessage, environment, function, "out of memory");
         return NULL;
     }
     env->environment = environment;
@@ -88,7 +98,7 @@ fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String in
                                           fmi3LogMessageCallback logMessage) {
     (void)resourcePath; /* the FMU reads no resources */
     (void)visible;
-    return instantiate("fmi3InstantiateModelExchange", instanceName, instantiationToken,
+    return instantiate(__func__, instanceName, instantiationToken,
                        FMU_MODEL_EXCHANGE, loggingOn, instanceEnvironment, logMessage);
 }
 
@@ -107,13 +117,12 @@ fmi3Instance fmi3InstantiateCoSimulation(
     (void)nRequiredIntermediateVariables;
     (void)intermediateUpdate;
     if (eventModeUsed) {
-        if (logMessage)
-            logMessage(instanceEnvironment, fmi3Error, "logStatusError",
-                       "fmi3InstantiateCoSimulation: eventModeUsed is true but this FMU has no "
-                       "event mode in Co-Simulation (hasEventMode=false)");
+        early_message(logMessage, instanceEnvironment, __func__,
+                      "eventModeUsed is true but this FMU has no event mode in Co-Simulation "
+                      "(hasEventMode=false)");
         return NULL;
     }
-    return instantiate("fmi3InstantiateCoSimulation", instanceName, instantiationToken,
+    return instantiate(__func__, instanceName, instantiationToken,
                        FMU_CO_SIMULATION, loggingOn, instanceEnvironment, logMessage);
 }
 
@@ -130,10 +139,9 @@ fmi3Instance fmi3InstantiateScheduledExecution(
     (void)clockUpdate;
     (void)lockPreemption;
     (void)unlockPreemption;
-    if (logMessage)
-        logMessage(instanceEnvironment, fmi3Error, "logStatusError",
-                   "fmi3InstantiateScheduledExecution: this FMU provides Model Exchange and "
-                   "Co-Simulation only (no ScheduledExecution element in its description)");
+    early_message(logMessage, instanceEnvironment, __func__,
+                  "this FMU provides Model Exchange and Co-Simulation only (no "
+                  "ScheduledExecution element in its description)");
     return NULL;
 }
 
@@ -141,7 +149,7 @@ void fmi3FreeInstance(fmi3Instance instance) {
     fmu_instance *inst = (fmu_instance *)instance;
     void *env;
     if (!fmu_is_instance(inst)) return;
-    fmu_log_call(inst, "fmi3FreeInstance");
+    fmu_log_call(inst, "%s", __func__);
     env = fmu_environment(inst);
     fmu_free_instance(inst);
     free(env);
@@ -151,7 +159,7 @@ fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean tolera
                                        fmi3Float64 tolerance, fmi3Float64 startTime,
                                        fmi3Boolean stopTimeDefined, fmi3Float64 stopTime) {
     fmu_status status;
-    BEGIN_ARGS("fmi3EnterInitializationMode", INST,
+    BEGIN_ARGS(INST,
                "toleranceDefined=%d, tolerance=%g, startTime=%.17g, stopTimeDefined=%d, "
                "stopTime=%.17g", (int)toleranceDefined, tolerance, startTime,
                (int)stopTimeDefined, stopTime);
@@ -162,23 +170,23 @@ fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean tolera
 }
 
 fmi3Status fmi3ExitInitializationMode(fmi3Instance instance) {
-    BEGIN("fmi3ExitInitializationMode", INIT);
+    BEGIN(INIT);
     return (fmi3Status)fmu_exit_initialization(inst);
 }
 
 fmi3Status fmi3EnterEventMode(fmi3Instance instance) {
-    BEGIN("fmi3EnterEventMode", CONT);
+    BEGIN(CONT);
     fmu_set_mode(inst, EVENT);
     return fmi3OK;
 }
 
 fmi3Status fmi3Terminate(fmi3Instance instance) {
-    BEGIN("fmi3Terminate", MASK_TERMINATE);
+    BEGIN(MASK_TERMINATE);
     return (fmi3Status)fmu_terminate(inst);
 }
 
 fmi3Status fmi3Reset(fmi3Instance instance) {
-    BEGIN("fmi3Reset", ANY);
+    BEGIN(ANY);
     return (fmi3Status)fmu_reset(inst);
 }
 
@@ -186,15 +194,15 @@ fmi3Status fmi3Reset(fmi3Instance instance) {
 
 fmi3Status fmi3GetFloat64(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                           size_t nValueReferences, fmi3Float64 values[], size_t nValues) {
-    BEGIN_ARGS("fmi3GetFloat64", MASK_GET, "nValueReferences=%lu", (unsigned long)nValueReferences);
-    return (fmi3Status)fmu_get_float64(inst, "fmi3GetFloat64", valueReferences, nValueReferences,
+    BEGIN_ARGS(MASK_GET, "nValueReferences=%lu", (unsigned long)nValueReferences);
+    return (fmi3Status)fmu_get_float64(inst, function, valueReferences, nValueReferences,
                                        values, nValues);
 }
 
 fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                           size_t nValueReferences, const fmi3Float64 values[], size_t nValues) {
-    BEGIN_ARGS("fmi3SetFloat64", MASK_SET, "nValueReferences=%lu", (unsigned long)nValueReferences);
-    return (fmi3Status)fmu_set_float64(inst, "fmi3SetFloat64", valueReferences, nValueReferences,
+    BEGIN_ARGS(MASK_SET, "nValueReferences=%lu", (unsigned long)nValueReferences);
+    return (fmi3Status)fmu_set_float64(inst, function, valueReferences, nValueReferences,
                                        values, nValues);
 }
 
@@ -204,11 +212,11 @@ fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference valueR
                                 const fmi3ValueReference valueReferences[],                  \
                                 size_t nValueReferences, value_type values[],                \
                                 size_t nValues) {                                            \
-        BEGIN_ARGS("fmi3" #verb #type, mask, "nValueReferences=%lu",                         \
+        BEGIN_ARGS(mask, "nValueReferences=%lu",                         \
                    (unsigned long)nValueReferences);                                         \
         (void)values;                                                                        \
         (void)nValues;                                                                       \
-        return (fmi3Status)fmu_no_variables_of_type(inst, "fmi3" #verb #type, valueReferences,  \
+        return (fmi3Status)fmu_no_variables_of_type(inst, function, valueReferences,  \
                                                     nValueReferences, #type);                \
     }
 
@@ -238,38 +246,38 @@ NO_VARIABLES(Set, String, MASK_SET, const fmi3String)
 fmi3Status fmi3GetBinary(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                          size_t nValueReferences, size_t valueSizes[], fmi3Binary values[],
                          size_t nValues) {
-    BEGIN_ARGS("fmi3GetBinary", MASK_GET, "nValueReferences=%lu", (unsigned long)nValueReferences);
+    BEGIN_ARGS(MASK_GET, "nValueReferences=%lu", (unsigned long)nValueReferences);
     (void)valueSizes;
     (void)values;
     (void)nValues;
-    return (fmi3Status)fmu_no_variables_of_type(inst, "fmi3GetBinary", valueReferences,
+    return (fmi3Status)fmu_no_variables_of_type(inst, function, valueReferences,
                                                 nValueReferences, "Binary");
 }
 
 fmi3Status fmi3SetBinary(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                          size_t nValueReferences, const size_t valueSizes[],
                          const fmi3Binary values[], size_t nValues) {
-    BEGIN_ARGS("fmi3SetBinary", MASK_SET, "nValueReferences=%lu", (unsigned long)nValueReferences);
+    BEGIN_ARGS(MASK_SET, "nValueReferences=%lu", (unsigned long)nValueReferences);
     (void)valueSizes;
     (void)values;
     (void)nValues;
-    return (fmi3Status)fmu_no_variables_of_type(inst, "fmi3SetBinary", valueReferences,
+    return (fmi3Status)fmu_no_variables_of_type(inst, function, valueReferences,
                                                 nValueReferences, "Binary");
 }
 
 fmi3Status fmi3GetClock(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                         size_t nValueReferences, fmi3Clock values[]) {
-    BEGIN_ARGS("fmi3GetClock", ANY, "nValueReferences=%lu", (unsigned long)nValueReferences);
+    BEGIN_ARGS(ANY, "nValueReferences=%lu", (unsigned long)nValueReferences);
     (void)values;
-    return (fmi3Status)fmu_no_variables_of_type(inst, "fmi3GetClock", valueReferences,
+    return (fmi3Status)fmu_no_variables_of_type(inst, function, valueReferences,
                                                 nValueReferences, "Clock");
 }
 
 fmi3Status fmi3SetClock(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                         size_t nValueReferences, const fmi3Clock values[]) {
-    BEGIN_ARGS("fmi3SetClock", ANY, "nValueReferences=%lu", (unsigned long)nValueReferences);
+    BEGIN_ARGS(ANY, "nValueReferences=%lu", (unsigned long)nValueReferences);
     (void)values;
-    return (fmi3Status)fmu_no_variables_of_type(inst, "fmi3SetClock", valueReferences,
+    return (fmi3Status)fmu_no_variables_of_type(inst, function, valueReferences,
                                                 nValueReferences, "Clock");
 }
 
@@ -278,9 +286,9 @@ fmi3Status fmi3SetClock(fmi3Instance instance, const fmi3ValueReference valueRef
 fmi3Status fmi3GetNumberOfVariableDependencies(fmi3Instance instance,
                                                fmi3ValueReference valueReference,
                                                size_t *nDependencies) {
-    BEGIN_ARGS("fmi3GetNumberOfVariableDependencies", ANY, "valueReference=%u",
+    BEGIN_ARGS(ANY, "valueReference=%u",
                (unsigned)valueReference);
-    return (fmi3Status)fmu_dependency_count(inst, "fmi3GetNumberOfVariableDependencies",
+    return (fmi3Status)fmu_dependency_count(inst, function,
                                             valueReference, nDependencies);
 }
 
@@ -292,13 +300,13 @@ fmi3Status fmi3GetVariableDependencies(fmi3Instance instance, fmi3ValueReference
                                        size_t nDependencies) {
     size_t i;
     fmu_status status;
-    BEGIN_ARGS("fmi3GetVariableDependencies", ANY, "dependent=%u, nDependencies=%lu",
+    BEGIN_ARGS(ANY, "dependent=%u, nDependencies=%lu",
                (unsigned)dependent, (unsigned long)nDependencies);
     if (nDependencies > 0 &&
         (!elementIndicesOfDependent || !elementIndicesOfIndependents || !dependencyKinds))
-        return (fmi3Status)fmu_error(inst, "fmi3GetVariableDependencies: an output array is "
-                                           "NULL");
-    status = fmu_dependencies(inst, "fmi3GetVariableDependencies", dependent, independents,
+        return (fmi3Status)fmu_error(inst, "%s: an output array is "
+                                           "NULL", function);
+    status = fmu_dependencies(inst, function, dependent, independents,
                               nDependencies);
     if (status != FMU_OK) return (fmi3Status)status;
     for (i = 0; i < nDependencies; i++) {
@@ -313,37 +321,37 @@ fmi3Status fmi3GetVariableDependencies(fmi3Instance instance, fmi3ValueReference
 /* ================================================================== FMU state */
 
 fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *FMUState) {
-    BEGIN("fmi3GetFMUState", ANY);
-    return (fmi3Status)fmu_get_fmu_state(inst, "fmi3GetFMUState", FMUState);
+    BEGIN(ANY);
+    return (fmi3Status)fmu_get_fmu_state(inst, function, FMUState);
 }
 
 fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState FMUState) {
-    BEGIN("fmi3SetFMUState", ANY);
-    return (fmi3Status)fmu_set_fmu_state(inst, "fmi3SetFMUState", FMUState);
+    BEGIN(ANY);
+    return (fmi3Status)fmu_set_fmu_state(inst, function, FMUState);
 }
 
 fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *FMUState) {
-    BEGIN("fmi3FreeFMUState", ANY);
-    return (fmi3Status)fmu_free_fmu_state(inst, "fmi3FreeFMUState", FMUState);
+    BEGIN(ANY);
+    return (fmi3Status)fmu_free_fmu_state(inst, function, FMUState);
 }
 
 fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState FMUState,
                                       size_t *size) {
-    BEGIN("fmi3SerializedFMUStateSize", ANY);
-    return (fmi3Status)fmu_serialized_size(inst, "fmi3SerializedFMUStateSize", FMUState, size);
+    BEGIN(ANY);
+    return (fmi3Status)fmu_serialized_size(inst, function, FMUState, size);
 }
 
 fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState FMUState,
                                  fmi3Byte serializedState[], size_t size) {
-    BEGIN_ARGS("fmi3SerializeFMUState", ANY, "size=%lu", (unsigned long)size);
-    return (fmi3Status)fmu_serialize(inst, "fmi3SerializeFMUState", FMUState, serializedState,
+    BEGIN_ARGS(ANY, "size=%lu", (unsigned long)size);
+    return (fmi3Status)fmu_serialize(inst, function, FMUState, serializedState,
                                      size);
 }
 
 fmi3Status fmi3DeserializeFMUState(fmi3Instance instance, const fmi3Byte serializedState[],
                                    size_t size, fmi3FMUState *FMUState) {
-    BEGIN_ARGS("fmi3DeserializeFMUState", ANY, "size=%lu", (unsigned long)size);
-    return (fmi3Status)fmu_deserialize(inst, "fmi3DeserializeFMUState", serializedState, size,
+    BEGIN_ARGS(ANY, "size=%lu", (unsigned long)size);
+    return (fmi3Status)fmu_deserialize(inst, function, serializedState, size,
                                        FMUState);
 }
 
@@ -353,15 +361,15 @@ fmi3Status fmi3GetDirectionalDerivative(fmi3Instance instance, const fmi3ValueRe
                                         size_t nUnknowns, const fmi3ValueReference knowns[],
                                         size_t nKnowns, const fmi3Float64 seed[], size_t nSeed,
                                         fmi3Float64 sensitivity[], size_t nSensitivity) {
-    BEGIN_ARGS("fmi3GetDirectionalDerivative", MASK_DERIVATIVE, "nUnknowns=%lu, nKnowns=%lu",
+    BEGIN_ARGS(MASK_DERIVATIVE, "nUnknowns=%lu, nKnowns=%lu",
                (unsigned long)nUnknowns, (unsigned long)nKnowns);
     if (nSeed != nKnowns || nSensitivity != nUnknowns)
-        return (fmi3Status)fmu_error(inst, "fmi3GetDirectionalDerivative: nSeed (%lu) must equal "
+        return (fmi3Status)fmu_error(inst, "%s: nSeed (%lu) must equal "
                                            "nKnowns (%lu) and nSensitivity (%lu) nUnknowns (%lu) "
-                                           "for scalar variables",
+                                           "for scalar variables", function,
                                      (unsigned long)nSeed, (unsigned long)nKnowns,
                                      (unsigned long)nSensitivity, (unsigned long)nUnknowns);
-    return (fmi3Status)fmu_directional_derivative(inst, "fmi3GetDirectionalDerivative", unknowns,
+    return (fmi3Status)fmu_directional_derivative(inst, function, unknowns,
                                                   nUnknowns, knowns, nKnowns, seed, sensitivity);
 }
 
@@ -369,30 +377,30 @@ fmi3Status fmi3GetAdjointDerivative(fmi3Instance instance, const fmi3ValueRefere
                                     size_t nUnknowns, const fmi3ValueReference knowns[],
                                     size_t nKnowns, const fmi3Float64 seed[], size_t nSeed,
                                     fmi3Float64 sensitivity[], size_t nSensitivity) {
-    BEGIN_ARGS("fmi3GetAdjointDerivative", MASK_DERIVATIVE, "nUnknowns=%lu, nKnowns=%lu",
+    BEGIN_ARGS(MASK_DERIVATIVE, "nUnknowns=%lu, nKnowns=%lu",
                (unsigned long)nUnknowns, (unsigned long)nKnowns);
     if (nSeed != nUnknowns || nSensitivity != nKnowns)
-        return (fmi3Status)fmu_error(inst, "fmi3GetAdjointDerivative: nSeed (%lu) must equal "
+        return (fmi3Status)fmu_error(inst, "%s: nSeed (%lu) must equal "
                                            "nUnknowns (%lu) and nSensitivity (%lu) nKnowns (%lu) "
-                                           "for scalar variables",
+                                           "for scalar variables", function,
                                      (unsigned long)nSeed, (unsigned long)nUnknowns,
                                      (unsigned long)nSensitivity, (unsigned long)nKnowns);
-    return (fmi3Status)fmu_adjoint_derivative(inst, "fmi3GetAdjointDerivative", unknowns,
+    return (fmi3Status)fmu_adjoint_derivative(inst, function, unknowns,
                                               nUnknowns, knowns, nKnowns, seed, sensitivity);
 }
 
 /* ========================================================= configuration mode */
 
 fmi3Status fmi3EnterConfigurationMode(fmi3Instance instance) {
-    BEGIN("fmi3EnterConfigurationMode", INST | STEP | EVENT);
-    return (fmi3Status)fmu_error(inst, "fmi3EnterConfigurationMode: this FMU has no structural "
-                                       "parameters, so there is nothing to configure");
+    BEGIN(INST | STEP | EVENT);
+    return (fmi3Status)fmu_error(inst, "%s: this FMU has no structural "
+                                       "parameters, so there is nothing to configure", function);
 }
 
 fmi3Status fmi3ExitConfigurationMode(fmi3Instance instance) {
-    BEGIN("fmi3ExitConfigurationMode", ANY);
-    return (fmi3Status)fmu_error(inst, "fmi3ExitConfigurationMode: the FMU is never in "
-                                       "Configuration Mode (no structural parameters)");
+    BEGIN(ANY);
+    return (fmi3Status)fmu_error(inst, "%s: the FMU is never in "
+                                       "Configuration Mode (no structural parameters)", function);
 }
 
 /* ====================================================================== clocks */
@@ -400,84 +408,84 @@ fmi3Status fmi3ExitConfigurationMode(fmi3Instance instance) {
 fmi3Status fmi3GetIntervalDecimal(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                                   size_t nValueReferences, fmi3Float64 intervals[],
                                   fmi3IntervalQualifier qualifiers[]) {
-    BEGIN_ARGS("fmi3GetIntervalDecimal", ANY, "nValueReferences=%lu",
+    BEGIN_ARGS(ANY, "nValueReferences=%lu",
                (unsigned long)nValueReferences);
     (void)intervals;
     (void)qualifiers;
-    return (fmi3Status)fmu_no_variables_of_type(inst, "fmi3GetIntervalDecimal", valueReferences,
+    return (fmi3Status)fmu_no_variables_of_type(inst, function, valueReferences,
                                                 nValueReferences, "Clock");
 }
 
 fmi3Status fmi3GetIntervalFraction(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                                    size_t nValueReferences, fmi3UInt64 counters[],
                                    fmi3UInt64 resolutions[], fmi3IntervalQualifier qualifiers[]) {
-    BEGIN_ARGS("fmi3GetIntervalFraction", ANY, "nValueReferences=%lu",
+    BEGIN_ARGS(ANY, "nValueReferences=%lu",
                (unsigned long)nValueReferences);
     (void)counters;
     (void)resolutions;
     (void)qualifiers;
-    return (fmi3Status)fmu_no_variables_of_type(inst, "fmi3GetIntervalFraction", valueReferences,
+    return (fmi3Status)fmu_no_variables_of_type(inst, function, valueReferences,
                                                 nValueReferences, "Clock");
 }
 
 fmi3Status fmi3GetShiftDecimal(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                                size_t nValueReferences, fmi3Float64 shifts[]) {
-    BEGIN_ARGS("fmi3GetShiftDecimal", ANY, "nValueReferences=%lu", (unsigned long)nValueReferences);
+    BEGIN_ARGS(ANY, "nValueReferences=%lu", (unsigned long)nValueReferences);
     (void)shifts;
-    return (fmi3Status)fmu_no_variables_of_type(inst, "fmi3GetShiftDecimal", valueReferences,
+    return (fmi3Status)fmu_no_variables_of_type(inst, function, valueReferences,
                                                 nValueReferences, "Clock");
 }
 
 fmi3Status fmi3GetShiftFraction(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                                 size_t nValueReferences, fmi3UInt64 counters[],
                                 fmi3UInt64 resolutions[]) {
-    BEGIN_ARGS("fmi3GetShiftFraction", ANY, "nValueReferences=%lu", (unsigned long)nValueReferences);
+    BEGIN_ARGS(ANY, "nValueReferences=%lu", (unsigned long)nValueReferences);
     (void)counters;
     (void)resolutions;
-    return (fmi3Status)fmu_no_variables_of_type(inst, "fmi3GetShiftFraction", valueReferences,
+    return (fmi3Status)fmu_no_variables_of_type(inst, function, valueReferences,
                                                 nValueReferences, "Clock");
 }
 
 fmi3Status fmi3SetIntervalDecimal(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                                   size_t nValueReferences, const fmi3Float64 intervals[]) {
-    BEGIN_ARGS("fmi3SetIntervalDecimal", ANY, "nValueReferences=%lu",
+    BEGIN_ARGS(ANY, "nValueReferences=%lu",
                (unsigned long)nValueReferences);
     (void)intervals;
-    return (fmi3Status)fmu_no_variables_of_type(inst, "fmi3SetIntervalDecimal", valueReferences,
+    return (fmi3Status)fmu_no_variables_of_type(inst, function, valueReferences,
                                                 nValueReferences, "Clock");
 }
 
 fmi3Status fmi3SetIntervalFraction(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                                    size_t nValueReferences, const fmi3UInt64 counters[],
                                    const fmi3UInt64 resolutions[]) {
-    BEGIN_ARGS("fmi3SetIntervalFraction", ANY, "nValueReferences=%lu",
+    BEGIN_ARGS(ANY, "nValueReferences=%lu",
                (unsigned long)nValueReferences);
     (void)counters;
     (void)resolutions;
-    return (fmi3Status)fmu_no_variables_of_type(inst, "fmi3SetIntervalFraction", valueReferences,
+    return (fmi3Status)fmu_no_variables_of_type(inst, function, valueReferences,
                                                 nValueReferences, "Clock");
 }
 
 fmi3Status fmi3SetShiftDecimal(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                                size_t nValueReferences, const fmi3Float64 shifts[]) {
-    BEGIN_ARGS("fmi3SetShiftDecimal", ANY, "nValueReferences=%lu", (unsigned long)nValueReferences);
+    BEGIN_ARGS(ANY, "nValueReferences=%lu", (unsigned long)nValueReferences);
     (void)shifts;
-    return (fmi3Status)fmu_no_variables_of_type(inst, "fmi3SetShiftDecimal", valueReferences,
+    return (fmi3Status)fmu_no_variables_of_type(inst, function, valueReferences,
                                                 nValueReferences, "Clock");
 }
 
 fmi3Status fmi3SetShiftFraction(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                                 size_t nValueReferences, const fmi3UInt64 counters[],
                                 const fmi3UInt64 resolutions[]) {
-    BEGIN_ARGS("fmi3SetShiftFraction", ANY, "nValueReferences=%lu", (unsigned long)nValueReferences);
+    BEGIN_ARGS(ANY, "nValueReferences=%lu", (unsigned long)nValueReferences);
     (void)counters;
     (void)resolutions;
-    return (fmi3Status)fmu_no_variables_of_type(inst, "fmi3SetShiftFraction", valueReferences,
+    return (fmi3Status)fmu_no_variables_of_type(inst, function, valueReferences,
                                                 nValueReferences, "Clock");
 }
 
 fmi3Status fmi3EvaluateDiscreteStates(fmi3Instance instance) {
-    BEGIN("fmi3EvaluateDiscreteStates", EVENT | STEP);
+    BEGIN(EVENT | STEP);
     /* The FMU has no clocked discrete states: nothing to evaluate. */
     return fmi3OK;
 }
@@ -488,10 +496,10 @@ fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance, fmi3Boolean *discrete
                                     fmi3Boolean *valuesOfContinuousStatesChanged,
                                     fmi3Boolean *nextEventTimeDefined,
                                     fmi3Float64 *nextEventTime) {
-    BEGIN("fmi3UpdateDiscreteStates", EVENT);
+    BEGIN(EVENT);
     if (!discreteStatesNeedUpdate || !terminateSimulation || !nominalsOfContinuousStatesChanged ||
         !valuesOfContinuousStatesChanged || !nextEventTimeDefined || !nextEventTime)
-        return (fmi3Status)fmu_error(inst, "fmi3UpdateDiscreteStates: an output pointer is NULL");
+        return (fmi3Status)fmu_error(inst, "%s: an output pointer is NULL", function);
     /* No discrete states, no time or state events: the event iteration ends at once. */
     *discreteStatesNeedUpdate = fmi3False;
     *terminateSimulation = fmi3False;
@@ -505,8 +513,8 @@ fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance, fmi3Boolean *discrete
 /* ============================================================== Model Exchange */
 
 fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance instance) {
-    BEGIN("fmi3EnterContinuousTimeMode", EVENT);
-    KIND("fmi3EnterContinuousTimeMode", FMU_MODEL_EXCHANGE);
+    BEGIN(EVENT);
+    KIND(FMU_MODEL_EXCHANGE);
     fmu_set_mode(inst, CONT);
     return fmi3OK;
 }
@@ -515,82 +523,82 @@ fmi3Status fmi3CompletedIntegratorStep(fmi3Instance instance,
                                        fmi3Boolean noSetFMUStatePriorToCurrentPoint,
                                        fmi3Boolean *enterEventMode,
                                        fmi3Boolean *terminateSimulation) {
-    BEGIN("fmi3CompletedIntegratorStep", CONT);
-    KIND("fmi3CompletedIntegratorStep", FMU_MODEL_EXCHANGE);
+    BEGIN(CONT);
+    KIND(FMU_MODEL_EXCHANGE);
     (void)noSetFMUStatePriorToCurrentPoint;
     if (!enterEventMode || !terminateSimulation)
-        return (fmi3Status)fmu_error(inst, "fmi3CompletedIntegratorStep: enterEventMode or "
-                                           "terminateSimulation is NULL");
+        return (fmi3Status)fmu_error(inst, "%s: enterEventMode or "
+                                           "terminateSimulation is NULL", function);
     *enterEventMode = fmi3False;
     *terminateSimulation = fmi3False;
     return fmi3OK;
 }
 
 fmi3Status fmi3SetTime(fmi3Instance instance, fmi3Float64 time) {
-    BEGIN_ARGS("fmi3SetTime", EVENT | CONT, "time=%.17g", time);
-    KIND("fmi3SetTime", FMU_MODEL_EXCHANGE);
+    BEGIN_ARGS(EVENT | CONT, "time=%.17g", time);
+    KIND(FMU_MODEL_EXCHANGE);
     return (fmi3Status)fmu_set_time(inst, time);
 }
 
 fmi3Status fmi3SetContinuousStates(fmi3Instance instance, const fmi3Float64 continuousStates[],
                                    size_t nContinuousStates) {
-    BEGIN_ARGS("fmi3SetContinuousStates", CONT, "nContinuousStates=%lu",
+    BEGIN_ARGS(CONT, "nContinuousStates=%lu",
                (unsigned long)nContinuousStates);
-    KIND("fmi3SetContinuousStates", FMU_MODEL_EXCHANGE);
-    return (fmi3Status)fmu_set_states(inst, "fmi3SetContinuousStates", continuousStates,
+    KIND(FMU_MODEL_EXCHANGE);
+    return (fmi3Status)fmu_set_states(inst, function, continuousStates,
                                       nContinuousStates);
 }
 
 fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance instance, fmi3Float64 derivatives[],
                                              size_t nContinuousStates) {
-    BEGIN_ARGS("fmi3GetContinuousStateDerivatives", MASK_ME_READ, "nContinuousStates=%lu",
+    BEGIN_ARGS(MASK_ME_READ, "nContinuousStates=%lu",
                (unsigned long)nContinuousStates);
-    KIND("fmi3GetContinuousStateDerivatives", FMU_MODEL_EXCHANGE);
-    return (fmi3Status)fmu_get_derivatives(inst, "fmi3GetContinuousStateDerivatives", derivatives,
+    KIND(FMU_MODEL_EXCHANGE);
+    return (fmi3Status)fmu_get_derivatives(inst, function, derivatives,
                                            nContinuousStates);
 }
 
 fmi3Status fmi3GetEventIndicators(fmi3Instance instance, fmi3Float64 eventIndicators[],
                                   size_t nEventIndicators) {
-    BEGIN_ARGS("fmi3GetEventIndicators", MASK_ME_READ, "nEventIndicators=%lu",
+    BEGIN_ARGS(MASK_ME_READ, "nEventIndicators=%lu",
                (unsigned long)nEventIndicators);
-    KIND("fmi3GetEventIndicators", FMU_MODEL_EXCHANGE);
-    return (fmi3Status)fmu_get_event_indicators(inst, "fmi3GetEventIndicators", eventIndicators,
+    KIND(FMU_MODEL_EXCHANGE);
+    return (fmi3Status)fmu_get_event_indicators(inst, function, eventIndicators,
                                                 nEventIndicators);
 }
 
 fmi3Status fmi3GetContinuousStates(fmi3Instance instance, fmi3Float64 continuousStates[],
                                    size_t nContinuousStates) {
-    BEGIN_ARGS("fmi3GetContinuousStates", MASK_ME_READ, "nContinuousStates=%lu",
+    BEGIN_ARGS(MASK_ME_READ, "nContinuousStates=%lu",
                (unsigned long)nContinuousStates);
-    KIND("fmi3GetContinuousStates", FMU_MODEL_EXCHANGE);
-    return (fmi3Status)fmu_get_states(inst, "fmi3GetContinuousStates", continuousStates,
+    KIND(FMU_MODEL_EXCHANGE);
+    return (fmi3Status)fmu_get_states(inst, function, continuousStates,
                                       nContinuousStates);
 }
 
 fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance instance, fmi3Float64 nominals[],
                                              size_t nContinuousStates) {
-    BEGIN_ARGS("fmi3GetNominalsOfContinuousStates", MASK_ME_READ, "nContinuousStates=%lu",
+    BEGIN_ARGS(MASK_ME_READ, "nContinuousStates=%lu",
                (unsigned long)nContinuousStates);
-    KIND("fmi3GetNominalsOfContinuousStates", FMU_MODEL_EXCHANGE);
-    return (fmi3Status)fmu_get_nominals(inst, "fmi3GetNominalsOfContinuousStates", nominals,
+    KIND(FMU_MODEL_EXCHANGE);
+    return (fmi3Status)fmu_get_nominals(inst, function, nominals,
                                         nContinuousStates);
 }
 
 fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance instance, size_t *nEventIndicators) {
-    BEGIN("fmi3GetNumberOfEventIndicators", ANY);
+    BEGIN(ANY);
     if (!nEventIndicators)
-        return (fmi3Status)fmu_error(inst, "fmi3GetNumberOfEventIndicators: nEventIndicators "
-                                           "is NULL");
+        return (fmi3Status)fmu_error(inst, "%s: nEventIndicators "
+                                           "is NULL", function);
     *nEventIndicators = 0;
     return fmi3OK;
 }
 
 fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance instance, size_t *nContinuousStates) {
-    BEGIN("fmi3GetNumberOfContinuousStates", ANY);
+    BEGIN(ANY);
     if (!nContinuousStates)
-        return (fmi3Status)fmu_error(inst, "fmi3GetNumberOfContinuousStates: nContinuousStates "
-                                           "is NULL");
+        return (fmi3Status)fmu_error(inst, "%s: nContinuousStates "
+                                           "is NULL", function);
     *nContinuousStates = fmu_number_of_states(inst);
     return fmi3OK;
 }
@@ -598,26 +606,26 @@ fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance instance, size_t *nConti
 /* =============================================================== Co-Simulation */
 
 fmi3Status fmi3EnterStepMode(fmi3Instance instance) {
-    BEGIN("fmi3EnterStepMode", ANY);
-    KIND("fmi3EnterStepMode", FMU_CO_SIMULATION);
-    return (fmi3Status)fmu_error(inst, "fmi3EnterStepMode: this FMU has no event mode in "
+    BEGIN(ANY);
+    KIND(FMU_CO_SIMULATION);
+    return (fmi3Status)fmu_error(inst, "%s: this FMU has no event mode in "
                                        "Co-Simulation (hasEventMode=false); it is in Step Mode "
-                                       "right after fmi3ExitInitializationMode");
+                                       "right after fmi3ExitInitializationMode", function);
 }
 
 fmi3Status fmi3GetOutputDerivatives(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                                     size_t nValueReferences, const fmi3Int32 orders[],
                                     fmi3Float64 values[], size_t nValues) {
-    BEGIN_ARGS("fmi3GetOutputDerivatives", STEP | TERM | ERR, "nValueReferences=%lu",
+    BEGIN_ARGS(STEP | TERM | ERR, "nValueReferences=%lu",
                (unsigned long)nValueReferences);
-    KIND("fmi3GetOutputDerivatives", FMU_CO_SIMULATION);
+    KIND(FMU_CO_SIMULATION);
     (void)valueReferences;
     (void)orders;
     (void)values;
     (void)nValues;
     if (nValueReferences == 0) return fmi3OK;
-    return (fmi3Status)fmu_error(inst, "fmi3GetOutputDerivatives: this FMU provides no output "
-                                       "derivatives (maxOutputDerivativeOrder=0)");
+    return (fmi3Status)fmu_error(inst, "%s: this FMU provides no output "
+                                       "derivatives (maxOutputDerivativeOrder=0)", function);
 }
 
 fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoint,
@@ -626,15 +634,15 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoi
                       fmi3Boolean *eventHandlingNeeded, fmi3Boolean *terminateSimulation,
                       fmi3Boolean *earlyReturn, fmi3Float64 *lastSuccessfulTime) {
     fmu_status status;
-    BEGIN_ARGS("fmi3DoStep", STEP, "currentCommunicationPoint=%.17g, communicationStepSize=%.17g",
+    BEGIN_ARGS(STEP, "currentCommunicationPoint=%.17g, communicationStepSize=%.17g",
                currentCommunicationPoint, communicationStepSize);
-    KIND("fmi3DoStep", FMU_CO_SIMULATION);
+    KIND(FMU_CO_SIMULATION);
     (void)noSetFMUStatePriorToCurrentPoint;
     if (!eventHandlingNeeded || !terminateSimulation || !earlyReturn || !lastSuccessfulTime)
-        return (fmi3Status)fmu_error(inst, "fmi3DoStep: an output pointer (eventHandlingNeeded, "
+        return (fmi3Status)fmu_error(inst, "%s: an output pointer (eventHandlingNeeded, "
                                            "terminateSimulation, earlyReturn, "
-                                           "lastSuccessfulTime) is NULL");
-    status = fmu_do_step(inst, "fmi3DoStep", currentCommunicationPoint, communicationStepSize);
+                                           "lastSuccessfulTime) is NULL", function);
+    status = fmu_do_step(inst, function, currentCommunicationPoint, communicationStepSize);
     *eventHandlingNeeded = fmi3False;
     *terminateSimulation = fmi3False;
     *earlyReturn = fmi3False;
@@ -646,8 +654,8 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoi
 
 fmi3Status fmi3ActivateModelPartition(fmi3Instance instance, fmi3ValueReference clockReference,
                                       fmi3Float64 activationTime) {
-    BEGIN_ARGS("fmi3ActivateModelPartition", ANY, "clockReference=%u, activationTime=%.17g",
+    BEGIN_ARGS(ANY, "clockReference=%u, activationTime=%.17g",
                (unsigned)clockReference, activationTime);
-    return (fmi3Status)fmu_error(inst, "fmi3ActivateModelPartition: this FMU provides no "
-                                       "Scheduled Execution and has no clocks");
+    return (fmi3Status)fmu_error(inst, "%s: this FMU provides no "
+                                       "Scheduled Execution and has no clocks", function);
 }

@@ -94,25 +94,29 @@ FMU_INTERNAL const char *fmu_mode_name(const fmu_instance *inst, unsigned mode);
 FMU_INTERNAL fmu_status fmu_wrong_kind(fmu_instance *inst, const char *function,
                                        fmu_interface expected);
 
-/* Opening of every FMI entry point: declares inst from the handle, rejects a handle that is not
- * a live instance, traces the call and checks the state machine. error is the version's
- * fmiXError. */
-#define FMU_BEGIN(handle, error, name, mask)                                                  \
+/* Opening of every FMI entry point, written once per function: declares function (the entry
+ * point's own name, __func__, for messages) and inst from the handle, rejects a handle that is
+ * not a live instance, traces the call and checks the state machine. error is the version's
+ * fmiXError; mask the modes in which the function may be called. */
+#define FMU_BEGIN(handle, error, mask)                                                        \
+    const char *const function = __func__;                                                   \
     fmu_instance *inst = (fmu_instance *)(handle);                                           \
     if (!fmu_is_instance(inst)) return (error);                                              \
-    fmu_log_call(inst, "%s", name);                                                          \
-    if (!fmu_allowed(inst, name, mask)) return (error)
+    fmu_log_call(inst, "%s", function);                                                      \
+    if (!fmu_allowed(inst, function, mask)) return (error)
 
 /* The same, tracing the call's arguments (fmt and its arguments, printf style). */
-#define FMU_BEGIN_ARGS(handle, error, name, mask, fmt, ...)                                   \
+#define FMU_BEGIN_ARGS(handle, error, mask, fmt, ...)                                         \
+    const char *const function = __func__;                                                   \
     fmu_instance *inst = (fmu_instance *)(handle);                                           \
     if (!fmu_is_instance(inst)) return (error);                                              \
-    fmu_log_call(inst, name "(" fmt ")", __VA_ARGS__);                                       \
-    if (!fmu_allowed(inst, name, mask)) return (error)
+    fmu_log_call(inst, "%s(" fmt ")", function, __VA_ARGS__);                                \
+    if (!fmu_allowed(inst, function, mask)) return (error)
 
-/* Refuses a Model Exchange function on a Co-Simulation instance and vice versa. */
-#define FMU_REQUIRE_KIND(status_type, name, kind)                                             \
-    if (fmu_kind(inst) != (kind)) return (status_type)fmu_wrong_kind(inst, name, kind)
+/* After FMU_BEGIN: refuses a Model Exchange function on a Co-Simulation instance and vice
+ * versa. */
+#define FMU_REQUIRE_KIND(status_type, kind)                                                   \
+    if (fmu_kind(inst) != (kind)) return (status_type)fmu_wrong_kind(inst, function, kind)
 /* Logs in category logStatusError and returns FMU_ERROR. printf-style. */
 FMU_INTERNAL fmu_status fmu_error(fmu_instance *inst, const char *fmt, ...)
 #if defined(__GNUC__)

@@ -650,3 +650,17 @@ def test_refusing_capabilities_not_declared():
                 b"se", build.description.instantiation_token.encode(), b"", 0, 0, None,
                 inst._logger, None, None, None) is None
         inst.free()
+
+
+def test_entry_points_write_their_name_once():
+    """Each FMI entry point names itself only in its signature: the opening macro takes the
+    name from ``__func__`` for traces and messages (as the Reference FMUs' BEGIN_FUNCTION)."""
+    from pathlib import Path
+
+    runtime = Path(__file__).resolve().parents[1] / "fmu"
+    for layer in ("fmi2_functions.c", "fmi3_functions.c"):
+        text = (runtime / layer).read_text()
+        defined = re.findall(r"^\w[\w *]*?\b(fmi[23]\w+)\(", text, flags=re.M)
+        assert len(defined) > 40
+        typed = sorted({name for name in defined if f'"{name}' in text})
+        assert not typed, f"{layer}: entry points that type their own name again: {typed}"
