@@ -99,12 +99,12 @@ class Run:
         return self.returncode < 0 or self.returncode in (86, 87)
 
     def counts(self) -> dict[str, int]:
-        """``sequences calls ok error violations`` of a fuzz run."""
-        found = re.search(r"sequences (\d+) calls (\d+) ok (\d+) error (\d+) violations (\d+)",
-                          self.stdout)
+        """``sequences calls ok error violations steps`` of a fuzz run."""
+        found = re.search(r"sequences (\d+) calls (\d+) ok (\d+) error (\d+) violations (\d+) "
+                          r"steps (\d+)", self.stdout)
         if not found:
             return {}
-        return dict(zip(("sequences", "calls", "ok", "error", "violations"),
+        return dict(zip(("sequences", "calls", "ok", "error", "violations", "steps"),
                         map(int, found.groups())))
 
 
@@ -121,8 +121,13 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sequences", type=int, default=10_000)
     parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--work", type=Path, default=ROOT / "build" / "fmu_fuzz")
+    parser.add_argument("--work", type=Path, default=None,
+                        help="folder for the FMUs and harnesses (default: build/fmu_fuzz)")
     args = parser.parse_args(argv)
+    if args.work is None:
+        from toolkit.paths import build_dir
+
+        args.work = build_dir() / "fmu_fuzz"
     args.work.mkdir(parents=True, exist_ok=True)
     rows, bad = [], False
     for version in (2, 3):
@@ -138,16 +143,18 @@ def main(argv: list[str] | None = None) -> int:
         bad |= bool(crashes or reports or failed_probes or fuzz.returncode)
         rows.append((f"FMI {version}.0 (ME+CS)", counts.get("sequences", 0),
                      counts.get("calls", 0), counts.get("ok", 0), counts.get("error", 0),
-                     crashes, reports, counts.get("violations", -1), failed_probes))
+                     counts.get("steps", 0), crashes, reports, counts.get("violations", -1),
+                     failed_probes))
         if fuzz.returncode or reports:
             print(fuzz.stderr[-4000:], file=sys.stderr)
-    head = ("FMU", "sequences", "calls", "OK", "Error", "crashes", "sanitizer reports",
-            "violations", "failed probes")
+    head = ("FMU", "sequences", "calls", "OK", "Error", "doSteps OK", "crashes",
+            "sanitizer reports", "violations", "failed probes")
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
     for row in rows:
         print("| " + " | ".join(f"{v:,}" if isinstance(v, int) else v for v in row) + " |")
-    print("\nStatuses seen: OK and Error only (any other status counts as a violation).")
+    print("\nStatuses seen: OK and Error only (any other status counts as a violation). "
+          "Probes: calls on a freed ME / CS instance, an RK4 evaluation failing inside doStep.")
     return 1 if bad else 0
 
 

@@ -71,6 +71,12 @@ BENCHMARKS = (
     ("rerun_logging.py", ["--result", "build/benchmarks/E4_enn_fpd.npz"],
      "Bulk logging of a finished E4 run with ENN+fuzzy, all signals (`send_columns`), against "
      "per-sample `log`."),
+    ("fmu_fuzz.py", [],
+     "10,000 random call sequences (legal and illegal calls and arguments, seeded) per FMI "
+     "version on Model Exchange and Co-Simulation instances of the README's mass-spring-damper, "
+     "the runtime compiled from the FMU's sources with AddressSanitizer and "
+     "UndefinedBehaviorSanitizer: statuses seen, crashes, sanitizer reports, violations of the "
+     "standard's state machine, and the fixed probes (freed instance, failing doStep)."),
     ("sweep_speed.py", ["--diagram", "cart_pole:balance", "--experiment", "initial_tilt",
                         "--runs", "200", "--shell-runs", "3"],
      "200 cart–pole runs (7 parameters ±20 %) as one process per run, `simulate` per run, "

@@ -13,7 +13,8 @@
  *                 in the current mode, on a NULL or freed instance, with an unknown value
  *                 reference, a NULL array, a wrong size or a non-finite value must return
  *                 Error; no call may return anything but OK or Error. Prints
- *                 "sequences S calls C ok K error E violations V" and exits 1 on a violation.
+ *                 "sequences S calls C ok K error E violations V steps D" (D: doSteps that
+ *                 succeeded) and exits 1 on a violation.
  *   stale KIND    KIND = ME or CS: calls on an instance after FreeInstance return Error.
  *   failstep      (built with -Wl,--wrap=<rk4 symbol> -DRK4_REAL=__real_<sym>
  *                 -DRK4_WRAP=__wrap_<sym>) the RK4 Function fails in the 3rd of 5 substeps of a
@@ -218,7 +219,7 @@ typedef struct {
     unsigned bytes_mode;
 } fuzz_instance;
 
-static unsigned long n_calls, n_ok, n_error;
+static unsigned long n_calls, n_ok, n_error, n_steps;
 
 /* Records a status; expect_error: the call was illegal. allowed: modes in which it is legal. */
 static int judge(fuzz_instance *f, int status, unsigned allowed, int bad_args, long seq, int k,
@@ -262,11 +263,27 @@ static void fuzz_sequence(long seq) {
     check(f.h != NULL, "instantiate failed", seq, -1);
     if (!f.h) return;
     f.mode = INST;
+    /* Half of the sequences start with a legal initialization, so that the running modes
+     * (Step, Continuous-Time) are reached and fuzzed as often as the early ones. */
+    if (rnd(2)) {
+        judge(&f, enter_init(f.h, 0.0, rnd(2), 100.0), INST, 0, seq, -1, "EnterInitialization");
+        f.mode = INIT;
+        judge(&f, V(ExitInitializationMode)(f.h), INIT, 0, seq, -1, "ExitInitializationMode");
+        f.mode = f.me ? EVENT : STEP;
+        f.time = 0.0;
+        f.time_known = 1;
+        if (f.me) {
+            judge(&f, V(EnterContinuousTimeMode)(f.h), EVENT, 0, seq, -1,
+                  "EnterContinuousTimeMode");
+            f.mode = CONT;
+        }
+    }
     for (k = 0; k < ncalls; k++) {
         unsigned vr[8];
         double values[8], x[NX_BUF];
         size_t nvr, n;
         int bad = 0, s, i, op = rnd(22);
+        if (!f.me && rnd(4) == 0) op = 8; /* Co-Simulation: step more often */
         for (i = 0; i < 8; i++) values[i] = 0.0;
         for (i = 0; i < NX_BUF; i++) x[i] = 0.0;
         switch (op) {
@@ -354,6 +371,7 @@ static void fuzz_sequence(long seq) {
                   (f.time_known && fabs(t - f.time) > 1e-6 * fmax(1.0, fabs(f.time)));
             s = do_step(f.h, t, h);
             if (judge(&f, s, f.me ? 0 : STEP, bad, seq, k, "DoStep")) {
+                n_steps++;
                 f.time = t + h;
                 f.time_known = 1;
             }
@@ -633,8 +651,8 @@ int main(int argc, char **argv) {
         rng_state = 0x9E3779B97F4A7C15ULL ^ (unsigned long long)atol(argv[2]);
         if (!rng_state) rng_state = 1;
         for (seq = 0; seq < n; seq++) fuzz_sequence(seq);
-        printf("sequences %ld calls %lu ok %lu error %lu violations %lu\n", n, n_calls, n_ok,
-               n_error, violations);
+        printf("sequences %ld calls %lu ok %lu error %lu violations %lu steps %lu\n", n,
+               n_calls, n_ok, n_error, violations, n_steps);
         return violations != 0;
     }
     if (argc >= 3 && strcmp(argv[1], "stale") == 0) return stale_probe(strcmp(argv[2], "ME") == 0);

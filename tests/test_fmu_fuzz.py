@@ -49,4 +49,5 @@ def test_random_call_sequences(harness):
     counts = result.counts()
     assert counts["sequences"] == 300 and counts["violations"] == 0, result.stderr[-3000:]
     assert counts["ok"] > 1000 and counts["error"] > 1000  # both legal and illegal calls
+    assert counts["steps"] > 100  # the running modes are reached
     assert result.returncode == 0
