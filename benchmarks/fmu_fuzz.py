@@ -25,7 +25,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 HARNESS = ROOT / "tests" / "fmu_fuzz.c"
-SANITIZE = ("-fsanitize=address,undefined", "-fno-omit-frame-pointer",
+SANITIZE = ("-fsanitize=address,undefined,float-cast-overflow", "-fno-omit-frame-pointer",
             "-fno-sanitize-recover=undefined", "-g", "-O1")
 #: ASan finds every leak too; UBSan aborts on the first report (-fno-sanitize-recover).
 SAN_ENV = {"ASAN_OPTIONS": "detect_leaks=1:abort_on_error=0:exitcode=86",

@@ -902,6 +902,40 @@ fmu_status fmu_serialize(fmu_instance *inst, const char *function, void *state,
     return FMU_OK;
 }
 
+/* The doubles of a deserialized state obey the rules of the setters (finite, within bounds, a
+ * step > 0): bytes from elsewhere must not restore values no call could have set. */
+static fmu_status check_restored(fmu_instance *inst, const char *function, const double *values,
+                                 int n, const double *lo, const double *hi, long first_vr) {
+    int i;
+    for (i = 0; i < n; i++)
+        if (!isfinite(values[i]) || values[i] < lo[i] || values[i] > hi[i])
+            return fmu_error(inst, "%s: the serialized state holds %s = %g, not a finite value "
+                                   "within its bounds [%g, %g]", function,
+                             variable_names[first_vr + i], values[i], lo[i], hi[i]);
+    return FMU_OK;
+}
+
+static fmu_status check_restored_values(fmu_instance *inst, const char *function,
+                                        const fmu_values *v) {
+    const long first_input = FMU_VR_FIRST_TIME + 1 + (FMU_SAMPLED ? 1 : 2) * FMU_NX;
+    if (!isfinite(v->time) || !isfinite(v->start_time) || isnan(v->stop_time) ||
+        v->stop_time < v->start_time)
+        return fmu_error(inst, "%s: the serialized state holds time %g, startTime %g, stopTime "
+                               "%g: not finite times in order", function, v->time,
+                         v->start_time, v->stop_time);
+    if (!(isfinite(v->step) && v->step > 0))
+        return fmu_error(inst, "%s: the serialized state holds the step %g s; it must be a "
+                               "finite number > 0", function, v->step);
+    if (check_restored(inst, function, v->x, FMU_NX, state_min, state_max,
+                       FMU_VR_FIRST_TIME + 1) != FMU_OK ||
+        check_restored(inst, function, v->u, FMU_NU, input_min, input_max, first_input) !=
+            FMU_OK ||
+        check_restored(inst, function, v->p, FMU_NP, parameter_min, parameter_max,
+                       first_input + FMU_NU + FMU_NY) != FMU_OK)
+        return FMU_ERROR;
+    return FMU_OK;
+}
+
 fmu_status fmu_deserialize(fmu_instance *inst, const char *function,
                            const unsigned char bytes[], size_t size, void **state) {
     char token[TOKEN_FIELD];
@@ -954,6 +988,7 @@ fmu_status fmu_deserialize(fmu_instance *inst, const char *function,
     memcpy(v.u, at, FMU_NU * sizeof(double));
     at += FMU_NU * sizeof(double);
     memcpy(v.p, at, FMU_NP * sizeof(double));
+    if (check_restored_values(inst, function, &v) != FMU_OK) return FMU_ERROR;
     /* Deserialize into a snapshot: reuse *state if it is ours, else make a new one. */
     target = *state;
     if (target && !find_snapshot(inst, target)) return foreign_state(inst, function);

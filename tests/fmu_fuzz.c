@@ -204,6 +204,9 @@ static int do_step(handle_t h, double t, double dt) {
 /* ------------------------------------------------------------------------ the fuzzer */
 
 #define MAX_STATES 4
+/* Offset of the doubles (time, startTime, stopTime, step, x, u, p) in a serialized state: magic,
+ * token and seven 32-bit words come first (see fmu_core.c). */
+#define SERIAL_DOUBLES (8 + 48 + 7 * 4)
 #define NX_BUF (FMU_NX + 8)
 
 typedef struct {
@@ -240,6 +243,31 @@ static int judge(fuzz_instance *f, int status, unsigned allowed, int bad_args, l
         check(status == S_ERROR, what, seq, k);
     }
     return status == S_OK;
+}
+
+/* The values that are set, never calculated (time, states, inputs, parameters, the step) are
+ * always finite: setters refuse non-finite values and a failed step restores the state, so an
+ * FMU state restored from any bytes must hold finite values too. */
+static void check_finite(fuzz_instance *f, long seq, int k) {
+    unsigned vr[FMU_NVR];
+    double values[FMU_NVR];
+    size_t n = 0;
+    unsigned i;
+    if (f->h == NULL) return;
+    for (i = 0; i < (unsigned)FMU_NVR; i++) {
+#ifdef FMU_VR_FIRST_DERIVATIVE
+        if (i >= FMU_VR_FIRST_DERIVATIVE && i < FMU_VR_FIRST_DERIVATIVE + FMU_NX) continue;
+#endif
+        if (i >= FMU_VR_FIRST_OUTPUT && i < FMU_VR_FIRST_OUTPUT + FMU_NY) continue;
+        vr[n++] = i;
+    }
+    if (get_real(f->h, vr, n, values, n) != S_OK) return; /* a mode without getters */
+    for (i = 0; i < n; i++) {
+        char what[120];
+        snprintf(what, sizeof what, "value reference %u is %g after restoring an FMU state",
+                 vr[i], values[i]);
+        check(isfinite(values[i]), what, seq, k);
+    }
 }
 
 static void fuzz_sequence(long seq) {
@@ -433,6 +461,7 @@ static void fuzz_sequence(long seq) {
                 if (judge(&f, s, ANY, bad, seq, k, "SetFMUState")) {
                     f.mode = f.state_modes[slot];
                     f.time_known = 0;
+                    check_finite(&f, seq, k);
                 }
             } else if (what == 2) {
                 if (rnd(8) == 0) {
@@ -464,15 +493,28 @@ static void fuzz_sequence(long seq) {
             if (!judge(&f, s, ANY, n < size, seq, k, "SerializeFMUState")) break;
             f.nbytes = size;
             f.bytes_mode = f.state_modes[slot];
-            if (rnd(4) == 0) {
+            if (rnd(4) == 0) { /* corrupt a byte */
                 f.bytes[rnd((int)size)] ^= (BYTE)(1 + rnd(255));
+                f.bytes_mode = UNKNOWN;
+            } else if (rnd(3) == 0 && size >= SERIAL_DOUBLES + 8) { /* or one of the doubles */
+                double d = random_value();
+                int slots = (int)((size - SERIAL_DOUBLES) / 8);
+                memcpy(f.bytes + SERIAL_DOUBLES + 8 * rnd(slots), &d, sizeof d);
                 f.bytes_mode = UNKNOWN;
             }
             slot = rnd(MAX_STATES);
             n = rnd(8) ? f.nbytes : (rnd(2) ? (size_t)-1 : f.nbytes - 1);
             s = DESERIALIZE(f.h, f.bytes, n, &f.states[slot]);
-            if (judge(&f, s, ANY, n != f.nbytes, seq, k, "DeserializeFMUState"))
-                f.state_modes[slot] = f.bytes_mode;
+            if (!judge(&f, s, ANY, n != f.nbytes, seq, k, "DeserializeFMUState")) break;
+            f.state_modes[slot] = f.bytes_mode;
+            if (rnd(2)) { /* restore it at once: the bytes may be corrupt */
+                s = SET_FMU_STATE(f.h, f.states[slot]);
+                if (judge(&f, s, ANY, 0, seq, k, "SetFMUState(deserialized)")) {
+                    f.mode = f.bytes_mode;
+                    f.time_known = 0;
+                    check_finite(&f, seq, k);
+                }
+            }
             break;
         }
         case 16: { /* directional / adjoint derivatives */

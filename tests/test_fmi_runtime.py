@@ -439,6 +439,32 @@ def test_serialized_state_moves_between_instances(pendulum):
         inst.free()
 
 
+@pytest.mark.parametrize("field, value, says", [
+    (0, float("nan"), "time"), (3, float("nan"), "step"), (3, 0.0, "step"),
+    (4, float("inf"), "theta"), (6, 99.0, "tau"), (8, -1.0, "L")])
+def test_deserialized_state_with_bad_values_is_refused(pendulum, field, value, says):
+    """Bytes whose doubles (time, startTime, stopTime, step, x, u, p) are non-finite, a step
+    <= 0 or a value outside its bounds are refused like the same values given to a setter:
+    restored, a NaN step made doStep cast NaN to a step count."""
+    a = Instance(pendulum, "CS")
+    a.initialize()
+    state = c_void_p()
+    assert a.call(fn(pendulum, "GetFMUstate"), byref(state)) == OK
+    size = c_size_t()
+    assert a.call(fn(pendulum, "SerializedFMUstateSize"), state, byref(size)) == OK
+    buffer = ctypes.create_string_buffer(size.value)
+    assert a.call(fn(pendulum, "SerializeFMUstate"), state, buffer, size.value) == OK
+    data = bytearray(buffer.raw)
+    offset = 8 + 48 + 7 * 4 + 8 * field
+    data[offset:offset + 8] = np.float64(value).tobytes()
+    restored = c_void_p()
+    assert a.call(fn(pendulum, "DeSerializeFMUstate"), bytes(data), len(data),
+                  byref(restored)) == ERROR
+    assert says in a.errors()[-1] and "serialized state" in a.errors()[-1]
+    assert a.do_step(0.0, 1e-3) == OK  # the instance is untouched
+    a.free()
+
+
 # ---------------------------------------------------------------------------- derivatives
 def _point(inst, build, rng):
     x, u, p = rng.normal(size=2), rng.normal(size=1), 1 + rng.random(5)
