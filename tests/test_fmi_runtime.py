@@ -387,18 +387,23 @@ def test_fmu_state_get_set_round_trips_exactly(pendulum):
     inst.free()
 
 
+def _serialized(inst: Instance) -> tuple[c_void_p, bytes]:
+    """A new FMU state of ``inst`` and its serialized bytes."""
+    state, size = c_void_p(), c_size_t()
+    assert inst.call(fn(inst.build, "GetFMUstate"), byref(state)) == OK
+    assert inst.call(fn(inst.build, "SerializedFMUstateSize"), state, byref(size)) == OK
+    buffer = ctypes.create_string_buffer(size.value)
+    assert inst.call(fn(inst.build, "SerializeFMUstate"), state, buffer, size.value) == OK
+    return state, buffer.raw
+
+
 def test_serialized_state_moves_between_instances(pendulum):
     a = Instance(pendulum, "CS")
     a.initialize()
     a.set([vr_of(pendulum, "g")], [3.7])
     _steps(a, 0.0, 50)
-    state = c_void_p()
-    assert a.call(fn(pendulum, "GetFMUstate"), byref(state)) == OK
+    state, data = _serialized(a)
     size = c_size_t()
-    assert a.call(fn(pendulum, "SerializedFMUstateSize"), state, byref(size)) == OK
-    buffer = ctypes.create_string_buffer(size.value)
-    assert a.call(fn(pendulum, "SerializeFMUstate"), state, buffer, size.value) == OK
-    data = buffer.raw
     expected = _steps(a, 0.05, 100)
 
     b = Instance(pendulum, "CS")
@@ -448,13 +453,7 @@ def test_deserialized_state_with_bad_values_is_refused(pendulum, field, value, s
     restored, a NaN step made doStep cast NaN to a step count."""
     a = Instance(pendulum, "CS")
     a.initialize()
-    state = c_void_p()
-    assert a.call(fn(pendulum, "GetFMUstate"), byref(state)) == OK
-    size = c_size_t()
-    assert a.call(fn(pendulum, "SerializedFMUstateSize"), state, byref(size)) == OK
-    buffer = ctypes.create_string_buffer(size.value)
-    assert a.call(fn(pendulum, "SerializeFMUstate"), state, buffer, size.value) == OK
-    data = bytearray(buffer.raw)
+    data = bytearray(_serialized(a)[1])
     offset = 8 + 48 + 7 * 4 + 8 * field
     data[offset:offset + 8] = np.float64(value).tobytes()
     restored = c_void_p()
