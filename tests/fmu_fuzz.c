@@ -599,10 +599,30 @@ static void fuzz_sequence(long seq) {
             s = fmi2GetStatus(f.h, kind, &st);
             judge(&f, s, f.me ? 0 : (STEP | TERM | ERR), bad, seq, k, "GetStatus");
 #else
-            size_t count;
-            s = fmi3GetNumberOfContinuousStates(f.h, rnd(10) ? &count : (bad = 1, NULL));
-            if (judge(&f, s, ANY, bad, seq, k, "GetNumberOfContinuousStates"))
-                check(count == FMU_NX, "wrong number of continuous states", seq, k);
+            size_t count = 0;
+            if (rnd(2)) {
+                s = fmi3GetNumberOfContinuousStates(f.h, rnd(10) ? &count : (bad = 1, NULL));
+                if (judge(&f, s, ANY, bad, seq, k, "GetNumberOfContinuousStates"))
+                    check(count == FMU_NX, "wrong number of continuous states", seq, k);
+            } else { /* the ModelStructure of a random variable */
+                size_t dep_element[FMU_NVR + 2], ind_element[FMU_NVR + 2];
+                unsigned independents[FMU_NVR + 2];
+                fmi3DependencyKind kinds[FMU_NVR + 2];
+                unsigned dependent = random_vr(&bad);
+                s = fmi3GetNumberOfVariableDependencies(f.h, dependent, &count);
+                judge(&f, s, ANY, bad, seq, k, "GetNumberOfVariableDependencies");
+                if (s != S_OK) break;
+                check(count <= FMU_NVR, "more dependencies than variables", seq, k);
+                n = random_count(count, &bad);
+                if (n > count + 1) n = count + 1;
+                s = fmi3GetVariableDependencies(f.h, dependent, dep_element, independents,
+                                                ind_element, rnd(10) ? kinds : (bad = 1, NULL),
+                                                n);
+                if (n == 0) bad = 0;
+                judge(&f, s, ANY, bad, seq, k, "GetVariableDependencies");
+                for (i = 0; s == S_OK && i < (int)n; i++)
+                    check(independents[i] < (unsigned)FMU_NVR, "dependency out of range", seq, k);
+            }
 #endif
             break;
         }
