@@ -61,8 +61,7 @@ const char *fmi2GetVersion(void) { return fmi2Version; }
 
 fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
                                const fmi2String categories[]) {
-    BEGIN_ARGS(ANY, "loggingOn=%d, nCategories=%lu", (int)loggingOn,
-               (unsigned long)nCategories);
+    BEGIN_ARGS(ANY, "loggingOn=%d, nCategories=%lu", (int)loggingOn, (unsigned long)nCategories);
     return (fmi2Status)fmu_set_debug_logging(inst, function, loggingOn != fmi2False,
                                              nCategories, categories);
 }
@@ -118,8 +117,7 @@ void fmi2FreeInstance(fmi2Component c) {
 fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined,
                                fmi2Real tolerance, fmi2Real startTime,
                                fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
-    BEGIN_ARGS(INST,
-               "toleranceDefined=%d, tolerance=%g, startTime=%.17g, stopTimeDefined=%d, "
+    BEGIN_ARGS(INST, "toleranceDefined=%d, tolerance=%g, startTime=%.17g, stopTimeDefined=%d, "
                "stopTime=%.17g", (int)toleranceDefined, tolerance, startTime,
                (int)stopTimeDefined, stopTime);
     /* The tolerance has no use: Co-Simulation integrates with a fixed RK4 step. */
@@ -326,8 +324,7 @@ fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t nx) {
 }
 
 fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x_nominal[], size_t nx) {
-    BEGIN_ARGS(INST | MASK_ME_READ, "nx=%lu",
-               (unsigned long)nx);
+    BEGIN_ARGS(INST | MASK_ME_READ, "nx=%lu", (unsigned long)nx);
     KIND(FMU_MODEL_EXCHANGE);
     return (fmi2Status)fmu_get_nominals(inst, function, x_nominal, nx);
 }
@@ -343,8 +340,8 @@ fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference
     (void)order;
     (void)value;
     if (nvr == 0) return fmi2OK;
-    return (fmi2Status)fmu_error(inst, "%s: this FMU holds inputs "
-                                       "constant over a step (canInterpolateInputs=false)", function);
+    return (fmi2Status)fmu_error(inst, "%s: this FMU holds inputs constant over a step "
+                                       "(canInterpolateInputs=false)", function);
 }
 
 fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[],
@@ -396,8 +393,8 @@ fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *
     KIND(FMU_CO_SIMULATION);
     if (!value) return (fmi2Status)fmu_error(inst, "%s: value is NULL", function);
     if (s != fmi2LastSuccessfulTime)
-        return (fmi2Status)fmu_error(inst, "%s: status kind %d is not a real "
-                                           "status (only fmi2LastSuccessfulTime is)", function, (int)s);
+        return (fmi2Status)fmu_error(inst, "%s: status kind %d is not a real status (only "
+                                           "fmi2LastSuccessfulTime is)", function, (int)s);
     *value = fmu_time(inst);
     return fmi2OK;
 }
@@ -415,8 +412,8 @@ fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boo
     KIND(FMU_CO_SIMULATION);
     if (!value) return (fmi2Status)fmu_error(inst, "%s: value is NULL", function);
     if (s != fmi2Terminated)
-        return (fmi2Status)fmu_error(inst, "%s: status kind %d is not a "
-                                           "boolean status (only fmi2Terminated is)", function, (int)s);
+        return (fmi2Status)fmu_error(inst, "%s: status kind %d is not a boolean status "
+                                           "(only fmi2Terminated is)", function, (int)s);
     *value = fmi2False; /* the FMU never asks to end the simulation */
     return fmi2OK;
 }

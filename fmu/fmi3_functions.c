@@ -54,8 +54,7 @@ const char *fmi3GetVersion(void) { return fmi3Version; }
 
 fmi3Status fmi3SetDebugLogging(fmi3Instance instance, fmi3Boolean loggingOn, size_t nCategories,
                                const fmi3String categories[]) {
-    BEGIN_ARGS(ANY, "loggingOn=%d, nCategories=%lu", (int)loggingOn,
-               (unsigned long)nCategories);
+    BEGIN_ARGS(ANY, "loggingOn=%d, nCategories=%lu", (int)loggingOn, (unsigned long)nCategories);
     return (fmi3Status)fmu_set_debug_logging(inst, function, loggingOn, nCategories,
                                              categories);
 }
@@ -159,8 +158,7 @@ fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean tolera
                                        fmi3Float64 tolerance, fmi3Float64 startTime,
                                        fmi3Boolean stopTimeDefined, fmi3Float64 stopTime) {
     fmu_status status;
-    BEGIN_ARGS(INST,
-               "toleranceDefined=%d, tolerance=%g, startTime=%.17g, stopTimeDefined=%d, "
+    BEGIN_ARGS(INST, "toleranceDefined=%d, tolerance=%g, startTime=%.17g, stopTimeDefined=%d, "
                "stopTime=%.17g", (int)toleranceDefined, tolerance, startTime,
                (int)stopTimeDefined, stopTime);
     /* The tolerance has no use: Co-Simulation integrates with a fixed RK4 step. */
@@ -286,10 +284,8 @@ fmi3Status fmi3SetClock(fmi3Instance instance, const fmi3ValueReference valueRef
 fmi3Status fmi3GetNumberOfVariableDependencies(fmi3Instance instance,
                                                fmi3ValueReference valueReference,
                                                size_t *nDependencies) {
-    BEGIN_ARGS(ANY, "valueReference=%u",
-               (unsigned)valueReference);
-    return (fmi3Status)fmu_dependency_count(inst, function,
-                                            valueReference, nDependencies);
+    BEGIN_ARGS(ANY, "valueReference=%u", (unsigned)valueReference);
+    return (fmi3Status)fmu_dependency_count(inst, function, valueReference, nDependencies);
 }
 
 fmi3Status fmi3GetVariableDependencies(fmi3Instance instance, fmi3ValueReference dependent,
@@ -304,8 +300,7 @@ fmi3Status fmi3GetVariableDependencies(fmi3Instance instance, fmi3ValueReference
                (unsigned)dependent, (unsigned long)nDependencies);
     if (nDependencies > 0 &&
         (!elementIndicesOfDependent || !elementIndicesOfIndependents || !dependencyKinds))
-        return (fmi3Status)fmu_error(inst, "%s: an output array is "
-                                           "NULL", function);
+        return (fmi3Status)fmu_error(inst, "%s: an output array is NULL", function);
     status = fmu_dependencies(inst, function, dependent, independents,
                               nDependencies);
     if (status != FMU_OK) return (fmi3Status)status;
@@ -408,8 +403,7 @@ fmi3Status fmi3ExitConfigurationMode(fmi3Instance instance) {
 fmi3Status fmi3GetIntervalDecimal(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                                   size_t nValueReferences, fmi3Float64 intervals[],
                                   fmi3IntervalQualifier qualifiers[]) {
-    BEGIN_ARGS(ANY, "nValueReferences=%lu",
-               (unsigned long)nValueReferences);
+    BEGIN_ARGS(ANY, "nValueReferences=%lu", (unsigned long)nValueReferences);
     (void)intervals;
     (void)qualifiers;
     return (fmi3Status)fmu_no_variables_of_type(inst, function, valueReferences,
@@ -419,8 +413,7 @@ fmi3Status fmi3GetIntervalDecimal(fmi3Instance instance, const fmi3ValueReferenc
 fmi3Status fmi3GetIntervalFraction(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                                    size_t nValueReferences, fmi3UInt64 counters[],
                                    fmi3UInt64 resolutions[], fmi3IntervalQualifier qualifiers[]) {
-    BEGIN_ARGS(ANY, "nValueReferences=%lu",
-               (unsigned long)nValueReferences);
+    BEGIN_ARGS(ANY, "nValueReferences=%lu", (unsigned long)nValueReferences);
     (void)counters;
     (void)resolutions;
     (void)qualifiers;
@@ -448,8 +441,7 @@ fmi3Status fmi3GetShiftFraction(fmi3Instance instance, const fmi3ValueReference 
 
 fmi3Status fmi3SetIntervalDecimal(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                                   size_t nValueReferences, const fmi3Float64 intervals[]) {
-    BEGIN_ARGS(ANY, "nValueReferences=%lu",
-               (unsigned long)nValueReferences);
+    BEGIN_ARGS(ANY, "nValueReferences=%lu", (unsigned long)nValueReferences);
     (void)intervals;
     return (fmi3Status)fmu_no_variables_of_type(inst, function, valueReferences,
                                                 nValueReferences, "Clock");
@@ -458,8 +450,7 @@ fmi3Status fmi3SetIntervalDecimal(fmi3Instance instance, const fmi3ValueReferenc
 fmi3Status fmi3SetIntervalFraction(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                                    size_t nValueReferences, const fmi3UInt64 counters[],
                                    const fmi3UInt64 resolutions[]) {
-    BEGIN_ARGS(ANY, "nValueReferences=%lu",
-               (unsigned long)nValueReferences);
+    BEGIN_ARGS(ANY, "nValueReferences=%lu", (unsigned long)nValueReferences);
     (void)counters;
     (void)resolutions;
     return (fmi3Status)fmu_no_variables_of_type(inst, function, valueReferences,
@@ -542,8 +533,7 @@ fmi3Status fmi3SetTime(fmi3Instance instance, fmi3Float64 time) {
 
 fmi3Status fmi3SetContinuousStates(fmi3Instance instance, const fmi3Float64 continuousStates[],
                                    size_t nContinuousStates) {
-    BEGIN_ARGS(CONT, "nContinuousStates=%lu",
-               (unsigned long)nContinuousStates);
+    BEGIN_ARGS(CONT, "nContinuousStates=%lu", (unsigned long)nContinuousStates);
     KIND(FMU_MODEL_EXCHANGE);
     return (fmi3Status)fmu_set_states(inst, function, continuousStates,
                                       nContinuousStates);
@@ -551,8 +541,7 @@ fmi3Status fmi3SetContinuousStates(fmi3Instance instance, const fmi3Float64 cont
 
 fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance instance, fmi3Float64 derivatives[],
                                              size_t nContinuousStates) {
-    BEGIN_ARGS(MASK_ME_READ, "nContinuousStates=%lu",
-               (unsigned long)nContinuousStates);
+    BEGIN_ARGS(MASK_ME_READ, "nContinuousStates=%lu", (unsigned long)nContinuousStates);
     KIND(FMU_MODEL_EXCHANGE);
     return (fmi3Status)fmu_get_derivatives(inst, function, derivatives,
                                            nContinuousStates);
@@ -560,8 +549,7 @@ fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance instance, fmi3Float64 
 
 fmi3Status fmi3GetEventIndicators(fmi3Instance instance, fmi3Float64 eventIndicators[],
                                   size_t nEventIndicators) {
-    BEGIN_ARGS(MASK_ME_READ, "nEventIndicators=%lu",
-               (unsigned long)nEventIndicators);
+    BEGIN_ARGS(MASK_ME_READ, "nEventIndicators=%lu", (unsigned long)nEventIndicators);
     KIND(FMU_MODEL_EXCHANGE);
     return (fmi3Status)fmu_get_event_indicators(inst, function, eventIndicators,
                                                 nEventIndicators);
@@ -569,8 +557,7 @@ fmi3Status fmi3GetEventIndicators(fmi3Instance instance, fmi3Float64 eventIndica
 
 fmi3Status fmi3GetContinuousStates(fmi3Instance instance, fmi3Float64 continuousStates[],
                                    size_t nContinuousStates) {
-    BEGIN_ARGS(MASK_ME_READ, "nContinuousStates=%lu",
-               (unsigned long)nContinuousStates);
+    BEGIN_ARGS(MASK_ME_READ, "nContinuousStates=%lu", (unsigned long)nContinuousStates);
     KIND(FMU_MODEL_EXCHANGE);
     return (fmi3Status)fmu_get_states(inst, function, continuousStates,
                                       nContinuousStates);
@@ -578,8 +565,7 @@ fmi3Status fmi3GetContinuousStates(fmi3Instance instance, fmi3Float64 continuous
 
 fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance instance, fmi3Float64 nominals[],
                                              size_t nContinuousStates) {
-    BEGIN_ARGS(MASK_ME_READ, "nContinuousStates=%lu",
-               (unsigned long)nContinuousStates);
+    BEGIN_ARGS(MASK_ME_READ, "nContinuousStates=%lu", (unsigned long)nContinuousStates);
     KIND(FMU_MODEL_EXCHANGE);
     return (fmi3Status)fmu_get_nominals(inst, function, nominals,
                                         nContinuousStates);
@@ -588,8 +574,7 @@ fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance instance, fmi3Float64 
 fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance instance, size_t *nEventIndicators) {
     BEGIN(ANY);
     if (!nEventIndicators)
-        return (fmi3Status)fmu_error(inst, "%s: nEventIndicators "
-                                           "is NULL", function);
+        return (fmi3Status)fmu_error(inst, "%s: nEventIndicators is NULL", function);
     *nEventIndicators = 0;
     return fmi3OK;
 }
@@ -597,8 +582,7 @@ fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance instance, size_t *nEventI
 fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance instance, size_t *nContinuousStates) {
     BEGIN(ANY);
     if (!nContinuousStates)
-        return (fmi3Status)fmu_error(inst, "%s: nContinuousStates "
-                                           "is NULL", function);
+        return (fmi3Status)fmu_error(inst, "%s: nContinuousStates is NULL", function);
     *nContinuousStates = fmu_number_of_states(inst);
     return fmi3OK;
 }
@@ -616,8 +600,7 @@ fmi3Status fmi3EnterStepMode(fmi3Instance instance) {
 fmi3Status fmi3GetOutputDerivatives(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                                     size_t nValueReferences, const fmi3Int32 orders[],
                                     fmi3Float64 values[], size_t nValues) {
-    BEGIN_ARGS(STEP | TERM | ERR, "nValueReferences=%lu",
-               (unsigned long)nValueReferences);
+    BEGIN_ARGS(STEP | TERM | ERR, "nValueReferences=%lu", (unsigned long)nValueReferences);
     KIND(FMU_CO_SIMULATION);
     (void)valueReferences;
     (void)orders;

@@ -542,7 +542,8 @@ static void fuzz_sequence(long seq) {
             for (i = 0; i < (int)nvr; i++) vr[i] = random_vr(&bad);
             if (nvr > 0) bad = 1; /* the FMU has Float64 variables only */
 #if FMI_VERSION == 2
-            s = rnd(2) ? fmi2GetInteger(f.h, vr, nvr, ivalue) : fmi2SetInteger(f.h, vr, nvr, ivalue);
+            s = rnd(2) ? fmi2GetInteger(f.h, vr, nvr, ivalue)
+                       : fmi2SetInteger(f.h, vr, nvr, ivalue);
 #else
             s = rnd(2) ? fmi3GetInt32(f.h, vr, nvr, ivalue, nvr)
                        : fmi3SetInt32(f.h, vr, nvr, ivalue, nvr);
