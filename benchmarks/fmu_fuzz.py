@@ -5,7 +5,8 @@ and 3.0), each FMU is unzipped and ``tests/fmu_fuzz.c`` is compiled against the 
 ``sources/`` folder with AddressSanitizer and UndefinedBehaviorSanitizer (the binary inside the
 FMU is not sanitized). Each harness runs seeded random call sequences on Model Exchange and
 Co-Simulation instances (``fuzz``), the probe of a freed instance (``stale``) and, linked with a
-failing RK4 Function, the probe of a failed step (``failstep``). Prints a table: sequences,
+failing RK4 Function, the probe of a failed step (``failstep``); built with ThreadSanitizer, four
+threads creating and freeing instances at once (``threads``). Prints a table: sequences,
 calls, statuses seen, crashes, sanitizer reports, violations of the standard's rules.
 
     python benchmarks/fmu_fuzz.py [--sequences 10000] [--seed 1]
@@ -29,8 +30,9 @@ SANITIZE = ("-fsanitize=address,undefined,float-cast-overflow", "-fno-omit-frame
             "-fno-sanitize-recover=undefined", "-g", "-O1")
 #: ASan finds every leak too; UBSan aborts on the first report (-fno-sanitize-recover).
 SAN_ENV = {"ASAN_OPTIONS": "detect_leaks=1:abort_on_error=0:exitcode=86",
-           "UBSAN_OPTIONS": "print_stacktrace=1:exitcode=87"}
-SANITIZER_REPORT = re.compile(r"ERROR: (AddressSanitizer|LeakSanitizer)|runtime error:")
+           "UBSAN_OPTIONS": "print_stacktrace=1:exitcode=87", "TSAN_OPTIONS": "exitcode=88"}
+SANITIZER_REPORT = re.compile(r"ERROR: (AddressSanitizer|LeakSanitizer)|runtime error:|"
+                              r"WARNING: ThreadSanitizer")
 
 
 def msd():
@@ -53,11 +55,13 @@ def msd():
 
 @dataclass
 class Harness:
-    """A sanitized harness binary for one FMI version; ``wrapped`` has a failing RK4."""
+    """A sanitized harness binary for one FMI version; ``wrapped`` has a failing RK4,
+    ``threaded`` is built with ThreadSanitizer."""
 
     version: int
     binary: Path
     wrapped: Path
+    threaded: Path
 
 
 def build_harnesses(work: Path, version: int) -> Harness:
@@ -72,14 +76,17 @@ def build_harnesses(work: Path, version: int) -> Harness:
     sources = folder / "sources"
     c_files = sorted(str(p) for p in sources.glob("*.c"))
     ident = "MassSpringDamper"
-    base = ["gcc", f"-DFMI_VERSION={version}", *SANITIZE, "-I", str(sources), str(HARNESS),
-            *c_files, "-lm"]
+    sources_args = ["-I", str(sources), str(HARNESS), *c_files, "-lm", "-pthread"]
+    base = ["gcc", f"-DFMI_VERSION={version}", *SANITIZE, *sources_args]
     binary, wrapped = folder / "fuzz", folder / "fuzz_failstep"
+    threaded = folder / "fuzz_threads"
     subprocess.run(base + ["-o", str(binary)], check=True)
     rk4 = f"{ident}_fmu_rk4"
     subprocess.run(base + [f"-Wl,--wrap={rk4}", f"-DRK4_REAL=__real_{rk4}",
                            f"-DRK4_WRAP=__wrap_{rk4}", "-o", str(wrapped)], check=True)
-    return Harness(version, binary, wrapped)
+    subprocess.run(["gcc", f"-DFMI_VERSION={version}", "-fsanitize=thread", "-g", "-O1",
+                    *sources_args, "-o", str(threaded)], check=True)
+    return Harness(version, binary, wrapped, threaded)
 
 
 @dataclass
@@ -96,7 +103,7 @@ class Run:
 
     @property
     def crashed(self) -> bool:
-        return self.returncode < 0 or self.returncode in (86, 87)
+        return self.returncode < 0 or self.returncode in (86, 87, 88)
 
     def counts(self) -> dict[str, int]:
         """``sequences calls ok error violations steps`` of a fuzz run."""
@@ -135,6 +142,7 @@ def main(argv: list[str] | None = None) -> int:
         fuzz = run(harness.binary, "fuzz", str(args.seed), str(args.sequences))
         probes = [run(harness.binary, "stale", kind) for kind in ("ME", "CS")]
         probes.append(run(harness.wrapped, "failstep"))
+        probes.append(run(harness.threaded, "threads"))
         counts = fuzz.counts()
         runs = [fuzz, *probes]
         crashes = sum(r.crashed for r in runs)
@@ -154,7 +162,8 @@ def main(argv: list[str] | None = None) -> int:
     for row in rows:
         print("| " + " | ".join(f"{v:,}" if isinstance(v, int) else v for v in row) + " |")
     print("\nStatuses seen: OK and Error only (any other status counts as a violation). "
-          "Probes: calls on a freed ME / CS instance, an RK4 evaluation failing inside doStep.")
+          "Probes: calls on a freed ME / CS instance, an RK4 evaluation failing inside doStep, "
+          "4 threads creating and freeing instances at once (ThreadSanitizer).")
     return 1 if bad else 0
 
 

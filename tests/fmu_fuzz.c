@@ -20,10 +20,13 @@
  *                 -DRK4_WRAP=__wrap_<sym>) the RK4 Function fails in the 3rd of 5 substeps of a
  *                 doStep: the step returns Error, the state and time are those before the step,
  *                 and the instance is in the Error mode.
+ *   threads       (built with -fsanitize=thread) four threads each create, step and free 300
+ *                 instances at once: the registry of live instances is shared by all of them.
  *
  * The model's value references, sizes and token come from the FMU's fmu_model.h.
  */
 #include <math.h>
+#include <pthread.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -708,6 +711,39 @@ static int failstep_probe(void) {
 }
 #endif
 
+/* One thread's instances: each is created, initialized, stepped and freed; every call must
+ * succeed while other threads add and remove theirs from the registry. */
+static void *thread_cycles(void *arg) {
+    int k;
+    long failures = 0;
+    (void)arg;
+    for (k = 0; k < 300; k++) {
+        handle_t h = instantiate(k % 2 && !FMU_SAMPLED, "thread", FMU_INSTANTIATION_TOKEN, 0);
+        if (!h) return (void *)1;
+        failures += enter_init(h, 0.0, 0, 0.0) != S_OK;
+        failures += V(ExitInitializationMode)(h) != S_OK;
+        if (!(k % 2 && !FMU_SAMPLED)) failures += do_step(h, 0.0, FMU_DEFAULT_STEP) != S_OK;
+        failures += V(Terminate)(h) != S_OK;
+        free_instance(h);
+    }
+    return (void *)failures;
+}
+
+static int threads_probe(void) {
+    pthread_t threads[4];
+    void *result;
+    long failures = 0;
+    int i;
+    for (i = 0; i < 4; i++)
+        if (pthread_create(&threads[i], NULL, thread_cycles, NULL) != 0) return 2;
+    for (i = 0; i < 4; i++) {
+        pthread_join(threads[i], &result);
+        failures += (long)result;
+    }
+    printf("threads probe: %ld failures\n", failures);
+    return failures != 0;
+}
+
 int main(int argc, char **argv) {
     if (argc >= 4 && strcmp(argv[1], "fuzz") == 0) {
         long seq, n = atol(argv[3]);
@@ -719,9 +755,10 @@ int main(int argc, char **argv) {
         return violations != 0;
     }
     if (argc >= 3 && strcmp(argv[1], "stale") == 0) return stale_probe(strcmp(argv[2], "ME") == 0);
+    if (argc >= 2 && strcmp(argv[1], "threads") == 0) return threads_probe();
 #ifdef RK4_WRAP
     if (argc >= 2 && strcmp(argv[1], "failstep") == 0) return failstep_probe();
 #endif
-    fprintf(stderr, "usage: %s fuzz SEED N | stale ME|CS | failstep\n", argv[0]);
+    fprintf(stderr, "usage: %s fuzz SEED N | stale ME|CS | failstep | threads\n", argv[0]);
     return 2;
 }

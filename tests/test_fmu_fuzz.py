@@ -43,6 +43,13 @@ def test_failing_evaluation_in_do_step_restores_the_state_and_enters_error_mode(
     assert result.returncode == 0
 
 
+def test_instances_created_and_freed_in_four_threads_at_once(harness):
+    """The registry of live instances is shared: ThreadSanitizer sees no race on it."""
+    result = fmu_fuzz.run(harness.threaded, "threads")
+    _clean(result)
+    assert result.returncode == 0 and "threads probe: 0 failures" in result.stdout, result.stdout
+
+
 def test_random_call_sequences(harness):
     result = fmu_fuzz.run(harness.binary, "fuzz", "7", "300", timeout=120)
     _clean(result)
