@@ -7,8 +7,9 @@
  * The instance is opaque to them: only fmu_core.c includes the generated model header
  * (fmu_model.h), so the version layers do not depend on the model.
  *
- * No function keeps global state: everything lives in the instance, so several instances can
- * run in several threads (one thread per instance at a time, as FMI requires).
+ * Everything lives in the instance, so several instances can run in several threads (one
+ * thread per instance at a time, as FMI requires). The one global is the mutex-guarded registry
+ * of live instances that fmu_is_instance consults.
  */
 #ifndef FMU_CORE_H
 #define FMU_CORE_H
@@ -77,7 +78,8 @@ FMU_INTERNAL fmu_instance *fmu_instantiate(const char *function, const char *ins
 FMU_INTERNAL void fmu_free_instance(fmu_instance *inst);
 /* The environment pointer given to fmu_instantiate (the version layer's callback record). */
 FMU_INTERNAL void *fmu_environment(const fmu_instance *inst);
-/* 1 if inst looks like a live instance of this FMU (NULL and freed instances are rejected). */
+/* 1 if inst is a live instance of this FMU: looked up in the registry of live instances, so a
+ * NULL, foreign or freed pointer is rejected without being dereferenced. */
 FMU_INTERNAL int fmu_is_instance(const fmu_instance *inst);
 
 /* ---- state machine and logging ------------------------------------------------------------- */
@@ -92,25 +94,29 @@ FMU_INTERNAL const char *fmu_mode_name(const fmu_instance *inst, unsigned mode);
 FMU_INTERNAL fmu_status fmu_wrong_kind(fmu_instance *inst, const char *function,
                                        fmu_interface expected);
 
-/* Opening of every FMI entry point: declares inst from the handle, rejects a handle that is not
- * a live instance, traces the call and checks the state machine. error is the version's
- * fmiXError. */
-#define FMU_BEGIN(handle, error, name, mask)                                                  \
+/* Opening of every FMI entry point, written once per function: declares function (the entry
+ * point's own name, __func__, for messages) and inst from the handle, rejects a handle that is
+ * not a live instance, traces the call and checks the state machine. error is the version's
+ * fmiXError; mask the modes in which the function may be called. */
+#define FMU_BEGIN(handle, error, mask)                                                        \
+    const char *const function = __func__;                                                   \
     fmu_instance *inst = (fmu_instance *)(handle);                                           \
     if (!fmu_is_instance(inst)) return (error);                                              \
-    fmu_log_call(inst, "%s", name);                                                          \
-    if (!fmu_allowed(inst, name, mask)) return (error)
+    fmu_log_call(inst, "%s", function);                                                      \
+    if (!fmu_allowed(inst, function, mask)) return (error)
 
 /* The same, tracing the call's arguments (fmt and its arguments, printf style). */
-#define FMU_BEGIN_ARGS(handle, error, name, mask, fmt, ...)                                   \
+#define FMU_BEGIN_ARGS(handle, error, mask, fmt, ...)                                         \
+    const char *const function = __func__;                                                   \
     fmu_instance *inst = (fmu_instance *)(handle);                                           \
     if (!fmu_is_instance(inst)) return (error);                                              \
-    fmu_log_call(inst, name "(" fmt ")", __VA_ARGS__);                                       \
-    if (!fmu_allowed(inst, name, mask)) return (error)
+    fmu_log_call(inst, "%s(" fmt ")", function, __VA_ARGS__);                                \
+    if (!fmu_allowed(inst, function, mask)) return (error)
 
-/* Refuses a Model Exchange function on a Co-Simulation instance and vice versa. */
-#define FMU_REQUIRE_KIND(status_type, name, kind)                                             \
-    if (fmu_kind(inst) != (kind)) return (status_type)fmu_wrong_kind(inst, name, kind)
+/* After FMU_BEGIN: refuses a Model Exchange function on a Co-Simulation instance and vice
+ * versa. */
+#define FMU_REQUIRE_KIND(status_type, kind)                                                   \
+    if (fmu_kind(inst) != (kind)) return (status_type)fmu_wrong_kind(inst, function, kind)
 /* Logs in category logStatusError and returns FMU_ERROR. printf-style. */
 FMU_INTERNAL fmu_status fmu_error(fmu_instance *inst, const char *fmt, ...)
 #if defined(__GNUC__)

@@ -387,18 +387,23 @@ def test_fmu_state_get_set_round_trips_exactly(pendulum):
     inst.free()
 
 
+def _serialized(inst: Instance) -> tuple[c_void_p, bytes]:
+    """A new FMU state of ``inst`` and its serialized bytes."""
+    state, size = c_void_p(), c_size_t()
+    assert inst.call(fn(inst.build, "GetFMUstate"), byref(state)) == OK
+    assert inst.call(fn(inst.build, "SerializedFMUstateSize"), state, byref(size)) == OK
+    buffer = ctypes.create_string_buffer(size.value)
+    assert inst.call(fn(inst.build, "SerializeFMUstate"), state, buffer, size.value) == OK
+    return state, buffer.raw
+
+
 def test_serialized_state_moves_between_instances(pendulum):
     a = Instance(pendulum, "CS")
     a.initialize()
     a.set([vr_of(pendulum, "g")], [3.7])
     _steps(a, 0.0, 50)
-    state = c_void_p()
-    assert a.call(fn(pendulum, "GetFMUstate"), byref(state)) == OK
+    state, data = _serialized(a)
     size = c_size_t()
-    assert a.call(fn(pendulum, "SerializedFMUstateSize"), state, byref(size)) == OK
-    buffer = ctypes.create_string_buffer(size.value)
-    assert a.call(fn(pendulum, "SerializeFMUstate"), state, buffer, size.value) == OK
-    data = buffer.raw
     expected = _steps(a, 0.05, 100)
 
     b = Instance(pendulum, "CS")
@@ -437,6 +442,26 @@ def test_serialized_state_moves_between_instances(pendulum):
     assert "smaller than the" in a.errors()[-1]
     for inst in (a, b, me):
         inst.free()
+
+
+@pytest.mark.parametrize("field, value, says", [
+    (0, float("nan"), "time"), (3, float("nan"), "step"), (3, 0.0, "step"),
+    (4, float("inf"), "theta"), (6, 99.0, "tau"), (8, -1.0, "L")])
+def test_deserialized_state_with_bad_values_is_refused(pendulum, field, value, says):
+    """Bytes whose doubles (time, startTime, stopTime, step, x, u, p) are non-finite, a step
+    <= 0 or a value outside its bounds are refused like the same values given to a setter:
+    restored, a NaN step made doStep cast NaN to a step count."""
+    a = Instance(pendulum, "CS")
+    a.initialize()
+    data = bytearray(_serialized(a)[1])
+    offset = 8 + 48 + 7 * 4 + 8 * field
+    data[offset:offset + 8] = np.float64(value).tobytes()
+    restored = c_void_p()
+    assert a.call(fn(pendulum, "DeSerializeFMUstate"), bytes(data), len(data),
+                  byref(restored)) == ERROR
+    assert says in a.errors()[-1] and "serialized state" in a.errors()[-1]
+    assert a.do_step(0.0, 1e-3) == OK  # the instance is untouched
+    a.free()
 
 
 # ---------------------------------------------------------------------------- derivatives
@@ -650,3 +675,17 @@ def test_refusing_capabilities_not_declared():
                 b"se", build.description.instantiation_token.encode(), b"", 0, 0, None,
                 inst._logger, None, None, None) is None
         inst.free()
+
+
+def test_entry_points_write_their_name_once():
+    """Each FMI entry point names itself only in its signature: the opening macro takes the
+    name from ``__func__`` for traces and messages (as the Reference FMUs' BEGIN_FUNCTION)."""
+    from pathlib import Path
+
+    runtime = Path(__file__).resolve().parents[1] / "fmu"
+    for layer in ("fmi2_functions.c", "fmi3_functions.c"):
+        text = (runtime / layer).read_text()
+        defined = re.findall(r"^\w[\w *]*?\b(fmi[23]\w+)\(", text, flags=re.M)
+        assert len(defined) > 40
+        typed = sorted({name for name in defined if f'"{name}' in text})
+        assert not typed, f"{layer}: entry points that type their own name again: {typed}"
