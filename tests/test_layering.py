@@ -50,14 +50,19 @@ class Edge:
     deferred: bool  # inside a function
 
 
-def module_files(package_dir: Path) -> dict[str, Path]:
-    """``{dotted module name: source file}`` of every module under ``package_dir``."""
+#: The folders of the repository's Python code and the package each ships as (setup.py).
+PACKAGES = {"toolkit": ROOT / "toolkit", "toolkit.models": ROOT / "models"}
+
+
+def module_files(package_dir: Path, package: str | None = None) -> dict[str, Path]:
+    """``{dotted module name: source file}`` of every module under ``package_dir``, which ships
+    as ``package`` (by default the folder's name)."""
     mods = {}
     for f in sorted(package_dir.rglob("*.py")):
-        parts = f.relative_to(package_dir.parent).with_suffix("").parts
+        parts = f.relative_to(package_dir).with_suffix("").parts
         if parts[-1] == "__init__":
             parts = parts[:-1]
-        mods[".".join(parts)] = f
+        mods[".".join(((package or package_dir.name),) + parts)] = f
     return mods
 
 
@@ -98,15 +103,20 @@ def _bound_before_imports(init: Path) -> set[str]:
     return names
 
 
-def import_edges(package_dir: Path) -> list[Edge]:
-    """Edges ``module -> module it imports`` between the modules under ``package_dir``."""
-    mods = module_files(package_dir)
+def import_edges(package_dir: Path | dict[str, Path]) -> list[Edge]:
+    """Edges ``module -> module it imports`` between the modules under ``package_dir`` (or
+    under every folder of a ``{package: folder}`` map)."""
+    roots = package_dir if isinstance(package_dir, dict) else {package_dir.name: package_dir}
+    mods, folder = {}, {}
+    for name, d in roots.items():
+        for m, f in module_files(d, name).items():
+            mods[m], folder[m] = f, d
     edges = []
     for mod, f in mods.items():
         is_pkg = f.name == "__init__.py"
         package = mod if is_pkg else mod.rpartition(".")[0]
         for node, deferred in _imports(ast.parse(f.read_text(), str(f)).body):
-            where = f"{f.relative_to(package_dir.parent)}:{node.lineno}"
+            where = f"{f.relative_to(folder[mod].parent)}:{node.lineno}"
             targets: list[str] = []
             if isinstance(node, ast.Import):
                 targets = [a.name for a in node.names if a.name in mods]
@@ -159,6 +169,24 @@ def find_cycle(edges: list[Edge]) -> list[Edge] | None:
     return None
 
 
+def find_cycles(edges: list[Edge]) -> list[list[Edge]]:
+    """One cycle per strongly connected part of the graph (modules that reach each other), so
+    that a failure names every cycle at once, not only the first."""
+    succ: dict[str, set[str]] = {}
+    for e in edges:
+        succ.setdefault(e.src, set()).add(e.dst)
+    reach: dict[str, set[str]] = {}
+    for node in succ:
+        seen, todo = set(), [node]
+        while todo:
+            todo += [d for d in succ.get(todo.pop(), ()) if d not in seen and not seen.add(d)]
+        reach[node] = seen
+    parts = {frozenset(n for n in reach[node] if node in reach.get(n, ()))
+             for node in reach if node in reach[node]}
+    return [find_cycle([e for e in edges if e.src in part and e.dst in part])
+            for part in sorted(parts, key=sorted)]
+
+
 def _describe(cycle: list[Edge]) -> str:
     return "import cycle: " + " -> ".join([cycle[0].src] + [e.dst for e in cycle]) + "\n" + \
         "\n".join(f"  {e.src} -> {e.dst} at {e.where}{' (deferred)' if e.deferred else ''}"
@@ -202,6 +230,37 @@ def test_deferred_imports_close_no_cycle_either(edges):
     shared code down into a bottom module, not by deferring the import."""
     cycle = find_cycle(edges)
     assert cycle is None, _describe(cycle)
+
+
+@pytest.fixture(scope="module")
+def model_edges() -> list[Edge]:
+    """Edges between the modules of ``models/`` (shipped as ``toolkit.models``)."""
+    return [e for e in import_edges(PACKAGES)
+            if e.src.startswith("toolkit.models") and e.dst.startswith("toolkit.models")]
+
+
+def test_find_cycles_names_every_cycle():
+    chain = [Edge("a", "b", "a.py:1", False), Edge("b", "a", "b.py:1", True),
+             Edge("b", "c", "b.py:2", False), Edge("c", "d", "c.py:1", False),
+             Edge("d", "c", "d.py:1", False)]
+    assert [[(e.src, e.dst) for e in c] for c in find_cycles(chain)] == [
+        [("a", "b"), ("b", "a")], [("c", "d"), ("d", "c")]]
+    assert find_cycles(chain[2:4]) == []
+
+
+def test_module_level_imports_of_models_form_no_cycle(model_edges):
+    assert len(model_edges) > 50   # the walk sees models/ (toolkit.models.* names) at all
+    cycles = find_cycles([e for e in model_edges if not e.deferred])
+    assert not cycles, "\n".join(map(_describe, cycles))
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "known cycles through deferred imports in models/: wheeled_robot reproduction -> "
+    "reproduction_write -> tuning -> reproduction, cart_pole package <-> report, drivetrain "
+    "package <-> report (issue 19 item 5 breaks them; remove this mark then)"))
+def test_deferred_imports_of_models_close_no_cycle_either(model_edges):
+    cycles = find_cycles(model_edges)
+    assert not cycles, "\n".join(map(_describe, cycles))
 
 
 @pytest.mark.parametrize("module", sorted(BOTTOM))
