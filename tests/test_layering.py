@@ -10,6 +10,10 @@ from __future__ import annotations
 
 import ast
 import importlib
+import json
+import os
+import subprocess
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -233,9 +237,14 @@ def test_deferred_imports_close_no_cycle_either(edges):
 
 
 @pytest.fixture(scope="module")
-def model_edges() -> list[Edge]:
-    """Edges between the modules of ``models/`` (shipped as ``toolkit.models``)."""
-    return [e for e in import_edges(PACKAGES)
+def all_edges() -> list[Edge]:
+    """Edges between the modules of ``toolkit/`` and ``models/`` (shipped as ``toolkit.models``)."""
+    return import_edges(PACKAGES)
+
+
+@pytest.fixture(scope="module")
+def model_edges(all_edges) -> list[Edge]:
+    return [e for e in all_edges
             if e.src.startswith("toolkit.models") and e.dst.startswith("toolkit.models")]
 
 
@@ -261,6 +270,102 @@ def test_module_level_imports_of_models_form_no_cycle(model_edges):
 def test_deferred_imports_of_models_close_no_cycle_either(model_edges):
     cycles = find_cycles(model_edges)
     assert not cycles, "\n".join(map(_describe, cycles))
+
+
+def library_imports(roots: dict[str, Path]) -> dict[str, set[str]]:
+    """``{module: top-level names of the libraries it imports when it loads}`` (stdlib included,
+    toolkit excluded) of every module under the ``{package: folder}`` map."""
+    found = {}
+    for name, folder in roots.items():
+        for mod, f in module_files(folder, name).items():
+            found[mod] = {n.split(".")[0]
+                          for node, deferred in _imports(ast.parse(f.read_text(), str(f)).body)
+                          if not deferred and (isinstance(node, ast.Import) or node.level == 0)
+                          for n in ([a.name for a in node.names] if isinstance(node, ast.Import)
+                                    else [node.module])} - {"toolkit"}
+    return found
+
+
+def loaded_when_imported(module: str, edges: list[Edge],
+                         libraries: dict[str, set[str]]) -> dict[str, str]:
+    """What importing ``module`` loads as the walk sees it: ``{module or library: the module that
+    imports it}``, through module-level imports, transitively; importing a module runs every
+    package ``__init__`` above it first."""
+    succ: dict[str, list[str]] = {}
+    for e in edges:
+        if not e.deferred:
+            succ.setdefault(e.src, []).append(e.dst)
+    loaded, todo = {module: module}, [module]
+    while todo:
+        mod = todo.pop()
+        parts = mod.split(".")
+        above = [".".join(parts[:i]) for i in range(1, len(parts))]
+        for lib in libraries.get(mod, ()):
+            loaded.setdefault(lib, mod)
+        for dst in above + succ.get(mod, []):
+            if dst not in loaded:
+                loaded[dst] = mod
+                todo.append(dst)
+    return loaded
+
+
+def _is_model_package(name: str) -> bool:
+    return name == "toolkit.models" or name.startswith("toolkit.models.")
+
+
+def test_no_module_of_toolkit_imports_the_model_packages_when_imported(all_edges):
+    """The engine reaches the model packages only through the registry, at run time: importing
+    any module of toolkit/ loads none of models/ (``toolkit.models``)."""
+    libraries = library_imports(PACKAGES)
+    engine = sorted(m for m in module_files(ROOT / "toolkit") if m != "toolkit.models")
+    assert "toolkit.packages" in engine and "toolkit.commands.list" in engine
+    strays = []
+    for mod in engine:
+        loaded = loaded_when_imported(mod, all_edges, libraries)
+        reached = sorted((m for m in loaded if _is_model_package(m)), key=len, reverse=True)
+        if reached:
+            chain = [reached[0]]
+            while chain[-1] != mod:
+                chain.append(loaded[chain[-1]])
+            strays.append(f"{mod} loads models/ when imported: {' -> '.join(reversed(chain))}")
+    assert not strays, "\n".join(strays)
+
+
+def test_what_a_module_loads_follows_module_level_imports_and_the_packages_above():
+    edges = [Edge("p.a", "q", "p/a.py:1", False), Edge("q", "r.s", "q.py:1", False),
+             Edge("q", "t", "q.py:2", True), Edge("p", "u", "p/__init__.py:1", False)]
+    loaded = loaded_when_imported("p.a", edges, {"r.s": {"numpy"}, "t": {"fmpy"}})
+    assert loaded == {"p.a": "p.a", "p": "p.a", "u": "p", "q": "p.a", "r": "r.s", "r.s": "q",
+                      "numpy": "r.s"}
+
+
+#: Modules the walk is checked against Python on, in this order, in one fresh interpreter.
+AGAINST_PYTHON = ("toolkit.commands.list", "toolkit.packages", "toolkit.simulate",
+                  "toolkit.fmi.cosim", "toolkit.viz.plots", "toolkit.models.cart_pole.package")
+
+
+def test_the_walk_agrees_with_what_python_imports(all_edges, tmp_path):
+    """After ``import m`` the interpreter holds at least what the walk says ``m`` loads (each
+    import only adds to ``sys.modules``, so one interpreter checks the modules in turn), and
+    toolkit/'s modules load none of models/ there either."""
+    script = ("import importlib, json, sys\n"
+              f"for name in {list(AGAINST_PYTHON)!r}:\n"
+              "    importlib.import_module(name)\n"
+              "    print(json.dumps(sorted(sys.modules)))")
+    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         cwd=tmp_path, env=dict(os.environ, TOOLKIT_BUILD_DIR=str(tmp_path)))
+    assert res.returncode == 0, res.stderr
+    libraries = library_imports(PACKAGES)
+    for mod, line in zip(AGAINST_PYTHON, res.stdout.splitlines()[-len(AGAINST_PYTHON):]):
+        held = set(json.loads(line))
+        loaded = loaded_when_imported(mod, all_edges, libraries)
+        assert len(loaded) > 5, f"the walk sees nearly nothing that {mod} imports"
+        missing = sorted(set(loaded) - held)
+        assert not missing, f"the walk says {mod} loads {missing}; Python does not"
+        if not _is_model_package(mod):
+            assert not {m for m in held if _is_model_package(m)}, mod
+    assert "matplotlib" in loaded_when_imported("toolkit.viz.plots", all_edges, libraries)
+    assert "casadi" in loaded_when_imported("toolkit.simulate", all_edges, libraries)
 
 
 @pytest.mark.parametrize("module", sorted(BOTTOM))

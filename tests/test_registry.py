@@ -1,7 +1,6 @@
 """Model packages: discovery by entry point and by file, what they offer, and bad input."""
 
 import json
-import subprocess
 import sys
 import textwrap
 from importlib.metadata import EntryPoint
@@ -23,55 +22,9 @@ from toolkit.simulate import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: Modules of toolkit/ that still import toolkit.models when imported: none (the robot's
-#: commands are its package's hooks). A module that starts to again must be fixed, not listed.
-STILL_IMPORT_THE_ROBOT: set[str] = set()
 
-#: Imports each module named on the command line in a fresh fork of one process that has loaded
-#: the third-party libraries only, and prints {module: imported toolkit.models?} as JSON.
-_PROBE = """
-import importlib, json, os, pkgutil, sys
-import casadi, numpy, matplotlib, fmpy  # shared by every child; none of them is ours
-import toolkit as _t
-modules = sorted(m.name for m in pkgutil.walk_packages(_t.__path__, "toolkit.")
-                 if not m.name.startswith("toolkit.models"))
-for name in [n for n in sys.modules if n == "toolkit" or n.startswith("toolkit.")]:
-    del sys.modules[name]
-result = {}
-for name in modules:
-    r, w = os.pipe()
-    pid = os.fork()
-    if pid == 0:
-        os.close(r)
-        try:
-            importlib.import_module(name)
-            verdict = b"1" if "toolkit.models" in sys.modules else b"0"
-        except Exception as exc:
-            verdict = ("E" + type(exc).__name__ + ": " + str(exc)).encode()
-        os.write(w, verdict)
-        os._exit(0)
-    os.close(w)
-    data = b""
-    while chunk := os.read(r, 4096):
-        data += chunk
-    os.close(r)
-    os.waitpid(pid, 0)
-    result[name] = data.decode()
-print(json.dumps(result))
-"""
-
-
-def test_no_module_of_toolkit_imports_the_model_packages_when_imported():
-    res = subprocess.run([sys.executable, "-c", _PROBE], capture_output=True, text=True,
-                         check=True, cwd=ROOT)
-    verdicts = json.loads(res.stdout)
-    assert "toolkit.packages" in verdicts and "toolkit.commands.list" in verdicts
-    errors = {m: v for m, v in verdicts.items() if v.startswith("E")}
-    assert not errors
-    importing = {m for m, v in verdicts.items() if v == "1"}
-    assert importing == STILL_IMPORT_THE_ROBOT, (
-        f"new: {sorted(importing - STILL_IMPORT_THE_ROBOT)}, "
-        f"fixed (remove from the list): {sorted(STILL_IMPORT_THE_ROBOT - importing)}")
+# That no module of toolkit/ imports the model packages when imported is
+# tests/test_layering.py's (an ast walk, checked against Python there).
 
 
 def test_toolkit_asks_its_forwarding_modules_for_no_forwarded_name():
