@@ -36,6 +36,15 @@ def pytest_sessionstart(session):
         pytest.exit(f"the test suite compiles models to C: {exc}", returncode=3)
 
 
+def pytest_collection_modifyitems(items):
+    """Run the files holding ``slow`` tests first, each file's tests in their order: with
+    ``--dist loadfile --no-loadscope-reorder`` (``make test``) a worker takes whole files in this
+    order, so the long ones start at once instead of leaving one worker alone on them at the
+    end (each file's module fixtures are built once, on the one worker that runs the file)."""
+    slow_files = {item.path for item in items if item.get_closest_marker("slow") is not None}
+    items.sort(key=lambda item: item.path not in slow_files)
+
+
 def vulkan_problem() -> str | None:
     """Why the headless viewer cannot render here (None if it can); fails the test instead when
     ``TOOLKIT_REQUIRE_VULKAN=1``."""

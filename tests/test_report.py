@@ -61,6 +61,7 @@ def markdown(report):
 
 
 # ------------------------------------------------------------------------ the paper report
+@pytest.mark.slow
 def test_progress_per_run_and_printed_summary(run_report):
     out, _, stdout, stderr = run_report
     n = len(reproduction.run_plan()) + 1
@@ -87,6 +88,7 @@ def test_controllers_are_the_diagram_configurations():
     assert set(reproduction.CONTROLLER_LABELS) == set(fig1.CONTROLLERS)
 
 
+@pytest.mark.slow
 def test_every_figure_and_table_exists(report, vulkan):
     out, code = report
     assert code == 0          # shortened runs never gate, even where A8 cannot hold
@@ -109,6 +111,7 @@ def test_every_figure_and_table_exists(report, vulkan):
     assert not [p for p in out.parent.iterdir() if p.name.startswith(".")]
 
 
+@pytest.mark.slow
 @pytest.mark.needs_vulkan
 def test_the_report_shows_the_viewer_screenshot(report, markdown):
     out, _ = report
@@ -118,6 +121,7 @@ def test_the_report_shows_the_viewer_screenshot(report, markdown):
     assert "No viewer screenshot" not in markdown
 
 
+@pytest.mark.slow
 def test_markdown_links_resolve_and_show_every_figure(report, markdown):
     out, _ = report
     assert broken_links(out / reproduction.REPORT_NAME) == []
@@ -130,6 +134,7 @@ def test_markdown_links_resolve_and_show_every_figure(report, markdown):
     assert positions == sorted(positions)
 
 
+@pytest.mark.slow
 def test_metrics_files_hold_every_run_and_agree(report):
     out, _ = report
     data = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
@@ -156,6 +161,7 @@ def test_metrics_files_hold_every_run_and_agree(report):
         "ess_norm"]
 
 
+@pytest.mark.slow
 def test_report_states_every_check_claim_and_assumption(markdown):
     for check in [f"A{i}" for i in range(1, 10)] + ["B1", "B2", "B3", "B4", "B4b", "B5", "B6",
                                                    "B7", "B8", "B9", "B10", "B11"]:
@@ -172,6 +178,7 @@ def test_report_states_every_check_claim_and_assumption(markdown):
         assert re.search(rf"\*\*[^*]*\b{match.group(1)}\b[^*]* FAIL\.\*\* \S", markdown)
 
 
+@pytest.mark.slow
 def test_shortened_runs_report_tier_a_facts(markdown):
     # the cheap correctness facts hold whatever the duration; A8 is explained, not hidden
     for check in ("A1", "A2", "A5", "A6", "A7", "A9"):
@@ -228,6 +235,7 @@ def folder_bytes(folder: Path) -> dict[str, bytes]:
             for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
+@pytest.mark.slow
 def test_a_report_written_twice_is_byte_identical_and_holds_no_wall_times(
         tiny, tmp_path, monkeypatch):
     out = tmp_path / "reports"
@@ -249,6 +257,7 @@ def test_a_report_written_twice_is_byte_identical_and_holds_no_wall_times(
     assert any(k.startswith("robustness Monte Carlo E4") for k in second.timings)
 
 
+@pytest.mark.slow
 def test_without_vulkan_the_screenshot_stays_until_its_recording_changes(tiny, tmp_path,
                                                                           monkeypatch):
     """Without a driver the screenshot of an unchanged recording stays as it is; once the
@@ -312,6 +321,7 @@ def test_tested_checks_do_not_depend_on_what_lies_beside_the_package(tiny, tmp_p
         "without_torque`"
 
 
+@pytest.mark.slow
 def test_no_rerun_says_so(tiny, tmp_path):
     written = reproduction.write_report(tmp_path / "reports", tiny, rerun=False)
     assert written.recordings is None
