@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 BENCH = ROOT / "benchmarks"
 
@@ -43,6 +45,7 @@ def test_simulate_speed_on_the_robot(tmp_path):
     assert "numpy implementation" in out
 
 
+@pytest.mark.slow
 def test_enn_and_obstacle_scaling(tmp_path):
     out = run_benchmark(tmp_path, "enn_scaling.py", "--sizes", "8", "10", "--repeats", "1")
     assert "called" in out and "inline" in out

@@ -193,6 +193,7 @@ def tiny():
     return reproduction.reproduce(0.02, progress=False)
 
 
+@pytest.mark.slow
 def test_two_reproductions_give_byte_identical_metrics(tiny):
     second = reproduction.reproduce(0.02, progress=False)
     assert json_text(reproduction.metrics_document(tiny), digits=None) == json_text(
@@ -289,6 +290,7 @@ def test_without_vulkan_the_screenshot_stays_until_its_recording_changes(tiny, t
     assert broken_links(written.markdown) == []
 
 
+@pytest.mark.slow
 def test_tested_checks_name_tests_that_exist(tiny):
     here = Path(__file__).resolve().parent
     named = [t for c in tiny.tier_a if c.status == TESTED for t in c.values["tests"]]
@@ -302,6 +304,7 @@ def test_tested_checks_name_tests_that_exist(tiny):
                          re.M), test
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("beside", ["tests folder", "empty tests folder", "no tests folder"])
 def test_tested_checks_do_not_depend_on_what_lies_beside_the_package(tiny, tmp_path,
                                                                      monkeypatch, beside):
@@ -328,6 +331,7 @@ def test_no_rerun_says_so(tiny, tmp_path):
     assert "Not written in this run (`--no-rerun`)." in written.markdown.read_text("utf-8")
 
 
+@pytest.mark.slow
 def test_a_tier_a_failure_on_full_runs_sets_the_exit_status(tiny, tmp_path, monkeypatch,
                                                              capsys):
     failing = Check("A8", "E3 and E4 limits", FAIL, "E3 PD: collision", "collided")
@@ -553,6 +557,7 @@ def test_a_claim_part_that_does_not_hold_keeps_the_verdict_at_partly():
     assert reproduction.claim_verdict(fig5, failed, (False,)) == reproduction.NOT_REPRODUCED
 
 
+@pytest.mark.slow
 def test_fig5_verdict_counts_the_f_y_remark(tiny):
     fig5 = next(c for c in reproduction.CLAIMS if c.figures == "Fig. 5")
     enn, pd = (tiny.metric("E2", c, "ess_F_y") for c in ("enn_fpd", "pd"))

@@ -75,6 +75,7 @@ def _sections(document: str) -> set[str]:
     return {m.group(1) for m in re.finditer(r"^#{2,4} (\d+(?:\.\d+)*)\.? ", document, re.M)}
 
 
+@pytest.mark.slow
 def test_every_section_the_report_cites_is_in_the_model_document(written):
     path, markdown = written
     sections = _sections(MODEL.read_text(encoding="utf-8"))
@@ -96,6 +97,7 @@ def test_the_model_document_speaks_of_the_project_only():
         assert foreign not in text.lower(), foreign
 
 
+@pytest.mark.slow
 def test_b4_row_covers_every_force_component(written):
     _, markdown = written
     row = next(line for line in markdown.splitlines() if line.startswith("| B4 |"))
@@ -106,6 +108,7 @@ def test_b4_row_covers_every_force_component(written):
                      r"under neither controller|cannot be compared on this run);", markdown)
 
 
+@pytest.mark.slow
 def test_body_table_and_figure_show_task_point_wheels_and_footprint(written, tiny):
     path, markdown = written
     assert "### The robot's body" in markdown
@@ -130,6 +133,7 @@ def _changed(rep, **changes):
     return changed
 
 
+@pytest.mark.slow
 def test_figs_10_13_qualification_follows_the_numbers(tiny):
     pd = tiny.summaries["E4rc/pd"]
     worse = _changed(tiny, **{"E4rc/enn_fpd": {"IAE_F_x": pd["IAE_F_x"] + 1.0,
@@ -152,6 +156,7 @@ def test_figs_10_13_qualification_follows_the_numbers(tiny):
     assert "+2 mm in ρ_min" in moved and "the largest of these differences is 2" in moved
 
 
+@pytest.mark.slow
 def test_figs_10_13_verdict_counts_the_body_and_the_selection(tiny):
     claim = next(c for c in reproduction.CLAIMS if c.figures == "Figs. 10–13")
     findings = reproduction.claim_findings(tiny, claim)

@@ -23,6 +23,7 @@ def fresh():
     return reproduction.reproduce(1.0, progress=False)
 
 
+@pytest.mark.slow
 def test_committed_metrics_equal_a_fresh_reproduction(fresh):
     committed_file = REPORTS / reproduction.METRICS_JSON
     assert committed_file.is_file(), (
@@ -42,6 +43,7 @@ def test_committed_report_links_resolve():
     assert "**Shortened run:**" not in report.read_text(encoding="utf-8")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("controller", [reproduction.BASELINE, reproduction.METHOD])
 @pytest.mark.parametrize("scenario", reproduction.OBSTACLE_SCENARIOS)
 def test_A8_obstacle_runs_meet_every_limit(fresh, scenario, controller):
@@ -54,6 +56,7 @@ def test_A8_obstacle_runs_meet_every_limit(fresh, scenario, controller):
     assert 1 <= m(scenario, controller, "switches") <= reproduction.A8_SWITCHES   # it did switch
 
 
+@pytest.mark.slow
 def test_no_tier_a_check_fails_on_the_full_runs(fresh):
     failed = {c.id: c.explanation for c in fresh.tier_a if c.status == FAIL}
     assert failed == {}
