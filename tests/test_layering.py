@@ -1,9 +1,12 @@
-"""Layering of toolkit/: the import graph has no cycle, and the bottom modules stay at the bottom.
+"""Layering of toolkit/ and models/: the import graph has no cycle, the bottom modules stay at
+the bottom, and no module of toolkit/ loads models/ when imported.
 
 The graph is built from the source files with ``ast`` (nothing is imported), so a cycle is found
 however the modules happen to be imported at run time. Imports under ``if TYPE_CHECKING:`` are
 left out: they never run. A deferred import (inside a function) is a dependency all the same; it
 is how the cycles ``model <-> parameters`` and ``diagram <-> diagram_render`` used to hide.
+What a module loads when imported follows its module-level imports only; one test checks that
+against ``sys.modules`` in a fresh interpreter, the rest takes milliseconds.
 """
 
 from __future__ import annotations
@@ -183,7 +186,9 @@ def find_cycles(edges: list[Edge]) -> list[list[Edge]]:
     for node in succ:
         seen, todo = set(), [node]
         while todo:
-            todo += [d for d in succ.get(todo.pop(), ()) if d not in seen and not seen.add(d)]
+            new = succ.get(todo.pop(), set()) - seen
+            seen |= new
+            todo += new
         reach[node] = seen
     parts = {frozenset(n for n in reach[node] if node in reach.get(n, ()))
              for node in reach if node in reach[node]}
@@ -236,16 +241,19 @@ def test_deferred_imports_close_no_cycle_either(edges):
     assert cycle is None, _describe(cycle)
 
 
+def _is_model_package(name: str) -> bool:
+    return name == "toolkit.models" or name.startswith("toolkit.models.")
+
+
 @pytest.fixture(scope="module")
 def all_edges() -> list[Edge]:
-    """Edges between the modules of ``toolkit/`` and ``models/`` (shipped as ``toolkit.models``)."""
+    """Edges between the modules of ``toolkit/`` and ``models/`` (as ``toolkit.models``)."""
     return import_edges(PACKAGES)
 
 
 @pytest.fixture(scope="module")
 def model_edges(all_edges) -> list[Edge]:
-    return [e for e in all_edges
-            if e.src.startswith("toolkit.models") and e.dst.startswith("toolkit.models")]
+    return [e for e in all_edges if _is_model_package(e.src) and _is_model_package(e.dst)]
 
 
 def test_find_cycles_names_every_cycle():
@@ -309,15 +317,11 @@ def loaded_when_imported(module: str, edges: list[Edge],
     return loaded
 
 
-def _is_model_package(name: str) -> bool:
-    return name == "toolkit.models" or name.startswith("toolkit.models.")
-
-
 def test_no_module_of_toolkit_imports_the_model_packages_when_imported(all_edges):
     """The engine reaches the model packages only through the registry, at run time: importing
     any module of toolkit/ loads none of models/ (``toolkit.models``)."""
     libraries = library_imports(PACKAGES)
-    engine = sorted(m for m in module_files(ROOT / "toolkit") if m != "toolkit.models")
+    engine = sorted(module_files(ROOT / "toolkit"))
     assert "toolkit.packages" in engine and "toolkit.commands.list" in engine
     strays = []
     for mod in engine:
