@@ -1,15 +1,22 @@
-"""Layering of toolkit/: the import graph has no cycle, and the bottom modules stay at the bottom.
+"""Layering of toolkit/ and models/: the import graph has no cycle, the bottom modules stay at
+the bottom, and no module of toolkit/ loads models/ when imported.
 
 The graph is built from the source files with ``ast`` (nothing is imported), so a cycle is found
 however the modules happen to be imported at run time. Imports under ``if TYPE_CHECKING:`` are
 left out: they never run. A deferred import (inside a function) is a dependency all the same; it
 is how the cycles ``model <-> parameters`` and ``diagram <-> diagram_render`` used to hide.
+What a module loads when imported follows its module-level imports only; one test checks that
+against ``sys.modules`` in a fresh interpreter, the rest takes milliseconds.
 """
 
 from __future__ import annotations
 
 import ast
 import importlib
+import json
+import os
+import subprocess
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -50,14 +57,19 @@ class Edge:
     deferred: bool  # inside a function
 
 
-def module_files(package_dir: Path) -> dict[str, Path]:
-    """``{dotted module name: source file}`` of every module under ``package_dir``."""
+#: The folders of the repository's Python code and the package each ships as (setup.py).
+PACKAGES = {"toolkit": ROOT / "toolkit", "toolkit.models": ROOT / "models"}
+
+
+def module_files(package_dir: Path, package: str | None = None) -> dict[str, Path]:
+    """``{dotted module name: source file}`` of every module under ``package_dir``, which ships
+    as ``package`` (by default the folder's name)."""
     mods = {}
     for f in sorted(package_dir.rglob("*.py")):
-        parts = f.relative_to(package_dir.parent).with_suffix("").parts
+        parts = f.relative_to(package_dir).with_suffix("").parts
         if parts[-1] == "__init__":
             parts = parts[:-1]
-        mods[".".join(parts)] = f
+        mods[".".join(((package or package_dir.name),) + parts)] = f
     return mods
 
 
@@ -98,15 +110,20 @@ def _bound_before_imports(init: Path) -> set[str]:
     return names
 
 
-def import_edges(package_dir: Path) -> list[Edge]:
-    """Edges ``module -> module it imports`` between the modules under ``package_dir``."""
-    mods = module_files(package_dir)
+def import_edges(package_dir: Path | dict[str, Path]) -> list[Edge]:
+    """Edges ``module -> module it imports`` between the modules under ``package_dir`` (or
+    under every folder of a ``{package: folder}`` map)."""
+    roots = package_dir if isinstance(package_dir, dict) else {package_dir.name: package_dir}
+    mods, folder = {}, {}
+    for name, d in roots.items():
+        for m, f in module_files(d, name).items():
+            mods[m], folder[m] = f, d
     edges = []
     for mod, f in mods.items():
         is_pkg = f.name == "__init__.py"
         package = mod if is_pkg else mod.rpartition(".")[0]
         for node, deferred in _imports(ast.parse(f.read_text(), str(f)).body):
-            where = f"{f.relative_to(package_dir.parent)}:{node.lineno}"
+            where = f"{f.relative_to(folder[mod].parent)}:{node.lineno}"
             targets: list[str] = []
             if isinstance(node, ast.Import):
                 targets = [a.name for a in node.names if a.name in mods]
@@ -159,6 +176,26 @@ def find_cycle(edges: list[Edge]) -> list[Edge] | None:
     return None
 
 
+def find_cycles(edges: list[Edge]) -> list[list[Edge]]:
+    """One cycle per strongly connected part of the graph (modules that reach each other), so
+    that a failure names every cycle at once, not only the first."""
+    succ: dict[str, set[str]] = {}
+    for e in edges:
+        succ.setdefault(e.src, set()).add(e.dst)
+    reach: dict[str, set[str]] = {}
+    for node in succ:
+        seen, todo = set(), [node]
+        while todo:
+            new = succ.get(todo.pop(), set()) - seen
+            seen |= new
+            todo += new
+        reach[node] = seen
+    parts = {frozenset(n for n in reach[node] if node in reach.get(n, ()))
+             for node in reach if node in reach[node]}
+    return [find_cycle([e for e in edges if e.src in part and e.dst in part])
+            for part in sorted(parts, key=sorted)]
+
+
 def _describe(cycle: list[Edge]) -> str:
     return "import cycle: " + " -> ".join([cycle[0].src] + [e.dst for e in cycle]) + "\n" + \
         "\n".join(f"  {e.src} -> {e.dst} at {e.where}{' (deferred)' if e.deferred else ''}"
@@ -202,6 +239,137 @@ def test_deferred_imports_close_no_cycle_either(edges):
     shared code down into a bottom module, not by deferring the import."""
     cycle = find_cycle(edges)
     assert cycle is None, _describe(cycle)
+
+
+def _is_model_package(name: str) -> bool:
+    return name == "toolkit.models" or name.startswith("toolkit.models.")
+
+
+@pytest.fixture(scope="module")
+def all_edges() -> list[Edge]:
+    """Edges between the modules of ``toolkit/`` and ``models/`` (as ``toolkit.models``)."""
+    return import_edges(PACKAGES)
+
+
+@pytest.fixture(scope="module")
+def model_edges(all_edges) -> list[Edge]:
+    return [e for e in all_edges if _is_model_package(e.src) and _is_model_package(e.dst)]
+
+
+def test_find_cycles_names_every_cycle():
+    chain = [Edge("a", "b", "a.py:1", False), Edge("b", "a", "b.py:1", True),
+             Edge("b", "c", "b.py:2", False), Edge("c", "d", "c.py:1", False),
+             Edge("d", "c", "d.py:1", False)]
+    assert [[(e.src, e.dst) for e in c] for c in find_cycles(chain)] == [
+        [("a", "b"), ("b", "a")], [("c", "d"), ("d", "c")]]
+    assert find_cycles(chain[2:4]) == []
+
+
+def test_module_level_imports_of_models_form_no_cycle(model_edges):
+    assert len(model_edges) > 50   # the walk sees models/ (toolkit.models.* names) at all
+    cycles = find_cycles([e for e in model_edges if not e.deferred])
+    assert not cycles, "\n".join(map(_describe, cycles))
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "known cycles through deferred imports in models/: wheeled_robot reproduction -> "
+    "reproduction_write -> tuning -> reproduction, cart_pole package <-> report, drivetrain "
+    "package <-> report (issue 19 item 5 breaks them; remove this mark then)"))
+def test_deferred_imports_of_models_close_no_cycle_either(model_edges):
+    cycles = find_cycles(model_edges)
+    assert not cycles, "\n".join(map(_describe, cycles))
+
+
+def library_imports(roots: dict[str, Path]) -> dict[str, set[str]]:
+    """``{module: top-level names of the libraries it imports when it loads}`` (stdlib included,
+    toolkit excluded) of every module under the ``{package: folder}`` map."""
+    found = {}
+    for name, folder in roots.items():
+        for mod, f in module_files(folder, name).items():
+            found[mod] = {n.split(".")[0]
+                          for node, deferred in _imports(ast.parse(f.read_text(), str(f)).body)
+                          if not deferred and (isinstance(node, ast.Import) or node.level == 0)
+                          for n in ([a.name for a in node.names] if isinstance(node, ast.Import)
+                                    else [node.module])} - {"toolkit"}
+    return found
+
+
+def loaded_when_imported(module: str, edges: list[Edge],
+                         libraries: dict[str, set[str]]) -> dict[str, str]:
+    """What importing ``module`` loads as the walk sees it: ``{module or library: the module that
+    imports it}``, through module-level imports, transitively; importing a module runs every
+    package ``__init__`` above it first."""
+    succ: dict[str, list[str]] = {}
+    for e in edges:
+        if not e.deferred:
+            succ.setdefault(e.src, []).append(e.dst)
+    loaded, todo = {module: module}, [module]
+    while todo:
+        mod = todo.pop()
+        parts = mod.split(".")
+        above = [".".join(parts[:i]) for i in range(1, len(parts))]
+        for lib in libraries.get(mod, ()):
+            loaded.setdefault(lib, mod)
+        for dst in above + succ.get(mod, []):
+            if dst not in loaded:
+                loaded[dst] = mod
+                todo.append(dst)
+    return loaded
+
+
+def test_no_module_of_toolkit_imports_the_model_packages_when_imported(all_edges):
+    """The engine reaches the model packages only through the registry, at run time: importing
+    any module of toolkit/ loads none of models/ (``toolkit.models``)."""
+    libraries = library_imports(PACKAGES)
+    engine = sorted(module_files(ROOT / "toolkit"))
+    assert "toolkit.packages" in engine and "toolkit.commands.list" in engine
+    strays = []
+    for mod in engine:
+        loaded = loaded_when_imported(mod, all_edges, libraries)
+        reached = sorted((m for m in loaded if _is_model_package(m)), key=len, reverse=True)
+        if reached:
+            chain = [reached[0]]
+            while chain[-1] != mod:
+                chain.append(loaded[chain[-1]])
+            strays.append(f"{mod} loads models/ when imported: {' -> '.join(reversed(chain))}")
+    assert not strays, "\n".join(strays)
+
+
+def test_what_a_module_loads_follows_module_level_imports_and_the_packages_above():
+    edges = [Edge("p.a", "q", "p/a.py:1", False), Edge("q", "r.s", "q.py:1", False),
+             Edge("q", "t", "q.py:2", True), Edge("p", "u", "p/__init__.py:1", False)]
+    loaded = loaded_when_imported("p.a", edges, {"r.s": {"numpy"}, "t": {"fmpy"}})
+    assert loaded == {"p.a": "p.a", "p": "p.a", "u": "p", "q": "p.a", "r": "r.s", "r.s": "q",
+                      "numpy": "r.s"}
+
+
+#: Modules the walk is checked against Python on, in this order, in one fresh interpreter.
+AGAINST_PYTHON = ("toolkit.commands.list", "toolkit.packages", "toolkit.simulate",
+                  "toolkit.fmi.cosim", "toolkit.viz.plots", "toolkit.models.cart_pole.package")
+
+
+def test_the_walk_agrees_with_what_python_imports(all_edges, tmp_path):
+    """After ``import m`` the interpreter holds at least what the walk says ``m`` loads (each
+    import only adds to ``sys.modules``, so one interpreter checks the modules in turn), and
+    toolkit/'s modules load none of models/ there either."""
+    script = ("import importlib, json, sys\n"
+              f"for name in {list(AGAINST_PYTHON)!r}:\n"
+              "    importlib.import_module(name)\n"
+              "    print(json.dumps(sorted(sys.modules)))")
+    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         cwd=tmp_path, env=dict(os.environ, TOOLKIT_BUILD_DIR=str(tmp_path)))
+    assert res.returncode == 0, res.stderr
+    libraries = library_imports(PACKAGES)
+    for mod, line in zip(AGAINST_PYTHON, res.stdout.splitlines()[-len(AGAINST_PYTHON):]):
+        held = set(json.loads(line))
+        loaded = loaded_when_imported(mod, all_edges, libraries)
+        assert len(loaded) > 5, f"the walk sees nearly nothing that {mod} imports"
+        missing = sorted(set(loaded) - held)
+        assert not missing, f"the walk says {mod} loads {missing}; Python does not"
+        if not _is_model_package(mod):
+            assert not {m for m in held if _is_model_package(m)}, mod
+    assert "matplotlib" in loaded_when_imported("toolkit.viz.plots", all_edges, libraries)
+    assert "casadi" in loaded_when_imported("toolkit.simulate", all_edges, libraries)
 
 
 @pytest.mark.parametrize("module", sorted(BOTTOM))
