@@ -40,7 +40,10 @@ def test_toolkit_asks_its_forwarding_modules_for_no_forwarded_name():
             if not (isinstance(node, ast.ImportFrom) and node.level == 0
                     and (node.module or "").startswith("toolkit.")):
                 continue
-            defined = vars(importlib.import_module(node.module))
+            module = importlib.import_module(node.module)
+            # a name the module declares public but loads on first use (PEP 562, e.g. the
+            # Rerun SDK's) is its own, not one forwarded to a package
+            defined = {**vars(module), **dict.fromkeys(getattr(module, "__all__", ()))}
             if "__getattr__" in defined:
                 checked += 1
                 forwarded = [a.name for a in node.names if a.name not in defined]
