@@ -27,6 +27,8 @@ The pipeline, each step linear (or N log N) in the size of the system:
 from __future__ import annotations
 
 import math
+import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -69,6 +71,15 @@ class Structure:
     dummy_derivatives: list[str] = field(default_factory=list)
     blocks: list[dict] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
+
+    @contextmanager
+    def timed(self, step: str):
+        """Add the seconds of the ``with`` body to ``timings[step]``."""
+        started = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timings[step] = self.timings.get(step, 0.0) + time.perf_counter() - started
 
     def summary(self) -> str:
         sizes = [b["size"] for b in self.blocks]
@@ -292,19 +303,18 @@ def compile_component(root: Component, name: str | None = None, *, description: 
     step is larger than ``newton_tolerance`` (relative to the variable's magnitude or nominal
     value) yields NaN, which stops a run with the time and the block's variables.
     """
-    import time as _time
     if not isinstance(root, Component):
         raise ModelError(f"compile_component needs a Component, got {type(root).__name__}")
-    t_start = _time.perf_counter()
+    t_start = time.perf_counter()
     name = name or root._name or type(root).__name__
     desc = description if description is not None else (
         getattr(root, "description", "") or (type(root).__doc__ or "").strip().split("\n")[0])
     flat = flatten(root, name, desc)
     st = Structure(n_flat_variables=len(flat.unknowns), n_flat_equations=len(flat.equations))
-    st.timings["flatten"] = _time.perf_counter() - t_start
+    st.timings["flatten"] = time.perf_counter() - t_start
     c = _Compiler(flat, st, newton_iterations, newton_tolerance)
     model = c.run(outputs)
-    st.timings["total"] = _time.perf_counter() - t_start
+    st.timings["total"] = time.perf_counter() - t_start
     fm = model.finalize()
     fm.structure = st
     fm.diagnose = c.diagnose_function(fm)
@@ -321,32 +331,24 @@ class _Compiler:
 
     # ---------------------------------------------------------------------- main
     def run(self, outputs) -> Model:
-        import time as _time
         flat, st = self.flat, self.st
-        t0 = _time.perf_counter()
-        kept, eqs, sub_from, sub_to, alias_of, bound_of = _eliminate_aliases(
-            flat, (TIME, self.u, self.p))
-        st.n_aliases = len(alias_of) + len(bound_of)
-        self.alias_from, self.alias_to = sub_from, sub_to
-        st.timings["aliases"] = _time.perf_counter() - t0
-        t0 = _time.perf_counter()
-        self._index_space(kept)
-        self.eqs = eqs
-        self._check_structure()
-        st.timings["matching"] = _time.perf_counter() - t0
-        t0 = _time.perf_counter()
-        self._reduce_index()
-        st.timings["index_reduction"] = _time.perf_counter() - t0
-        t0 = _time.perf_counter()
-        self._select_states()
-        st.timings["state_selection"] = _time.perf_counter() - t0
-        t0 = _time.perf_counter()
-        self._sort_and_solve()
-        st.timings["blt_and_solve"] = _time.perf_counter() - t0
-        t0 = _time.perf_counter()
-        model = self._model(outputs)
-        st.timings["model"] = _time.perf_counter() - t0
-        return model
+        with st.timed("aliases"):
+            kept, eqs, sub_from, sub_to, alias_of, bound_of = _eliminate_aliases(
+                flat, (TIME, self.u, self.p))
+            st.n_aliases = len(alias_of) + len(bound_of)
+            self.alias_from, self.alias_to = sub_from, sub_to
+        with st.timed("matching"):
+            self._index_space(kept)
+            self.eqs = eqs
+            self._check_structure()
+        with st.timed("index_reduction"):
+            self._reduce_index()
+        with st.timed("state_selection"):
+            self._select_states()
+        with st.timed("blt_and_solve"):
+            self._sort_and_solve()
+        with st.timed("model"):
+            return self._model(outputs)
 
     # ---------------------------------------------------------------------- index space
     def _index_space(self, kept: list[int]) -> None:
