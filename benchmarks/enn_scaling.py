@@ -43,7 +43,7 @@ def _one(n: int, shape: str, repeats: int) -> dict:
     os.environ["TOOLKIT_BUILD_DIR"] = tempfile.mkdtemp(prefix="toolkit_enn_")
     from toolkit.models.wheeled_robot import fig1
     from toolkit.models.wheeled_robot.blocks import ElmanCompensator
-    from toolkit.simulate import compile_step, simulate
+    from toolkit.simulation import compile_step, simulate
 
     ElmanCompensator.INLINE_MAX_HIDDEN = 10**9 if shape == "inline" else 0
     start = time.perf_counter()

@@ -30,7 +30,7 @@ from toolkit import Model
 from toolkit.blocks import Constant, Gain, Integrator, PlantBlock, Product, Sum
 from toolkit.diagram import Diagram
 from toolkit.sensitivity import Run, parse_metric, sensitivity
-from toolkit.simulate import simulate
+from toolkit.simulation import simulate
 
 METRIC = "ise(e.y[0])"
 

@@ -297,7 +297,7 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=500, help="samples to compare (default 500)")
     args = ap.parse_args(argv)
     from toolkit.models.wheeled_robot import fig1
-    from toolkit.simulate import simulate
+    from toolkit.simulation import simulate
 
     build = fig1.assemble("E4", "enn_fpd")
     flat = fig1.flat_diagram("E4")

@@ -23,7 +23,7 @@ from dataclasses import replace
 
 from toolkit.models.wheeled_robot import fig1, force_field
 from toolkit.models.wheeled_robot.scenario import Obstacle, load_scenario
-from toolkit.simulate import compile_step, simulate
+from toolkit.simulation import compile_step, simulate
 
 
 def obstacle_grid(count: int) -> tuple[Obstacle, ...]:

@@ -204,7 +204,7 @@ def main(argv=None) -> int:
     # a fresh build dir, so the first compilation is really cold
     os.environ["TOOLKIT_BUILD_DIR"] = tempfile.mkdtemp(prefix="toolkit_bench_")
     from toolkit.diagram import Diagram
-    from toolkit.simulate import DEFAULT_CHUNK, compile_step, simulate, simulate_python
+    from toolkit.simulation import DEFAULT_CHUNK, compile_step, simulate, simulate_python
 
     factory = _load(args.diagram) if args.diagram else demo_diagram
     make = lambda: factory(*args.arg)  # noqa: E731

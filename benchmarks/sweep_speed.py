@@ -2,7 +2,7 @@
 
 (a) a shell-style loop: one process per run, each loading the diagram, running it with its
     parameters through ``toolkit.simulate`` and writing the result (few runs; per run);
-(b) one process calling ``toolkit.simulate.simulate`` once per run (and measuring it);
+(b) one process calling ``toolkit.simulation.simulate`` once per run (and measuring it);
 (c) ``toolkit sweep`` batched in this process (``--workers 0``);
 (d) ``toolkit sweep`` batched on a running LocalCluster of 2 workers (and, for scale, the
     whole call that starts and stops its own cluster);
@@ -56,7 +56,7 @@ def sweep_text(flat, keys: list[str] | None, runs: int, duration: float
 def single_run(diagram: str, experiment: str | None, values: dict[str, float], out: Path
                ) -> dict:
     """One run the way a script per run does it: diagram, simulate, metrics, file."""
-    from toolkit.simulate import simulate
+    from toolkit.simulation import simulate
 
     flat, exp, package = _flat(diagram, experiment)
     res = simulate(flat, duration=exp.duration if exp else 1.0, p=values, progress=False)
@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import pyarrow.parquet as pq
 
-    from toolkit.simulate import simulate
+    from toolkit.simulation import simulate
     from toolkit.sweep.run import SweepSettings, run_sweep
 
     flat, exp, package = _flat(args.diagram, args.experiment)

@@ -386,7 +386,7 @@ def test_modifiers_and_declarations_are_checked():
 def test_an_acausal_plant_sits_in_a_diagram_under_a_causal_controller():
     from toolkit.blocks import Constant, Gain, PlantBlock, Sum
     from toolkit.diagram import Diagram
-    from toolkit.simulate import simulate
+    from toolkit.simulation import simulate
     s = System("Heater")
     s.add(body=H.HeatCapacitor(C=100.0, T=290.0), wall=H.ThermalConductor(G=1.0),
           air=H.FixedTemperature(T=290.0), heater=H.PrescribedHeatFlow())

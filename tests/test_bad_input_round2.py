@@ -146,7 +146,7 @@ def test_a_sweep_too_big_for_the_memory_is_refused_before_it_allocates(diagram, 
     import importlib
 
     # the module (the package exports a function of the same name)
-    monkeypatch.setattr(importlib.import_module("toolkit.simulate"), "available_memory",
+    monkeypatch.setattr(importlib.import_module("toolkit.simulation"), "available_memory",
                         lambda: 2**30)
     file = _sweep_file(tmp_path, SWEEP)
     started = time.perf_counter()

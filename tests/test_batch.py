@@ -10,7 +10,7 @@ from toolkit.batch import STATUS_NON_FINITE, STATUS_OK, compile_batch, run_batch
 from toolkit.blocks import Constant, Gain, Integrator, Sum
 from toolkit.diagram import Diagram
 from toolkit.errors import SimulationError
-from toolkit.simulate import simulate
+from toolkit.simulation import simulate
 
 
 def first_order(name: str = "batch_first_order"):

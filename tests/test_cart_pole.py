@@ -23,7 +23,7 @@ from toolkit.models.cart_pole.plant import (PARAMETERS, build_model, cart_pole_p
                                             textbook_accelerations)
 from toolkit.open_loop import simulate_model
 from toolkit.packages import Registry
-from toolkit.simulate import simulate
+from toolkit.simulation import simulate
 
 RNG = np.random.default_rng(11)
 NAMES = [p[0] for p in PARAMETERS]

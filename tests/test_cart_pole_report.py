@@ -20,7 +20,7 @@ from toolkit.models.cart_pole.report import (MARKDOWN, number, response_start,
 from toolkit.packages import Registry
 from toolkit.report import broken_links, markdown_links
 from toolkit.result import SimResult
-from toolkit.simulate import simulate
+from toolkit.simulation import simulate
 from toolkit.viz.rerun import check_complete
 
 EXPERIMENTS = ("force_disturbance", "heavy_pole", "initial_tilt")

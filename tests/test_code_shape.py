@@ -20,7 +20,7 @@ from toolkit.diagram import Diagram
 from toolkit.errors import DiagramError
 from toolkit.models.wheeled_robot import fig1
 from toolkit.models.wheeled_robot.blocks import ElmanCompensator
-from toolkit.simulate import simulate, simulate_python
+from toolkit.simulation import simulate, simulate_python
 
 
 def _fig1(monkeypatch, n_hidden, shape):

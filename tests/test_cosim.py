@@ -30,7 +30,7 @@ from toolkit.fmi.export import build_fmu
 from toolkit.models.wheeled_robot import cosim, fig1
 from toolkit.models.wheeled_robot.plant import wheeled_robot_plant
 from toolkit.result import SimResult
-from toolkit.simulate import simulate
+from toolkit.simulation import simulate
 
 #: Relative round-off tolerance of co-simulation against the monolithic run (module docstring).
 REL = 1e-9

@@ -18,7 +18,7 @@ from toolkit.fmi.connections import (agreement, container_obstacle, load_connect
 from toolkit.fmi.cosim import SampledSource, cosimulate
 from toolkit.fmi.foreign import ModelExchangeParticipant, open_fmu
 from toolkit.packages import load_file
-from toolkit.simulate import simulate
+from toolkit.simulation import simulate
 
 
 

@@ -21,7 +21,7 @@ from toolkit.models.drivetrain.plant import drivetrain_plant
 from toolkit.open_loop import simulate_model
 from toolkit.packages import Registry
 from toolkit.result import SimResult
-from toolkit.simulate import simulate
+from toolkit.simulation import simulate
 
 RNG = np.random.default_rng(18)
 STATES = ["motor.l.i", "motor.rotor.w", "shaft.phi_rel", "load.phi", "load.w"]

@@ -22,7 +22,7 @@ from toolkit.models.wheeled_robot.path import segment_slots
 from toolkit.models.wheeled_robot.scenario import SCENARIO_DIR, Obstacle, load_scenario
 from toolkit.models.wheeled_robot.signals import METADATA_KEYS
 from toolkit.result import SignalInfo
-from toolkit.simulate import simulate, simulate_python
+from toolkit.simulation import simulate, simulate_python
 
 TABLE_III_KP = np.array([3000.0, 2000.0, 1000.0])
 TABLE_III_KD = np.array([80.0, 60.0, 15.0])

@@ -39,7 +39,7 @@ BOTTOM = {
 MOVED = {
     **{("toolkit.model", n): "toolkit.names" for n in ("did_you_mean", "check_name",
                                                         "check_prefix_name")},
-    **{("toolkit.simulate", n): "toolkit.progress" for n in ("Progress", "InterruptFlag")},
+    **{("toolkit.simulation", n): "toolkit.progress" for n in ("Progress", "InterruptFlag")},
     **{("toolkit.codegen", n): "toolkit.progress" for n in ("BuildStatus", "STATUS_AFTER")},
     **{("toolkit.diagram", n): "toolkit.layout" for n in ("Slot", "Layout")},
     ("toolkit.diagram", "depth_first"): "toolkit.graph",
@@ -344,7 +344,7 @@ def test_what_a_module_loads_follows_module_level_imports_and_the_packages_above
 
 
 #: Modules the walk is checked against Python on, in this order, in one fresh interpreter.
-AGAINST_PYTHON = ("toolkit.commands.list", "toolkit.packages", "toolkit.simulate",
+AGAINST_PYTHON = ("toolkit.commands.list", "toolkit.packages", "toolkit.simulation",
                   "toolkit.fmi.cosim", "toolkit.viz.plots", "toolkit.models.cart_pole.package")
 
 
@@ -369,7 +369,7 @@ def test_the_walk_agrees_with_what_python_imports(all_edges, tmp_path):
         if not _is_model_package(mod):
             assert not {m for m in held if _is_model_package(m)}, mod
     assert "matplotlib" in loaded_when_imported("toolkit.viz.plots", all_edges, libraries)
-    assert "casadi" in loaded_when_imported("toolkit.simulate", all_edges, libraries)
+    assert "casadi" in loaded_when_imported("toolkit.simulation", all_edges, libraries)
 
 
 @pytest.mark.parametrize("module", sorted(BOTTOM))
@@ -406,7 +406,7 @@ def test_moved_helpers_are_imported_from_their_new_module():
 
 
 def test_the_old_import_locations_still_work():
-    # import_module: the package attribute toolkit.simulate is the function, not the module
+    # import_module: the package attribute toolkit.linearize is the function, not the module
     for (old, name), new in MOVED.items():
         moved = getattr(importlib.import_module(new), name)
         assert getattr(importlib.import_module(old), name) is moved, (old, name)

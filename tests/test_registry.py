@@ -18,7 +18,7 @@ from toolkit.model import FinalizedModel, Model
 from toolkit.open_loop import simulate_model
 from toolkit.packages import (ENTRY_POINT_GROUP, ModelPackage, Registry, entry_points,
                               find_model, load_file)
-from toolkit.simulate import simulate
+from toolkit.simulation import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 

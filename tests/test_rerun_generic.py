@@ -13,7 +13,7 @@ from toolkit.blocks import Constant, Gain, Integrator, Step, Sum, Switch
 from toolkit.cli import main as cli_main
 from toolkit.diagram import Diagram
 from toolkit.result import SignalInfo, SimResult
-from toolkit.simulate import simulate
+from toolkit.simulation import simulate
 from toolkit.viz import rerun as tvr
 
 from test_rerun import read_recording, single

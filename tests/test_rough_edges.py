@@ -252,7 +252,7 @@ def _small_loop():
 
 
 def test_a_run_too_large_for_memory_is_refused_before_it_starts(monkeypatch):
-    sim = importlib.import_module("toolkit.simulate")
+    sim = importlib.import_module("toolkit.simulation")
     from toolkit.errors import SimulationError
 
     flat = _small_loop()
@@ -268,7 +268,7 @@ def test_a_run_too_large_for_memory_is_refused_before_it_starts(monkeypatch):
 
 
 def test_memory_estimate_is_what_a_run_allocates():
-    from toolkit.simulate import run_memory, simulate
+    from toolkit.simulation import run_memory, simulate
 
     flat = _small_loop()
     res = simulate(flat, 2000, progress=False)
@@ -287,7 +287,7 @@ def test_a_huge_duration_is_too_long_not_fractional(capsys):
 
 
 def test_a_long_duration_says_how_much_memory_and_what_to_change(capsys, monkeypatch):
-    sim = importlib.import_module("toolkit.simulate")
+    sim = importlib.import_module("toolkit.simulation")
     from toolkit.cli import main
 
     monkeypatch.setattr(sim, "available_memory", lambda: 2 ** 30)
@@ -340,7 +340,7 @@ def test_a_closed_diagram_exports_its_recorded_signals_as_fmu_outputs(tmp_path):
     from fmpy import simulate_fmu
 
     from toolkit.fmi.export import build_fmu, validate_fmu
-    from toolkit.simulate import simulate
+    from toolkit.simulation import simulate
 
     diagram = _closed_loop()
     build = build_fmu(diagram, 2, tmp_path)

@@ -21,7 +21,7 @@ from toolkit.models.wheeled_robot.force_field import (INLINE_OBSTACLES, desired_
 from toolkit.models.wheeled_robot.path import (Arc, Line, evaluate_path, evaluate_tables,
                                                path_tables, plan_path, segment_slots)
 from toolkit.models.wheeled_robot.scenario import Obstacle, load_scenario
-from toolkit.simulate import compile_step, simulate, simulate_python
+from toolkit.simulation import compile_step, simulate, simulate_python
 
 RHO_D = desired_clearance(100.0, 0.30, 2 * math.sqrt(2))
 STEPS = 400

@@ -10,7 +10,7 @@ from toolkit.diagram import Diagram
 from toolkit.errors import SensitivityError
 from toolkit.sensitivity import (Run, RunDerivatives, nonsmooth_operations, parse_metric,
                                  select_parameters, sensitivity)
-from toolkit.simulate import simulate
+from toolkit.simulation import simulate
 
 SMOOTH_METRICS = ["ise(e.y[0])", "iae(e.y[0], eps=0.05)", "final(plant.pos)",
                   "softmin(e.y[0], beta=5)", "pnorm(K.y, p=6)", "integral(K.y, start=0.5)",

@@ -14,7 +14,7 @@ from toolkit.errors import ScenarioError
 from toolkit.fmi.description import system_from_diagram
 from toolkit.models.wheeled_robot import cosim, fig1
 from toolkit.result import SignalInfo
-from toolkit.simulate import simulate_python
+from toolkit.simulation import simulate_python
 
 
 def _csv_docs(result, path) -> dict[str, str]:

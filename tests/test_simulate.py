@@ -16,7 +16,7 @@ from toolkit.blocks.plant import PlantBlock, PortSpec
 from toolkit.diagram import Diagram
 from toolkit.errors import FmiError, SimulationError
 from toolkit.result import SimResult
-from toolkit.simulate import compile_step, simulate, simulate_python, step_count
+from toolkit.simulation import compile_step, simulate, simulate_python, step_count
 
 DT = 1e-3
 

@@ -42,18 +42,18 @@ def test_help_and_list_import_no_heavy_library(argv, tmp_path):
 def test_list_loads_neither_the_other_commands_nor_the_robots_command_hooks(tmp_path):
     loaded = loaded_after(cli_run("list"), tmp_path)
     assert "toolkit.commands.list" in loaded
-    assert not {"toolkit.commands.simulate", "toolkit.commands.build", "toolkit.simulate",
+    assert not {"toolkit.commands.simulate", "toolkit.commands.build", "toolkit.simulation",
                 "toolkit.models.wheeled_robot.commands",
                 "toolkit.models.cart_pole.report"} & loaded
 
 
 def test_import_toolkit_imports_no_casadi_and_its_names_load_on_use(tmp_path):
     assert "casadi" not in loaded_after("import toolkit", tmp_path)
-    code = ("import toolkit.simulate, toolkit.linearize\n"
+    code = ("import toolkit.simulation, toolkit.linearize\n"
             "from toolkit import Diagram, Model, ToolkitError, linearize, simulate\n"
             "import toolkit\n"
             "assert callable(simulate) and simulate is toolkit.simulate\n"
-            "assert simulate.__module__ == 'toolkit.simulate'\n"
+            "assert simulate.__module__ == 'toolkit.simulation'\n"
             "assert linearize.__module__ == 'toolkit.linearize'\n"
             "assert Model.__name__ == 'Model' and issubclass(ToolkitError, Exception)\n"
             "assert {'Diagram', 'simulate', 'trim'} <= set(dir(toolkit))")

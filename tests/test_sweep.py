@@ -114,7 +114,7 @@ def test_a_toolkit_metrics_function_gives_what_it_gives_on_a_single_run(diagram,
     run_sweep(settings(diagram, file, tmp_path / "out"))
     from toolkit.metrics import control_effort, peak_magnitude
     from toolkit.packages import load_file
-    from toolkit.simulate import simulate
+    from toolkit.simulation import simulate
 
     flat = load_file(diagram).diagram("first_order")
     for row in table_rows(tmp_path / "out"):

@@ -10,7 +10,7 @@
 The model is wrapped in a diagram ``<Model>_open_loop``: a :class:`PlantBlock` with one port per
 input and one per state and output, and one source block per input (a :class:`Constant`, or a
 sampled :class:`TimeFunction` for a table: a sampled input is held over each sample, as an FMU's
-input is over a communication step). The diagram runs with :func:`toolkit.simulate.simulate`.
+input is over a communication step). The diagram runs with :func:`toolkit.simulation.simulate`.
 """
 
 from __future__ import annotations
@@ -98,9 +98,9 @@ def simulate_model(model: FinalizedModel, experiment: Experiment | None = None, 
     item. ``inputs`` maps input names to a number (constant) or an :class:`InputTable`; inputs
     not named keep their start values. The result has one signal per state, output and input,
     named after the model variable (``res["theta"]``). Further ``options`` go to
-    :func:`toolkit.simulate.simulate` (``cc``, ``chunk``, ``on_chunk``, ...).
+    :func:`toolkit.simulation.simulate` (``cc``, ``chunk``, ``on_chunk``, ...).
     """
-    from toolkit.simulate import simulate
+    from toolkit.simulation import simulate
 
     if experiment is not None:
         experiment.check(model)

@@ -542,7 +542,7 @@ def _draws(problem: Problem, count: int, seed: int) -> list[np.ndarray]:
 
 
 def _check(problem: Problem, runs, theta_before, theta_after) -> tuple[Check, ...]:
-    from toolkit.simulate import simulate
+    from toolkit.simulation import simulate
 
     checks = []
     for engine, (label, run, _) in zip(problem.engines, runs):

@@ -8,7 +8,7 @@ under ``fmu/`` and one Rerun recording per experiment under ``rerun/``:
 2. the linearization at the upright equilibrium (:func:`toolkit.linearize.linearize`): A, B,
    open-loop poles;
 3. the LQR design of :mod:`toolkit.models.cart_pole.control` (gain, closed-loop poles);
-4. every experiment of the package simulated with :func:`toolkit.simulate.simulate`: the pole
+4. every experiment of the package simulated with :func:`toolkit.simulation.simulate`: the pole
    band check with the measured peak and the generic metrics of :mod:`toolkit.metrics`;
 5. the FMU check: the closed loop exported as an FMI 3 FMU, fmpy's validator, and fmpy's
    Co-Simulation run against ``simulate``.
@@ -35,7 +35,7 @@ from toolkit.models.cart_pole.plant import (PARAMETERS, STATES, cart_pole_plant,
                                             equations_of_motion, textbook_accelerations)
 from toolkit.report import Check, Document, ReportFolder, status_of
 from toolkit.result import SimResult
-from toolkit.simulate import simulate
+from toolkit.simulation import simulate
 
 #: The report's markdown file, inside the --out folder.
 MARKDOWN = "cart_pole.md"

@@ -8,7 +8,7 @@ under ``fmu/`` (a run's Rerun recording: ``toolkit simulate drivetrain:speed_loo
    its measured agreement with the hand-derived ODE on random points;
 2. the linearization of the plant (:func:`toolkit.linearize.linearize`): A, poles;
 3. the PI design of :mod:`toolkit.models.drivetrain.control` and the sampled loop's poles;
-4. every experiment of the package simulated with :func:`toolkit.simulate.simulate`: metrics
+4. every experiment of the package simulated with :func:`toolkit.simulation.simulate`: metrics
    and figures of the load speed, the armature current and the shaft torsion;
 5. the FMU check: the plant exported as an FMI 3 FMU, fmpy's validator, and fmpy's
    Co-Simulation run against ``simulate_model`` (the tests also run its Model Exchange).
@@ -37,7 +37,7 @@ from toolkit.models.drivetrain.plant import (DRIVEN, MOTOR, drivetrain_plant,
 from toolkit.open_loop import simulate_model
 from toolkit.report import Check, Document, ReportFolder, status_of
 from toolkit.result import SimResult
-from toolkit.simulate import simulate
+from toolkit.simulation import simulate
 
 #: The report's markdown file, inside the --out folder.
 MARKDOWN = "drivetrain.md"

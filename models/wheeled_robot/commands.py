@@ -43,7 +43,7 @@ from toolkit.models.wheeled_robot.plant import (DEFAULT_PARAMETER_SET, VARIANTS,
 from toolkit.models.wheeled_robot.scenario import available
 from toolkit.paths import FileSet, build_dir, writable_dir
 from toolkit.result import SimResult
-from toolkit.simulate import step_count
+from toolkit.simulation import step_count
 
 PACKAGE = "wheeled_robot"
 

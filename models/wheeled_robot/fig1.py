@@ -67,7 +67,7 @@ from toolkit.errors import ScenarioError, ToolkitError, ToolkitWarning
 from toolkit.names import did_you_mean
 from toolkit.parameters import key_line
 from toolkit.result import SimResult
-from toolkit.simulate import SX_ELEMENT_BYTES, memory_problem, simulate
+from toolkit.simulation import SX_ELEMENT_BYTES, memory_problem, simulate
 
 from .blocks import (FORCE_ERROR_SCALE, POSITION_ERROR_SCALE, POSITION_RATE_SCALE,
                      ElmanCompensator, ForceReference, FuzzyGainScheduler,

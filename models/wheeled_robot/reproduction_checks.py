@@ -181,7 +181,7 @@ A5_STEPS, A5_TOLERANCE = 3000, 1e-12
 
 def _codegen_check(scenario: Scenario) -> Check:
     """A5 on the Fig. 1 step of ``scenario`` with ENN+fuzzy: free symbols, C against SX."""
-    from toolkit.simulate import simulate, simulate_python
+    from toolkit.simulation import simulate, simulate_python
 
     build = fig1.assemble(scenario, METHOD)
     flat = fig1.flat_diagram(scenario)

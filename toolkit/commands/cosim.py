@@ -113,7 +113,7 @@ def run_setup(args: argparse.Namespace, kind: str) -> int:
         from dataclasses import replace
 
         setup = replace(setup, stop_time=setup.start_time + args.duration)
-    from toolkit.simulate import step_count
+    from toolkit.simulation import step_count
 
     step_count(setup.step_size, duration=setup.duration, error=FmiError)
     out_dir = writable_dir(args.out if args.out is not None else build_dir() / "runs", FmiError)

@@ -45,7 +45,7 @@ from toolkit.packages import (add_package_options, forwarding_getattr, handler_o
                               refuse_foreign_options)
 from toolkit.paths import FileSet, build_dir, safe_file_name, writable_dir
 from toolkit.result import SimResult
-from toolkit.simulate import step_count
+from toolkit.simulation import step_count
 from toolkit.viz.rerun import add_rerun_arguments, sink_from_args
 
 #: The sample time [s] of a model run without an experiment.
@@ -262,7 +262,7 @@ def run(args: argparse.Namespace) -> int:
     from toolkit.diagram import Diagram
     from toolkit.open_loop import simulate_model
     from toolkit.packages import Registry
-    from toolkit.simulate import simulate
+    from toolkit.simulation import simulate
 
     handler = handler_of("simulate", args)
     if handler is not None:

@@ -269,7 +269,7 @@ class DiagramParticipant(Participant):
     Outports the outputs (one name per component, ``block.port.label`` style as in an exported
     FMU: :meth:`toolkit.diagram.Layout.component_names`). ``x0``, ``p`` and ``u`` (values of
     inputs nobody drives, default the Inport defaults) are overrides like
-    :func:`toolkit.simulate.simulate` takes. ``compiled=False`` evaluates the step symbolically
+    :func:`toolkit.simulation.simulate` takes. ``compiled=False`` evaluates the step symbolically
     (slow; a cross-check). Signals to record are Outport names or any signal reference of the
     diagram (``"block.port"``, slices, labels).
     """
@@ -335,7 +335,7 @@ class DiagramParticipant(Participant):
     def open(self, t0: float, t_end: float) -> None:
         if self._function is None:
             if self.compiled:
-                from toolkit.simulate import compile_step
+                from toolkit.simulation import compile_step
 
                 try:
                     self._function = compile_step(self.flat, cc=self._cc).external
@@ -732,7 +732,7 @@ def evaluation_order(participants: Sequence[Participant], wires: Sequence[_Wire]
 
 def _macro_steps(step_size: float, n_steps, duration) -> int:
     """Macro steps of ``step_size`` [s] in a co-simulation of ``n_steps`` or ``duration`` [s]."""
-    from toolkit.simulate import step_count
+    from toolkit.simulation import step_count
 
     return step_count(step_size, n_steps, duration, error=FmiError, step_name="macro step",
                       run_name="a co-simulation")

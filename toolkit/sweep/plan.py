@@ -105,7 +105,7 @@ def build_target(found, experiment, variant, spec: SweepSpec, use_package_metric
     """Build, flatten and compile ``variant`` (a :class:`Variant` or None for the default).
     ``flats`` (diagram name -> FlatDiagram) lets variants of one diagram share one flattening."""
     from toolkit.diagram import Diagram
-    from toolkit.simulate import step_count
+    from toolkit.simulation import step_count
 
     package = found.package
     name = variant.diagram if variant is not None and variant.diagram else diagram_name

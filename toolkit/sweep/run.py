@@ -327,7 +327,7 @@ def _task(t: Target, runs: np.ndarray, rows: np.ndarray, values, around, hook, s
 def run_sweep(settings: SweepSettings) -> SweepOutcome:
     """Run (or ``resume``) the sweep ``settings`` describes; returns where the table is."""
     from toolkit.packages import find_runnable
-    from toolkit.simulate import check_memory, format_bytes
+    from toolkit.simulation import check_memory, format_bytes
 
     try:
         import pyarrow  # noqa: F401

@@ -212,7 +212,7 @@ def default_layout(results: SimResult | Iterable[SimResult]) -> RerunLayout:
     each signal component one series, labelled ``port.component`` (the unit is added to the
     series name when it is logged). Signals of every given result appear, in order of first
     appearance. Discrete signals are found as the runs are logged (``switches=None``); the
-    recording is named after ``metadata["diagram"]`` (what :func:`~toolkit.simulate.simulate`
+    recording is named after ``metadata["diagram"]`` (what :func:`~toolkit.simulation.simulate`
     writes).
     """
     results = [results] if isinstance(results, SimResult) else list(results)
