@@ -22,7 +22,7 @@ _EXPORTS = {
     "Model": "toolkit.model", "FinalizedModel": "toolkit.model",
     "SimResult": "toolkit.result", "SignalInfo": "toolkit.result",
     "Diagram": "toolkit.diagram", "FlatDiagram": "toolkit.diagram",
-    "simulate": "toolkit.simulate",
+    "simulate": "toolkit.simulation",
     "linearize": "toolkit.linearize", "trim": "toolkit.linearize",
     "LinearSystem": "toolkit.linearize", "OperatingPoint": "toolkit.linearize",
 }
@@ -42,9 +42,10 @@ def __dir__() -> list[str]:
 
 
 class _Package(types.ModuleType):
-    """``toolkit.simulate`` and ``toolkit.linearize`` are functions named like their modules.
-    Importing such a module binds it as an attribute of this package; the attribute stays the
-    function, as the re-export promises."""
+    """``toolkit.linearize`` is a function named like its module (until that module is renamed,
+    as ``toolkit/simulate.py`` became ``toolkit/simulation.py``). Importing such a module binds
+    it as an attribute of this package; the attribute stays the function, as the re-export
+    promises."""
 
     def __setattr__(self, name: str, value) -> None:
         if isinstance(value, types.ModuleType) and value.__name__ == f"{__name__}.{name}" \
@@ -55,5 +56,5 @@ class _Package(types.ModuleType):
 
 sys.modules[__name__].__class__ = _Package
 
-__all__ = ["Model", "FinalizedModel", "Diagram", "FlatDiagram", "simulate", "SimResult",
-           "SignalInfo", "ToolkitError", "ToolkitWarning", "__version__"]
+#: Every re-exported name, from the one table above (``from toolkit import *`` gives them all).
+__all__ = [*_EXPORTS, "__version__"]
