@@ -31,7 +31,7 @@ import subprocess
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Callable, Iterable, Sequence
 
 import casadi as ca
 
@@ -353,3 +353,77 @@ def compile_functions(functions: Sequence[ca.Function], name: str, *,
     flags = default_opt_flags(functions) if opt_flags is None else opt_flags
     lib = compile_shared([code.c_file], name, cc=cc, opt_flags=flags)
     return CompiledFunctions(code, lib, load_functions(lib, code.functions))
+
+
+# -------------------------------------------------------------------------------- loop drivers
+@dataclass(frozen=True)
+class LoopLibrary:
+    """A loop driver of :mod:`toolkit.drivers` compiled with the generated Functions it calls
+    into one shared library, loaded, its entry points bound (``loop["run"]``)."""
+
+    template: str
+    prefix: str
+    code: GeneratedCode
+    driver_c: Path
+    library: SharedLibrary
+    entries: dict
+
+    def __getitem__(self, entry: str):
+        return self.entries[entry]
+
+
+#: Entry points of every loop library this process loaded, by library file and template: a
+#: library is loaded and bound once, whoever asks (one compile cache on disk, one here).
+_LOADED_LOOPS: dict[tuple[str, str], dict] = {}
+
+
+def load_loop(path: Path | str, template: str, prefix: str) -> dict:
+    """The bound entry points of loop ``template`` (prefix ``prefix``) in the library ``path``,
+    loaded once per process."""
+    import ctypes
+
+    from toolkit import drivers
+
+    key = (str(path), template)
+    entries = _LOADED_LOOPS.get(key)
+    if entries is None:
+        try:
+            lib = ctypes.CDLL(str(path))
+        except OSError as exc:
+            raise CodegenError(f"cannot load the loop library {path}: {exc}") from None
+        entries = _LOADED_LOOPS[key] = drivers.bind(lib, template, prefix)
+    return entries
+
+
+def compile_loop(template: str, name: str, functions: dict[str, ca.Function], *,
+                 prefix: str, nx: int, nu: int, n_params: int, n_signals: int,
+                 defines: dict[str, int] | None = None, library: str | None = None,
+                 cc: str | None = None, opt_flags: Sequence[str] | None = None,
+                 out_dir: Path | str | None = None,
+                 generated: Callable[[GeneratedCode], None] | None = None) -> LoopLibrary:
+    """Generate C for ``functions`` (role -> Function, the roles of ``drivers.ROLES``) as the
+    translation unit ``name``, render loop ``template`` around them (entry points
+    ``prefix_ENTRY``), compile both into ``lib<library>.so`` (default ``NAME_TEMPLATE``; cached
+    by content hash) and load it.
+
+    ``opt_flags`` None: :func:`default_opt_flags` of the Functions. Sizes are those of the
+    state, the inputs, the parameters and the signals; ``defines`` further sizes a template
+    needs (``ND`` of the tangent loop). ``generated(code)`` is called once the C is written,
+    before it compiles (a status line).
+    """
+    from toolkit import drivers
+
+    out_dir = Path(out_dir) if out_dir else build_dir() / "codegen" / name
+    fns = list({f.name(): f for f in functions.values()}.values())
+    code = generate_c(fns, name, out_dir)
+    driver = out_dir / f"{name}_{template}.c"
+    text = drivers.render(template, prefix, code.h_file.name,
+                          {role: f.name() for role, f in functions.items()}, nx=nx, nu=nu,
+                          n_params=n_params, n_signals=n_signals, defines=defines)
+    write_if_changed(driver, text.encode())
+    if generated is not None:
+        generated(code)
+    flags = default_opt_flags(fns) if opt_flags is None else opt_flags
+    lib = compile_shared([code.c_file, driver], library or f"{name}_{template}", cc=cc,
+                         opt_flags=flags)
+    return LoopLibrary(template, prefix, code, driver, lib, load_loop(lib.path, template, prefix))
