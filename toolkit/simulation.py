@@ -1,6 +1,6 @@
 """Run a flattened diagram for many samples inside compiled code.
 
-``simulate(flat, n_steps)`` generates C for the diagram's step Function and a small C driver loop,
+``simulate(flat, settings)`` generates C for the diagram's step Function and a small C driver loop,
 compiles both into one shared library (cached by content hash) and calls the loop once per chunk
 of samples; each sample's signals are written straight into a preallocated numpy buffer. Between
 chunks Python shows progress, hands the new samples to ``on_chunk`` (live streaming) and honours
@@ -13,18 +13,19 @@ sample ``k`` at ``t0 + k*dt`` (signals are the block outputs at that time; the s
 last sample is ``metadata["x_final"]``).
 
 The step is called as ``step(t, x, u, p) -> (x_next, y, signals)``, the toolkit's one argument
-order for dynamics (arguments ``arg[0..3]`` of the generated C function). The driver's C
-signature (one per diagram ``NAME``)::
+order for dynamics (arguments ``arg[0..3]`` of the generated C function). The loop is
+``NAME_run`` of :mod:`toolkit.drivers` (``toolkit/drivers/run.c``, one per diagram ``NAME``)::
 
     int NAME_run(const double* x0, double t0, long k0, double dt, const double* p,
                  const double* u, long n, double* x_out_last, double* signals_out,
-                 long* bad_step);
+                 long* bad);
 
 runs samples ``k0 .. k0+n-1`` at times ``t0 + k*dt`` (computed this way, not accumulated, so a run
 is bit-identical whatever its chunking) with external inputs ``u`` (``n`` rows of ``nu``), writes
-``n`` rows of signals, leaves the last state in ``x_out_last`` and returns 0, or 1 when a state
-became non-finite (its sample index, relative to ``k0``, in ``*bad_step``; ``x_out_last`` then
-holds that non-finite state), 2 when the step function failed, -1 when memory ran out.
+``n`` rows of signals, leaves the last state in ``x_out_last`` and returns a
+:class:`toolkit.drivers.Status`: 0, or 1 when a state became non-finite (its sample index,
+relative to ``k0``, in ``*bad``; ``x_out_last`` then holds that non-finite state), 2 when the step
+function failed, -1 when memory ran out.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from __future__ import annotations
 import ctypes
 import os
 import time as _time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
@@ -44,6 +45,7 @@ from toolkit.codegen import (GeneratedCode, LoopLibrary, SharedLibrary, compile_
                              load_functions)
 from toolkit.diagram import FlatDiagram
 from toolkit.errors import SimulationError, ToolkitError
+from toolkit.names import did_you_mean
 # Progress and InterruptFlag moved to toolkit.progress; still importable from here
 from toolkit.progress import InterruptFlag, Progress, status_line
 from toolkit.result import SignalInfo, SimResult
@@ -146,6 +148,67 @@ def compile_step(flat: FlatDiagram, *, cc: str | None = None,
     compiled = CompiledStep(flat, loop, external)
     flat.cache[key] = compiled
     return compiled
+
+
+# ------------------------------------------------------------------------------------ settings
+@dataclass(frozen=True)
+class SimulationSettings:
+    """How :func:`simulate` runs a flattened diagram (what :func:`simulate_python` uses of it:
+    the run, its vectors, ``record`` and ``metadata``).
+
+    * the run: ``n_steps`` samples or ``duration`` [s] (exactly one), from ``t0`` [s];
+    * ``x0``, ``p``: full vectors or overrides ``{"block.state": value, "plant.x.phi": 0.1,
+      "gain.k": 2}`` of the diagram's initial state and parameters;
+    * ``u``: external inputs (Inports): a constant vector, ``(n, nu)`` rows per sample, or
+      ``{inport: value or per-sample array}``; default the Inports' defaults;
+    * ``record``: signals to keep: ``None`` (all block outputs as ``"block.port"`` and every
+      Outport by name), a list of references, or ``{friendly name: "block.port"}``;
+    * ``chunk``: samples per compiled call (default: start at 1000 and grow while a call takes
+      under ~50 ms, so tiny steps do not pay for the calls); ``progress``: True for a status
+      line on stderr, False, or ``fn(done, total)``; ``on_chunk(result)`` receives each chunk's
+      new samples. Results do not depend on the chunking (bit for bit);
+    * ``metadata``: extra entries of the result's metadata; ``cc``, ``opt_flags``: the C
+      compiler and its optimisation flags (default: ``codegen.default_opt_flags``).
+    """
+
+    n_steps: int | None = None
+    duration: float | None = None
+    x0: object = None
+    p: object = None
+    u: object = None
+    t0: float = 0.0
+    record: object = None
+    chunk: int | None = None
+    progress: bool | Callable[[int, int], None] = True
+    on_chunk: Callable[[SimResult], None] | None = None
+    metadata: Mapping | None = None
+    cc: str | None = None
+    opt_flags: Sequence[str] | None = None
+
+
+_SETTING_NAMES = tuple(f.name for f in fields(SimulationSettings))
+#: The settings a run stepped from Python uses (no compiled code, chunks or progress).
+_PYTHON_SETTINGS = ("n_steps", "duration", "x0", "p", "u", "t0", "record", "metadata")
+
+
+def simulation_settings(settings: SimulationSettings | int | None = None, *, caller: str,
+                        allowed: Sequence[str] = _SETTING_NAMES,
+                        **options) -> SimulationSettings:
+    """``settings`` (a :class:`SimulationSettings`, or the number of samples as the old second
+    argument of :func:`simulate` was) with keyword ``options`` replacing its fields."""
+    unknown = [k for k in options if k not in allowed]
+    if unknown:
+        raise TypeError(f"{caller}() got an unknown option {unknown[0]!r}"
+                        + did_you_mean(unknown[0], allowed)
+                        + f"; its options are {', '.join(allowed)}")
+    if settings is None:
+        return SimulationSettings(**options)
+    if isinstance(settings, SimulationSettings):
+        return replace(settings, **options) if options else settings
+    if "n_steps" in options:
+        raise TypeError(f"{caller}() got n_steps twice (as the second argument and as a "
+                        "keyword)")
+    return SimulationSettings(n_steps=settings, **options)
 
 
 # ------------------------------------------------------------------------------------ planning
@@ -313,11 +376,12 @@ def _recorded(flat: FlatDiagram, record) -> tuple[list[str], list[SignalInfo], n
     return names, infos, columns
 
 
-def _plan(flat: FlatDiagram, n_steps, duration, x0, p, u, t0, record, metadata, engine: str,
-          ) -> _Plan:
+def _plan(flat: FlatDiagram, settings: SimulationSettings, engine: str) -> _Plan:
     from toolkit import __version__
 
-    n = step_count(flat.sample_time, n_steps, duration)
+    s = settings
+    x0, p, u, t0, record, metadata = s.x0, s.p, s.u, s.t0, s.record, s.metadata
+    n = step_count(flat.sample_time, s.n_steps, s.duration)
     if isinstance(t0, bool) or not isinstance(t0, (int, float, np.number)) or not np.isfinite(t0):
         raise SimulationError(f"t0 must be a finite start time in seconds, got {t0!r}")
     x0v, pv = flat.initial_state(x0), flat.parameter_vector(p)
@@ -373,37 +437,30 @@ def not_a_flat_diagram(obj) -> str:
     return f"simulate() runs a flattened diagram (Diagram.flatten()), got a {kind}"
 
 
-def simulate(flat: FlatDiagram, n_steps: int | None = None, *, duration: float | None = None,
-             x0=None, p=None, u=None, t0: float = 0.0, record=None, chunk: int | None = None,
-             progress: bool | Callable[[int, int], None] = True,
-             on_chunk: Callable[[SimResult], None] | None = None,
-             metadata: Mapping | None = None, cc: str | None = None,
-             opt_flags: Sequence[str] | None = None) -> SimResult:
-    """Simulate ``flat`` for ``n_steps`` samples (or ``duration`` seconds) in compiled code.
+def simulate(flat: FlatDiagram, settings: SimulationSettings | int | None = None, /,
+             **options) -> SimResult:
+    """Simulate ``flat`` in compiled code as ``settings`` say (a :class:`SimulationSettings`:
+    ``n_steps`` samples or ``duration`` seconds, start vectors, recorded signals, chunks,
+    progress, ...).
 
-    * ``x0``, ``p``: full vectors or overrides ``{"block.state": value, "plant.x.phi": 0.1,
-      "gain.k": 2}`` of the diagram's initial state and parameters.
-    * ``u``: external inputs (Inports): a constant vector, ``(n, nu)`` rows per sample, or
-      ``{inport: value or per-sample array}``; default the Inports' defaults.
-    * ``record``: signals to keep: ``None`` (all block outputs as ``"block.port"`` and every
-      Outport by name), a list of references, or ``{friendly name: "block.port"}``.
-    * ``chunk``: samples per compiled call (default: start at 1000 and grow while a call takes
-      under ~50 ms, so tiny steps do not pay for the calls); ``progress``: True for a status
-      line on stderr, False, or ``fn(done, total)``; ``on_chunk(result)`` receives each chunk's
-      new samples. Results do not depend on the chunking (bit for bit).
-    * Ctrl-C stops between chunks and returns the samples so far (``metadata["interrupted"]``).
+    The fields may also be given as keywords, alone or replacing those of ``settings``:
+    ``simulate(flat, duration=3.0, p={"gain.k": 2})``, and the second argument may be the
+    number of samples: ``simulate(flat, 400, x0=x0)``.
 
+    Ctrl-C stops between chunks and returns the samples so far (``metadata["interrupted"]``).
     Raises :class:`SimulationError` when a state becomes non-finite (with ``.partial_result``).
     """
     if not isinstance(flat, FlatDiagram):
         raise SimulationError(not_a_flat_diagram(flat))
+    settings = simulation_settings(settings, caller="simulate", **options)
+    chunk, progress, on_chunk = settings.chunk, settings.progress, settings.on_chunk
     if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer))
                               or chunk < 1):
         raise SimulationError(f"chunk must be a positive number of samples, got {chunk!r}")
     size = int(chunk or DEFAULT_CHUNK)
-    plan = _plan(flat, n_steps, duration, x0, p, u, t0, record, metadata, "compiled")
+    plan = _plan(flat, settings, "compiled")
     status = status_line if progress is True else None
-    compiled = compile_step(flat, cc=cc, opt_flags=opt_flags, status=status)
+    compiled = compile_step(flat, cc=settings.cc, opt_flags=settings.opt_flags, status=status)
     n, ncols = plan.n, plan.columns.size
     rec = np.empty((n, ncols))
     # recording every signal in order: the compiled loop writes straight into the result
@@ -446,17 +503,18 @@ def simulate(flat: FlatDiagram, n_steps: int | None = None, *, duration: float |
                                              "n_steps_done": done})
 
 
-def simulate_python(flat: FlatDiagram, n_steps: int | None = None, *,
-                    duration: float | None = None, x0=None, p=None, u=None, t0: float = 0.0,
-                    record=None, function: ca.Function | None = None,
-                    metadata: Mapping | None = None) -> SimResult:
-    """Like :func:`simulate` but calling the step from Python once per sample.
+def simulate_python(flat: FlatDiagram, settings: SimulationSettings | int | None = None, /, *,
+                    function: ca.Function | None = None, **options) -> SimResult:
+    """Like :func:`simulate` but calling the step from Python once per sample (of the
+    settings it uses the run, its vectors, ``record`` and ``metadata``; as keywords, those).
 
     ``function`` is the step to call as ``function(t, x, u, p) -> (x_next, y, signals)``
     (default ``flat.step``, evaluated symbolically; pass ``compile_step(flat).external`` for the
     compiled one). Slow; for cross-checks and benchmarks.
     """
-    plan = _plan(flat, n_steps, duration, x0, p, u, t0, record, metadata, "python")
+    settings = simulation_settings(settings, caller="simulate_python", allowed=_PYTHON_SETTINGS,
+                                   **options)
+    plan = _plan(flat, settings, "python")
     step = function if function is not None else flat.step
     rec = np.empty((plan.n, plan.columns.size))
     x, dt = plan.x0, flat.sample_time
@@ -472,7 +530,8 @@ def simulate_python(flat: FlatDiagram, n_steps: int | None = None, *,
                                         "n_steps_done": plan.n})
 
 
-__all__ = ["simulate", "simulate_python", "compile_step", "CompiledStep", "driver_source",
+__all__ = ["simulate", "simulate_python", "SimulationSettings", "simulation_settings",
+           "compile_step", "CompiledStep", "driver_source",
            "step_count", "Progress", "InterruptFlag", "DEFAULT_CHUNK", "CHUNK_SECONDS",
            "MAX_CHUNK", "MAX_STEPS", "available_memory", "check_memory", "memory_problem",
            "format_bytes",

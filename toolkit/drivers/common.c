@@ -5,7 +5,8 @@
      LOOP_FUNCTIONS(X)    X(f) for every generated CasADi Function f the loops call
      LOOP_HEADER          the header of the generated Functions, as "NAME.h"
      NX, NU, NP, NSIG     sizes of the state, the inputs, the parameters and the signals
-   and the role macros of the loop (STEP, ADJOINT, ...: the C names of its Functions). The driver ABI, for every loop:
+   and the role macros of the loop (STEP, ADJOINT, ...: the C names of its Functions).
+   The driver ABI, for every loop:
      - exported names are LOOP_PREFIX##_##entry (LOOP_ENTRY(entry));
      - a loop returns (or writes per run) a status: LOOP_OK, LOOP_NON_FINITE (a state, or a
        derivative it carries, became NaN or Inf), LOOP_STEP_FAILED (a Function reported an
