@@ -17,7 +17,7 @@ from toolkit.blocks import (Constant, Gain, Integrator, PlantBlock, Saturation, 
                             TimeFunction)
 from toolkit.codegen import compile_loop, load_loop
 from toolkit.diagram import Diagram
-from toolkit.errors import CodegenError
+from toolkit.errors import CodegenError, SensitivityError
 from toolkit.sensitivity import Run, RunDerivatives, _compile
 from toolkit.simulation import compile_step, simulate
 
@@ -229,3 +229,28 @@ def test_rendering_is_deterministic_and_refuses_what_it_cannot_build(flat):
         drivers.render("rk45", "p", "p.h", {"STEP": "p"}, **args)
     with pytest.raises(CodegenError, match="needs Functions for ADJOINT"):
         drivers.render("sensitivity_adjoint", "p", "p.h", {"STEP": "p"}, **args)
+
+
+def test_the_adjoint_pass_names_the_sample_at_fault_counted_from_the_first_of_its_call():
+    m = Model("RootOffset")
+    s = m.parameter("s", 0.0)
+    x = m.state("x", start=1.0)
+    m.der(x, -0.5 * x)
+    m.output("y", ca.sqrt(s) + x)   # finite, but d y / d s is infinite at s = 0
+    d = Diagram("loop_root_offset", 0.1)
+    d.add(PlantBlock("plant", m.finalize(), outputs={"y": ["y"]}))
+    flat = d.flatten()
+    run = Run.of(flat, 12)
+    eng = RunDerivatives(run, ["ise(plant.y)"], ["plant.s"], stride=1)
+    with pytest.raises(SensitivityError, match=r"the adjoint became non-finite in step 11 "):
+        eng.evaluate([{0: 1.0}], mode="adjoint")
+    # the entry point itself: samples 11 down to 4, the first one fails, reported as 11 - 4
+    fwd = eng.forward()
+    seed = np.ones((run.n_steps, eng.cols.size))
+    lam, gp, bad = np.zeros(flat.nx), np.zeros(flat.n_params), ctypes.c_long(-1)
+    dbl = lambda a: a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))  # noqa: E731
+    status = _compile(flat, "adjoint").loop["sens_backward"](
+        dbl(fwd.checkpoints), 1, run.t0, flat.sample_time, dbl(fwd.p), dbl(np.zeros(1)), 4, 12,
+        eng.cols.ctypes.data_as(ctypes.POINTER(ctypes.c_long)), eng.cols.size, dbl(seed),
+        dbl(lam), dbl(gp), ctypes.byref(bad))
+    assert status == drivers.Status.NON_FINITE and bad.value == 7
