@@ -311,7 +311,7 @@ def _write(out: Path, rerun: bool) -> list[Path]:
 
     doc.heading("Experiments")
     doc.paragraph(f"Each experiment runs the diagram `{DIAGRAM}` through "
-                  "`toolkit.simulate.simulate`. The band check: the pole stays within "
+                  "`toolkit.simulation.simulate`. The band check: the pole stays within "
                   f"|θ| ≤ {number(POLE_BAND)} rad. Response metrics (`toolkit.metrics`, error = "
                   "the signal itself, the target is the upright at the origin) are taken from "
                   "the start of the run, or from the end of the push for a disturbance; "

@@ -229,7 +229,7 @@ def _design_section(doc: Document) -> None:
 def _experiments_section(doc: Document, pkg, figures: Path) -> tuple[dict, list[Path]]:
     doc.heading("Experiments")
     doc.paragraph(f"Each experiment runs the diagram `{DIAGRAM}` through "
-                  "`toolkit.simulate.simulate`; metrics of `speed_metrics` (`toolkit.metrics` "
+                  "`toolkit.simulation.simulate`; metrics of `speed_metrics` (`toolkit.metrics` "
                   f"on the error `error.y`): overshoot, {number(100 * BAND)} % settling time "
                   "and ISE of the speed step (up to the load step, if any), the largest speed "
                   f"drop after a load step and the time until the speed is back within "
