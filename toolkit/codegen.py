@@ -6,7 +6,9 @@ compiler (``CC`` is respected), caching by a hash of the sources, the compiler's
 flags; ``compile_object`` compiles one source into an object file under the same cache, so code
 shared by several libraries (an FMU's model code, linked with each FMI version's runtime) is
 compiled once; and ``load_functions`` loads the compiled Functions back through
-``casadi.external``.
+``casadi.external``. ``compile_loop`` builds a loop driver of :mod:`toolkit.drivers` (simulate's
+run, batch, the sensitivity passes) around generated Functions into one library under the same
+cache, and loads and binds each library once per process.
 
 Generated C is byte-identical for identical Functions (CasADi's generator is deterministic and we
 add nothing time- or path-dependent).
@@ -21,6 +23,7 @@ compiled (e.g. a long simulation of a large closed-loop step) may pass ``opt_fla
 
 from __future__ import annotations
 
+import ctypes
 import functools
 import hashlib
 import os
@@ -35,6 +38,7 @@ from typing import Callable, Iterable, Sequence
 
 import casadi as ca
 
+from toolkit import drivers
 from toolkit.errors import CodegenError
 from toolkit.paths import build_dir, current_umask, write_if_changed
 # BuildStatus and STATUS_AFTER moved to toolkit.progress; still importable from here
@@ -380,10 +384,6 @@ _LOADED_LOOPS: dict[tuple[str, str], dict] = {}
 def load_loop(path: Path | str, template: str, prefix: str) -> dict:
     """The bound entry points of loop ``template`` (prefix ``prefix``) in the library ``path``,
     loaded once per process."""
-    import ctypes
-
-    from toolkit import drivers
-
     key = (str(path), template)
     entries = _LOADED_LOOPS.get(key)
     if entries is None:
@@ -411,8 +411,6 @@ def compile_loop(template: str, name: str, functions: dict[str, ca.Function], *,
     needs (``ND`` of the tangent loop). ``generated(code)`` is called once the C is written,
     before it compiles (a status line).
     """
-    from toolkit import drivers
-
     out_dir = Path(out_dir) if out_dir else build_dir() / "codegen" / name
     fns = list({f.name(): f for f in functions.values()}.values())
     code = generate_c(fns, name, out_dir)
