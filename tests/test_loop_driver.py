@@ -12,14 +12,15 @@ import numpy as np
 import pytest
 
 from toolkit import Model, drivers
-from toolkit.batch import STATUS_NON_FINITE, STATUS_OK, compile_batch, run_batch
+from toolkit.batch import (STATUS_NON_FINITE, STATUS_OK, batch_driver_source, compile_batch,
+                           run_batch)
 from toolkit.blocks import (Constant, Gain, Integrator, PlantBlock, Saturation, Sum,
                             TimeFunction)
 from toolkit.codegen import compile_loop, load_loop
 from toolkit.diagram import Diagram
 from toolkit.errors import CodegenError, SensitivityError
 from toolkit.sensitivity import Run, RunDerivatives, _compile
-from toolkit.simulation import compile_step, simulate
+from toolkit.simulation import compile_step, driver_source, simulate
 
 
 def pendulum():
@@ -218,6 +219,9 @@ def test_one_cache_a_loop_library_is_loaded_and_bound_once_and_shares_the_step_c
     assert rebuilt.code.c_file == compiled.code.c_file
     assert rebuilt.code.digest == compiled.code.digest and rebuilt.library.cache_hit
     assert rebuilt.library.path == compile_batch(flat).path()
+    # the public sources are the text compiled
+    assert compiled.driver_c.read_text() == driver_source(flat)
+    assert rebuilt.driver_c.read_text() == batch_driver_source(flat)
 
 
 def test_rendering_is_deterministic_and_refuses_what_it_cannot_build(flat):
