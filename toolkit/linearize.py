@@ -29,14 +29,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterable, Mapping, Sequence
+from typing import Iterable, Mapping, Sequence
 
 import casadi as ca
 import numpy as np
 
-from toolkit.errors import LinearizationError, SimulationError
-from toolkit.model import FinalizedModel, Model
-from toolkit.names import did_you_mean
+from toolkit.errors import LinearizationError
+from toolkit.system import System, as_system, unknown_name
 
 #: The optional extra that provides python-control, as ``pip install`` spells it.
 CONTROL_EXTRA = "pip install 'toolkit[control]'  (control>=0.10,<0.11)"
@@ -47,229 +46,14 @@ TRIM_TOLERANCE = 1e-9
 
 
 # ------------------------------------------------------------------------------------ systems
-@dataclass(frozen=True, eq=False)
-class _Axis:
-    """The named components of one vector of a system (its states, inputs or parameters)."""
-
-    what: str
-    names: tuple[str, ...]
-    units: tuple[str, ...]
-    default: np.ndarray
-    lower: np.ndarray
-    upper: np.ndarray
-    locate: Callable[[str], tuple[int, int]]  # a name -> its element range start:stop
-
-    @property
-    def size(self) -> int:
-        return len(self.names)
-
-    def vector(self, values, owner: str) -> np.ndarray:
-        """``default`` with ``values`` applied: ``None``, a full vector or ``{name: value(s)}``."""
-        vec = np.array(self.default, dtype=float, copy=True)
-        if values is None:
-            return vec
-        if isinstance(values, Mapping):
-            for key, value in values.items():
-                a, b = self.locate(str(key))
-                v = np.atleast_1d(np.asarray(value, dtype=float)).ravel()
-                if v.size != b - a:
-                    raise LinearizationError(f"{owner}: {self.what} {key!r} is {b - a} wide, "
-                                             f"got {v.size} value(s)")
-                vec[a:b] = v
-        else:
-            vec = np.asarray(values, dtype=float).ravel().copy()
-            if vec.size != self.size:
-                raise LinearizationError(
-                    f"{owner}: the {self.what} vector has {vec.size} values, expected "
-                    f"{self.size} ({', '.join(self.names) or 'none'}); or pass "
-                    "{name: value}")
-        if not np.all(np.isfinite(vec)):
-            bad = [n for n, v in zip(self.names, vec) if not np.isfinite(v)]
-            raise LinearizationError(f"{owner}: {self.what} {', '.join(bad)} not finite")
-        return vec
+def _system(system) -> System:
+    """The :class:`~toolkit.system.System` to linearize (errors as :class:`LinearizationError`)."""
+    return as_system(system, error=LinearizationError, purpose="linearize")
 
 
-@dataclass(frozen=True, eq=False)
-class _System:
-    """A model or a flattened diagram seen as ``f(t, x, u, p)`` (ẋ or x_next) with named axes."""
-
-    kind: str  # "model" or "diagram"
-    name: str
-    sample_time: float | None
-    states: _Axis
-    inputs: _Axis
-    params: _Axis
-    t: ca.SX
-    x: ca.SX
-    u: ca.SX
-    p: ca.SX
-    f: ca.SX
-    select_outputs: Callable[[Sequence[str] | None], tuple[ca.SX, list[str], list[str]]]
-
-    @property
-    def owner(self) -> str:
-        return f"{self.kind} {self.name}"
-
-    def vectors(self, x0, u0, p) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The state, input and parameter vectors from what is given (see :func:`linearize`);
-        a name given in the wrong mapping is named with the argument it belongs in."""
-        given = {"x0": (self.states, x0), "u0": (self.inputs, u0), "p": (self.params, p)}
-        for arg, (axis, values) in given.items():
-            for key in values if isinstance(values, Mapping) else ():
-                if self.axis_of(str(key)) in (axis, None):
-                    continue  # known here, or unknown everywhere: vector() names it
-                other = next(a for a, (ax, _) in given.items() if ax is self.axis_of(str(key)))
-                raise LinearizationError(
-                    f"{self.owner}: {key!r} is {_article(given[other][0].what)}, not "
-                    f"{_article(axis.what)}; give it in {other}, not in {arg}")
-        return tuple(axis.vector(values, self.owner) for axis, values in given.values())
-
-    def axis_of(self, name: str) -> _Axis | None:
-        """The axis (states, inputs or parameters) that knows ``name``, or None."""
-        for axis in (self.states, self.inputs, self.params):
-            try:
-                axis.locate(name)
-            except LinearizationError:
-                continue
-            return axis
-        return None
-
-
-def _article(what: str) -> str:
-    return ("an " if what[0] in "aeiou" else "a ") + what
-
-
-def _unknown(owner: str, what: str, name: str, names: Iterable[str], hint: str = "",
+def _unknown(owner: str, what: str, name: str, names, hint: str = "",
              plural: str | None = None) -> LinearizationError:
-    names = list(names)
-    return LinearizationError(f"{owner} has no {what} {name!r}" + did_you_mean(name, names)
-                              + f"; its {plural or what + 's'} are: "
-                              + (", ".join(names) or "(none)") + hint)
-
-
-def _model_axis(model: FinalizedModel, what: str, variables, default) -> _Axis:
-    index = {v.name: v.index for v in variables}
-
-    def locate(key: str) -> tuple[int, int]:
-        if key not in index:
-            raise _unknown(f"model {model.name}", what, key, index)
-        return index[key], index[key] + 1
-
-    return _Axis(what, tuple(v.name for v in variables), tuple(v.unit for v in variables),
-                 np.asarray(default, dtype=float),
-                 np.array([v.min for v in variables], dtype=float),
-                 np.array([v.max for v in variables], dtype=float), locate)
-
-
-def _model_system(model: FinalizedModel) -> _System:
-    sym = model.symbols
-    owner = f"model {model.name}"
-    out_index = {v.name: v.index for v in model.outputs}
-    state_index = {v.name: v.index for v in model.states}
-
-    def select(names):
-        if names is None:
-            return sym["y"], [v.name for v in model.outputs], [v.unit for v in model.outputs]
-        rows, units = [], []
-        for n in names:
-            if n in out_index:
-                rows.append(sym["y"][out_index[n]])
-                units.append(model.outputs[out_index[n]].unit)
-            elif n in state_index:
-                rows.append(sym["x"][state_index[n]])
-                units.append(model.states[state_index[n]].unit)
-            else:
-                raise _unknown(owner, "output", n, list(out_index) + list(state_index),
-                               " (an output may also be a state)")
-        return (ca.vertcat(*rows) if rows else ca.SX(0, 1)), list(names), units
-
-    params = tuple(model.parameters.values())
-    return _System(
-        "model", model.name, None,
-        _model_axis(model, "state", model.states, model.x0),
-        _model_axis(model, "input", model.inputs, model.u0),
-        _model_axis(model, "parameter", params, model.p),
-        sym["t"], sym["x"], sym["u"], sym["p"], sym["xdot"], select)
-
-
-def _component_units(layout) -> list[str]:
-    units: list[str] = []
-    for slot in layout:
-        given = list(slot.units)
-        units += given if len(given) == slot.width else [given[0] if given else ""] * slot.width
-    return units
-
-
-def _diagram_axis(flat, what: str, layout, default) -> _Axis:
-    def locate(key: str) -> tuple[int, int]:
-        try:
-            _, a, b = layout.locate(key)
-        except SimulationError as exc:
-            raise LinearizationError(f"diagram {flat.name}: {exc}") from None
-        return a, b
-
-    inf = np.full(layout.size, np.inf)
-    return _Axis(what, tuple(layout.component_names()), tuple(_component_units(layout)),
-                 np.asarray(default, dtype=float), -inf, inf, locate)
-
-
-def _diagram_system(flat) -> _System:
-    t = ca.SX.sym("t")
-    x, u, p = (ca.SX.sym(n, size) for n, size in (("x", flat.nx), ("u", flat.nu),
-                                                  ("p", flat.n_params)))
-    x_next, y, signals = flat.step(t, x, u, p)
-    out_names, sig_names = flat.outputs.component_names(), flat.signals.component_names()
-    out_units, sig_units = _component_units(flat.outputs), _component_units(flat.signals)
-    state_names, state_units = flat.states.component_names(), _component_units(flat.states)
-
-    def select(names):
-        if names is None:
-            return y, out_names, out_units
-        rows, labels, units = [], [], []
-        for ref in names:
-            for layout, vec, comp, cu in ((flat.outputs, y, out_names, out_units),
-                                          (flat.signals, signals, sig_names, sig_units),
-                                          (flat.states, x, state_names, state_units)):
-                try:
-                    _, a, b = layout.locate(ref)
-                except SimulationError:
-                    continue
-                rows.append(vec[a:b])
-                labels += comp[a:b]
-                units += cu[a:b]
-                break
-            else:
-                raise LinearizationError(
-                    f"diagram {flat.name} has no output, signal or state {ref!r}"
-                    + did_you_mean(ref, flat.outputs.names() + flat.signals.names())
-                    + f"; its outputs are: {', '.join(flat.outputs.names()) or '(none)'}, its "
-                    f"signals: {', '.join(flat.signals.names()) or '(none)'}")
-        return (ca.vertcat(*rows) if rows else ca.SX(0, 1)), labels, units
-
-    return _System(
-        "diagram", flat.name, float(flat.sample_time),
-        _diagram_axis(flat, "state", flat.states, flat.x0),
-        _diagram_axis(flat, "input", flat.inputs, flat.u0),
-        _diagram_axis(flat, "parameter", flat.params, flat.p0),
-        t, x, u, p, x_next, select)
-
-
-def _system(system) -> _System:
-    from toolkit.diagram import Diagram, FlatDiagram
-
-    if isinstance(system, _System):
-        return system
-    if isinstance(system, FinalizedModel):
-        return _model_system(system)
-    if isinstance(system, Diagram):
-        return _diagram_system(system.flatten())
-    if isinstance(system, FlatDiagram):
-        return _diagram_system(system)
-    if isinstance(system, Model):
-        raise LinearizationError(f"model {system.name} is not finalized; linearize "
-                                 "model.finalize(), the checked model")
-    raise LinearizationError(f"cannot linearize a {type(system).__name__}: give a finalized "
-                             "Model, a Diagram or a FlatDiagram")
+    return unknown_name(owner, what, name, names, LinearizationError, hint, plural)
 
 
 def _numbers(fn: ca.Function, *args) -> list[np.ndarray]:
@@ -289,7 +73,7 @@ def split_point(system, values: Mapping[str, float]) -> tuple[dict, dict]:
             states[key] = value
         elif axis is sys.inputs:
             inputs[key] = value
-        elif axis is sys.params:
+        elif axis is sys.parameters:
             raise LinearizationError(f"{sys.owner}: {key!r} is a parameter, not a state or "
                                      "input; give parameter values separately (p, --params)")
         else:
@@ -462,11 +246,8 @@ def linearize(system, x0=None, u0=None, p=None, *, outputs: Sequence[str] | None
     :class:`LinearizationError` naming an unknown state, input, parameter or output.
     """
     sys = _system(system)
-    x, u, pv = sys.vectors(x0, u0, p)
-    g, out_names, out_units = sys.select_outputs(outputs)
-    jac = ca.Function("linearize", [sys.t, sys.x, sys.u, sys.p],
-                      [ca.jacobian(sys.f, sys.x), ca.jacobian(sys.f, sys.u),
-                       ca.jacobian(g, sys.x), ca.jacobian(g, sys.u), sys.f, g])
+    x, u, pv = sys.vectors(x0, u0, p, LinearizationError)
+    jac, out_names, out_units = sys.jacobians(outputs, LinearizationError)
     A, B, C, D, f0, y0 = _numbers(jac, float(t), x, u, pv)
     for label, mat in (("A", A), ("B", B), ("C", C), ("D", D)):
         if not np.all(np.isfinite(mat)):
@@ -540,7 +321,7 @@ def trim(system, fix: Mapping[str, float | None] | Iterable[str] = (), x0=None, 
     ``max |residual| <= tol`` is found, reporting the smallest residual and where it is.
     """
     sys = _system(system)
-    x, u, pv = sys.vectors(x0, u0, p)
+    x, u, pv = sys.vectors(x0, u0, p, LinearizationError)
     nx = sys.states.size
     guess = np.concatenate([x, u])
     names = sys.states.names + sys.inputs.names
@@ -552,12 +333,12 @@ def trim(system, fix: Mapping[str, float | None] | Iterable[str] = (), x0=None, 
     for key, value in fix_items:
         key = str(key)
         axis = sys.axis_of(key)
-        if axis is sys.params:
+        if axis is sys.parameters:
             raise LinearizationError(f"{sys.owner}: {key!r} is a parameter, not a state or "
                                      "input; parameters are always held: set its value with p")
         if axis is None:
             raise _unknown(sys.owner, "state or input", key, names, "", "states and inputs")
-        a, b = axis.locate(key)
+        a, b = axis.locate(key, sys.owner, LinearizationError)
         offset = 0 if axis is sys.states else nx
         if value is not None:
             v = np.atleast_1d(np.asarray(value, dtype=float)).ravel()
@@ -573,8 +354,7 @@ def trim(system, fix: Mapping[str, float | None] | Iterable[str] = (), x0=None, 
     zf = ca.SX.sym("z", free.size)
     for k, i in enumerate(free):
         z[int(i)] = zf[k]
-    step = ca.Function("trim_f", [sys.t, sys.x, sys.u, sys.p], [sys.f])
-    f = step(float(t), z[:nx], z[nx:], pv)
+    f = sys.evaluate(float(t), z[:nx], z[nx:], pv)[0]
     residual = f - z[:nx] if sys.sample_time is not None else f
     res_fn = ca.Function("trim_residual", [zf], [residual])
 

@@ -2,10 +2,11 @@
 
 Everything an FMU says about itself is derived here, once, from the system it is built from:
 
-* :class:`FmuSystem` is what an FMU is made of: variable tables (states, inputs, outputs,
-  parameters as :class:`toolkit.model.Variable`) and casadi Functions. :func:`system_from_model`
-  makes one from a :class:`~toolkit.model.FinalizedModel` (continuous time: Model Exchange and
-  Co-Simulation); :func:`sampled_system` from a discrete-time ``step`` (Co-Simulation only).
+* An FMU is made of a :class:`toolkit.system.System`: variable tables (states, inputs, outputs,
+  parameters as :class:`toolkit.model.Variable`) and casadi Functions. :func:`fmu_system` makes
+  one from a :class:`~toolkit.model.FinalizedModel` (continuous time: Model Exchange and
+  Co-Simulation) or a diagram (its recorded signals as outputs); :func:`sampled_system` from a
+  discrete-time ``step`` (Co-Simulation only).
 * :func:`describe` turns it into a :class:`ModelDescription`: variables with causality,
   variability, initial, start, unit and description, value references, derivatives linked to
   their states, the ``ModelStructure`` with dependencies computed from CasADi sparsity, unit
@@ -40,8 +41,10 @@ from typing import Sequence
 import casadi as ca
 
 from toolkit import __version__
-from toolkit.errors import FmiError, ToolkitWarning
+from toolkit.errors import FmiError, ModelError, ToolkitWarning
 from toolkit.model import FinalizedModel, Variable
+from toolkit.system import System, diagram_system, model_system, variable_axis
+from toolkit.system import as_system as _as_system
 
 #: Roles of FMU variables, in value-reference order.
 ROLES = ("time", "state", "derivative", "input", "output", "parameter", "fixed_step",
@@ -73,134 +76,55 @@ _XML_ILLEGAL = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\ufffe\uffff]")
 
 
 # ---------------------------------------------------------------------------------------- system
-@dataclass(frozen=True)
-class FmuSystem:
-    """What an FMU is built from: variable tables, parameter values and casadi Functions.
+def FmuSystem(*, name: str, sampled: bool | None = None,  # noqa: N802 - the former class name
+              parameter_values: Sequence[float] | None = None, **fields) -> System:
+    """A :class:`toolkit.system.System` from FMU-style tables (the former ``FmuSystem`` class).
 
-    ``sampled`` is False for a continuous-time model: ``dynamics(t, x, u, p) -> xdot`` and
-    ``output(t, x, u, p) -> y``. It is True for a discrete-time system with sample time
-    ``sample_time`` [s]: ``dynamics(t, x, u, p) -> (x_next, y)`` gives the state at the next sample
-    and the outputs at this one; ``output`` is then None.
+    ``states``, ``inputs``, ``outputs`` and ``parameters`` are :class:`toolkit.model.Variable`
+    sequences (or axes); ``parameter_values`` (one per parameter) replaces their values;
+    ``sampled`` says whether ``sample_time`` is meant (a sampled system needs one). Every other
+    field is :class:`~toolkit.system.System`'s; a mismatch raises :class:`FmiError`.
     """
-
-    name: str
-    description: str
-    sampled: bool
-    states: tuple[Variable, ...]
-    inputs: tuple[Variable, ...]
-    outputs: tuple[Variable, ...]
-    parameters: tuple[Variable, ...]
-    parameter_values: tuple[float, ...]
-    dynamics: ca.Function
-    output: ca.Function | None = None
-    sample_time: float | None = None
-    #: Names the generated C (default: ``name``): systems of one structure share a code name,
-    #: so their FMUs share compiled model code (a diagram's ``FlatDiagram.c_name``).
-    code_name: str = ""
-
-    def __post_init__(self):
-        where = f"system {self.name}"
-        if len(self.parameter_values) != len(self.parameters):
-            raise FmiError(f"{where}: {len(self.parameters)} parameters but "
-                           f"{len(self.parameter_values)} parameter values")
-        if self.sampled:
-            if not (isinstance(self.sample_time, (int, float))
-                    and math.isfinite(self.sample_time) and self.sample_time > 0):
-                raise FmiError(f"{where}: sample_time must be a positive number of seconds, "
-                               f"got {self.sample_time!r}")
-            shapes = {"dynamics": (self.dynamics, ("x_next", self.nx), ("y", self.ny))}
-            expected = "(t, x, u, p) -> (x_next, y, ...)"
-        else:
-            shapes = {"dynamics": (self.dynamics, ("xdot", self.nx)),
-                      "output": (self.output, ("y", self.ny))}
-            expected = "(t, x, u, p) -> xdot / y"
-        sizes_in = (("t", 1), ("x", self.nx), ("u", self.nu), ("p", self.n_parameters))
-        for slot, (fn, *outs) in shapes.items():
-            if not isinstance(fn, ca.Function) or fn.n_in() != 4 or fn.n_out() < len(outs):
-                raise FmiError(f"{where}: {slot} must be a casadi Function {expected}, got "
-                               f"{fn!r}")
-            for i, (what, n) in enumerate(sizes_in):
-                if fn.numel_in(i) != n:
-                    raise FmiError(f"{where}: input {i} ({what}) of {fn.name()} has "
-                                   f"{fn.numel_in(i)} elements but the variable table has {n}")
-            for i, (what, n) in enumerate(outs):
-                if fn.numel_out(i) != n:
-                    raise FmiError(f"{where}: output {i} ({what}) of {fn.name()} has "
-                                   f"{fn.numel_out(i)} elements but the variable table has {n}")
-
-    @property
-    def nx(self) -> int:
-        return len(self.states)
-
-    @property
-    def nu(self) -> int:
-        return len(self.inputs)
-
-    @property
-    def ny(self) -> int:
-        return len(self.outputs)
-
-    @property
-    def n_parameters(self) -> int:
-        return len(self.parameters)
-
-    def symbols(self) -> tuple:
-        """Fresh symbols ``(t, x, u, p)`` of the right sizes (SX, or MX for MX Functions)."""
-        kind = ca.SX if self.dynamics.is_a("SXFunction") else ca.MX
-        return (kind.sym("t"), kind.sym("x", self.nx), kind.sym("u", self.nu),
-                kind.sym("p", self.n_parameters))
-
-    def evaluate(self, t, x, u, p) -> tuple:
-        """``(dynamics, y)`` as expressions of the given symbols or numbers.
-
-        ``dynamics`` is xdot (continuous) or x_next (sampled).
-        """
-        if self.sampled:
-            x_next, y = self.dynamics(t, x, u, p)[:2]
-            return x_next, y
-        return self.dynamics(t, x, u, p), self.output(t, x, u, p)
+    where = f"system {name}"
+    if parameter_values is not None:
+        params = tuple(fields.get("parameters", ()))
+        if len(parameter_values) != len(params):
+            raise FmiError(f"{where}: {len(params)} parameters but {len(parameter_values)} "
+                           "parameter values")
+        fields["parameters"] = tuple(replace(v, value=float(value))
+                                     for v, value in zip(params, parameter_values))
+    if sampled is False:
+        fields["sample_time"] = None
+    elif sampled and fields.get("sample_time") is None:
+        raise FmiError(f"{where}: sample_time must be a positive number of seconds, got None")
+    try:
+        return System(name=name, **fields)
+    except ModelError as exc:
+        raise FmiError(str(exc)) from None
 
 
-def system_from_model(model: FinalizedModel) -> FmuSystem:
-    """The continuous-time :class:`FmuSystem` of a finalized model (its ``ode`` and ``out``)."""
+def system_from_model(model: FinalizedModel) -> System:
+    """The continuous-time system of a finalized model (its ``ode`` and ``out``)."""
     if not isinstance(model, FinalizedModel):
         raise FmiError(f"expected a FinalizedModel (Model(...).finalize()), got "
                        f"{type(model).__name__}")
-    return FmuSystem(
-        name=model.name, description=model.description, sampled=False,
-        states=tuple(model.states), inputs=tuple(model.inputs), outputs=tuple(model.outputs),
-        parameters=tuple(model.parameters.values()),
-        parameter_values=tuple(float(v) for v in model.p),
-        dynamics=model.ode, output=model.out)
+    return model_system(model)
 
 
 def sampled_system(name: str, step: ca.Function, *, states: Sequence[Variable],
                    inputs: Sequence[Variable], outputs: Sequence[Variable],
                    parameters: Sequence[Variable] = (), parameter_values: Sequence[float] = (),
-                   sample_time: float, description: str = "", code_name: str = "") -> FmuSystem:
-    """A discrete-time :class:`FmuSystem`: ``step(t, x, u, p) -> (x_next, y, ...)`` every ``sample_time`` s.
+                   sample_time: float, description: str = "", code_name: str = "") -> System:
+    """A discrete-time system: ``step(t, x, u, p) -> (x_next, y, ...)`` every ``sample_time`` s.
 
     Extra outputs of ``step`` after ``y`` are ignored. The sizes of ``step``'s inputs and outputs
-    must match the variable tables (checked, like everything else, by :class:`FmuSystem`).
+    must match the variable tables (checked, like everything else, by :class:`System`).
     """
     return FmuSystem(
         name=name, description=description, sampled=True, states=tuple(states),
         inputs=tuple(inputs), outputs=tuple(outputs), parameters=tuple(parameters),
         parameter_values=tuple(float(v) for v in parameter_values), dynamics=step,
         output=None, sample_time=sample_time, code_name=code_name)
-
-
-def _layout_variables(layout, kind: str, values) -> tuple[Variable, ...]:
-    """One scalar Variable per element of a diagram layout (names ``block.port[.label|[i]]``)."""
-    out = []
-    for slot in layout:
-        for i in range(slot.width):
-            k = slot.start + i
-            unit = slot.units[i] if i < len(slot.units) else ""
-            value = float(values[k]) if values is not None else 0.0
-            out.append(Variable(name=slot.component_name(i), kind=kind, index=k, unit=unit,
-                                description=slot.description, start=value, value=value))
-    return tuple(out)
 
 
 def _recorded_variables(flat) -> tuple[list[Variable], list[int]]:
@@ -218,57 +142,54 @@ def _recorded_variables(flat) -> tuple[list[Variable], list[int]]:
     return variables, columns
 
 
-def system_from_diagram(diagram) -> FmuSystem:
-    """The sampled :class:`FmuSystem` of a :class:`toolkit.diagram.Diagram` or its FlatDiagram.
+def system_from_diagram(diagram) -> System:
+    """The sampled system an FMU of a :class:`toolkit.diagram.Diagram` (or FlatDiagram) shows.
 
     One FMU sample is one ``step``: states, external inputs (Inports) and parameters keep the
-    diagram's names and units. Its outputs are the Outports, then the recorded signals
-    (:meth:`toolkit.diagram.Diagram.record`), each with the unit and description of its port;
-    the value after a step to ``t_k`` is the signal at ``t_k``, as a run records it. A diagram
-    with neither gets a :class:`ToolkitWarning`: its FMU shows an importer nothing.
+    diagram's names and units (:func:`toolkit.system.as_system`). Its outputs are the Outports,
+    then the recorded signals (:meth:`toolkit.diagram.Diagram.record`), each with the unit and
+    description of its port; the value after a step to ``t_k`` is the signal at ``t_k``, as a
+    run records it. A diagram with neither gets a :class:`ToolkitWarning`: its FMU shows an
+    importer nothing.
     """
     from toolkit.diagram import Diagram, FlatDiagram
 
     flat = diagram.flatten() if isinstance(diagram, Diagram) else diagram
     if not isinstance(flat, FlatDiagram):
         raise FmiError(f"expected a Diagram or FlatDiagram, got {type(diagram).__name__}")
-    params = _layout_variables(flat.params, "parameter", flat.p0)
-    outputs = list(_layout_variables(flat.outputs, "output", None))
+    system = diagram_system(flat)
+    outputs = list(system.outputs)
     recorded, columns = _recorded_variables(flat)
     outputs += [replace(v, index=len(outputs) + i) for i, v in enumerate(recorded)]
     if not outputs:
         warnings.warn(f"diagram {flat.name} has no Outports and records no signals, so its FMU "
                       "has no outputs; add Outport blocks or name signals with "
                       "diagram.record(name, 'block.port')", ToolkitWarning, stacklevel=3)
-    step = flat.step
-    if columns:
-        # Outports, then the recorded columns of the step's third output (the diagram's signals).
-        t, x, u, p = (ca.SX.sym("t"), ca.SX.sym("x", flat.nx), ca.SX.sym("u", flat.nu),
-                      ca.SX.sym("p", flat.n_params))
-        x_next, y, signals = flat.step(t, x, u, p)
-        step = ca.Function(f"{flat.c_name}_with_recorded", [t, x, u, p],
-                           [x_next, ca.vertcat(y, signals[columns])], ["t", "x", "u", "p"],
-                           ["x_next", "y"])
-    # The step already has the runtime's argument order (t, x, u, p).
-    return sampled_system(
-        flat.name, step, states=_layout_variables(flat.states, "state", flat.x0),
-        inputs=_layout_variables(flat.inputs, "input", flat.u0), outputs=outputs,
-        parameters=params, parameter_values=[v.value for v in params],
-        sample_time=flat.sample_time, description=flat.description, code_name=flat.c_name)
+    if not columns:
+        return system
+    # Outports, then the recorded columns of the step's third output (the diagram's signals).
+    t, x, u, p = (ca.SX.sym("t"), ca.SX.sym("x", flat.nx), ca.SX.sym("u", flat.nu),
+                  ca.SX.sym("p", flat.n_params))
+    x_next, y, signals = flat.step(t, x, u, p)
+    step = ca.Function(f"{flat.c_name}_with_recorded", [t, x, u, p],
+                       [x_next, ca.vertcat(y, signals[columns])], ["t", "x", "u", "p"],
+                       ["x_next", "y"])
+    return replace(system, outputs=variable_axis("output", outputs), dynamics=step, signals=None)
 
 
-def as_system(source) -> FmuSystem:
-    """An :class:`FmuSystem` from a FinalizedModel, Diagram or FlatDiagram (or an FmuSystem)."""
-    if isinstance(source, FmuSystem):
-        return source
-    if isinstance(source, FinalizedModel):
-        return system_from_model(source)
+def fmu_system(source) -> System:
+    """The system an FMU of ``source`` is built from: a FinalizedModel's, a Diagram's or a
+    FlatDiagram's with its recorded signals as outputs (:func:`system_from_diagram`), or a
+    :class:`~toolkit.system.System` as it is."""
     from toolkit.diagram import Diagram, FlatDiagram
 
     if isinstance(source, (Diagram, FlatDiagram)):
         return system_from_diagram(source)
-    raise FmiError(f"cannot build an FMU from a {type(source).__name__}: give a FinalizedModel "
-                   "(Model(...).finalize()), a Diagram or a FlatDiagram")
+    return _as_system(source, error=FmiError, purpose="build an FMU from")
+
+
+#: The former name of :func:`fmu_system`.
+as_system = fmu_system
 
 
 # ---------------------------------------------------------------------------------- description
