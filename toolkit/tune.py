@@ -50,7 +50,7 @@ from toolkit.errors import SensitivityError, ToolkitError
 from toolkit.names import did_you_mean
 from toolkit.parameters import key_line, read_toml
 from toolkit.sensitivity import (MODES, Metric, Run, RunDerivatives, nonsmooth_operations,
-                                 package_run, parse_metric, select_parameters)
+                                 parse_metric, select_parameters)
 
 _TOP = ("description", "diagram", "experiments", "duration", "parameters", "objective",
         "constraint", "solver")
@@ -219,7 +219,12 @@ def load_spec(path: Path | str) -> TuneSpec:
 def build_runs(spec: TuneSpec, note=None) -> list[tuple[str, Run, Diagram | FlatDiagram]]:
     """``(experiment name, Run, diagram)`` of every experiment of ``spec`` (one run named after
     the diagram when it lists none); relative files are relative to the spec's folder. A
-    model runs alone (see :func:`toolkit.sensitivity.package_run`; ``note`` hears how, once)."""
+    model runs alone (see :func:`toolkit.commands.sensitivity.package_run`; ``note`` hears how,
+    once)."""
+    # The spec names its diagram: resolved by the command layer's resolver, the one place that
+    # turns names into objects (until every command shares one resolve()).
+    from toolkit.commands.sensitivity import package_run
+
     base = spec.path.parent if spec.path is not None else None
     try:
         return [package_run(spec.diagram, name, spec.duration, base, note if i == 0 else None)

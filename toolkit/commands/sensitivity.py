@@ -51,6 +51,37 @@ def apply_values(run, path: Path):
     return run.with_parameters(run.flat.params.vector(run.p, values))
 
 
+def package_run(diagram: str, experiment: str | None = None, duration: float | None = None,
+                base=None, note=None):
+    """``(label, Run, diagram)`` of a registered diagram (``NAME``, ``PACKAGE:NAME`` or
+    ``FILE.py:FACTORY``) for ``experiment`` (one of the package's, or a ``.toml`` file; None:
+    the diagram's default), ``duration`` [s] overriding the experiment's. Relative files are
+    taken relative to the folder ``base`` when given. A model runs alone in its open-loop
+    diagram (:meth:`toolkit.packages.Found.runnable`); ``note(text)`` is then told how that
+    diagram names the model's parameters and signals. The names are resolved here; the run
+    is made of the objects by :func:`toolkit.sensitivity.experiment_run`."""
+    from toolkit.experiment import load_experiment
+    from toolkit.packages import find_runnable
+    from toolkit.sensitivity import experiment_run
+
+    head, sep, tail = diagram.rpartition(":")
+    if sep and head.endswith(".py") and base is not None and not Path(head).is_absolute():
+        diagram = f"{Path(base) / head}:{tail}"
+    found = find_runnable(diagram)
+    if found.kind == "model" and note is not None:
+        note(found.model_note())
+    if experiment is None:
+        exp = None
+    elif experiment.endswith(".toml"):
+        file = Path(experiment)
+        exp = load_experiment(file if base is None or file.is_absolute() else Path(base) / file)
+    else:
+        exp = found.package.experiment(experiment)
+    built = found.runnable(exp)
+    label, run = experiment_run(built, exp, duration, owner=f"{found.kind} {found.name!r}")
+    return label, run, built
+
+
 def _note(text: str) -> None:
     import sys
 
@@ -63,7 +94,8 @@ def _safe(text: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``toolkit sensitivity`` with parsed ``args``."""
-    from toolkit.sensitivity import package_run, sensitivity
+    from toolkit.diagram import Diagram
+    from toolkit.sensitivity import sensitivity
 
     if args.out is not None:
         writable_dir(args.out, SensitivityError)
@@ -76,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
     if args.values is not None:
         sim = apply_values(sim, args.values)
     result = sensitivity(sim, args.metric, params, mode=args.mode, progress=not args.no_progress,
-                         diagram=diagram if hasattr(diagram, "blocks") else None)
+                         diagram=diagram if isinstance(diagram, Diagram) else None)
     texts = [result.table(i) for i in range(len(result.metrics))]
     texts.append(result.smoothness_text())
     text = "\n\n".join(texts)

@@ -38,7 +38,8 @@ error) or a smoothed stand-in for a non-smooth one (``pnorm`` and ``softpeak`` f
 ``softmax``/``softmin`` for ``max``/``min``, ``iae`` with ``eps``).
 
 The package, one job per module: :mod:`~toolkit.sensitivity.metrics` (what a metric is and its
-seed), :mod:`~toolkit.sensitivity.run` (the run and the chosen parameters),
+seed), :mod:`~toolkit.sensitivity.run` (the run of a diagram object and the chosen parameters;
+names are resolved by the command, :mod:`toolkit.commands.sensitivity`),
 :mod:`~toolkit.sensitivity.driver` (the generated C loops and their binding),
 :mod:`~toolkit.sensitivity.engine` (the passes and the mode), :mod:`~toolkit.sensitivity.result`
 (the result and :func:`sensitivity`), :mod:`~toolkit.sensitivity.smoothness` (where the
@@ -49,10 +50,10 @@ from toolkit.sensitivity.engine import (CHUNK, FORWARD_BLOCK, MEMORY_BUDGET, MOD
                                         RunDerivatives, choose_mode)
 from toolkit.sensitivity.metrics import KINDS, Metric, parse_metric
 from toolkit.sensitivity.result import Sensitivity, sensitivity
-from toolkit.sensitivity.run import Run, Selection, package_run, select_parameters
+from toolkit.sensitivity.run import Run, Selection, experiment_run, select_parameters
 from toolkit.sensitivity.smoothness import NONSMOOTH_OPS, nonsmooth_operations
 
-__all__ = ["Metric", "KINDS", "parse_metric", "Run", "package_run", "Selection",
+__all__ = ["Metric", "KINDS", "parse_metric", "Run", "experiment_run", "Selection",
            "select_parameters",
            "RunDerivatives", "Sensitivity", "sensitivity", "choose_mode", "Counts",
            "nonsmooth_operations", "MEMORY_BUDGET", "FORWARD_BLOCK", "MODES"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Sequence
 
 import numpy as np
@@ -11,6 +12,7 @@ from toolkit.diagram import Diagram, FlatDiagram
 from toolkit.errors import SensitivityError, SimulationError
 from toolkit.names import did_you_mean
 from toolkit.simulate import step_count
+from toolkit.system import System, as_system
 
 
 @dataclass(frozen=True, eq=False)
@@ -32,22 +34,26 @@ class Run:
            name: str = "") -> "Run":
         """A run of ``flat`` for ``n_steps`` samples or ``duration`` [s]; ``x0``, ``p``: full
         vectors or ``{name: value}`` overrides; ``u``: a constant vector or (n, nu) rows."""
-        if isinstance(flat, Diagram):
-            flat = flat.flatten()
-        if not isinstance(flat, FlatDiagram):
-            raise SensitivityError(f"a run needs a Diagram or FlatDiagram, got "
-                                   f"{type(flat).__name__}")
+        system = _sampled_diagram(flat)
+        flat = system.source
         n = step_count(flat.sample_time, n_steps, duration, error=SensitivityError)
         if u is None:
-            rows = np.tile(flat.u0, (n, 1))
+            rows = np.tile(system.inputs.default, (n, 1))
         else:
             v = np.asarray(u, dtype=float)
             rows = np.tile(v.ravel(), (n, 1)) if v.size == flat.nu and v.ndim <= 1 else v
             if rows.shape != (n, flat.nu):
                 raise SensitivityError(f"u: give {flat.nu} value(s) or ({n}, {flat.nu}) rows, "
                                        f"got shape {v.shape}")
-        return cls(flat, n, flat.initial_state(x0), flat.parameter_vector(p),
-                   np.ascontiguousarray(rows, dtype=float), float(t0), name or flat.name)
+        x0, p = (axis.vector(values, system.owner, SensitivityError)
+                 for axis, values in ((system.states, x0), (system.parameters, p)))
+        return cls(flat, n, x0, p, np.ascontiguousarray(rows, dtype=float), float(t0),
+                   name or flat.name)
+
+    @cached_property
+    def system(self) -> System:
+        """The diagram run, as a :class:`~toolkit.system.System`."""
+        return as_system(self.flat)
 
     @property
     def time(self) -> np.ndarray:
@@ -60,40 +66,30 @@ class Run:
                    self.t0, self.name)
 
 
-def package_run(diagram: str, experiment: str | None = None, duration: float | None = None,
-                base=None, note=None) -> tuple[str, Run, Diagram | FlatDiagram]:
-    """``(label, Run, diagram)`` of a registered diagram (``NAME``, ``PACKAGE:NAME`` or
-    ``FILE.py:FACTORY``) for ``experiment`` (one of the package's, or a ``.toml`` file; None:
-    the diagram's default), ``duration`` [s] overriding the experiment's. Relative files are
-    taken relative to the folder ``base`` when given. A model runs alone in its open-loop
-    diagram (:meth:`toolkit.packages.Found.runnable`); ``note(text)`` is then told how that
-    diagram names the model's parameters and signals."""
-    from pathlib import Path
+def _sampled_diagram(target) -> System:
+    """The System of a Diagram or FlatDiagram; anything else is refused in one line."""
+    system = as_system(target, error=SensitivityError, purpose="run")
+    if not isinstance(system.source, FlatDiagram):
+        why = "is continuous" if not system.sampled else "is not a diagram (no block signals)"
+        raise SensitivityError(f"{system.owner} {why}: a run needs a sampled diagram (a "
+                               "Diagram or FlatDiagram); run a model in its open-loop diagram "
+                               "(toolkit.open_loop.open_loop_diagram)")
+    return system
 
-    from toolkit.experiment import load_experiment
-    from toolkit.packages import find_runnable
 
-    head, sep, tail = diagram.rpartition(":")
-    if sep and head.endswith(".py") and base is not None and not Path(head).is_absolute():
-        diagram = f"{Path(base) / head}:{tail}"
-    found = find_runnable(diagram)
-    if found.kind == "model" and note is not None:
-        note(found.model_note())
-    if experiment is None:
-        exp = None
-    elif experiment.endswith(".toml"):
-        file = Path(experiment)
-        exp = load_experiment(file if base is None or file.is_absolute() else Path(base) / file)
-    else:
-        exp = found.package.experiment(experiment)
-    built = found.runnable(exp)
-    flat = built if isinstance(built, FlatDiagram) else built.flatten()
-    duration = duration if duration is not None else getattr(exp, "duration", None)
+def experiment_run(target: Diagram | FlatDiagram, experiment=None,
+                   duration: float | None = None, *, owner: str | None = None
+                   ) -> tuple[str, Run]:
+    """``(label, Run)`` of ``target``, the diagram built for ``experiment`` (None: without
+    one), for ``duration`` [s] (default: the experiment's). The label is the experiment's name,
+    else the diagram's; ``owner`` names the target in messages (default: the diagram)."""
+    system = _sampled_diagram(target)
+    duration = duration if duration is not None else getattr(experiment, "duration", None)
     if duration is None:
-        raise SensitivityError(f"{found.kind} {found.name!r} runs without an experiment: give "
-                               "its duration in seconds")
-    label = getattr(exp, "name", None) or flat.name
-    return label, Run.of(flat, duration=duration, name=label), built
+        raise SensitivityError(f"{owner or system.owner} runs without an experiment: give its "
+                               "duration in seconds")
+    label = getattr(experiment, "name", None) or system.name
+    return label, Run.of(system.source, duration=duration, name=label)
 
 
 # ----------------------------------------------------------------------- parameter selection
@@ -125,17 +121,14 @@ def select_parameters(flat: FlatDiagram, names: Sequence[str]) -> Selection:
         names = [names]
     if not names:
         raise SensitivityError("no parameters chosen; give block.param names, e.g. --params k.k")
-    comp, units, index = flat.params.component_names(), [], []
-    unit_of = [u for slot in flat.params for u in
-               (slot.units if len(slot.units) == slot.width
-                else (slot.units or ("",)) * slot.width)]
+    axis = as_system(flat).parameters
+    comp, unit_of, units, index = axis.names, axis.units, [], []
     chosen: list[str] = []
     for name in names:
         name = str(name).strip()
-        try:
-            _, a, b = flat.params.locate(name)
-        except SimulationError:
-            raise _not_a_parameter(flat, name) from None
+        if not axis.knows(name):
+            raise _not_a_parameter(flat, name)
+        a, b = axis.locate(name)
         for i in range(a, b):
             if i in index:
                 raise SensitivityError(f"parameter {comp[i]!r} is chosen twice; name it once")
