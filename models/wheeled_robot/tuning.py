@@ -60,7 +60,7 @@ CACHE_FORMAT = "toolkit.WheeledRobotTuning/1"
 _MODEL_SOURCES = ("blocks.py", "body.py", "elman.py", "fig1.py", "force_field.py", "fuzzy.py",
                   "kinematics.py", "metrics.py", "path.py", "plant.py", "scenario.py",
                   "signals.py")
-_TOOLKIT_SOURCES = ("sensitivity.py", "tune.py", "simulate.py", "codegen.py", "diagram.py",
+_TOOLKIT_SOURCES = ("system.py", "tune.py", "simulate.py", "codegen.py", "diagram.py",
                     "diagram_calls.py", "layout.py", "metrics.py", "model.py", "parameters.py")
 
 
@@ -132,6 +132,7 @@ def cache_key(spec: TuneSpec) -> str:
     files += sorted((package / "params").glob("*.toml"))
     base = Path(toolkit.__file__).parent
     files += [base / name for name in _TOOLKIT_SOURCES] + sorted((base / "blocks").glob("*.py"))
+    files += sorted((base / "sensitivity").glob("*.py"))
     for file in files:
         h.update(file.name.encode())
         h.update(file.read_bytes())
