@@ -19,7 +19,8 @@ from toolkit.blocks import (Constant, Gain, Integrator, PlantBlock, Saturation, 
 from toolkit.codegen import compile_loop, load_loop
 from toolkit.diagram import Diagram
 from toolkit.errors import CodegenError, SensitivityError
-from toolkit.sensitivity import Run, RunDerivatives, _compile
+from toolkit.sensitivity import Run, RunDerivatives
+from toolkit.sensitivity.driver import _compile
 from toolkit.simulation import compile_step, driver_source, simulate
 
 
