@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from toolkit.errors import FmiError
-from toolkit.fmi import cosim
+from toolkit.fmi import container
 
 ROOT = Path(__file__).resolve().parents[1]
 PROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["project"]
@@ -84,4 +84,4 @@ def test_the_test_extra_holds_every_optional_feature():
 def test_a_missing_container_extra_is_named(monkeypatch):
     monkeypatch.setitem(sys.modules, "fmu_manipulation_toolbox", None)   # import fails
     with pytest.raises(FmiError, match=r"pip install 'toolkit\[container\]'"):
-        cosim._fmucontainer_command()
+        container._fmucontainer_command()
