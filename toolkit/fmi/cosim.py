@@ -16,10 +16,12 @@ from __future__ import annotations
 from toolkit.fmi.container import ContainerBuild, pack_container
 from toolkit.fmi.fmpy_run import simulate_with_fmpy
 from toolkit.fmi.fmu_participant import FmuParticipant
-from toolkit.fmi.master import DEFAULT_CHUNK, ORDERING, compare_results, cosimulate, evaluation_order
-from toolkit.fmi.participants import DiagramParticipant, Participant, SampledSource
+from toolkit.fmi.master import (DEFAULT_CHUNK, ORDERING, CosimSettings, compare_results, cosimulate,
+                                evaluation_order, stop_line)
+from toolkit.fmi.participants import DiagramParticipant, Participant, SampledSource, StopRequest
 
 
 __all__ = ["Participant", "FmuParticipant", "DiagramParticipant", "SampledSource",
            "cosimulate", "evaluation_order", "compare_results", "pack_container",
-           "ContainerBuild", "simulate_with_fmpy", "ORDERING", "DEFAULT_CHUNK"]
+           "ContainerBuild", "simulate_with_fmpy", "ORDERING", "DEFAULT_CHUNK", "CosimSettings",
+           "StopRequest", "stop_line"]

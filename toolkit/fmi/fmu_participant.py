@@ -14,8 +14,8 @@ from typing import Mapping
 import numpy as np
 
 from toolkit.errors import FmiError
-from toolkit.fmi.participants import (_REAL_TYPES, Participant, _check_participant_name, _components,
-                                      _finite_value)
+from toolkit.fmi.participants import (_REAL_TYPES, Participant, StopRequest,
+                                      _check_participant_name, _components, _finite_value)
 from toolkit.names import did_you_mean
 from toolkit.paths import build_dir
 from toolkit.result import SignalInfo
@@ -37,13 +37,21 @@ def _validated(path: Path, name: str) -> None:
                        "[[participant]], or toolkit cosim FILE.fmu --no-validate, runs it anyway)")
 
 
+#: FMI types of the integer variables that can be recorded (not exchanged).
+_INTEGER_TYPES = ("Integer", "Int32")
+
+
 class FmuParticipant(Participant):
     """A Co-Simulation FMU (FMI 2.0 or 3.0) stepped through fmpy's low-level API.
 
     ``start`` sets variables by name before initialization (parameters, states that are
     ``initial="exact"``, inputs, ``fixed_step`` ...). The master exchanges Real (FMI 2.0) /
     Float64 (FMI 3.0) scalars: inputs and outputs of other types are listed in
-    :attr:`unexchanged` and refused when connected. ``feedthrough`` overrides the model
+    :attr:`unexchanged` and refused when connected; Integer (FMI 2.0) / Int32 (FMI 3.0)
+    variables can be recorded. A request to terminate (FMI 2.0: ``fmi2DoStep`` returns
+    ``fmi2Discard`` and ``fmi2GetBooleanStatus(fmi2Terminated)`` is true; FMI 3.0: the
+    ``terminateSimulation`` out-argument of ``fmi3DoStep``) raises
+    :class:`~toolkit.fmi.participants.StopRequest` at the FMU's last successful time. ``feedthrough`` overrides the model
     structure only where the FMU declares no output dependencies (False: its outputs depend on
     its state alone); ``validate`` runs fmpy's validator on the FMU first (for FMUs of other
     tools). The FMU's log messages are collected and quoted in the error raised when a call
@@ -93,7 +101,9 @@ class FmuParticipant(Participant):
             var = self._variable(key, "start value for")
             self.start[var.name] = _finite_value(
                 f"participant {name!r}: start value of {key!r}", value)
-        self._observed: list[int] = []
+        self._observed: list[int] = []      # value references of the recorded variables
+        self._observed_keys: list[tuple[bool, int]] = []   # (integer?, value reference) of each
+        self._observed_integers: list[int] = []            # positions of the integer ones
         self._fmu = None
         self._unzip: Path | None = None
         self._messages: list[str] = []
@@ -140,15 +150,20 @@ class FmuParticipant(Participant):
 
     def locate(self, ref) -> tuple[np.ndarray, SignalInfo]:
         # Time is the result's own axis; some tools give it a value reference they refuse.
-        real = [n for n, v in self.variables.items()
-                if v.type in _REAL_TYPES and v.causality != "independent"]
-        names = self._names_of(ref, real, "variable")
+        # Integer variables are recorded (as numbers), not exchanged.
+        known = [n for n, v in self.variables.items()
+                 if v.type in _REAL_TYPES + _INTEGER_TYPES and v.causality != "independent"]
+        names = self._names_of(ref, known, "variable")
         cols = []
         for n in names:
-            vr = self.variables[n].valueReference
-            if vr not in self._observed:
-                self._observed.append(vr)
-            cols.append(self._observed.index(vr))
+            var = self.variables[n]
+            key = (var.type in _INTEGER_TYPES, var.valueReference)
+            if key not in self._observed_keys:
+                self._observed_keys.append(key)
+                if key[0]:
+                    self._observed_integers.append(len(self._observed))
+                self._observed.append(var.valueReference)
+            cols.append(self._observed_keys.index(key))
         units = tuple(self.variables[n].unit or "" for n in names)
         label = ref if isinstance(ref, str) else ",".join(names)
         description = (self.variables[names[0]].description or "") if len(names) == 1 else ""
@@ -165,7 +180,7 @@ class FmuParticipant(Participant):
     def _call(self, what: str, fn, *args, **kwargs):
         try:
             return fn(*args, **kwargs)
-        except FmiError:
+        except (FmiError, StopRequest):
             raise
         except Exception as exc:  # fmpy: FMICallException; ctypes: OSError
             why = "; ".join(self._messages) or str(exc)
@@ -259,17 +274,53 @@ class FmuParticipant(Participant):
     def observe(self) -> np.ndarray:
         if not self._observed:
             return np.zeros(0)
-        return np.asarray(self._call("reading recorded variables", self._get, self._observed),
-                          float)
+        if not self._observed_integers:
+            return np.asarray(self._call("reading recorded variables", self._get,
+                                         self._observed), float)
+        values = np.empty(len(self._observed))
+        integer = np.zeros(len(self._observed), dtype=bool)
+        integer[self._observed_integers] = True
+        for mask, get in ((~integer, self._get), (integer, self._get_integer)):
+            if mask.any():
+                vrs = [vr for vr, m in zip(self._observed, mask) if m]
+                values[mask] = self._call("reading recorded variables", get, vrs)
+        return values
+
+    def _get_integer(self, vrs: list[int]) -> list[int]:
+        fmu = self._fmu
+        return fmu.getInteger(vrs) if self.model_description.fmiMajorVersion == 2 \
+            else fmu.getInt32(vrs)
 
     def step(self, t: float, step_size: float) -> None:
+        if self.model_description.fmiMajorVersion == 2:
+            self._call(f"doStep from t = {t:.9g} s", self._do_step2, t, step_size)
+            return
         result = self._call(f"doStep from t = {t:.9g} s", self._fmu.doStep, t, step_size)
-        if self.model_description.fmiMajorVersion == 3 and result is not None:
+        if result is not None:
             _, terminate, early_return, last = result
-            if terminate or early_return:
+            if terminate:
+                raise StopRequest(self.name, last, f"{self.path.name}: fmi3DoStep from "
+                                  f"t = {t:.9g} s returned terminateSimulation = true")
+            if early_return:
                 raise FmiError(f"participant {self.name!r}: fmi3DoStep from t = {t:.9g} s "
-                               f"{'asked to terminate' if terminate else 'returned early'} at "
-                               f"{last:.9g} s; this master takes fixed steps only")
+                               f"returned early at {last:.9g} s; this master takes fixed steps "
+                               "only")
+
+    def _do_step2(self, t: float, step_size: float) -> None:
+        """fmi2DoStep; a discard with fmi2Terminated true is the FMU's request to terminate."""
+        from fmpy.fmi1 import FMICallException
+        from fmpy.fmi2 import fmi2Discard, fmi2LastSuccessfulTime, fmi2Terminated
+
+        try:
+            self._fmu.doStep(t, step_size)
+        except FMICallException as exc:
+            if exc.status != fmi2Discard or not self._fmu.getBooleanStatus(fmi2Terminated):
+                raise
+            last = self._fmu.getRealStatus(fmi2LastSuccessfulTime)
+            self._messages.clear()
+            raise StopRequest(self.name, last, f"{self.path.name}: fmi2DoStep from "
+                              f"t = {t:.9g} s returned fmi2Discard with fmi2Terminated = "
+                              "true") from None
 
     def close(self) -> None:
         fmu, self._fmu = self._fmu, None

@@ -6,7 +6,7 @@
     # a Co-Simulation FMU steps itself; a Model Exchange-only FMU gets this master's RK4
 
 :func:`open_fmu` picks the interface: Co-Simulation when the FMU has it (its own solver steps it,
-:class:`toolkit.fmi.cosim.FmuParticipant`), else Model Exchange (:class:`ModelExchangeParticipant`),
+:class:`toolkit.fmi.fmu_participant.FmuParticipant`), else Model Exchange (:class:`ModelExchangeParticipant`),
 or the one ``interface`` names.
 
 **How a Model Exchange FMU is stepped.** Over each macro step [t_k, t_k + H] the inputs are held
@@ -28,10 +28,26 @@ Outputs at t_k are read with the states x_k and the inputs of t_k set. Start val
 continuous states are set after initialization with ``fmiSetContinuousStates`` (so they work
 whatever ``initial`` the FMU declares for them); every other start value before initialization.
 
-Events: the master takes fixed steps and does not locate events. An FMU that asks for event mode
-after a step (``completedIntegratorStep``), whose event indicators change sign within a macro
-step, or that schedules a time event inside the run is stopped with an :class:`FmiError` naming
-the time: its result would be wrong, not slightly off.
+**Events** (as fmpy's Model Exchange loop and FMI 2.0 sec. 3.2 / FMI 3.0 sec. 3.2 describe).
+After every RK4 (sub)step the event indicators z are read; when one leaves its domain (z > 0 or
+z <= 0) the first crossing inside the step is located by root finding on the re-integrated
+step: one RK4 step of trial length θ from the step's start, θ by the Illinois variant of
+regula falsi on the crossing indicator (with a bisection every fourth trial), to two units in
+the last place of the time. The states there (on the crossed side) are set and the FMU enters
+event mode. A time event (``nextEventTime``) inside a substep ends the integration exactly at
+that time; one within 1e-12 (relative) of the substep's end is taken at the end. A step event
+(``completedIntegratorStep`` asking for event mode) is handled at the end of its step. In event
+mode the discrete states are updated (``fmi2NewDiscreteStates`` / ``fmi3UpdateDiscreteStates``)
+until they settle, at most :data:`MAX_EVENT_ITERATIONS` times (more: an :class:`FmiError`
+saying they chatter), the continuous states re-read if the FMU changed them, and the
+integration goes on from the event to the end of the substep (the substep grid is kept). More
+than :data:`MAX_EVENTS_PER_STEP` events in one macro step stop the run with an
+:class:`FmiError` (chattering or Zeno behaviour), never a hang. A request to terminate (from the
+event update or ``completedIntegratorStep``) raises
+:class:`~toolkit.fmi.participants.StopRequest`: the master ends the run there. The events of a
+run are in :attr:`ModelExchangeParticipant.events` and the result's metadata. An FMU without
+event indicators and time events (every FMU the toolkit exports) is stepped exactly as before:
+the same RK4 operations on the same values.
 """
 
 from __future__ import annotations
@@ -44,18 +60,32 @@ from typing import Mapping
 import numpy as np
 
 from toolkit.errors import FmiError
-from toolkit.fmi.cosim import FmuParticipant
+from toolkit.fmi.fmu_participant import FmuParticipant
+from toolkit.fmi.participants import StopRequest
 from toolkit.names import did_you_mean
 
 #: Interfaces a foreign FMU can be stepped through, as the connection file spells them.
 INTERFACES = ("auto", "CS", "ME")
+#: Width of the bracket a state event's time is located to, in units in the last place of
+#: the time: two (about 4e-16 s near t = 1 s, 3e-14 s near t = 100 s).
+EVENT_TIME_ULPS = 2
+#: A time event this close to a substep's end (relative, at least 1 s) is taken at that end.
+TIME_EVENT_SLACK = 1e-12
+#: Discrete-state iterations at one event instant before the master calls it chattering.
+MAX_EVENT_ITERATIONS = 100
+#: Events within one macro step before the master calls it chattering or Zeno behaviour.
+MAX_EVENTS_PER_STEP = 1000
+#: Trial steps of the root finder per state event (it needs about 10; a bound, not a setting).
+MAX_LOCATE_ITERATIONS = 200
 
 
 class ModelExchangeParticipant(FmuParticipant):
-    """A Model Exchange FMU (FMI 2.0 or 3.0) integrated by this master's fixed-step RK4.
+    """A Model Exchange FMU (FMI 2.0 or 3.0) integrated by this master's fixed-step RK4, with
+    state, time and step events (module docstring).
 
-    ``substeps`` RK4 steps per macro step (module docstring); ``start``, ``feedthrough`` and
-    ``validate`` as for :class:`~toolkit.fmi.cosim.FmuParticipant`.
+    ``substeps`` RK4 steps per macro step; ``start``, ``feedthrough`` and ``validate`` as for
+    :class:`~toolkit.fmi.fmu_participant.FmuParticipant`. :attr:`events` lists the
+    ``(time [s], kind)`` of the events of the run so far.
     """
 
     kind = "fmu-me"
@@ -92,37 +122,51 @@ class ModelExchangeParticipant(FmuParticipant):
     def _pointer(a: np.ndarray):
         return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
 
-    def _event_update(self, when: str) -> None:
-        """Discrete-state iteration (after initialization); a time event in the run refuses."""
+    def _event_iteration(self, when: str) -> bool:
+        """Update the discrete states until they settle (at most :data:`MAX_EVENT_ITERATIONS`
+        rounds) and note the next time event; True if the continuous states changed.
+
+        Raises :class:`StopRequest` when the FMU asks to terminate, :class:`FmiError` when
+        the discrete states keep changing (chattering)."""
         v2 = self.model_description.fmiMajorVersion == 2
         update = self._fmu.newDiscreteStates if v2 else self._fmu.updateDiscreteStates
         call = "fmi2NewDiscreteStates" if v2 else "fmi3UpdateDiscreteStates"
-        for _ in range(100):
+        changed = False
+        for _ in range(MAX_EVENT_ITERATIONS):
             # Both return (again, terminate, nominals changed, values changed, next event
             # time defined, next event time).
-            again, terminate, _, _, next_defined, next_time = self._call(
+            again, terminate, _, values_changed, next_defined, next_time = self._call(
                 f"{call} {when}", update)
+            changed = changed or bool(values_changed)
+            self._next_event = float(next_time) if next_defined else None
             if terminate:
-                raise FmiError(f"participant {self.name!r}: the FMU asked to terminate {when}")
+                raise StopRequest(self.name, self._t, f"{self.path.name}: {call} returned "
+                                  "terminateSimulation = true")
             if not again:
-                break
-        if next_defined and next_time < self._t_end:
-            raise FmiError(f"participant {self.name!r}: {self.path.name} schedules a time event "
-                           f"at t = {next_time:.9g} s; this fixed-step master does not handle "
-                           "events (use a Co-Simulation FMU or a tool with an event solver)")
+                return changed
+        raise FmiError(f"participant {self.name!r}: the discrete states of {self.path.name} "
+                       f"did not settle in {MAX_EVENT_ITERATIONS} event iterations {when} "
+                       "(chattering); check the FMU's event logic")
 
     def open(self, t0: float, t_end: float) -> None:
         self._t_end = t_end
+        self._next_event = None
+        self.events = []
         super().open(t0, t_end)
-        self._event_update("after initialization")
+        self._t = t0
+        try:
+            self._event_iteration("after initialization")
+        except StopRequest:
+            raise FmiError(f"participant {self.name!r}: the FMU asked to terminate after "
+                           "initialization") from None
         self._call("enterContinuousTimeMode", self._fmu.enterContinuousTimeMode)
-        self._call("getContinuousStates", self._fmu.getContinuousStates,
-                   self._pointer(self._x), self.nx)
+        if self.nx:   # an FMU without states may refuse the call (FMI 3.0 Reference FMUs do)
+            self._call("getContinuousStates", self._fmu.getContinuousStates,
+                       self._pointer(self._x), self.nx)
         names = list(self.state_names)
         for key, value in self.start.items():
             if key in names:
                 self._x[names.index(key)] = value
-        self._t = t0
         self._apply(t0, self._x)
         self._z = self._indicators()
 
@@ -141,6 +185,16 @@ class ModelExchangeParticipant(FmuParticipant):
                    self.nx)
         return self._dx.copy()
 
+    def _rk4(self, tau: float, x: np.ndarray, h: float) -> np.ndarray:
+        """One classic RK4 step of length ``h`` [s] from (``tau``, ``x``)."""
+        if not self.nx:
+            return x
+        k1 = self._rhs(tau, x)
+        k2 = self._rhs(tau + h / 2, x + (h / 2) * k1)
+        k3 = self._rhs(tau + h / 2, x + (h / 2) * k2)
+        k4 = self._rhs(tau + h, x + h * k3)
+        return x + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
+
     def _indicators(self) -> np.ndarray:
         if not self.n_indicators:
             return self._z
@@ -149,39 +203,130 @@ class ModelExchangeParticipant(FmuParticipant):
                    self.n_indicators)
         return z
 
+    def _indicators_at(self, t: float, x: np.ndarray) -> np.ndarray:
+        self._apply(t, x)
+        return self._indicators()
+
+    @staticmethod
+    def _crossed(before: np.ndarray, after: np.ndarray) -> np.ndarray:
+        """Indicators that left their domain (z > 0 or z <= 0) between the two vectors."""
+        return np.flatnonzero((before > 0) != (after > 0))
+
+    def _locate(self, a: float, x: np.ndarray, z: np.ndarray, length: float,
+                x_end: np.ndarray, z_end: np.ndarray) -> tuple[float, np.ndarray]:
+        """The first state event in (a, a + length]: its time (to :data:`EVENT_TIME_ULPS` units
+        in the last place) and the states there, on the side where the indicator has crossed.
+
+        The step from ``a`` is re-integrated with RK4 to each trial length θ; θ is found by
+        the Illinois variant of regula falsi on the crossing indicator, with bisection where it
+        does not shrink the bracket fast enough."""
+        lo, hi = 0.0, length
+        z_lo, x_hi, z_hi = z, x_end, z_end
+        j = int(self._crossed(z, z_end)[0])
+        w_lo = w_hi = 1.0   # Illinois weights of the bracket's ends
+        side = 0
+        width = EVENT_TIME_ULPS * float(np.spacing(max(abs(a) + length, 1.0)))
+        for i in range(MAX_LOCATE_ITERATIONS):
+            if hi - lo <= width:
+                break
+            f_lo, f_hi = w_lo * z_lo[j], w_hi * z_hi[j]
+            theta = (lo + hi) / 2
+            if i % 4 != 3 and f_hi != f_lo:   # every fourth trial bisects
+                guess = hi - f_hi * (hi - lo) / (f_hi - f_lo)
+                if lo + width / 4 < guess < hi - width / 4:
+                    theta = guess
+            if not lo < theta < hi:
+                break   # no double left between the ends
+            x_t = self._rk4(a, x, theta)
+            z_t = self._indicators_at(a + theta, x_t)
+            crossed = self._crossed(z, z_t)
+            if crossed.size:
+                hi, x_hi, z_hi = theta, x_t, z_t
+                if j not in crossed:
+                    j, w_lo, w_hi, side = int(crossed[0]), 1.0, 1.0, 0
+                    continue
+                w_hi = 1.0
+                w_lo = w_lo / 2 if side == 1 else 1.0
+                side = 1
+            else:
+                lo, z_lo = theta, z_t
+                w_lo = 1.0
+                w_hi = w_hi / 2 if side == -1 else 1.0
+                side = -1
+        return a + hi, x_hi
+
+    def _event(self, t: float, x: np.ndarray, kind: str) -> tuple[np.ndarray, np.ndarray]:
+        """Event mode at ``t`` with states ``x``: the discrete states settle, the continuous
+        ones are re-read if the FMU changed them; returns (states, indicators) after it."""
+        self._t = t
+        self._apply(t, x)
+        self._call(f"enterEventMode at t = {t:.9g} s", self._fmu.enterEventMode)
+        self.events.append((t, kind))
+        changed = self._event_iteration(f"at t = {t:.9g} s ({kind} event)")
+        self._call("enterContinuousTimeMode", self._fmu.enterContinuousTimeMode)
+        if changed and self.nx:
+            x = np.zeros(self.nx)
+            self._call("getContinuousStates", self._fmu.getContinuousStates, self._pointer(x),
+                       self.nx)
+        return x, self._indicators()
+
+    def _segment(self, a: float, x: np.ndarray, z: np.ndarray, length: float, end: float
+                 ) -> tuple[float, np.ndarray, np.ndarray, bool]:
+        """Integrate from ``a`` over ``length`` [s] towards the substep's ``end``, stopping at
+        the first event; returns (time reached, states, indicators, substep finished)."""
+        te = self._next_event
+        slack = TIME_EVENT_SLACK * max(1.0, abs(end))
+        timed = te is not None and te <= end + slack
+        if timed and te < end - slack:
+            b = max(te, a)   # a time event inside the substep: stop there
+            length = b - a
+        else:
+            b = end   # no time event, or one at the substep's end
+        x1 = self._rk4(a, x, length) if length > 0 else x
+        z1 = self._indicators_at(b, x1)
+        if self.n_indicators and self._crossed(z, z1).size:
+            ts, xs = self._locate(a, x, z, length, x1, z1)
+            xs, zs = self._event(ts, xs, "state")
+            return ts, xs, zs, False
+        enter, terminate = self._call("completedIntegratorStep",
+                                      self._fmu.completedIntegratorStep)
+        if terminate:
+            self._t = b
+            raise StopRequest(self.name, b, f"{self.path.name}: completedIntegratorStep at "
+                              f"t = {b:.9g} s returned terminateSimulation = true")
+        if timed or enter:
+            x1, z1 = self._event(b, x1, "time" if timed else "step")
+        return b, x1, z1, b == end
+
     def step(self, t: float, step_size: float) -> None:
+        """RK4 in ``substeps`` steps of h = H / substeps; an event splits the substep it falls
+        in (module docstring): state events located by root finding, time events hit."""
         h = step_size / self.substeps
-        x = self._x
+        t_next = t + step_size
+        x, z = self._x, self._z
+        before = len(self.events)
         for i in range(self.substeps):
             tau = t + i * h
-            k1 = self._rhs(tau, x)
-            k2 = self._rhs(tau + h / 2, x + (h / 2) * k1)
-            k3 = self._rhs(tau + h / 2, x + (h / 2) * k2)
-            k4 = self._rhs(tau + h, x + h * k3)
-            x = x + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
+            end = t_next if i == self.substeps - 1 else tau + h
+            a, length = tau, h
+            while True:
+                a, x, z, finished = self._segment(a, x, z, length, end)
+                if finished:
+                    break
+                if len(self.events) - before > MAX_EVENTS_PER_STEP:
+                    raise FmiError(f"participant {self.name!r}: more than "
+                                   f"{MAX_EVENTS_PER_STEP} events between t = {t:.9g} s and "
+                                   f"{t_next:.9g} s (chattering or Zeno behaviour); the last "
+                                   f"at t = {a:.17g} s")
+                length = end - a
         bad = np.flatnonzero(~np.isfinite(x))
         if bad.size:
             raise FmiError(f"participant {self.name!r}: state {self.state_names[bad[0]]} became "
                            f"{x[bad[0]]} in the step from t = {t:.9g} s; check the inputs and "
                            "start values")
-        t_next = t + step_size
         self._x = x
         self._t = t_next
         self._apply(t_next, x)
-        enter, terminate = self._call("completedIntegratorStep",
-                                      self._fmu.completedIntegratorStep)
-        if enter or terminate:
-            raise FmiError(f"participant {self.name!r}: {self.path.name} "
-                           f"{'asked to terminate' if terminate else 'asked for event mode'} "
-                           f"after the step to t = {t_next:.9g} s; this fixed-step master does "
-                           "not handle events")
-        z = self._indicators()
-        crossed = np.flatnonzero(np.sign(z) != np.sign(self._z))
-        if crossed.size:
-            raise FmiError(f"participant {self.name!r}: event indicator {crossed[0]} of "
-                           f"{self.path.name} changed sign between t = {t:.9g} s and "
-                           f"{t_next:.9g} s (a state event); this fixed-step master does not "
-                           "locate events")
         self._z = z
 
     def describe(self) -> dict:

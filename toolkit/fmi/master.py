@@ -14,7 +14,8 @@
 
 Participants are Co-Simulation FMUs of FMI 2.0 or 3.0 (:class:`FmuParticipant`: fmpy's
 ``FMU2Slave`` / ``FMU3Slave``, values set and read by value reference), Model Exchange FMUs
-integrated by this master's RK4 (:class:`toolkit.fmi.foreign.ModelExchangeParticipant`; FMUs of
+integrated by this master's RK4 with their state, time and step events located inside the macro
+step (:class:`toolkit.fmi.foreign.ModelExchangeParticipant`; FMUs of
 other tools are opened with :func:`toolkit.fmi.foreign.open_fmu`, wired by a connection file:
 :mod:`toolkit.fmi.connections`), sampled diagrams
 evaluated in process (:class:`DiagramParticipant`: the flattened step, compiled to C) and tables
@@ -36,7 +37,10 @@ accumulated, exactly as the toolkit's simulator and fmucontainer compute it):
 3. **Step.** Every participant advances from t_k to t_k+1 with those inputs: an in-process
    sampled participant commits x_k+1 = f(t_k, x_k, u_k) (computed in step 1 or 2, with the same
    inputs), an FMU does ``doStep(t_k, H)``; the plant FMU integrates with its inputs held at
-   their t_k values (zero-order hold).
+   their t_k values (zero-order hold). A participant that asks to terminate on the way
+   (:class:`~toolkit.fmi.participants.StopRequest`) ends the run: the others finish the step,
+   the outputs at t_k+1 are sampled once more when the request came exactly there, and the
+   result says who stopped it and when (``metadata["terminated"]``).
 
 Why this *is* the monolithic simulation, not an approximation of it: one sample of
 :mod:`toolkit.diagram` evaluates every block output at t_k in dependency order (the plant's
@@ -60,13 +64,13 @@ any Co-Simulation FMU with fmpy's own driver, returning a SimResult.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
 from toolkit.errors import FmiError
-from toolkit.fmi.participants import Participant, _finite_value
+from toolkit.fmi.participants import TIME_TOLERANCE, Participant, StopRequest, _finite_value
 from toolkit.names import did_you_mean
 from toolkit.result import SignalInfo, SimResult
 
@@ -177,54 +181,47 @@ def _macro_steps(step_size: float, n_steps, duration) -> int:
                       run_name="a co-simulation")
 
 
-def cosimulate(participants: Sequence[Participant], connections: Sequence[tuple[str, str]] = (),
-               *, step_size: float, n_steps: int | None = None, duration: float | None = None,
-               t0: float = 0.0,
-               record: Mapping[str, tuple[str, str | Sequence[str]]] | None = None,
-               progress: bool | Callable[[int, int], None] = True,
-               on_chunk: Callable[[SimResult], None] | None = None, chunk: int | None = None,
-               metadata: Mapping | None = None, name: str = "co-simulation") -> SimResult:
-    """Co-simulate ``participants`` wired by ``connections`` with macro steps of ``step_size`` s.
+@dataclass(frozen=True)
+class CosimSettings:
+    """How :func:`cosimulate` runs: macro step ``step_size`` [s]; ``n_steps`` or ``duration`` [s]
+    (a whole number of steps) from ``t0`` [s]; what to ``record``; ``progress``, ``on_chunk``
+    every ``chunk`` samples, result ``metadata`` and the run's ``name`` (see :func:`cosimulate`)."""
 
-    ``connections`` are pairs ``("source.output", "target.input")``. Give ``n_steps`` or
-    ``duration`` [s] (a whole number of steps); time starts at ``t0`` [s]. ``record`` maps a
-    result signal name to ``(participant, ref)``: a variable name, a list of names or a prefix of
-    structured names (FMUs, tables), an Outport or signal reference (diagrams); default: every
-    output of every participant as ``"participant.output"``. ``progress`` is True (status line
-    on stderr), False or ``fn(done, total)``; ``on_chunk(part)`` receives every ``chunk``
-    (default 250) new samples. Ctrl-C stops after the current step and returns the samples so
-    far (``metadata["interrupted"]``). The ordering of a step is the module docstring's.
+    step_size: float
+    n_steps: int | None = None
+    duration: float | None = None
+    t0: float = 0.0
+    record: Mapping[str, tuple[str, str | Sequence[str]]] | None = None
+    progress: bool | Callable[[int, int], None] = True
+    on_chunk: Callable[[SimResult], None] | None = None
+    chunk: int | None = None
+    metadata: Mapping | None = None
+    name: str = "co-simulation"
 
-    Raises :class:`FmiError` for bad wiring, an algebraic loop, or a failed participant (with
-    ``.partial_result``, the samples before the failure).
-    """
-    from toolkit.progress import InterruptFlag, Progress
 
-    participants = list(participants)
-    if not participants:
-        raise FmiError("cosimulate: no participants given")
-    names = [p.name for p in participants]
-    dup = sorted({n for n in names if names.count(n) > 1})
-    if dup:
-        raise FmiError(f"participant names must be unique; {', '.join(dup)} appear twice")
-    step_size = _finite_value("step_size", step_size)
-    t0 = _finite_value("t0", t0)
-    if step_size <= 0:
-        raise FmiError(f"step_size must be a positive number of seconds, got {step_size!r}")
-    n = _macro_steps(step_size, n_steps, duration)
-    if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer))
-                              or chunk < 1):
-        raise FmiError(f"chunk must be a positive number of samples, got {chunk!r}")
-    chunk = int(chunk or DEFAULT_CHUNK)
-    for p in participants:
-        p.check_step(step_size)
-    wires = _wires(participants, connections)
-    order = evaluation_order(participants, wires)
-    # Feedthrough participants get their inputs before their outputs are read (step 1); the
-    # others once every output of t_k is known (step 2).
-    early = {i: [w for w in wires if w.dst == i] for i in order if participants[i].feedthrough}
-    late = [w for w in wires if w.dst not in early]
+def _settings(settings: CosimSettings | None, options: dict) -> CosimSettings:
+    """``settings``, or one made of the keyword ``options`` (the keyword form of the call)."""
+    if settings is not None:
+        if options:
+            raise FmiError(f"cosimulate: give a CosimSettings or keywords, not both (got "
+                           f"{', '.join(sorted(options))} besides the settings)")
+        if not isinstance(settings, CosimSettings):
+            raise FmiError(f"cosimulate: settings must be a CosimSettings, got "
+                           f"{type(settings).__name__}")
+        return settings
+    known = [f.name for f in fields(CosimSettings)]
+    unknown = sorted(set(options) - set(known))
+    if unknown:
+        raise FmiError(f"cosimulate: unknown setting {unknown[0]!r}"
+                       + did_you_mean(unknown[0], known) + f"; the settings are {', '.join(known)}")
+    if "step_size" not in options:
+        raise FmiError("cosimulate: give step_size, the macro step [s]")
+    return CosimSettings(**options)
 
+
+def _recording(participants: Sequence[Participant], record) -> tuple[list, list[SignalInfo]]:
+    """``[(participant index, columns of its observation)]`` and the SignalInfo of every
+    recorded signal (``record`` as :func:`cosimulate` takes it)."""
     by_name = {p.name: i for i, p in enumerate(participants)}
     if record is None:
         record = {f"{p.name}.{o}": (p.name, o) for p in participants for o in p.outputs}
@@ -241,12 +238,75 @@ def cosimulate(participants: Sequence[Participant], connections: Sequence[tuple[
         cols, info = participants[by_name[pname]].locate(ref)
         columns.append((by_name[pname], cols))
         infos.append(SignalInfo(signal, info.components, info.units, info.description))
+    return columns, infos
+
+
+def stop_line(stop: StopRequest, step_size: float, t0: float, done: int) -> str:
+    """One line: which participant ended the run, when, and where the results end."""
+    last = t0 + (done - 1) * step_size if done else t0
+    return (f"stopped: {stop}; the results end at t = {last:.9g} s ({done} sample"
+            f"{'s' if done != 1 else ''})")
+
+
+def cosimulate(participants: Sequence[Participant], connections: Sequence[tuple[str, str]] = (),
+               settings: CosimSettings | None = None, **options) -> SimResult:
+    """Co-simulate ``participants`` wired by ``connections`` as ``settings`` say.
+
+    ``settings`` is a :class:`CosimSettings`; its fields may be given as keywords instead
+    (``cosimulate(ps, wires, step_size=1e-3, duration=2.0)``). ``connections`` are pairs
+    ``("source.output", "target.input")``. ``record`` maps a result signal name to
+    ``(participant, ref)``: a variable name, a list of names or a prefix of structured names
+    (FMUs, tables), an Outport or signal reference (diagrams); default: every output of every
+    participant as ``"participant.output"``. ``progress`` is True (status line on stderr), False
+    or ``fn(done, total)``; ``on_chunk(part)`` receives every ``chunk`` (default 250) new
+    samples. Ctrl-C stops after the current step and returns the samples so far
+    (``metadata["interrupted"]``). The ordering of a step is the module docstring's.
+
+    A participant that asks to terminate (an FMU's request, :class:`StopRequest`) ends the run:
+    the result holds the samples up to that time (the sample at the end of the macro step too
+    when the request came exactly there) and ``metadata["terminated"]`` says who asked, when
+    and why (:func:`stop_line` makes it one line). Events located by Model Exchange
+    participants are listed in ``metadata["cosimulation"]["events"]``.
+
+    Raises :class:`FmiError` for bad wiring, an algebraic loop, or a failed participant (with
+    ``.partial_result``, the samples before the failure).
+    """
+    s = _settings(settings, options)
+    from toolkit.progress import InterruptFlag, Progress
+
+    participants = list(participants)
+    if not participants:
+        raise FmiError("cosimulate: no participants given")
+    names = [p.name for p in participants]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise FmiError(f"participant names must be unique; {', '.join(dup)} appear twice")
+    step_size = _finite_value("step_size", s.step_size)
+    t0 = _finite_value("t0", s.t0)
+    if step_size <= 0:
+        raise FmiError(f"step_size must be a positive number of seconds, got {step_size!r}")
+    n = _macro_steps(step_size, s.n_steps, s.duration)
+    chunk = s.chunk
+    if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer))
+                              or chunk < 1):
+        raise FmiError(f"chunk must be a positive number of samples, got {chunk!r}")
+    chunk = int(chunk or DEFAULT_CHUNK)
+    for p in participants:
+        p.check_step(step_size)
+    wires = _wires(participants, connections)
+    order = evaluation_order(participants, wires)
+    # Feedthrough participants get their inputs before their outputs are read (step 1); the
+    # others once every output of t_k is known (step 2).
+    early = {i: [w for w in wires if w.dst == i] for i in order if participants[i].feedthrough}
+    late = [w for w in wires if w.dst not in early]
+
+    columns, infos = _recording(participants, s.record)
     widths = [info.width for info in infos]
     offsets = np.concatenate([[0], np.cumsum(widths)]).astype(int)
     rec = np.empty((n, int(offsets[-1])))
     observed = sorted({i for i, _ in columns})
     t_end = t0 + n * step_size
-    meta = dict(metadata or {})
+    meta = dict(s.metadata or {})
     meta.update({
         "engine": "cosimulation", "sample_time": step_size, "t0": float(t0), "n_steps": n,
         "cosimulation": {"master": "toolkit.fmi.cosim", "ordering": ORDERING,
@@ -260,6 +320,10 @@ def cosimulate(participants: Sequence[Participant], connections: Sequence[tuple[
         time = t0 + np.arange(a, b, dtype=float) * step_size
         data = {info.name: rec[a:b, offsets[j]:offsets[j + 1]].copy()
                 for j, info in enumerate(infos)}
+        events = {p.name: [[float(t), kind] for t, kind in p.events]
+                  for p in participants if p.events}
+        if events:
+            extra = {**extra, "cosimulation": {**meta["cosimulation"], "events": events}}
         return SimResult(time, data, {info.name: info for info in infos}, {**meta, **extra})
 
     outputs: list[np.ndarray] = [np.zeros(len(p.outputs)) for p in participants]
@@ -267,8 +331,31 @@ def cosimulate(participants: Sequence[Participant], connections: Sequence[tuple[
     def propagate(wire: _Wire) -> None:
         participants[wire.dst].set_inputs(wire.dst_inputs, outputs[wire.src][wire.src_outputs])
 
-    report = Progress(progress, name, n)
+    def sample(k: int, t: float) -> None:
+        """Steps 1 and 2 of macro step k: the outputs at t, propagated, recorded in row k."""
+        for i in order:
+            for wire in early.get(i, ()):
+                propagate(wire)
+            outputs[i] = participants[i].read(t)
+        for wire in late:
+            propagate(wire)
+        seen = {i: participants[i].observe() for i in observed}
+        for j, (i, cols) in enumerate(columns):
+            rec[k, offsets[j]:offsets[j + 1]] = seen[i][cols]
+
+    def advance(t: float) -> list[StopRequest]:
+        """Step 3: every participant from t; the requests to terminate made on the way."""
+        requests = []
+        for p in participants:
+            try:
+                p.step(t, step_size)
+            except StopRequest as request:
+                requests.append(request)
+        return requests
+
+    report = Progress(s.progress, s.name, n)
     done, interrupted, reported = 0, False, 0
+    terminated: StopRequest | None = None
     opened: list[Participant] = []
     try:
         for p in participants:
@@ -278,30 +365,34 @@ def cosimulate(participants: Sequence[Participant], connections: Sequence[tuple[
             for k in range(n):
                 t = t0 + k * step_size
                 try:
-                    for i in order:
-                        for wire in early.get(i, ()):
-                            propagate(wire)
-                        outputs[i] = participants[i].read(t)
-                    for wire in late:
-                        propagate(wire)
-                    seen = {i: participants[i].observe() for i in observed}
-                    for j, (i, cols) in enumerate(columns):
-                        rec[k, offsets[j]:offsets[j + 1]] = seen[i][cols]
-                    for p in participants:
-                        p.step(t, step_size)
+                    sample(k, t)
+                    requests = advance(t)
+                    done = k + 1
+                    if requests:
+                        terminated = min(requests, key=lambda r: r.time)
+                        t_next = t0 + (k + 1) * step_size
+                        at_end = all(abs(r.time - t_next) <= TIME_TOLERANCE * max(
+                            step_size, abs(t_next)) for r in requests)
+                        if at_end and k + 1 < n:
+                            sample(k + 1, t_next)
+                            done = k + 2
                 except FmiError as exc:
                     done = k
                     report(done, final=True, note="  (stopped: a participant failed)")
-                    err = FmiError(f"{name}, macro step {k} (t = {t:.9g} s): {exc}")
+                    err = FmiError(f"{s.name}, macro step {k} (t = {t:.9g} s): {exc}")
                     err.partial_result = result(0, k, {"interrupted": False,
                                                        "n_steps_done": k})
                     raise err from None
-                done = k + 1
-                if done - reported >= chunk or done == n or stop.set:
-                    if on_chunk is not None:
-                        on_chunk(result(reported, done, {}))
+                if done - reported >= chunk or done == n or stop.set or terminated:
+                    if s.on_chunk is not None:
+                        s.on_chunk(result(reported, done, {}))
                     reported = done
-                    report(done, final=done == n)
+                    if terminated is None:
+                        report(done, final=done == n)
+                if terminated is not None:
+                    report(done, final=True, note=f"  (stopped: {terminated.participant} asked "
+                                                  "to terminate)")
+                    break
                 if stop.set and done < n:
                     interrupted = True
                     report(done, final=True, note="  (interrupted)")
@@ -309,7 +400,12 @@ def cosimulate(participants: Sequence[Participant], connections: Sequence[tuple[
     finally:
         for p in reversed(opened):
             p.close()
-    return result(0, done, {"interrupted": interrupted, "n_steps_done": done})
+    extra = {"interrupted": interrupted, "n_steps_done": done}
+    if terminated is not None:
+        extra["terminated"] = {"participant": terminated.participant,
+                               "time": float(terminated.time), "reason": terminated.reason,
+                               "line": stop_line(terminated, step_size, t0, done)}
+    return result(0, done, extra)
 
 
 def compare_results(a: SimResult, b: SimResult, signals: Sequence[str] | None = None
@@ -332,4 +428,4 @@ def compare_results(a: SimResult, b: SimResult, signals: Sequence[str] | None = 
     return out
 
 
-__all__ = ["cosimulate", "evaluation_order", "compare_results", "ORDERING", "DEFAULT_CHUNK"]
+__all__ = ["cosimulate", "CosimSettings", "stop_line", "evaluation_order", "compare_results", "ORDERING", "DEFAULT_CHUNK"]

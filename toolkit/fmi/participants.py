@@ -38,6 +38,22 @@ def _finite_value(where: str, value) -> float:
 
 
 
+class StopRequest(Exception):
+    """Raised by :meth:`Participant.step` when the participant asks to end the run (an FMU's
+    request to terminate): ``participant`` (its name) asked at ``time`` [s] because of
+    ``reason``. The master ends the run there with the results so far; it is not an error."""
+
+    def __init__(self, participant: str, time: float, reason: str):
+        super().__init__(participant, time, reason)
+        self.participant = participant
+        self.time = float(time)
+        self.reason = reason
+
+    def __str__(self) -> str:
+        return (f"participant {self.participant!r} asked to terminate the run at "
+                f"t = {self.time:.9g} s ({self.reason})")
+
+
 # ------------------------------------------------------------------------------- participants
 class Participant(abc.ABC):
     """What the master needs of a participant (subclasses implement it).
@@ -53,6 +69,8 @@ class Participant(abc.ABC):
     inputs: tuple[str, ...] = ()
     outputs: tuple[str, ...] = ()
     feedthrough: bool = False
+    #: ``(time [s], kind)`` of the events located in the run so far ("state", "time", "step").
+    events: Sequence[tuple[float, str]] = ()
 
     @abc.abstractmethod
     def locate(self, ref) -> tuple[np.ndarray, SignalInfo]:
@@ -78,7 +96,8 @@ class Participant(abc.ABC):
 
     @abc.abstractmethod
     def step(self, t: float, step_size: float) -> None:
-        """Advance from ``t`` to ``t + step_size`` [s] with the inputs held."""
+        """Advance from ``t`` to ``t + step_size`` [s] with the inputs held (raise
+        :class:`StopRequest` when the participant asks to end the run on the way)."""
 
     def close(self) -> None:
         """Release everything :meth:`open` acquired (must not raise)."""
@@ -295,4 +314,4 @@ class DiagramParticipant(Participant):
                 "states": self.flat.nx}
 
 
-__all__ = ["Participant", "SampledSource", "DiagramParticipant", "TIME_TOLERANCE"]
+__all__ = ["Participant", "StopRequest", "SampledSource", "DiagramParticipant", "TIME_TOLERANCE"]
