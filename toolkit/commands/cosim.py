@@ -126,6 +126,9 @@ def run_setup(args: argparse.Namespace, kind: str) -> int:
     with files:   # the run's files are published together, or the old set stays whole
         master = record_run(args, files, lambda on_chunk: run_master(
             opened, progress=not args.no_progress, on_chunk=on_chunk))
+        terminated = master.metadata.get("terminated")
+        if terminated is not None:
+            print(terminated["line"], flush=True)
         # The container runs before anything is written: a failure there leaves no files.
         _run_container(args, setup, opened, master, stem)
         written = publish_run(files, master)
@@ -138,8 +141,13 @@ def _run_container(args, setup, opened, master: SimResult, stem: Path) -> None:
     (or why it does not run)."""
     from toolkit.fmi.connections import container_obstacle, open_setup, run_container
 
+    terminated = master.metadata.get("terminated")
     if args.no_container:
         print("fmucontainer: skipped (--no-container)")
+    elif terminated is not None:
+        print(f"fmucontainer: not run: participant {terminated['participant']!r} ended the run "
+              f"at t = {terminated['time']:.9g} s, which a container reports as a failed step; "
+              "the master's result stands alone")
     elif (why := container_obstacle(opened)) is not None:
         print(f"fmucontainer: not run: {why}; the master's result stands alone")
     else:
