@@ -64,6 +64,7 @@ def test_bouncing_ball_model_exchange_locates_the_bounces_and_matches_fmpy(versi
     events = res.metadata["cosimulation"]["events"]["ball"]
     times = np.array([t for t, kind in events])
     exact = np.array(bounce_times())
+    assert res.metadata["cosimulation"]["event_counts"] == {"ball": len(exact)}
     assert [kind for _, kind in events] == ["state"] * len(exact)
     rel = np.max(np.abs(times - exact) / exact)
     print(f"FMI {version}: {len(times)} bounces, max relative error {rel:.2g} against the "

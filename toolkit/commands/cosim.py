@@ -14,7 +14,9 @@ fmucontainer container (each diagram exported as an FMU) and simulated with fmpy
 largest difference of every signal between the two is printed. A setup fmucontainer cannot run
 with the master's ordering (a Model Exchange FMU, a foreign FMU with feedthrough) says why and
 runs in the master only; ``--no-container`` skips it. Writes ``<out>/<file>_cosim.npz`` and
-``.csv`` (the master's run), default ``<out>`` = ``build/runs``.
+``.csv`` (the master's run), default ``<out>`` = ``build/runs``. A participant that asks to
+terminate (the Reference FMUs' Stair at 9 s) ends the run there: one line says which one and
+when, the results so far are written, and the container is not run.
 
 **A package's own spelling** (anything else): a package may answer to names of its own
 (``ModelPackage.commands["cosim"]``), with options of its own, and runs them itself; the

@@ -81,6 +81,8 @@ ORDERING = ("per macro step t_k -> t_k+1: outputs at t_k in feedthrough order (i
             "signals recorded, then every participant stepped from t_k with inputs held")
 #: Samples per chunk handed to ``on_chunk`` and the progress line (default).
 DEFAULT_CHUNK = 250
+#: Events per participant listed in a result's metadata (the first ones; all are counted).
+EVENTS_IN_METADATA = 1000
 
 # ------------------------------------------------------------------------------------ master
 @dataclass(frozen=True)
@@ -266,7 +268,8 @@ def cosimulate(participants: Sequence[Participant], connections: Sequence[tuple[
     the result holds the samples up to that time (the sample at the end of the macro step too
     when the request came exactly there) and ``metadata["terminated"]`` says who asked, when
     and why (:func:`stop_line` makes it one line). Events located by Model Exchange
-    participants are listed in ``metadata["cosimulation"]["events"]``.
+    participants are listed in ``metadata["cosimulation"]["events"]`` (the first
+    :data:`EVENTS_IN_METADATA` of each, as ``[time, kind]``; ``"event_counts"`` counts them all).
 
     Raises :class:`FmiError` for bad wiring, an algebraic loop, or a failed participant (with
     ``.partial_result``, the samples before the failure).
@@ -320,10 +323,12 @@ def cosimulate(participants: Sequence[Participant], connections: Sequence[tuple[
         time = t0 + np.arange(a, b, dtype=float) * step_size
         data = {info.name: rec[a:b, offsets[j]:offsets[j + 1]].copy()
                 for j, info in enumerate(infos)}
-        events = {p.name: [[float(t), kind] for t, kind in p.events]
+        events = {p.name: [[float(t), kind] for t, kind in p.events[:EVENTS_IN_METADATA]]
                   for p in participants if p.events}
         if events:
-            extra = {**extra, "cosimulation": {**meta["cosimulation"], "events": events}}
+            counts = {p.name: len(p.events) for p in participants if p.events}
+            extra = {**extra, "cosimulation": {**meta["cosimulation"], "events": events,
+                                               "event_counts": counts}}
         return SimResult(time, data, {info.name: info for info in infos}, {**meta, **extra})
 
     outputs: list[np.ndarray] = [np.zeros(len(p.outputs)) for p in participants]
