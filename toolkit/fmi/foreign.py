@@ -149,7 +149,6 @@ class ModelExchangeParticipant(FmuParticipant):
                        "(chattering); check the FMU's event logic")
 
     def open(self, t0: float, t_end: float) -> None:
-        self._t_end = t_end
         self._next_event = None
         self.events = []
         super().open(t0, t_end)
