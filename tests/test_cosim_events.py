@@ -219,3 +219,19 @@ def test_settings_object_and_keywords_run_the_same():
         run(stepsize=0.5, n_steps=4)
     with pytest.raises(FmiError, match="give step_size"):
         run(n_steps=4)
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+def test_bouncing_ball_co_simulation_handles_its_events_itself_as_under_fmpy(version):
+    """A Co-Simulation FMU locates its events inside doStep: the master's run is fmpy's."""
+    from toolkit.fmi.cosim import simulate_with_fmpy
+
+    ball = open_fmu("ball", fmu(version, "BouncingBall"), interface="CS")
+    res = cosimulate([ball], step_size=0.01, duration=3.0, progress=False,
+                     record={"h": ("ball", "h"), "v": ("ball", "v")})
+    ref = simulate_with_fmpy(fmu(version, "BouncingBall"), step_size=0.01, duration=3.0,
+                             outputs=["h", "v"])
+    assert "terminated" not in res.metadata and "events" not in res.metadata["cosimulation"]
+    for name in ("h", "v"):
+        np.testing.assert_array_equal(res[name][:, 0], ref[name][:len(res), 0])
+    assert res["v"][:, 0].max() > 2.0 > res["v"][-1, 0]    # it bounced and came to rest
