@@ -235,3 +235,19 @@ def test_bouncing_ball_co_simulation_handles_its_events_itself_as_under_fmpy(ver
     for name in ("h", "v"):
         np.testing.assert_array_equal(res[name][:, 0], ref[name][:len(res), 0])
     assert res["v"][:, 0].max() > 2.0 > res["v"][-1, 0]    # it bounced and came to rest
+
+
+def test_a_discard_without_a_request_to_terminate_is_still_a_failure():
+    """fmi2Discard alone (fmi2Terminated false) is a failed step, with the results before it."""
+    stair = open_fmu("stair", fmu(2, "Stair"), interface="CS")
+    open_instance = stair.open
+
+    def open_refusing_the_status(t0, t_end):
+        open_instance(t0, t_end)
+        stair._fmu.getBooleanStatus = lambda kind: False
+    stair.open = open_refusing_the_status
+    with pytest.raises(FmiError, match=r"macro step 44 \(t = 8\.8 s\).*fmi2DoStep failed with "
+                                       r"status 2 \(discard\)") as caught:
+        cosimulate([stair], step_size=0.2, duration=10.0, progress=False,
+                   record={"counter": ("stair", "counter")})
+    assert len(caught.value.partial_result) == 44

@@ -313,14 +313,28 @@ class FmuParticipant(Participant):
 
         try:
             self._fmu.doStep(t, step_size)
+            return
         except FMICallException as exc:
-            if exc.status != fmi2Discard or not self._fmu.getBooleanStatus(fmi2Terminated):
-                raise
-            last = self._fmu.getRealStatus(fmi2LastSuccessfulTime)
-            self._messages.clear()
-            raise StopRequest(self.name, last, f"{self.path.name}: fmi2DoStep from "
-                              f"t = {t:.9g} s returned fmi2Discard with fmi2Terminated = "
-                              "true") from None
+            failed = exc
+        said = list(self._messages)   # why the step failed, not what the status query logs
+        if failed.status != fmi2Discard or not self._status(fmi2Terminated, False):
+            self._messages[:] = said
+            raise failed
+        # Where the FMU stopped (the step's start if it cannot say: the results end there).
+        last = self._status(fmi2LastSuccessfulTime, t)
+        self._messages.clear()
+        raise StopRequest(self.name, last, f"{self.path.name}: fmi2DoStep from t = {t:.9g} s "
+                          "returned fmi2Discard with fmi2Terminated = true")
+
+    def _status(self, kind: int, default):
+        """fmi2GetBooleanStatus / fmi2GetRealStatus of ``kind``, ``default`` if the FMU refuses."""
+        from fmpy.fmi2 import fmi2Terminated
+
+        get = self._fmu.getBooleanStatus if kind == fmi2Terminated else self._fmu.getRealStatus
+        try:
+            return get(kind)
+        except Exception:  # fmpy: FMICallException; the status is optional for an FMU
+            return default
 
     def close(self) -> None:
         fmu, self._fmu = self._fmu, None
