@@ -352,8 +352,9 @@ def open_fmu(name: str, path: Path | str, *, interface: str = "auto",
              start: Mapping[str, float] | None = None, substeps: int = 1,
              feedthrough: bool | None = None, validate: bool = True) -> FmuParticipant:
     """A participant for the FMU at ``path``: Co-Simulation if it has it (``interface="auto"``),
-    else Model Exchange stepped by RK4 with ``substeps`` per macro step; or the ``interface``
-    (``"CS"`` / ``"ME"``) asked for. Foreign FMUs are checked by fmpy's validator first."""
+    else Model Exchange stepped by RK4 with ``substeps`` per macro step (its events located);
+    or the ``interface`` (``"CS"`` / ``"ME"``) asked for. Foreign FMUs are checked by fmpy's
+    validator first."""
     if interface not in INTERFACES:
         raise FmiError(f"participant {name!r}: interface {interface!r} is not one of "
                        f"{', '.join(INTERFACES)}" + did_you_mean(str(interface), INTERFACES))
