@@ -1,0 +1,222 @@
+"""The schema layer: key positions of TOML texts and the declarative field tables."""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from toolkit.errors import ScenarioError
+from toolkit.schema import (Array, Field, Positions, SchemaError, Table, describe, field_path,
+                            load, read)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+TRICKY = '''\
+title = "a [table] = and # not a comment"
+"quoted key" = 1
+dotted.key.here = 2          # comment [x]
+multi = """
+[not_a_table]
+x = 1
+"""
+literal = 'C:\\path'
+list = [
+  1,   # one
+  [2, 3],
+  { a = 4, "b.c" = { d = 5 } },
+]
+
+[plain]
+k = 'it''s'
+
+[[aot]]
+name = "first"
+[aot.sub]
+v = 1
+[[aot.inner]]
+w = 2
+[[aot.inner]]
+w = 3
+
+[[aot]]
+name = "second"
+inline = { x = 1, y = [1, 2] }
+'''
+
+
+def test_positions_cover_tables_arrays_of_tables_dotted_and_inline_keys():
+    pos = Positions(TRICKY)
+    lines = TRICKY.splitlines()
+
+    def at(text: str) -> int:
+        return next(i for i, line in enumerate(lines, 1) if line.startswith(text))
+
+    assert pos.exact(("title",)) == 1
+    assert pos.exact(("quoted key",)) == 2
+    assert pos.exact(("dotted", "key", "here")) == 3 and pos.exact(("dotted",)) == 3
+    assert pos.exact(("multi",)) == 4
+    assert pos.exact(("literal",)) == at("literal")
+    assert pos.exact(("list", 0)) == at("  1,")
+    assert pos.exact(("list", 1, 1)) == at("  [2, 3]")
+    assert pos.exact(("list", 2, "b.c", "d")) == at("  { a = 4")
+    assert pos.exact(("not_a_table",)) is None and pos.exact(("x",)) is None
+    assert pos.exact(("plain", "k")) == at("k = ")
+    first, second = [i for i, line in enumerate(lines, 1) if line == "[[aot]]"]
+    assert pos.exact(("aot", 0)) == first and pos.exact(("aot", 1)) == second
+    assert pos.exact(("aot", 1, "name")) == second + 1
+    assert pos.exact(("aot", 0, "sub", "v")) == at("v = 1")
+    assert pos.exact(("aot", 0, "inner", 1, "w")) == at("w = 3")
+    assert pos.exact(("aot", 1, "inline", "y", 1)) == at("inline =")
+    # a key without a line of its own falls back to its nearest ancestor
+    assert pos.line(("aot", 1, "missing")) == second
+    assert pos.line(("nothing",)) is None
+
+
+def _leaves(data, path=()):
+    if isinstance(data, dict):
+        for k, v in data.items():
+            yield path + (k,)
+            yield from _leaves(v, path + (k,))
+    elif isinstance(data, list):
+        for i, v in enumerate(data):
+            yield path + (i,)
+            yield from _leaves(v, path + (i,))
+
+
+@pytest.mark.parametrize("path", sorted(
+    str(p.relative_to(ROOT)) for folder in ("models", "tests", "toolkit")
+    for p in (ROOT / folder).rglob("*.toml")))
+def test_every_key_of_every_shipped_toml_has_its_line(path):
+    text = (ROOT / path).read_text(encoding="utf-8")
+    pos = Positions(text)
+    lines = text.splitlines()
+    for key in _leaves(tomllib.loads(text)):
+        line = pos.exact(key)
+        assert line is not None, key
+        if isinstance(key[-1], str):  # the key's own name is on its line (or its header's)
+            assert re.search(re.escape(key[-1]).replace(r"\ ", " "), lines[line - 1]) or \
+                key[-1] in lines[line - 1].replace('"', ""), (key, lines[line - 1])
+
+
+OBSTACLE = Table("[[obstacle]]", (
+    Field("x", float, required=True, unit="m"),
+    Field("y", float, required=True, unit="m"),
+    Field("radius", float, required=True, min=0.0, exclusive_min=True, unit="m"),
+))
+
+
+@dataclass(frozen=True)
+class _Run:
+    duration: float
+    mode: str
+    obstacle: list
+    gains: list
+    options: dict
+
+
+SCHEMA = Table("a test file", (
+    Field("duration", float, required=True, min=0.0, exclusive_min=True, unit="s"),
+    Field("mode", str, default="hybrid", choices=("position", "force", "hybrid")),
+    Field("obstacle", Array(OBSTACLE), default=[]),
+    Field("gains", list, items=float, length=3, default=[1.0, 2.0, 3.0]),
+    Field("options", Table("[options]", values=Field("", (float, str))), default={}),
+), make=_Run)
+
+GOOD = """\
+duration = 2
+mode = "force"
+
+[[obstacle]]
+x = 0.5
+y = 1
+radius = 0.2
+
+[[obstacle]]
+x = 1.0
+y = 2.0
+radius = 0.1
+
+[options]
+alpha = 3
+beta = "b"
+"""
+
+
+def _file(tmp_path, text: str) -> Path:
+    path = tmp_path / "f.toml"
+    path.write_text(text)
+    return path
+
+
+def test_load_gives_typed_values_with_defaults(tmp_path):
+    run = load(_file(tmp_path, GOOD), SCHEMA)
+    assert run == _Run(2.0, "force", [{"x": 0.5, "y": 1.0, "radius": 0.2},
+                                      {"x": 1.0, "y": 2.0, "radius": 0.1}],
+                       [1.0, 2.0, 3.0], {"alpha": 3.0, "beta": "b"})
+    assert isinstance(run.duration, float) and isinstance(run.obstacle[0]["y"], float)
+    assert load(_file(tmp_path, "duration = 1.0\n"), SCHEMA).mode == "hybrid"
+
+
+@pytest.mark.parametrize("old, new, line, message", [
+    ("radius = 0.1", "radus = 0.1", 12,
+     r"field 'obstacle\[1\]\.radus': unknown key in \[\[obstacle\]\] \(did you mean 'radius'\?\)"
+     r"; known keys: x, y, radius"),
+    ("radius = 0.1", "radius = -0.1", 12, r"field 'obstacle\[1\]\.radius' must be > 0 \[m\], "
+     r"got -0.1"),
+    ("y = 2.0", "y = 'up'", 11, r"field 'obstacle\[1\]\.y' must be a number \[m\], got 'up'"),
+    ("y = 2.0\n", "", 9, r"field 'obstacle\[1\]\.y' is missing: \[\[obstacle\]\] needs y = a "
+     r"number \[m\]"),
+    ('mode = "force"', 'mode = "forse"', 2, r"field 'mode' = 'forse' is not one of position, "
+     r"force, hybrid \(did you mean 'force'\?\)"),
+    ("duration = 2", "duration = inf", 1, r"field 'duration' must be a finite number \[s\]"),
+    ("duration = 2", "duration = 2\ngains = [1, 2]", 2,
+     r"field 'gains' must be a list of 3 numbers, got \[1, 2\]"),
+    ("duration = 2", "duration = 2\ngains = [1, true, 2]", 2,
+     r"field 'gains' must be a list of 3 numbers"),
+    ("beta = \"b\"", "beta = [1]", 16, r"field 'options\.beta' must be a number or a string"),
+    ("duration = 2", "duraton = 2", 1, r"field 'duraton': unknown key in a test file \(did you "
+     r"mean 'duration'\?\)"),
+])
+def test_errors_name_file_line_and_field_path(tmp_path, old, new, line, message):
+    path = _file(tmp_path, GOOD.replace(old, new, 1))
+    with pytest.raises(ScenarioError, match=rf"^{re.escape(str(path))}:{line}: {message}") as info:
+        read(path, SCHEMA, error=ScenarioError)
+    assert "\n" not in str(info.value)
+
+
+def test_missing_required_top_level_field_and_default_error_class(tmp_path):
+    path = _file(tmp_path, 'mode = "force"\n')
+    with pytest.raises(SchemaError, match=rf"^{re.escape(str(path))}: field 'duration' is "
+                       r"missing: a test file needs duration = a number \[s\]"):
+        load(path, SCHEMA)
+    with pytest.raises(SchemaError, match=r"nope.toml: file not found"):
+        load(tmp_path / "nope.toml", SCHEMA)
+    with pytest.raises(SchemaError, match=r"f.toml: malformed TOML: .*line 1"):
+        load(_file(tmp_path, "x = = 1\n"), SCHEMA)
+
+
+def test_check_hook_and_document_positions(tmp_path):
+    schema = Table("a file", (
+        Field("low", float), Field("high", float,
+                                   check=lambda v: "must be below 10" if v >= 10 else None)))
+    path = _file(tmp_path, "low = 1\n\nhigh = 12\n")
+    with pytest.raises(SchemaError, match=rf"{re.escape(str(path))}:3: field 'high' must be "
+                       r"below 10$"):
+        read(path, schema)
+    doc = read(_file(tmp_path, "low = 1\n\nhigh = 2\n"), schema)
+    assert doc.values == {"low": 1.0, "high": 2.0}
+    assert doc.where("high") == f"{path}:3" and doc.line("low") == 1
+    assert str(doc.error(("high",), "too close")) == f"{path}:3: too close"
+
+
+def test_field_path_and_docs_rows():
+    assert field_path(("random", "plant.m", "low")) == 'random."plant.m".low'
+    assert field_path(("obstacle", 2, "x")) == "obstacle[2].x"
+    rows = describe(SCHEMA)
+    assert "| `duration` | a number, > 0 | required | s |  |" in rows
+    assert any(r.startswith("| `obstacle[].radius` |") for r in rows)
+    assert any(r.startswith("| `options.NAME` | a number or a string |") for r in rows)
