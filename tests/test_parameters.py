@@ -41,20 +41,20 @@ BAD_FILES = {
         "[parameters]\nr = 0.3\nl = = 0.5\n",
         "{path}: malformed TOML: Invalid value (at line 3, column 5); fix the syntax at that line"),
     "string value": ('[parameters]\nd = "big"\n',
-                     "{path}:2: parameter 'd' must be a number, got str 'big'"),
+                     "{path}:2: field 'parameters.d' must be a number, got 'big'"),
     "bool value": ("[parameters]\nd = true\n",
-                   "{path}:2: parameter 'd' must be a number, got bool True"),
+                   "{path}:2: field 'parameters.d' must be a number, got True"),
     "list value": ("[parameters]\nd = [1, 2]\n",
-                   "{path}:2: parameter 'd' must be a number, got list [1, 2]"),
-    "not finite": ("[parameters]\nI = nan\n", "{path}:2: parameter 'I' = nan is not a finite number"),
-    "bare key": ("r = 0.3\n", "{path}:1: unknown top-level key 'r'; a parameter file has "
-                 "'description', 'model' and a [parameters] table"),
+                   "{path}:2: field 'parameters.d' must be a number, got [1, 2]"),
+    "not finite": ("[parameters]\nI = nan\n", "{path}:2: field 'parameters.I' must be a finite number, got nan"),
+    "bare key": ("r = 0.3\n", "{path}:1: field 'r': unknown key in a parameter file; known keys: "
+                 "description, model, parameters"),
     "no table": ("description = 'only words'\n",
-                 "{path}: missing [parameters] table with name = value lines"),
+                 "{path}: field 'parameters' is missing: a parameter file needs a table "
+                 "[parameters]"),
     "misspelt table": ("[paramters]\nr = 0.3\n",
-                       "{path}:1: unknown top-level key 'paramters'; a parameter file has "
-                       "'description', 'model' and a [parameters] table (did you mean "
-                       "'parameters'?)"),
+                       "{path}:1: field 'paramters': unknown key in a parameter file (did you "
+                       "mean 'parameters'?); known keys: description, model, parameters"),
     "other model": ("model = 'Pendulum'\n[parameters]\nr = 0.3\n",
                     "{path}:1: parameter file is for model 'Pendulum', not 'WheeledRobot'"),
 }

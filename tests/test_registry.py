@@ -300,16 +300,18 @@ def test_an_experiment_naming_an_unknown_name_gives_file_line_and_name(tmp_path,
 
 
 @pytest.mark.parametrize("text, message", [
-    ("durration = 1.0\n", r":1: unknown key 'durration' in an experiment \(did you mean "
-     r"'duration'\?\)"),
+    ("durration = 1.0\n", r":1: field 'durration': unknown key in an experiment \(did you "
+     r"mean 'duration'\?\)"),
     ("duration = 1.0005\nsample_time = 0.001\n", r":1: duration 1.0005 s is not a whole "
      r"number of samples of 0.001 s"),
-    ("duration = -1.0\n", r":1: duration must be positive"),
-    ("[inputs.u]\ntime = [0.0, 0.0]\nvalue = [1.0, 2.0]\n", r":1: input table 'u': times "
+    ("duration = -1.0\n", r":1: field 'duration' must be > 0 \[s\], got -1.0"),
+    ("[inputs.u]\ntime = [0.0, 0.0]\nvalue = [1.0, 2.0]\n", r":2: field 'inputs.u.time' "
      r"must increase strictly"),
     ("[inputs.u]\ntime = [0.0]\nvalue = [1.0]\ninterpolation = 'lin'\n",
-     r":1: input table 'u': interpolation 'lin' is not one of hold, linear"),
-    ("[start]\nx = 'one'\n", r":2: 'x' must be a finite number"),
+     r":4: field 'inputs.u.interpolation' = 'lin' is not one of hold, linear"),
+    ("[inputs.u]\ntime = [0.0, 1.0]\nvalue = [1.0]\n", r":1: input table 'u' needs lists "
+     r"time = \[...\] and value = \[...\] of equal, non-zero length"),
+    ("[start]\nx = 'one'\n", r":2: field 'start.x' must be a number, got 'one'"),
 ])
 def test_a_malformed_experiment_is_refused_with_file_and_line(tmp_path, text, message):
     path = _experiment(tmp_path, text)

@@ -21,13 +21,12 @@
     value = [0.0, 5.0, 0.0]      # or interpolation = "linear" between the points
     interpolation = "hold"
 
-Every error names the file, the line and the key at fault; :meth:`Experiment.check` names the
+Every error names the file, the line and the key at fault (the fields: :data:`EXPERIMENT_FILE`); :meth:`Experiment.check` names the
 model's parameters, states and inputs an experiment may use.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Mapping
@@ -37,13 +36,11 @@ import numpy as np
 
 from toolkit.errors import ExperimentError
 from toolkit.names import did_you_mean
-from toolkit.parameters import key_line, read_toml
+from toolkit.schema import Field, Positions, Table, read
 
 if TYPE_CHECKING:
     from toolkit.model import FinalizedModel
 
-_TOP = ("description", "model", "diagram", "duration", "sample_time", "parameters", "start",
-        "inputs")
 INTERPOLATIONS = ("hold", "linear")
 
 
@@ -98,9 +95,7 @@ class Experiment:
         """``file:line`` of ``key`` (in ``[table]``), or the file, for messages."""
         if self.path is None:
             return f"experiment {self.name!r}"
-        line = key_line(self.text, key, table) if key else None
-        if key and table and line is None:  # a sub-table [table.key], e.g. [inputs.F_dist]
-            line = key_line(self.text, f"{table}.{key}")
+        line = Positions(self.text).line(((table,) if table else ()) + (key,)) if key else None
         return f"{self.path}:{line}" if line else str(self.path)
 
     def _owner(self) -> str:
@@ -137,42 +132,35 @@ class Experiment:
         return int(round(self.duration / self.sample_time))
 
 
-def _number(exp_path: Path, text: str, value, key: str, table: str | None, what: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        line = key_line(text, key, table)
-        raise ExperimentError(f"{exp_path}:{line or '?'}: {key!r} must be a finite number "
-                              f"({what}), got {value!r}")
-    return float(value)
+def _increasing(times: list) -> str | None:
+    if any(b <= a for a, b in zip(times, times[1:])):
+        return f"must increase strictly, got {times}"
+    return None
 
 
-def _table(path: Path, text: str, key: str, spec: dict) -> InputTable:
-    at = f"{path}:{key_line(text, key, 'inputs') or key_line(text, 'inputs.' + key) or '?'}"
-    unknown = set(spec) - {"time", "value", "interpolation"}
-    if unknown:
-        bad = sorted(unknown)[0]
-        raise ExperimentError(f"{at}: input table {key!r} has the unknown key {bad!r}; use time, "
-                              "value and interpolation" + did_you_mean(bad, ("time", "value",
-                                                                             "interpolation")))
-    times, values = spec.get("time"), spec.get("value")
-    if not isinstance(times, list) or not isinstance(values, list) or not times \
-            or len(times) != len(values):
-        raise ExperimentError(f"{at}: input table {key!r} needs lists time = [...] and value = "
-                              "[...] of equal, non-zero length")
-    nums = []
-    for seq in (times, values):
-        for v in seq:
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ExperimentError(f"{at}: input table {key!r}: {v!r} is not a finite number")
-        nums.append(tuple(float(v) for v in seq))
-    if any(b <= a for a, b in zip(nums[0], nums[0][1:])):
-        raise ExperimentError(f"{at}: input table {key!r}: times must increase strictly, got "
-                              f"{list(nums[0])}")
-    interpolation = spec.get("interpolation", "hold")
-    if interpolation not in INTERPOLATIONS:
-        raise ExperimentError(f"{at}: input table {key!r}: interpolation {interpolation!r} is "
-                              f"not one of {', '.join(INTERPOLATIONS)}"
-                              + did_you_mean(str(interpolation), INTERPOLATIONS))
-    return InputTable(nums[0], nums[1], interpolation)
+#: An input given as points (``[inputs.NAME]``).
+INPUT_TABLE = Table("an input table", (
+    Field("time", list, items=float, required=True, unit="s", check=_increasing,
+          doc="times of the points, increasing"),
+    Field("value", list, items=float, required=True, doc="values of the points"),
+    Field("interpolation", str, default="hold", choices=INTERPOLATIONS,
+          doc="hold (from each time on) or linear (between the points)"),
+))
+#: The field table of an experiment file.
+EXPERIMENT_FILE = Table("an experiment", (
+    Field("description", str, default=""),
+    Field("model", str, doc="the package model whose names the tables use"),
+    Field("diagram", str, doc="the diagram that runs it (default: the model alone)"),
+    Field("duration", float, default=1.0, min=0.0, exclusive_min=True, unit="s"),
+    Field("sample_time", float, default=1e-3, min=0.0, exclusive_min=True, unit="s"),
+    Field("parameters", Table("[parameters]", values=Field("", float, doc="a parameter value")),
+          default={}, doc="overrides of the model's parameters"),
+    Field("start", Table("[start]", values=Field("", float, doc="a state's start value")),
+          default={}, doc="start values of the model's states"),
+    Field("inputs", Table("[inputs]", values=Field("", (float, INPUT_TABLE),
+                                                   doc="a constant or an input table")),
+          default={}, doc="model inputs"),
+))
 
 
 def load_experiment(path: Path | str, *, package: str = "", name: str | None = None
@@ -180,46 +168,25 @@ def load_experiment(path: Path | str, *, package: str = "", name: str | None = N
     """Read and check an experiment file (names are checked against a model by
     :meth:`Experiment.check`). ``name`` defaults to the file's stem."""
     path = Path(path)
-    data, text = read_toml(path, ExperimentError)
-    for key in data:
-        if key not in _TOP:
-            raise ExperimentError(f"{path}:{key_line(text, key) or '?'}: unknown key {key!r} in "
-                                  "an experiment" + did_you_mean(key, _TOP)
-                                  + f"; known keys: {', '.join(_TOP)}")
-    for key in ("description", "model", "diagram"):
-        if key in data and not isinstance(data[key], str):
-            raise ExperimentError(f"{path}:{key_line(text, key) or '?'}: {key!r} must be a "
-                                  f"string, got {data[key]!r}")
-    timing = {}
-    for key, default in (("duration", 1.0), ("sample_time", 1e-3)):
-        value = _number(path, text, data.get(key, default), key, None, "seconds")
-        if value <= 0:
-            raise ExperimentError(f"{path}:{key_line(text, key) or '?'}: {key} must be positive "
-                                  f"(seconds), got {value:g}")
-        timing[key] = value
-    ratio = timing["duration"] / timing["sample_time"]
+    doc = read(path, EXPERIMENT_FILE, error=ExperimentError)
+    data = doc.values
+    ratio = data["duration"] / data["sample_time"]
     if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio):
-        raise ExperimentError(f"{path}:{key_line(text, 'duration') or '?'}: duration "
-                              f"{timing['duration']:g} s is not a whole number of samples of "
-                              f"{timing['sample_time']:g} s")
-    tables: dict[str, dict] = {}
-    for table in ("parameters", "start", "inputs"):
-        raw = data.get(table, {})
-        if not isinstance(raw, dict):
-            raise ExperimentError(f"{path}:{key_line(text, table) or '?'}: {table!r} must be a "
-                                  f"table [{table}] of name = value lines")
-        values: dict = {}
-        for key, value in raw.items():
-            if table == "inputs" and isinstance(value, dict):
-                values[key] = _table(path, text, key, value)
-            else:
-                values[key] = _number(path, text, value, key, table,
-                                      "an input value or a table" if table == "inputs" else
-                                      f"a {table} value")
-        tables[table] = values
-    return Experiment(name or path.stem, path, data.get("description", ""), data.get("model"),
-                      data.get("diagram"), timing["duration"], timing["sample_time"],
-                      tables["parameters"], tables["start"], tables["inputs"], package, text)
+        raise doc.error(("duration",), f"duration {data['duration']:g} s is not a whole number "
+                        f"of samples of {data['sample_time']:g} s")
+    inputs: dict = {}
+    for key, value in data["inputs"].items():
+        if isinstance(value, dict):
+            if not value["time"] or len(value["time"]) != len(value["value"]):
+                raise doc.error(("inputs", key), f"input table {key!r} needs lists time = [...] "
+                                "and value = [...] of equal, non-zero length")
+            value = InputTable(tuple(value["time"]), tuple(value["value"]),
+                               value["interpolation"])
+        inputs[key] = value
+    return Experiment(name or path.stem, path, data["description"], data.get("model"),
+                      data.get("diagram"), data["duration"], data["sample_time"],
+                      data["parameters"], data["start"], inputs, package, doc.text)
 
 
-__all__ = ["Experiment", "InputTable", "load_experiment", "INTERPOLATIONS"]
+__all__ = ["Experiment", "InputTable", "load_experiment", "INTERPOLATIONS", "EXPERIMENT_FILE",
+           "INPUT_TABLE"]

@@ -418,9 +418,11 @@ class _Checker:
             if spec.name in out:
                 continue
             if spec.required:
+                kind = _describe(spec.type, spec.items, spec.length)
+                needs = kind if isinstance(spec.type, (Table, Array)) else \
+                    f"{spec.name} = {kind}" + (f" [{spec.unit}]" if spec.unit else "")
                 self.fail(path, f"field '{field_path(path + (spec.name,))}' is missing: "
-                          f"{schema.what} needs {spec.name} = {_describe(spec.type, spec.items, spec.length)}"
-                          + (f" [{spec.unit}]" if spec.unit else ""))
+                          f"{schema.what} needs {needs}")
             if spec.default is not NO_DEFAULT:
                 out[spec.name] = _copy(spec.default)
         return schema.make(**out) if schema.make else out
