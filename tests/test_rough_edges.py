@@ -210,14 +210,14 @@ radius = {r2}
 
 
 @pytest.mark.parametrize("fields, where, message", [
-    ({"y2": "1e308"}, 20, r"\[\[obstacle\]\] #2.y = 1e\+308 m is out of range"),
-    ({"y2": "-2e6"}, 20, r"\[\[obstacle\]\] #2.y = -2e\+06 m is out of range"),
-    ({"r2": "1e300"}, 21, r"\[\[obstacle\]\] #2.radius = 1e\+300 m is out of range"),
-    ({"y2": "inf"}, 20, r"\[\[obstacle\]\] #2.y must be a finite number, got inf"),
-    ({"r2": "nan"}, 21, r"\[\[obstacle\]\] #2.radius must be a finite number"),
-    ({"start_x": "1e308"}, 6, r"\[start\].x = 1e\+308 m is out of range"),
-    ({"goal_x": "1e308"}, 11, r"\[reference\].goal x = 1e\+308 m is out of range"),
-    ({"goal_x": "inf"}, 11, r"\[reference\].goal must be finite numbers"),
+    ({"y2": "1e308"}, 20, r"field 'obstacle\[1\]\.y' = 1e\+308 m is out of range"),
+    ({"y2": "-2e6"}, 20, r"field 'obstacle\[1\]\.y' = -2e\+06 m is out of range"),
+    ({"r2": "1e300"}, 21, r"field 'obstacle\[1\]\.radius' = 1e\+300 m is out of range"),
+    ({"y2": "inf"}, 20, r"field 'obstacle\[1\]\.y' must be a finite number \[m\], got inf"),
+    ({"r2": "nan"}, 21, r"field 'obstacle\[1\]\.radius' must be a finite number"),
+    ({"start_x": "1e308"}, 6, r"field 'start\.x' = 1e\+308 m is out of range"),
+    ({"goal_x": "1e308"}, 11, r"field 'reference\.goal' x = 1e\+308 m is out of range"),
+    ({"goal_x": "inf"}, 11, r"field 'reference\.goal' must be finite numbers"),
 ])
 def test_scenario_geometry_must_be_finite_and_sensible(fields, where, message, tmp_path):
     from toolkit.errors import ScenarioError

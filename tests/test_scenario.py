@@ -44,26 +44,27 @@ def test_unknown_key_names_file_line_and_suggestion(tmp_path):
     text = (SCENARIO_DIR / "E3.toml").read_text().replace("ramp_time = 5.0", "ramp_tme = 5.0")
     p = _write(tmp_path, text)
     line = text.splitlines().index("ramp_tme = 5.0") + 1
-    with pytest.raises(ScenarioError, match=rf"s.toml:{line}: unknown key 'ramp_tme' in "
-                                            r"\[reference\] \(did you mean 'ramp_time'\?\)"):
+    with pytest.raises(ScenarioError, match=rf"s.toml:{line}: field 'reference.ramp_tme': unknown key "
+                                            r"in \[reference\] \(did you mean 'ramp_time'\?\)"):
         load_scenario(p)
 
 
 def test_unknown_option_and_wrong_type(tmp_path):
     base = (SCENARIO_DIR / "E1.toml").read_text()
-    with pytest.raises(ScenarioError, match=r"unknown option 'enn_learning_rat'.*did you mean"):
+    with pytest.raises(ScenarioError, match=r"field 'options.enn_learning_rat': unknown key.*did you "
+                       r"mean 'enn_learning_rate'"):
         load_scenario(_write(tmp_path, base + "\n[options]\nenn_learning_rat = 0.1\n"))
-    with pytest.raises(ScenarioError, match=r":\d+: option h_ff must be a bool"):
+    with pytest.raises(ScenarioError, match=r":\d+: field 'options.h_ff' must be true or false"):
         load_scenario(_write(tmp_path, base + "\n[options]\nh_ff = 1.0\n", "t.toml"))
 
 
 def test_bad_values(tmp_path):
     base = (SCENARIO_DIR / "E1.toml").read_text()
-    with pytest.raises(ScenarioError, match=r"s.toml:\d+: duration must be > 0"):
+    with pytest.raises(ScenarioError, match=r"s.toml:\d+: field 'duration' must be > 0 \[s\]"):
         load_scenario(_write(tmp_path, base.replace("duration = 10.0", "duration = -1.0")))
-    with pytest.raises(ScenarioError, match=r"mode = 'hybird' is not one of .*did you mean 'hybrid'"):
+    with pytest.raises(ScenarioError, match=r"field 'mode' = 'hybird' is not one of .*did you mean 'hybrid'"):
         load_scenario(_write(tmp_path, base.replace('mode = "position"', 'mode = "hybird"')))
-    with pytest.raises(ScenarioError, match=r"goal must be a list of three numbers"):
+    with pytest.raises(ScenarioError, match=r"field 'reference.goal' must be a list of three numbers"):
         load_scenario(_write(tmp_path, base.replace("goal = [2.0, 2.0, 45.0]", "goal = [2.0, 2.0]")))
     forced = base.replace('mode = "position"', 'mode = "force"') + (
         "\n[force]\nsetpoint = [2.0, 2.0, 45.0]\n")

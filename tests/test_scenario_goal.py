@@ -31,7 +31,7 @@ def test_a_path_goal_is_x_and_y(tmp_path):
     s = load_scenario("E3")
     assert s.goal == (2.0, 2.0, None) and s.metadata()["goal"] == [2.0, 2.0, None]
     path, _ = _copy(tmp_path, "E3.toml", "goal = [2.0, 2.0]", 'goal = [2.0, "north"]')
-    with pytest.raises(ScenarioError, match=r"reference.goal must be a list of two numbers "
+    with pytest.raises(ScenarioError, match=r"field 'reference.goal' must be a list of two numbers "
                                             r"\[x, y\] for kind = \"path\""):
         load_scenario(path)
 

@@ -220,3 +220,46 @@ def test_field_path_and_docs_rows():
     assert "| `duration` | a number, > 0 | required | s |  |" in rows
     assert any(r.startswith("| `obstacle[].radius` |") for r in rows)
     assert any(r.startswith("| `options.NAME` | a number or a string |") for r in rows)
+
+
+# ------------------------------------------------------------------------------ the readers
+def _lines_of(text: str, start: str) -> list[int]:
+    return [i for i, line in enumerate(text.splitlines(), 1) if line.startswith(start)]
+
+
+def test_scenario_obstacle_keys_get_their_own_line(tmp_path):
+    from toolkit.models.wheeled_robot.scenario import SCENARIO_DIR, load_scenario
+
+    text = (SCENARIO_DIR / "E4.toml").read_text()
+    second = _lines_of(text, "[[obstacle]]")[1]
+    bad = text.splitlines()
+    radius = next(i for i in range(second, len(bad)) if bad[i].startswith("radius"))
+    bad[radius] = bad[radius].replace("radius", "radios")
+    path = _file(tmp_path, "\n".join(bad) + "\n")
+    with pytest.raises(ScenarioError, match=rf"^{re.escape(str(path))}:{radius + 1}: field "
+                       r"'obstacle\[1\]\.radios': unknown key in \[\[obstacle\]\] \(did you mean "
+                       r"'radius'\?\); known keys: x, y, radius$"):
+        load_scenario(path)
+    del bad[radius]
+    path = _file(tmp_path, "\n".join(bad) + "\n")
+    with pytest.raises(ScenarioError, match=rf"^{re.escape(str(path))}:{second}: field "
+                       r"'obstacle\[1\]\.radius' is missing: \[\[obstacle\]\] needs radius = a "
+                       r"number \[m\]$"):
+        load_scenario(path)
+
+
+def test_scenario_e2_reads_as_before():
+    import math
+
+    from toolkit.models.wheeled_robot.scenario import DEFAULT_OPTIONS, load_scenario
+
+    s = load_scenario("E2")
+    assert (s.name, s.mode, s.selection, s.duration, s.sample_time, s.reference) == \
+        ("E2", "force", "scalar", 10.0, 0.001, "step")
+    assert s.start == (0.0, 0.0, 0.0) and s.goal == (2.0, 2.0, math.radians(45.0))
+    assert (s.ramp_time, s.stiffness, s.influence_width) == (5.0, 100.0, 0.3)
+    assert s.desired_normal_force == 2.8284271247461903
+    assert s.force_setpoint == (2.0, 2.0, math.radians(45.0))
+    assert [(o.x, o.y, o.radius) for o in s.obstacles] == [(1.2, 1.2, 0.2)]
+    assert s.options == DEFAULT_OPTIONS and list(s.options) == list(DEFAULT_OPTIONS)
+    assert all(type(s.options[k]) is type(v) for k, v in DEFAULT_OPTIONS.items())

@@ -424,7 +424,9 @@ class _Checker:
                 self.fail(path, f"field '{field_path(path + (spec.name,))}' is missing: "
                           f"{schema.what} needs {needs}")
             if spec.default is not NO_DEFAULT:
-                out[spec.name] = _copy(spec.default)
+                # a missing sub-table gets the defaults of its own fields
+                out[spec.name] = self.value(spec, _copy(spec.default), path + (spec.name,)) \
+                    if isinstance(spec.type, Table) else _copy(spec.default)
         return schema.make(**out) if schema.make else out
 
     def value(self, spec: Field, value, path: Key):

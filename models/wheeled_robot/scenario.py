@@ -47,7 +47,7 @@ from pathlib import Path
 
 from toolkit.errors import ScenarioError
 from toolkit.names import did_you_mean
-from toolkit.parameters import key_line, read_toml
+from toolkit.schema import Array, Document, Field, Table, read
 
 from .body import body_radius
 
@@ -83,15 +83,76 @@ DEFAULT_OPTIONS: dict[str, object] = {
     "keep_body_clear": False,            # §3.1: plan and avoid with obstacles grown by body_radius
 }
 
-_TOP = {"name", "description", "mode", "selection", "duration", "sample_time", "start",
-        "reference", "force", "obstacle", "options"}
-_START = {"x", "y", "phi_deg"}
-_REF = {"kind", "goal", "ramp_time"}
-_FORCE = {"stiffness", "influence_width", "desired_normal_force", "setpoint"}
-_OBST = {"x", "y", "radius"}
 #: Largest coordinate or radius a scenario may give [m]: the force field squares distances, and
 #: far beyond any robot's workspace that overflows or loses every digit of a clearance.
 MAX_COORDINATE = 1e6
+
+
+def _coordinate(v: float) -> str | None:
+    if abs(v) > MAX_COORDINATE:
+        return (f"= {v:g} m is out of range: a scenario's coordinates and radii must lie within "
+                f"+-{MAX_COORDINATE:g} m")
+    return None
+
+
+def _coordinates(v: list) -> str | None:
+    return next((f"{axis} {problem}" for c, axis in zip(v[:2], "xy")
+                 if (problem := _coordinate(c))), None)
+
+
+def _heading(v) -> str | None:
+    return None if not isinstance(v, str) or v == "path" else \
+        f"must be a number [deg] or \"path\", got {v!r}"
+
+
+def _length(name: str, doc: str, **kw) -> Field:
+    return Field(name, float, unit="m", check=_coordinate, doc=doc, **kw)
+
+
+#: The field tables of a scenario file (cross-field rules are in :func:`_parse`).
+START = Table("[start]", (
+    _length("x", "task point at t = 0", default=0.0),
+    _length("y", "task point at t = 0", default=0.0),
+    Field("phi_deg", (float, str), default="path", unit="deg", check=_heading,
+          doc='heading at t = 0, or "path": the planned path\'s first segment'),
+))
+REFERENCE = Table("[reference]", (
+    Field("kind", str, default="step", choices=REFERENCES),
+    Field("goal", list, doc="[x, y] for a path, [x, y, phi_deg] for step and minjerk"),
+    Field("ramp_time", float, default=5.0, min=0.0, exclusive_min=True, unit="s",
+          doc="minjerk and path"),
+))
+FORCE = Table("[force]", (
+    Field("stiffness", float, default=100.0, min=0.0, exclusive_min=True, unit="N/m",
+          doc="k_e"),
+    Field("influence_width", float, default=0.30, min=0.0, exclusive_min=True, unit="m",
+          doc="rho0"),
+    Field("desired_normal_force", float, default=2 * math.sqrt(2), unit="N",
+          doc="f_nd: rho_d = rho0 - f_nd / k_e"),
+    Field("setpoint", list, items=float, length=3, check=_coordinates,
+          doc="constant F_d (force mode): f_x [N], f_y [N], phi [deg]"),
+))
+OBSTACLE = Table("[[obstacle]]", (
+    _length("x", "centre", required=True),
+    _length("y", "centre", required=True),
+    _length("radius", "", required=True, min=0.0, exclusive_min=True),
+))
+OPTIONS = Table("[options]", tuple(
+    Field(key, float if isinstance(default, float) else type(default), default=default)
+    for key, default in DEFAULT_OPTIONS.items()))
+SCENARIO_FILE = Table("a scenario file", (
+    Field("name", str, doc="default: the file's stem"),
+    Field("description", str, default=""),
+    Field("mode", str, default="hybrid", choices=MODES),
+    Field("selection", str, default="scalar", choices=SELECTIONS, doc="hybrid mode only"),
+    Field("duration", float, required=True, min=0.0, exclusive_min=True, unit="s"),
+    Field("sample_time", float, default=1e-3, min=0.0, exclusive_min=True, unit="s"),
+    Field("start", START, default={}),
+    Field("reference", REFERENCE, default={}),
+    Field("force", FORCE, default={}),
+    Field("obstacle", Array(OBSTACLE), default=[]),
+    Field("options", OPTIONS, default={}, doc="the spec's [A] items"),
+))
 
 
 @dataclass(frozen=True)
@@ -169,31 +230,19 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
                 f"unknown scenario {str(name_or_path)!r}" + did_you_mean(str(name_or_path), available())
                 + f"; shipped scenarios: {', '.join(available())}, or give a path to a .toml file")
         p = shipped
-    data, text = read_toml(p, ScenarioError)
-    return _parse(data, text, p)
+    return _parse(read(p, SCENARIO_FILE, error=ScenarioError))
 
 
-def _array_table_line(text: str, path: Path, table: str, i: int, key: str) -> str:
-    """``file:line`` of ``key`` in the ``i``-th (0-based) ``[[table]]`` of a TOML text."""
-    count, inside = -1, False
-    for n, line in enumerate(text.splitlines(), start=1):
-        stripped = line.strip()
-        if stripped.startswith("["):
-            inside = stripped.replace(" ", "").startswith(f"[[{table}]]")
-            count += inside
-            continue
-        if inside and count == i and stripped.split("=", 1)[0].strip().strip('"') == key:
-            return f"{path}:{n}"
-    return str(path)
+def _numbers(value) -> bool:
+    return isinstance(value, list) and all(
+        isinstance(c, (int, float)) and not isinstance(c, bool) for c in value)
 
 
 def _path_goal(value, where: str) -> tuple[float, float, None]:
     """The goal (x, y) of a path reference. A path ends at the heading its feasible-heading
     dynamics leave the robot with (§2.6), which no goal heading can change: one is refused
     rather than silently ignored."""
-    numeric = isinstance(value, list) and all(
-        isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c)
-        for c in value)
+    numeric = _numbers(value) and all(math.isfinite(c) for c in value)
     if numeric and len(value) == 3:
         raise ScenarioError(
             f"{where}: reference.goal = {value!r} gives a goal heading, but kind = \"path\" ends "
@@ -201,157 +250,70 @@ def _path_goal(value, where: str) -> tuple[float, float, None]:
             f"a chosen one; write goal = [{value[0]!r}, {value[1]!r}], or use kind = \"minjerk\" "
             "for a straight reference that ends at a heading")
     if not numeric or len(value) != 2:
-        raise ScenarioError(f"{where}: reference.goal must be a list of two numbers [x, y] for "
-                            f"kind = \"path\", got {value!r}")
-    return float(value[0]), float(value[1]), None
+        raise ScenarioError(f"{where}: field 'reference.goal' must be a list of two numbers "
+                            f"[x, y] for kind = \"path\", got {value!r}")
+    return _goal(value + [0.0], where)[:2] + (None,)
 
 
-def _parse(data: dict, text: str, path: Path) -> Scenario:
-    def at(key: str, table: str | None = None) -> str:
-        line = key_line(text, key, table)
-        return f"{path}:{line}" if line else str(path)
+def _goal(value, where: str) -> tuple[float, float, float]:
+    """The goal (x [m], y [m], phi [rad]) of a step or minjerk reference."""
+    if not _numbers(value) or len(value) != 3:
+        raise ScenarioError(f"{where}: field 'reference.goal' must be a list of three numbers "
+                            f"[x, y, phi_deg], got {value!r}")
+    if not all(math.isfinite(c) for c in value):
+        raise ScenarioError(f"{where}: field 'reference.goal' must be finite numbers, got "
+                            f"{value!r}")
+    problem = _coordinates(value)
+    if problem:
+        raise ScenarioError(f"{where}: field 'reference.goal' {problem}")
+    return float(value[0]), float(value[1]), math.radians(float(value[2]))
 
-    def check_keys(table: dict, allowed: set, tname: str | None, label: str) -> None:
-        for key in table:
-            if key not in allowed:
-                raise ScenarioError(
-                    f"{at(key, tname)}: unknown key {key!r} in {label}"
-                    + did_you_mean(key, allowed) + f"; allowed: {', '.join(sorted(allowed))}")
 
-    def number(table: dict, key: str, tname: str | None, label: str, *, default=None,
-               positive: bool = False, where: str | None = None, length: bool = False) -> float:
-        if key not in table:
-            if default is None:
-                raise ScenarioError(f"{path}: {label or 'the scenario'} is missing the required key "
-                                  f"{key!r}")
-            return float(default)
-        v = table[key]
-        what = f"{label}.{key}" if label else key
-        where = where or at(key, tname)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise ScenarioError(f"{where}: {what} must be a finite number, got {v!r}")
-        if positive and v <= 0:
-            raise ScenarioError(f"{where}: {what} must be > 0, got {v!r}")
-        if length:
-            check_length(v, what, where)
-        return float(v)
+def _parse(doc: Document) -> Scenario:
+    """The scenario of a checked file: the rules across fields (mode, reference, force)."""
+    data, raw = doc.values, doc.raw
+    start, ref, force = data["start"], data["reference"], data["force"]
+    sphi = start["phi_deg"]
+    sphi_rad = None if sphi == "path" else math.radians(sphi)
 
-    def check_length(v: float, what: str, where: str) -> None:
-        if abs(v) > MAX_COORDINATE:
-            raise ScenarioError(f"{where}: {what} = {v:g} m is out of range: a scenario's "
-                                f"coordinates and radii must lie within +-{MAX_COORDINATE:g} m")
-
-    def choice(table: dict, key: str, options: tuple, default: str, tname=None) -> str:
-        v = table.get(key, default)
-        if v not in options:
-            raise ScenarioError(f"{at(key, tname)}: {key} = {v!r} is not one of "
-                                f"{', '.join(options)}" + did_you_mean(str(v), options))
-        return v
-
-    def triple(table: dict, key: str, tname: str, label: str) -> tuple[float, float, float]:
-        v = table.get(key)
-        if (not isinstance(v, list) or len(v) != 3
-                or not all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in v)):
-            raise ScenarioError(f"{at(key, tname)}: {label}.{key} must be a list of three numbers "
-                                f"[x, y, phi_deg], got {v!r}")
-        if not all(math.isfinite(c) for c in v):
-            raise ScenarioError(f"{at(key, tname)}: {label}.{key} must be finite numbers, got "
-                                f"{v!r}")
-        for c, axis in zip(v[:2], "xy"):
-            check_length(c, f"{label}.{key} {axis}", at(key, tname))
-        return float(v[0]), float(v[1]), math.radians(float(v[2]))
-
-    def table(key: str) -> dict:
-        v = data.get(key, {})
-        if not isinstance(v, dict):
-            raise ScenarioError(f"{at(key)}: {key} must be a table [{key}]")
-        return v
-
-    check_keys(data, _TOP, None, "the scenario file")
-    name = data.get("name", path.stem)
-    mode = choice(data, "mode", MODES, "hybrid")
-    selection = choice(data, "selection", SELECTIONS, "scalar")
-    duration = number(data, "duration", None, "", positive=True)
-    ts = number(data, "sample_time", None, "", default=1e-3, positive=True)
-
-    start = table("start")
-    check_keys(start, _START, "start", "[start]")
-    sphi = start.get("phi_deg", "path")
-    if sphi == "path":
-        sphi_rad = None
-    elif isinstance(sphi, (int, float)) and not isinstance(sphi, bool):
-        sphi_rad = math.radians(float(sphi))
-    else:
-        raise ScenarioError(f"{at('phi_deg', 'start')}: start.phi_deg must be a number [deg] or "
-                            f"\"path\", got {sphi!r}")
-    start_pose = (number(start, "x", "start", "[start]", default=0.0, length=True),
-                  number(start, "y", "start", "[start]", default=0.0, length=True), sphi_rad)
-
-    ref = table("reference")
-    check_keys(ref, _REF, "reference", "[reference]")
-    kind = choice(ref, "kind", REFERENCES, "step", "reference")
+    kind = ref["kind"]
     if "goal" not in ref:
-        raise ScenarioError(f"{path}: [reference] needs goal = "
-                            + ("[x, y]" if kind == "path" else "[x, y, phi_deg]"))
-    goal = _path_goal(ref["goal"], at("goal", "reference")) if kind == "path" else \
-        triple(ref, "goal", "reference", "[reference]")
-    ramp = number(ref, "ramp_time", "reference", "[reference]", default=5.0, positive=True)
-    if kind == "step" and "ramp_time" in ref:
-        raise ScenarioError(f"{at('ramp_time', 'reference')}: reference.ramp_time has no effect "
-                            "with kind = \"step\" (the set-point applies at once); remove it or "
-                            "use kind = \"minjerk\"")
+        raise doc.error(("reference",), "[reference] needs goal = "
+                        + ("[x, y]" if kind == "path" else "[x, y, phi_deg]"))
+    where = doc.where("reference", "goal")
+    goal = _path_goal(ref["goal"], where) if kind == "path" else _goal(ref["goal"], where)
+    if kind == "step" and "ramp_time" in raw.get("reference", {}):
+        raise doc.error(("reference", "ramp_time"), "reference.ramp_time has no effect with "
+                        "kind = \"step\" (the set-point applies at once); remove it or use "
+                        "kind = \"minjerk\"")
     if sphi_rad is None and kind != "path":
-        raise ScenarioError(f"{at('phi_deg', 'start')}: start.phi_deg = \"path\" needs "
-                            f"reference.kind = \"path\"; give a number of degrees")
+        raise doc.error(("start", "phi_deg"), "start.phi_deg = \"path\" needs reference.kind = "
+                        "\"path\"; give a number of degrees")
 
-    force = table("force")
-    check_keys(force, _FORCE, "force", "[force]")
-    k_e = number(force, "stiffness", "force", "[force]", default=100.0, positive=True)
-    rho0 = number(force, "influence_width", "force", "[force]", default=0.30, positive=True)
-    f_nd = number(force, "desired_normal_force", "force", "[force]", default=2 * math.sqrt(2))
+    k_e, rho0 = force["stiffness"], force["influence_width"]
+    f_nd = force["desired_normal_force"]
     if not 0 <= f_nd < k_e * rho0:
-        raise ScenarioError(f"{at('desired_normal_force', 'force')}: force.desired_normal_force "
-                            f"must lie in [0, k_e*rho0) = [0, {k_e * rho0:g}) N so that the "
-                            "desired clearance is positive")
-    setpoint = triple(force, "setpoint", "force", "[force]") if "setpoint" in force else None
+        raise doc.error(("force", "desired_normal_force"), "force.desired_normal_force must lie "
+                        f"in [0, k_e*rho0) = [0, {k_e * rho0:g}) N so that the desired "
+                        "clearance is positive")
+    setpoint = force.get("setpoint")
+    if setpoint is not None:
+        setpoint = (setpoint[0], setpoint[1], math.radians(setpoint[2]))
+    mode = data["mode"]
     if mode == "force" and setpoint is None:
-        raise ScenarioError(f"{path}: mode = \"force\" needs [force] setpoint = [fx, fy, phi_deg]")
-
-    obstacles = []
-    raw_obst = data.get("obstacle", [])
-    if not isinstance(raw_obst, list):
-        raise ScenarioError(f"{at('obstacle')}: obstacles are written as [[obstacle]] tables")
-    for i, o in enumerate(raw_obst):
-        label = f"[[obstacle]] #{i + 1}"
-        check_keys(o, _OBST, "obstacle", label)
-        obstacles.append(Obstacle(*(
-            number(o, key, "obstacle", label, positive=key == "radius", length=True,
-                   where=_array_table_line(text, path, "obstacle", i, key))
-            for key in ("x", "y", "radius"))))
+        raise doc.error((), "mode = \"force\" needs [force] setpoint = [fx, fy, phi_deg]")
+    obstacles = tuple(Obstacle(o["x"], o["y"], o["radius"]) for o in data["obstacle"])
     if mode == "force" and not obstacles:
         # Without an obstacle the virtual force is zero everywhere: no contact to regulate.
         # Hybrid mode without obstacles is valid: S ≡ 1, pure position control.
-        raise ScenarioError(f"{path}: mode = 'force' needs at least one [[obstacle]] to push "
-                            "against; add one, or use mode = \"position\" or \"hybrid\"")
+        raise doc.error((), "mode = 'force' needs at least one [[obstacle]] to push against; "
+                        "add one, or use mode = \"position\" or \"hybrid\"")
+    options = {key: data["options"][key] for key in DEFAULT_OPTIONS}   # in the spec's order
+    body_radius(options, doc.where("options", "body_radius"))
 
-    opts = table("options")
-    options = dict(DEFAULT_OPTIONS)
-    for key, value in opts.items():
-        if key not in DEFAULT_OPTIONS:
-            raise ScenarioError(f"{at(key, 'options')}: unknown option {key!r}"
-                                + did_you_mean(key, DEFAULT_OPTIONS)
-                                + f"; options: {', '.join(DEFAULT_OPTIONS)}")
-        default = DEFAULT_OPTIONS[key]
-        ok = (isinstance(value, type(default)) or
-              (isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool)))
-        if not ok:
-            raise ScenarioError(f"{at(key, 'options')}: option {key} must be a "
-                                f"{type(default).__name__} like {default!r}, got {value!r}")
-        options[key] = float(value) if isinstance(default, float) else value
-    body_radius(options, at("body_radius", "options"))
-
-    return Scenario(name=str(name), description=str(data.get("description", "")), mode=mode,
-                    selection=selection, duration=duration, sample_time=ts, start=start_pose,
-                    reference=kind, goal=goal, ramp_time=ramp, stiffness=k_e,
+    return Scenario(name=str(data.get("name", doc.path.stem)), description=data["description"],
+                    mode=mode, selection=data["selection"], duration=data["duration"],
+                    sample_time=data["sample_time"], start=(start["x"], start["y"], sphi_rad),
+                    reference=kind, goal=goal, ramp_time=ref["ramp_time"], stiffness=k_e,
                     influence_width=rho0, desired_normal_force=f_nd, force_setpoint=setpoint,
-                    obstacles=tuple(obstacles), options=options, source=str(path))
+                    obstacles=obstacles, options=options, source=str(doc.path))
