@@ -263,3 +263,42 @@ def test_scenario_e2_reads_as_before():
     assert [(o.x, o.y, o.radius) for o in s.obstacles] == [(1.2, 1.2, 0.2)]
     assert s.options == DEFAULT_OPTIONS and list(s.options) == list(DEFAULT_OPTIONS)
     assert all(type(s.options[k]) is type(v) for k, v in DEFAULT_OPTIONS.items())
+
+
+def test_tuning_spec_entry_keys_get_their_own_line(tmp_path):
+    from toolkit.errors import SensitivityError
+    from toolkit.tune import load_spec
+
+    text = (ROOT / "models/wheeled_robot/tuning/pd.toml").read_text()
+    line = text.splitlines().index("weight = 0.01") + 1
+    path = _file(tmp_path, text.replace("weight = 0.01", "wieght = 0.01"))
+    with pytest.raises(SensitivityError, match=rf"^{re.escape(str(path))}:{line}: field "
+                       r"'objective\[1\]\.wieght': unknown key in \[\[objective\]\] \(did you "
+                       r"mean 'weight'\?\); known keys: metric, weight, experiments$"):
+        load_spec(path)
+    line = text.splitlines().index("min = 0.0") + 1
+    path = _file(tmp_path, text.replace("min = 0.0\n", "min = 'zero'\n"))
+    with pytest.raises(SensitivityError, match=rf"^{re.escape(str(path))}:{line}: field "
+                       r"'constraint\[0\]\.min' must be a number, got 'zero'$"):
+        load_spec(path)
+
+
+def test_tuning_spec_pd_reads_as_before():
+    from toolkit.tune import load_spec
+
+    spec = load_spec(ROOT / "models/wheeled_robot/tuning/pd.toml")
+    path = ROOT / "models/wheeled_robot/tuning/pd.toml"
+    assert (spec.diagram, spec.experiments, spec.duration) == \
+        ("wheeled_robot:fig1", ("E1", "E3", "E4"), None)
+    assert spec.parameters["fuzzy_position.K_P0"] == {
+        "min": 500.0, "max": 10000.0, "start": None, "where": f"{path}:9"}
+    assert spec.parameters["enn_force.enable"]["start"] == 0.0
+    assert [(t.metric.text, t.weight, t.experiments, t.where) for t in spec.objective] == [
+        ("ise(errors.e_P)", 1.0, None, f"{path}:18"),
+        ("ise(errors.e_F)", 0.01, ("E3", "E4"), f"{path}:22")]
+    (c,) = spec.constraints
+    assert (c.lower, c.upper, c.experiments, c.where) == (0.0, float("inf"), ("E3", "E4"),
+                                                         f"{path}:27")
+    assert spec.solver == {"starts": 2, "seed": 0, "max_iter": 30, "tol": 1e-8,
+                           "mode": "adjoint"}
+    assert list(spec.solver) == ["starts", "seed", "max_iter", "tol", "mode"]

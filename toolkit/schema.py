@@ -420,7 +420,8 @@ class _Checker:
             if spec.required:
                 kind = _describe(spec.type, spec.items, spec.length)
                 needs = kind if isinstance(spec.type, (Table, Array)) else \
-                    f"{spec.name} = {kind}" + (f" [{spec.unit}]" if spec.unit else "")
+                    f"{spec.name} = {kind}" + (f" [{spec.unit}]" if spec.unit else "") + \
+                    (f" ({spec.doc})" if spec.doc else "")
                 self.fail(path, f"field '{field_path(path + (spec.name,))}' is missing: "
                           f"{schema.what} needs {needs}")
             if spec.default is not NO_DEFAULT:

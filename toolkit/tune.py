@@ -48,7 +48,7 @@ import numpy as np
 from toolkit.diagram import Diagram, FlatDiagram
 from toolkit.errors import SensitivityError, ToolkitError
 from toolkit.names import did_you_mean
-from toolkit.parameters import key_line, read_toml
+from toolkit.schema import Array, Document, Field, Positions, Table, read
 from toolkit.sensitivity import (MODES, Metric, Run, RunDerivatives, nonsmooth_operations,
                                  package_run, parse_metric, select_parameters)
 
@@ -95,7 +95,8 @@ class TuneSpec:
         """``file:line`` of a key for messages (the file alone when the line is unknown)."""
         if self.path is None:
             return "tuning spec"
-        line = key_line(self.text, key, table) if key else None
+        path = ((table,) if table else ()) + (key,)
+        line = Positions(self.text).line(path) if key else None
         return f"{self.path}:{line}" if line else str(self.path)
 
 
@@ -103,116 +104,94 @@ def _err(where: str, message: str) -> SensitivityError:
     return SensitivityError(f"{where}: {message}")
 
 
-def _number(value, where: str, what: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
-        raise _err(where, f"{what} must be a number, got {value!r}")
-    return float(value)
+_EXPERIMENT_NAMES = Field("experiments", list, items=str,
+                          doc="the experiments it applies to (default: every one)")
+#: The field tables of a tuning spec (the rules across fields are in :func:`load_spec`).
+TUNED_PARAMETER = Table("a tuned parameter", (
+    Field("min", float, default=-math.inf, finite=False),
+    Field("max", float, default=math.inf, finite=False),
+    Field("start", float, doc="default: the current value"),
+))
+OBJECTIVE = Table("[[objective]]", (
+    Field("metric", str, required=True, doc='KIND(SIGNAL), e.g. "ise(e.y[0])"'),
+    Field("weight", float, default=1.0),
+    _EXPERIMENT_NAMES,
+))
+CONSTRAINT = Table("[[constraint]]", (
+    Field("metric", str, required=True, doc='KIND(SIGNAL), e.g. "softpeak(K.y, beta=5)"'),
+    Field("min", float, finite=False),
+    Field("max", float, finite=False),
+    _EXPERIMENT_NAMES,
+))
+SOLVER = Table("[solver]", (
+    Field("starts", int, default=_SOLVER["starts"], min=1,
+          doc="the given start, then seeded uniform draws within the bounds"),
+    Field("seed", int, default=_SOLVER["seed"], min=0),
+    Field("max_iter", int, default=_SOLVER["max_iter"], min=1),
+    Field("tol", float, default=_SOLVER["tol"]),
+    Field("mode", str, default=_SOLVER["mode"], choices=MODES),
+))
+TUNE_FILE = Table("a tuning spec", (
+    Field("description", str, default=""),
+    Field("diagram", str, required=True, doc="NAME, PACKAGE:NAME or FILE.py:FACTORY"),
+    Field("experiments", list, items=str, default=[],
+          doc="the package's experiments or .toml files"),
+    Field("duration", float, min=0.0, exclusive_min=True, unit="s",
+          doc="runs without experiments (or override theirs)"),
+    Field("parameters", Table("[parameters]", values=Field("", TUNED_PARAMETER)),
+          required=True, doc="what to tune: bounds, optional start"),
+    Field("objective", Array(OBJECTIVE), default=[]),
+    Field("constraint", Array(CONSTRAINT), default=[]),
+    Field("solver", SOLVER, default={}),
+))
 
 
-def _terms(data, text: str, path: Path, table: str, bounds: bool) -> tuple[Term, ...]:
-    raw = data.get(table, [])
-    if not isinstance(raw, list) or not all(isinstance(t, dict) for t in raw):
-        raise _err(f"{path}:{key_line(text, table) or '?'}",
-                   f"{table!r} must be an array of tables [[{table}]] with metric = \"...\"")
-    lines = [i for i, line in enumerate(text.splitlines(), 1)
-             if line.strip().startswith(f"[[{table}]]")]
+def _terms(doc: Document, table: str, bounds: bool) -> tuple[Term, ...]:
     out = []
-    allowed = ("metric", "min", "max", "experiments") if bounds else \
-        ("metric", "weight", "experiments")
-    for k, entry in enumerate(raw):
-        where = f"{path}:{lines[k] if k < len(lines) else '?'}"
-        for key in entry:
-            if key not in allowed:
-                raise _err(where, f"[[{table}]] has the unknown key {key!r}"
-                           + did_you_mean(key, allowed) + f"; use {', '.join(allowed)}")
-        if "metric" not in entry or not isinstance(entry["metric"], str):
-            raise _err(where, f"[[{table}]] needs metric = \"KIND(SIGNAL)\", e.g. ise(e.y)")
+    for k, entry in enumerate(doc.values[table]):
+        where = doc.where(table, k)
         try:
             metric = parse_metric(entry["metric"])
         except SensitivityError as exc:
-            raise _err(where, str(exc)) from None
+            raise _err(doc.where(table, k, "metric"), str(exc)) from None
         exps = entry.get("experiments")
-        if exps is not None and (not isinstance(exps, list)
-                                 or not all(isinstance(e, str) for e in exps)):
-            raise _err(where, "experiments must be a list of experiment names")
+        exps = None if exps is None else tuple(exps)
         if bounds:
             if "min" not in entry and "max" not in entry:
                 raise _err(where, f"constraint on {metric.text} needs min = ... and/or max = ...")
-            lo = _number(entry.get("min", -math.inf), where, "min")
-            hi = _number(entry.get("max", math.inf), where, "max")
+            lo, hi = entry.get("min", -math.inf), entry.get("max", math.inf)
             if lo > hi:
                 raise _err(where, f"constraint on {metric.text}: min {lo:g} > max {hi:g}, no "
                            "value can satisfy it")
-            out.append(Term(metric, 1.0, lo, hi, None if exps is None else tuple(exps), where))
+            out.append(Term(metric, 1.0, lo, hi, exps, where))
         else:
-            weight = _number(entry.get("weight", 1.0), where, "weight")
-            out.append(Term(metric, weight, experiments=None if exps is None else tuple(exps),
-                            where=where))
+            out.append(Term(metric, entry["weight"], experiments=exps, where=where))
     return tuple(out)
 
 
 def load_spec(path: Path | str) -> TuneSpec:
-    """Read and check a tuning spec; every error names the file, the line and the key."""
+    """Read and check a tuning spec (fields: :data:`TUNE_FILE`); every error names the file,
+    the line and the key."""
     path = Path(path)
-    data, text = read_toml(path, SensitivityError)
-    for key in data:
-        if key not in _TOP:
-            raise _err(f"{path}:{key_line(text, key) or '?'}", f"unknown key {key!r}"
-                       + did_you_mean(key, _TOP) + f"; known keys: {', '.join(_TOP)}")
-    if not isinstance(data.get("diagram"), str):
-        raise _err(str(path), "diagram = \"NAME\" (or PACKAGE:NAME, FILE.py:FACTORY) is missing")
-    exps = data.get("experiments", [])
-    if not isinstance(exps, list) or not all(isinstance(e, str) for e in exps):
-        raise _err(f"{path}:{key_line(text, 'experiments') or '?'}",
-                   "experiments must be a list of names or .toml files")
-    duration = None
-    if "duration" in data:
-        duration = _number(data["duration"], f"{path}:{key_line(text, 'duration')}", "duration")
-        if duration <= 0:
-            raise _err(f"{path}:{key_line(text, 'duration')}", "duration must be > 0 s")
-    params = data.get("parameters")
-    if not isinstance(params, dict) or not params:
-        raise _err(str(path), "[parameters] is missing: name what to tune, e.g. "
-                   "\"k.k\" = { min = 0.0, max = 10.0 }")
+    doc = read(path, TUNE_FILE, error=SensitivityError)
+    data = doc.values
+    if not data["parameters"]:
+        raise doc.error(("parameters",), "[parameters] is missing: name what to tune, e.g. "
+                        "\"k.k\" = { min = 0.0, max = 10.0 }")
     checked: dict[str, dict] = {}
-    for name, spec in params.items():
-        where = f"{path}:{key_line(text, name, 'parameters') or '?'}"
-        if not isinstance(spec, dict):
-            raise _err(where, f"parameter {name!r}: give a table {{ min = ..., max = ..., "
-                       "start = ... }}")
-        for key in spec:
-            if key not in ("min", "max", "start"):
-                raise _err(where, f"parameter {name!r} has the unknown key {key!r}"
-                           + did_you_mean(key, ("min", "max", "start")) + "; use min, max, start")
-        entry = {"min": _number(spec.get("min", -math.inf), where, "min"),
-                 "max": _number(spec.get("max", math.inf), where, "max"),
-                 "start": None if "start" not in spec else _number(spec["start"], where, "start"),
-                 "where": where}
-        if entry["min"] > entry["max"]:
-            raise _err(where, f"parameter {name!r}: infeasible bounds, min {entry['min']:g} > "
-                       f"max {entry['max']:g}")
-        checked[name] = entry
-    objective = _terms(data, text, path, "objective", bounds=False)
+    for name, spec in data["parameters"].items():
+        where = doc.where("parameters", name)
+        if spec["min"] > spec["max"]:
+            raise _err(where, f"parameter {name!r}: infeasible bounds, min {spec['min']:g} > "
+                       f"max {spec['max']:g}")
+        checked[name] = {"min": spec["min"], "max": spec["max"], "start": spec.get("start"),
+                         "where": where}
+    objective = _terms(doc, "objective", bounds=False)
     if not objective:
         raise _err(str(path), "[[objective]] is missing: at least one metric = \"...\" to minimise")
-    solver = dict(_SOLVER)
-    for key, value in data.get("solver", {}).items():
-        where = f"{path}:{key_line(text, key, 'solver') or '?'}"
-        if key not in _SOLVER:
-            raise _err(where, f"unknown solver option {key!r}" + did_you_mean(key, _SOLVER)
-                       + f"; options: {', '.join(_SOLVER)}")
-        if key == "mode":
-            if value not in MODES:
-                raise _err(where, f"mode {value!r}: choose one of {', '.join(MODES)}")
-        elif key in ("starts", "seed", "max_iter"):
-            if isinstance(value, bool) or not isinstance(value, int) or value < (key != "seed"):
-                raise _err(where, f"{key} must be a positive integer, got {value!r}")
-        else:
-            value = _number(value, where, key)
-        solver[key] = value
-    return TuneSpec(path, data["diagram"], tuple(exps), duration, checked, objective,
-                    _terms(data, text, path, "constraint", bounds=True), solver,
-                    str(data.get("description", "")), text)
+    return TuneSpec(path, data["diagram"], tuple(data["experiments"]), data.get("duration"),
+                    checked, objective, _terms(doc, "constraint", bounds=True),
+                    {key: data["solver"][key] for key in _SOLVER}, data["description"], doc.text)
 
 
 # ------------------------------------------------------------------------------------ runs
