@@ -108,8 +108,8 @@ def test_file_shape_errors_name_file_and_line(folder, tmp_path):
     path = loop_file(folder, folder / "MsdPlant.fmu", name="shape.toml")
     text = path.read_text()
     path.write_text(text.replace("stop_time", "stop_tme"))
-    with pytest.raises(FmiError, match=rf"^{path}:3: unknown key 'stop_tme' in a connection "
-                                       r"file \(did you mean 'stop_time'\?\)"):
+    with pytest.raises(FmiError, match=rf"^{path}:3: field 'stop_tme': unknown key in a "
+                                       r"connection file \(did you mean 'stop_time'\?\)"):
         load_connections(path)
     path.write_text(text.replace('fmu = "MsdPlant.fmu"', 'fmu = "Nope.fmu"'))
     with pytest.raises(FmiError, match=rf"^{path}:{line_of(path, 'Nope.fmu')}: FMU 'Nope.fmu' "
@@ -156,5 +156,6 @@ def test_package_diagram_with_experiment_and_bad_values(folder):
                                        r"'initial_tlt' \(did you mean 'initial_tilt'\?\)"):
         open_setup(load_connections(path))
     path.write_text(text + '[participant.parameters]\n"plant.m_pole" = "heavy"\n')
-    with pytest.raises(FmiError, match=rf"^{path}:9: 'plant.m_pole' must be a finite number"):
+    with pytest.raises(FmiError, match=rf"^{path}:9: field 'participant\[0\]\.parameters\."
+                                       r"\"plant\.m_pole\"' must be a number, got 'heavy'"):
         load_connections(path)

@@ -302,3 +302,57 @@ def test_tuning_spec_pd_reads_as_before():
     assert spec.solver == {"starts": 2, "seed": 0, "max_iter": 30, "tol": 1e-8,
                            "mode": "adjoint"}
     assert list(spec.solver) == ["starts", "seed", "max_iter", "tol", "mode"]
+
+
+CONNECTIONS = """\
+description = "a plant under a controller"
+step_size = 0.001
+stop_time = 2
+
+[[participant]]
+fmu = "msd.fmu"
+substeps = 3
+validate = false
+[participant.start]
+k = 5
+
+[[participant]]
+name = "ctrl"
+diagram = "ctrl.py:pi"
+[participant.parameters]
+"kp.k" = 12.0
+
+[[connection]]
+from = "msd.fmu:x"
+to = "ctrl:y"
+"""
+
+
+def test_connection_file_reads_as_before_and_entry_keys_get_their_line(tmp_path):
+    from toolkit.errors import FmiError
+    from toolkit.fmi.connections import ConnectionSpec, ParticipantSpec, load_connections
+
+    (tmp_path / "msd.fmu").write_bytes(b"")
+    path = _file(tmp_path, CONNECTIONS)
+    setup = load_connections(path)
+    assert (setup.description, setup.step_size, setup.stop_time, setup.start_time) == \
+        ("a plant under a controller", 0.001, 2.0, 0.0)
+    assert setup.participants == (
+        ParticipantSpec("msd", 5, (tmp_path / "msd.fmu").resolve(), substeps=3, validate=False,
+                        start={"k": 5.0}),
+        ParticipantSpec("ctrl", 12, diagram=f"{(tmp_path / 'ctrl.py').resolve()}:pi",
+                        parameters={"kp.k": 12.0}))
+    assert setup.connections == (ConnectionSpec(("msd", "x"), ("ctrl", "y"), 19, 20),)
+    path = _file(tmp_path, CONNECTIONS.replace('name = "ctrl"', 'name = "ctrl"\nsubstep = 2'))
+    with pytest.raises(FmiError, match=rf"^{re.escape(str(path))}:14: field "
+                       r"'participant\[1\]\.substep': unknown key in \[\[participant\]\] \(did "
+                       r"you mean 'substeps'\?\)"):
+        load_connections(path)
+    path = _file(tmp_path, CONNECTIONS.replace('"kp.k" = 12.0', '"kp.k" = nan'))
+    with pytest.raises(FmiError, match=rf"^{re.escape(str(path))}:16: field "
+                       r"'participant\[1\]\.parameters\.\"kp\.k\"' must be a finite number"):
+        load_connections(path)
+    path = _file(tmp_path, CONNECTIONS.replace('to = "ctrl:y"', 'to = "ctrl"'))
+    with pytest.raises(FmiError, match=rf"^{re.escape(str(path))}:20: to = 'ctrl' is not "
+                       r"'PARTICIPANT:VARIABLE'"):
+        load_connections(path)

@@ -48,7 +48,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Mapping
+from typing import Mapping
 
 import numpy as np
 
@@ -56,57 +56,12 @@ from toolkit.errors import FmiError, ToolkitError
 from toolkit.fmi.cosim import (DiagramParticipant, FmuParticipant, Participant, compare_results,
                                cosimulate, pack_container, simulate_with_fmpy)
 from toolkit.names import IDENTIFIER, did_you_mean
-from toolkit.parameters import read_toml
+from toolkit.schema import Array, Document, Field, Table, read
 from toolkit.result import SignalInfo, SimResult
 
-_TOP = ("description", "step_size", "stop_time", "start_time", "participant", "connection")
-_PARTICIPANT = ("name", "fmu", "diagram", "experiment", "interface", "substeps", "feedthrough",
-                "validate", "start", "parameters", "inputs")
-_CONNECTION = ("from", "to")
 _TABLES = ("start", "parameters", "inputs")
 #: Suffix of the held (one sample earlier) copy of a diagram output in a container.
 HELD = "_held"
-_HEADER = re.compile(r"^\s*(\[\[?)\s*([^\]]+?)\s*\]\]?")
-
-
-# ---------------------------------------------------------------------------- line numbers
-class _Lines:
-    """Line numbers of the keys of a TOML text's ``[[participant]]`` / ``[[connection]]`` entries
-    (and their sub-tables ``[participant.start]``), for messages."""
-
-    def __init__(self, text: str):
-        self.top: dict[str, int] = {}
-        self.entries: dict[str, list[dict[str, int]]] = {"participant": [], "connection": []}
-        current: dict[str, int] | None = self.top
-        prefix = ""
-        for i, line in enumerate(text.splitlines(), start=1):
-            m = _HEADER.match(line)
-            if m:
-                double, name = m.group(1) == "[[", m.group(2).strip()
-                if double and name in self.entries:
-                    current = {"": i}
-                    self.entries[name].append(current)
-                    prefix = ""
-                elif not double and "." in name and name.split(".", 1)[0] in self.entries:
-                    prefix = name.split(".", 1)[1] + "."
-                    if current is not None:
-                        current.setdefault(prefix[:-1], i)
-                else:
-                    self.top.setdefault(name, i)
-                    current, prefix = None, ""
-                continue
-            key = re.match(r'^\s*"?([^"=\s]+)"?\s*=', line)
-            if key and current is not None:
-                current.setdefault(prefix + key.group(1), i)
-
-    def of(self, table: str | None, index: int | None = None, key: str = "") -> int | None:
-        if table is None:
-            return self.top.get(key)
-        entries = self.entries[table]
-        if index is None or index >= len(entries):
-            return None
-        entry = entries[index]
-        return entry.get(key, entry.get(key.split(".")[0], entry[""]))
 
 
 # ------------------------------------------------------------------------------ the setup
@@ -160,128 +115,112 @@ class CosimSetup:
         return self.stop_time - self.start_time
 
 
-def _number(where: str, key: str, value, *, positive: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
-        raise FmiError(f"{where}: {key!r} must be a finite number, got {value!r}")
-    if positive and value <= 0:
-        raise FmiError(f"{where}: {key!r} must be positive (seconds), got {value!r}")
-    return float(value)
+def _values(table: str, doc: str) -> Field:
+    return Field(table, Table(f"[participant.{table}]", values=Field("", float)), default={},
+                 doc=doc)
 
 
-def _unknown_keys(where: Callable[[str], str], given, known, what: str) -> None:
-    for key in given:
-        if key not in known:
-            raise FmiError(f"{where(key)}: unknown key {key!r} in {what}"
-                           + did_you_mean(key, known) + f"; known keys: {', '.join(known)}")
+#: The field tables of a connection file (the rules across fields: :func:`load_connections`).
+PARTICIPANT = Table("[[participant]]", (
+    Field("name", str, doc="optional for an FMU: default the file's stem"),
+    Field("fmu", str, doc="an FMU file, relative to this file"),
+    Field("diagram", str, doc="NAME, PACKAGE:NAME or FILE.py:FACTORY (of a diagram)"),
+    Field("experiment", str, doc="one of the diagram package's experiments"),
+    Field("interface", str, default="auto", doc='"CS", "ME" or "auto"'),
+    Field("substeps", int, default=1, min=1,
+          doc="RK4 steps per macro step for a Model Exchange FMU"),
+    Field("feedthrough", bool, doc="only for an FMU that declares no output dependencies"),
+    Field("validate", bool, default=True, doc="fmpy's validator must pass"),
+    _values("start", "start values (parameters, states, inputs), by name"),
+    _values("parameters", "diagram parameters, \"block.param\" = value"),
+    _values("inputs", "values of a diagram's Inports nobody drives (held)"),
+))
+_ENDPOINT = "PARTICIPANT:VARIABLE, e.g. \"plant.fmu:x\" or \"ctrl:u\""
+CONNECTION = Table("[[connection]]", (
+    Field("from", str, required=True, doc=_ENDPOINT),
+    Field("to", str, required=True, doc=_ENDPOINT),
+))
+CONNECTION_FILE = Table("a connection file", (
+    Field("description", str, default=""),
+    Field("step_size", float, required=True, min=0.0, exclusive_min=True, unit="s",
+          doc="the macro step (= the sample time of every diagram)"),
+    Field("stop_time", float, required=True, unit="s"),
+    Field("start_time", float, default=0.0, unit="s"),
+    Field("participant", Array(PARTICIPANT), default=[]),
+    Field("connection", Array(CONNECTION), default=[]),
+))
 
 
-def _endpoint_text(where: str, key: str, value) -> tuple[str, str]:
-    if not isinstance(value, str) or ":" not in value:
-        raise FmiError(f"{where}: {key} = {value!r} is not 'PARTICIPANT:VARIABLE' (e.g. "
-                       "\"plant.fmu:x\" or \"ctrl:u\")")
+def _endpoint(doc: Document, i: int, key: str, aliases: Mapping[str, str]) -> tuple[str, str]:
+    """``(participant, variable)`` of the ``key`` end of the ``i``-th connection."""
+    value = doc.values["connection"][i][key]
     participant, _, variable = value.partition(":")
+    participant, variable = participant.strip(), variable.strip()
     if not participant or not variable:
-        raise FmiError(f"{where}: {key} = {value!r} is not 'PARTICIPANT:VARIABLE'")
-    return participant.strip(), variable.strip()
+        raise doc.error(("connection", i, key), f"{key} = {value!r} is not "
+                        f"'PARTICIPANT:VARIABLE' (e.g. \"plant.fmu:x\" or \"ctrl:u\")")
+    if participant not in aliases:
+        raise doc.error(("connection", i, key), f"{key} = {value!r} names the participant "
+                        f"{participant!r}, which is not declared"
+                        + did_you_mean(participant, aliases)
+                        + f"; the participants are {', '.join(sorted(aliases))}; add a "
+                        "[[participant]] for it")
+    return aliases[participant], variable
 
 
 def load_connections(path: Path | str) -> CosimSetup:
-    """Read a connection file and check its shape: keys, numbers, participants, endpoints.
+    """Read a connection file and check its shape: keys, numbers, participants, endpoints
+    (fields: :data:`CONNECTION_FILE`).
 
     Names inside FMUs and diagrams are checked by :func:`open_setup` (it opens them).
     """
     path = Path(path)
-    data, text = read_toml(path, FmiError)
-    lines = _Lines(text)
-    _unknown_keys(lambda k: f"{path}:{lines.of(None, key=k) or '?'}", data, _TOP,
-                  "a connection file")
-    top = {k: lines.of(None, key=k) for k in data}
-    timing = {}
-    for key, default in (("step_size", None), ("stop_time", None), ("start_time", 0.0)):
-        if key not in data and default is None:
-            raise FmiError(f"{path}: {key!r} is missing; give {key} = ... (seconds)")
-        timing[key] = _number(f"{path}:{top.get(key) or '?'}", key, data.get(key, default),
-                              positive=key == "step_size")
-    if timing["stop_time"] <= timing["start_time"]:
-        raise FmiError(f"{path}:{top.get('stop_time') or '?'}: stop_time {timing['stop_time']:g} s"
-                       f" must come after start_time {timing['start_time']:g} s")
-    raw_parts = data.get("participant", [])
-    if not isinstance(raw_parts, list) or not raw_parts:
-        raise FmiError(f"{path}: no [[participant]] tables; declare each FMU or diagram with "
-                       "[[participant]] fmu = \"...\" (or diagram = \"...\")")
+    doc = read(path, CONNECTION_FILE, error=FmiError)
+    data = doc.values
+    if data["stop_time"] <= data["start_time"]:
+        raise doc.error(("stop_time",), f"stop_time {data['stop_time']:g} s must come after "
+                        f"start_time {data['start_time']:g} s")
+    if not data["participant"]:
+        raise doc.error((), "no [[participant]] tables; declare each FMU or diagram with "
+                        "[[participant]] fmu = \"...\" (or diagram = \"...\")")
     parts: list[ParticipantSpec] = []
-    for i, raw in enumerate(raw_parts):
-        at = lambda key="", i=i: f"{path}:{lines.of('participant', i, key) or '?'}"  # noqa: E731
-        _unknown_keys(at, raw, _PARTICIPANT, "a [[participant]]")
+    for i, raw in enumerate(data["participant"]):
         kinds = [k for k in ("fmu", "diagram") if k in raw]
         if len(kinds) != 1:
-            raise FmiError(f"{at()}: a [[participant]] needs exactly one of fmu = \"FILE.fmu\" "
-                           f"or diagram = \"REF\", got {' and '.join(kinds) or 'neither'}")
-        for key in ("name", "fmu", "diagram", "experiment", "interface"):
-            if key in raw and not isinstance(raw[key], str):
-                raise FmiError(f"{at(key)}: {key!r} must be a string, got {raw[key]!r}")
+            raise doc.error(("participant", i), "a [[participant]] needs exactly one of fmu = "
+                            f"\"FILE.fmu\" or diagram = \"REF\", got "
+                            f"{' and '.join(kinds) or 'neither'}")
         fmu = None
         if "fmu" in raw:
             fmu = (path.parent / raw["fmu"]).resolve()
             if not fmu.is_file():
-                raise FmiError(f"{at('fmu')}: FMU {raw['fmu']!r} does not exist ({fmu})")
+                raise doc.error(("participant", i, "fmu"),
+                                f"FMU {raw['fmu']!r} does not exist ({fmu})")
         name = raw.get("name") or (fmu.stem if fmu is not None else None)
         if not name:
-            raise FmiError(f"{at()}: a diagram participant needs a name = \"...\"")
+            raise doc.error(("participant", i), "a diagram participant needs a name = \"...\"")
         if not IDENTIFIER.match(name):
-            raise FmiError(f"{at('name')}: participant name {name!r} must be an identifier "
-                           "(letters, digits, '_'); give name = \"...\"")
+            raise doc.error(("participant", i, "name"), f"participant name {name!r} must be an "
+                            "identifier (letters, digits, '_'); give name = \"...\"")
         if any(p.name == name for p in parts):
-            raise FmiError(f"{at('name')}: participant {name!r} is declared twice")
-        substeps = raw.get("substeps", 1)
-        if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
-            raise FmiError(f"{at('substeps')}: substeps must be a whole number >= 1, got "
-                           f"{substeps!r}")
-        flags = {}
-        for key in ("feedthrough", "validate"):
-            if key in raw and not isinstance(raw[key], bool):
-                raise FmiError(f"{at(key)}: {key} must be true or false, got {raw[key]!r}")
-            flags[key] = raw.get(key)
-        tables = {}
-        for table in _TABLES:
-            given = raw.get(table, {})
-            if not isinstance(given, dict):
-                raise FmiError(f"{at(table)}: {table!r} must be a table "
-                               f"[participant.{table}] of name = value lines")
-            tables[table] = {k: _number(at(f"{table}.{k}"), k, v) for k, v in given.items()}
+            raise doc.error(("participant", i, "name"), f"participant {name!r} is declared twice")
         diagram = raw.get("diagram")
         if diagram is not None:
             head, sep, tail = diagram.rpartition(":")
             if sep and head.endswith(".py") and not Path(head).is_absolute():
                 diagram = f"{(path.parent / head).resolve()}:{tail}"
-        parts.append(ParticipantSpec(name, lines.of("participant", i) or 0, fmu, diagram,
-                                     raw.get("experiment"), raw.get("interface", "auto"),
-                                     substeps, flags["feedthrough"],
-                                     flags["validate"] is not False, **tables))
+        parts.append(ParticipantSpec(name, doc.line("participant", i) or 0, fmu, diagram,
+                                     raw.get("experiment"), raw["interface"], raw["substeps"],
+                                     raw.get("feedthrough"), raw["validate"],
+                                     **{t: raw[t] for t in _TABLES}))
     aliases = {p.name: p.name for p in parts}
     aliases.update({p.fmu.name: p.name for p in parts if p.fmu is not None})
-    conns = []
-    raw_conns = data.get("connection", [])
-    if not isinstance(raw_conns, list):
-        raise FmiError(f"{path}: write each connection as a [[connection]] table")
-    for i, raw in enumerate(raw_conns):
-        at = lambda key="", i=i: f"{path}:{lines.of('connection', i, key) or '?'}"  # noqa: E731
-        _unknown_keys(at, raw, _CONNECTION, "a [[connection]]")
-        ends = []
-        for key in _CONNECTION:
-            if key not in raw:
-                raise FmiError(f"{at()}: a [[connection]] needs {key} = \"PARTICIPANT:VARIABLE\"")
-            who, var = _endpoint_text(at(key), key, raw[key])
-            if who not in aliases:
-                raise FmiError(f"{at(key)}: {key} = {raw[key]!r} names the participant {who!r}, "
-                               "which is not declared" + did_you_mean(who, aliases)
-                               + f"; the participants are {', '.join(sorted(aliases))}; add a "
-                               "[[participant]] for it")
-            ends.append((aliases[who], var))
-        conns.append(ConnectionSpec(ends[0], ends[1], lines.of("connection", i, "from") or 0,
-                                    lines.of("connection", i, "to") or 0))
-    return CosimSetup(path, str(data.get("description", "")), timing["step_size"],
-                      timing["stop_time"], timing["start_time"], tuple(parts), tuple(conns))
+    conns = [ConnectionSpec(_endpoint(doc, i, "from", aliases), _endpoint(doc, i, "to", aliases),
+                            doc.line("connection", i, "from") or 0,
+                            doc.line("connection", i, "to") or 0)
+             for i in range(len(data["connection"]))]
+    return CosimSetup(path, data["description"], data["step_size"], data["stop_time"],
+                      data["start_time"], tuple(parts), tuple(conns))
 
 
 def fmu_setup(fmu: Path | str, *, step_size: float | None = None,
