@@ -356,3 +356,79 @@ def test_connection_file_reads_as_before_and_entry_keys_get_their_line(tmp_path)
     with pytest.raises(FmiError, match=rf"^{re.escape(str(path))}:20: to = 'ctrl' is not "
                        r"'PARTICIPANT:VARIABLE'"):
         load_connections(path)
+
+
+def test_sweep_file_reads_as_before():
+    from toolkit.sweep.spec import Axis, MetricSpec, load_sweep
+
+    path = ROOT / "models/drivetrain/sweeps/load_variation.toml"
+    spec = load_sweep(path)
+    assert (spec.runs, spec.seed, spec.sampling, spec.objective, spec.duration) == \
+        (64, 5, "latin_hypercube", "ise", None)
+    assert (spec.package_metrics, spec.record, spec.batch_size, spec.variants) == \
+        (True, (), None, ())
+    assert spec.axes == (
+        Axis("plant.load.J", "random", (), "uniform", {"low": -0.5, "high": 2.0}, "scale", 9),
+        Axis("plant.shaft.c", "random", (), "uniform", {"low": -0.3, "high": 0.3}, "scale", 15),
+        Axis("plant.motor.R", "random", (), "uniform", {"low": -0.3, "high": 0.3}, "scale", 21))
+    assert spec.metrics == (MetricSpec("peak_speed", "plant.speed", "max", line=27),
+                            MetricSpec("peak_current", "plant.current", "max_abs", line=31))
+    assert spec.where("high", "random") == f"{path}:12" and spec.where("seed") == f"{path}:5"
+
+
+def test_sweep_variant_keys_and_bracketed_axes_get_their_own_line(tmp_path):
+    from toolkit.sweep.spec import SweepError, load_sweep
+
+    text = (ROOT / "models/wheeled_robot/sweeps/robustness_E4.toml").read_text()
+    lines = text.splitlines()
+    spec = load_sweep(_file(tmp_path, text))
+    assert [v.line for v in spec.variants] == [lines.index('name = "pd"') + 1,
+                                               lines.index('name = "enn_fpd"') + 1]
+    axis = next(a for a in spec.axes if a.key == "force_field.obstacles[0]")
+    assert axis.line == lines.index('[random."force_field.obstacles[0]"]   # obstacle 1, x of '
+                                    'the centre [m]: uniform ±5 cm') + 1
+    line = lines.index('name = "enn_fpd"') + 2
+    path = _file(tmp_path, text.replace('name = "enn_fpd"', 'name = "enn_fpd"\ndiagrm = "x"'))
+    with pytest.raises(SweepError, match=rf"^{re.escape(str(path))}:{line}: field "
+                       r"'variant\[1\]\.diagrm': unknown key in \[\[variant\]\] \(did you mean "
+                       r"'diagram'\?\); known keys: name, diagram, set$"):
+        load_sweep(path)
+    path = _file(tmp_path, text.replace('"enn_force.enable" = 1.0 }',
+                                        '"enn_force.enable" = "on" }'))
+    with pytest.raises(SweepError, match=rf"^{re.escape(str(path))}:{line}: field "
+                       r"'variant\[1\]\.set\.\"enn_force\.enable\"' must be a number or a list"):
+        load_sweep(path)
+
+
+# ------------------------------------------------------------------------------ the docs page
+DOCS = ROOT / "docs" / "toml-files.md"
+
+
+def _page() -> str:
+    from toolkit.experiment import EXPERIMENT_FILE
+    from toolkit.fmi.connections import CONNECTION_FILE
+    from toolkit.models.wheeled_robot.scenario import SCENARIO_FILE
+    from toolkit.parameters import PARAMETER_FILE
+    from toolkit.schema import reference
+    from toolkit.sweep.spec import SWEEP_FILE
+    from toolkit.tune import TUNE_FILE
+
+    return reference({
+        "Parameter files": ("toolkit.parameters.load_parameter_file", PARAMETER_FILE),
+        "Experiments": ("toolkit.experiment.load_experiment", EXPERIMENT_FILE),
+        "Sweeps": ("toolkit.sweep.spec.load_sweep", SWEEP_FILE),
+        "Tuning specs": ("toolkit.tune.load_spec", TUNE_FILE),
+        "Connection files (co-simulation)": ("toolkit.fmi.connections.load_connections",
+                                             CONNECTION_FILE),
+        "Wheeled-robot scenarios": ("toolkit.models.wheeled_robot.scenario.load_scenario",
+                                    SCENARIO_FILE),
+    })
+
+
+def test_the_docs_page_is_generated_from_the_field_tables():
+    assert DOCS.read_text(encoding="utf-8") == _page(), \
+        "regenerate docs/toml-files.md: python tests/test_schema.py"
+
+
+if __name__ == "__main__":
+    DOCS.write_text(_page(), encoding="utf-8")

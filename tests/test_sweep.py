@@ -243,14 +243,15 @@ BAD = [
     ('duration = 1.0\nruns = 3\n[random."k.k"]\ndistribution = "normal"\nmean = 1.0\n'
      'std = -1.0\n', r"sweep.toml:6: .*std must not be negative"),
     ('duration = 1.0\nruns = 3\n[random."k.k"]\ndistribution = "gauss"\n',
-     r"sweep.toml:4: .*distribution 'gauss' is not one of"),
+     r"sweep.toml:4: field 'random.\"k.k\".distribution' = 'gauss' is not one of"),
     ('duration = 1.0\n[grid]\n"k.k" = []\n', r"sweep.toml:3: \[grid\] 'k.k' = \[\] is a grid "
      "of zero points"),
     ('duration = 1.0\n[grid]\n"k.k" = { start = 1, stop = 2, num = 0 }\n',
      r"sweep.toml:3: .*zero points"),
     ('duration = 1.0\n[grid]\n"k.k" = [1.0]\n[metrics.m]\nreduce = "peak"\nsignal = "x.y"\n',
-     r"sweep.toml:5: \[metrics.m\]: reduce = 'peak' is not one of"),
-    ('duration = 1.0\nrunz = 3\n', r"sweep.toml:2: unknown key 'runz' .*did you mean 'runs'"),
+     r"sweep.toml:5: field 'metrics.m.reduce' = 'peak' is not one of"),
+    ('duration = 1.0\nrunz = 3\n', r"sweep.toml:2: field 'runz': unknown key .*did you mean "
+     r"'runs'"),
 ]
 
 

@@ -46,7 +46,7 @@
 Keys name runtime values of the compiled step: a parameter ``block.param`` (or one component:
 ``block.param[i]``, ``block.param.label``), a start value ``x0:block.state`` or a constant
 external input ``u:inport``. A package's metrics hook is added unless ``package_metrics =
-false``. Every error names the file, the line and the key.
+false``. Every error names the file, the line and the key (the fields: :data:`SWEEP_FILE`).
 """
 
 from __future__ import annotations
@@ -62,11 +62,8 @@ import numpy as np
 
 from toolkit.errors import ToolkitError
 from toolkit.names import did_you_mean
-from toolkit.parameters import read_toml
+from toolkit.schema import Array, Document, Field, Positions, Table, read
 
-_TOP = ("description", "duration", "runs", "seed", "sampling", "objective", "package_metrics",
-        "record",
-        "batch_size", "grid", "list", "random", "variant", "metrics")
 SAMPLINGS = ("random", "latin_hypercube")
 DISTRIBUTIONS = {"uniform": ("low", "high"), "normal": ("mean", "std"),
                  "truncated_normal": ("mean", "std", "low", "high")}
@@ -77,25 +74,6 @@ PREFIXES = {"x0:": "start value", "u:": "input"}
 
 class SweepError(ToolkitError):
     """A sweep file, its options or its execution (scheduler, output folder) is at fault."""
-
-
-def line_of(text: str, key: str, table: str | None = None) -> int | None:
-    """1-based line of ``key`` (quoted or bare) in ``[table]``, of a header naming it, or None."""
-    quoted = re.escape(key)
-    current = None
-    for i, line in enumerate(text.splitlines(), start=1):
-        s = line.strip()
-        header = re.match(r"^\[\[?\s*([^\]]+?)\s*\]\]?", s)
-        if header:
-            current = header.group(1)
-            if re.search(rf"(^|\.)\"?{quoted}\"?$", current) and \
-                    (table is None or current.startswith(table)):
-                return i
-            continue
-        if (table is None or (current or "").startswith(table)) and \
-                re.match(rf"^\"?{quoted}\"?\s*=", s):
-            return i
-    return None
 
 
 @dataclass(frozen=True)
@@ -153,8 +131,15 @@ class SweepSpec:
     metrics: tuple[MetricSpec, ...]
 
     def where(self, key: str | None = None, table: str | None = None) -> str:
-        """``file:line`` of ``key`` (in ``table``), or the file."""
-        line = line_of(self.text, key, table) if key else None
+        """``file:line`` of ``key``: the top-level key, or the first ``key`` at any depth
+        under the table ``table`` (``grid``, ``random``, ``variant``, ``metrics``, ...), or the
+        file."""
+        line = None
+        if key:
+            lines = Positions(self.text).lines
+            line = lines.get((key,)) if table is None else None
+            line = line or next((n for path, n in lines.items() if path[-1] == key
+                                 and (table is None or path[0] == table)), None)
         return f"{self.path}:{line}" if line else str(self.path)
 
     def digest(self) -> str:
@@ -166,11 +151,6 @@ class SweepSpec:
         return tuple(a for a in self.axes if a.kind == "random")
 
 
-def _err(path: Path, text: str, key: str | None, table: str | None, message: str) -> SweepError:
-    line = line_of(text, key, table) if key else None
-    return SweepError(f"{path}:{line or '?'}: {message}")
-
-
 def _is_number(v) -> bool:
     return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
 
@@ -179,208 +159,179 @@ def _numbers(v) -> bool:
     return _is_number(v) or (isinstance(v, list) and bool(v) and all(_is_number(x) for x in v))
 
 
-def _grid_values(path, text, key, raw) -> tuple:
+def _bound(name: str) -> Field:
+    return Field(name, (float, list), items=float, doc="a number, or one per component")
+
+
+def _zero_points(num: int) -> str | None:
+    return f"= {num} gives a grid of zero points; give num >= 1" if num < 1 else None
+
+
+#: The field tables of a sweep file (the rules across fields are in :func:`load_sweep`).
+GRID_RANGE = Table("a grid range", (
+    Field("start", float, required=True), Field("stop", float, required=True),
+    Field("num", int, required=True, check=_zero_points, doc="points, start and stop included"),
+))
+RANDOM_AXIS = Table('[random."KEY"]', (
+    Field("distribution", str, required=True, choices=tuple(DISTRIBUTIONS),
+          doc="uniform (low, high), normal (mean, std), truncated_normal (mean, std, low, high)"),
+    *(_bound(name) for name in ("mean", "std", "low", "high")),
+    Field("around", str, default="value", choices=AROUND,
+          doc="value (the draw), offset (nominal + draw) or scale (nominal x (1 + draw))"),
+))
+METRIC = Table("[metrics.NAME]", (
+    Field("signal", str, required=True, doc="a signal or one component, block.port"),
+    Field("reduce", str, choices=REDUCTIONS),
+    Field("function", str, doc="a function of toolkit.metrics, f(result, **args)"),
+), values=Field("", object, doc="an argument of the function"))
+VARIANT = Table("[[variant]]", (
+    Field("name", str, required=True),
+    Field("diagram", str, doc="default: the command line's DIAGRAM"),
+    Field("set", Table("a table of fixed values", values=Field("", (float, list))), default={},
+          doc="fixed runtime values of this variant"),
+))
+SWEEP_FILE = Table("a sweep file", (
+    Field("description", str, default=""),
+    Field("duration", float, min=0.0, exclusive_min=True, unit="s",
+          doc="of each run (default: the experiment's)"),
+    Field("runs", int, min=1, doc="draws of the [random.*] axes (--runs overrides)"),
+    Field("seed", int, default=0, min=0, doc="--seed overrides"),
+    Field("sampling", str, default="random", choices=SAMPLINGS),
+    Field("objective", str, doc="the metric --keep worst/best ranks by (smaller is better)"),
+    Field("package_metrics", bool, default=True, doc="the package's metrics hook"),
+    Field("record", list, items=str, default=[], doc="further signals a run keeps"),
+    Field("batch_size", int, min=1, doc="runs per batch"),
+    Field("grid", Table("[grid]", values=Field("", (list, GRID_RANGE))), default={},
+          doc="every combination of these"),
+    Field("list", Table("[list]", values=Field("", list)), default={},
+          doc="explicit runs: lists of equal length, taken together"),
+    Field("random", Table("[random]", values=Field("", RANDOM_AXIS)), default={},
+          doc="a draw per run"),
+    Field("variant", Array(VARIANT), default=[], doc="the structure axis"),
+    Field("metrics", Table("[metrics]", values=Field("", METRIC)), default={}),
+))
+
+
+def _grid_values(doc: Document, key: str, raw) -> tuple:
+    at = ("grid", key)
     if isinstance(raw, dict):
-        unknown = set(raw) - {"start", "stop", "num"}
-        if unknown or not all(k in raw for k in ("start", "stop", "num")):
-            raise _err(path, text, key, "grid", f"[grid] {key!r}: give a list of values or "
-                       "{ start = ..., stop = ..., num = ... }")
-        num = raw["num"]
-        if isinstance(num, bool) or not isinstance(num, int) or num < 1:
-            raise _err(path, text, key, "grid", f"[grid] {key!r}: num = {num!r} gives a grid of "
-                       "zero points; give num >= 1")
-        if not (_is_number(raw["start"]) and _is_number(raw["stop"])):
-            raise _err(path, text, key, "grid", f"[grid] {key!r}: start and stop must be finite "
-                       "numbers")
-        return tuple(float(v) for v in np.linspace(raw["start"], raw["stop"], num))
-    if not isinstance(raw, list) or not raw:
-        raise _err(path, text, key, "grid", f"[grid] {key!r} = {raw!r} is a grid of zero points; "
-                   "give a non-empty list of values")
+        return tuple(float(v) for v in np.linspace(raw["start"], raw["stop"], raw["num"]))
+    if not raw:
+        raise doc.error(at, f"[grid] {key!r} = {raw!r} is a grid of zero points; give a "
+                        "non-empty list of values")
     for v in raw:
         if not _numbers(v):
-            raise _err(path, text, key, "grid", f"[grid] {key!r}: {v!r} is not a finite number "
-                       "(or a list of them, for a vector)")
+            raise doc.error(at, f"[grid] {key!r}: {v!r} is not a finite number (or a list of "
+                            "them, for a vector)")
     return tuple(raw)
 
 
-def _random_axis(path, text, key, raw) -> Axis:
-    table = f'random."{key}"' if f'random."{key}"' in text else f"random.{key}"
+def _random_axis(doc: Document, key: str, raw: dict) -> Axis:
+    def err(k: str, message: str) -> SweepError:
+        return doc.error(("random", key, k), f"[random.\"{key}\"]: {message}")
 
-    def at(k: str) -> str:
-        return f"{path}:{line_of(text, k, table) or line_of(text, key, 'random') or '?'}"
-
-    if not isinstance(raw, dict):
-        raise _err(path, text, key, "random", f"[random] {key!r} must be a table "
-                   f"[random.\"{key}\"] with distribution = ...")
-    dist = raw.get("distribution")
-    if dist not in DISTRIBUTIONS:
-        raise SweepError(f"{at('distribution')}: [random.\"{key}\"]: distribution "
-                         f"{dist!r} is not one of {', '.join(DISTRIBUTIONS)}"
-                         + did_you_mean(str(dist), DISTRIBUTIONS))
+    dist = raw["distribution"]
     needed = DISTRIBUTIONS[dist]
-    allowed = set(needed) | {"distribution", "around"}
-    for k in raw:
-        if k not in allowed:
-            raise SweepError(f"{at(k)}: [random.\"{key}\"]: unknown key {k!r} for a "
-                             f"{dist} distribution; it takes {', '.join(needed)} and around"
-                             + did_you_mean(k, allowed))
+    for k in doc.raw["random"][key]:
+        if k not in needed and k not in ("distribution", "around"):
+            raise err(k, f"unknown key {k!r} for a {dist} distribution; it takes "
+                      f"{', '.join(needed)} and around")
     bounds = {}
     for k in needed:
         if k not in raw:
-            raise SweepError(f"{at('distribution')}: [random.\"{key}\"]: a {dist} "
-                             f"distribution needs {', '.join(needed)}; {k} is missing")
+            raise err("distribution", f"a {dist} distribution needs {', '.join(needed)}; {k} is "
+                      "missing")
         if not _numbers(raw[k]):
-            raise SweepError(f"{at(k)}: [random.\"{key}\"]: {k} = {raw[k]!r} must be "
-                             "a finite number or a list of them (one per component)")
+            raise err(k, f"{k} = {raw[k]!r} must be a finite number or a list of them (one per "
+                      "component)")
         bounds[k] = raw[k]
     arrays = {k: np.atleast_1d(np.asarray(v, dtype=float)) for k, v in bounds.items()}
     sizes = {a.size for a in arrays.values()} - {1}
     if len(sizes) > 1:
-        raise SweepError(f"{at(needed[0])}: [random.\"{key}\"]: the lists of "
-                         f"{', '.join(needed)} have different lengths")
+        raise err(needed[0], f"the lists of {', '.join(needed)} have different lengths")
     if "std" in arrays and np.any(arrays["std"] < 0):
-        raise SweepError(f"{at('std')}: [random.\"{key}\"]: std must not be negative, "
-                         f"got {bounds['std']}")
+        raise err("std", f"std must not be negative, got {bounds['std']}")
     if "low" in arrays and np.any(np.broadcast_arrays(arrays["low"], arrays["high"])[0]
                                   >= np.broadcast_arrays(arrays["low"], arrays["high"])[1]):
-        raise SweepError(f"{at('low')}: [random.\"{key}\"]: low {bounds['low']} must "
-                         f"be below high {bounds['high']}")
+        raise err("low", f"low {bounds['low']} must be below high {bounds['high']}")
     if dist == "truncated_normal":
         lo, hi = np.broadcast_arrays(arrays["low"], arrays["high"])
         mean = np.broadcast_to(arrays["mean"], lo.shape)
         std = np.broadcast_to(arrays["std"], lo.shape)
         if np.any(std == 0) and np.any((mean < lo) | (mean > hi)):
-            raise SweepError(f"{at('mean')}: [random.\"{key}\"]: with std 0 the mean "
-                             "must lie within low and high")
+            raise err("mean", "with std 0 the mean must lie within low and high")
         # a window beyond ~37 std holds no double-precision probability mass
         z = np.minimum(np.abs((lo - mean) / np.where(std > 0, std, 1)),
                        np.abs((hi - mean) / np.where(std > 0, std, 1)))
         if np.any((z > 37) & ((mean < lo) | (mean > hi))):
-            raise SweepError(f"{at('low')}: [random.\"{key}\"]: the window low..high "
-                             "lies too far from the mean for the truncated normal (over 37 std)")
-    around = raw.get("around", "value")
-    if around not in AROUND:
-        raise SweepError(f"{at('around')}: [random.\"{key}\"]: around = {around!r} is "
-                         f"not one of {', '.join(AROUND)}" + did_you_mean(str(around), AROUND))
-    return Axis(key, "random", (), dist, bounds, around, line_of(text, key, "random"))
+            raise err("low", "the window low..high lies too far from the mean for the "
+                      "truncated normal (over 37 std)")
+    return Axis(key, "random", (), dist, bounds, raw["around"], doc.line("random", key))
 
 
-def _metric(path, text, name, raw) -> MetricSpec:
-    table = f"metrics.{name}"
-    if not isinstance(raw, dict):
-        raise _err(path, text, name, "metrics", f"[metrics] {name!r} must be a table "
-                   f"[metrics.{name}] with signal = ... and reduce = ... or function = ...")
-    signal = raw.get("signal")
-    if not isinstance(signal, str):
-        raise _err(path, text, name, "metrics", f"[metrics.{name}]: give signal = \"block.port\" "
-                   "(a signal or one component)")
+def _metric(doc: Document, name: str, raw: dict) -> MetricSpec:
+    at = ("metrics", name)
     reduce, function = raw.get("reduce", ""), raw.get("function", "")
     if bool(reduce) == bool(function):
-        raise _err(path, text, name, "metrics", f"[metrics.{name}]: give exactly one of reduce = "
-                   f"({', '.join(REDUCTIONS)}) or function = (a function of toolkit.metrics)")
-    if reduce and reduce not in REDUCTIONS:
-        raise _err(path, text, "reduce", table, f"[metrics.{name}]: reduce = {reduce!r} is not "
-                   f"one of {', '.join(REDUCTIONS)}" + did_you_mean(str(reduce), REDUCTIONS))
+        raise doc.error(at, f"[metrics.{name}]: give exactly one of reduce = "
+                        f"({', '.join(REDUCTIONS)}) or function = (a function of toolkit.metrics)")
     if function:
         from toolkit import metrics as library
 
-        if not callable(getattr(library, str(function), None)) or str(function).startswith("_"):
+        if not callable(getattr(library, function, None)) or function.startswith("_"):
             public = [n for n in dir(library) if not n.startswith("_")
                       and callable(getattr(library, n))]
-            raise _err(path, text, "function", table, f"[metrics.{name}]: toolkit.metrics has no "
-                       f"function {function!r}" + did_you_mean(str(function), public))
+            raise doc.error(at + ("function",), f"[metrics.{name}]: toolkit.metrics has no "
+                            f"function {function!r}" + did_you_mean(function, public))
     args = {k: v for k, v in raw.items() if k not in ("signal", "reduce", "function")}
     if reduce and args:
         bad = sorted(args)[0]
-        raise _err(path, text, bad, table, f"[metrics.{name}]: unknown key {bad!r}; a reduction "
-                   "takes signal and reduce")
-    return MetricSpec(name, signal, reduce, function, args, line_of(text, name, "metrics"))
+        raise doc.error(at + (bad,), f"[metrics.{name}]: unknown key {bad!r}; a reduction takes "
+                        "signal and reduce")
+    return MetricSpec(name, raw["signal"], reduce, function, args, doc.line(*at))
 
 
 def load_sweep(path: Path | str) -> SweepSpec:
-    """Read and check a sweep file (names are checked against the diagram when it runs)."""
+    """Read and check a sweep file (fields: :data:`SWEEP_FILE`; names are checked against the
+    diagram when it runs)."""
     path = Path(path)
-    data, text = read_toml(path, SweepError)
-    for key in data:
-        if key not in _TOP:
-            raise _err(path, text, key, None, f"unknown key {key!r} in a sweep file"
-                       + did_you_mean(key, _TOP) + f"; known keys: {', '.join(_TOP)}")
-    duration = data.get("duration")
-    if duration is not None and (not _is_number(duration) or duration <= 0):
-        raise _err(path, text, "duration", None, f"duration must be a positive number of "
-                   f"seconds, got {duration!r}")
-    runs = data.get("runs")
-    if runs is not None and (isinstance(runs, bool) or not isinstance(runs, int) or runs < 1):
-        raise _err(path, text, "runs", None, f"runs must be a positive whole number, got {runs!r}")
-    seed = data.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise _err(path, text, "seed", None, f"seed must be a whole number >= 0, got {seed!r}")
-    sampling = data.get("sampling", "random")
-    if sampling not in SAMPLINGS:
-        raise _err(path, text, "sampling", None, f"sampling = {sampling!r} is not one of "
-                   f"{', '.join(SAMPLINGS)}" + did_you_mean(str(sampling), SAMPLINGS))
-    batch = data.get("batch_size")
-    if batch is not None and (isinstance(batch, bool) or not isinstance(batch, int) or batch < 1):
-        raise _err(path, text, "batch_size", None, f"batch_size must be a positive whole number, "
-                   f"got {batch!r}")
-    record = data.get("record", [])
-    if not isinstance(record, list) or not all(isinstance(r, str) for r in record):
-        raise _err(path, text, "record", None, "record must be a list of signal names")
+    doc = read(path, SWEEP_FILE, error=SweepError)
+    data = doc.values
     axes: list[Axis] = []
     for table in ("grid", "list", "random"):
-        raw = data.get(table, {})
-        if not isinstance(raw, dict):
-            raise _err(path, text, table, None, f"{table!r} must be a table [{table}]")
-        for key, value in raw.items():
+        for key, value in data[table].items():
             if any(a.key == key for a in axes):
-                raise _err(path, text, key, table, f"[{table}] {key!r} is swept twice")
+                raise doc.error((table, key), f"[{table}] {key!r} is swept twice")
             if table == "grid":
-                axes.append(Axis(key, "grid", _grid_values(path, text, key, value),
-                                 line=line_of(text, key, "grid")))
+                axes.append(Axis(key, "grid", _grid_values(doc, key, value),
+                                 line=doc.line("grid", key)))
             elif table == "list":
-                if not isinstance(value, list) or not value or not all(_numbers(v) for v in value):
-                    raise _err(path, text, key, "list", f"[list] {key!r}: give a non-empty list "
-                               "of finite numbers (or of lists, for a vector)")
-                axes.append(Axis(key, "list", tuple(value), line=line_of(text, key, "list")))
+                if not value or not all(_numbers(v) for v in value):
+                    raise doc.error((table, key), f"[list] {key!r}: give a non-empty list of "
+                                    "finite numbers (or of lists, for a vector)")
+                axes.append(Axis(key, "list", tuple(value), line=doc.line("list", key)))
             else:
-                axes.append(_random_axis(path, text, key, value))
+                axes.append(_random_axis(doc, key, value))
     lists = [a for a in axes if a.kind == "list"]
     if len({len(a.values) for a in lists}) > 1:
         counts = ", ".join(f"{a.key} has {len(a.values)}" for a in lists)
-        raise _err(path, text, lists[1].key, "list", "[list]: every list must have the same "
-                   f"length (one entry per run): {counts}")
+        raise doc.error(("list", lists[1].key), "[list]: every list must have the same length "
+                        f"(one entry per run): {counts}")
     variants = []
-    for i, raw in enumerate(data.get("variant", [])):
-        if not isinstance(raw, dict) or not isinstance(raw.get("name"), str):
-            raise _err(path, text, "variant", None, f"[[variant]] number {i + 1} needs a name")
-        unknown = set(raw) - {"name", "diagram", "set"}
-        if unknown:
-            bad = sorted(unknown)[0]
-            raise _err(path, text, bad, "variant", f"[[variant]] {raw['name']!r}: unknown key "
-                       f"{bad!r}; use name, diagram and set")
-        fixed = raw.get("set", {})
-        if not isinstance(fixed, dict) or not all(_numbers(v) for v in fixed.values()):
-            raise _err(path, text, "set", "variant", f"[[variant]] {raw['name']!r}: set must map "
-                       "keys to numbers (or lists, for a vector)")
+    for i, raw in enumerate(data["variant"]):
+        if not all(_numbers(v) for v in raw["set"].values()):
+            raise doc.error(("variant", i, "set"), f"[[variant]] {raw['name']!r}: set must map "
+                            "keys to numbers (or lists, for a vector)")
         if any(v.name == raw["name"] for v in variants):
-            raise _err(path, text, "name", "variant", f"[[variant]] name {raw['name']!r} is used "
-                       "twice")
-        variants.append(Variant(raw["name"], raw.get("diagram"), dict(fixed),
-                                line_of(text, "name", "variant")))
-    metrics_raw = data.get("metrics", {})
-    if not isinstance(metrics_raw, dict):
-        raise _err(path, text, "metrics", None, "metrics must be tables [metrics.NAME]")
-    metrics = tuple(_metric(path, text, n, v) for n, v in metrics_raw.items())
-    package_metrics = data.get("package_metrics", True)
-    if not isinstance(package_metrics, bool):
-        raise _err(path, text, "package_metrics", None, "package_metrics must be true or false")
-    objective = data.get("objective")
-    if objective is not None and not isinstance(objective, str):
-        raise _err(path, text, "objective", None, "objective must be a metric name")
-    return SweepSpec(path, text, str(data.get("description", "")),
-                     None if duration is None else float(duration), runs, seed, sampling,
-                     objective, package_metrics, tuple(record), batch, tuple(axes),
-                     tuple(variants), metrics)
+            raise doc.error(("variant", i, "name"), f"[[variant]] name {raw['name']!r} is used "
+                            "twice")
+        variants.append(Variant(raw["name"], raw.get("diagram"), dict(raw["set"]),
+                                doc.line("variant", i, "name")))
+    metrics = tuple(_metric(doc, n, v) for n, v in data["metrics"].items())
+    return SweepSpec(path, doc.text, data["description"], data.get("duration"), data.get("runs"),
+                     data["seed"], data["sampling"], data.get("objective"),
+                     data["package_metrics"], tuple(data["record"]), data.get("batch_size"),
+                     tuple(axes), tuple(variants), metrics)
 
 
 # ------------------------------------------------------------------------------ --keep
@@ -492,4 +443,4 @@ def random_draws(spec: SweepSpec, widths: dict[str, int], runs: int, seed: int
 
 __all__ = ["SweepError", "SweepSpec", "keep_spec", "named_columns", "check_columns",
            "FIXED_COLUMNS", "Axis", "Variant", "MetricSpec", "load_sweep", "draw",
-           "random_draws", "line_of", "SAMPLINGS", "DISTRIBUTIONS", "REDUCTIONS", "AROUND"]
+           "random_draws", "SWEEP_FILE", "SAMPLINGS", "DISTRIBUTIONS", "REDUCTIONS", "AROUND"]
