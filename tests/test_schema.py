@@ -432,3 +432,38 @@ def test_the_docs_page_is_generated_from_the_field_tables():
 
 if __name__ == "__main__":
     DOCS.write_text(_page(), encoding="utf-8")
+
+
+def test_experiment_reads_as_before_and_input_table_keys_get_their_line(tmp_path):
+    from toolkit.errors import ExperimentError
+    from toolkit.experiment import Experiment, InputTable, load_experiment
+
+    path = ROOT / "models/cart_pole/experiments/force_disturbance.toml"
+    exp = load_experiment(path, package="cart_pole")
+    text = path.read_text()
+    assert exp == Experiment(
+        "force_disturbance", path,
+        "balanced pole, a 10 N push on the cart for 0.1 s at t = 1 s", "cart_pole", "balance",
+        5.0, 0.001, {}, {}, {"F_dist": InputTable((0.0, 1.0, 1.1), (0.0, 10.0, 0.0), "hold")},
+        "cart_pole", text)
+    assert exp.where("F_dist", "inputs") == f"{path}:7" and exp.where("model") == f"{path}:2"
+    bad = _file(tmp_path, text.replace("value = [0.0, 10.0, 0.0]", "value = [0.0, '10', 0.0]"))
+    with pytest.raises(ExperimentError, match=rf"^{re.escape(str(bad))}:9: field "
+                       r"'inputs\.F_dist\.value' must be a list of numbers"):
+        load_experiment(bad)
+    bad = _file(tmp_path, text.replace('interpolation = "hold"', 'interpolaton = "hold"'))
+    with pytest.raises(ExperimentError, match=rf"^{re.escape(str(bad))}:10: field "
+                       r"'inputs\.F_dist\.interpolaton': unknown key in an input table \(did you "
+                       r"mean 'interpolation'\?\)"):
+        load_experiment(bad)
+
+
+def test_parameter_file_reads_as_before(tmp_path):
+    from toolkit.models.wheeled_robot import plant as wr
+    from toolkit.parameters import load_parameter_file
+
+    plant = wr.wheeled_robot_plant()
+    path = _file(tmp_path, "description = 'two'\nmodel = 'WheeledRobot'\n[parameters]\n"
+                 "r = 1\nm = 0.25\n")
+    values = load_parameter_file(path, plant)
+    assert values == {"r": 1.0, "m": 0.25} and all(type(v) is float for v in values.values())
