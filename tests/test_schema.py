@@ -227,6 +227,16 @@ def _lines_of(text: str, start: str) -> list[int]:
     return [i for i, line in enumerate(text.splitlines(), 1) if line.startswith(start)]
 
 
+def _refused(reader, error, tmp_path, text: str, old: str, new: str, line: int, message: str):
+    """``reader`` of ``text`` with ``old`` replaced by ``new`` raises ``error`` with the one-line
+    message ``file:line: message`` (a regular expression)."""
+    assert old in text
+    path = _file(tmp_path, text.replace(old, new, 1))
+    with pytest.raises(error, match=rf"^{re.escape(str(path))}:{line}: {message}") as info:
+        reader(path)
+    assert "\n" not in str(info.value)
+
+
 def test_scenario_obstacle_keys_get_their_own_line(tmp_path):
     from toolkit.models.wheeled_robot.scenario import SCENARIO_DIR, load_scenario
 
@@ -271,16 +281,13 @@ def test_tuning_spec_entry_keys_get_their_own_line(tmp_path):
 
     text = (ROOT / "models/wheeled_robot/tuning/pd.toml").read_text()
     line = text.splitlines().index("weight = 0.01") + 1
-    path = _file(tmp_path, text.replace("weight = 0.01", "wieght = 0.01"))
-    with pytest.raises(SensitivityError, match=rf"^{re.escape(str(path))}:{line}: field "
-                       r"'objective\[1\]\.wieght': unknown key in \[\[objective\]\] \(did you "
-                       r"mean 'weight'\?\); known keys: metric, weight, experiments$"):
-        load_spec(path)
+    _refused(load_spec, SensitivityError, tmp_path, text, "weight = 0.01", "wieght = 0.01", line,
+             r"field 'objective\[1\]\.wieght': unknown key in \[\[objective\]\] "
+             r"\(did you mean 'weight'\?\); known keys: metric, weight, "
+             r"experiments$")
     line = text.splitlines().index("min = 0.0") + 1
-    path = _file(tmp_path, text.replace("min = 0.0\n", "min = 'zero'\n"))
-    with pytest.raises(SensitivityError, match=rf"^{re.escape(str(path))}:{line}: field "
-                       r"'constraint\[0\]\.min' must be a number, got 'zero'$"):
-        load_spec(path)
+    _refused(load_spec, SensitivityError, tmp_path, text, "min = 0.0\n", "min = 'zero'\n", line,
+             r"field 'constraint\[0\]\.min' must be a number, got 'zero'$")
 
 
 def test_tuning_spec_pd_reads_as_before():
@@ -343,19 +350,16 @@ def test_connection_file_reads_as_before_and_entry_keys_get_their_line(tmp_path)
         ParticipantSpec("ctrl", 12, diagram=f"{(tmp_path / 'ctrl.py').resolve()}:pi",
                         parameters={"kp.k": 12.0}))
     assert setup.connections == (ConnectionSpec(("msd", "x"), ("ctrl", "y"), 19, 20),)
-    path = _file(tmp_path, CONNECTIONS.replace('name = "ctrl"', 'name = "ctrl"\nsubstep = 2'))
-    with pytest.raises(FmiError, match=rf"^{re.escape(str(path))}:14: field "
-                       r"'participant\[1\]\.substep': unknown key in \[\[participant\]\] \(did "
-                       r"you mean 'substeps'\?\)"):
-        load_connections(path)
-    path = _file(tmp_path, CONNECTIONS.replace('"kp.k" = 12.0', '"kp.k" = nan'))
-    with pytest.raises(FmiError, match=rf"^{re.escape(str(path))}:16: field "
-                       r"'participant\[1\]\.parameters\.\"kp\.k\"' must be a finite number"):
-        load_connections(path)
-    path = _file(tmp_path, CONNECTIONS.replace('to = "ctrl:y"', 'to = "ctrl"'))
-    with pytest.raises(FmiError, match=rf"^{re.escape(str(path))}:20: to = 'ctrl' is not "
-                       r"'PARTICIPANT:VARIABLE'"):
-        load_connections(path)
+    _refused(load_connections, FmiError, tmp_path,
+             CONNECTIONS, 'name = "ctrl"', 'name = "ctrl"\nsubstep = 2', 14,
+             r"field 'participant\[1\]\.substep': unknown key in "
+             r"\[\[participant\]\] \(did you mean 'substeps'\?\)")
+    _refused(load_connections, FmiError, tmp_path,
+             CONNECTIONS, '"kp.k" = 12.0', '"kp.k" = nan', 16,
+             r"field 'participant\[1\]\.parameters\.\"kp\.k\"' must be a finite "
+             r"number")
+    _refused(load_connections, FmiError, tmp_path, CONNECTIONS, 'to = "ctrl:y"', 'to = "ctrl"', 20,
+             r"to = 'ctrl' is not 'PARTICIPANT:VARIABLE'")
 
 
 def test_sweep_file_reads_as_before():
@@ -388,16 +392,14 @@ def test_sweep_variant_keys_and_bracketed_axes_get_their_own_line(tmp_path):
     assert axis.line == lines.index('[random."force_field.obstacles[0]"]   # obstacle 1, x of '
                                     'the centre [m]: uniform ±5 cm') + 1
     line = lines.index('name = "enn_fpd"') + 2
-    path = _file(tmp_path, text.replace('name = "enn_fpd"', 'name = "enn_fpd"\ndiagrm = "x"'))
-    with pytest.raises(SweepError, match=rf"^{re.escape(str(path))}:{line}: field "
-                       r"'variant\[1\]\.diagrm': unknown key in \[\[variant\]\] \(did you mean "
-                       r"'diagram'\?\); known keys: name, diagram, set$"):
-        load_sweep(path)
-    path = _file(tmp_path, text.replace('"enn_force.enable" = 1.0 }',
-                                        '"enn_force.enable" = "on" }'))
-    with pytest.raises(SweepError, match=rf"^{re.escape(str(path))}:{line}: field "
-                       r"'variant\[1\]\.set\.\"enn_force\.enable\"' must be a number or a list"):
-        load_sweep(path)
+    _refused(load_sweep, SweepError, tmp_path,
+             text, 'name = "enn_fpd"', 'name = "enn_fpd"\ndiagrm = "x"', line,
+             r"field 'variant\[1\]\.diagrm': unknown key in \[\[variant\]\] "
+             r"\(did you mean 'diagram'\?\); known keys: name, diagram, set$")
+    _refused(load_sweep, SweepError, tmp_path,
+             text, '"enn_force.enable" = 1.0 }', '"enn_force.enable" = "on" }', line,
+             r"field 'variant\[1\]\.set\.\"enn_force\.enable\"' must be a number "
+             r"or a list")
 
 
 # ------------------------------------------------------------------------------ the docs page
@@ -447,15 +449,13 @@ def test_experiment_reads_as_before_and_input_table_keys_get_their_line(tmp_path
         5.0, 0.001, {}, {}, {"F_dist": InputTable((0.0, 1.0, 1.1), (0.0, 10.0, 0.0), "hold")},
         "cart_pole", text)
     assert exp.where("F_dist", "inputs") == f"{path}:7" and exp.where("model") == f"{path}:2"
-    bad = _file(tmp_path, text.replace("value = [0.0, 10.0, 0.0]", "value = [0.0, '10', 0.0]"))
-    with pytest.raises(ExperimentError, match=rf"^{re.escape(str(bad))}:9: field "
-                       r"'inputs\.F_dist\.value' must be a list of numbers"):
-        load_experiment(bad)
-    bad = _file(tmp_path, text.replace('interpolation = "hold"', 'interpolaton = "hold"'))
-    with pytest.raises(ExperimentError, match=rf"^{re.escape(str(bad))}:10: field "
-                       r"'inputs\.F_dist\.interpolaton': unknown key in an input table \(did you "
-                       r"mean 'interpolation'\?\)"):
-        load_experiment(bad)
+    _refused(load_experiment, ExperimentError, tmp_path,
+             text, "value = [0.0, 10.0, 0.0]", "value = [0.0, '10', 0.0]", 9,
+             r"field 'inputs\.F_dist\.value' must be a list of numbers")
+    _refused(load_experiment, ExperimentError, tmp_path,
+             text, 'interpolation = "hold"', 'interpolaton = "hold"', 10,
+             r"field 'inputs\.F_dist\.interpolaton': unknown key in an input "
+             r"table \(did you mean 'interpolation'\?\)")
 
 
 def test_parameter_file_reads_as_before(tmp_path):
