@@ -432,9 +432,6 @@ def test_the_docs_page_is_generated_from_the_field_tables():
         "regenerate docs/toml-files.md: python tests/test_schema.py"
 
 
-if __name__ == "__main__":
-    DOCS.write_text(_page(), encoding="utf-8")
-
 
 def test_experiment_reads_as_before_and_input_table_keys_get_their_line(tmp_path):
     from toolkit.errors import ExperimentError
@@ -467,3 +464,17 @@ def test_parameter_file_reads_as_before(tmp_path):
                  "r = 1\nm = 0.25\n")
     values = load_parameter_file(path, plant)
     assert values == {"r": 1.0, "m": 0.25} and all(type(v) is float for v in values.values())
+
+
+def test_key_line_of_quoted_dotted_and_sub_table_keys():
+    from toolkit.parameters import key_line
+
+    text = '[parameters]\n"k.k" = 1\nplant.m = 2\n[inputs.F]\ntime = [0]\n'
+    assert key_line(text, "k.k", "parameters") == 2
+    assert key_line(text, "plant.m", "parameters") == 3
+    assert key_line(text, "inputs.F") == 4 and key_line(text, "F", "inputs") == 4
+    assert key_line(text, "time", "inputs") is None
+
+
+if __name__ == "__main__":
+    DOCS.write_text(_page(), encoding="utf-8")

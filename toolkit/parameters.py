@@ -40,14 +40,15 @@ PARAMETER_FILE = Table("a parameter file", (
 def key_line(text: str, key: str, table: str | None = None) -> int | None:
     """1-based line number of ``key`` in a TOML text (inside ``[table]`` when given), or None.
 
-    Without ``table``, a table header ``[key]`` counts too (a misspelt table is a top-level key),
-    and a dotted ``key`` names a sub-table (``inputs.F_dist``). The positions come from
+    A table header ``[key]`` counts too (a misspelt table is a top-level key), and a dotted
+    ``key`` not found as one quoted key is a dotted key or sub-table (``inputs.F_dist``). The positions come from
     :class:`toolkit.schema.Positions`.
     """
     positions = Positions(text)
-    line = positions.exact(((table,) if table else ()) + (key,))
-    if line is None and table is None and "." in key:
-        line = positions.exact(tuple(key.split(".")))
+    prefix = (table,) if table else ()
+    line = positions.exact(prefix + (key,))
+    if line is None and "." in key:  # a dotted key or sub-table: "block.param", [inputs.F]
+        line = positions.exact(prefix + tuple(key.split(".")))
     return line
 
 
