@@ -76,6 +76,16 @@ def test_positions_cover_tables_arrays_of_tables_dotted_and_inline_keys():
     assert pos.line(("nothing",)) is None
 
 
+def test_positions_of_crlf_text_and_spaced_headers():
+    text = ("a = 1\r\n[ t . \"u v\" ]\r\nk = \"x\"  # c\r\n[[ arr ]]\r\nz = [\r\n 1,\r\n 2 ]\r\n"
+            "w = \'\'\'\r\nq = 1\r\n\'\'\'\r\n[[arr]]\r\nz = 3\r\n")
+    assert tomllib.loads(text)["arr"][0]["w"] == "q = 1\n"
+    assert Positions(text).lines == {
+        ("a",): 1, ("t",): 2, ("t", "u v"): 2, ("t", "u v", "k"): 3, ("arr",): 4, ("arr", 0): 4,
+        ("arr", 0, "z"): 5, ("arr", 0, "z", 0): 6, ("arr", 0, "z", 1): 7, ("arr", 0, "w"): 8,
+        ("arr", 1): 11, ("arr", 1, "z"): 12}
+
+
 def _leaves(data, path=()):
     if isinstance(data, dict):
         for k, v in data.items():
