@@ -78,7 +78,7 @@ def test_bad_scenario_file_exits_1_naming_key_and_line(tmp_path, capsys):
     line = text.splitlines().index("rampp_time = 5.0") + 1
     code, out, err = _simulate(capsys, bad, "--out", tmp_path / "runs")
     assert code == 1
-    assert f"bad.toml:{line}: unknown key 'rampp_time'" in err
+    assert f"bad.toml:{line}: field 'reference.rampp_time': unknown key in [reference]" in err
     assert "did you mean 'ramp_time'" in err and "Traceback" not in err
     assert not (tmp_path / "runs").exists()  # nothing written
 
