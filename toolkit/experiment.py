@@ -21,8 +21,8 @@
     value = [0.0, 5.0, 0.0]      # or interpolation = "linear" between the points
     interpolation = "hold"
 
-Every error names the file, the line and the key at fault (the fields: :data:`EXPERIMENT_FILE`); :meth:`Experiment.check` names the
-model's parameters, states and inputs an experiment may use.
+Every error names the file, the line and the key at fault (the fields: :data:`EXPERIMENT_FILE`);
+:meth:`Experiment.check` names the model's parameters, states and inputs an experiment may use.
 """
 
 from __future__ import annotations

@@ -41,8 +41,8 @@ def key_line(text: str, key: str, table: str | None = None) -> int | None:
     """1-based line number of ``key`` in a TOML text (inside ``[table]`` when given), or None.
 
     A table header ``[key]`` counts too (a misspelt table is a top-level key), and a dotted
-    ``key`` not found as one quoted key is a dotted key or sub-table (``inputs.F_dist``). The positions come from
-    :class:`toolkit.schema.Positions`.
+    ``key`` not found as one quoted key is a dotted key or sub-table (``inputs.F_dist``). The
+    positions come from :class:`toolkit.schema.Positions`.
     """
     positions = Positions(text)
     prefix = (table,) if table else ()

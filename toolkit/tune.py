@@ -188,7 +188,8 @@ def load_spec(path: Path | str) -> TuneSpec:
                          "where": where}
     objective = _terms(doc, "objective", bounds=False)
     if not objective:
-        raise _err(str(path), "[[objective]] is missing: at least one metric = \"...\" to minimise")
+        raise doc.error((), "[[objective]] is missing: at least one metric = \"...\" to "
+                        "minimise")
     return TuneSpec(path, data["diagram"], tuple(data["experiments"]), data.get("duration"),
                     checked, objective, _terms(doc, "constraint", bounds=True),
                     {key: data["solver"][key] for key in _SOLVER}, data["description"], doc.text)
