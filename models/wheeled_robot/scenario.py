@@ -136,7 +136,7 @@ OBSTACLE = Table("[[obstacle]]", (
     _length("x", "centre", required=True),
     _length("y", "centre", required=True),
     _length("radius", "", required=True, min=0.0, exclusive_min=True),
-))
+), make=lambda **values: Obstacle(**values))   # (the class comes below)
 OPTIONS = Table("[options]", tuple(
     Field(key, float if isinstance(default, float) else type(default), default=default)
     for key, default in DEFAULT_OPTIONS.items()))
@@ -302,7 +302,7 @@ def _parse(doc: Document) -> Scenario:
     mode = data["mode"]
     if mode == "force" and setpoint is None:
         raise doc.error((), "mode = \"force\" needs [force] setpoint = [fx, fy, phi_deg]")
-    obstacles = tuple(Obstacle(o["x"], o["y"], o["radius"]) for o in data["obstacle"])
+    obstacles = tuple(data["obstacle"])
     if mode == "force" and not obstacles:
         # Without an obstacle the virtual force is zero everywhere: no contact to regulate.
         # Hybrid mode without obstacles is valid: S ≡ 1, pure position control.
