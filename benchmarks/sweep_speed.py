@@ -32,9 +32,9 @@ import numpy as np
 
 def _flat(diagram: str, experiment: str | None):
     from toolkit.diagram import Diagram
-    from toolkit.packages import find
+    from toolkit.packages import resolve
 
-    found = find(diagram, ("diagram",))
+    found = resolve(diagram, ("diagram",))
     exp = found.package.experiment(experiment) if experiment else None
     d = found.package.diagram(found.name, exp)
     return (d.flatten() if isinstance(d, Diagram) else d), exp, found.package
@@ -77,10 +77,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--half", nargs=3, help=argparse.SUPPRESS)   # (e): SWEEP OUT SEED
     args = parser.parse_args(argv)
     if args.half:
+        from toolkit.packages import resolve_run
         from toolkit.sweep.run import SweepSettings, run_sweep
 
         sweep, out, seed = args.half
-        run_sweep(SweepSettings(args.diagram, args.experiment, Path(sweep), Path(out),
+        run_sweep(SweepSettings(*resolve_run(args.diagram, args.experiment), Path(sweep), Path(out),
                                 runs=args.runs // 2, seed=int(seed), workers=0, progress=False))
         return 0
     if args.single:
@@ -92,6 +93,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import pyarrow.parquet as pq
 
+    from toolkit.packages import resolve_run
     from toolkit.simulate import simulate
     from toolkit.sweep.run import SweepSettings, run_sweep
 
@@ -105,7 +107,8 @@ def main(argv: list[str] | None = None) -> int:
 
     def sweep_with(workers: int | None, name: str, scheduler: str | None = None):
         started = time.perf_counter()
-        outcome = run_sweep(SweepSettings(args.diagram, args.experiment, sweep, tmp / name,
+        outcome = run_sweep(SweepSettings(*resolve_run(args.diagram, args.experiment), sweep,
+                                          tmp / name,
                                           workers=workers, scheduler=scheduler,
                                           progress=False))
         return outcome, time.perf_counter() - started

@@ -8,6 +8,7 @@ from foreign_fmus import controller_file, line_of, loop_file, pythonfmu_plant
 from toolkit.cli import main
 from toolkit.errors import FmiError
 from toolkit.fmi.connections import load_connections, open_setup
+from toolkit.packages import build_diagram
 
 
 @pytest.fixture(scope="module")
@@ -28,19 +29,19 @@ GOOD = (("plant:x", "ctrl:x"), ("plant:v", "ctrl:v"), ("ctrl:F", "plant:F"))
 def check(path, pattern: str):
     """The setup at ``path`` fails with one line matching ``pattern``, also in the CLI."""
     with pytest.raises(FmiError, match=pattern) as info:
-        open_setup(load_connections(path))
+        open_setup(load_connections(path), build_diagram)
     assert "\n" not in str(info.value)
     return str(info.value)
 
 
 def test_a_good_file_opens_with_every_input_wired(folder):
     opened = open_setup(load_connections(loop_file(folder, folder / "MsdPlant.fmu",
-                                                   connections=wiring(*GOOD))))
+                                                   connections=wiring(*GOOD))), build_diagram)
     assert opened.connections == [("plant.x", "ctrl.x"), ("plant.v", "ctrl.v"),
                                   ("ctrl.F", "plant.F")]
     # An endpoint may name an FMU participant by its file, as "MsdPlant.fmu:x".
     alias = loop_file(folder, folder / "MsdPlant.fmu", name="alias.toml")
-    assert open_setup(load_connections(alias)).connections[0] == ("plant.x", "ctrl.x")
+    assert open_setup(load_connections(alias), build_diagram).connections[0] == ("plant.x", "ctrl.x")
 
 
 @pytest.mark.parametrize("index, bad, pattern", [
@@ -90,7 +91,7 @@ def test_input_left_unconnected(folder):
     # Given a value instead, it is held at it.
     path.write_text(path.read_text().replace("feedthrough = false\n",
                                              "feedthrough = false\n[participant.start]\nF = 1.0\n"))
-    assert len(open_setup(load_connections(path)).connections) == 2
+    assert len(open_setup(load_connections(path), build_diagram).connections) == 2
 
 
 def test_input_driven_twice_and_output_used_as_input(folder):
@@ -119,11 +120,11 @@ def test_file_shape_errors_name_file_and_line(folder, tmp_path):
                                  'diagram = "pi.py:pi_controler"'))
     with pytest.raises(FmiError, match=rf"^{path}:\d+: participant 'ctrl': .*pi_controler.*did "
                                        "you mean 'pi_controller'"):
-        open_setup(load_connections(path))
+        open_setup(load_connections(path), build_diagram)
     path.write_text(text.replace("step_size = 0.001", "step_size = 0.002"))
     with pytest.raises(FmiError, match=rf"^{path}:\d+: participant 'ctrl': the macro step 0.002 s "
                                        "differs from the sample time 0.001 s"):
-        open_setup(load_connections(path))
+        open_setup(load_connections(path), build_diagram)
 
 
 def test_cli_prints_one_line_and_exits_1(folder, tmp_path, capsys):
@@ -147,14 +148,14 @@ def test_package_diagram_with_experiment_and_bad_values(folder):
     text = ('step_size = 0.001\nstop_time = 0.01\n\n[[participant]]\nname = "loop"\n'
             'diagram = "cart_pole:balance"\nexperiment = "initial_tilt"\n')
     path.write_text(text)
-    opened = open_setup(load_connections(path))
+    opened = open_setup(load_connections(path), build_diagram)
     loop = opened.participants[0]
     assert loop.kind == "compiled" and loop.flat.name == "CartPoleBalance"
     assert loop.x0[list(loop.flat.states.component_names()).index("plant.x.theta")] == 0.1
     path.write_text(text.replace("initial_tilt", "initial_tlt"))
     with pytest.raises(FmiError, match=rf"^{path}:4: participant 'loop': .*no experiment "
                                        r"'initial_tlt' \(did you mean 'initial_tilt'\?\)"):
-        open_setup(load_connections(path))
+        open_setup(load_connections(path), build_diagram)
     path.write_text(text + '[participant.parameters]\n"plant.m_pole" = "heavy"\n')
     with pytest.raises(FmiError, match=rf"^{path}:9: 'plant.m_pole' must be a finite number"):
         load_connections(path)

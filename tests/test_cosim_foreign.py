@@ -17,7 +17,7 @@ from toolkit.fmi.connections import (agreement, container_obstacle, load_connect
                                      open_setup, run_container, run_master)
 from toolkit.fmi.cosim import SampledSource, cosimulate
 from toolkit.fmi.foreign import ModelExchangeParticipant, open_fmu
-from toolkit.packages import load_file
+from toolkit.packages import build_diagram, load_file
 from toolkit.simulate import simulate
 
 
@@ -42,7 +42,7 @@ def monolithic(folder, duration=2.0):
 
 def test_casadi_model_exchange_plant_under_our_pi_matches_the_monolithic_run(folder):
     setup = load_connections(loop_file(folder, folder / "msd_casadi.fmu"))
-    opened = open_setup(setup)
+    opened = open_setup(setup, build_diagram)
     plant = opened.participants[0]
     assert isinstance(plant, ModelExchangeParticipant) and plant.state_names == ("x", "v")
     assert not plant.feedthrough  # from CasADi's ModelStructure: x, v depend on the states
@@ -109,11 +109,11 @@ def test_casadi_defects_are_refused_by_our_checks_not_hidden(folder, tmp_path):
 
 def test_pythonfmu_plant_runs_in_the_master_and_in_fmucontainer_with_the_same_result(folder):
     setup = load_connections(loop_file(folder, folder / "MsdPlant.fmu"))
-    opened = open_setup(setup)
+    opened = open_setup(setup, build_diagram)
     assert [p.kind for p in opened.participants] == ["fmu", "compiled"]
     assert container_obstacle(opened) is None
     master = run_master(opened, progress=False)
-    container = run_container(open_setup(setup), folder / "container")
+    container = run_container(open_setup(setup, build_diagram), folder / "container")
     assert container.metadata["engine"] == "fmucontainer via fmpy"
     assert container.metadata["order"] == ["ctrl", "plant"]
     diffs = agreement(master, container)

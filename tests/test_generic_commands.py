@@ -48,13 +48,11 @@ def bare():
 
 
 def clashing():
-    from toolkit.packages import CommandHook
+    from toolkit.packages import Option, SimulateHook
 
-    def options(group):
-        group.add_argument("--own")
-        group.add_argument("--duration")   # the command's own option: a clash
-
-    return ModelPackage("clash", models={"servo": servo}, commands={"simulate": CommandHook(
+    options = (Option("--own", "an option of its own"),
+               Option("--duration", "the command's own option: a clash"))
+    return ModelPackage("clash", models={"servo": servo}, commands={"simulate": SimulateHook(
         run=lambda args: 0, handles=lambda args: False, options=options)})
 '''
 

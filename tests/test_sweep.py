@@ -21,6 +21,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from toolkit.cli import main
+from toolkit.packages import resolve_run
 from toolkit.result import SimResult
 from toolkit.sweep.run import SweepSettings, read_table, run_sweep
 from toolkit.sweep.spec import SweepError
@@ -64,7 +65,7 @@ def sweep_file(folder: Path, text: str, name: str = "sweep.toml") -> Path:
 
 
 def settings(diagram, file, out, **kw) -> SweepSettings:
-    return SweepSettings(diagram, None, file, out, workers=kw.pop("workers", 0),
+    return SweepSettings(*resolve_run(diagram), file, out, workers=kw.pop("workers", 0),
                          progress=False, **kw)
 
 

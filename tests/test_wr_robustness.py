@@ -9,6 +9,7 @@ import pytest
 
 from toolkit.models.wheeled_robot import robustness as rb
 from toolkit.models.wheeled_robot.body import DEFAULT_BODY_RADIUS, clearances
+from toolkit.packages import resolve_run
 from toolkit.report import Document
 from toolkit.result import SignalInfo, SimResult
 
@@ -193,7 +194,7 @@ set = { "r.value" = 1.0 }
 name = "b"
 set = { "r.value" = 2.0 }
 ''')
-    run_sweep(SweepSettings(f"{tmp_path / 'pkg.py'}:loop", None, tmp_path / "s.toml",
+    run_sweep(SweepSettings(*resolve_run(f"{tmp_path / 'pkg.py'}:loop"), tmp_path / "s.toml",
                             tmp_path / "out", workers=0, progress=False))
     rows = read_table(tmp_path / "out").to_pylist()
     assert len(rows) == 6 and all(r["k_seen"] == r["k.k"] for r in rows)
@@ -211,7 +212,7 @@ def test_the_hook_on_an_unperturbed_run_gives_the_reports_metrics(tmp_path):
                                              "enn_position.enable", "enn_force.enable"))
     (tmp_path / "nominal.toml").write_text(
         f'duration = 2.0\n[[variant]]\nname = "pd"\nset = {{ {pd} }}\n')
-    run_sweep(SweepSettings("wheeled_robot:fig1", "E3", tmp_path / "nominal.toml",
+    run_sweep(SweepSettings(*resolve_run("wheeled_robot:fig1", "E3"), tmp_path / "nominal.toml",
                             tmp_path / "out", workers=0, progress=False))
     (row,) = read_table(tmp_path / "out").to_pylist()
     single = fig1.run("E3", "pd", duration=2.0, progress=False)

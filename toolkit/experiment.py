@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Mapping
+from typing import TYPE_CHECKING, Mapping, Protocol, runtime_checkable
 
 import casadi as ca
 import numpy as np
@@ -75,6 +75,25 @@ class InputTable:
             return np.interp(t, self.time, self.value)
         idx = np.searchsorted(np.asarray(self.time), t, side="right") - 1
         return np.asarray(self.value)[np.clip(idx, 0, None)]
+
+
+@runtime_checkable
+class ExperimentProtocol(Protocol):
+    """What every experiment offers the engine, whatever its package's format: the toolkit's
+    :class:`Experiment` (a TOML file of this module) and a package's own (the wheeled robot's
+    ``Scenario``) alike. A diagram factory takes one (or None for its default); the commands,
+    sweeps and sensitivities read these four attributes and nothing else of it. What only the
+    toolkit's format says (the model or diagram it names, parameters, start values, inputs) is
+    read from an :class:`Experiment` (``isinstance``), never guessed with ``getattr``."""
+
+    #: the experiment's name (its file's stem), used in output names and messages
+    name: str
+    #: one line about it
+    description: str
+    #: simulated time [s]
+    duration: float
+    #: the sample time [s] it is run at
+    sample_time: float
 
 
 @dataclass(frozen=True)
@@ -222,4 +241,4 @@ def load_experiment(path: Path | str, *, package: str = "", name: str | None = N
                       tables["parameters"], tables["start"], tables["inputs"], package, text)
 
 
-__all__ = ["Experiment", "InputTable", "load_experiment", "INTERPOLATIONS"]
+__all__ = ["Experiment", "ExperimentProtocol", "InputTable", "load_experiment", "INTERPOLATIONS"]

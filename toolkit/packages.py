@@ -32,10 +32,10 @@ import inspect
 import sys
 import traceback
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import metadata
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, ClassVar, Mapping
 
 from toolkit.errors import PackageError, ToolkitError, ToolkitWarning
 from toolkit.experiment import Experiment, load_experiment
@@ -85,9 +85,10 @@ class ModelPackage:
       value}``, ``figures(result, out_dir) -> [paths]``, ``rerun_layout``, ``report(out_dir)``
       (``toolkit report PACKAGE``: writes the package's report into ``out_dir`` [a folder],
       returns the path or paths written);
-    * ``commands``: the package's own part in generic commands, ``command name ->``
-      :class:`CommandHook` (its own spellings and options, e.g. ``simulate SCENARIO
-      --controller ...``); ``subcommands``: commands of its own, ``name -> register(subparsers)``
+    * ``commands``: the package's own part in generic commands, ``command name ->`` the hook
+      type of that command (:data:`HOOK_TYPES`: :class:`SimulateHook`, :class:`CosimHook`,
+      :class:`ExportHook`, :class:`ReportHook`; its own spellings and options, e.g. ``simulate
+      SCENARIO --controller ...``); ``subcommands``: commands of its own, ``name -> register(subparsers)``
       (argparse, like the toolkit's ``toolkit/commands/*.py``).
     """
 
@@ -101,15 +102,29 @@ class ModelPackage:
     figures: Callable | None = None
     rerun_layout: Any = None
     report: Callable | None = None
-    commands: Mapping[str, "CommandHook"] = field(default_factory=dict)
+    commands: Mapping[str, "Hook"] = field(default_factory=dict)
     subcommands: Mapping[str, Callable[[Any], None]] = field(default_factory=dict)
     #: where the package came from (set by discovery): entry point or file, for messages
     source: str = ""
 
     # ------------------------------------------------------------------------------ contents
-    def hook(self, command: str) -> "CommandHook | None":
-        """The package's :class:`CommandHook` of ``command`` (e.g. ``"simulate"``), or None."""
-        return self.commands.get(command)
+    def hook(self, command: str) -> "Hook | None":
+        """The package's hook of ``command`` (e.g. ``"simulate"``: a :class:`SimulateHook`), or
+        None; a hook of another type, or for a command that takes none, is a PackageError."""
+        hook = self.commands.get(command)
+        if hook is None:
+            return None
+        expected = HOOK_TYPES.get(command)
+        if expected is None:
+            raise PackageError(f"model package {self.name!r} ({self.source}): commands"
+                               f"[{command!r}]: no generic command {command!r} takes a hook"
+                               + did_you_mean(command, HOOK_TYPES)
+                               + f"; hooks: {', '.join(HOOK_TYPES)}")
+        if not isinstance(hook, expected):
+            raise PackageError(f"model package {self.name!r} ({self.source}): commands"
+                               f"[{command!r}] is a {type(hook).__name__}, expected a "
+                               f"toolkit.packages.{expected.__name__}")
+        return hook
 
     def experiment_files(self) -> dict[str, Path]:
         """Experiment name -> TOML file, in name order."""
@@ -216,29 +231,100 @@ class ModelPackage:
 
 
 @dataclass(frozen=True)
-class CommandHook:
-    """A package's own part in one generic command (``simulate``, ``export-fmu``, ``report``).
+class Option:
+    """One option a package adds to a generic command, declared as data (no argparse calls).
 
-    * ``run(args)``: the command for the calls the package handles (parsed ``args``, an
-      ``argparse.Namespace`` holding the generic options and the package's ``options``). For
-      ``simulate`` and ``report`` it runs everything and returns the exit code; for
-      ``export-fmu`` it returns the model or diagram to export (the command exports it);
-    * ``handles(args) -> bool``: whether a call is the package's own (e.g. its scenario names);
-      None: only the calls that name the package (``report PACKAGE``);
-    * ``options(group)``: adds the package's extra options to an argparse argument group; an
-      option given (not at its default) to a call the package does not handle is refused with
-      the reason ``refusals[dest]`` (default: whose option it is);
-    * ``names``: what the package answers to in this command, for help and did-you-mean;
-    * ``default``: ``report`` only: the package whose report ``toolkit report`` writes when no
-      PACKAGE is given (at most one installed package may say so).
+    ``flag`` (``--controller``) is stored in ``args.<dest>`` (``controller``); ``type`` converts
+    the text (None: kept as text; it may raise ``argparse.ArgumentTypeError``); ``switch``: a
+    flag without a value (``store_true``; ``default`` then False); ``exclusive``: options of one
+    hook sharing this name may not be given together; ``refusal``: why the option does not
+    apply to a call the package does not handle (default: whose option it is).
     """
 
-    run: Callable[[Any], Any]
-    handles: Callable[[Any], bool] | None = None
-    options: Callable[[Any], None] | None = None
-    refusals: Mapping[str, str] = field(default_factory=dict)
+    flag: str
+    help: str
+    default: Any = None
+    type: Callable[[str], Any] | None = None
+    metavar: str | None = None
+    choices: tuple[str, ...] | None = None
+    switch: bool = False
+    exclusive: str | None = None
+    refusal: str | None = None
+
+    @property
+    def dest(self) -> str:
+        """The attribute of the parsed arguments that holds the option's value."""
+        return self.flag.lstrip("-").replace("-", "_")
+
+    def add_to(self, group) -> None:
+        """Add the option to an argparse parser or argument group."""
+        if self.switch:
+            group.add_argument(self.flag, action="store_true", help=self.help)
+            return
+        extra = {k: v for k, v in (("type", self.type), ("metavar", self.metavar),
+                                   ("choices", self.choices)) if v is not None}
+        group.add_argument(self.flag, default=self.default, help=self.help, **extra)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Hook:
+    """What every hook says besides its call (the base of the hook types below).
+
+    * ``handles(args) -> bool``: whether a call is the package's own (e.g. its scenario names);
+      None: only the calls that name the package (``report PACKAGE``);
+    * ``options``: the package's extra :class:`Option` s of the command; one given (not at its
+      default) to a call the package does not handle is refused with its ``refusal``;
+    * ``names``: what the package answers to in this command, for help and did-you-mean.
+    """
+
+    #: the generic command the hook type belongs to
+    command: ClassVar[str] = ""
+    handles: Callable[[argparse.Namespace], bool] | None = None
+    options: tuple[Option, ...] = ()
     names: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True, kw_only=True)
+class SimulateHook(Hook):
+    """``toolkit simulate``: ``run(args) -> int`` runs a call the package handles (its files,
+    its printout) and returns the exit code."""
+
+    command: ClassVar[str] = "simulate"
+    run: Callable[[argparse.Namespace], int]
+
+
+@dataclass(frozen=True, kw_only=True)
+class CosimHook(Hook):
+    """``toolkit cosim``: ``run(args) -> int`` runs a call the package handles and returns the
+    exit code."""
+
+    command: ClassVar[str] = "cosim"
+    run: Callable[[argparse.Namespace], int]
+
+
+@dataclass(frozen=True, kw_only=True)
+class ExportHook(Hook):
+    """``toolkit export-fmu``: ``target(args) -> FinalizedModel | Diagram | FlatDiagram`` is what
+    to export for a call the package handles, its options applied (the command exports it)."""
+
+    command: ClassVar[str] = "export-fmu"
+    target: Callable[[argparse.Namespace], Any]
+
+
+@dataclass(frozen=True, kw_only=True)
+class ReportHook(Hook):
+    """``toolkit report``: ``write(args) -> int`` writes the package's report and returns the
+    exit code; ``default``: the package whose report ``toolkit report`` writes when no PACKAGE
+    is given (at most one installed package may say so)."""
+
+    command: ClassVar[str] = "report"
+    write: Callable[[argparse.Namespace], int]
     default: bool = False
+
+
+#: The hook type of each generic command a package may take part in.
+HOOK_TYPES: dict[str, type[Hook]] = {t.command: t for t in (SimulateHook, CosimHook, ExportHook,
+                                                             ReportHook)}
 
 
 def installed_packages() -> list[ModelPackage]:
@@ -247,10 +333,18 @@ def installed_packages() -> list[ModelPackage]:
     return Registry().packages()
 
 
-def hooks_of(command: str) -> list[tuple[ModelPackage, CommandHook]]:
+def hooks_of(command: str) -> list[tuple[ModelPackage, Hook]]:
     """(package, hook) of every installed package with a hook for ``command``, by name."""
-    return [(pkg, pkg.hook(command)) for pkg in installed_packages()
-            if pkg.hook(command) is not None]
+    found = []
+    for pkg in installed_packages():
+        try:
+            hook = pkg.hook(command)
+        except PackageError as exc:   # one package's wrong hook must not break the command
+            warnings.warn(f"{exc}; it is left out of {command}", ToolkitWarning, stacklevel=2)
+            continue
+        if hook is not None:
+            found.append((pkg, hook))
+    return found
 
 
 #: The attribute of the parsed arguments that records whose options they hold.
@@ -258,23 +352,27 @@ PACKAGE_OPTIONS = "package_options"
 
 
 def add_package_options(parser, command: str) -> None:
-    """Add every installed package's options of ``command`` to ``parser`` (an argument group
-    per package) and record, in ``args.package_options``, which package each belongs to. An
-    option that clashes with one already there (the command's, another package's) is left out,
-    with a :class:`ToolkitWarning`."""
+    """Add every installed package's :class:`Option` s of ``command`` to ``parser`` (an
+    argument group per package) and record, in ``args.package_options``, which package each
+    belongs to. An option that clashes with one already there (the command's, another
+    package's) is left out with the package's later ones, with a :class:`ToolkitWarning`."""
     owned: dict[str, tuple[str, str, Any, str | None]] = {}
     for pkg, hook in hooks_of(command):
-        if hook.options is None:
+        if not hook.options:
             continue
-        before = len(parser._actions)
-        try:
-            hook.options(parser.add_argument_group(f"options of model package {pkg.name}"))
-        except argparse.ArgumentError as exc:  # one package must not break the command line
-            warnings.warn(f"model package {pkg.name!r} ({pkg.source}): its {command} options "
-                          f"are left out: {exc}", ToolkitWarning, stacklevel=2)
-        for action in parser._actions[before:]:
-            owned[action.dest] = (pkg.name, action.option_strings[0], action.default,
-                                  hook.refusals.get(action.dest))
+        group = parser.add_argument_group(f"options of model package {pkg.name}")
+        exclusive: dict[str, Any] = {}
+        for option in hook.options:
+            where = group if option.exclusive is None else exclusive.setdefault(
+                option.exclusive, group.add_mutually_exclusive_group())
+            try:
+                option.add_to(where)
+            except argparse.ArgumentError as exc:  # one package must not break the command
+                warnings.warn(f"model package {pkg.name!r} ({pkg.source}): its {command} "
+                              f"options are left out: {exc}", ToolkitWarning, stacklevel=2)
+                break
+            owned[option.dest] = (pkg.name, option.flag, False if option.switch
+                                  else option.default, option.refusal)
     parser.set_defaults(**{PACKAGE_OPTIONS: owned})
 
 
@@ -308,7 +406,7 @@ def forwarding_getattr(module: str, targets: Callable[[list[ModelPackage]], list
     return __getattr__
 
 
-def handler_of(command: str, args) -> tuple[ModelPackage, CommandHook] | None:
+def handler_of(command: str, args) -> tuple[ModelPackage, Hook] | None:
     """The first installed package (by name) whose hook of ``command`` handles ``args``."""
     for pkg, hook in hooks_of(command):
         if hook.handles is not None and hook.handles(args):
@@ -420,11 +518,13 @@ def load_file(spec: str) -> ModelPackage:
 
 @dataclass(frozen=True)
 class Found:
-    """A model or diagram found by name: its package, kind (``model``/``diagram``) and name."""
+    """A model or diagram found by name: its package, kind (``model``/``diagram``) and name;
+    ``ref`` is the name it was asked by (``NAME``, ``PACKAGE:NAME`` or ``FILE.py:FACTORY``)."""
 
     package: ModelPackage
     kind: str
     name: str
+    ref: str = field(default="", compare=False)
 
     def build(self, experiment=None):
         """The FinalizedModel, or the diagram for ``experiment``."""
@@ -539,33 +639,91 @@ class Registry:
                            + f"; it offers: {', '.join(offered) or '(none)'}")
 
 
+def resolve(ref: str, kinds: tuple[str, ...] = ("model", "diagram"), *,
+            prefer: bool = False, registry: Registry | None = None) -> Found:
+    """The model or diagram ``ref`` names: the one resolution of a command's target.
+
+    ``ref`` is ``NAME`` (offered by exactly one installed package), ``PACKAGE:NAME`` or
+    ``FILE.py:FACTORY``; ``kinds`` what it may name. With ``prefer`` the first of ``kinds``
+    that offers ``ref`` wins (``("diagram", "model")``: a package's diagram before a model of
+    the same name), else ``ref`` must name one thing of any of them. A name that names nothing
+    is refused naming every kind. Libraries take what this returns, never a name.
+    """
+    head, sep, tail = ref.rpartition(":")
+    if sep and head.endswith(".py"):   # the file runs once
+        found = Registry._one(load_file(ref), tail, kinds, ref)
+    else:
+        registry = registry or Registry()
+        found = None
+        for group in ([(k,) for k in kinds] if prefer and len(kinds) > 1 else []):
+            try:
+                found = registry.find(ref, group)
+                break
+            except PackageError:
+                pass
+        found = found or registry.find(ref, kinds)   # raises, naming every kind
+    return replace(found, ref=ref)
+
+
+def resolve_experiment(found: Found, ref: str | None, *, base: Path | str | None = None,
+                       error: type[ToolkitError] = PackageError):
+    """The experiment ``ref`` names for ``found`` (an :class:`ExperimentProtocol`, or None for
+    None): one of its package's experiments, or an experiment TOML file (relative to ``base``
+    when given and not absolute); a file that does not exist is an ``error``."""
+    if ref is None:
+        return None
+    if ref.endswith(".toml") and ref not in found.package.experiment_files():
+        path = Path(ref)
+        if base is not None and not path.is_absolute():
+            path = Path(base) / path
+        if not path.is_file():
+            raise error(f"experiment file {path} does not exist")
+        return load_experiment(path)
+    return found.package.experiment(ref)
+
+
+def resolve_run(ref: str, experiment: str | None = None, *, base: Path | str | None = None,
+                error: type[ToolkitError] = PackageError) -> tuple[Found, Any]:
+    """(what runs, its experiment or None) for ``DIAGRAM_OR_MODEL [EXPERIMENT]``: the diagram
+    ``ref`` names or, when there is none, the model (run alone by :meth:`Found.runnable`), and
+    :func:`resolve_experiment` of ``experiment``; a ``FILE.py:FACTORY`` relative to ``base``
+    (when given) is read from there."""
+    head, sep, tail = ref.rpartition(":")
+    if sep and head.endswith(".py") and base is not None and not Path(head).is_absolute():
+        ref = f"{Path(base) / head}:{tail}"
+    found = resolve(ref, ("diagram", "model"), prefer=True)
+    return found, resolve_experiment(found, experiment, base=base, error=error)
+
+
+def build_diagram(ref: str, experiment: str | None = None):
+    """The diagram ``ref`` names (:func:`resolve`), built for its package's experiment
+    ``experiment`` (None: its default): what a library that takes diagrams by the names written
+    in a file (a co-simulation's connection file) is handed by the command."""
+    found = resolve(ref, ("diagram",))
+    return found.build(resolve_experiment(found, experiment))
+
+
 def find(ref: str, kinds: tuple[str, ...] = ("model", "diagram")) -> Found:
-    """:meth:`Registry.find` on the installed packages."""
-    return Registry().find(ref, kinds)
+    """:func:`resolve` of ``ref`` among ``kinds``."""
+    return resolve(ref, kinds)
 
 
 def find_runnable(ref: str, registry: Registry | None = None) -> Found:
-    """The diagram ``ref`` names or, when there is none, the model (which
-    :meth:`Found.runnable` runs alone); a name that is neither is refused as such."""
-    head, sep, tail = ref.rpartition(":")
-    if sep and head.endswith(".py"):   # the file runs once
-        return Registry._one(load_file(ref), tail, ("diagram", "model"), ref)
-    registry = registry or Registry()
-    for kinds in (("diagram",), ("model",)):
-        try:
-            return registry.find(ref, kinds)
-        except PackageError:
-            pass
-    return registry.find(ref, ("diagram", "model"))   # raises, naming both kinds
+    """:func:`resolve` of a diagram or, when there is none, the model (which
+    :meth:`Found.runnable` runs alone)."""
+    return resolve(ref, ("diagram", "model"), prefer=True, registry=registry)
 
 
 def find_model(ref: str) -> FinalizedModel:
     """The FinalizedModel ``ref`` names (``NAME``, ``PACKAGE:NAME`` or ``FILE.py:FACTORY``)."""
-    return find(ref, ("model",)).build()
+    return resolve(ref, ("model",)).build()
 
 
-__all__ = ["ENTRY_POINT_GROUP", "ModelPackage", "CommandHook", "hooks_of", "handler_of",
+__all__ = ["ENTRY_POINT_GROUP", "ModelPackage", "Option", "Hook", "SimulateHook", "CosimHook",
+           "ExportHook", "ReportHook", "HOOK_TYPES", "hooks_of", "handler_of",
            "add_package_options", "refuse_foreign_options", "installed_packages",
            "forwarding_getattr", "Registry", "Found", "entry_points",
-           "load_entry_point", "load_file", "find", "find_model", "find_runnable",
+           "load_entry_point", "load_file", "resolve", "resolve_experiment", "resolve_run",
+           "build_diagram",
+           "find", "find_model", "find_runnable",
            "MODEL_SAMPLE_TIME"]

@@ -1,6 +1,6 @@
 """The wheeled robot's own spellings of the toolkit's commands (declared in ``package.py``).
 
-The generic commands hand these calls to the package (:class:`toolkit.packages.CommandHook`):
+The generic commands hand these calls to the package (its hooks, :mod:`toolkit.packages`):
 
 * ``toolkit simulate SCENARIO --controller pd|fpd|enn-pd|enn-fpd`` (and ``toolkit simulate
   fig1 SCENARIO``): a scenario through the compiled Fig. 1 diagram; writes
@@ -41,6 +41,7 @@ from toolkit.models.wheeled_robot.rerun_layout import LAYOUT as ROBOT_LAYOUT
 from toolkit.models.wheeled_robot.plant import (DEFAULT_PARAMETER_SET, VARIANTS,
                                                 wheeled_robot_plant)
 from toolkit.models.wheeled_robot.scenario import available
+from toolkit.packages import CosimHook, ExportHook, Option, ReportHook, SimulateHook
 from toolkit.paths import FileSet, build_dir, writable_dir
 from toolkit.result import SimResult
 from toolkit.simulate import step_count
@@ -116,10 +117,12 @@ def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
                       "enn_learning_rate=0.005 --set h_ff=false --set load=[0,0,0]")
 
 
-def simulate_options(group) -> None:
-    """The robot's option of ``toolkit simulate``: ``--controller``."""
-    group.add_argument("--controller", default=None, metavar="|".join(CONTROLLER_CHOICES),
-                       help="scenarios of the wheeled robot: " + CONTROLLER_HELP)
+#: The robot's option of ``toolkit simulate``: ``--controller``.
+SIMULATE_OPTIONS = (
+    Option("--controller", "scenarios of the wheeled robot: " + CONTROLLER_HELP,
+           metavar="|".join(CONTROLLER_CHOICES),
+           refusal="it selects the controller of a wheeled-robot scenario"),
+)
 
 
 def simulates(args: argparse.Namespace) -> bool:
@@ -166,21 +169,14 @@ def run_simulate(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------------- cosim
 #: Defaults of the robot's co-simulation options (None on the command line: not given).
 COSIM_DEFAULTS = {"controller": DEFAULT_CONTROLLER, "fmi": "3", "controller_as": "compiled"}
-#: Why a robot co-simulation option does not apply, by option (shown when given anyway).
-COSIM_REFUSALS = {
-    "controller": "it selects the controller of a wheeled-robot scenario",
-    "controller_as": "it selects how a wheeled-robot scenario's controller runs (compiled or "
-                     "as an FMU)",
-}
-
-
-def cosim_options(group) -> None:
-    """The robot's options of ``toolkit cosim``: ``--controller`` and ``--controller-as``."""
-    group.add_argument("--controller", default=None, metavar="|".join(CONTROLLER_CHOICES),
-                       help="scenarios of the wheeled robot: " + CONTROLLER_HELP)
-    group.add_argument("--controller-as", default=None, metavar="compiled|fmu",
-                       help="scenarios of the wheeled robot: run the controller compiled in "
-                       "process (default) or as a second FMU")
+#: The robot's options of ``toolkit cosim``: ``--controller`` and ``--controller-as``.
+COSIM_OPTIONS = (
+    SIMULATE_OPTIONS[0],
+    Option("--controller-as", "scenarios of the wheeled robot: run the controller compiled in "
+           "process (default) or as a second FMU", metavar="compiled|fmu",
+           refusal="it selects how a wheeled-robot scenario's controller runs (compiled or "
+           "as an FMU)"),
+)
 
 
 def cosims(args: argparse.Namespace) -> bool:
@@ -311,12 +307,18 @@ def register_build_plant(subparsers) -> None:
 # ----------------------------------------------------------------------------- export-fmu
 #: Defaults of the robot's export options (None on the command line: not given).
 EXPORT_DEFAULTS = {"variant": "derived", "scenario": "E4", "controller": "enn_fpd"}
-#: Why a robot option does not apply, by option (shown when it is given anyway).
-EXPORT_REFUSALS = {
-    "variant": "it selects the wheeled robot's plant variant (wheeled_robot, fig1)",
-    "scenario": "it selects the scenario of the closed loop (fig1, fig1_controller)",
-    "controller": "it selects the controller of the closed loop (fig1, fig1_controller)",
-}
+#: The robot's options of ``toolkit export-fmu``: --variant, --scenario, --controller.
+EXPORT_OPTIONS = (
+    Option("--variant", "wheeled_robot, fig1: plant variant (default: derived)",
+           choices=VARIANTS,
+           refusal="it selects the wheeled robot's plant variant (wheeled_robot, fig1)"),
+    Option("--scenario", "fig1, fig1_controller: scenario (E1..E4, ... or a TOML file; "
+           "default: E4)", metavar="NAME|FILE.toml",
+           refusal="it selects the scenario of the closed loop (fig1, fig1_controller)"),
+    Option("--controller", "fig1, fig1_controller: pd, fpd, enn_pd or enn_fpd (default: "
+           "enn_fpd)", metavar="NAME",
+           refusal="it selects the controller of the closed loop (fig1, fig1_controller)"),
+)
 
 
 def _export_option(args: argparse.Namespace, name: str):
@@ -360,18 +362,6 @@ NAMED_MODELS = {
 }
 
 
-def export_options(group) -> None:
-    """The robot's options of ``toolkit export-fmu``: --variant, --scenario, --controller."""
-    group.add_argument("--variant", choices=VARIANTS, default=None,
-                       help="wheeled_robot, fig1: plant variant (default: derived)")
-    group.add_argument("--scenario", default=None, metavar="NAME|FILE.toml",
-                       help="fig1, fig1_controller: scenario (E1..E4, ... or a TOML file; "
-                       "default: E4)")
-    group.add_argument("--controller", default=None, metavar="NAME",
-                       help="fig1, fig1_controller: pd, fpd, enn_pd or enn_fpd (default: "
-                       "enn_fpd)")
-
-
 def _export_name(args: argparse.Namespace) -> str:
     return args.model.removeprefix(f"{PACKAGE}:")
 
@@ -387,7 +377,7 @@ def export_source(args: argparse.Namespace):
     from toolkit.commands.export_fmu import OPTION_REASONS, refuse_options
 
     factory, takes = NAMED_MODELS[_export_name(args)]
-    reasons = {**OPTION_REASONS, **{k: (f"--{k}", why) for k, why in EXPORT_REFUSALS.items()}}
+    reasons = {**OPTION_REASONS, **{o.dest: (o.flag, o.refusal) for o in EXPORT_OPTIONS}}
     refuse_options(args, takes, args.model, reasons)
     return factory(args)
 
@@ -414,19 +404,19 @@ def _positive_int(text: str) -> int:
     return int(text)
 
 
-def report_options(group) -> None:
-    """The reproduction report's options: --duration-scale | --quick, --no-rerun, --mc-runs."""
-    length = group.add_mutually_exclusive_group()
-    length.add_argument("--duration-scale", type=_scale, default=1.0, metavar="F",
-                        help="scale every run's duration by F in (0, 1] (default 1: the spec's "
-                        "durations)")
-    length.add_argument("--quick", action="store_true",
-                        help="shortened runs for a smoke test (duration scale 0.2)")
-    group.add_argument("--no-rerun", action="store_true",
-                       help="do not write Rerun recordings or the viewer screenshot")
-    group.add_argument("--mc-runs", type=_positive_int, default=None, metavar="N",
-                       help="samples per controller of the robustness Monte Carlo of E3 and E4 "
-                       "(default 1000; 20 with --quick)")
+#: The reproduction report's options: --duration-scale | --quick, --no-rerun, --mc-runs.
+REPORT_OPTIONS = (
+    Option("--duration-scale", "scale every run's duration by F in (0, 1] (default 1: the "
+           "spec's durations)", type=_scale, default=1.0, metavar="F", exclusive="length",
+           refusal="it scales the wheeled robot's reproduction runs"),
+    Option("--quick", "shortened runs for a smoke test (duration scale 0.2)", switch=True,
+           exclusive="length", refusal="it shortens the wheeled robot's reproduction runs"),
+    Option("--no-rerun", "do not write Rerun recordings or the viewer screenshot", switch=True,
+           refusal="it leaves out the wheeled robot's Rerun recordings"),
+    Option("--mc-runs", "samples per controller of the robustness Monte Carlo of E3 and E4 "
+           "(default 1000; 20 with --quick)", type=_positive_int, metavar="N",
+           refusal="it sizes the wheeled robot's robustness Monte Carlo"),
+)
 
 
 def _summary_lines(title: str, checks) -> list[str]:
@@ -488,24 +478,15 @@ def run_report(args: argparse.Namespace) -> int:
 
 # --------------------------------------------------------------------------------- hooks
 def command_hooks() -> dict:
-    """The package's :class:`~toolkit.packages.CommandHook` per generic command."""
-    from toolkit.packages import CommandHook
-
+    """The package's hook per generic command (:data:`toolkit.packages.HOOK_TYPES`)."""
     return {
-        "simulate": CommandHook(
-            run_simulate, handles=simulates, options=simulate_options,
-            refusals={"controller": "it selects the controller of a wheeled-robot scenario"},
-            names=tuple(available())),
-        "cosim": CommandHook(run_cosim, handles=cosims, options=cosim_options,
-                             refusals=COSIM_REFUSALS, names=tuple(available())),
-        "export-fmu": CommandHook(export_source, handles=exports, options=export_options,
-                                  refusals=EXPORT_REFUSALS, names=tuple(NAMED_MODELS)),
-        "report": CommandHook(
-            run_report, options=report_options, default=True,
-            refusals={"duration_scale": "it scales the wheeled robot's reproduction runs",
-                      "quick": "it shortens the wheeled robot's reproduction runs",
-                      "no_rerun": "it leaves out the wheeled robot's Rerun recordings",
-                      "mc_runs": "it sizes the wheeled robot's robustness Monte Carlo"}),
+        "simulate": SimulateHook(run=run_simulate, handles=simulates, options=SIMULATE_OPTIONS,
+                                 names=tuple(available())),
+        "cosim": CosimHook(run=run_cosim, handles=cosims, options=COSIM_OPTIONS,
+                           names=tuple(available())),
+        "export-fmu": ExportHook(target=export_source, handles=exports, options=EXPORT_OPTIONS,
+                                 names=tuple(NAMED_MODELS)),
+        "report": ReportHook(write=run_report, options=REPORT_OPTIONS, default=True),
     }
 
 

@@ -147,12 +147,14 @@ def run_monte_carlo(scenario: str, runs: int, out: Path, *, seed: int | None = N
     """Run the shipped sweep of ``scenario`` with ``runs`` samples per controller into ``out``
     (a fresh folder) through :func:`toolkit.sweep.run.run_sweep`; ``workers`` 0 runs in this
     process, None on a LocalCluster with one worker per core."""
+    from toolkit.packages import resolve_run
     from toolkit.sweep.run import SweepSettings, read_table, run_sweep
 
     from .scenario import load_scenario
 
     started = time.perf_counter()
-    outcome = run_sweep(SweepSettings("wheeled_robot:fig1", scenario, sweep_file(scenario),
+    outcome = run_sweep(SweepSettings(*resolve_run("wheeled_robot:fig1", scenario),
+                                      sweep_file(scenario),
                                       Path(out), runs=runs, seed=seed, workers=workers,
                                       progress=progress))
     rows = read_table(outcome.out).to_pylist()

@@ -250,15 +250,16 @@ def build_packaged_model(ref: str, *, params: str | None = None, experiment: str
     ``FILE.py:FACTORY``), with a parameter set (``params``: a registered name or a TOML file)
     or an ``experiment`` of its package (its parameter overrides, checked). Default folder:
     ``build/models/<package>/<model>``."""
-    from toolkit.packages import Registry
+    from toolkit.experiment import Experiment
+    from toolkit.packages import Registry, resolve
 
     t0 = time.perf_counter()
     registry = Registry()
     try:
-        found = registry.find(ref, ("model",))
+        found = resolve(ref, ("model",), registry=registry)
     except PackageError as not_a_model:
         try:
-            registry.find(ref, ("diagram",))
+            resolve(ref, ("diagram",), registry=registry)
         except PackageError:
             raise not_a_model from None
         raise PackageError(f"{ref!r} is a diagram, not a model: toolkit build generates and "
@@ -274,14 +275,12 @@ def build_packaged_model(ref: str, *, params: str | None = None, experiment: str
             plant = plant.with_parameters(params)
         if experiment is not None:
             exp = pkg.experiment(experiment)
-            check = getattr(exp, "check", None)
-            overrides = getattr(exp, "parameters", None)
-            if check is None or overrides is None:
+            if not isinstance(exp, Experiment):
                 raise PackageError(f"experiment {experiment!r} of package {pkg.name!r} is not "
                                    "in the toolkit's experiment format; give --params instead")
-            check(plant)
-            if overrides:
-                plant = plant.with_parameters(dict(overrides))
+            exp.check(plant)
+            if exp.parameters:
+                plant = plant.with_parameters(dict(exp.parameters))
         return plant
 
     plant, notes = collect_warnings(make)

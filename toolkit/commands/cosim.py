@@ -98,6 +98,7 @@ def kind_of(target: str) -> str:
 def run_setup(args: argparse.Namespace, kind: str) -> int:
     """``toolkit cosim FILE.toml`` / ``FILE.fmu``: master, container, agreement."""
     from toolkit.fmi.connections import fmu_setup, load_connections, open_setup, run_master
+    from toolkit.packages import build_diagram
 
     what = "an FMU" if kind == "fmu" else "a connection file"
     refuse_foreign_options(args, None, f"{args.target} ({what})", FmiError)
@@ -118,7 +119,7 @@ def run_setup(args: argparse.Namespace, kind: str) -> int:
     step_count(setup.step_size, duration=setup.duration, error=FmiError)
     out_dir = writable_dir(args.out if args.out is not None else build_dir() / "runs", FmiError)
     stem = output_stem(out_dir, Path(args.target).stem, "cosim")
-    opened = open_setup(setup)
+    opened = open_setup(setup, build_diagram)
     names = ", ".join(f"{p.name} ({p.kind})" for p in opened.participants)
     print(f"{setup.path.name}: {names}; {setup.duration:g} s in macro steps of "
           f"{setup.step_size * 1e3:g} ms", flush=True)
@@ -144,7 +145,7 @@ def _run_container(args, setup, opened, master: SimResult, stem: Path) -> None:
         print(f"fmucontainer: not run: {why}; the master's result stands alone")
     else:
         version = int(args.fmi) if args.fmi is not None else None
-        container = run_container(open_setup(setup), build_dir() / "cosim" / stem.name,
+        container = run_container(open_setup(setup, opened.find_diagram), build_dir() / "cosim" / stem.name,
                                   fmi_version=version)
         from toolkit.fmi.connections import agreement
 

@@ -95,12 +95,12 @@ def resolve_model(args: argparse.Namespace):
     TOML file, see ``FinalizedModel.with_parameters``).
     """
     from toolkit.model import FinalizedModel
-    from toolkit.packages import Registry
+    from toolkit.packages import Registry, resolve
 
     handler = handler_of("export-fmu", args)
     if handler is not None:
         refuse_foreign_options(args, handler[0].name, args.model, FmiError)
-        return handler[1].run(args)
+        return handler[1].target(args)
     head, sep, name = args.model.rpartition(":")
     if sep and head.endswith(".py"):
         source = load_factory(args.model)
@@ -112,7 +112,7 @@ def resolve_model(args: argparse.Namespace):
                 if registry.errors:
                     raise next(iter(registry.errors.values()))
                 raise _unknown_model(args.model, packages)
-        found = registry.find(args.model)
+        found = resolve(args.model, registry=registry)
         source = found.build()
     continuous = isinstance(source, FinalizedModel)
     kind = "a finalized model" if continuous else f"a {type(source).__name__}"

@@ -36,9 +36,9 @@ def resolve_model(spec: str):
     """The model or diagram that MODEL names: ``NAME`` or ``PACKAGE:NAME`` of an installed model
     package (see ``toolkit list``; a diagram is built for its default experiment), or
     ``FILE.py:FACTORY``, a function in a Python file returning a model or a diagram."""
-    from toolkit.packages import find
+    from toolkit.packages import resolve
 
-    return find(spec, ("model", "diagram")).build()
+    return resolve(spec, ("model", "diagram")).build()
 
 
 def parse_assignments(text: str, option: str, values_required: bool = True) -> dict:

@@ -53,11 +53,11 @@ def run(args: argparse.Namespace) -> int:
     refuse_foreign_options(args, pkg.name if hook is not None else None,
                            f"the report of package {pkg.name!r}", ReportError)
     if hook is not None:
-        return int(hook.run(args) or 0)
+        return int(hook.write(args) or 0)
     if pkg.report is None:
         raise ReportError(f"model package {pkg.name!r} ({pkg.source}) has no report; its "
                           "author adds one as ModelPackage(report=write) with write(out_dir) "
-                          "returning the files it wrote, or a CommandHook in "
+                          "returning the files it wrote, or a ReportHook in "
                           "commands['report']")
     out = writable_dir(args.out if args.out is not None else
                        build_dir() / "reports" / pkg.name, ReportError)

@@ -129,27 +129,15 @@ def overrides_from(settings, error: type[ToolkitError] = SimulationError) -> dic
     return overrides
 
 
-def _experiment(found, ref: str | None):
-    """The experiment ``ref`` names: one of the package's, or a TOML file (None: none)."""
-    from toolkit.experiment import load_experiment
-
-    if ref is None:
-        return None
-    if ref.endswith(".toml") and ref not in found.package.experiment_files():
-        if not Path(ref).is_file():
-            raise SimulationError(f"experiment file {ref} does not exist")
-        return load_experiment(ref)
-    return found.package.experiment(ref)
-
-
 def _target(registry, args: argparse.Namespace):
     """(the model or diagram to run, the experiment's name): DIAGRAM_OR_MODEL, or an experiment
     of an installed package alone when it names the diagram (or model) that runs it."""
     from toolkit.errors import PackageError
-    from toolkit.packages import Found
+    from toolkit.experiment import Experiment
+    from toolkit.packages import Found, resolve
 
     try:
-        return registry.find(args.target), args.experiment
+        return resolve(args.target, registry=registry), args.experiment
     except PackageError:
         target = Path(args.target)
         if target.is_dir():
@@ -165,16 +153,19 @@ def _target(registry, args: argparse.Namespace):
             for pkg in registry.packages():
                 if args.target in pkg.experiment_files():
                     exp = pkg.experiment(args.target)
-                    for kind in ("diagram", "model"):
-                        if getattr(exp, kind, None):
-                            return Found(pkg, kind, getattr(exp, kind)), args.target
+                    for kind in ("diagram", "model") if isinstance(exp, Experiment) else ():
+                        if getattr(exp, kind):
+                            return Found(pkg, kind, getattr(exp, kind), args.target), \
+                                args.target
         raise
 
 
 def _check_experiment_target(exp, found) -> None:
     """SimulationError when ``exp`` declares another model (or diagram) than the one run."""
-    for kind in ("model", "diagram"):
-        declared = getattr(exp, kind, None)
+    from toolkit.experiment import Experiment
+
+    for kind in ("model", "diagram") if isinstance(exp, Experiment) else ():
+        declared = getattr(exp, kind)
         if kind != found.kind or declared in (None, "", found.name,
                                               f"{found.package.name}:{found.name}"):
             continue
@@ -261,7 +252,7 @@ def run(args: argparse.Namespace) -> int:
     """Run ``toolkit simulate`` with parsed ``args``; returns the exit code."""
     from toolkit.diagram import Diagram
     from toolkit.open_loop import simulate_model
-    from toolkit.packages import Registry
+    from toolkit.packages import Registry, resolve_experiment
     from toolkit.simulate import simulate
 
     handler = handler_of("simulate", args)
@@ -273,7 +264,7 @@ def run(args: argparse.Namespace) -> int:
     overrides = overrides_from(args.set)
     # Load and check everything before anything runs or is written.
     found, experiment = _target(Registry(), args)
-    exp = _experiment(found, experiment)
+    exp = resolve_experiment(found, experiment, error=SimulationError)
     progress = not args.no_progress
     meta = {"package": found.package.name, "target": f"{found.package.name}:{found.name}"}
     if exp is not None:
@@ -319,7 +310,7 @@ def run(args: argparse.Namespace) -> int:
                             progress=progress, on_chunk=on_chunk, metadata=meta)
     out_dir = writable_dir(args.out if args.out is not None else build_dir() / "runs",
                            SimulationError)
-    stem = output_stem(out_dir, found.name, getattr(exp, "name", None) or "default")
+    stem = output_stem(out_dir, found.name, exp.name if exp is not None else "default")
     print(f"{found.package.name}:{found.name}"
           + (f", experiment {exp.name}" if exp is not None else "")
           + f": {what}; {duration:g} s at {sample_time * 1e3:g} ms", flush=True)

@@ -59,6 +59,7 @@ def register(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from toolkit.packages import resolve_run
     from toolkit.paths import build_dir
     from toolkit.sweep.outputs import keep_spec, write_outputs
     from toolkit.sweep.run import SweepSettings, run_sweep
@@ -74,7 +75,9 @@ def run(args: argparse.Namespace) -> int:
     keep = keep_spec(args.keep) if args.keep else None
     sweep_file = Path(names[-1])
     out = args.out or build_dir() / "sweeps" / sweep_file.stem
-    settings = SweepSettings(names[0], names[1] if len(names) == 3 else None, sweep_file, out,
+    found, experiment = resolve_run(names[0], names[1] if len(names) == 3 else None,
+                                    error=SweepError)
+    settings = SweepSettings(found, experiment, sweep_file, out,
                              args.runs, args.seed, args.workers, args.scheduler, args.resume,
                              args.keep)
     outcome = run_sweep(settings)

@@ -318,17 +318,25 @@ class OpenSetup:
     participants: list[Participant]
     connections: list[tuple[str, str]]
     diagrams: dict[str, object]  # participant name -> the Diagram (for a container), or None
+    #: what built the diagram participants (see :func:`open_setup`), for the container's copies
+    find_diagram: "DiagramFinder | None" = None
 
 
-def _diagram_of(spec: ParticipantSpec, where: str):
+#: ``(diagram name, experiment name or None) -> Diagram | FlatDiagram``: how a setup's diagram
+#: participants, named in the connection file, are built (the command passes
+#: :func:`toolkit.packages.build_diagram`; this module resolves no names itself).
+DiagramFinder = Callable[[str, "str | None"], object]
+
+
+def _diagram_of(spec: ParticipantSpec, where: str, find_diagram: DiagramFinder | None):
     from toolkit.diagram import Diagram
-    from toolkit.packages import Registry
 
+    if find_diagram is None:
+        raise FmiError(f"{where}: participant {spec.name!r} is the diagram {spec.diagram!r}: "
+                       "open the setup with a diagram finder (open_setup(setup, "
+                       "toolkit.packages.build_diagram))")
     try:
-        found = Registry().find(spec.diagram, ("diagram",))
-        experiment = (found.package.experiment(spec.experiment)
-                      if spec.experiment is not None else None)
-        diagram = found.build(experiment)
+        diagram = find_diagram(spec.diagram, spec.experiment)
     except FmiError:
         raise
     except ToolkitError as exc:
@@ -337,7 +345,8 @@ def _diagram_of(spec: ParticipantSpec, where: str):
         diagram.flatten() if isinstance(diagram, Diagram) else diagram)
 
 
-def _participant(setup: CosimSetup, spec: ParticipantSpec):
+def _participant(setup: CosimSetup, spec: ParticipantSpec,
+                 find_diagram: DiagramFinder | None = None):
     from toolkit.fmi.foreign import open_fmu
 
     where = setup.where(spec.line)
@@ -351,7 +360,7 @@ def _participant(setup: CosimSetup, spec: ParticipantSpec):
             if getattr(spec, key) != ParticipantSpec.__dataclass_fields__[key].default:
                 raise FmiError(f"{key} applies to FMU participants, not to diagram "
                                f"{spec.diagram!r}")
-        diagram, flat = _diagram_of(spec, where)
+        diagram, flat = _diagram_of(spec, where, find_diagram)
         p = DiagramParticipant(spec.name, flat, x0=spec.start or None,
                                p=spec.parameters or None, u=spec.inputs or None)
         p.check_step(setup.step_size)
@@ -383,15 +392,17 @@ def _resolve(setup: CosimSetup, p: Participant, var: str, role: str, line: int) 
                    + f"; its {role}s: {', '.join(names) or '(none)'}")
 
 
-def open_setup(setup: CosimSetup) -> OpenSetup:
-    """Build every participant of ``setup`` and check every connection and input.
+def open_setup(setup: CosimSetup, find_diagram: DiagramFinder | None = None) -> OpenSetup:
+    """Build every participant of ``setup`` and check every connection and input; diagram
+    participants are built by ``find_diagram`` (:data:`DiagramFinder`; a setup of FMUs alone
+    needs none).
 
     Raises :class:`FmiError` naming the file and line for an unknown variable (with a
     did-you-mean), a width or type mismatch, an input driven twice or left unconnected.
     """
     participants, diagrams = [], {}
     for spec in setup.participants:
-        p, diagram = _participant(setup, spec)
+        p, diagram = _participant(setup, spec, find_diagram)
         participants.append(p)
         diagrams[spec.name] = diagram
     by_name = {p.name: p for p in participants}
@@ -425,7 +436,7 @@ def open_setup(setup: CosimSetup) -> OpenSetup:
                                f"{p.name!r} is not connected; add a [[connection]] with to = "
                                f"\"{p.name}:{name}\" or give its value in "
                                f"[participant.{table}]")
-    return OpenSetup(setup, participants, wires, diagrams)
+    return OpenSetup(setup, participants, wires, diagrams, find_diagram)
 
 
 # --------------------------------------------------------------------------------- running
@@ -523,7 +534,7 @@ def run_container(opened: OpenSetup, out_dir: Path, *, fmi_version: int | None =
     for p in diagrams:
         spec = next(x for x in s.participants if x.name == p.name)
         # A fresh copy of the diagram (the factory runs again): held ports are added to it.
-        diagram = _held_diagram(_diagram_of(spec, s.where(spec.line))[0])
+        diagram = _held_diagram(_diagram_of(spec, s.where(spec.line), opened.find_diagram)[0])
         flat = diagram.flatten()
         built = build_fmu(flat, version, out_dir / "container_parts",
                           stop_time=s.stop_time, model_identifier=f"{p.name}_held")

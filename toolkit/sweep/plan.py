@@ -17,6 +17,7 @@ import numpy as np
 from toolkit.batch import BatchLibrary, compile_batch
 from toolkit.diagram import FlatDiagram
 from toolkit.errors import SimulationError, ToolkitError
+from toolkit.experiment import ExperimentProtocol
 from toolkit.names import did_you_mean
 from toolkit.result import SignalInfo
 from toolkit.sweep.spec import PREFIXES, MetricSpec, SweepError, SweepSpec, random_draws
@@ -100,10 +101,12 @@ def _metric_columns(flat: FlatDiagram, metric: MetricSpec, where: str) -> tuple[
             from None
 
 
-def build_target(found, experiment, variant, spec: SweepSpec, use_package_metrics: bool,
-                 diagram_name: str, flats: dict | None = None) -> Target:
-    """Build, flatten and compile ``variant`` (a :class:`Variant` or None for the default).
-    ``flats`` (diagram name -> FlatDiagram) lets variants of one diagram share one flattening."""
+def build_target(found, experiment: ExperimentProtocol | None, variant, spec: SweepSpec,
+                 use_package_metrics: bool, diagram_name: str,
+                 flats: dict | None = None) -> Target:
+    """Build, flatten and compile ``variant`` (a :class:`Variant` or None for the default) for
+    ``experiment`` (None: the diagram's default). ``flats`` (diagram name -> FlatDiagram) lets
+    variants of one diagram share one flattening."""
     from toolkit.diagram import Diagram
     from toolkit.simulate import step_count
 
@@ -116,7 +119,7 @@ def build_target(found, experiment, variant, spec: SweepSpec, use_package_metric
         flat = diagram.flatten() if isinstance(diagram, Diagram) else diagram
         if flats is not None:
             flats[name] = flat
-    duration = spec.duration or getattr(experiment, "duration", None)
+    duration = spec.duration or (experiment.duration if experiment is not None else None)
     if duration is None:
         raise SweepError(f"{spec.path}: how long is a run? give duration = SECONDS in the sweep "
                          "file, or an experiment")

@@ -19,11 +19,16 @@ import time
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from toolkit.batch import STATUS_NON_FINITE, STATUS_OK, BatchLibrary, run_batch
+from toolkit.experiment import ExperimentProtocol
 from toolkit.result import SimResult
+
+if TYPE_CHECKING:
+    from toolkit.packages import Found
 from toolkit.sweep.plan import (Target, build_target, design, design_count, run_vectors,
                                 sweep_memory, value_columns)
 from toolkit.sweep.spec import (FIXED_COLUMNS, MetricSpec, SweepError, SweepSpec, check_columns,
@@ -37,10 +42,14 @@ BATCH_BYTES = 256 * 2 ** 20
 
 @dataclass
 class SweepSettings:
-    """What ``toolkit sweep`` was asked (see :func:`run_sweep`)."""
+    """What ``toolkit sweep`` was asked (see :func:`run_sweep`): objects, not names. The
+    ``diagram`` (or model, run alone) is a :class:`toolkit.packages.Found` (the command's
+    :func:`toolkit.packages.resolve` of the name, ``prefer``-ring a diagram), the
+    ``experiment`` one of its package's experiments (:func:`toolkit.packages.resolve_experiment`)
+    or None."""
 
-    diagram: str
-    experiment: str | None
+    diagram: Found
+    experiment: ExperimentProtocol | None
     sweep_file: Path
     out: Path
     runs: int | None = None
@@ -326,7 +335,6 @@ def _task(t: Target, runs: np.ndarray, rows: np.ndarray, values, around, hook, s
 
 def run_sweep(settings: SweepSettings) -> SweepOutcome:
     """Run (or ``resume``) the sweep ``settings`` describes; returns where the table is."""
-    from toolkit.packages import find_runnable
     from toolkit.simulate import check_memory, format_bytes
 
     try:
@@ -346,10 +354,14 @@ def run_sweep(settings: SweepSettings) -> SweepOutcome:
     _check_writable(out)
     if settings.scheduler:
         _probe(settings.scheduler)   # before compiling anything
-    found = find_runnable(settings.diagram)
+    found = settings.diagram
+    if isinstance(found, str):
+        raise SweepError(f"SweepSettings.diagram is the name {found!r}, not what "
+                         "toolkit.packages.resolve returns: resolve it first (resolve(name, "
+                         "('diagram', 'model'), prefer=True))")
     if found.kind == "model" and settings.progress:
         print(found.model_note(), file=sys.stderr)
-    experiment = found.package.experiment(settings.experiment) if settings.experiment else None
+    experiment = settings.experiment
     # the package's hook measures its diagrams (as toolkit simulate's), not a model alone
     hook = found.package.metrics is not None and spec.package_metrics and found.kind == "diagram"
     named = named_columns(spec, keep_spec(settings.keep) if settings.keep else [], hook)
@@ -378,7 +390,8 @@ def run_sweep(settings: SweepSettings) -> SweepOutcome:
         _check_named(targets, values, around, spec, named, found.package.metrics, seed)
     total = n_design * len(targets)
     manifest = {"sweep_file": str(settings.sweep_file), "sweep_sha256": spec.digest(),
-                "diagram": settings.diagram, "experiment": settings.experiment, "seed": seed,
+                "diagram": found.ref or f"{found.package.name}:{found.name}",
+                "experiment": experiment.name if experiment is not None else None, "seed": seed,
                 "runs": total, "variants": list(targets)}
     if manifest_path.exists():
         old = json.loads(manifest_path.read_text())
