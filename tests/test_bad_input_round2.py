@@ -114,7 +114,7 @@ from toolkit.packages import load_file
 def loop():
     return open_loop_diagram(load_file("{model}:msd").model("msd"), 1e-3)
 ''')
-    argv = ["--duration", "1", "--metric", "ise(plant.out_x)", "--params", "plant.m,plant.s",
+    argv = ["--duration", "1", "--metric", "ise(plant.out_x)", "--wrt", "plant.m,plant.s",
             "--no-progress"]
     assert main(["sensitivity", f"{model}:msd", *argv]) == 0
     out, err = capsys.readouterr()
@@ -250,7 +250,7 @@ def test_a_nan_in_a_values_file_is_reported_there(diagram, tmp_path, capsys):
     values = tmp_path / "values.toml"
     values.write_text('[parameters]\n"k.k" = nan\n')
     _refused(capsys, ["sensitivity", diagram, "--duration", "0.5", "--metric", "ise(x.y)",
-                      "--params", "k.k", "--values", values, "--no-progress"],
+                      "--wrt", "k.k", "--values", values, "--no-progress"],
              f"{values}:2: parameter 'k.k' = nan is not a number (NaN)")
 
 

@@ -300,7 +300,7 @@ def test_cosim_command_writes_the_run_and_prints_differences(tmp_path, capsys):
 def test_cosim_recording_has_the_layout_of_the_scenarios_simulate_recording(tmp_path, capsys,
                                                                              monkeypatch):
     """Both robot spellings stream into Rerun with the same layout (whatever the package's is)."""
-    from toolkit.commands import simulate as commands   # record_run makes every run's sink
+    from toolkit import runs as commands   # record_run makes every run's sink
 
     layouts = {}
     real = commands.sink_from_args

@@ -163,7 +163,7 @@ def test_cli_exports_the_plant(tmp_path, capsys):
 
 def test_cli_exports_the_fig1_controller(tmp_path, capsys):
     """The Fig. 1 controller alone: plant measurements in, wheel torques out."""
-    assert main(["export-fmu", "fig1_controller", "--scenario", "E4", "--controller", "enn_fpd",
+    assert main(["export-fmu", "fig1_controller", "--experiment", "E4", "--controller", "enn_fpd",
                  "--fmi", "2", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     fmu = tmp_path / "fig1_E4_controller_fmi2.fmu"

@@ -173,7 +173,7 @@ def test_fig1_closed_loop_exports_validates_and_cosimulates(tmp_path, capsys):
 
     from toolkit.models.wheeled_robot.fig1 import run
 
-    assert main(["export-fmu", "fig1", "--scenario", "E4", "--controller", "enn_fpd",
+    assert main(["export-fmu", "fig1", "--experiment", "E4", "--controller", "enn_fpd",
                  "--fmi", "3", "--out", str(tmp_path)]) == 0
     # outputs: every recorded signal component (pose, reference, forces, torques, S, ...)
     assert "CoSimulation, 324 states, 0 inputs, 48 outputs" in capsys.readouterr().out

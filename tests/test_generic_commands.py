@@ -206,10 +206,15 @@ def test_export_fmu_resolves_packaged_models_and_diagrams(installed_rig, tmp_pat
     assert "FMI 3.0, ModelExchange + CoSimulation, 2 states, 1 inputs" in out
     assert validate_fmu(str(tmp_path / "RigServo_fmi3.fmu")) == []
     # The robot's options belong to the robot's names, not to a user's model.
-    code, _, err = _run(capsys, "export-fmu", "rig:servo", "--scenario", "E4", "--out",
+    code, _, err = _run(capsys, "export-fmu", "rig:servo", "--controller", "pd", "--out",
                         tmp_path / "x")
-    assert code == 1 and "--scenario does not apply to rig:servo (a finalized model): it " \
-        "selects the scenario of the closed loop (fig1, fig1_controller)" in err
+    assert code == 1 and "--controller does not apply to rig:servo (a finalized model): it " \
+        "selects the controller of the closed loop (fig1, fig1_controller)" in err
+    # and an experiment sets up a package's diagram, not a model
+    code, _, err = _run(capsys, "export-fmu", "rig:servo", "--experiment", "spin_up", "--out",
+                        tmp_path / "x")
+    assert code == 1 and "--experiment does not apply to rig:servo (a finalized model): it " \
+        "sets up a package's diagram" in err
 
 
 def test_an_unknown_model_lists_the_nearest_package_then_the_others(installed_rig, capsys):

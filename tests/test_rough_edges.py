@@ -114,15 +114,15 @@ def _export_error(argv, capsys) -> str:
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["{file}:pendulum", "--scenario", "E4"], "--scenario does not apply to {file}:pendulum "
-     "(a finalized model): it selects the scenario of the closed loop"),
+    (["{file}:pendulum", "--experiment", "E4"], "--experiment does not apply to "
+     "{file}:pendulum (a finalized model): it sets up a package's diagram"),
     (["{file}:pendulum", "--controller", "pd"], "--controller does not apply to {file}:pendulum"),
     (["{file}:pendulum", "--variant", "paper"], "--variant does not apply to {file}:pendulum"),
     # a diagram takes --params as a file of "block.param" = value lines, as simulate does
     (["{file}:loop", "--params", "{dir}/moon.toml"], "{dir}/moon.toml:2: no parameter 'g'"),
     (["{file}:loop", "--fixed-step", "0.01"], "--fixed-step does not apply to {file}:loop "
      "(a Diagram): it is the RK4 step of a continuous-time model's Co-Simulation"),
-    (["wheeled_robot", "--scenario", "E3"], "--scenario does not apply to wheeled_robot"),
+    (["wheeled_robot", "--scenario", "E3"], "--experiment does not apply to wheeled_robot"),
     (["wheeled_robot", "--controller", "pd"], "--controller does not apply to wheeled_robot"),
     (["fig1", "--fixed-step", "0.01"], "--fixed-step does not apply to fig1"),
     (["fig1_controller", "--params", "paper_tableI"], "--params does not apply to "

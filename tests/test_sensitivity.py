@@ -193,12 +193,12 @@ def test_cli_prints_the_ranked_table_and_writes_the_chart(tmp_path, capsys):
 
     here = f"{__file__}:servo"
     args = ["sensitivity", here, "--duration", "3", "--metric", "ise(e.y[0])", "--metric",
-            "softmin(e.y[0], beta=5)", "--params", "K.k,plant.m", "--no-progress"]
+            "softmin(e.y[0], beta=5)", "--wrt", "K.k,plant.m", "--no-progress"]
     assert main(args + ["--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert out.startswith("ise(e.y[0]) = ") and "p/J dJ/dp" in out and "K.k[1]" in out
     assert (tmp_path / "msd_servo_ise_e_y_0.png").stat().st_size > 0
     assert (tmp_path / "msd_servo_softmin_e_y_0___beta_5.png").stat().st_size > 0
-    assert main(args[:-3] + ["--params", "K.kk"]) == 1
+    assert main(args[:-3] + ["--wrt", "K.kk"]) == 1
     err = capsys.readouterr().err
     assert err.startswith("toolkit sensitivity: error: ") and err.count("\n") == 1

@@ -155,7 +155,7 @@ def test_cli_writes_a_loadable_parameter_set_and_the_comparison(tmp_path, capsys
     assert (out / "tune_comparison.png").stat().st_size > 0
     # the written set loads as the start of the next tuning run and of a sensitivity
     assert main(["sensitivity", f"{tmp_path / 'loop.py'}:loop", "--duration", "20",
-                 "--metric", "ise(plant.y)", "--params", "k.k", "--values",
+                 "--metric", "ise(plant.y)", "--wrt", "k.k", "--values",
                  str(out / "tune_parameters.toml")]) == 0
     assert f"{discrete_lqr_gain():.6g}" in capsys.readouterr().out
 

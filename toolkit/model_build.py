@@ -1,28 +1,18 @@
-"""``toolkit build MODEL``: generate, compile and describe any model a package offers.
+"""The build of a finalized model: generated C of every Function, the compiled shared library,
+its FMI 2.0 and 3.0 FMUs and a ``manifest.json`` describing them (:func:`build_model`).
 
-::
-
-    toolkit build cart_pole                          # build/models/cart_pole/cart_pole/
-    toolkit build cart_pole --experiment heavy_pole  # with the experiment's parameters
-    toolkit build my_plants:servo --params rig2.toml --out dist/
-    toolkit build path/to/msd.py:msd
-
-MODEL is ``NAME`` (a model of an installed package, see ``toolkit list``), ``PACKAGE:NAME`` or
-``FILE.py:FACTORY``. Writes the generated C source and header of every model Function, the
-compiled shared library (from the compile cache), the model as an FMI 2.0 and an FMI 3.0 FMU
-(each with Model Exchange and Co-Simulation, checked by fmpy's validator) and ``manifest.json``
-describing them; files are staged and moved into place only when everything succeeded.
+Used by ``toolkit build`` (:mod:`toolkit.commands.build`) and by any package that builds its
+own models (the wheeled robot's ``build-plant``); files are staged and moved into place only
+when everything succeeded.
 """
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import math
 import os
 import shutil
-import sys
 import tempfile
 import time
 import warnings
@@ -32,9 +22,9 @@ from typing import Callable, Mapping
 
 from toolkit import __version__
 from toolkit.codegen import compile_shared, find_compiler, generate_c
-from toolkit.errors import CodegenError, FmiError, PackageError, ToolkitWarning
+from toolkit.errors import CodegenError, ToolkitWarning
 from toolkit.model import FinalizedModel, Variable
-from toolkit.paths import atomic_write, build_dir
+from toolkit.paths import atomic_write
 
 MANIFEST_NAME = "manifest.json"
 #: The model is written as an FMU of each of these FMI versions.
@@ -238,106 +228,6 @@ def summary_text(build: ModelBuild) -> str:
     return "\n".join(lines)
 
 
-# ---------------------------------------------------------------------------------- command
-def _slug(text: str) -> str:
-    return "".join(c if c.isalnum() or c in "-_" else "_" for c in text)
-
-
-def build_packaged_model(ref: str, *, params: str | None = None, experiment: str | None = None,
-                         out_dir: Path | str | None = None, cc: str | None = None
-                         ) -> ModelBuild:
-    """:func:`build_model` for the model ``ref`` names (``NAME``, ``PACKAGE:NAME``,
-    ``FILE.py:FACTORY``), with a parameter set (``params``: a registered name or a TOML file)
-    or an ``experiment`` of its package (its parameter overrides, checked). Default folder:
-    ``build/models/<package>/<model>``."""
-    from toolkit.experiment import Experiment
-    from toolkit.packages import Registry, resolve
-
-    t0 = time.perf_counter()
-    registry = Registry()
-    try:
-        found = resolve(ref, ("model",), registry=registry)
-    except PackageError as not_a_model:
-        try:
-            resolve(ref, ("diagram",), registry=registry)
-        except PackageError:
-            raise not_a_model from None
-        raise PackageError(f"{ref!r} is a diagram, not a model: toolkit build generates and "
-                           "compiles a model (its C, library and FMUs); export a diagram with "
-                           f"`toolkit export-fmu {ref}`, run it with `toolkit simulate {ref}`, or "
-                           "give build the model the diagram runs (FILE.py:FACTORY returning "
-                           "a finalized Model)") from None
-    pkg = found.package
-
-    def make() -> FinalizedModel:
-        plant = found.build()
-        if params is not None:
-            plant = plant.with_parameters(params)
-        if experiment is not None:
-            exp = pkg.experiment(experiment)
-            if not isinstance(exp, Experiment):
-                raise PackageError(f"experiment {experiment!r} of package {pkg.name!r} is not "
-                                   "in the toolkit's experiment format; give --params instead")
-            exp.check(plant)
-            if exp.parameters:
-                plant = plant.with_parameters(dict(exp.parameters))
-        return plant
-
-    plant, notes = collect_warnings(make)
-    if params is not None and Path(str(params)).suffix == ".toml":
-        source = str(Path(params).resolve())
-    else:
-        source = params or (f"experiment {experiment}" if experiment else "model defaults")
-    head = {
-        "model": {"name": plant.name, "ref": f"{pkg.name}:{found.name}", "package": pkg.name,
-                  "package_source": pkg.source, "description": plant.description},
-        "parameter_set": {"name": plant.parameter_set_name, "source": source,
-                          "values": plant.parameter_values()},
-    }
-    out = Path(out_dir) if out_dir is not None else (
-        build_dir() / "models" / _slug(pkg.name) / _slug(found.name))
-    return build_model(plant, out, cc=cc, head=head, notes=notes,
-                       timings={"model": time.perf_counter() - t0})
-
-
-def run(args: argparse.Namespace) -> int:
-    """Run ``toolkit build`` with parsed ``args``."""
-    if args.params is not None and args.experiment is not None:
-        raise PackageError("give --params or --experiment, not both: an experiment sets its "
-                           "own parameters")
-    build = build_packaged_model(args.model, params=args.params, experiment=args.experiment,
-                                 out_dir=args.out, cc=args.cc)
-    for note in build.warnings:
-        print(f"toolkit build: warning: {note}", file=sys.stderr)
-    print(summary_text(build))
-    from toolkit.fmi.export import validate_fmu
-
-    for entry in build.manifest["artefacts"]:
-        if entry["kind"] == "fmu":
-            problems = validate_fmu(build.out_dir / entry["path"])
-            if problems:
-                raise FmiError(f"{build.out_dir / entry['path']} fails fmpy's validation: "
-                               + "; ".join(problems))
-    print("fmpy validation of the FMUs: no problems")
-    return 0
-
-
-def register(subparsers) -> None:
-    """Add the ``build`` subcommand."""
-    p = subparsers.add_parser(
-        "build", help="generate and compile any packaged model, export its FMUs, write a "
-        "manifest",
-        description="Generate C for a model's Functions (ode, out and their derivatives), "
-        "compile it into a shared library (cached by content hash), export it as an FMI 2.0 and "
-        "an FMI 3.0 FMU (Model Exchange and Co-Simulation) and write manifest.json. MODEL is a "
-        "model of an installed package (toolkit list), PACKAGE:NAME or FILE.py:FACTORY.")
-    p.add_argument("model", metavar="MODEL", help="NAME, PACKAGE:NAME or FILE.py:FACTORY")
-    p.add_argument("--params", default=None, metavar="NAME|FILE.toml",
-                   help="a parameter set the model registers, or a TOML parameter file")
-    p.add_argument("--experiment", default=None, metavar="NAME",
-                   help="an experiment of the model's package: build with its parameters")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="output folder (default: build/models/PACKAGE/MODEL)")
-    p.add_argument("--cc", default=None, metavar="CC",
-                   help="C compiler command (default: $CC, else cc)")
-    p.set_defaults(func=run)
+__all__ = ["ModelBuild", "build_model", "collect_warnings", "summary_text", "sha256_of",
+           "describe_model", "describe_variable", "MANIFEST_NAME", "MANIFEST_FORMAT",
+           "FMI_VERSIONS"]

@@ -230,6 +230,20 @@ class ModelPackage:
         return _first_doc_line(self._factory(kind, name))
 
 
+class DeprecatedAlias(argparse.Action):
+    """An option's old spelling: stores into the new option's destination and says on stderr,
+    in one line, what to write instead."""
+
+    def __init__(self, option_strings, dest, instead: str = "", **kwargs):
+        self.instead = instead
+        super().__init__(option_strings, dest, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(f"toolkit: note: {option_string} is deprecated; write {self.instead}",
+              file=sys.stderr)
+        setattr(namespace, self.dest, values)
+
+
 @dataclass(frozen=True)
 class Option:
     """One option a package adds to a generic command, declared as data (no argparse calls).
@@ -238,7 +252,9 @@ class Option:
     the text (None: kept as text; it may raise ``argparse.ArgumentTypeError``); ``switch``: a
     flag without a value (``store_true``; ``default`` then False); ``exclusive``: options of one
     hook sharing this name may not be given together; ``refusal``: why the option does not
-    apply to a call the package does not handle (default: whose option it is).
+    apply to a call the package does not handle (default: whose option it is); ``alias_of``:
+    the flag is an old spelling of the command's own option ``alias_of`` (e.g. ``--experiment``),
+    hidden from the help, storing into that option and saying so on stderr.
     """
 
     flag: str
@@ -250,14 +266,20 @@ class Option:
     switch: bool = False
     exclusive: str | None = None
     refusal: str | None = None
+    alias_of: str | None = None
 
     @property
     def dest(self) -> str:
         """The attribute of the parsed arguments that holds the option's value."""
-        return self.flag.lstrip("-").replace("-", "_")
+        return (self.alias_of or self.flag).lstrip("-").replace("-", "_")
 
     def add_to(self, group) -> None:
         """Add the option to an argparse parser or argument group."""
+        if self.alias_of is not None:
+            group.add_argument(self.flag, dest=self.dest, action=DeprecatedAlias,
+                               instead=f"{self.alias_of} ({self.help})", help=argparse.SUPPRESS,
+                               metavar=self.metavar)
+            return
         if self.switch:
             group.add_argument(self.flag, action="store_true", help=self.help)
             return
@@ -305,10 +327,14 @@ class CosimHook(Hook):
 @dataclass(frozen=True, kw_only=True)
 class ExportHook(Hook):
     """``toolkit export-fmu``: ``target(args) -> FinalizedModel | Diagram | FlatDiagram`` is what
-    to export for a call the package handles, its options applied (the command exports it)."""
+    to export for a call the package handles, its options applied (the command exports it);
+    ``takes(args)`` which options that call takes."""
 
     command: ClassVar[str] = "export-fmu"
     target: Callable[[argparse.Namespace], Any]
+    #: the options (the command's and the hook's, by dest) a call takes; the command refuses
+    #: any other given, naming it, before ``target`` runs (None: every option applies)
+    takes: Callable[[argparse.Namespace], tuple[str, ...]] | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -363,16 +389,18 @@ def add_package_options(parser, command: str) -> None:
         group = parser.add_argument_group(f"options of model package {pkg.name}")
         exclusive: dict[str, Any] = {}
         for option in hook.options:
-            where = group if option.exclusive is None else exclusive.setdefault(
-                option.exclusive, group.add_mutually_exclusive_group())
+            if option.exclusive is not None and option.exclusive not in exclusive:
+                exclusive[option.exclusive] = group.add_mutually_exclusive_group()
+            where = group if option.exclusive is None else exclusive[option.exclusive]
             try:
                 option.add_to(where)
             except argparse.ArgumentError as exc:  # one package must not break the command
                 warnings.warn(f"model package {pkg.name!r} ({pkg.source}): its {command} "
                               f"options are left out: {exc}", ToolkitWarning, stacklevel=2)
                 break
-            owned[option.dest] = (pkg.name, option.flag, False if option.switch
-                                  else option.default, option.refusal)
+            if option.alias_of is None:   # an old spelling of the command's own: not the package's
+                owned[option.dest] = (pkg.name, option.flag, False if option.switch
+                                      else option.default, option.refusal)
     parser.set_defaults(**{PACKAGE_OPTIONS: owned})
 
 
@@ -719,7 +747,7 @@ def find_model(ref: str) -> FinalizedModel:
     return resolve(ref, ("model",)).build()
 
 
-__all__ = ["ENTRY_POINT_GROUP", "ModelPackage", "Option", "Hook", "SimulateHook", "CosimHook",
+__all__ = ["ENTRY_POINT_GROUP", "ModelPackage", "Option", "DeprecatedAlias", "Hook", "SimulateHook", "CosimHook",
            "ExportHook", "ReportHook", "HOOK_TYPES", "hooks_of", "handler_of",
            "add_package_options", "refuse_foreign_options", "installed_packages",
            "forwarding_getattr", "Registry", "Found", "entry_points",

@@ -9,8 +9,9 @@ The generic commands hand these calls to the package (its hooks, :mod:`toolkit.p
 * ``toolkit cosim SCENARIO --controller ... [--fmi 2|3] [--controller-as compiled|fmu]``: the
   plant as an FMU closed around the controller, compared with the monolithic run
   (:func:`run_cosim`);
-* ``toolkit export-fmu wheeled_robot|fig1|fig1_controller`` with ``--variant``, ``--scenario``
-  and ``--controller``;
+* ``toolkit export-fmu wheeled_robot|fig1|fig1_controller`` with ``--variant``,
+  ``--experiment`` (a scenario; ``--scenario``, its old spelling, still works) and
+  ``--controller``;
 * ``toolkit report`` (no PACKAGE: this package's report is the default): the paper
   reproduction, see :func:`run_report`;
 * ``toolkit build-plant``: the plant's build, a command of the package's own.
@@ -21,17 +22,15 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Mapping
 
-# sha256_of: for code that imports it with build_plant (toolkit.commands.build_plant forwards).
-from toolkit.commands.build import (ModelBuild, build_model, collect_warnings,  # noqa: F401
-                                    sha256_of, summary_text)
-from toolkit.commands.simulate import (add_run_arguments, completed, output_stem,
-                                       overrides_from, publish_run, record_run)
 from toolkit.errors import ReportError, ScenarioError
 from toolkit.metrics import format_metric
+# sha256_of: for code that imports it with build_plant (toolkit.commands.build_plant forwards).
+from toolkit.model_build import (ModelBuild, build_model, collect_warnings,  # noqa: F401
+                                 sha256_of, summary_text)
 from toolkit.models.wheeled_robot import fig1
 from toolkit.models.wheeled_robot.body import SUMMARY_UNITS as BODY_UNITS
 from toolkit.models.wheeled_robot.body import body_clearance
@@ -44,6 +43,8 @@ from toolkit.models.wheeled_robot.scenario import available
 from toolkit.packages import CosimHook, ExportHook, Option, ReportHook, SimulateHook
 from toolkit.paths import FileSet, build_dir, writable_dir
 from toolkit.result import SimResult
+from toolkit.runs import (completed, difference_table, output_stem, overrides_from, publish_run,
+                          record_run)
 from toolkit.simulate import step_count
 
 PACKAGE = "wheeled_robot"
@@ -105,24 +106,15 @@ def run_duration(args: argparse.Namespace, scenario) -> float:
     return duration
 
 
-def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
-    """The arguments of a command that runs a scenario: SCENARIO, ``--controller``,
-    ``--duration``, ``--out``, ``--set`` and ``--no-progress``."""
-    p.add_argument("scenario", metavar="SCENARIO",
-                   help="shipped scenario name (E1, E2, E3, E4, E3rc, E4rc, E3lit) or a "
-                   "scenario .toml file")
-    p.add_argument("--controller", default=DEFAULT_CONTROLLER,
-                   metavar="|".join(CONTROLLER_CHOICES), help=CONTROLLER_HELP)
-    add_run_arguments(p, set_help="override a scenario option (repeatable), e.g. --set "
-                      "enn_learning_rate=0.005 --set h_ff=false --set load=[0,0,0]")
-
-
+#: The robot's ``--controller``, one meaning in simulate, cosim and export-fmu.
+CONTROLLER = Option("--controller", "wheeled-robot scenarios (and fig1, fig1_controller): "
+                    + CONTROLLER_HELP, metavar="|".join(CONTROLLER_CHOICES),
+                    refusal="it selects the controller of a wheeled-robot scenario")
+#: The plant variant of the robot's export-fmu and build-plant.
+VARIANT_HELP = ("plant variant: derived ((x, y) = axle midpoint, default) or paper ((x, y) = "
+                "point P_d, eq. 11)")
 #: The robot's option of ``toolkit simulate``: ``--controller``.
-SIMULATE_OPTIONS = (
-    Option("--controller", "scenarios of the wheeled robot: " + CONTROLLER_HELP,
-           metavar="|".join(CONTROLLER_CHOICES),
-           refusal="it selects the controller of a wheeled-robot scenario"),
-)
+SIMULATE_OPTIONS = (CONTROLLER,)
 
 
 def simulates(args: argparse.Namespace) -> bool:
@@ -194,7 +186,6 @@ def run_cosim(args: argparse.Namespace) -> int:
     differences are round-off. Writes ``<out>/<scenario>_<controller>_cosim.npz`` and ``.csv``;
     with ``--rerun`` the co-simulation streams into ``<out>/<scenario>_<controller>_cosim.rrd``
     chunk by chunk. Returns the exit code."""
-    from toolkit.commands.cosim import difference_table
     from toolkit.models.wheeled_robot import cosim
 
     options = {k: getattr(args, k) if getattr(args, k, None) is not None else default
@@ -291,14 +282,13 @@ def register_build_plant(subparsers) -> None:
         "compile it into a shared library (cached by content hash), export it as an FMI 2.0 and "
         "an FMI 3.0 FMU (Model Exchange and Co-Simulation) and write manifest.json.",
     )
-    p.add_argument("--variant", choices=VARIANTS, default="derived",
-                   help="plant variant: derived ((x, y) = axle midpoint, default) or paper "
-                   "((x, y) = point P_d, eq. 11)")
+    p.add_argument("--variant", choices=VARIANTS, default="derived", help=VARIANT_HELP)
     p.add_argument("--params", default=DEFAULT_PARAMETER_SET, metavar="NAME|FILE.toml",
-                   help="parameter set name (consistent, paper_tableI) or a TOML parameter file "
-                   f"(default: {DEFAULT_PARAMETER_SET})")
+                   help="parameter values: a parameter set name or a TOML parameter file; "
+                   f"the plant's sets: consistent, paper_tableI (default: "
+                   f"{DEFAULT_PARAMETER_SET})")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="output folder (default: build/plant/VARIANT)")
+                   help="output folder; default: build/plant/VARIANT")
     p.add_argument("--cc", default=None, metavar="CC",
                    help="C compiler command (default: $CC, else cc)")
     p.set_defaults(func=run_build_plant)
@@ -306,18 +296,16 @@ def register_build_plant(subparsers) -> None:
 
 # ----------------------------------------------------------------------------- export-fmu
 #: Defaults of the robot's export options (None on the command line: not given).
-EXPORT_DEFAULTS = {"variant": "derived", "scenario": "E4", "controller": "enn_fpd"}
-#: The robot's options of ``toolkit export-fmu``: --variant, --scenario, --controller.
+EXPORT_DEFAULTS = {"variant": "derived", "experiment": "E4", "controller": "enn_fpd"}
+#: The robot's options of ``toolkit export-fmu``: --variant, --controller (and --scenario, the
+#: old spelling of the command's --experiment).
 EXPORT_OPTIONS = (
-    Option("--variant", "wheeled_robot, fig1: plant variant (default: derived)",
-           choices=VARIANTS,
+    Option("--variant", VARIANT_HELP, choices=VARIANTS,
            refusal="it selects the wheeled robot's plant variant (wheeled_robot, fig1)"),
-    Option("--scenario", "fig1, fig1_controller: scenario (E1..E4, ... or a TOML file; "
-           "default: E4)", metavar="NAME|FILE.toml",
-           refusal="it selects the scenario of the closed loop (fig1, fig1_controller)"),
-    Option("--controller", "fig1, fig1_controller: pd, fpd, enn_pd or enn_fpd (default: "
-           "enn_fpd)", metavar="NAME",
-           refusal="it selects the controller of the closed loop (fig1, fig1_controller)"),
+    Option("--scenario", "fig1, fig1_controller: the scenario, E1..E4, ... or a TOML file; "
+           "default: E4", metavar="NAME|FILE.toml", alias_of="--experiment"),
+    replace(CONTROLLER,
+            refusal="it selects the controller of the closed loop (fig1, fig1_controller)"),
 )
 
 
@@ -342,7 +330,7 @@ def _fig1_overrides(args: argparse.Namespace) -> dict:
 
 
 def _export_fig1(args: argparse.Namespace):
-    return fig1.build_diagram(_export_option(args, "scenario"),
+    return fig1.build_diagram(_export_option(args, "experiment"),
                               _export_option(args, "controller"),
                               overrides=_fig1_overrides(args))
 
@@ -350,15 +338,15 @@ def _export_fig1(args: argparse.Namespace):
 def _export_fig1_controller(args: argparse.Namespace):
     from toolkit.models.wheeled_robot.cosim import controller_diagram
 
-    return controller_diagram(fig1.assemble(_export_option(args, "scenario"),
+    return controller_diagram(fig1.assemble(_export_option(args, "experiment"),
                                             _export_option(args, "controller")))
 
 
 #: Models known by name: (factory of the parsed arguments, the options it takes).
 NAMED_MODELS = {
     "wheeled_robot": (_export_plant, ("variant", "params", "fixed_step")),
-    "fig1": (_export_fig1, ("variant", "params", "scenario", "controller")),
-    "fig1_controller": (_export_fig1_controller, ("scenario", "controller")),
+    "fig1": (_export_fig1, ("variant", "params", "experiment", "controller")),
+    "fig1_controller": (_export_fig1_controller, ("experiment", "controller")),
 }
 
 
@@ -371,15 +359,15 @@ def exports(args: argparse.Namespace) -> bool:
     return _export_name(args) in NAMED_MODELS
 
 
-def export_source(args: argparse.Namespace):
-    """The model or diagram to export, the options that apply to it applied (an option it
-    does not take is an :class:`FmiError` naming the option)."""
-    from toolkit.commands.export_fmu import OPTION_REASONS, refuse_options
+def export_takes(args: argparse.Namespace) -> tuple[str, ...]:
+    """The options (generic and the robot's) the named model takes; the command refuses the
+    others by name."""
+    return NAMED_MODELS[_export_name(args)][1]
 
-    factory, takes = NAMED_MODELS[_export_name(args)]
-    reasons = {**OPTION_REASONS, **{o.dest: (o.flag, o.refusal) for o in EXPORT_OPTIONS}}
-    refuse_options(args, takes, args.model, reasons)
-    return factory(args)
+
+def export_source(args: argparse.Namespace):
+    """The model or diagram to export, the options that apply to it applied."""
+    return NAMED_MODELS[_export_name(args)][0](args)
 
 
 # -------------------------------------------------------------------------------- report
@@ -485,11 +473,11 @@ def command_hooks() -> dict:
         "cosim": CosimHook(run=run_cosim, handles=cosims, options=COSIM_OPTIONS,
                            names=tuple(available())),
         "export-fmu": ExportHook(target=export_source, handles=exports, options=EXPORT_OPTIONS,
-                                 names=tuple(NAMED_MODELS)),
+                                 takes=export_takes, names=tuple(NAMED_MODELS)),
         "report": ReportHook(write=run_report, options=REPORT_OPTIONS, default=True),
     }
 
 
 __all__ = ["command_hooks", "register_build_plant", "build_plant", "PlantBuild",
-           "metrics_text", "KEY_METRICS", "add_scenario_arguments", "run_duration",
+           "metrics_text", "KEY_METRICS", "run_duration",
            "run_simulate", "run_cosim", "export_source", "run_report", "NAMED_MODELS"]

@@ -9,7 +9,7 @@ Its experiments are the scenario files of ``scenarios/`` in the robot's own form
 :func:`~toolkit.models.wheeled_robot.scenario.load_scenario`); its diagrams take a scenario.
 Its own spellings of the generic commands (``toolkit simulate E4 --controller enn-fpd``,
 ``toolkit cosim E4 --controller enn-fpd``, ``toolkit report``,
-``toolkit export-fmu fig1 --scenario E3``) and its ``build-plant`` command
+``toolkit export-fmu fig1 --experiment E3``) and its ``build-plant`` command
 are in :mod:`~toolkit.models.wheeled_robot.commands`.
 """
 

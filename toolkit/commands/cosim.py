@@ -30,35 +30,19 @@ import argparse
 import tomllib
 from pathlib import Path
 
-from toolkit.commands.simulate import add_run_arguments, output_stem, publish_run, record_run
+from toolkit.commands._common import add_option, add_run_arguments
 from toolkit.errors import FmiError
 from toolkit.names import did_you_mean
 from toolkit.packages import add_package_options, handler_of, hooks_of, refuse_foreign_options
 from toolkit.paths import FileSet, build_dir, writable_dir
 from toolkit.result import SimResult
+from toolkit.runs import difference_table, output_stem, publish_run, record_run  # noqa: F401
 from toolkit.viz.rerun import add_rerun_arguments
 
 #: Top-level keys that make a TOML file a connection file (:mod:`toolkit.fmi.connections`).
 CONNECTION_KEYS = ("participant", "connection", "step_size", "stop_time")
 #: What the positional argument may be besides a package's own spelling.
 SETUP_HELP = "a connection file (.toml with [[participant]] tables) or an .fmu file"
-
-
-def difference_table(cosimulated: SimResult, monolithic: SimResult) -> str:
-    """Aligned lines ``signal  max|Δ|  (of max|x|)  units`` for every signal both results hold."""
-    from toolkit.fmi.cosim import compare_results
-
-    diffs = compare_results(cosimulated, monolithic)
-    rows = []
-    for name, diff in diffs.items():
-        peak = float(abs(monolithic[name]).max()) if len(monolithic) else 0.0
-        units = monolithic.info[name].units
-        unit = units[0] if len(set(units)) == 1 else ", ".join(units)
-        rows.append((name, f"{diff:.3g}", f"{peak:.3g}", unit))
-    w = [max(len(r[i]) for r in rows) for i in range(3)] if rows else [0, 0, 0]
-    head = f"  {'signal':<{w[0]}}  {'max |cosim - monolithic|':>24}  {'max |signal|':>12}  unit"
-    return "\n".join([head] + [f"  {n:<{w[0]}}  {d:>24}  {p:>12}  {u}".rstrip()
-                               for n, d, p, u in rows])
 
 
 def agreement_table(diffs: dict[str, float], reference: SimResult, against: str) -> str:
@@ -196,12 +180,10 @@ def register(subparsers) -> None:
     own = _spellings()[0]
     p.add_argument("target", metavar="SETUP",
                    help=SETUP_HELP + ", or a package's own spelling" + (f" ({own})" if own else ""))
-    add_run_arguments(p, set_help="a package's spelling: override one of its settings "
-                      "(repeatable), e.g. --set enn_learning_rate=0.005; a connection file "
-                      "sets its values itself")
-    p.add_argument("--fmi", default=None, choices=["2", "3"], metavar="2|3",
-                   help="FMI version of the FMUs (connection file: the container's, default the "
-                   "lowest of its FMUs; a package's spelling: its default)")
+    add_run_arguments(p, set_help="one of a package's spelling's settings, e.g. --set "
+                      "enn_learning_rate=0.005; a connection file sets its values itself")
+    add_option(p, "--fmi", "the FMUs' (connection file: the container's, default the "
+               "lowest of its FMUs; a package's spelling: its default)")
     p.add_argument("--no-container", action="store_true",
                    help="connection file or FMU: run the master only, not fmucontainer")
     p.add_argument("--no-validate", action="store_true",

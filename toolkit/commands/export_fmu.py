@@ -29,8 +29,8 @@ from __future__ import annotations
 import argparse
 import difflib
 import math
-from pathlib import Path
 
+from toolkit.commands._common import PARAMS_DETAIL, add_option, add_params_argument
 from toolkit.errors import FmiError, PackageError
 from toolkit.names import did_you_mean
 from toolkit.packages import (add_package_options, handler_of, refuse_foreign_options,
@@ -44,6 +44,8 @@ OPTION_REASONS = {
                            "package's or a FILE.py:FACTORY returning one)"),
     "fixed_step": ("--fixed-step", "it is the RK4 step of a continuous-time model's "
                                    "Co-Simulation; a sampled diagram steps once per sample time"),
+    "experiment": ("--experiment", "it sets up a package's diagram (a model is exported with "
+                                   "its own start values, a FILE.py:FACTORY as it returns it)"),
 }
 
 
@@ -95,14 +97,20 @@ def resolve_model(args: argparse.Namespace):
     TOML file, see ``FinalizedModel.with_parameters``).
     """
     from toolkit.model import FinalizedModel
-    from toolkit.packages import Registry, resolve
+    from toolkit.packages import Registry, resolve, resolve_experiment
 
     handler = handler_of("export-fmu", args)
     if handler is not None:
-        refuse_foreign_options(args, handler[0].name, args.model, FmiError)
-        return handler[1].target(args)
+        pkg, hook = handler
+        refuse_foreign_options(args, pkg.name, args.model, FmiError)
+        if hook.takes is not None:
+            own = {o.dest: (o.flag, o.refusal or f"it is an option of model package {pkg.name!r}")
+                   for o in hook.options}
+            refuse_options(args, hook.takes(args), args.model, {**OPTION_REASONS, **own})
+        return hook.target(args)
     head, sep, name = args.model.rpartition(":")
-    if sep and head.endswith(".py"):
+    packaged = not (sep and head.endswith(".py"))
+    if not packaged:
         source = load_factory(args.model)
     else:
         registry = Registry()
@@ -113,7 +121,10 @@ def resolve_model(args: argparse.Namespace):
                     raise next(iter(registry.errors.values()))
                 raise _unknown_model(args.model, packages)
         found = resolve(args.model, registry=registry)
-        source = found.build()
+        experiment = None
+        if found.kind == "diagram":
+            experiment = resolve_experiment(found, args.experiment, error=FmiError)
+        source = found.build(experiment)
     continuous = isinstance(source, FinalizedModel)
     kind = "a finalized model" if continuous else f"a {type(source).__name__}"
     what = f"{args.model} ({kind})"
@@ -123,6 +134,7 @@ def resolve_model(args: argparse.Namespace):
 
     diagram = isinstance(source, (Diagram, FlatDiagram))
     refuse_options(args, ("params", "fixed_step") if continuous else
+                   ("params", "experiment") if diagram and packaged else
                    ("params",) if diagram else (), what)
     if continuous and args.params is not None:
         source = source.with_parameters(args.params)
@@ -136,8 +148,7 @@ def _with_parameter_file(source, params: str):
     as its defaults (``p0``)."""
     from dataclasses import replace
 
-    from toolkit.commands.linearize import diagram_parameter_file
-
+    from toolkit.commands._common import diagram_parameter_file
     from toolkit.diagram import Diagram
 
     flat = source.flatten() if isinstance(source, Diagram) else source
@@ -194,14 +205,10 @@ def register(subparsers) -> None:
     p.add_argument("model", metavar="MODEL",
                    help="NAME or PACKAGE:NAME of a packaged model or diagram (toolkit list), or "
                    "FILE.py:FACTORY returning a FinalizedModel or Diagram")
-    p.add_argument("--fmi", action="append", choices=["2", "3"], metavar="2|3",
-                   help="FMI version; repeat for both (default: both)")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="output folder (default: build/fmu)")
-    p.add_argument("--params", default=None, metavar="NAME|FILE.toml",
-                   help="a finalized model's parameter set name or TOML file, or a diagram's "
-                   "TOML file with a [parameters] table of \"block.param\" = value lines: the "
-                   "FMU's default parameter values (default: the model's own)")
+    add_option(p, "--fmi", "repeat for both (default: both)", action="append")
+    add_option(p, "--out", "default: build/fmu")
+    add_params_argument(p, PARAMS_DETAIL + ": the FMU's default parameter values (default: the "
+                        "model's own)")
     p.add_argument("--fixed-step", type=float, default=None, metavar="SECONDS",
                    help="continuous-time models: default RK4 step of Co-Simulation, a parameter "
                    "of the FMU, at most the stop time (default: 1e-3)")
@@ -209,7 +216,7 @@ def register(subparsers) -> None:
                    help="stop time of the default experiment (default: 10)")
     p.add_argument("--identifier", default=None, metavar="NAME",
                    help="model identifier (binary name; default: the model's name)")
-    p.add_argument("--cc", default=None, metavar="CC",
-                   help="C compiler command (default: $CC, else cc)")
+    add_option(p, "--cc")
+    add_option(p, "--experiment", "a package's diagram is built for it (default: its default)")
     add_package_options(p, "export-fmu")
     p.set_defaults(func=run)

@@ -27,8 +27,10 @@ import argparse
 import math
 from pathlib import Path
 
-from toolkit.errors import LinearizationError, SimulationError, ToolkitError
-from toolkit.parameters import key_line, read_toml
+# diagram_parameters: imported from here by code written before it moved to _common.
+from toolkit.commands._common import (add_option, add_params_argument,  # noqa: F401
+                                      diagram_parameter_file, diagram_parameters)
+from toolkit.errors import LinearizationError
 from toolkit.paths import atomic_write, writable_dir
 
 
@@ -60,57 +62,6 @@ def parse_assignments(text: str, option: str, values_required: bool = True) -> d
             raise LinearizationError(f"{option}: {name} = {raw.strip()!r} is not a number") \
                 from None
     return out
-
-
-def _flat_keys(table: dict, prefix: str = "") -> dict:
-    """TOML tables to dotted keys: ``k = {k = 2}`` and ``"k.k" = 2`` both give ``{"k.k": 2}``."""
-    out = {}
-    for key, value in table.items():
-        if isinstance(value, dict):
-            out.update(_flat_keys(value, f"{prefix}{key}."))
-        else:
-            out[f"{prefix}{key}"] = value
-    return out
-
-
-def diagram_parameters(path: Path, flat,
-                       error: type[ToolkitError] = LinearizationError) -> dict:
-    """``{"block.param": value}`` from the ``[parameters]`` table of ``path``, checked against the
-    diagram ``flat``; errors (``error``) name the file (and line)."""
-    data, text = read_toml(path, error)
-    table = data.get("parameters")
-    if not isinstance(table, dict):
-        raise error(f"{path}: missing [parameters] table with \"block.param\" = "
-                                 "value lines")
-    values = _flat_keys(table)
-    for key, value in values.items():
-        line = key_line(text, key, "parameters") or key_line(text, key.rsplit(".", 1)[-1],
-                                                             "parameters")
-        where = f"{path}:{line}" if line else str(path)
-        try:
-            flat.parameter_vector({key: value})
-        except (SimulationError, ValueError, TypeError) as exc:  # names the parameter at fault
-            raise error(f"{where}: {exc}") from None
-    return values
-
-
-def diagram_parameter_file(params: str, flat, error: type[ToolkitError]) -> dict:
-    """``{"block.param": value}`` of ``--params FILE.toml`` for the diagram ``flat``; a name
-    (a model's parameter set) is an ``error``: a diagram has none of its own."""
-    if not str(params).endswith(".toml"):
-        raise error(f"--params {params}: diagram {flat.name} has no named parameter sets; give a "
-                    "TOML file with a [parameters] table of \"block.param\" = value lines")
-    if not Path(params).is_file():
-        raise error(f"--params {params}: no such file")
-    return diagram_parameters(Path(params), flat, error)
-
-
-def add_params_argument(p: argparse.ArgumentParser) -> None:
-    """``--params NAME|FILE.toml``, with one meaning in every command that runs a model."""
-    p.add_argument("--params", default=None, metavar="NAME|FILE.toml",
-                   help="parameter values: a model's parameter set name or TOML parameter "
-                   "file; for a diagram a TOML file with a [parameters] table of "
-                   "\"block.param\" = value lines")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -176,6 +127,5 @@ def register(subparsers) -> None:
                    "(default: all outputs)")
     p.add_argument("--time", type=float, default=0.0, metavar="SECONDS",
                    help="time t of the point (default: 0)")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="write the figures and the printed text into this folder")
+    add_option(p, "--out", "write the figures and the printed text into it")
     p.set_defaults(func=run)

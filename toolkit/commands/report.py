@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from toolkit.commands._common import add_option
 from toolkit.errors import ReportError
 from toolkit.packages import (ModelPackage, Registry, add_package_options, hooks_of, load_file,
                               refuse_foreign_options)
@@ -84,8 +85,7 @@ def register(subparsers) -> None:
     p.add_argument("package", metavar="PACKAGE", nargs="?", default=None,
                    help="an installed model package or FILE.py:FACTORY (default: the package "
                    "that declares the default report)")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="report folder (default: the package's own; reports for the paper "
-                   "reproduction, replaced atomically; build/reports/PACKAGE otherwise)")
+    add_option(p, "--out", "the report's; default: the package's own (reports for the paper "
+               "reproduction, replaced atomically; build/reports/PACKAGE otherwise)")
     add_package_options(p, "report")
     p.set_defaults(func=run)

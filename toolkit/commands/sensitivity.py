@@ -11,8 +11,8 @@ it runs alone, driven by its inputs, as block ``plant`` (parameters ``plant.NAME
 ``plant.out_NAME``); EXPERIMENT one of its package's experiments or a ``.toml`` file (without
 one, ``--duration`` is needed).
 Each ``--metric`` (repeatable) is ``KIND(SIGNAL[, option=value])`` (see
-:mod:`toolkit.sensitivity`); ``--params`` the runtime parameters ``block.param`` to
-differentiate by; ``--values FILE.toml`` sets parameter values first (a ``[parameters]`` table,
+:mod:`toolkit.sensitivity`); ``--wrt`` the runtime parameters ``block.param`` to
+differentiate by (``--params``, its old spelling, still works and says so); ``--values FILE.toml`` sets parameter values first (a ``[parameters]`` table,
 e.g. what ``toolkit tune`` wrote). Prints, per metric, the parameters ranked by relative
 sensitivity p/J·∂J/∂p; ``--out DIR`` also writes one bar chart per metric and the tables.
 """
@@ -22,13 +22,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from toolkit.commands._common import (add_deprecated, add_experiment, add_option,
+                                      merge_experiment)
 from toolkit.errors import SensitivityError
 from toolkit.paths import atomic_write, writable_dir
 
 
 def apply_values(run, path: Path):
     """``run`` with the parameter values of the TOML file ``path`` applied (checked)."""
-    from toolkit.commands.linearize import diagram_parameters
+    from toolkit.commands._common import diagram_parameters
     from toolkit.errors import LinearizationError
 
     import numpy as np
@@ -65,12 +67,16 @@ def run(args: argparse.Namespace) -> int:
     """Run ``toolkit sensitivity`` with parsed ``args``."""
     from toolkit.sensitivity import package_run, sensitivity
 
+    merge_experiment(args, SensitivityError)
     if args.out is not None:
         writable_dir(args.out, SensitivityError)
     if not args.metric:
         raise SensitivityError("give at least one --metric KIND(SIGNAL), e.g. --metric "
                                "'ise(error.y)'")
-    params = [p.strip() for p in args.params.split(",") if p.strip()]
+    if args.wrt is None:
+        raise SensitivityError("give --wrt NAME,...: the runtime parameters block.param to "
+                               "differentiate by")
+    params = [p.strip() for p in args.wrt.split(",") if p.strip()]
     label, sim, diagram = package_run(args.diagram, args.experiment, args.duration,
                                       note=_note)
     if args.values is not None:
@@ -110,20 +116,18 @@ def register(subparsers) -> None:
     p.add_argument("diagram", metavar="DIAGRAM",
                    help="NAME, PACKAGE:NAME or FILE.py:FACTORY of a diagram, or of a model "
                    "(it runs alone, driven by its inputs)")
-    p.add_argument("experiment", metavar="EXPERIMENT", nargs="?", default=None,
-                   help="an experiment of the diagram's package or a .toml file")
+    add_experiment(p)
     p.add_argument("--metric", action="append", default=None, metavar="KIND(SIGNAL)",
                    help="metric to differentiate (repeatable), e.g. 'ise(error.y)', "
                    "'softmin(clearance.y, beta=20)', 'peak(force_limit.y)'")
-    p.add_argument("--params", required=True, metavar="NAME,...",
-                   help="runtime parameters block.param to differentiate by")
+    p.add_argument("--wrt", default=None, metavar="NAME,...",
+                   help="runtime parameters block.param to differentiate by (required)")
+    add_deprecated(p, "--params", "wrt", "--wrt NAME,... (--params means parameter values "
+                   "in every command)", metavar="NAME,...")
     p.add_argument("--mode", default="auto", choices=("auto", "forward", "adjoint"),
                    help="forward mode (few parameters), adjoint (many) or auto (default)")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="simulated time [s] (default: the experiment's)")
-    p.add_argument("--values", type=Path, default=None, metavar="FILE.toml",
-                   help="parameter values to apply first ([parameters] table)")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="write a bar chart per metric and the tables here")
-    p.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
+    add_option(p, "--duration", "default: the experiment's")
+    add_option(p, "--values")
+    add_option(p, "--out", "a bar chart per metric and the tables")
+    add_option(p, "--no-progress")
     p.set_defaults(func=run)

@@ -34,19 +34,25 @@ from __future__ import annotations
 
 import argparse
 import math
-import tomllib
 from pathlib import Path
 
 import numpy as np
 
+# parse_setting, positive_seconds, add_run_arguments, output_stem, record_run, publish_run,
+# completed, overrides_from: imported from here by code written before they moved.
+from toolkit.commands._common import (add_experiment, add_params_argument,  # noqa: F401
+                                      add_run_arguments, diagram_parameter_file,
+                                      merge_experiment, parse_setting, positive_seconds)
 from toolkit.errors import SimulationError, ToolkitError
 from toolkit.names import did_you_mean
 from toolkit.packages import (add_package_options, forwarding_getattr, handler_of, hooks_of,
                               refuse_foreign_options)
-from toolkit.paths import FileSet, build_dir, safe_file_name, writable_dir
+from toolkit.paths import FileSet, build_dir, writable_dir
 from toolkit.result import SimResult
+from toolkit.runs import (completed, output_stem, overrides_from, publish_run,  # noqa: F401
+                          record_run)
 from toolkit.simulate import step_count
-from toolkit.viz.rerun import add_rerun_arguments, sink_from_args
+from toolkit.viz.rerun import add_rerun_arguments
 
 #: The sample time [s] of a model run without an experiment.
 DEFAULT_SAMPLE_TIME = 1e-3
@@ -59,74 +65,6 @@ MAX_PRINTED_COMPONENTS = 24
 # toolkit/ itself asks it for none (tests/test_registry.py checks the imports).
 __getattr__ = forwarding_getattr(__name__, lambda packages: [
     pkg.hook("simulate").run for pkg in packages if pkg.hook("simulate") is not None])
-
-
-def parse_setting(text: str) -> tuple[str, object]:
-    """``KEY=VALUE`` -> (key, value); VALUE is read as TOML (``0.005``, ``false``, ``[0, 0, 0]``),
-    anything that is not a TOML value is a string (``plant_variant=paper``)."""
-    key, sep, raw = text.partition("=")
-    key, raw = key.strip(), raw.strip()
-    if not sep or not key or not raw:
-        raise argparse.ArgumentTypeError(
-            f"--set {text!r}: expected KEY=VALUE, e.g. --set enn_learning_rate=0.005")
-    try:
-        value = tomllib.loads(f"value = {raw}")["value"]
-    except tomllib.TOMLDecodeError:
-        value = raw
-    return key, value
-
-
-def output_stem(out_dir: Path, scenario_name: str, controller: str) -> Path:
-    """``<out>/<scenario>_<controller>`` (no suffix; the whole name kept, ``E4.v2_pd``) with a
-    file-name-safe name: no path separator, no leading dot (:func:`toolkit.paths.safe_file_name`).
-    Add suffixes with :class:`toolkit.paths.FileSet` (``path(".npz")``), not ``with_suffix``."""
-    return Path(out_dir) / safe_file_name(f"{safe_file_name(scenario_name, 'scenario')}_"
-                                          f"{controller}")
-
-
-def record_run(args: argparse.Namespace, files: FileSet, execute, layout=None) -> SimResult:
-    """``execute(on_chunk)``, streamed into ``<stem>.rrd`` when ``--rerun`` asks (the finished
-    recording is staged in ``files``, published with the others); a Ctrl-C or a failure keeps
-    what was recorded as ``<stem>.partial.rrd`` and writes nothing else."""
-    sink = sink_from_args(args, files.path(".rrd"), layout)
-    if sink is None:
-        return completed(execute(None))
-    sink.deferred = True
-    try:
-        with sink:
-            result = completed(execute(sink.on_chunk))
-    finally:   # staged even if a Ctrl-C comes right after: the set then discards it
-        if sink.staged is not None:
-            files.adopt(sink.staged, ".rrd")
-    return result
-
-
-def publish_run(files: FileSet, result: SimResult) -> list[Path]:
-    """Write ``<stem>.npz`` and ``.csv`` aside, then publish them with the recording staged by
-    :func:`record_run`, all together; returns the paths (.npz, .csv, then .rrd if any)."""
-    result.save(files.aside(".npz"))
-    result.to_csv(files.aside(".csv"))
-    published = files.publish()
-    return sorted(published, key=lambda path: path.suffix == ".rrd")
-
-
-def completed(result: SimResult) -> SimResult:
-    """``result`` if the run finished; a Ctrl-C that stopped it early writes no result files."""
-    if result.metadata.get("interrupted"):
-        when = f" at t = {result.time[-1]:g} s" if len(result) else ""
-        raise KeyboardInterrupt(f"stopped{when}; no result files (.npz, .csv) were written")
-    return result
-
-
-def overrides_from(settings, error: type[ToolkitError] = SimulationError) -> dict[str, object]:
-    """``{key: value}`` of the parsed ``--set KEY=VALUE`` options; a key given twice is an
-    ``error``."""
-    overrides: dict[str, object] = {}
-    for key, value in settings or ():
-        if key in overrides:
-            raise error(f"--set {key} is given twice; give each option once")
-        overrides[key] = value
-    return overrides
 
 
 def _target(registry, args: argparse.Namespace):
@@ -255,6 +193,7 @@ def run(args: argparse.Namespace) -> int:
     from toolkit.packages import Registry, resolve_experiment
     from toolkit.simulate import simulate
 
+    merge_experiment(args, SimulationError)
     handler = handler_of("simulate", args)
     if handler is not None:
         pkg, hook = handler
@@ -298,8 +237,6 @@ def run(args: argparse.Namespace) -> int:
         step_count(sample_time, duration=duration, error=SimulationError)
         p, x0 = _diagram_settings(flat, overrides)
         if args.params is not None:
-            from toolkit.commands.linearize import diagram_parameter_file
-
             p = {**diagram_parameter_file(args.params, flat, SimulationError), **p}
         what = f"diagram {flat.name}"
         if exp is not None:
@@ -342,43 +279,16 @@ def register(subparsers) -> None:
     p.add_argument("target", metavar="DIAGRAM_OR_MODEL",
                    help="NAME, PACKAGE:NAME or FILE.py:FACTORY of a diagram or model, or a "
                    "package's own spelling" + (f" ({own})" if own else ""))
-    p.add_argument("experiment", metavar="EXPERIMENT", nargs="?", default=None,
-                   help="an experiment of the package (toolkit list) or an experiment .toml file")
-    add_run_arguments(p, set_help="override a diagram parameter or state (block.name=VALUE) or "
-                      "a model's parameter, start value or input (repeatable); a package's "
+    add_experiment(p, "a diagram is built for it, a model alone runs with its duration, "
+                   "inputs and start values")
+    add_run_arguments(p, set_help="a diagram parameter or state (block.name=VALUE) or "
+                      "a model's parameter, start value or input; a package's "
                       "spelling (e.g. a wheeled-robot scenario, also fig1 SCENARIO) reads its "
                       "own settings instead, e.g. --set enn_learning_rate=0.005")
-    from toolkit.commands.linearize import add_params_argument
-
     add_params_argument(p)
     add_rerun_arguments(p)
     add_package_options(p, "simulate")
     p.set_defaults(func=run)
-
-
-def positive_seconds(text: str) -> float:
-    """argparse type of ``--duration``: a finite number of seconds > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"{text!r}: the duration must be a finite number of "
-                                         "seconds > 0")
-    return value
-
-
-def add_run_arguments(p: argparse.ArgumentParser, set_help: str) -> None:
-    """The options of a command that runs something: ``--duration``, ``--out``, ``--set`` and
-    ``--no-progress``."""
-    p.add_argument("--duration", type=positive_seconds, default=None, metavar="S",
-                   help="simulated time [s] (default: the experiment's duration)")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="output folder (default: build/runs)")
-    p.add_argument("--set", type=parse_setting, action="append", default=None,
-                   metavar="KEY=VALUE", help=set_help)
-    p.add_argument("--no-progress", action="store_true",
-                   help="do not show the progress line on stderr")
 
 
 __all__ = ["register", "run", "parse_setting", "output_stem", "completed", "overrides_from",

@@ -21,6 +21,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from toolkit.commands._common import add_experiment, add_option, merge_experiment
+
 
 def _workers(text: str) -> int:
     try:
@@ -42,9 +44,10 @@ def register(sub) -> None:
                    help="the diagram (NAME, PACKAGE:NAME or FILE.py:FACTORY; a model runs "
                    "alone, driven by its inputs, as block 'plant'), optionally one of its "
                    "package's experiments, and the sweep file")
+    add_experiment(p, positional=False)
     p.add_argument("--runs", type=int, help="draws of the [random.*] axes (overrides runs =)")
     p.add_argument("--seed", type=int, help="random seed (overrides seed =)")
-    p.add_argument("--out", type=Path, help="output folder (default build/sweeps/<sweep file>)")
+    add_option(p, "--out", "default: build/sweeps/<sweep file>")
     p.add_argument("--workers", type=_workers,
                    help="local dask workers (default: one per core; 0: this process, no dask, "
                    "the faster choice when the whole sweep computes in seconds: starting a "
@@ -75,8 +78,8 @@ def run(args: argparse.Namespace) -> int:
     keep = keep_spec(args.keep) if args.keep else None
     sweep_file = Path(names[-1])
     out = args.out or build_dir() / "sweeps" / sweep_file.stem
-    found, experiment = resolve_run(names[0], names[1] if len(names) == 3 else None,
-                                    error=SweepError)
+    merge_experiment(args, SweepError, names[1] if len(names) == 3 else None)
+    found, experiment = resolve_run(names[0], args.experiment, error=SweepError)
     settings = SweepSettings(found, experiment, sweep_file, out,
                              args.runs, args.seed, args.workers, args.scheduler, args.resume,
                              args.keep)

@@ -20,6 +20,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from toolkit.commands._common import add_option
 from toolkit.errors import SensitivityError
 from toolkit.paths import atomic_write, build_dir, writable_dir
 
@@ -78,8 +79,6 @@ def register(subparsers) -> None:
         "parameters; IPOPT with the exact gradient through the simulation, several seeded "
         "starts, a plain-simulation check of the result.")
     p.add_argument("spec", type=Path, metavar="SPEC.toml", help="the tuning spec")
-    p.add_argument("--values", type=Path, default=None, metavar="FILE.toml",
-                   help="parameter values of the runs before tuning ([parameters] table)")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="output folder (default: build/tune)")
+    add_option(p, "--values", "the runs start from them")
+    add_option(p, "--out", "default: build/tune")
     p.set_defaults(func=run)

@@ -337,6 +337,10 @@ def run_sweep(settings: SweepSettings) -> SweepOutcome:
     """Run (or ``resume``) the sweep ``settings`` describes; returns where the table is."""
     from toolkit.simulate import check_memory, format_bytes
 
+    if isinstance(settings.diagram, str):
+        raise SweepError(f"SweepSettings.diagram is the name {settings.diagram!r}, not what "
+                         "toolkit.packages.resolve returns: resolve it first (resolve(name, "
+                         "('diagram', 'model'), prefer=True))")
     try:
         import pyarrow  # noqa: F401
     except ImportError as exc:
@@ -355,10 +359,6 @@ def run_sweep(settings: SweepSettings) -> SweepOutcome:
     if settings.scheduler:
         _probe(settings.scheduler)   # before compiling anything
     found = settings.diagram
-    if isinstance(found, str):
-        raise SweepError(f"SweepSettings.diagram is the name {found!r}, not what "
-                         "toolkit.packages.resolve returns: resolve it first (resolve(name, "
-                         "('diagram', 'model'), prefer=True))")
     if found.kind == "model" and settings.progress:
         print(found.model_note(), file=sys.stderr)
     experiment = settings.experiment
