@@ -4,6 +4,7 @@ objects); one meaning per option name across every command's parser (issue 19, i
 
 import argparse
 import textwrap
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -252,3 +253,93 @@ def test_the_readme_documents_each_shared_option_once_with_its_meaning():
         usage = f"`{flag}{' ' + meaning.metavar if meaning.metavar else ''}`"
         mine = [row for row in rows if row.startswith(f"| {usage} |")]
         assert len(mine) == 1 and f"| {meaning.help} |" in mine[0], flag
+
+
+def _imports(path: Path) -> set[str]:
+    import ast
+
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    names = set()
+    for node in ast.walk(tree):   # deferred imports inside functions count too
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+        elif isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+    return names
+
+
+def test_packages_and_commands_import_no_command_module_sideways():
+    """The model packages need no CLI internals; a command imports only the shared
+    ``toolkit.commands._common`` of the other command modules."""
+    root = HERE.parent
+    for path in sorted((root / "models").rglob("*.py")):
+        assert not {n for n in _imports(path) if n.startswith("toolkit.commands")}, path
+    for path in sorted((root / "toolkit" / "commands").glob("*.py")):
+        sideways = {n for n in _imports(path) if n.startswith("toolkit.commands.")
+                    and n != "toolkit.commands._common"}
+        assert not sideways, (path, sideways)
+
+
+# ------------------------------------------------ the packages' metadata keys, declared by them
+def _result(metadata: dict):
+    import numpy as np
+
+    from toolkit.result import SignalInfo, SimResult
+
+    t = np.arange(100) * 0.01
+    return SimResult(t, {"x.y": t[:, None]}, {"x.y": SignalInfo("x.y", ("x.y",), ("",))},
+                     metadata={"sample_time": 0.01, **metadata})
+
+
+def test_the_run_duration_reads_the_experiment_entry_its_caller_names():
+    from toolkit.metrics import run_duration
+
+    res = _result({"scenario": {"duration": 2.5}, "trial": {"duration": 4.0}})
+    assert run_duration(res) == pytest.approx(1.0)          # no entry named: n T_s
+    assert run_duration(res, "trial") == 4.0
+    assert run_duration(res, "scenario") == 2.5             # the robot names its own
+
+
+def test_an_unlabelled_run_is_named_by_the_entry_its_layout_declares(tmp_path):
+    from toolkit.viz.rerun.layout import default_layout
+    from toolkit.viz.rerun.live import _recording_name, _run_label
+
+    res = _result({"controller": "pd", "trial": {"name": "t1"}, "variant": "b"})
+    plain = default_layout(res)
+    assert (plain.name_key, plain.label_key) == ("diagram", None)
+    assert _run_label(res, plain) == "run" and _recording_name(res, plain) is None
+    declared = replace(plain, name_key="trial", label_key="variant")
+    assert _run_label(res, declared) == "b" and _recording_name(res, declared) == "t1"
+
+
+# ------------------------------------------------------------- diagram options, declared as data
+def test_the_robots_controller_is_an_option_of_its_diagrams():
+    import numpy as np
+
+    pkg = toolkit.packages.Registry().package("wheeled_robot")
+    assert set(pkg.diagram_options) == {"fig1", "fig1_controller"}
+    pd, paper = (pkg.diagram("fig1", None, options).flatten()
+                 for options in ({"controller": "pd"}, None))
+    # the PD configuration switches the fuzzy gains and the Elman compensators off
+    assert np.count_nonzero(np.asarray(pd.p0) != np.asarray(paper.p0)) == 4
+    with pytest.raises(PackageError, match=r"diagram 'fig1' of model package 'wheeled_robot' "
+                       r"has no option 'controler' \(did you mean 'controller'\?\)"):
+        pkg.diagram("fig1", None, {"controler": "pd"})
+    with pytest.raises(PackageError, match="'wheeled_robot' is a model: it takes no diagram "
+                       r"options \(controller\)"):
+        resolve("wheeled_robot", ("model",)).build(options={"controller": "pd"})
+
+
+def test_the_generic_commands_pass_diagram_options_through_or_refuse_them(capsys, tmp_path):
+    out = ["--out", str(tmp_path)]
+    assert main(["simulate", LOOP, "--duration", "0.01", "--option", "gain=2", *out]) == 1
+    assert "diagram 'first_order' of model package 'test_batch' has no option 'gain'; its " \
+        "options: (none)" in capsys.readouterr().err
+    assert main(["simulate", "E4", "--option", "controller=pd", *out]) == 1
+    assert "--option does not apply to E4: model package 'wheeled_robot' runs it with options " \
+        "of its own" in capsys.readouterr().err
+    assert main(["export-fmu", "fig1", "--option", "controller=pd", *out]) == 1
+    assert "--option does not apply to fig1: it passes a diagram option" \
+        in capsys.readouterr().err
+    assert main(["simulate", LOOP, "--option", "a=1", "--option", "a=2", *out]) == 1
+    assert "--option a is given twice" in capsys.readouterr().err

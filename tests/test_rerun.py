@@ -307,9 +307,13 @@ def test_live_chunks_give_the_same_rows_as_bulk(runs, bulk, tmp_path):
 
 
 def test_live_run_without_label_is_named_after_its_controller(runs, tmp_path):
-    path = log_results(runs["PD"], tmp_path / "one")
+    """The robot's layout declares the entry naming a run (``label_key``); the toolkit's default
+    layout declares none, and an unlabelled run is ``run``."""
+    path = log_results(runs["PD"], tmp_path / "one")   # the robot's layout (see above)
     assert path.name == "one.rrd"
     assert "/signals/position/x/pd" in read_recording(path)
+    plain = read_recording(tvr.log_results(runs["PD"], tmp_path / "two"))
+    assert any(e.endswith("/run") for e in plain) and not any(e.endswith("/pd") for e in plain)
 
 
 def _free_port() -> int:

@@ -62,11 +62,13 @@ def sample_time(result: SimResult) -> float:
     return result.dt
 
 
-def run_duration(result: SimResult) -> float:
-    """Duration T of the run [s]: metadata ``scenario.duration`` if recorded, else n·T_s."""
-    scenario = result.metadata.get("scenario")
-    if isinstance(scenario, Mapping) and "duration" in scenario:
-        return float(scenario["duration"])
+def run_duration(result: SimResult, experiment_key: str | None = None) -> float:
+    """Duration T of the run [s]: the ``duration`` of the metadata table ``experiment_key``
+    when the caller names the entry its package records its experiment in (e.g. the wheeled
+    robot's ``scenario``) and the run holds it, else n·T_s."""
+    experiment = result.metadata.get(experiment_key) if experiment_key else None
+    if isinstance(experiment, Mapping) and "duration" in experiment:
+        return float(experiment["duration"])
     return len(result) * sample_time(result)
 
 
@@ -186,22 +188,25 @@ def settling_time(result: SimResult, signal: str, reference: str | None = None,
 
 
 def heading_oscillation(result: SimResult, signal: str, component: str,
-                        window: float = 0.5, start: float = 1.0, end_margin: float = 0.5) -> float:
+                        window: float = 0.5, start: float = 1.0, end_margin: float = 0.5,
+                        experiment_key: str | None = None) -> float:
     """RMS of φ minus its centred ``window``-long moving average over t ∈ [start, T − end_margin] [rad].
 
     Defaults follow spec §7.3: 0.5 s window, evaluated on [1 s, T − 0.5 s], which keeps the
-    transient out and every window inside the run.
+    transient out and every window inside the run. T is :func:`run_duration` (with
+    ``experiment_key``).
     """
     dt = sample_time(result)
     phi = np.unwrap(result.component(signal, component))
     half = int(round(window / (2.0 * dt)))
     elapsed = _elapsed(result)
     index = np.arange(len(result))
-    inside = ((elapsed >= start - 0.5 * dt) & (elapsed <= run_duration(result) - end_margin + 0.5 * dt)
+    duration = run_duration(result, experiment_key)
+    inside = ((elapsed >= start - 0.5 * dt) & (elapsed <= duration - end_margin + 0.5 * dt)
               & (index >= half) & (index < len(result) - half))
     if not inside.any():
         raise SimulationError(
-            f"the run lasts {run_duration(result):g} s: heading oscillation needs samples in "
+            f"the run lasts {duration:g} s: heading oscillation needs samples in "
             f"[{start:g} s, T - {end_margin:g} s] with a full {window:g} s window; use a longer run")
     cumulative = np.concatenate(([0.0], np.cumsum(phi)))
     k = index[inside]

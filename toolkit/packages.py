@@ -85,6 +85,9 @@ class ModelPackage:
       value}``, ``figures(result, out_dir) -> [paths]``, ``rerun_layout``, ``report(out_dir)``
       (``toolkit report PACKAGE``: writes the package's report into ``out_dir`` [a folder],
       returns the path or paths written);
+    * ``diagram_options``: ``diagram name -> {option: what it selects}``, the keyword arguments
+      its factory takes beyond the experiment (e.g. a controller choice); every generic command
+      that builds the diagram passes ``--option NAME=VALUE`` through to it;
     * ``commands``: the package's own part in generic commands, ``command name ->`` the hook
       type of that command (:data:`HOOK_TYPES`: :class:`SimulateHook`, :class:`CosimHook`,
       :class:`ExportHook`, :class:`ReportHook`; its own spellings and options, e.g. ``simulate
@@ -106,6 +109,7 @@ class ModelPackage:
     subcommands: Mapping[str, Callable[[Any], None]] = field(default_factory=dict)
     #: where the package came from (set by discovery): entry point or file, for messages
     source: str = ""
+    diagram_options: Mapping[str, Mapping[str, str]] = field(default_factory=dict)
 
     # ------------------------------------------------------------------------------ contents
     def hook(self, command: str) -> "Hook | None":
@@ -148,10 +152,10 @@ class ModelPackage:
                                f"is a {type(factory).__name__}, not a factory function")
         return factory
 
-    def _call(self, kind: str, name: str, *args):
+    def _call(self, kind: str, name: str, *args, **options):
         factory = self._factory(kind, name)
         try:
-            return factory(*args)
+            return factory(*args, **options)
         except ToolkitError:
             raise
         except Exception as exc:  # the package's code: say where it failed, not our traceback
@@ -178,11 +182,20 @@ class ModelPackage:
                 "(Model(...).finalize())")
         return model
 
-    def diagram(self, name: str, experiment=None):
-        """Build the diagram ``name`` for ``experiment`` (a Diagram or FlatDiagram)."""
+    def diagram(self, name: str, experiment=None, options: Mapping[str, Any] | None = None):
+        """Build the diagram ``name`` for ``experiment`` (a Diagram or FlatDiagram) with the
+        diagram ``options`` it declares (:attr:`diagram_options`), passed to its factory as
+        keyword arguments; an option it does not declare is a PackageError naming them."""
         from toolkit.diagram import Diagram, FlatDiagram
 
-        diagram = self._call("diagram", name, experiment)
+        declared = self.diagram_options.get(name, {})
+        for key in options or {}:
+            if key not in declared:
+                raise PackageError(
+                    f"diagram {name!r} of model package {self.name!r} has no option {key!r}"
+                    + did_you_mean(key, declared) + "; its options: "
+                    + (", ".join(f"{k} ({why})" for k, why in declared.items()) or "(none)"))
+        diagram = self._call("diagram", name, experiment, **dict(options or {}))
         if not isinstance(diagram, (Diagram, FlatDiagram)):
             factory = self._factory("diagram", name)
             raise PackageError(
@@ -554,20 +567,29 @@ class Found:
     name: str
     ref: str = field(default="", compare=False)
 
-    def build(self, experiment=None):
-        """The FinalizedModel, or the diagram for ``experiment``."""
+    def build(self, experiment=None, options: Mapping[str, Any] | None = None):
+        """The FinalizedModel, or the diagram for ``experiment`` with its diagram ``options``
+        (a model has none: options given are a PackageError)."""
         if self.kind == "model":
+            self._no_options(options)
             return self.package.model(self.name)
-        return self.package.diagram(self.name, experiment)
+        return self.package.diagram(self.name, experiment, options)
 
-    def runnable(self, experiment=None):
+    def _no_options(self, options) -> None:
+        if options:
+            raise PackageError(f"{self.ref or self.name!r} is a model: it takes no diagram "
+                               f"options ({', '.join(options)}); they belong to a package's "
+                               "diagrams (toolkit list)")
+
+    def runnable(self, experiment=None, options: Mapping[str, Any] | None = None):
         """A diagram that runs what was found: the diagram built for ``experiment``, or the
         model alone in its open-loop diagram (:func:`toolkit.open_loop.open_loop_diagram`, see
         :meth:`model_note`) with the experiment's sample time, parameters, start values and
         inputs (without an experiment: every start value, a sample time of
         :data:`MODEL_SAMPLE_TIME`)."""
         if self.kind == "diagram":
-            return self.package.diagram(self.name, experiment)
+            return self.package.diagram(self.name, experiment, options)
+        self._no_options(options)
         from toolkit.open_loop import open_loop_diagram
 
         model = self.package.model(self.name)

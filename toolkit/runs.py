@@ -59,13 +59,14 @@ def completed(result: SimResult) -> SimResult:
     return result
 
 
-def overrides_from(settings, error: type[ToolkitError] = SimulationError) -> dict[str, object]:
-    """``{key: value}`` of the parsed ``--set KEY=VALUE`` options; a key given twice is an
-    ``error``."""
+def overrides_from(settings, error: type[ToolkitError] = SimulationError,
+                   flag: str = "--set") -> dict[str, object]:
+    """``{key: value}`` of the parsed ``--set KEY=VALUE`` options (or another ``flag``'s); a
+    key given twice is an ``error``."""
     overrides: dict[str, object] = {}
     for key, value in settings or ():
         if key in overrides:
-            raise error(f"--set {key} is given twice; give each option once")
+            raise error(f"{flag} {key} is given twice; give each option once")
         overrides[key] = value
     return overrides
 

@@ -23,6 +23,7 @@ from toolkit.metrics import (check_run, component_unit, control_effort, error_en
                              final_position_error, has_signals, heading_oscillation,
                              integral_unit, path_length, peak_magnitude, peak_speed,
                              run_duration, sample_time, squared_unit, total_variation)
+from toolkit.models.wheeled_robot.rerun_layout import SCENARIO_KEY   # its runs' scenario entry
 from toolkit.result import SimResult
 
 #: Threshold that splits a selection signal into its two states (1 position, 0 force) [-].
@@ -119,7 +120,8 @@ def _summary_entries(result: SimResult, names: SignalNames, desired_clearance: f
     check_run(result)
     n = names
     pose_components = result.info[n.position].components
-    entries: list[tuple[str, float, str]] = [("duration", run_duration(result), "s")]
+    entries: list[tuple[str, float, str]] = [("duration", run_duration(result, SCENARIO_KEY),
+                                              "s")]
     entries += error_entries(result, n.position, n.position_reference, "", pose_components)
     force_components = result.info[n.force].components if has_signals(result, n.force) else (
         pose_components)
@@ -129,7 +131,8 @@ def _summary_entries(result: SimResult, names: SignalNames, desired_clearance: f
     if n.heading_component in pose_components:
         heading_unit = component_unit(result, n.position, n.heading_component)
         try:
-            oscillation = heading_oscillation(result, n.position, n.heading_component)
+            oscillation = heading_oscillation(result, n.position, n.heading_component,
+                                              experiment_key=SCENARIO_KEY)
         except SimulationError:
             pass  # the run is too short for the spec's evaluation window: undefined, nan
     entries.append(("heading_osc", oscillation, heading_unit))

@@ -40,19 +40,23 @@ def wheeled_robot_paper():
     return wheeled_robot_plant("paper")
 
 
-def fig1(scenario=None):
+def fig1(scenario=None, controller: str = DEFAULT_CONTROLLER):
     """Fig. 1: the closed loop of a scenario under the Elman-fuzzy hybrid controller."""
     from toolkit.models.wheeled_robot.fig1 import build_diagram
 
-    return build_diagram(scenario or DEFAULT_SCENARIO, DEFAULT_CONTROLLER)
+    return build_diagram(scenario or DEFAULT_SCENARIO, controller)
 
 
-def fig1_controller(scenario=None):
+def fig1_controller(scenario=None, controller: str = DEFAULT_CONTROLLER):
     """Fig. 1 without its plant: inputs Z and wheel_rates, output tau (for co-simulation)."""
     from toolkit.models.wheeled_robot.cosim import controller_diagram
     from toolkit.models.wheeled_robot.fig1 import assemble
 
-    return controller_diagram(assemble(scenario or DEFAULT_SCENARIO, DEFAULT_CONTROLLER))
+    return controller_diagram(assemble(scenario or DEFAULT_SCENARIO, controller))
+
+
+#: The diagrams' option: the controller configuration of Fig. 1 (``--option controller=pd``).
+CONTROLLER_OPTION = {"controller": "pd, fpd, enn-pd or enn-fpd (default: the paper's enn-fpd)"}
 
 
 def package() -> ModelPackage:
@@ -66,7 +70,8 @@ def package() -> ModelPackage:
         diagrams={"fig1": fig1, "fig1_controller": fig1_controller},
         experiments=SCENARIO_DIR, load_experiment=load_scenario,
         commands=_Commands("hooks"), subcommands=_Commands("subcommands"),
-        rerun_layout=rerun_layout, metrics=run_metrics)
+        rerun_layout=rerun_layout, metrics=run_metrics,
+        diagram_options={"fig1": CONTROLLER_OPTION, "fig1_controller": CONTROLLER_OPTION})
 
 
 class _Commands(Mapping):

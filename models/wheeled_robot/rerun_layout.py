@@ -197,4 +197,4 @@ MAP = MapLayout(pose="q", body=body, point="Z", reference="Z_d", arrow="F",
 #: The robot's layout; ``S`` switches between position (1) and force (0) control.
 LAYOUT = RerunLayout(panels=FIG1_PANELS, map=MAP, switches=("S",),
                      switch_meaning=((1.0, "position control"), (0.0, "force control")),
-                     warnings_key="warnings", name_key=SCENARIO_KEY)
+                     warnings_key="warnings", name_key=SCENARIO_KEY, label_key="controller")

@@ -85,7 +85,16 @@ OPTIONS: dict[str, Meaning] = {m.flag: m for m in (
     Meaning("--fmi", "FMI version", metavar="2|3", choices=("2", "3")),
     Meaning("--values", "parameter values to apply before the runs: a TOML file with a "
             "[parameters] table", type=Path, metavar="FILE.toml"),
+    Meaning("--option", "a diagram option its package declares, NAME=VALUE (repeatable), "
+            "e.g. controller=pd", type=parse_setting, metavar="NAME=VALUE", action="append"),
 )}
+
+
+def diagram_options(args: argparse.Namespace, error: type[ToolkitError]) -> dict[str, object]:
+    """``{name: value}`` of the ``--option NAME=VALUE`` given (a name given twice: ``error``)."""
+    from toolkit.runs import overrides_from
+
+    return overrides_from(getattr(args, "option", None), error, "--option")
 
 
 def option_help(flag: str, detail: str = "") -> str:
@@ -208,7 +217,29 @@ def diagram_parameter_file(params: str, flat, error: type[ToolkitError]) -> dict
     return diagram_parameters(Path(params), flat, error)
 
 
-__all__ = ["OPTIONS", "Meaning", "add_option", "option_help", "add_deprecated",
+def apply_values(run, path: Path):
+    """``run`` with the parameter values of the TOML file ``path`` applied (checked)."""
+    import numpy as np
+
+    from toolkit.errors import SensitivityError
+
+    try:
+        values = diagram_parameters(path, run.flat)
+    except LinearizationError as exc:
+        raise SensitivityError(str(exc)) from None
+    for key, value in values.items():
+        bad = ~np.isfinite(np.asarray(value, dtype=float))
+        if bad.any():
+            line = key_line(path.read_text(), key, "parameters") or key_line(
+                path.read_text(), key.rsplit(".", 1)[-1], "parameters")
+            what = "not a number (NaN)" if np.isnan(np.asarray(value, dtype=float)).any() \
+                else "not finite"
+            raise SensitivityError(f"{path}:{line or '?'}: parameter {key!r} = {value} is "
+                                   f"{what}; give a finite value")
+    return run.with_parameters(run.flat.params.vector(run.p, values))
+
+
+__all__ = ["apply_values", "diagram_options", "OPTIONS", "Meaning", "add_option", "option_help", "add_deprecated",
            "add_experiment", "merge_experiment", "EXPERIMENT_ARG", "PARAMS_DETAIL",
            "add_run_arguments", "add_params_argument", "parse_setting", "positive_seconds",
            "diagram_parameters", "diagram_parameter_file"]

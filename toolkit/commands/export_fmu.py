@@ -30,7 +30,8 @@ import argparse
 import difflib
 import math
 
-from toolkit.commands._common import PARAMS_DETAIL, add_option, add_params_argument
+from toolkit.commands._common import (PARAMS_DETAIL, add_option, add_params_argument,
+                                      diagram_options)
 from toolkit.errors import FmiError, PackageError
 from toolkit.names import did_you_mean
 from toolkit.packages import (add_package_options, handler_of, refuse_foreign_options,
@@ -46,6 +47,7 @@ OPTION_REASONS = {
                                    "Co-Simulation; a sampled diagram steps once per sample time"),
     "experiment": ("--experiment", "it sets up a package's diagram (a model is exported with "
                                    "its own start values, a FILE.py:FACTORY as it returns it)"),
+    "option": ("--option", "it passes a diagram option to a package's diagram factory"),
 }
 
 
@@ -105,7 +107,7 @@ def resolve_model(args: argparse.Namespace):
         refuse_foreign_options(args, pkg.name, args.model, FmiError)
         if hook.takes is not None:
             own = {o.dest: (o.flag, o.refusal or f"it is an option of model package {pkg.name!r}")
-                   for o in hook.options}
+                   for o in hook.options if o.alias_of is None}
             refuse_options(args, hook.takes(args), args.model, {**OPTION_REASONS, **own})
         return hook.target(args)
     head, sep, name = args.model.rpartition(":")
@@ -124,7 +126,7 @@ def resolve_model(args: argparse.Namespace):
         experiment = None
         if found.kind == "diagram":
             experiment = resolve_experiment(found, args.experiment, error=FmiError)
-        source = found.build(experiment)
+        source = found.build(experiment, diagram_options(args, FmiError))
     continuous = isinstance(source, FinalizedModel)
     kind = "a finalized model" if continuous else f"a {type(source).__name__}"
     what = f"{args.model} ({kind})"
@@ -134,7 +136,7 @@ def resolve_model(args: argparse.Namespace):
 
     diagram = isinstance(source, (Diagram, FlatDiagram))
     refuse_options(args, ("params", "fixed_step") if continuous else
-                   ("params", "experiment") if diagram and packaged else
+                   ("params", "experiment", "option") if diagram and packaged else
                    ("params",) if diagram else (), what)
     if continuous and args.params is not None:
         source = source.with_parameters(args.params)
@@ -218,5 +220,6 @@ def register(subparsers) -> None:
                    help="model identifier (binary name; default: the model's name)")
     add_option(p, "--cc")
     add_option(p, "--experiment", "a package's diagram is built for it (default: its default)")
+    add_option(p, "--option", "of a package's diagram")
     add_package_options(p, "export-fmu")
     p.set_defaults(func=run)

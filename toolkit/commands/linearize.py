@@ -29,18 +29,20 @@ from pathlib import Path
 
 # diagram_parameters: imported from here by code written before it moved to _common.
 from toolkit.commands._common import (add_option, add_params_argument,  # noqa: F401
-                                      diagram_parameter_file, diagram_parameters)
+                                      diagram_options, diagram_parameter_file,
+                                      diagram_parameters)
 from toolkit.errors import LinearizationError
 from toolkit.paths import atomic_write, writable_dir
 
 
-def resolve_model(spec: str):
+def resolve_model(spec: str, options=None):
     """The model or diagram that MODEL names: ``NAME`` or ``PACKAGE:NAME`` of an installed model
-    package (see ``toolkit list``; a diagram is built for its default experiment), or
-    ``FILE.py:FACTORY``, a function in a Python file returning a model or a diagram."""
+    package (see ``toolkit list``; a diagram is built for its default experiment, with its
+    diagram ``options``), or ``FILE.py:FACTORY``, a function in a Python file returning a model
+    or a diagram."""
     from toolkit.packages import resolve
 
-    return resolve(spec, ("model", "diagram")).build()
+    return resolve(spec, ("model", "diagram")).build(options=options)
 
 
 def parse_assignments(text: str, option: str, values_required: bool = True) -> dict:
@@ -73,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
         raise LinearizationError(f"--time {args.time}: give a finite time in seconds")
     if args.out is not None:
         writable_dir(args.out, LinearizationError)
-    system = resolve_model(args.model)
+    system = resolve_model(args.model, diagram_options(args, LinearizationError))
     if isinstance(system, Diagram):
         system = system.flatten()  # once, not once per call below
     params = None
@@ -119,6 +121,7 @@ def register(subparsers) -> None:
     p.add_argument("--at", default=None, metavar="NAME=VALUE,...",
                    help="states and inputs of the point (others: their start values)")
     add_params_argument(p)
+    add_option(p, "--option")
     p.add_argument("--trim", nargs="?", const="", default=None, metavar="NAME[=VALUE],...",
                    help="find the equilibrium holding these states/inputs (at VALUE, else "
                    "their --at value) and solving for the rest; alone: hold nothing")

@@ -23,34 +23,9 @@ import argparse
 from pathlib import Path
 
 from toolkit.commands._common import (add_deprecated, add_experiment, add_option,
-                                      merge_experiment)
+                                      apply_values, merge_experiment)
 from toolkit.errors import SensitivityError
 from toolkit.paths import atomic_write, writable_dir
-
-
-def apply_values(run, path: Path):
-    """``run`` with the parameter values of the TOML file ``path`` applied (checked)."""
-    from toolkit.commands._common import diagram_parameters
-    from toolkit.errors import LinearizationError
-
-    import numpy as np
-
-    from toolkit.parameters import key_line
-
-    try:
-        values = diagram_parameters(path, run.flat)
-    except LinearizationError as exc:
-        raise SensitivityError(str(exc)) from None
-    for key, value in values.items():
-        bad = ~np.isfinite(np.asarray(value, dtype=float))
-        if bad.any():
-            line = key_line(path.read_text(), key, "parameters") or key_line(
-                path.read_text(), key.rsplit(".", 1)[-1], "parameters")
-            what = "not a number (NaN)" if np.isnan(np.asarray(value, dtype=float)).any() \
-                else "not finite"
-            raise SensitivityError(f"{path}:{line or '?'}: parameter {key!r} = {value} is "
-                                   f"{what}; give a finite value")
-    return run.with_parameters(run.flat.params.vector(run.p, values))
 
 
 def _note(text: str) -> None:

@@ -40,8 +40,9 @@ import numpy as np
 
 # parse_setting, positive_seconds, add_run_arguments, output_stem, record_run, publish_run,
 # completed, overrides_from: imported from here by code written before they moved.
-from toolkit.commands._common import (add_experiment, add_params_argument,  # noqa: F401
-                                      add_run_arguments, diagram_parameter_file,
+from toolkit.commands._common import (add_experiment, add_option,  # noqa: F401
+                                      add_params_argument, add_run_arguments,
+                                      diagram_options, diagram_parameter_file,
                                       merge_experiment, parse_setting, positive_seconds)
 from toolkit.errors import SimulationError, ToolkitError
 from toolkit.names import did_you_mean
@@ -195,9 +196,14 @@ def run(args: argparse.Namespace) -> int:
 
     merge_experiment(args, SimulationError)
     handler = handler_of("simulate", args)
+    options = diagram_options(args, SimulationError)
     if handler is not None:
         pkg, hook = handler
         refuse_foreign_options(args, pkg.name, args.target, SimulationError)
+        if options:
+            raise SimulationError(f"--option does not apply to {args.target}: model package "
+                                  f"{pkg.name!r} runs it with options of its own (see toolkit "
+                                  "simulate --help); remove it")
         return int(hook.run(args) or 0)
     refuse_foreign_options(args, None, args.target, SimulationError)
     overrides = overrides_from(args.set)
@@ -209,7 +215,7 @@ def run(args: argparse.Namespace) -> int:
     if exp is not None:
         _check_experiment_target(exp, found)
     if found.kind == "model":
-        model = found.build()
+        model = found.build(options=options)
         if args.params is not None:
             model = model.with_parameters(args.params)
         if exp is None and args.duration is None:
@@ -227,7 +233,7 @@ def run(args: argparse.Namespace) -> int:
             return simulate_model(model, exp, duration=duration, sample_time=sample_time,
                                   progress=progress, on_chunk=on_chunk, **settings)
     else:
-        diagram = found.build(exp)
+        diagram = found.build(exp, options)
         flat = diagram.flatten() if isinstance(diagram, Diagram) else diagram
         if exp is None and args.duration is None:
             raise SimulationError(f"diagram {found.name!r} needs --duration (seconds) or an "
@@ -286,6 +292,7 @@ def register(subparsers) -> None:
                       "spelling (e.g. a wheeled-robot scenario, also fig1 SCENARIO) reads its "
                       "own settings instead, e.g. --set enn_learning_rate=0.005")
     add_params_argument(p)
+    add_option(p, "--option")
     add_rerun_arguments(p)
     add_package_options(p, "simulate")
     p.set_defaults(func=run)

@@ -31,7 +31,7 @@ def _progress(line: str) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``toolkit tune`` with parsed ``args``."""
-    from toolkit.commands.sensitivity import apply_values
+    from toolkit.commands._common import apply_values
     from toolkit.tune import build_runs, load_spec, tune
 
     spec = load_spec(args.spec)

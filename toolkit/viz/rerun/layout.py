@@ -165,7 +165,10 @@ class RerunLayout:
     run goes), with ``switch_meaning`` ((value, meaning), ...) written beside a switch;
     ``warnings_key`` a metadata list of warnings (strings, or {"time": s, "text": str}) copied
     to the event log; ``name_key`` the metadata entry naming the recording (a string, or a
-    table with a ``name``). A signal a result lacks is simply not drawn.
+    table with a ``name``; None: the recording is named by its file); ``label_key`` the
+    metadata entry naming a run logged without a label (None: ``run``). The package declares
+    its runs' keys here; the toolkit reads no key of its own choosing. A signal a result lacks
+    is simply not drawn.
     """
 
     panels: tuple[Panel, ...] = ()
@@ -173,7 +176,8 @@ class RerunLayout:
     switches: tuple[str, ...] | None = None
     switch_meaning: tuple[tuple[float, str], ...] = ()
     warnings_key: str = "warnings"
-    name_key: str = "scenario"
+    name_key: str | None = None
+    label_key: str | None = None
 
     @property
     def groups(self) -> tuple[str, ...]:

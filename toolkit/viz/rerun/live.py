@@ -38,10 +38,20 @@ def _rrd_path(path: Path | str) -> Path:
 
 
 def _recording_name(result: SimResult, layout: RerunLayout | None) -> str | None:
-    """The name the run's metadata gives the recording (``metadata[layout.name_key]``)."""
-    entry = result.metadata.get(layout.name_key if layout else RerunLayout.name_key)
+    """The name the run's metadata gives the recording (``metadata[layout.name_key]``, the
+    entry the layout declares; None without one)."""
+    if layout is None or layout.name_key is None:
+        return None
+    entry = result.metadata.get(layout.name_key)
     name = entry.get("name") if isinstance(entry, Mapping) else entry
     return str(name) if isinstance(name, (str, int)) and str(name) else None
+
+
+def _run_label(result: SimResult, layout: RerunLayout | None) -> str:
+    """The label of a run logged without one: ``metadata[layout.label_key]``, the entry the
+    layout declares, else ``run``."""
+    key = layout.label_key if layout is not None else None
+    return str((result.metadata.get(key) if key else None) or "run")
 
 
 def _disconnect(rec: rr.RecordingStream, wait: float | None) -> None:
@@ -86,7 +96,7 @@ class LiveSink:
     Pass :meth:`on_chunk` (or the sink itself) as ``simulate(..., on_chunk=...)``: it takes a
     SimResult holding the new rows of a chunk. Several runs go into one recording with
     ``on_chunk(part, label=...)`` or ``for_run(label)``; without a label the run is named after
-    ``metadata["controller"]``. The blueprint is sent whenever a run appears, so a live viewer
+    the metadata entry the layout declares (``RerunLayout.label_key``), else ``run``. The blueprint is sent whenever a run appears, so a live viewer
     shows the layout at once; ``blueprint_on_close=True`` sends it once, at :meth:`close` (each
     blueprint sent is one more blueprint store in the file). ``layout`` is a
     :class:`RerunLayout` or a package's hook returning one; None: the default layout of the
@@ -192,9 +202,9 @@ class LiveSink:
         """Log the new rows of one chunk of a run (or a whole finished run) in bulk."""
         if not isinstance(part, SimResult):
             raise RerunError(f"on_chunk expects a SimResult, got {type(part).__name__}")
-        label = label or str(part.metadata.get("controller") or "run")
         if self.layout is None and not self._closed:
             self.layout = default_layout(part)
+        label = label or _run_label(part, self.layout)
         rec = self._open(part)
         run = self._runs.get(label)
         if run is None:
@@ -311,12 +321,12 @@ def log_results(results: Mapping[str, SimResult] | SimResult, path: Path | str |
     ``results`` maps a run label (e.g. ``"PD"``, ``"ENN+fuzzy"``) to its SimResult; all runs
     share the map and the time-series views so they compare side by side. ``layout`` is a
     package's :class:`RerunLayout` (or its hook); without one, :func:`default_layout` of the
-    runs. The file defaults to ``build/rerun/<name>.rrd`` (``metadata["scenario"]``, else
-    ``run``). ``spawn=True`` also streams to a spawned viewer;
+    runs. The file defaults to ``build/rerun/<name>.rrd`` (the metadata entry the layout
+    declares, ``RerunLayout.name_key``, else ``run``). ``spawn=True`` also streams to a spawned viewer;
     ``connect=True`` or ``connect=URL`` to a running one (probed first, see :class:`LiveSink`).
     """
     if isinstance(results, SimResult):
-        results = {str(results.metadata.get("controller") or "run"): results}
+        results = {_run_label(results, _resolved(layout)): results}
     if not results:
         raise RerunError("log_results: no results to log; pass {label: SimResult, ...}")
     if spawn and connect:
