@@ -15,7 +15,17 @@ where ``package`` is a :class:`ModelPackage` or a function of no arguments retur
             experiments=Path(__file__).parent / "experiments")   # folder of *.toml, or a mapping
 
 ``pip install``-ing it makes its models appear in ``toolkit list`` and every command that takes a
-MODEL. A single file works too: ``FILE.py:FACTORY`` names a function of no arguments returning a
+MODEL. A package takes part in a generic command through one typed hook per extension point
+(the pytest hookspec pattern), its options declared as data::
+
+    commands={"simulate": SimulateHook(run=my_run, handles=my_names,      # run(args) -> int
+                                       options=(Option("--tank", "which tank"),)),
+              "export-fmu": ExportHook(target=my_model),                  # target(args) -> Model
+              "report": ReportHook(write=my_report)}                      # write(args) -> int
+
+and a diagram's own keyword arguments (``diagram_options``) reach its factory from every
+command that builds it (``--option NAME=VALUE``). Commands resolve names with :func:`resolve`
+(and :func:`resolve_experiment`, :func:`resolve_run`); libraries take what it returns. A single file works too: ``FILE.py:FACTORY`` names a function of no arguments returning a
 FinalizedModel, a Diagram / FlatDiagram or a ModelPackage. The shipped packages (the wheeled
 robot, the cart–pole) are registered the same way, in the toolkit's own ``pyproject.toml``.
 
