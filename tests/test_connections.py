@@ -41,7 +41,8 @@ def test_a_good_file_opens_with_every_input_wired(folder):
                                   ("ctrl.F", "plant.F")]
     # An endpoint may name an FMU participant by its file, as "MsdPlant.fmu:x".
     alias = loop_file(folder, folder / "MsdPlant.fmu", name="alias.toml")
-    assert open_setup(load_connections(alias), build_diagram).connections[0] == ("plant.x", "ctrl.x")
+    opened = open_setup(load_connections(alias), build_diagram)
+    assert opened.connections[0] == ("plant.x", "ctrl.x")
 
 
 @pytest.mark.parametrize("index, bad, pattern", [

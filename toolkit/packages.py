@@ -25,8 +25,9 @@ MODEL. A package takes part in a generic command through one typed hook per exte
 
 and a diagram's own keyword arguments (``diagram_options``) reach its factory from every
 command that builds it (``--option NAME=VALUE``). Commands resolve names with :func:`resolve`
-(and :func:`resolve_experiment`, :func:`resolve_run`); libraries take what it returns. A single file works too: ``FILE.py:FACTORY`` names a function of no arguments returning a
-FinalizedModel, a Diagram / FlatDiagram or a ModelPackage. The shipped packages (the wheeled
+(and :func:`resolve_experiment`, :func:`resolve_run`); libraries take what it returns. A single
+file works too: ``FILE.py:FACTORY`` names a function of no arguments returning a FinalizedModel,
+a Diagram / FlatDiagram or a ModelPackage. The shipped packages (the wheeled
 robot, the cart–pole) are registered the same way, in the toolkit's own ``pyproject.toml``.
 
 Names: ``NAME`` finds a model or diagram in whichever package offers it (it must be unique),
@@ -101,7 +102,8 @@ class ModelPackage:
     * ``commands``: the package's own part in generic commands, ``command name ->`` the hook
       type of that command (:data:`HOOK_TYPES`: :class:`SimulateHook`, :class:`CosimHook`,
       :class:`ExportHook`, :class:`ReportHook`; its own spellings and options, e.g. ``simulate
-      SCENARIO --controller ...``); ``subcommands``: commands of its own, ``name -> register(subparsers)``
+      SCENARIO --controller ...``); ``subcommands``: commands of its own,
+      ``name -> register(subparsers)``
       (argparse, like the toolkit's ``toolkit/commands/*.py``).
     """
 
@@ -779,7 +781,8 @@ def find_model(ref: str) -> FinalizedModel:
     return resolve(ref, ("model",)).build()
 
 
-__all__ = ["ENTRY_POINT_GROUP", "ModelPackage", "Option", "DeprecatedAlias", "Hook", "SimulateHook", "CosimHook",
+__all__ = ["ENTRY_POINT_GROUP", "ModelPackage", "Option", "DeprecatedAlias", "Hook",
+           "SimulateHook", "CosimHook",
            "ExportHook", "ReportHook", "HOOK_TYPES", "hooks_of", "handler_of",
            "add_package_options", "refuse_foreign_options", "installed_packages",
            "forwarding_getattr", "Registry", "Found", "entry_points",

@@ -239,7 +239,8 @@ def apply_values(run, path: Path):
     return run.with_parameters(run.flat.params.vector(run.p, values))
 
 
-__all__ = ["apply_values", "diagram_options", "OPTIONS", "Meaning", "add_option", "option_help", "add_deprecated",
+__all__ = ["apply_values", "diagram_options", "OPTIONS", "Meaning", "add_option",
+           "option_help", "add_deprecated",
            "add_experiment", "merge_experiment", "EXPERIMENT_ARG", "PARAMS_DETAIL",
            "add_run_arguments", "add_params_argument", "parse_setting", "positive_seconds",
            "diagram_parameters", "diagram_parameter_file"]

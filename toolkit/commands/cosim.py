@@ -129,7 +129,8 @@ def _run_container(args, setup, opened, master: SimResult, stem: Path) -> None:
         print(f"fmucontainer: not run: {why}; the master's result stands alone")
     else:
         version = int(args.fmi) if args.fmi is not None else None
-        container = run_container(open_setup(setup, opened.find_diagram), build_dir() / "cosim" / stem.name,
+        container = run_container(open_setup(setup, opened.find_diagram),
+                                  build_dir() / "cosim" / stem.name,
                                   fmi_version=version)
         from toolkit.fmi.connections import agreement
 

@@ -20,8 +20,9 @@ with fmpy's validator after it is built.
 Options apply where they mean something and are refused by name elsewhere: ``--params`` sets
 the parameters of a finalized model (a set name or a TOML file) or of a diagram (a TOML file of
 ``"block.param" = value`` lines), as in ``simulate`` and ``linearize``; ``--fixed-step`` the
-Co-Simulation step of a continuous-time model (at most ``--stop-time``). A closed diagram's FMU outputs are its
-Outports and its recorded signals.
+Co-Simulation step of a continuous-time model (at most ``--stop-time``); ``--experiment`` and
+``--option`` set up a package's diagram. A closed diagram's FMU outputs are its Outports and its
+recorded signals.
 """
 
 from __future__ import annotations

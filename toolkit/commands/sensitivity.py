@@ -12,8 +12,9 @@ it runs alone, driven by its inputs, as block ``plant`` (parameters ``plant.NAME
 one, ``--duration`` is needed).
 Each ``--metric`` (repeatable) is ``KIND(SIGNAL[, option=value])`` (see
 :mod:`toolkit.sensitivity`); ``--wrt`` the runtime parameters ``block.param`` to
-differentiate by (``--params``, its old spelling, still works and says so); ``--values FILE.toml`` sets parameter values first (a ``[parameters]`` table,
-e.g. what ``toolkit tune`` wrote). Prints, per metric, the parameters ranked by relative
+differentiate by (``--params``, its old spelling, still works and says so); ``--values
+FILE.toml`` sets parameter values first (a ``[parameters]`` table, e.g. what ``toolkit tune``
+wrote). Prints, per metric, the parameters ranked by relative
 sensitivity p/J·∂J/∂p; ``--out DIR`` also writes one bar chart per metric and the tables.
 """
 

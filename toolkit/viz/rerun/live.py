@@ -96,8 +96,9 @@ class LiveSink:
     Pass :meth:`on_chunk` (or the sink itself) as ``simulate(..., on_chunk=...)``: it takes a
     SimResult holding the new rows of a chunk. Several runs go into one recording with
     ``on_chunk(part, label=...)`` or ``for_run(label)``; without a label the run is named after
-    the metadata entry the layout declares (``RerunLayout.label_key``), else ``run``. The blueprint is sent whenever a run appears, so a live viewer
-    shows the layout at once; ``blueprint_on_close=True`` sends it once, at :meth:`close` (each
+    the metadata entry the layout declares (``RerunLayout.label_key``), else ``run``. The
+    blueprint is sent whenever a run appears, so a live viewer shows the layout at once;
+    ``blueprint_on_close=True`` sends it once, at :meth:`close` (each
     blueprint sent is one more blueprint store in the file). ``layout`` is a
     :class:`RerunLayout` or a package's hook returning one; None: the default layout of the
     first chunk (:func:`~toolkit.viz.rerun.layout.default_layout`).
@@ -322,8 +323,9 @@ def log_results(results: Mapping[str, SimResult] | SimResult, path: Path | str |
     share the map and the time-series views so they compare side by side. ``layout`` is a
     package's :class:`RerunLayout` (or its hook); without one, :func:`default_layout` of the
     runs. The file defaults to ``build/rerun/<name>.rrd`` (the metadata entry the layout
-    declares, ``RerunLayout.name_key``, else ``run``). ``spawn=True`` also streams to a spawned viewer;
-    ``connect=True`` or ``connect=URL`` to a running one (probed first, see :class:`LiveSink`).
+    declares, ``RerunLayout.name_key``, else ``run``). ``spawn=True`` also streams to a spawned
+    viewer; ``connect=True`` or ``connect=URL`` to a running one (probed first, see
+    :class:`LiveSink`).
     """
     if isinstance(results, SimResult):
         results = {_run_label(results, _resolved(layout)): results}
