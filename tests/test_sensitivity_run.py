@@ -1,5 +1,5 @@
 """A run is made of objects (toolkit.sensitivity.experiment_run); names are resolved by the
-command (toolkit.commands.sensitivity.package_run), never by the library."""
+resolver (toolkit.packages.package_run), never by the library."""
 
 import ast
 from pathlib import Path
@@ -8,7 +8,7 @@ from types import SimpleNamespace
 import pytest
 
 import toolkit.sensitivity as sens
-from toolkit.commands.sensitivity import package_run
+from toolkit.packages import package_run
 from toolkit.errors import SensitivityError
 from toolkit.sensitivity import experiment_run
 

@@ -199,11 +199,9 @@ def load_spec(path: Path | str) -> TuneSpec:
 def build_runs(spec: TuneSpec, note=None) -> list[tuple[str, Run, Diagram | FlatDiagram]]:
     """``(experiment name, Run, diagram)`` of every experiment of ``spec`` (one run named after
     the diagram when it lists none); relative files are relative to the spec's folder. A
-    model runs alone (see :func:`toolkit.commands.sensitivity.package_run`; ``note`` hears how,
-    once)."""
-    # The spec names its diagram: resolved by the command layer's resolver, the one place that
-    # turns names into objects (until every command shares one resolve()).
-    from toolkit.commands.sensitivity import package_run
+    model runs alone (see :func:`toolkit.packages.package_run`; ``note`` hears how, once)."""
+    # The spec names its diagram: resolved by the one resolver (toolkit.packages.resolve)
+    from toolkit.packages import package_run
 
     base = spec.path.parent if spec.path is not None else None
     try:

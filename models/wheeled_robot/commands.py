@@ -1,6 +1,6 @@
 """The wheeled robot's own spellings of the toolkit's commands (declared in ``package.py``).
 
-The generic commands hand these calls to the package (:class:`toolkit.packages.CommandHook`):
+The generic commands hand these calls to the package (its hooks, :mod:`toolkit.packages`):
 
 * ``toolkit simulate SCENARIO --controller pd|fpd|enn-pd|enn-fpd`` (and ``toolkit simulate
   fig1 SCENARIO``): a scenario through the compiled Fig. 1 diagram; writes
@@ -9,8 +9,9 @@ The generic commands hand these calls to the package (:class:`toolkit.packages.C
 * ``toolkit cosim SCENARIO --controller ... [--fmi 2|3] [--controller-as compiled|fmu]``: the
   plant as an FMU closed around the controller, compared with the monolithic run
   (:func:`run_cosim`);
-* ``toolkit export-fmu wheeled_robot|fig1|fig1_controller`` with ``--variant``, ``--scenario``
-  and ``--controller``;
+* ``toolkit export-fmu wheeled_robot|fig1|fig1_controller`` with ``--variant``,
+  ``--experiment`` (a scenario; ``--scenario``, its old spelling, still works) and
+  ``--controller``;
 * ``toolkit report`` (no PACKAGE: this package's report is the default): the paper
   reproduction, see :func:`run_report`;
 * ``toolkit build-plant``: the plant's build, a command of the package's own.
@@ -21,17 +22,15 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Mapping
 
-# sha256_of: for code that imports it with build_plant (toolkit.commands.build_plant forwards).
-from toolkit.commands.build import (ModelBuild, build_model, collect_warnings,  # noqa: F401
-                                    sha256_of, summary_text)
-from toolkit.commands.simulate import (add_run_arguments, completed, output_stem,
-                                       overrides_from, publish_run, record_run)
 from toolkit.errors import ReportError, ScenarioError
 from toolkit.metrics import format_metric
+# sha256_of: for code that imports it with build_plant (toolkit.commands.build_plant forwards).
+from toolkit.model_build import (ModelBuild, build_model, collect_warnings,  # noqa: F401
+                                 sha256_of, summary_text)
 from toolkit.models.wheeled_robot import fig1
 from toolkit.models.wheeled_robot.body import SUMMARY_UNITS as BODY_UNITS
 from toolkit.models.wheeled_robot.body import body_clearance
@@ -41,8 +40,11 @@ from toolkit.models.wheeled_robot.rerun_layout import LAYOUT as ROBOT_LAYOUT
 from toolkit.models.wheeled_robot.plant import (DEFAULT_PARAMETER_SET, VARIANTS,
                                                 wheeled_robot_plant)
 from toolkit.models.wheeled_robot.scenario import available
+from toolkit.packages import CosimHook, ExportHook, Option, ReportHook, SimulateHook
 from toolkit.paths import FileSet, build_dir, writable_dir
 from toolkit.result import SimResult
+from toolkit.runs import (completed, difference_table, output_stem, overrides_from, publish_run,
+                          record_run)
 from toolkit.simulation import step_count
 
 PACKAGE = "wheeled_robot"
@@ -104,22 +106,15 @@ def run_duration(args: argparse.Namespace, scenario) -> float:
     return duration
 
 
-def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
-    """The arguments of a command that runs a scenario: SCENARIO, ``--controller``,
-    ``--duration``, ``--out``, ``--set`` and ``--no-progress``."""
-    p.add_argument("scenario", metavar="SCENARIO",
-                   help="shipped scenario name (E1, E2, E3, E4, E3rc, E4rc, E3lit) or a "
-                   "scenario .toml file")
-    p.add_argument("--controller", default=DEFAULT_CONTROLLER,
-                   metavar="|".join(CONTROLLER_CHOICES), help=CONTROLLER_HELP)
-    add_run_arguments(p, set_help="override a scenario option (repeatable), e.g. --set "
-                      "enn_learning_rate=0.005 --set h_ff=false --set load=[0,0,0]")
-
-
-def simulate_options(group) -> None:
-    """The robot's option of ``toolkit simulate``: ``--controller``."""
-    group.add_argument("--controller", default=None, metavar="|".join(CONTROLLER_CHOICES),
-                       help="scenarios of the wheeled robot: " + CONTROLLER_HELP)
+#: The robot's ``--controller``, one meaning in simulate, cosim and export-fmu.
+CONTROLLER = Option("--controller", "wheeled-robot scenarios (and fig1, fig1_controller): "
+                    + CONTROLLER_HELP, metavar="|".join(CONTROLLER_CHOICES),
+                    refusal="it selects the controller of a wheeled-robot scenario")
+#: The plant variant of the robot's export-fmu and build-plant.
+VARIANT_HELP = ("plant variant: derived ((x, y) = axle midpoint, default) or paper ((x, y) = "
+                "point P_d, eq. 11)")
+#: The robot's option of ``toolkit simulate``: ``--controller``.
+SIMULATE_OPTIONS = (CONTROLLER,)
 
 
 def simulates(args: argparse.Namespace) -> bool:
@@ -166,21 +161,14 @@ def run_simulate(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------------- cosim
 #: Defaults of the robot's co-simulation options (None on the command line: not given).
 COSIM_DEFAULTS = {"controller": DEFAULT_CONTROLLER, "fmi": "3", "controller_as": "compiled"}
-#: Why a robot co-simulation option does not apply, by option (shown when given anyway).
-COSIM_REFUSALS = {
-    "controller": "it selects the controller of a wheeled-robot scenario",
-    "controller_as": "it selects how a wheeled-robot scenario's controller runs (compiled or "
-                     "as an FMU)",
-}
-
-
-def cosim_options(group) -> None:
-    """The robot's options of ``toolkit cosim``: ``--controller`` and ``--controller-as``."""
-    group.add_argument("--controller", default=None, metavar="|".join(CONTROLLER_CHOICES),
-                       help="scenarios of the wheeled robot: " + CONTROLLER_HELP)
-    group.add_argument("--controller-as", default=None, metavar="compiled|fmu",
-                       help="scenarios of the wheeled robot: run the controller compiled in "
-                       "process (default) or as a second FMU")
+#: The robot's options of ``toolkit cosim``: ``--controller`` and ``--controller-as``.
+COSIM_OPTIONS = (
+    SIMULATE_OPTIONS[0],
+    Option("--controller-as", "scenarios of the wheeled robot: run the controller compiled in "
+           "process (default) or as a second FMU", metavar="compiled|fmu",
+           refusal="it selects how a wheeled-robot scenario's controller runs (compiled or "
+           "as an FMU)"),
+)
 
 
 def cosims(args: argparse.Namespace) -> bool:
@@ -198,7 +186,6 @@ def run_cosim(args: argparse.Namespace) -> int:
     differences are round-off. Writes ``<out>/<scenario>_<controller>_cosim.npz`` and ``.csv``;
     with ``--rerun`` the co-simulation streams into ``<out>/<scenario>_<controller>_cosim.rrd``
     chunk by chunk. Returns the exit code."""
-    from toolkit.commands.cosim import difference_table
     from toolkit.models.wheeled_robot import cosim
 
     options = {k: getattr(args, k) if getattr(args, k, None) is not None else default
@@ -295,14 +282,13 @@ def register_build_plant(subparsers) -> None:
         "compile it into a shared library (cached by content hash), export it as an FMI 2.0 and "
         "an FMI 3.0 FMU (Model Exchange and Co-Simulation) and write manifest.json.",
     )
-    p.add_argument("--variant", choices=VARIANTS, default="derived",
-                   help="plant variant: derived ((x, y) = axle midpoint, default) or paper "
-                   "((x, y) = point P_d, eq. 11)")
+    p.add_argument("--variant", choices=VARIANTS, default="derived", help=VARIANT_HELP)
     p.add_argument("--params", default=DEFAULT_PARAMETER_SET, metavar="NAME|FILE.toml",
-                   help="parameter set name (consistent, paper_tableI) or a TOML parameter file "
-                   f"(default: {DEFAULT_PARAMETER_SET})")
+                   help="parameter values: a parameter set name or a TOML parameter file; "
+                   f"the plant's sets: consistent, paper_tableI (default: "
+                   f"{DEFAULT_PARAMETER_SET})")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="output folder (default: build/plant/VARIANT)")
+                   help="output folder; default: build/plant/VARIANT")
     p.add_argument("--cc", default=None, metavar="CC",
                    help="C compiler command (default: $CC, else cc)")
     p.set_defaults(func=run_build_plant)
@@ -310,13 +296,17 @@ def register_build_plant(subparsers) -> None:
 
 # ----------------------------------------------------------------------------- export-fmu
 #: Defaults of the robot's export options (None on the command line: not given).
-EXPORT_DEFAULTS = {"variant": "derived", "scenario": "E4", "controller": "enn_fpd"}
-#: Why a robot option does not apply, by option (shown when it is given anyway).
-EXPORT_REFUSALS = {
-    "variant": "it selects the wheeled robot's plant variant (wheeled_robot, fig1)",
-    "scenario": "it selects the scenario of the closed loop (fig1, fig1_controller)",
-    "controller": "it selects the controller of the closed loop (fig1, fig1_controller)",
-}
+EXPORT_DEFAULTS = {"variant": "derived", "experiment": "E4", "controller": "enn_fpd"}
+#: The robot's options of ``toolkit export-fmu``: --variant, --controller (and --scenario, the
+#: old spelling of the command's --experiment).
+EXPORT_OPTIONS = (
+    Option("--variant", VARIANT_HELP, choices=VARIANTS,
+           refusal="it selects the wheeled robot's plant variant (wheeled_robot, fig1)"),
+    Option("--scenario", "fig1, fig1_controller: the scenario, E1..E4, ... or a TOML file; "
+           "default: E4", metavar="NAME|FILE.toml", alias_of="--experiment"),
+    replace(CONTROLLER,
+            refusal="it selects the controller of the closed loop (fig1, fig1_controller)"),
+)
 
 
 def _export_option(args: argparse.Namespace, name: str):
@@ -340,7 +330,7 @@ def _fig1_overrides(args: argparse.Namespace) -> dict:
 
 
 def _export_fig1(args: argparse.Namespace):
-    return fig1.build_diagram(_export_option(args, "scenario"),
+    return fig1.build_diagram(_export_option(args, "experiment"),
                               _export_option(args, "controller"),
                               overrides=_fig1_overrides(args))
 
@@ -348,28 +338,16 @@ def _export_fig1(args: argparse.Namespace):
 def _export_fig1_controller(args: argparse.Namespace):
     from toolkit.models.wheeled_robot.cosim import controller_diagram
 
-    return controller_diagram(fig1.assemble(_export_option(args, "scenario"),
+    return controller_diagram(fig1.assemble(_export_option(args, "experiment"),
                                             _export_option(args, "controller")))
 
 
 #: Models known by name: (factory of the parsed arguments, the options it takes).
 NAMED_MODELS = {
     "wheeled_robot": (_export_plant, ("variant", "params", "fixed_step")),
-    "fig1": (_export_fig1, ("variant", "params", "scenario", "controller")),
-    "fig1_controller": (_export_fig1_controller, ("scenario", "controller")),
+    "fig1": (_export_fig1, ("variant", "params", "experiment", "controller")),
+    "fig1_controller": (_export_fig1_controller, ("experiment", "controller")),
 }
-
-
-def export_options(group) -> None:
-    """The robot's options of ``toolkit export-fmu``: --variant, --scenario, --controller."""
-    group.add_argument("--variant", choices=VARIANTS, default=None,
-                       help="wheeled_robot, fig1: plant variant (default: derived)")
-    group.add_argument("--scenario", default=None, metavar="NAME|FILE.toml",
-                       help="fig1, fig1_controller: scenario (E1..E4, ... or a TOML file; "
-                       "default: E4)")
-    group.add_argument("--controller", default=None, metavar="NAME",
-                       help="fig1, fig1_controller: pd, fpd, enn_pd or enn_fpd (default: "
-                       "enn_fpd)")
 
 
 def _export_name(args: argparse.Namespace) -> str:
@@ -381,15 +359,15 @@ def exports(args: argparse.Namespace) -> bool:
     return _export_name(args) in NAMED_MODELS
 
 
-def export_source(args: argparse.Namespace):
-    """The model or diagram to export, the options that apply to it applied (an option it
-    does not take is an :class:`FmiError` naming the option)."""
-    from toolkit.commands.export_fmu import OPTION_REASONS, refuse_options
+def export_takes(args: argparse.Namespace) -> tuple[str, ...]:
+    """The options (generic and the robot's) the named model takes; the command refuses the
+    others by name."""
+    return NAMED_MODELS[_export_name(args)][1]
 
-    factory, takes = NAMED_MODELS[_export_name(args)]
-    reasons = {**OPTION_REASONS, **{k: (f"--{k}", why) for k, why in EXPORT_REFUSALS.items()}}
-    refuse_options(args, takes, args.model, reasons)
-    return factory(args)
+
+def export_source(args: argparse.Namespace):
+    """The model or diagram to export, the options that apply to it applied."""
+    return NAMED_MODELS[_export_name(args)][0](args)
 
 
 # -------------------------------------------------------------------------------- report
@@ -414,19 +392,19 @@ def _positive_int(text: str) -> int:
     return int(text)
 
 
-def report_options(group) -> None:
-    """The reproduction report's options: --duration-scale | --quick, --no-rerun, --mc-runs."""
-    length = group.add_mutually_exclusive_group()
-    length.add_argument("--duration-scale", type=_scale, default=1.0, metavar="F",
-                        help="scale every run's duration by F in (0, 1] (default 1: the spec's "
-                        "durations)")
-    length.add_argument("--quick", action="store_true",
-                        help="shortened runs for a smoke test (duration scale 0.2)")
-    group.add_argument("--no-rerun", action="store_true",
-                       help="do not write Rerun recordings or the viewer screenshot")
-    group.add_argument("--mc-runs", type=_positive_int, default=None, metavar="N",
-                       help="samples per controller of the robustness Monte Carlo of E3 and E4 "
-                       "(default 1000; 20 with --quick)")
+#: The reproduction report's options: --duration-scale | --quick, --no-rerun, --mc-runs.
+REPORT_OPTIONS = (
+    Option("--duration-scale", "scale every run's duration by F in (0, 1] (default 1: the "
+           "spec's durations)", type=_scale, default=1.0, metavar="F", exclusive="length",
+           refusal="it scales the wheeled robot's reproduction runs"),
+    Option("--quick", "shortened runs for a smoke test (duration scale 0.2)", switch=True,
+           exclusive="length", refusal="it shortens the wheeled robot's reproduction runs"),
+    Option("--no-rerun", "do not write Rerun recordings or the viewer screenshot", switch=True,
+           refusal="it leaves out the wheeled robot's Rerun recordings"),
+    Option("--mc-runs", "samples per controller of the robustness Monte Carlo of E3 and E4 "
+           "(default 1000; 20 with --quick)", type=_positive_int, metavar="N",
+           refusal="it sizes the wheeled robot's robustness Monte Carlo"),
+)
 
 
 def _summary_lines(title: str, checks) -> list[str]:
@@ -488,27 +466,18 @@ def run_report(args: argparse.Namespace) -> int:
 
 # --------------------------------------------------------------------------------- hooks
 def command_hooks() -> dict:
-    """The package's :class:`~toolkit.packages.CommandHook` per generic command."""
-    from toolkit.packages import CommandHook
-
+    """The package's hook per generic command (:data:`toolkit.packages.HOOK_TYPES`)."""
     return {
-        "simulate": CommandHook(
-            run_simulate, handles=simulates, options=simulate_options,
-            refusals={"controller": "it selects the controller of a wheeled-robot scenario"},
-            names=tuple(available())),
-        "cosim": CommandHook(run_cosim, handles=cosims, options=cosim_options,
-                             refusals=COSIM_REFUSALS, names=tuple(available())),
-        "export-fmu": CommandHook(export_source, handles=exports, options=export_options,
-                                  refusals=EXPORT_REFUSALS, names=tuple(NAMED_MODELS)),
-        "report": CommandHook(
-            run_report, options=report_options, default=True,
-            refusals={"duration_scale": "it scales the wheeled robot's reproduction runs",
-                      "quick": "it shortens the wheeled robot's reproduction runs",
-                      "no_rerun": "it leaves out the wheeled robot's Rerun recordings",
-                      "mc_runs": "it sizes the wheeled robot's robustness Monte Carlo"}),
+        "simulate": SimulateHook(run=run_simulate, handles=simulates, options=SIMULATE_OPTIONS,
+                                 names=tuple(available())),
+        "cosim": CosimHook(run=run_cosim, handles=cosims, options=COSIM_OPTIONS,
+                           names=tuple(available())),
+        "export-fmu": ExportHook(target=export_source, handles=exports, options=EXPORT_OPTIONS,
+                                 takes=export_takes, names=tuple(NAMED_MODELS)),
+        "report": ReportHook(write=run_report, options=REPORT_OPTIONS, default=True),
     }
 
 
 __all__ = ["command_hooks", "register_build_plant", "build_plant", "PlantBuild",
-           "metrics_text", "KEY_METRICS", "add_scenario_arguments", "run_duration",
+           "metrics_text", "KEY_METRICS", "run_duration",
            "run_simulate", "run_cosim", "export_source", "run_report", "NAMED_MODELS"]

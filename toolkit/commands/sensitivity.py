@@ -11,9 +11,10 @@ it runs alone, driven by its inputs, as block ``plant`` (parameters ``plant.NAME
 ``plant.out_NAME``); EXPERIMENT one of its package's experiments or a ``.toml`` file (without
 one, ``--duration`` is needed).
 Each ``--metric`` (repeatable) is ``KIND(SIGNAL[, option=value])`` (see
-:mod:`toolkit.sensitivity`); ``--params`` the runtime parameters ``block.param`` to
-differentiate by; ``--values FILE.toml`` sets parameter values first (a ``[parameters]`` table,
-e.g. what ``toolkit tune`` wrote). Prints, per metric, the parameters ranked by relative
+:mod:`toolkit.sensitivity`); ``--wrt`` the runtime parameters ``block.param`` to
+differentiate by (``--params``, its old spelling, still works and says so); ``--values
+FILE.toml`` sets parameter values first (a ``[parameters]`` table, e.g. what ``toolkit tune``
+wrote). Prints, per metric, the parameters ranked by relative
 sensitivity p/J·∂J/∂p; ``--out DIR`` also writes one bar chart per metric and the tables.
 """
 
@@ -22,64 +23,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from toolkit.commands._common import (add_deprecated, add_experiment, add_option,
+                                      apply_values, merge_experiment)
 from toolkit.errors import SensitivityError
 from toolkit.paths import atomic_write, writable_dir
-
-
-def apply_values(run, path: Path):
-    """``run`` with the parameter values of the TOML file ``path`` applied (checked)."""
-    from toolkit.commands.linearize import diagram_parameters
-    from toolkit.errors import LinearizationError
-
-    import numpy as np
-
-    from toolkit.parameters import key_line
-
-    try:
-        values = diagram_parameters(path, run.flat)
-    except LinearizationError as exc:
-        raise SensitivityError(str(exc)) from None
-    for key, value in values.items():
-        bad = ~np.isfinite(np.asarray(value, dtype=float))
-        if bad.any():
-            line = key_line(path.read_text(), key, "parameters") or key_line(
-                path.read_text(), key.rsplit(".", 1)[-1], "parameters")
-            what = "not a number (NaN)" if np.isnan(np.asarray(value, dtype=float)).any() \
-                else "not finite"
-            raise SensitivityError(f"{path}:{line or '?'}: parameter {key!r} = {value} is "
-                                   f"{what}; give a finite value")
-    return run.with_parameters(run.flat.params.vector(run.p, values))
-
-
-def package_run(diagram: str, experiment: str | None = None, duration: float | None = None,
-                base=None, note=None):
-    """``(label, Run, diagram)`` of a registered diagram (``NAME``, ``PACKAGE:NAME`` or
-    ``FILE.py:FACTORY``) for ``experiment`` (one of the package's, or a ``.toml`` file; None:
-    the diagram's default), ``duration`` [s] overriding the experiment's. Relative files are
-    taken relative to the folder ``base`` when given. A model runs alone in its open-loop
-    diagram (:meth:`toolkit.packages.Found.runnable`); ``note(text)`` is then told how that
-    diagram names the model's parameters and signals. The names are resolved here; the run
-    is made of the objects by :func:`toolkit.sensitivity.experiment_run`."""
-    from toolkit.experiment import load_experiment
-    from toolkit.packages import find_runnable
-    from toolkit.sensitivity import experiment_run
-
-    head, sep, tail = diagram.rpartition(":")
-    if sep and head.endswith(".py") and base is not None and not Path(head).is_absolute():
-        diagram = f"{Path(base) / head}:{tail}"
-    found = find_runnable(diagram)
-    if found.kind == "model" and note is not None:
-        note(found.model_note())
-    if experiment is None:
-        exp = None
-    elif experiment.endswith(".toml"):
-        file = Path(experiment)
-        exp = load_experiment(file if base is None or file.is_absolute() else Path(base) / file)
-    else:
-        exp = found.package.experiment(experiment)
-    built = found.runnable(exp)
-    label, run = experiment_run(built, exp, duration, owner=f"{found.kind} {found.name!r}")
-    return label, run, built
 
 
 def _note(text: str) -> None:
@@ -95,14 +42,19 @@ def _safe(text: str) -> str:
 def run(args: argparse.Namespace) -> int:
     """Run ``toolkit sensitivity`` with parsed ``args``."""
     from toolkit.diagram import Diagram
+    from toolkit.packages import package_run
     from toolkit.sensitivity import sensitivity
 
+    merge_experiment(args, SensitivityError)
     if args.out is not None:
         writable_dir(args.out, SensitivityError)
     if not args.metric:
         raise SensitivityError("give at least one --metric KIND(SIGNAL), e.g. --metric "
                                "'ise(error.y)'")
-    params = [p.strip() for p in args.params.split(",") if p.strip()]
+    if args.wrt is None:
+        raise SensitivityError("give --wrt NAME,...: the runtime parameters block.param to "
+                               "differentiate by")
+    params = [p.strip() for p in args.wrt.split(",") if p.strip()]
     label, sim, diagram = package_run(args.diagram, args.experiment, args.duration,
                                       note=_note)
     if args.values is not None:
@@ -142,20 +94,18 @@ def register(subparsers) -> None:
     p.add_argument("diagram", metavar="DIAGRAM",
                    help="NAME, PACKAGE:NAME or FILE.py:FACTORY of a diagram, or of a model "
                    "(it runs alone, driven by its inputs)")
-    p.add_argument("experiment", metavar="EXPERIMENT", nargs="?", default=None,
-                   help="an experiment of the diagram's package or a .toml file")
+    add_experiment(p)
     p.add_argument("--metric", action="append", default=None, metavar="KIND(SIGNAL)",
                    help="metric to differentiate (repeatable), e.g. 'ise(error.y)', "
                    "'softmin(clearance.y, beta=20)', 'peak(force_limit.y)'")
-    p.add_argument("--params", required=True, metavar="NAME,...",
-                   help="runtime parameters block.param to differentiate by")
+    p.add_argument("--wrt", default=None, metavar="NAME,...",
+                   help="runtime parameters block.param to differentiate by (required)")
+    add_deprecated(p, "--params", "wrt", "--wrt NAME,... (--params means parameter values "
+                   "in every command)", metavar="NAME,...")
     p.add_argument("--mode", default="auto", choices=("auto", "forward", "adjoint"),
                    help="forward mode (few parameters), adjoint (many) or auto (default)")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="simulated time [s] (default: the experiment's)")
-    p.add_argument("--values", type=Path, default=None, metavar="FILE.toml",
-                   help="parameter values to apply first ([parameters] table)")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="write a bar chart per metric and the tables here")
-    p.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
+    add_option(p, "--duration", "default: the experiment's")
+    add_option(p, "--values")
+    add_option(p, "--out", "a bar chart per metric and the tables")
+    add_option(p, "--no-progress")
     p.set_defaults(func=run)

@@ -34,19 +34,26 @@ from __future__ import annotations
 
 import argparse
 import math
-import tomllib
 from pathlib import Path
 
 import numpy as np
 
+# parse_setting, positive_seconds, add_run_arguments, output_stem, record_run, publish_run,
+# completed, overrides_from: imported from here by code written before they moved.
+from toolkit.commands._common import (add_experiment, add_option,  # noqa: F401
+                                      add_params_argument, add_run_arguments,
+                                      diagram_options, diagram_parameter_file,
+                                      merge_experiment, parse_setting, positive_seconds)
 from toolkit.errors import SimulationError, ToolkitError
 from toolkit.names import did_you_mean
 from toolkit.packages import (add_package_options, forwarding_getattr, handler_of, hooks_of,
                               refuse_foreign_options)
-from toolkit.paths import FileSet, build_dir, safe_file_name, writable_dir
+from toolkit.paths import FileSet, build_dir, writable_dir
 from toolkit.result import SimResult
+from toolkit.runs import (completed, output_stem, overrides_from, publish_run,  # noqa: F401
+                          record_run)
 from toolkit.simulation import step_count
-from toolkit.viz.rerun import add_rerun_arguments, sink_from_args
+from toolkit.viz.rerun import add_rerun_arguments
 
 #: The sample time [s] of a model run without an experiment.
 DEFAULT_SAMPLE_TIME = 1e-3
@@ -61,95 +68,15 @@ __getattr__ = forwarding_getattr(__name__, lambda packages: [
     pkg.hook("simulate").run for pkg in packages if pkg.hook("simulate") is not None])
 
 
-def parse_setting(text: str) -> tuple[str, object]:
-    """``KEY=VALUE`` -> (key, value); VALUE is read as TOML (``0.005``, ``false``, ``[0, 0, 0]``),
-    anything that is not a TOML value is a string (``plant_variant=paper``)."""
-    key, sep, raw = text.partition("=")
-    key, raw = key.strip(), raw.strip()
-    if not sep or not key or not raw:
-        raise argparse.ArgumentTypeError(
-            f"--set {text!r}: expected KEY=VALUE, e.g. --set enn_learning_rate=0.005")
-    try:
-        value = tomllib.loads(f"value = {raw}")["value"]
-    except tomllib.TOMLDecodeError:
-        value = raw
-    return key, value
-
-
-def output_stem(out_dir: Path, scenario_name: str, controller: str) -> Path:
-    """``<out>/<scenario>_<controller>`` (no suffix; the whole name kept, ``E4.v2_pd``) with a
-    file-name-safe name: no path separator, no leading dot (:func:`toolkit.paths.safe_file_name`).
-    Add suffixes with :class:`toolkit.paths.FileSet` (``path(".npz")``), not ``with_suffix``."""
-    return Path(out_dir) / safe_file_name(f"{safe_file_name(scenario_name, 'scenario')}_"
-                                          f"{controller}")
-
-
-def record_run(args: argparse.Namespace, files: FileSet, execute, layout=None) -> SimResult:
-    """``execute(on_chunk)``, streamed into ``<stem>.rrd`` when ``--rerun`` asks (the finished
-    recording is staged in ``files``, published with the others); a Ctrl-C or a failure keeps
-    what was recorded as ``<stem>.partial.rrd`` and writes nothing else."""
-    sink = sink_from_args(args, files.path(".rrd"), layout)
-    if sink is None:
-        return completed(execute(None))
-    sink.deferred = True
-    try:
-        with sink:
-            result = completed(execute(sink.on_chunk))
-    finally:   # staged even if a Ctrl-C comes right after: the set then discards it
-        if sink.staged is not None:
-            files.adopt(sink.staged, ".rrd")
-    return result
-
-
-def publish_run(files: FileSet, result: SimResult) -> list[Path]:
-    """Write ``<stem>.npz`` and ``.csv`` aside, then publish them with the recording staged by
-    :func:`record_run`, all together; returns the paths (.npz, .csv, then .rrd if any)."""
-    result.save(files.aside(".npz"))
-    result.to_csv(files.aside(".csv"))
-    published = files.publish()
-    return sorted(published, key=lambda path: path.suffix == ".rrd")
-
-
-def completed(result: SimResult) -> SimResult:
-    """``result`` if the run finished; a Ctrl-C that stopped it early writes no result files."""
-    if result.metadata.get("interrupted"):
-        when = f" at t = {result.time[-1]:g} s" if len(result) else ""
-        raise KeyboardInterrupt(f"stopped{when}; no result files (.npz, .csv) were written")
-    return result
-
-
-def overrides_from(settings, error: type[ToolkitError] = SimulationError) -> dict[str, object]:
-    """``{key: value}`` of the parsed ``--set KEY=VALUE`` options; a key given twice is an
-    ``error``."""
-    overrides: dict[str, object] = {}
-    for key, value in settings or ():
-        if key in overrides:
-            raise error(f"--set {key} is given twice; give each option once")
-        overrides[key] = value
-    return overrides
-
-
-def _experiment(found, ref: str | None):
-    """The experiment ``ref`` names: one of the package's, or a TOML file (None: none)."""
-    from toolkit.experiment import load_experiment
-
-    if ref is None:
-        return None
-    if ref.endswith(".toml") and ref not in found.package.experiment_files():
-        if not Path(ref).is_file():
-            raise SimulationError(f"experiment file {ref} does not exist")
-        return load_experiment(ref)
-    return found.package.experiment(ref)
-
-
 def _target(registry, args: argparse.Namespace):
     """(the model or diagram to run, the experiment's name): DIAGRAM_OR_MODEL, or an experiment
     of an installed package alone when it names the diagram (or model) that runs it."""
     from toolkit.errors import PackageError
-    from toolkit.packages import Found
+    from toolkit.experiment import Experiment
+    from toolkit.packages import Found, resolve
 
     try:
-        return registry.find(args.target), args.experiment
+        return resolve(args.target, registry=registry), args.experiment
     except PackageError:
         target = Path(args.target)
         if target.is_dir():
@@ -165,16 +92,19 @@ def _target(registry, args: argparse.Namespace):
             for pkg in registry.packages():
                 if args.target in pkg.experiment_files():
                     exp = pkg.experiment(args.target)
-                    for kind in ("diagram", "model"):
-                        if getattr(exp, kind, None):
-                            return Found(pkg, kind, getattr(exp, kind)), args.target
+                    for kind in ("diagram", "model") if isinstance(exp, Experiment) else ():
+                        if getattr(exp, kind):
+                            return Found(pkg, kind, getattr(exp, kind), args.target), \
+                                args.target
         raise
 
 
 def _check_experiment_target(exp, found) -> None:
     """SimulationError when ``exp`` declares another model (or diagram) than the one run."""
-    for kind in ("model", "diagram"):
-        declared = getattr(exp, kind, None)
+    from toolkit.experiment import Experiment
+
+    for kind in ("model", "diagram") if isinstance(exp, Experiment) else ():
+        declared = getattr(exp, kind)
         if kind != found.kind or declared in (None, "", found.name,
                                               f"{found.package.name}:{found.name}"):
             continue
@@ -261,25 +191,31 @@ def run(args: argparse.Namespace) -> int:
     """Run ``toolkit simulate`` with parsed ``args``; returns the exit code."""
     from toolkit.diagram import Diagram
     from toolkit.open_loop import simulate_model
-    from toolkit.packages import Registry
+    from toolkit.packages import Registry, resolve_experiment
     from toolkit.simulation import simulate
 
+    merge_experiment(args, SimulationError)
     handler = handler_of("simulate", args)
+    options = diagram_options(args, SimulationError)
     if handler is not None:
         pkg, hook = handler
         refuse_foreign_options(args, pkg.name, args.target, SimulationError)
+        if options:
+            raise SimulationError(f"--option does not apply to {args.target}: model package "
+                                  f"{pkg.name!r} runs it with options of its own (see toolkit "
+                                  "simulate --help); remove it")
         return int(hook.run(args) or 0)
     refuse_foreign_options(args, None, args.target, SimulationError)
     overrides = overrides_from(args.set)
     # Load and check everything before anything runs or is written.
     found, experiment = _target(Registry(), args)
-    exp = _experiment(found, experiment)
+    exp = resolve_experiment(found, experiment, error=SimulationError)
     progress = not args.no_progress
     meta = {"package": found.package.name, "target": f"{found.package.name}:{found.name}"}
     if exp is not None:
         _check_experiment_target(exp, found)
     if found.kind == "model":
-        model = found.build()
+        model = found.build(options=options)
         if args.params is not None:
             model = model.with_parameters(args.params)
         if exp is None and args.duration is None:
@@ -297,7 +233,7 @@ def run(args: argparse.Namespace) -> int:
             return simulate_model(model, exp, duration=duration, sample_time=sample_time,
                                   progress=progress, on_chunk=on_chunk, **settings)
     else:
-        diagram = found.build(exp)
+        diagram = found.build(exp, options)
         flat = diagram.flatten() if isinstance(diagram, Diagram) else diagram
         if exp is None and args.duration is None:
             raise SimulationError(f"diagram {found.name!r} needs --duration (seconds) or an "
@@ -307,8 +243,6 @@ def run(args: argparse.Namespace) -> int:
         step_count(sample_time, duration=duration, error=SimulationError)
         p, x0 = _diagram_settings(flat, overrides)
         if args.params is not None:
-            from toolkit.commands.linearize import diagram_parameter_file
-
             p = {**diagram_parameter_file(args.params, flat, SimulationError), **p}
         what = f"diagram {flat.name}"
         if exp is not None:
@@ -319,7 +253,7 @@ def run(args: argparse.Namespace) -> int:
                             progress=progress, on_chunk=on_chunk, metadata=meta)
     out_dir = writable_dir(args.out if args.out is not None else build_dir() / "runs",
                            SimulationError)
-    stem = output_stem(out_dir, found.name, getattr(exp, "name", None) or "default")
+    stem = output_stem(out_dir, found.name, exp.name if exp is not None else "default")
     print(f"{found.package.name}:{found.name}"
           + (f", experiment {exp.name}" if exp is not None else "")
           + f": {what}; {duration:g} s at {sample_time * 1e3:g} ms", flush=True)
@@ -351,43 +285,17 @@ def register(subparsers) -> None:
     p.add_argument("target", metavar="DIAGRAM_OR_MODEL",
                    help="NAME, PACKAGE:NAME or FILE.py:FACTORY of a diagram or model, or a "
                    "package's own spelling" + (f" ({own})" if own else ""))
-    p.add_argument("experiment", metavar="EXPERIMENT", nargs="?", default=None,
-                   help="an experiment of the package (toolkit list) or an experiment .toml file")
-    add_run_arguments(p, set_help="override a diagram parameter or state (block.name=VALUE) or "
-                      "a model's parameter, start value or input (repeatable); a package's "
+    add_experiment(p, "a diagram is built for it, a model alone runs with its duration, "
+                   "inputs and start values")
+    add_run_arguments(p, set_help="a diagram parameter or state (block.name=VALUE) or "
+                      "a model's parameter, start value or input; a package's "
                       "spelling (e.g. a wheeled-robot scenario, also fig1 SCENARIO) reads its "
                       "own settings instead, e.g. --set enn_learning_rate=0.005")
-    from toolkit.commands.linearize import add_params_argument
-
     add_params_argument(p)
+    add_option(p, "--option")
     add_rerun_arguments(p)
     add_package_options(p, "simulate")
     p.set_defaults(func=run)
-
-
-def positive_seconds(text: str) -> float:
-    """argparse type of ``--duration``: a finite number of seconds > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"{text!r}: the duration must be a finite number of "
-                                         "seconds > 0")
-    return value
-
-
-def add_run_arguments(p: argparse.ArgumentParser, set_help: str) -> None:
-    """The options of a command that runs something: ``--duration``, ``--out``, ``--set`` and
-    ``--no-progress``."""
-    p.add_argument("--duration", type=positive_seconds, default=None, metavar="S",
-                   help="simulated time [s] (default: the experiment's duration)")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="output folder (default: build/runs)")
-    p.add_argument("--set", type=parse_setting, action="append", default=None,
-                   metavar="KEY=VALUE", help=set_help)
-    p.add_argument("--no-progress", action="store_true",
-                   help="do not show the progress line on stderr")
 
 
 __all__ = ["register", "run", "parse_setting", "output_stem", "completed", "overrides_from",
