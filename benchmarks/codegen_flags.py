@@ -26,7 +26,7 @@ import casadi as ca
 import numpy as np
 
 from toolkit.codegen import compile_shared, find_compiler, generate_c
-from toolkit.models.wheeled_robot.plant import wheeled_robot_plant
+from toolkit.models.wheeled_robot.model.plant import wheeled_robot_plant
 from toolkit.paths import build_dir
 
 LEVELS = ("-O0", "-O1", "-O2", "-O3")

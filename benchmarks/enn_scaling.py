@@ -41,8 +41,8 @@ INLINE_LIMIT = 32
 def _one(n: int, shape: str, repeats: int) -> dict:
     """Build and time one configuration (runs in a child process with its own build dir)."""
     os.environ["TOOLKIT_BUILD_DIR"] = tempfile.mkdtemp(prefix="toolkit_enn_")
-    from toolkit.models.wheeled_robot import fig1
-    from toolkit.models.wheeled_robot.blocks import ElmanCompensator
+    from toolkit.models.wheeled_robot.control import fig1
+    from toolkit.models.wheeled_robot.control.blocks import ElmanCompensator
     from toolkit.simulate import compile_step, simulate
 
     ElmanCompensator.INLINE_MAX_HIDDEN = 10**9 if shape == "inline" else 0
@@ -89,7 +89,7 @@ def _child(n: int, shape: str, repeats: int) -> dict:
 def numpy_networks(n: int, steps: int, repeats: int, *, check: bool = False) -> float:
     """µs per sample of the two networks' equations in numpy (weights packed as the toolkit
     packs them, learning every sample). ``check``: compare one step with the toolkit's."""
-    from toolkit.models.wheeled_robot.elman import layout_for
+    from toolkit.models.wheeled_robot.control.elman import layout_for
 
     layout = layout_for("per_axis", n)
     n_in, n_o, split = layout.n_in, layout.n_out, n * (layout.n_in + n + 1)
@@ -147,7 +147,7 @@ def main(argv=None) -> int:
         print(json.dumps(_one(int(args.one[0]), args.one[1], args.repeats)))
         return 0
 
-    from toolkit.models.wheeled_robot.blocks import ElmanCompensator
+    from toolkit.models.wheeled_robot.control.blocks import ElmanCompensator
 
     diff = max(numpy_networks(n, 1, 1, check=True) for n in (8, 32))
     print(f"numpy networks == the toolkit's dense_step after one learning step: max |Δw| "

@@ -58,7 +58,7 @@ def old_export(scenario: str, out: Path) -> None:
     from toolkit.fmi.description import (as_system, describe, render_build_description,
                                          render_fmi2_xml, render_fmi3_xml, render_model_header)
     from toolkit.fmu_runtime import runtime_dir
-    from toolkit.models.wheeled_robot.fig1 import build_diagram
+    from toolkit.models.wheeled_robot.control.fig1 import build_diagram
     from toolkit.paths import atomic_write, build_dir
 
     system = as_system(build_diagram(scenario))

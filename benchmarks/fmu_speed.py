@@ -23,7 +23,7 @@ from fmpy import simulate_fmu
 from toolkit.codegen import compile_shared, generate_c
 from toolkit.fmi.description import system_from_model
 from toolkit.fmi.export import build_fmu, fmi_headers_dir, fmu_functions
-from toolkit.models.wheeled_robot.plant import wheeled_robot_plant
+from toolkit.models.wheeled_robot.model.plant import wheeled_robot_plant
 from toolkit.paths import build_dir
 
 H = 1e-3

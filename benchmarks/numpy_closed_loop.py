@@ -64,7 +64,7 @@ RAMP_TIME = 5.0
 def planned_segments():
     """The E4 path as plain tuples: ("line", start, heading, length) / ("arc", centre, radius,
     start angle, direction, length), and the arc length at each segment's start and the end."""
-    from toolkit.models.wheeled_robot.path import Arc, plan_path
+    from toolkit.models.wheeled_robot.model.path import Arc, plan_path
 
     path = plan_path(START, GOAL, OBSTACLES.tolist(), RHO0 - F_ND / K_E)
     segments = []
@@ -78,7 +78,7 @@ def planned_segments():
 
 
 def fuzzy_tables():
-    from toolkit.models.wheeled_robot.fuzzy import DELTA_KD, DELTA_KP
+    from toolkit.models.wheeled_robot.control.fuzzy import DELTA_KD, DELTA_KP
 
     return np.array(DELTA_KP), np.array(DELTA_KD)
 
@@ -282,7 +282,7 @@ def run_numpy(n_steps: int) -> np.ndarray:
 def numpy_hook(flat, n_steps: int) -> np.ndarray:
     """``run_numpy`` in the form ``benchmarks/simulate_speed.py --numpy`` calls: it must be
     given the E4 ENN+fuzzy diagram (``fig1:build_diagram --arg E4``) with its defaults."""
-    from toolkit.models.wheeled_robot import fig1
+    from toolkit.models.wheeled_robot.control import fig1
 
     build = fig1.assemble("E4", "enn_fpd")
     x0, p = fig1.run_vectors(build, flat)
@@ -296,7 +296,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--steps", type=int, default=500, help="samples to compare (default 500)")
     args = ap.parse_args(argv)
-    from toolkit.models.wheeled_robot import fig1
+    from toolkit.models.wheeled_robot.control import fig1
     from toolkit.simulate import simulate
 
     build = fig1.assemble("E4", "enn_fpd")

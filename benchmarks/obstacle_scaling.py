@@ -21,8 +21,9 @@ import tempfile
 import time
 from dataclasses import replace
 
-from toolkit.models.wheeled_robot import fig1, force_field
-from toolkit.models.wheeled_robot.scenario import Obstacle, load_scenario
+from toolkit.models.wheeled_robot.control import fig1
+from toolkit.models.wheeled_robot.model import force_field
+from toolkit.models.wheeled_robot.model.scenario import Obstacle, load_scenario
 from toolkit.simulate import compile_step, simulate
 
 

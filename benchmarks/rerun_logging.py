@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
-from toolkit.models.wheeled_robot import fig1
-from toolkit.models.wheeled_robot.rerun_layout import LAYOUT
+from toolkit.models.wheeled_robot.control import fig1
+from toolkit.models.wheeled_robot.reproduction.rerun_layout import LAYOUT
 from toolkit.result import SimResult
 from toolkit.viz.rerun import LiveSink, log_results
 

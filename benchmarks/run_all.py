@@ -25,7 +25,7 @@ ROOT = HERE.parent
 #: (script, arguments, what it shows)
 BENCHMARKS = (
     ("simulate_speed.py",
-     ["--diagram", "toolkit.models.wheeled_robot.fig1:build_diagram", "--arg", "E4",
+     ["--diagram", "toolkit.models.wheeled_robot.control.fig1:build_diagram", "--arg", "E4",
       "--numpy", "numpy_closed_loop:numpy_hook", "--steps", "8000", "--repeats", "7"],
      "E4 with ENN+fuzzy, 8 s at 1 ms (8000 samples): `toolkit.simulate` against a plain C loop "
      "over the same generated step (the limit; and the same loop keeping every sample, as a "

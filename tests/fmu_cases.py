@@ -88,7 +88,7 @@ def servo_diagram() -> Diagram:
 
 def plant():
     """The wheeled-robot plant (derived variant, consistent parameters)."""
-    from toolkit.models.wheeled_robot.plant import wheeled_robot_plant
+    from toolkit.models.wheeled_robot.model.plant import wheeled_robot_plant
 
     return wheeled_robot_plant()
 

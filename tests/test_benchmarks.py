@@ -38,7 +38,7 @@ def test_every_benchmark_run_all_names_exists():
 
 def test_simulate_speed_on_the_robot(tmp_path):
     out = run_benchmark(tmp_path, "simulate_speed.py", "--diagram",
-                        "toolkit.models.wheeled_robot.fig1:build_diagram", "--arg", "E4",
+                        "toolkit.models.wheeled_robot.control.fig1:build_diagram", "--arg", "E4",
                         "--numpy", "numpy_closed_loop:numpy_hook", "--steps", "300",
                         "--python-steps", "20", "--repeats", "1")
     assert "final state: toolkit simulate == plain C loop (bitwise)" in out

@@ -13,7 +13,7 @@ from toolkit.cli import main
 from toolkit.codegen import load_functions
 from toolkit.commands.build_plant import build_plant, sha256_of
 from toolkit.fmi.export import validate_fmu
-from toolkit.models.wheeled_robot.plant import wheeled_robot_plant
+from toolkit.models.wheeled_robot.model.plant import wheeled_robot_plant
 
 
 def run_cli(capsys, *argv):

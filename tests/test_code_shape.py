@@ -18,8 +18,8 @@ from toolkit.blocks.base import Block
 from toolkit.codegen import DEFAULT_OPT_FLAGS, LOOP_OPT_FLAGS, default_opt_flags, generate_c
 from toolkit.diagram import Diagram
 from toolkit.errors import DiagramError
-from toolkit.models.wheeled_robot import fig1
-from toolkit.models.wheeled_robot.blocks import ElmanCompensator
+from toolkit.models.wheeled_robot.control import fig1
+from toolkit.models.wheeled_robot.control.blocks import ElmanCompensator
 from toolkit.simulate import simulate, simulate_python
 
 

@@ -9,7 +9,7 @@ import pytest
 from toolkit.codegen import (DEFAULT_OPT_FLAGS, compile_functions, compile_shared, generate_c,
                              load_functions)
 from toolkit.errors import CodegenError
-from toolkit.models.wheeled_robot.plant import VARIANTS, wheeled_robot_plant
+from toolkit.models.wheeled_robot.model.plant import VARIANTS, wheeled_robot_plant
 
 
 @pytest.fixture(scope="module", params=VARIANTS)

@@ -27,8 +27,9 @@ from toolkit.errors import DiagramError, FmiError, ScenarioError
 from toolkit.fmi.cosim import (DiagramParticipant, FmuParticipant, SampledSource,
                                compare_results, cosimulate, evaluation_order)
 from toolkit.fmi.export import build_fmu
-from toolkit.models.wheeled_robot import cosim, fig1
-from toolkit.models.wheeled_robot.plant import wheeled_robot_plant
+from toolkit.models.wheeled_robot.control import cosim
+from toolkit.models.wheeled_robot.control import fig1
+from toolkit.models.wheeled_robot.model.plant import wheeled_robot_plant
 from toolkit.result import SimResult
 from toolkit.simulate import simulate
 

@@ -12,15 +12,15 @@ import numpy as np
 import pytest
 
 from toolkit import metrics
-from toolkit.models.wheeled_robot import metrics as wr_metrics
+from toolkit.models.wheeled_robot.reproduction import metrics as wr_metrics
 from toolkit.codegen import generate_c
 from toolkit.errors import ScenarioError, ToolkitWarning
-from toolkit.models.wheeled_robot import blocks as wr_blocks
-from toolkit.models.wheeled_robot import fig1
-from toolkit.models.wheeled_robot.elman import layout_for
-from toolkit.models.wheeled_robot.path import segment_slots
-from toolkit.models.wheeled_robot.scenario import SCENARIO_DIR, Obstacle, load_scenario
-from toolkit.models.wheeled_robot.signals import METADATA_KEYS
+from toolkit.models.wheeled_robot.control import blocks as wr_blocks
+from toolkit.models.wheeled_robot.control import fig1
+from toolkit.models.wheeled_robot.control.elman import layout_for
+from toolkit.models.wheeled_robot.model.path import segment_slots
+from toolkit.models.wheeled_robot.model.scenario import SCENARIO_DIR, Obstacle, load_scenario
+from toolkit.models.wheeled_robot.model.signals import METADATA_KEYS
 from toolkit.result import SignalInfo
 from toolkit.simulate import simulate, simulate_python
 

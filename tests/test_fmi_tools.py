@@ -169,9 +169,9 @@ def test_casadi_import_uses_the_fmi3_adjoint(tmp_path, capfd):
 def test_fig1_closed_loop_exports_validates_and_cosimulates(tmp_path, capsys):
     """The paper's whole Fig. 1 controller as a sampled FMU (324 states), via the command."""
     from toolkit.cli import main
-    from toolkit.models.wheeled_robot.fig1 import build_diagram
+    from toolkit.models.wheeled_robot.control.fig1 import build_diagram
 
-    from toolkit.models.wheeled_robot.fig1 import run
+    from toolkit.models.wheeled_robot.control.fig1 import run
 
     assert main(["export-fmu", "fig1", "--scenario", "E4", "--controller", "enn_fpd",
                  "--fmi", "3", "--out", str(tmp_path)]) == 0

@@ -25,7 +25,8 @@ import pytest
 from toolkit.errors import FmiError
 from toolkit.fmi.cosim import compare_results, pack_container
 from toolkit.fmi.export import validate_fmu
-from toolkit.models.wheeled_robot import cosim, fig1
+from toolkit.models.wheeled_robot.control import cosim
+from toolkit.models.wheeled_robot.control import fig1
 
 from test_cosim import (CONTROLLER, DT, DURATION, SCENARIO, delayed_by_one_sample,
                         within_round_off)

@@ -1,5 +1,5 @@
 """toolkit.mechanics: Lagrange's equations, constraints and null-space reduction, checked against
-closed forms and against the robot's own derivation in models/wheeled_robot/plant.py."""
+closed forms and against the robot's own derivation in models/wheeled_robot/model/plant.py."""
 
 import casadi as ca
 import numpy as np
@@ -7,7 +7,7 @@ import pytest
 
 from toolkit.errors import ModelError
 from toolkit.mechanics import constrained_accelerations, lagrange_equations, reduce_to_null_space
-from toolkit.models.wheeled_robot import plant as robot
+from toolkit.models.wheeled_robot.model import plant as robot
 
 RNG = np.random.default_rng(7)
 

@@ -7,7 +7,7 @@ import warnings
 import pytest
 
 from toolkit.errors import ModelError, ParameterError, ToolkitWarning
-from toolkit.models.wheeled_robot import plant as wr
+from toolkit.models.wheeled_robot.model import plant as wr
 from toolkit.parameters import key_line, read_toml
 
 #: Table I of the paper (spec §1.7), and the h load of §1.6.

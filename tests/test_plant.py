@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from toolkit.errors import ModelError, ToolkitWarning
-from toolkit.models.wheeled_robot import plant as wr
+from toolkit.models.wheeled_robot.model import plant as wr
 
 SETS = ("consistent", "paper_tableI")
 CASES = [(v, s) for v in wr.VARIANTS for s in SETS]

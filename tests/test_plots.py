@@ -10,7 +10,7 @@ import pytest
 
 from toolkit.errors import ScenarioError, SimulationError
 from toolkit.result import SignalInfo, SimResult
-from toolkit.models.wheeled_robot import figures
+from toolkit.models.wheeled_robot.reproduction import plots as figures
 from toolkit.viz import plots
 
 DT = 1e-3
@@ -267,7 +267,7 @@ def test_generic_figures_draw_a_users_own_signal_names(tmp_path):
 
 
 def test_plots_module_names_no_robot_signal_or_obstacle():
-    # Layering: the robot's figures live in models/wheeled_robot/figures.py.
+    # Layering: the robot's figures live in models/wheeled_robot/reproduction/plots.py.
     source = Path(plots.__file__).read_text("utf-8")
     for word in ("obstacle", "clearance", "Phi_", '"Z"', '"Z_d"', '"F_d"', '"tau"', '"S"'):
         assert word not in source, word

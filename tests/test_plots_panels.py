@@ -3,7 +3,7 @@
 import numpy as np
 
 from toolkit.result import SignalInfo, SimResult
-from toolkit.models.wheeled_robot import figures
+from toolkit.models.wheeled_robot.reproduction import plots as figures
 
 
 def _runs():

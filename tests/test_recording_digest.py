@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from test_rerun import arc_run
 
-from toolkit.models.wheeled_robot.rerun_layout import LAYOUT
+from toolkit.models.wheeled_robot.reproduction.rerun_layout import LAYOUT
 from toolkit.viz.rerun import RerunError, log_results, recording_digest
 
 

@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 
 from toolkit import cli
-from toolkit.models.wheeled_robot import fig1, reproduction
+from toolkit.models.wheeled_robot.control import fig1
+from toolkit.models.wheeled_robot.reproduction import reproduce as reproduction
 from toolkit.report import (FAIL, MARKER_NAME, PASS, TESTED, Check, Document, ReportError,
                             ReportFolder, broken_links, compare_numbers, csv_text, json_text,
                             markdown_links, markdown_table, write_csv, write_json)
@@ -338,7 +339,7 @@ def test_a_tier_a_failure_on_full_runs_sets_the_exit_status(tiny, tmp_path, monk
     full = dataclasses.replace(tiny, duration_scale=1.0, tier_a=tiny.tier_a[:7] + [failing]
                                + tiny.tier_a[8:])
     monkeypatch.setattr(reproduction, "reproduce", lambda *args, **kwargs: full)
-    monkeypatch.setattr("toolkit.models.wheeled_robot.tuning.IN_REPORT", False)   # minutes
+    monkeypatch.setattr("toolkit.models.wheeled_robot.reproduction.tuning.IN_REPORT", False)   # minutes
     assert cli.main(["report", "--no-rerun", "--mc-runs", "2", "--out",
                      str(tmp_path / "r")]) == 1
     assert "  A8   FAIL   E3 and E4 limits" in capsys.readouterr().out

@@ -7,7 +7,7 @@ import re
 
 import pytest
 
-from toolkit.models.wheeled_robot import reproduction
+from toolkit.models.wheeled_robot.reproduction import reproduce as reproduction
 from toolkit.report import FAIL, NOT_EVALUATED, PASS, broken_links, tally
 from toolkit.result import SimResult
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from toolkit.models.wheeled_robot import reproduction
+from toolkit.models.wheeled_robot.reproduction import reproduce as reproduction
 from toolkit.report import FAIL, broken_links, compare_numbers, json_text
 
 REPORTS = Path(__file__).resolve().parents[1] / "reports"

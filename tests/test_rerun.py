@@ -22,8 +22,8 @@ from PIL import Image
 from rerun.chunk import RrdReader
 
 from toolkit.cli import main as cli_main
-from toolkit.models.wheeled_robot import fig1
-from toolkit.models.wheeled_robot import rerun_layout as robot_rerun
+from toolkit.models.wheeled_robot.control import fig1
+from toolkit.models.wheeled_robot.reproduction import rerun_layout as robot_rerun
 from toolkit.result import SimResult
 from toolkit.viz import rerun as tvr
 from toolkit.viz.rerun import RerunError

@@ -221,7 +221,7 @@ radius = {r2}
 ])
 def test_scenario_geometry_must_be_finite_and_sensible(fields, where, message, tmp_path):
     from toolkit.errors import ScenarioError
-    from toolkit.models.wheeled_robot.scenario import load_scenario
+    from toolkit.models.wheeled_robot.model.scenario import load_scenario
 
     values = {"start_x": "0.0", "goal_x": "2.0", "y2": "0.65", "r2": "0.2", **fields}
     path = tmp_path / "far.toml"

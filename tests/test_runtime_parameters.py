@@ -15,12 +15,12 @@ import pytest
 
 import toolkit.codegen
 from toolkit.errors import ScenarioError
-from toolkit.models.wheeled_robot import fig1
-from toolkit.models.wheeled_robot.force_field import (INLINE_OBSTACLES, desired_clearance,
+from toolkit.models.wheeled_robot.control import fig1
+from toolkit.models.wheeled_robot.model.force_field import (INLINE_OBSTACLES, desired_clearance,
                                                       virtual_force)
-from toolkit.models.wheeled_robot.path import (Arc, Line, evaluate_path, evaluate_tables,
+from toolkit.models.wheeled_robot.model.path import (Arc, Line, evaluate_path, evaluate_tables,
                                                path_tables, plan_path, segment_slots)
-from toolkit.models.wheeled_robot.scenario import Obstacle, load_scenario
+from toolkit.models.wheeled_robot.model.scenario import Obstacle, load_scenario
 from toolkit.simulate import compile_step, simulate, simulate_python
 
 RHO_D = desired_clearance(100.0, 0.30, 2 * math.sqrt(2))
@@ -210,7 +210,7 @@ def test_one_fig1_fmu_serves_another_placement(tmp_path):
 
 
 def test_unrolled_and_looped_field_agree_bit_for_bit(monkeypatch):
-    from toolkit.models.wheeled_robot import force_field
+    from toolkit.models.wheeled_robot.model import force_field
 
     rows = np.random.default_rng(7).uniform(0.0, 1.0, (20, 3)) * [1, 1, 0.2] + [0, 0, 0.05]
     pose, table = ca.SX.sym("Z", 3), ca.SX.sym("obstacles", 60)
@@ -226,7 +226,7 @@ def test_unrolled_and_looped_field_agree_bit_for_bit(monkeypatch):
 
 
 def test_unrolled_and_looped_path_tables_agree_bit_for_bit(monkeypatch):
-    from toolkit.models.wheeled_robot import path as path_module
+    from toolkit.models.wheeled_robot.model import path as path_module
 
     e4 = load_scenario("E4")
     planned = plan_path(e4.start, e4.goal, [(o.x, o.y, o.radius) for o in e4.obstacles], RHO_D)

@@ -5,7 +5,7 @@ import math
 import pytest
 
 from toolkit.errors import ScenarioError
-from toolkit.models.wheeled_robot.scenario import SCENARIO_DIR, available, load_scenario
+from toolkit.models.wheeled_robot.model.scenario import SCENARIO_DIR, available, load_scenario
 
 
 def test_shipped_scenarios_cover_the_experiments():

@@ -5,8 +5,8 @@ import math
 import pytest
 
 from toolkit.errors import ScenarioError
-from toolkit.models.wheeled_robot import fig1
-from toolkit.models.wheeled_robot.scenario import SCENARIO_DIR, load_scenario
+from toolkit.models.wheeled_robot.control import fig1
+from toolkit.models.wheeled_robot.model.scenario import SCENARIO_DIR, load_scenario
 
 
 def _copy(tmp_path, source, old, new, name="goal.toml"):

@@ -12,7 +12,8 @@ from toolkit.blocks import Constant, Gain
 from toolkit.diagram import Diagram
 from toolkit.errors import ScenarioError
 from toolkit.fmi.description import system_from_diagram
-from toolkit.models.wheeled_robot import cosim, fig1
+from toolkit.models.wheeled_robot.control import cosim
+from toolkit.models.wheeled_robot.control import fig1
 from toolkit.result import SignalInfo
 from toolkit.simulate import simulate_python
 

@@ -7,8 +7,8 @@ import pytest
 
 from toolkit.cli import main
 from toolkit.commands.simulate import metrics_text, output_stem, parse_setting
-from toolkit.models.wheeled_robot.scenario import SCENARIO_DIR
-from toolkit.models.wheeled_robot import fig1
+from toolkit.models.wheeled_robot.model.scenario import SCENARIO_DIR
+from toolkit.models.wheeled_robot.control import fig1
 from toolkit.result import SimResult
 
 

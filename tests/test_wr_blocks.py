@@ -12,11 +12,11 @@ import pytest
 
 from toolkit.blocks.base import Context
 from toolkit.errors import DiagramError, ScenarioError
-from toolkit.models.wheeled_robot.blocks import (
+from toolkit.models.wheeled_robot.control.blocks import (
     ElmanCompensator, ForceReference, FuzzyGainScheduler, HybridForcePositionLaw,
     ReferenceGenerator, SelectionSwitch, TaskErrors, VirtualForceField, force_rate_scale)
-from toolkit.models.wheeled_robot.elman import layout_for
-from toolkit.models.wheeled_robot.kinematics import point_jacobian, pseudo_inverse
+from toolkit.models.wheeled_robot.control.elman import layout_for
+from toolkit.models.wheeled_robot.model.kinematics import point_jacobian, pseudo_inverse
 
 DT = 1e-3
 #: Controller inertia of the paper's eq. (11) with Table I values (spec §1.5 table).

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from toolkit.errors import ScenarioError
-from toolkit.models.wheeled_robot import body, fig1
-from toolkit.models.wheeled_robot.scenario import SCENARIO_DIR, load_scenario
+from toolkit.models.wheeled_robot.model import body
+from toolkit.models.wheeled_robot.control import fig1
+from toolkit.models.wheeled_robot.model.scenario import SCENARIO_DIR, load_scenario
 from toolkit.result import SignalInfo, SimResult
 
 

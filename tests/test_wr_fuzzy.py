@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from toolkit.errors import ModelError
-from toolkit.models.wheeled_robot import fuzzy
+from toolkit.models.wheeled_robot.control import fuzzy
 
 E_SYM, EC_SYM = ca.SX.sym("E"), ca.SX.sym("EC")
 MU = ca.Function("mu", [E_SYM], [fuzzy.memberships(E_SYM)])

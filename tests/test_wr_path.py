@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from toolkit.errors import ScenarioError
-from toolkit.models.wheeled_robot.force_field import desired_clearance
-from toolkit.models.wheeled_robot.path import (CAPACITY_STEP, Arc, Line, PlannedPath,
+from toolkit.models.wheeled_robot.model.force_field import desired_clearance
+from toolkit.models.wheeled_robot.model.path import (CAPACITY_STEP, Arc, Line, PlannedPath,
                                                evaluate_path, min_jerk, path_reference,
                                                plan_path, sample_path, segment_slots,
                                                table_rows)

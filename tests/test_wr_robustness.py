@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from toolkit.models.wheeled_robot import robustness as rb
-from toolkit.models.wheeled_robot.body import DEFAULT_BODY_RADIUS, clearances
+from toolkit.models.wheeled_robot.reproduction import robustness as rb
+from toolkit.models.wheeled_robot.model.body import DEFAULT_BODY_RADIUS, clearances
 from toolkit.report import Document
 from toolkit.result import SignalInfo, SimResult
 
@@ -202,9 +202,9 @@ set = { "r.value" = 2.0 }
 
 
 def test_the_hook_on_an_unperturbed_run_gives_the_reports_metrics(tmp_path):
-    from toolkit.models.wheeled_robot import fig1
-    from toolkit.models.wheeled_robot.reproduction import summarize   # what the report uses
-    from toolkit.models.wheeled_robot.body import summary
+    from toolkit.models.wheeled_robot.control import fig1
+    from toolkit.models.wheeled_robot.reproduction.reproduce import summarize   # what the report uses
+    from toolkit.models.wheeled_robot.model.body import summary
     from toolkit.sweep.run import SweepSettings, read_table, run_sweep
 
     pd = ", ".join(f'"{k}" = 0.0' for k in ("fuzzy_position.fuzzy_gain", "fuzzy_force.fuzzy_gain",

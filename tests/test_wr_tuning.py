@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from toolkit.models.wheeled_robot import fig1, tuning
+from toolkit.models.wheeled_robot.control import fig1
+from toolkit.models.wheeled_robot.reproduction import tuning
 from toolkit.report import FAIL, PASS, Check, Document
 from toolkit.sensitivity import Run, RunDerivatives, select_parameters
 

@@ -5,7 +5,7 @@ The generic commands hand these calls to the package (:class:`toolkit.packages.C
 * ``toolkit simulate SCENARIO --controller pd|fpd|enn-pd|enn-fpd`` (and ``toolkit simulate
   fig1 SCENARIO``): a scenario through the compiled Fig. 1 diagram; writes
   ``<out>/<scenario>_<controller>.npz`` and ``.csv``, prints the key metrics of spec §7.3
-  (:func:`toolkit.models.wheeled_robot.metrics.summarize`), streams into ``.rrd`` with ``--rerun``;
+  (:func:`toolkit.models.wheeled_robot.reproduction.metrics.summarize`), streams into ``.rrd`` with ``--rerun``;
 * ``toolkit cosim SCENARIO --controller ... [--fmi 2|3] [--controller-as compiled|fmu]``: the
   plant as an FMU closed around the controller, compared with the monolithic run
   (:func:`run_cosim`);
@@ -32,15 +32,15 @@ from toolkit.commands.simulate import (add_run_arguments, completed, output_stem
                                        overrides_from, publish_run, record_run)
 from toolkit.errors import ReportError, ScenarioError
 from toolkit.metrics import format_metric
-from toolkit.models.wheeled_robot import fig1
-from toolkit.models.wheeled_robot.body import SUMMARY_UNITS as BODY_UNITS
-from toolkit.models.wheeled_robot.body import body_clearance
-from toolkit.models.wheeled_robot.body import summary as body_summary
-from toolkit.models.wheeled_robot.metrics import summarize, summary_units
-from toolkit.models.wheeled_robot.rerun_layout import LAYOUT as ROBOT_LAYOUT
-from toolkit.models.wheeled_robot.plant import (DEFAULT_PARAMETER_SET, VARIANTS,
-                                                wheeled_robot_plant)
-from toolkit.models.wheeled_robot.scenario import available
+from toolkit.models.wheeled_robot.control import fig1
+from toolkit.models.wheeled_robot.model.body import SUMMARY_UNITS as BODY_UNITS
+from toolkit.models.wheeled_robot.model.body import body_clearance
+from toolkit.models.wheeled_robot.model.body import summary as body_summary
+from toolkit.models.wheeled_robot.reproduction.metrics import summarize, summary_units
+from toolkit.models.wheeled_robot.reproduction.rerun_layout import LAYOUT as ROBOT_LAYOUT
+from toolkit.models.wheeled_robot.model.plant import (DEFAULT_PARAMETER_SET, VARIANTS,
+                                                      wheeled_robot_plant)
+from toolkit.models.wheeled_robot.model.scenario import available
 from toolkit.paths import FileSet, build_dir, writable_dir
 from toolkit.result import SimResult
 from toolkit.simulate import step_count
@@ -199,7 +199,7 @@ def run_cosim(args: argparse.Namespace) -> int:
     with ``--rerun`` the co-simulation streams into ``<out>/<scenario>_<controller>_cosim.rrd``
     chunk by chunk. Returns the exit code."""
     from toolkit.commands.cosim import difference_table
-    from toolkit.models.wheeled_robot import cosim
+    from toolkit.models.wheeled_robot.control import cosim
 
     options = {k: getattr(args, k) if getattr(args, k, None) is not None else default
                for k, default in COSIM_DEFAULTS.items()}
@@ -346,7 +346,7 @@ def _export_fig1(args: argparse.Namespace):
 
 
 def _export_fig1_controller(args: argparse.Namespace):
-    from toolkit.models.wheeled_robot.cosim import controller_diagram
+    from toolkit.models.wheeled_robot.control.cosim import controller_diagram
 
     return controller_diagram(fig1.assemble(_export_option(args, "scenario"),
                                             _export_option(args, "controller")))
@@ -447,7 +447,7 @@ def run_report(args: argparse.Namespace) -> int:
     scenario under ``build/rerun/report``, and print the Tier A and Tier B summary. Tier B (the
     paper's claims) never changes the exit status; a failing Tier A check on the full
     durations does (1)."""
-    from toolkit.models.wheeled_robot import reproduction
+    from toolkit.models.wheeled_robot.reproduction import reproduce as reproduction
     from toolkit.report import FAIL, check_destination
 
     out = args.out if args.out is not None else DEFAULT_REPORT_OUT

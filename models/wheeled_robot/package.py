@@ -6,7 +6,7 @@ Registered exactly like a user's package::
     wheeled_robot = "toolkit.models.wheeled_robot.package:package"
 
 Its experiments are the scenario files of ``scenarios/`` in the robot's own format (read by
-:func:`~toolkit.models.wheeled_robot.scenario.load_scenario`); its diagrams take a scenario.
+:func:`~toolkit.models.wheeled_robot.model.scenario.load_scenario`); its diagrams take a scenario.
 Its own spellings of the generic commands (``toolkit simulate E4 --controller enn-fpd``,
 ``toolkit cosim E4 --controller enn-fpd``, ``toolkit report``,
 ``toolkit export-fmu fig1 --scenario E3``) and its ``build-plant`` command
@@ -28,36 +28,36 @@ DEFAULT_CONTROLLER = "enn_fpd"
 
 def wheeled_robot():
     """The plant, derived variant ((x, y) = axle midpoint), consistent parameter set."""
-    from toolkit.models.wheeled_robot.plant import wheeled_robot_plant
+    from toolkit.models.wheeled_robot.model.plant import wheeled_robot_plant
 
     return wheeled_robot_plant("derived")
 
 
 def wheeled_robot_paper():
     """The plant, paper variant ((x, y) = point P_d, eq. 11), consistent parameter set."""
-    from toolkit.models.wheeled_robot.plant import wheeled_robot_plant
+    from toolkit.models.wheeled_robot.model.plant import wheeled_robot_plant
 
     return wheeled_robot_plant("paper")
 
 
 def fig1(scenario=None):
     """Fig. 1: the closed loop of a scenario under the Elman-fuzzy hybrid controller."""
-    from toolkit.models.wheeled_robot.fig1 import build_diagram
+    from toolkit.models.wheeled_robot.control.fig1 import build_diagram
 
     return build_diagram(scenario or DEFAULT_SCENARIO, DEFAULT_CONTROLLER)
 
 
 def fig1_controller(scenario=None):
     """Fig. 1 without its plant: inputs Z and wheel_rates, output tau (for co-simulation)."""
-    from toolkit.models.wheeled_robot.cosim import controller_diagram
-    from toolkit.models.wheeled_robot.fig1 import assemble
+    from toolkit.models.wheeled_robot.control.cosim import controller_diagram
+    from toolkit.models.wheeled_robot.control.fig1 import assemble
 
     return controller_diagram(assemble(scenario or DEFAULT_SCENARIO, DEFAULT_CONTROLLER))
 
 
 def package() -> ModelPackage:
     """The wheeled robot as a model package."""
-    from toolkit.models.wheeled_robot.scenario import SCENARIO_DIR, load_scenario
+    from toolkit.models.wheeled_robot.model.scenario import SCENARIO_DIR, load_scenario
 
     return ModelPackage(
         "wheeled_robot",
@@ -96,13 +96,13 @@ class _Commands(Mapping):
 
 def run_metrics(result):
     """Per-run metrics of a Fig. 1 sweep run (:func:`.robustness.run_metrics`)."""
-    from toolkit.models.wheeled_robot.robustness import run_metrics as metrics
+    from toolkit.models.wheeled_robot.reproduction.robustness import run_metrics as metrics
 
     return metrics(result)
 
 
 def rerun_layout():
     """The robot's Rerun layout (map and Figs. 2–9 panels); imported when a recording is made."""
-    from toolkit.models.wheeled_robot.rerun_layout import LAYOUT
+    from toolkit.models.wheeled_robot.reproduction.rerun_layout import LAYOUT
 
     return LAYOUT

@@ -25,12 +25,12 @@ import numpy as np
 from toolkit.blocks.base import Block, Context
 from toolkit.errors import DiagramError, ModelError
 
+from ..model.force_field import desired_clearance, obstacle_rows, virtual_force
+from ..model.kinematics import point_jacobian, point_jacobian_dot, pseudo_inverse
+from ..model.path import (PlannedPath, evaluate_tables, min_jerk, path_tables, plan_path,
+                          table_rows, tables_reference)
 from . import fuzzy
 from .elman import distribution_matrix, layout_for
-from .force_field import desired_clearance, obstacle_rows, virtual_force
-from .kinematics import point_jacobian, point_jacobian_dot, pseudo_inverse
-from .path import (PlannedPath, evaluate_tables, min_jerk, path_tables, plan_path,
-                   table_rows, tables_reference)
 
 # Spec defaults (Appendix A) ----------------------------------------------------------------
 #: Robot geometry of Table I: wheel radius r, wheel distance l, task-point offset d [m].

@@ -69,15 +69,15 @@ from toolkit.parameters import key_line
 from toolkit.result import SimResult
 from toolkit.simulate import SX_ELEMENT_BYTES, memory_problem, simulate
 
+from ..model.body import avoidance_obstacles
+from ..model.path import sample_path, segment_slots
+from ..model.plant import VARIANTS, controller_model, wheeled_robot_plant
+from ..model.scenario import DEFAULT_OPTIONS, SELECTIONS, Scenario, load_scenario
 from .blocks import (FORCE_ERROR_SCALE, POSITION_ERROR_SCALE, POSITION_RATE_SCALE,
-                     ElmanCompensator, ForceReference, FuzzyGainScheduler,
-                     HybridForcePositionLaw, ReferenceGenerator, SelectionSwitch, TaskErrors,
-                     VirtualForceField, force_rate_scale)
-from .body import avoidance_obstacles
+                     ElmanCompensator, ForceReference, FuzzyGainScheduler, HybridForcePositionLaw,
+                     ReferenceGenerator, SelectionSwitch, TaskErrors, VirtualForceField,
+                     force_rate_scale)
 from .elman import OUTPUT_MODES, layout_for
-from .path import sample_path, segment_slots
-from .plant import VARIANTS, controller_model, wheeled_robot_plant
-from .scenario import DEFAULT_OPTIONS, SELECTIONS, Scenario, load_scenario
 
 #: The controller configurations of the paper's comparison (spec §7).
 CONTROLLERS = ("pd", "fpd", "enn_pd", "enn_fpd")

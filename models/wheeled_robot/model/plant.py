@@ -38,14 +38,14 @@ from toolkit.errors import ModelError
 from toolkit.model import FinalizedModel, Model
 from toolkit.names import did_you_mean
 from toolkit.parameters import read_toml
-from toolkit.models.wheeled_robot import kinematics
+from toolkit.models.wheeled_robot.model import kinematics
 
 #: Plant variants (spec §1.5), and the Model name each is built under.
 VARIANTS = ("derived", "paper")
 MODEL_NAMES = {"derived": "WheeledRobot", "paper": "WheeledRobotPaper"}
 
 #: Registered parameter sets, shipped as package data next to this module.
-PARAMS_DIR = Path(__file__).resolve().parent / "params"
+PARAMS_DIR = Path(__file__).resolve().parents[1] / "params"
 PARAMETER_SETS = {
     "consistent": PARAMS_DIR / "consistent.toml",
     "paper_tableI": PARAMS_DIR / "paper_tableI.toml",

@@ -10,10 +10,10 @@ import numpy as np
 from toolkit.metrics import format_metric
 from toolkit.report import FAIL, NOT_EVALUATED, PASS, TESTED, Check, status_of
 
-from . import fig1
-from .reproduction_runs import (BASELINE, CONTROLLER_LABELS, METHOD, OBSTACLE_SCENARIOS,
-                                REPEAT_SCENARIO, Reproduction, RunSpec)
-from .scenario import Scenario
+from ..control import fig1
+from ..model.scenario import Scenario
+from .runs import (BASELINE, CONTROLLER_LABELS, METHOD, OBSTACLE_SCENARIOS, REPEAT_SCENARIO,
+                   Reproduction, RunSpec)
 
 
 # ---------------------------------------------------------------------------------- Tier A
@@ -55,7 +55,7 @@ def _dynamics_checks() -> tuple[Check, Check]:
 
     from toolkit.errors import ToolkitWarning
 
-    from .plant import controller_model
+    from ..model.plant import controller_model
 
     a1_rows, a2_rows, a1_ok, a2_ok = [], [], True, True
     a1_values, a2_values = {}, {}
@@ -102,7 +102,7 @@ def _fuzzy_check() -> Check:
     """A6 on the scheduler's own SX functions: partition of unity, table interpolation."""
     import casadi as ca
 
-    from . import fuzzy
+    from ..control import fuzzy
 
     e, ec = ca.SX.sym("E"), ca.SX.sym("EC")
     mu = ca.Function("mu", [e], [fuzzy.memberships(e)])
@@ -141,7 +141,7 @@ def _fuzzy_check() -> Check:
 
 def _path_check(scenarios: Mapping[str, Scenario]) -> Check:
     """A9 on the planner's paths of the obstacle scenarios."""
-    from .path import Arc, plan_path
+    from ..model.path import Arc, plan_path
 
     rows, values, ok = [], {}, True
     for name in OBSTACLE_SCENARIOS:

@@ -8,12 +8,12 @@ from pathlib import Path
 from toolkit.result import SimResult
 from toolkit.viz import plots
 
-from . import figures as robot
-from .body import with_body_signals
-from .reproduction_checks import POSE_IAE, _num
-from .reproduction_runs import (BASELINE, CONTROLLER_LABELS, CONTROLLERS, METHOD,
-                                OBSTACLE_SCENARIOS, SCENARIOS, Reproduction, sweep_key)
-from .scenario import Scenario
+from ..model.body import with_body_signals
+from ..model.scenario import Scenario
+from . import plots as robot
+from .checks import POSE_IAE, _num
+from .runs import (BASELINE, CONTROLLER_LABELS, CONTROLLERS, METHOD, OBSTACLE_SCENARIOS, SCENARIOS,
+                   Reproduction, sweep_key)
 
 
 # ----------------------------------------------------------------------------------- figures

@@ -11,7 +11,7 @@ whether it reproduced and why not::
     metrics_document(rep)                 # what reports/metrics.json holds
     write_report("reports", rep)          # the whole folder, atomically
 
-Runs go through :func:`toolkit.models.wheeled_robot.fig1.run` (compiled once per scenario
+Runs go through :func:`toolkit.models.wheeled_robot.control.fig1.run` (compiled once per scenario
 structure, cached), so a report is deterministic: the same code gives the same numbers, and
 ``metrics.json`` is byte-identical between two runs.
 
@@ -32,36 +32,31 @@ from typing import Callable
 from toolkit.result import SimResult
 
 # Most names below are re-exported: `toolkit report` and the tests use them from here.
-from . import fig1
-from .body import SUMMARY_UNITS as BODY_SUMMARY_UNITS
-from .body import body_clearance
-from .body import summary as body_summary
+from ..control import fig1
+from ..model.body import SUMMARY_UNITS as BODY_SUMMARY_UNITS
+from ..model.body import body_clearance
+from ..model.body import summary as body_summary
+from ..model.scenario import DEFAULT_OPTIONS, load_scenario
+from .checks import (A5_STEPS, A5_TOLERANCE, A8_CLEARANCE_ERROR, A8_FINAL_ERROR, A8_SWITCHES,
+                     A8_TORQUE, BETTER, EIGENVALUE_TOLERANCE, FORCE_COMPONENTS, PLANAR_FORCE_IAE,
+                     PLANAR_IAE, POSE_IAE, SPEC_DYNAMICS_TABLE, UNDECIDED_COMPONENT, WORSE,
+                     ZERO_FORCE_ERROR, _force_overshoot_check, _num, _tested, overshoot_outcome,
+                     tier_a_checks, tier_b_checks)
+from .figures import (FigureFile, extra_figures, paper_figures, sweep_figures, sweep_table)
 from .metrics import summarize, summary_units
-from .reproduction_checks import (A5_STEPS, A5_TOLERANCE, A8_CLEARANCE_ERROR, A8_FINAL_ERROR,
-                                  A8_SWITCHES, A8_TORQUE, BETTER, EIGENVALUE_TOLERANCE,
-                                  FORCE_COMPONENTS, PLANAR_FORCE_IAE, PLANAR_IAE, POSE_IAE,
-                                  SPEC_DYNAMICS_TABLE, UNDECIDED_COMPONENT, WORSE,
-                                  ZERO_FORCE_ERROR, _force_overshoot_check, _num, _tested,
-                                  overshoot_outcome, tier_a_checks, tier_b_checks)
-from .reproduction_figures import (FigureFile, extra_figures, paper_figures, sweep_figures,
-                                   sweep_table)
-from .reproduction_prose import (ASSUMPTIONS, CLAIMS, NOT_REPRODUCED, PAPER_ERRORS,
-                                 PAPER_VALUE_OPTIONS, PARTLY, RC_SCENARIOS, REPRODUCED, UNDECIDED,
-                                 Assumption, Claim, _avoidance_qualification,
-                                 _selection_comparisons, _wheels_clear, assumption_rows,
-                                 claim_findings, claim_verdict)
-from .reproduction_runs import (BASELINE, BODY_CLEAR, CONTROLLER_LABELS, CONTROLLERS,
-                                LEARNING_RATE_SWEEP, METHOD, OBSTACLE_SCENARIOS, QUICK_SCALE,
-                                REPEAT_SCENARIO, SCENARIOS, Reproduction, RunSpec, Sweep,
-                                _identical, body_clear_plan, run_plan, scaled_duration, sweep_key)
-from .reproduction_write import (FIGURES_DIR, METRICS_CSV, METRICS_FORMAT, METRICS_JSON,
-                                 MODEL_DOCUMENT, REPORT_NAME, SCREENSHOT_NAME,
-                                 SCREENSHOT_SCENARIO, SCREENSHOT_SOURCE_NAME, TABLE_KEYS,
-                                 Recordings, WrittenReport, _verdict_rows, body_rows,
-                                 metrics_document, metrics_rows, recordings_dir,
-                                 screenshot_source, shown_recording, timings_file,
-                                 write_recordings, write_report, write_timings)
-from .scenario import DEFAULT_OPTIONS, load_scenario
+from .prose import (ASSUMPTIONS, CLAIMS, NOT_REPRODUCED, PAPER_ERRORS, PAPER_VALUE_OPTIONS, PARTLY,
+                    RC_SCENARIOS, REPRODUCED, UNDECIDED, Assumption, Claim,
+                    _avoidance_qualification, _selection_comparisons, _wheels_clear,
+                    assumption_rows, claim_findings, claim_verdict)
+from .runs import (BASELINE, BODY_CLEAR, CONTROLLER_LABELS, CONTROLLERS, LEARNING_RATE_SWEEP,
+                   METHOD, OBSTACLE_SCENARIOS, QUICK_SCALE, REPEAT_SCENARIO, SCENARIOS,
+                   Reproduction, RunSpec, Sweep, _identical, body_clear_plan, run_plan,
+                   scaled_duration, sweep_key)
+from .write import (FIGURES_DIR, METRICS_CSV, METRICS_FORMAT, METRICS_JSON, MODEL_DOCUMENT,
+                    REPORT_NAME, SCREENSHOT_NAME, SCREENSHOT_SCENARIO, SCREENSHOT_SOURCE_NAME,
+                    TABLE_KEYS, Recordings, WrittenReport, _verdict_rows, body_rows,
+                    metrics_document, metrics_rows, recordings_dir, screenshot_source,
+                    shown_recording, timings_file, write_recordings, write_report, write_timings)
 
 
 def reproduce(duration_scale: float = 1.0, *, progress: bool = True,

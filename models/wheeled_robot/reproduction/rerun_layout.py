@@ -3,7 +3,7 @@ and the time-series panels of Figs. 2–9 of the paper, then control and adaptat
 
 Declared by the package (``ModelPackage.rerun_layout``) and passed by every robot caller::
 
-    from toolkit.models.wheeled_robot.rerun_layout import LAYOUT
+    from toolkit.models.wheeled_robot.reproduction.rerun_layout import LAYOUT
     log_results({"PD": res_pd, "ENN+fuzzy": res_enn}, layout=LAYOUT)
 
 It reads the Fig. 1 signal contract: ``q`` (axle midpoint x, y, heading phi) places the robot,

@@ -33,10 +33,10 @@ import numpy as np
 
 from toolkit.result import SimResult
 
-from .blocks import DESIRED_NORMAL_FORCE
-from .body import DEFAULT_BODY_RADIUS, clearances, wheel_contact_points
+from ..control.blocks import DESIRED_NORMAL_FORCE
+from ..model.body import DEFAULT_BODY_RADIUS, clearances, wheel_contact_points
 
-SWEEP_DIR = Path(__file__).parent / "sweeps"
+SWEEP_DIR = Path(__file__).parents[1] / "sweeps"
 SCENARIOS = ("E3", "E4")
 BASELINE, METHOD = "pd", "enn_fpd"
 LABELS = {BASELINE: "PD", METHOD: "ENN+fuzzy"}
@@ -149,7 +149,7 @@ def run_monte_carlo(scenario: str, runs: int, out: Path, *, seed: int | None = N
     process, None on a LocalCluster with one worker per core."""
     from toolkit.sweep.run import SweepSettings, read_table, run_sweep
 
-    from .scenario import load_scenario
+    from ..model.scenario import load_scenario
 
     started = time.perf_counter()
     outcome = run_sweep(SweepSettings("wheeled_robot:fig1", scenario, sweep_file(scenario),

@@ -11,9 +11,9 @@ import numpy as np
 from toolkit.report import Check, ReportError
 from toolkit.result import SimResult
 
-from . import fig1
-from .body import BodyClearance
-from .scenario import Scenario, load_scenario
+from ..control import fig1
+from ..model.body import BodyClearance
+from ..model.scenario import Scenario, load_scenario
 
 
 #: The four controller configurations of the Fig. 1 diagram, and their display labels.

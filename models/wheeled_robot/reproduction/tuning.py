@@ -15,7 +15,7 @@ parameter sets, and the sources that build, compile, run and tune the Fig. 1 ste
 report's own modules), so a report run with nothing changed reads them back (about 2 s for the
 section instead of 3–6 min). :func:`evaluate` then runs E1–E4 with the tuned parameters of
 both and re-evaluates the Tier B checks
-(:func:`~toolkit.models.wheeled_robot.reproduction.tier_b_checks`);
+(:func:`~toolkit.models.wheeled_robot.reproduction.reproduce.tier_b_checks`);
 :func:`write_tuning_section` is the report's hook (full-duration reports only, see
 :data:`IN_REPORT`). Where the gradient is only a subgradient (the fuzzy min/max, the
 switches and saturations of the reference, force field and selection) the section lists it
@@ -40,16 +40,17 @@ from toolkit.paths import build_dir, write_if_changed
 from toolkit.report import FAIL, Check, Document
 from toolkit.tune import TuneSpec, load_spec, tune
 
-from . import fig1
-from .body import SUMMARY_UNITS as BODY_SUMMARY_UNITS
-from .body import summary as body_summary
+from ..control import fig1
+from ..model.body import SUMMARY_UNITS as BODY_SUMMARY_UNITS
+from ..model.body import summary as body_summary
+from ..model.scenario import SCENARIO_DIR, load_scenario
+from .checks import tier_b_checks
 from .metrics import summarize, summary_units
-from .reproduction import (BASELINE, CONTROLLER_LABELS, LEARNING_RATE_SWEEP, METHOD,
-                           Reproduction, RunSpec, scaled_duration, tier_b_checks)
-from .scenario import SCENARIO_DIR, load_scenario
+from .runs import (BASELINE, CONTROLLER_LABELS, LEARNING_RATE_SWEEP, METHOD, Reproduction, RunSpec,
+                   scaled_duration)
 
 #: The tuning specs, one per configuration of the comparison.
-SPEC_DIR = Path(__file__).with_name("tuning")
+SPEC_DIR = Path(__file__).parents[1] / "tuning"
 SPECS = {METHOD: SPEC_DIR / "enn_fpd.toml", BASELINE: SPEC_DIR / "pd.toml"}
 #: Scenarios the Tier B checks read (E2 is evaluated with the tuned values, not tuned on).
 EVALUATED = ("E1", "E2", "E3", "E4")
@@ -57,9 +58,10 @@ CACHE_FORMAT = "toolkit.WheeledRobotTuning/1"
 #: Sources whose change invalidates the cached tunings: what builds, compiles, runs and tunes
 #: the Fig. 1 step (not the report's own modules, so editing the report's text keeps the
 #: cache; bump :data:`CACHE_FORMAT` when :func:`run_tuning` changes what it stores).
-_MODEL_SOURCES = ("blocks.py", "body.py", "elman.py", "fig1.py", "force_field.py", "fuzzy.py",
-                  "kinematics.py", "metrics.py", "path.py", "plant.py", "scenario.py",
-                  "signals.py")
+_MODEL_SOURCES = ("control/blocks.py", "model/body.py", "control/elman.py", "control/fig1.py",
+                  "model/force_field.py", "control/fuzzy.py", "model/kinematics.py",
+                  "reproduction/metrics.py", "model/path.py", "model/plant.py",
+                  "model/scenario.py", "model/signals.py")
 _TOOLKIT_SOURCES = ("sensitivity.py", "tune.py", "simulate.py", "codegen.py", "diagram.py",
                     "diagram_calls.py", "layout.py", "metrics.py", "model.py", "parameters.py")
 
@@ -127,7 +129,7 @@ def cache_key(spec: TuneSpec) -> str:
     h = hashlib.sha256(CACHE_FORMAT.encode())
     h.update(spec.text.encode())
     h.update(repr((spec.duration, spec.experiments)).encode())
-    package = Path(__file__).parent
+    package = Path(__file__).parents[1]
     files = [package / name for name in _MODEL_SOURCES] + sorted(SCENARIO_DIR.glob("*.toml"))
     files += sorted((package / "params").glob("*.toml"))
     base = Path(toolkit.__file__).parent

@@ -15,24 +15,22 @@ from toolkit.metrics import format_metric, metrics_table
 from toolkit.paths import build_dir
 from toolkit.report import Document, ReportFolder, tally_text, write_csv, write_json
 
-from . import fig1
-from .body import PART_LABELS as BODY_PART_LABELS
-from .body import PARTS as BODY_PARTS
-from .reproduction_checks import (A8_CLEARANCE_ERROR, A8_FINAL_ERROR, A8_SWITCHES, A8_TORQUE,
-                                  BETTER, POSE_IAE, UNDECIDED_COMPONENT, WORSE, ZERO_FORCE_ERROR,
-                                  _Metrics, _num)
-from .reproduction_figures import (FigureFile, extra_figures, paper_figures, sweep_figures,
-                                   sweep_table)
-from .reproduction_prose import (ASSUMPTIONS, CLAIMS, PAPER_ERRORS, PAPER_VALUE_OPTIONS,
-                                 assumption_rows, _avoidance_qualification, claim_findings,
-                                 claim_verdict, _force_y_error_is_zero, _option_text)
-from .reproduction_runs import (BASELINE, BODY_CLEAR, CONTROLLER_LABELS, CONTROLLERS, METHOD,
-                                OBSTACLE_SCENARIOS, SCENARIOS, Reproduction, RunSpec,
-                                scaled_duration)
-from .scenario import DEFAULT_OPTIONS
+from ..control import fig1
+from ..model.body import PART_LABELS as BODY_PART_LABELS
+from ..model.body import PARTS as BODY_PARTS
+from ..model.scenario import DEFAULT_OPTIONS
+from .checks import (A8_CLEARANCE_ERROR, A8_FINAL_ERROR, A8_SWITCHES, A8_TORQUE, BETTER, POSE_IAE,
+                     UNDECIDED_COMPONENT, WORSE, ZERO_FORCE_ERROR, _Metrics, _num)
+from .figures import FigureFile, extra_figures, paper_figures, sweep_figures, sweep_table
+from .prose import (ASSUMPTIONS, CLAIMS, PAPER_ERRORS, PAPER_VALUE_OPTIONS, assumption_rows,
+                    _avoidance_qualification, claim_findings, claim_verdict,
+                    _force_y_error_is_zero, _option_text)
+from .runs import (BASELINE, BODY_CLEAR, CONTROLLER_LABELS, CONTROLLERS, METHOD,
+                   OBSTACLE_SCENARIOS, SCENARIOS, Reproduction, RunSpec, scaled_duration)
+from .tuning import write_tuning_section
 
-#: The model document the report cites as "spec §N" (beside this module, shipped with it).
-MODEL_DOCUMENT = Path(__file__).with_name("MODEL.md")
+#: The model document the report cites as "spec §N" (at the package's top, shipped with it).
+MODEL_DOCUMENT = Path(__file__).parents[1] / "MODEL.md"
 
 #: Where the report, its figures and tables go (relative to the report folder).
 REPORT_NAME = "paper-reproduction.md"
@@ -614,7 +612,6 @@ def write_report(out: Path | str, rep: Reproduction, *, rerun: bool = True,
                 doc.figure(fig.image, fig.caption, extra=fig.extra)
         _write_body(doc, rep)
         _write_sweep(doc, rep, sweep)
-        from .tuning import write_tuning_section   # imported here: tuning imports this module
         tuning = write_tuning_section(doc, rep, notify=say)
         if tuning is not None:
             notes["tuning"] = "read from the cache" if tuning.cached else "computed"
