@@ -13,12 +13,13 @@ from fmpy import read_model_description, simulate_fmu
 from fmpy.validation import validate_fmu
 
 from toolkit.cli import main
-from toolkit.errors import ExperimentError, ToolkitWarning
+from toolkit.errors import ExperimentError, ModelError, ToolkitWarning
 from toolkit.experiment import InputTable
 from toolkit.fmi.export import build_fmu
+from toolkit.models.cart_pole import control as cart_pole_control
 from toolkit.models.cart_pole.control import (DESIGN_LIMITS, FORCE_LIMIT, POLE_BAND,
-                                              balance_diagram, balance_metrics, care,
-                                              linearization, lqr_gain)
+                                              balance_diagram, balance_metrics, linearization,
+                                              lqr_gain)
 from toolkit.models.cart_pole.plant import (PARAMETERS, build_model, cart_pole_plant,
                                             textbook_accelerations)
 from toolkit.open_loop import simulate_model
@@ -63,18 +64,23 @@ def test_energy_is_conserved_without_friction_and_force():
     assert np.ptp(res["theta"]) > 1.0   # it really swung
 
 
-def test_the_lqr_gain_solves_the_riccati_equation_and_stabilises():
+def test_the_lqr_gain_stabilises_the_upright_pole():
     plant = cart_pole_plant()
     a, b = linearization(plant)
     assert a.shape == (4, 4) and b.shape == (4, 1)
-    q, r = np.diag([4.0, 100.0, 1.0, 1.0]), np.array([[1.0 / 400]])
-    p = care(a, b, q, r)
-    residual = a.T @ p + p @ a - p @ b @ np.linalg.solve(r, b.T) @ p + q
-    assert np.max(np.abs(residual)) < 1e-8 * np.max(np.abs(p))
     k = lqr_gain(plant)
-    assert np.max(np.abs(k - np.linalg.solve(r, b.T @ p))) < 1e-9 * np.max(np.abs(k))
     assert np.all(np.linalg.eigvals(a - b @ k).real < 0)
     assert np.any(np.linalg.eigvals(a).real > 0)   # the upright pole is unstable open loop
+
+
+def test_an_lqr_design_without_a_stabilising_solution_is_refused(monkeypatch):
+    plant = cart_pole_plant()
+    a, b = linearization(plant)
+    # the force moves nothing: the unstable upright pole cannot be stabilised
+    monkeypatch.setattr(cart_pole_control, "linearization", lambda model: (a, 0.0 * b))
+    with pytest.raises(ModelError, match=r"model 'CartPole': the LQR Riccati equation has no "
+                                         r"stabilising solution"):
+        lqr_gain(plant)
 
 
 @pytest.mark.parametrize("name", ["initial_tilt", "force_disturbance", "heavy_pole"])

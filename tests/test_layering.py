@@ -271,11 +271,10 @@ def test_module_level_imports_of_models_form_no_cycle(model_edges):
     assert not cycles, "\n".join(map(_describe, cycles))
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "known cycles through deferred imports in models/: wheeled_robot reproduction -> "
-    "reproduction_write -> tuning -> reproduction, cart_pole package <-> report, drivetrain "
-    "package <-> report (issue 19 item 5 breaks them; remove this mark then)"))
 def test_deferred_imports_of_models_close_no_cycle_either(model_edges):
+    """As for toolkit/: a cycle through a function-level import (a report importing its
+    package to get the package object, say) is broken by passing the object or moving the
+    shared code down."""
     cycles = find_cycles(model_edges)
     assert not cycles, "\n".join(map(_describe, cycles))
 

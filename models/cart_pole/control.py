@@ -3,10 +3,10 @@
 The gain comes from the plant itself: the model is linearized at the upright equilibrium by
 :func:`toolkit.linearize.linearize` (CasADi's exact Jacobians), and K minimises ∫ xᵀQx + RF² dt
 with Q and R from Bryson's rule — each state and the force weighted by one over the square of
-the excursion the design allows (:data:`DESIGN_LIMITS`). The Riccati equation is solved in
-numpy from the stable invariant subspace of the Hamiltonian matrix (:func:`care`): building the
-diagram imports no python-control (over a second of imports); the tests check the gain against
-python-control's ``control.lqr`` to 1e-9.
+the excursion the design allows (:data:`DESIGN_LIMITS`). SciPy's
+``scipy.linalg.solve_continuous_are`` solves the Riccati equation (SciPy comes with the
+toolkit's ``control`` extra; it loads in a fraction of python-control's import time); the tests
+check the gain against python-control's ``control.lqr`` to 1e-9.
 
 The diagram ``CartPoleBalance``::
 
@@ -19,15 +19,19 @@ The diagram ``CartPoleBalance``::
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
+from toolkit import Diagram, FinalizedModel, linearize
 from toolkit.blocks import Constant, Gain, PlantBlock, PortSpec, Saturation, Sum
-from toolkit.diagram import Diagram
 from toolkit.errors import ExperimentError, ModelError
-from toolkit.experiment import Experiment
-from toolkit.model import FinalizedModel
 from toolkit.open_loop import input_source
-from toolkit.models.cart_pole.plant import STATES, cart_pole_plant
+
+from .plant import STATES, cart_pole_plant
+
+if TYPE_CHECKING:
+    from toolkit.experiment import Experiment
 
 #: Bryson's rule: the excursion of each state [m, rad, m/s, rad/s] and of the force [N] the
 #: design accepts; the weights are their inverse squares.
@@ -41,39 +45,30 @@ SAMPLE_TIME = 1e-3
 
 def linearization(model: FinalizedModel) -> tuple[np.ndarray, np.ndarray]:
     """(A, B) of ẋ = A x + B F at the upright equilibrium (x = 0, inputs 0) of ``model``."""
-    from toolkit.linearize import linearize
-
     lin = linearize(model, np.zeros(model.nx), np.zeros(model.nu))
     return lin.A, lin.B[:, [lin.inputs.index("F")]]
 
 
-def care(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """The stabilising solution P of AᵀP + PA − PBR⁻¹BᵀP + Q = 0.
-
-    P = X₂X₁⁻¹ from the eigenvectors [X₁; X₂] of the Hamiltonian [[A, −BR⁻¹Bᵀ], [−Q, −Aᵀ]]
-    whose eigenvalues have negative real parts. Raises :class:`ModelError` when (A, B) is not
-    stabilisable (no n stable eigenvalues).
-    """
-    n = a.shape[0]
-    h = np.block([[a, -b @ np.linalg.solve(r, b.T)], [-q, -a.T]])
-    w, v = np.linalg.eig(h)
-    stable = v[:, w.real < 0]
-    if stable.shape[1] != n:
-        raise ModelError(f"the Riccati equation has no stabilising solution: {stable.shape[1]} "
-                         f"stable Hamiltonian eigenvalues for {n} states")
-    p = np.real(stable[n:] @ np.linalg.inv(stable[:n]))
-    return 0.5 * (p + p.T)
-
-
 def lqr_gain(model: FinalizedModel | None = None) -> np.ndarray:
     """The 1×4 LQR gain K [N/m, N/rad, N.s/m, N.s/rad] of F = −K x for ``model`` (default:
-    the nominal plant), weights from :data:`DESIGN_LIMITS`: K = R⁻¹BᵀP with P from
-    :func:`care`."""
+    the nominal plant), weights from :data:`DESIGN_LIMITS`: K = R⁻¹BᵀP with P the stabilising
+    solution of AᵀP + PA − PBR⁻¹BᵀP + Q = 0. Raises :class:`ModelError` when there is none
+    ((A, B) not stabilisable)."""
+    try:
+        from scipy.linalg import solve_continuous_are
+    except ImportError:
+        raise ModelError("the cart–pole's LQR design needs SciPy: pip install "
+                         "'toolkit[control]'") from None
     model = model or cart_pole_plant()
     a, b = linearization(model)
     q = np.diag([1.0 / DESIGN_LIMITS[name] ** 2 for name, _, _ in STATES])
     r = np.array([[1.0 / DESIGN_LIMITS["F"] ** 2]])
-    return np.linalg.solve(r, b.T @ care(a, b, q, r))
+    try:
+        p = solve_continuous_are(a, b, q, r)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise ModelError(f"model {model.name!r}: the LQR Riccati equation has no stabilising "
+                         f"solution ({exc}); check that F can move every state") from None
+    return np.linalg.solve(r, b.T @ p)
 
 
 #: The balance loop's recorded signals (the outputs of its FMU): name -> block output.
@@ -134,5 +129,5 @@ def balance_metrics(result) -> dict[str, float]:
             "pole_band": POLE_BAND}
 
 
-__all__ = ["DESIGN_LIMITS", "FORCE_LIMIT", "POLE_BAND", "linearization", "care", "lqr_gain",
+__all__ = ["DESIGN_LIMITS", "FORCE_LIMIT", "POLE_BAND", "linearization", "lqr_gain",
            "balance_diagram", "balance_metrics"]

@@ -18,30 +18,30 @@ EXPERIMENTS = Path(__file__).resolve().parent / "experiments"
 
 def cart_pole():
     """The cart–pole plant, finalized, with the default parameters (m_pole = 0.1 kg)."""
-    from toolkit.models.cart_pole.plant import cart_pole_plant
+    from .plant import cart_pole_plant
 
     return cart_pole_plant()
 
 
 def balance(experiment=None):
     """The cart–pole balanced by LQR state feedback, set up by an experiment."""
-    from toolkit.models.cart_pole.control import balance_diagram
+    from .control import balance_diagram
 
     return balance_diagram(experiment)
 
 
 def metrics(result) -> dict[str, float]:
     """Peak |θ| [rad], peak |x| [m], peak |F| [N] and final |θ| [rad] of a balance run."""
-    from toolkit.models.cart_pole.control import balance_metrics
+    from .control import balance_metrics
 
     return balance_metrics(result)
 
 
 def report(out_dir, **options):
     """Write the cart–pole report into the folder ``out_dir``; returns the files written."""
-    from toolkit.models.cart_pole.report import write_report
+    from .report import write_report
 
-    return write_report(out_dir, **options)
+    return write_report(package(), out_dir, **options)
 
 
 def package() -> ModelPackage:

@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import casadi as ca
 
+from toolkit import FinalizedModel, Model
 from toolkit.mechanics import EquationsOfMotion, lagrange_equations
-from toolkit.model import FinalizedModel, Model
 
 #: name, default value, unit, lower bound, description
 PARAMETERS = (

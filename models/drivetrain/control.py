@@ -25,9 +25,10 @@ from toolkit.blocks import Gain, Integrator, PlantBlock, PortSpec, Saturation, S
 from toolkit.diagram import Diagram
 from toolkit.errors import ExperimentError
 from toolkit.experiment import Experiment
-from toolkit.models.drivetrain.plant import drivetrain_plant
 from toolkit.open_loop import input_source
 from toolkit.result import SimResult
+
+from .plant import drivetrain_plant
 
 #: The load speed the reference steps to [rad/s] (motor: 200 rad/s, 1,910 rpm) and when [s].
 SPEED_REFERENCE = 20.0

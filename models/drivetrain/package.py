@@ -20,32 +20,32 @@ SWEEP = HERE / "sweeps" / "load_variation.toml"
 
 def drivetrain():
     """The drivetrain plant, compiled from its acausal components (cached per process)."""
-    from toolkit.models.drivetrain.plant import drivetrain_plant
+    from .plant import drivetrain_plant
     return drivetrain_plant()
 
 
 def speed_loop(experiment=None):
     """The PI speed loop around the drivetrain, set up by an experiment."""
-    from toolkit.models.drivetrain.control import speed_loop as build
+    from .control import speed_loop as build
     return build(experiment)
 
 
 def metrics(result) -> dict[str, float]:
     """Overshoot, settling, ISE, load-step drop and recovery, peak current and torsion."""
-    from toolkit.models.drivetrain.control import speed_metrics
+    from .control import speed_metrics
     return speed_metrics(result)
 
 
 def rerun_layout():
     """The Rerun layout of a speed-loop run."""
-    from toolkit.models.drivetrain.report import rerun_layout as layout
+    from .report import rerun_layout as layout
     return layout()
 
 
 def report(out_dir, **options):
     """Write the drivetrain report into the folder ``out_dir``; returns the files written."""
-    from toolkit.models.drivetrain.report import write_report
-    return write_report(out_dir, **options)
+    from .report import write_report
+    return write_report(package(), out_dir, **options)
 
 
 def package() -> ModelPackage:
