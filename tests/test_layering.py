@@ -279,6 +279,75 @@ def test_deferred_imports_of_models_close_no_cycle_either(model_edges):
     assert not cycles, "\n".join(map(_describe, cycles))
 
 
+#: What a model package may not import from the engine: the command line (a package takes part
+#: in commands through its hooks; the CLI resolves names, libraries take objects).
+CLI_MODULES = ("toolkit.cli", "toolkit.commands")
+#: The robot's sub-packages from the bottom up: each imports only those before it.
+ROBOT = "toolkit.models.wheeled_robot"
+ROBOT_LAYERS = ("model", "control", "reproduction")
+#: Imports of the CLI by a model package that are known and due to go (issue 19 item 2: the
+#: robot's commands need no CLI internals). The list only shrinks.
+KNOWN_CLI_IMPORTS = {(f"{ROBOT}.commands", f"toolkit.commands.{m}")
+                     for m in ("build", "simulate", "cosim", "export_fmu")}
+
+
+def _package_of(module: str) -> str:
+    """The model package a ``toolkit.models.*`` module belongs to (``toolkit.models.cart_pole``)."""
+    return ".".join(module.split(".")[:3])
+
+
+def model_import_problems(edges: list[Edge]) -> list[str]:
+    """Imports of models/ that break its layering: a model package importing the CLI
+    (:data:`CLI_MODULES`) or another model package, and a sub-package of the robot importing
+    one above it in :data:`ROBOT_LAYERS`."""
+    problems = []
+    for e in edges:
+        if not _is_model_package(e.src) or e.src == "toolkit.models":
+            continue
+        where = f"{e.src} -> {e.dst} at {e.where}"
+        if any(e.dst == m or e.dst.startswith(m + ".") for m in CLI_MODULES):
+            problems.append(f"{where}: a model package uses the toolkit's library, not its "
+                            "command line")
+        elif _is_model_package(e.dst) and e.dst != "toolkit.models" \
+                and _package_of(e.dst) != _package_of(e.src):
+            problems.append(f"{where}: a model package imports no other model package")
+        elif e.src.startswith(ROBOT + ".") and e.dst.startswith(ROBOT + "."):
+            src, dst = (m[len(ROBOT) + 1:].split(".")[0] for m in (e.src, e.dst))
+            if src in ROBOT_LAYERS and dst in ROBOT_LAYERS \
+                    and ROBOT_LAYERS.index(dst) > ROBOT_LAYERS.index(src):
+                problems.append(f"{where}: the robot's {src}/ imports nothing of {dst}/ "
+                                f"(layers: {' < '.join(ROBOT_LAYERS)})")
+    return problems
+
+
+def test_the_layering_rules_of_models_find_each_kind_of_stray_import():
+    edges = [Edge(f"{ROBOT}.model.plant", f"{ROBOT}.control.fig1", "p.py:1", True),
+             Edge(f"{ROBOT}.control.fig1", f"{ROBOT}.model.plant", "f.py:1", False),
+             Edge("toolkit.models.cart_pole.report", "toolkit.commands.simulate", "r.py:2",
+                  False),
+             Edge("toolkit.models.cart_pole.control", "toolkit.models.drivetrain.plant",
+                  "c.py:3", False),
+             Edge("toolkit.models.cart_pole.report", "toolkit.models.cart_pole.plant",
+                  "r.py:4", False),
+             Edge("toolkit.models.cart_pole.plant", "toolkit.model", "p.py:5", False)]
+    problems = model_import_problems(edges)
+    assert len(problems) == 3, problems
+    assert "model/ imports nothing of control/" in problems[0]
+    assert "toolkit.commands.simulate at r.py:2: a model package uses" in problems[1]
+    assert "imports no other model package" in problems[2]
+
+
+def test_model_packages_import_the_toolkit_library_their_own_modules_and_below(all_edges):
+    """models/ imports the toolkit's library, never its command line (``toolkit.cli``,
+    ``toolkit.commands``), no model package imports another, and the robot's sub-packages stand
+    in the order model < control < reproduction (the package's top, ``package`` and
+    ``commands``, may use all three)."""
+    known = {f"{a} -> {b} at" for a, b in KNOWN_CLI_IMPORTS}
+    problems = [p for p in model_import_problems(all_edges)
+                if not any(p.startswith(k) for k in known)]
+    assert not problems, "\n".join(problems)
+
+
 def library_imports(roots: dict[str, Path]) -> dict[str, set[str]]:
     """``{module: top-level names of the libraries it imports when it loads}`` (stdlib included,
     toolkit excluded) of every module under the ``{package: folder}`` map."""
