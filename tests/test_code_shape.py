@@ -19,7 +19,7 @@ from toolkit.codegen import DEFAULT_OPT_FLAGS, LOOP_OPT_FLAGS, default_opt_flags
 from toolkit.diagram import Diagram
 from toolkit.errors import DiagramError
 from toolkit.models.wheeled_robot.control import fig1
-from toolkit.models.wheeled_robot.control.blocks import ElmanCompensator
+from toolkit.models.wheeled_robot.control.blocks import ElmanCompensator, ElmanSettings
 from toolkit.simulate import simulate, simulate_python
 
 
@@ -32,10 +32,11 @@ def _fig1(monkeypatch, n_hidden, shape):
 
 def test_auto_shape_inlines_small_networks_and_calls_larger_ones():
     assert ElmanCompensator("enn").code_shape == "inline"          # the spec's 8 neurons
-    assert ElmanCompensator("enn", n_hidden=9).code_shape == "called"
-    assert ElmanCompensator("enn", n_hidden=400, code_shape="inline").code_shape == "inline"
+    assert ElmanCompensator("enn", ElmanSettings(n_hidden=9)).code_shape == "called"
+    big = ElmanSettings(n_hidden=400, code_shape="inline")
+    assert ElmanCompensator("enn", big).code_shape == "inline"
     with pytest.raises(DiagramError, match="code_shape = 'loops' is not one of"):
-        ElmanCompensator("enn", code_shape="loops")
+        ElmanCompensator("enn", ElmanSettings(code_shape="loops"))
 
 
 def test_default_fig1_step_is_still_one_sx_function():
@@ -74,13 +75,14 @@ def test_called_step_c_grows_linearly_not_quadratically(monkeypatch, tmp_path):
     for n in (8, 32):
         _, flat = _fig1(monkeypatch, n, "called")
         sizes[n] = generate_c([flat.step], f"called{n}", tmp_path).c_file.stat().st_size
-    weights = {n: ElmanCompensator("e", n_hidden=n).layout.n_weights for n in (8, 32)}
+    weights = {n: ElmanCompensator("e", ElmanSettings(n_hidden=n)).layout.n_weights
+               for n in (8, 32)}
     assert weights[32] / weights[8] > 9
     assert sizes[32] / sizes[8] < 1.1
     # the inlined SX network alone, one block at 8 and at 16 neurons
     inlined = {}
     for n in (8, 16):
-        block = ElmanCompensator("e", n_hidden=n, code_shape="inline")
+        block = ElmanCompensator("e", ElmanSettings(n_hidden=n, code_shape="inline"))
         e = block.symbolic(1e-3)
         f = ca.Function("enn", e.local_symbols(), [*e.outputs.values(), *e.updates.values()])
         inlined[n] = generate_c([f], f"inline{n}", tmp_path).c_file.stat().st_size

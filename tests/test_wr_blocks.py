@@ -13,8 +13,9 @@ import pytest
 from toolkit.blocks.base import Context
 from toolkit.errors import DiagramError, ScenarioError
 from toolkit.models.wheeled_robot.control.blocks import (
-    ElmanCompensator, ForceReference, FuzzyGainScheduler, HybridForcePositionLaw,
-    ReferenceGenerator, SelectionSwitch, TaskErrors, VirtualForceField, force_rate_scale)
+    ElmanCompensator, ElmanSettings, ForceReference, FuzzyGainScheduler,
+    HybridForcePositionLaw, ReferenceGenerator, SelectionSwitch, TaskErrors, VirtualForceField,
+    force_rate_scale)
 from toolkit.models.wheeled_robot.control.elman import layout_for
 from toolkit.models.wheeled_robot.model.kinematics import point_jacobian, pseudo_inverse
 
@@ -281,7 +282,7 @@ def test_fuzzy_scheduler_block_by_hand_and_switched_off():
 
 # ------------------------------------------------------------------------------------ ENN
 def test_elman_block_starts_at_zero_and_learns_the_output_layer_first():
-    block = ElmanCompensator("enn", seed=0)
+    block = ElmanCompensator("enn", ElmanSettings(seed=0))
     ev = Evaluated(block)
     layout = block.layout
     w0 = block.discrete_states["w"].initial
@@ -304,14 +305,16 @@ def test_elman_block_starts_at_zero_and_learns_the_output_layer_first():
     np.testing.assert_array_equal(frozen["w"], w0)
     np.testing.assert_allclose(frozen["c"], h, rtol=1e-14)
     # Seeds: the same seed gives the same start, another seed another.
-    np.testing.assert_array_equal(ElmanCompensator("a", seed=0).discrete_states["w"].initial, w0)
-    assert not np.array_equal(ElmanCompensator("b", seed=1).discrete_states["w"].initial, w0)
+    for seed, same in ((0, True), (1, False)):
+        start = ElmanCompensator(f"s{seed}", ElmanSettings(seed=seed)).discrete_states["w"]
+        assert np.array_equal(start.initial, w0) == same
 
 
 @pytest.mark.parametrize("enn_out", ["per_axis", "broadcast"])
 def test_elman_block_output_filter_and_physical_scaling(enn_out):
-    block = ElmanCompensator("enn", enn_out=enn_out, error_units=("N", "N", "rad"),
-                             rate_units=("N/s", "N/s", "rad/s"), rate_scale=force_rate_scale())
+    block = ElmanCompensator("enn", ElmanSettings(
+        enn_out=enn_out, error_units=("N", "N", "rad"), rate_units=("N/s", "N/s", "rad/s"),
+        rate_scale=force_rate_scale()))
     layout = layout_for(enn_out)
     assert block.discrete_states["w"].width == layout.n_weights
     rng = np.random.default_rng(21)
@@ -456,9 +459,9 @@ def test_block_option_errors_name_the_block_and_the_option():
                        match=r"block 'law': unknown geometry entries \['wheelbase'\]"):
         HybridForcePositionLaw("law", D_HAT, geometry={"wheelbase": 0.5})
     with pytest.raises(DiagramError, match="block 'enn': enn_out = 'all' is not one of"):
-        ElmanCompensator("enn", enn_out="all")
+        ElmanCompensator("enn", ElmanSettings(enn_out="all"))
     with pytest.raises(DiagramError, match="block 'enn': need phi_max > 0"):
-        ElmanCompensator("enn", phi_max=0.0)
+        ElmanCompensator("enn", ElmanSettings(phi_max=0.0))
     with pytest.raises(DiagramError, match="block 'fuzzy': error_scale must be 3 positive finite"):
         FuzzyGainScheduler("fuzzy", error_scale=(2, 0, 1))
     with pytest.raises(DiagramError, match="block 'fset': kind = 'ramp' is not one of"):

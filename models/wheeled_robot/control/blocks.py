@@ -18,6 +18,7 @@ Typical wiring (one sample, in dependency order)::
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -504,6 +505,32 @@ class FuzzyGainScheduler(Block):
 
 
 # ------------------------------------------------------------------------------------ ENN
+@dataclass(frozen=True)
+class ElmanSettings:
+    """How an :class:`ElmanCompensator` is built (§4): the defaults are the position branch's.
+
+    ``enn_out`` "per_axis" (B = I₃, 147 weights) or "broadcast" (B = [1,1,1]ᵀ, 129);
+    ``n_hidden`` neurons; ``seed`` of the U(−0.1, 0.1) start weights; ``learning_rate`` η [1];
+    ``phi_max`` the output bound Φ_max [1]; ``filter_time`` τ_Φ [s] of the output filter;
+    ``error_scale`` e_s and ``rate_scale`` ė_s, the normalisation of the three error and
+    error-rate components, in ``error_units`` and ``rate_units``; ``enable`` 1 on, 0 off;
+    ``code_shape`` "auto", "inline" or "called" (see :class:`ElmanCompensator`).
+    """
+
+    enn_out: str = "per_axis"
+    n_hidden: int = 8
+    seed: int = 0
+    learning_rate: float = 0.002
+    phi_max: float = 0.3
+    filter_time: float = 0.1
+    error_scale: tuple[float, float, float] = POSITION_ERROR_SCALE
+    rate_scale: tuple[float, float, float] = POSITION_RATE_SCALE
+    enable: float = 1.0
+    error_units: tuple[str, str, str] = _POSE_UNITS
+    rate_units: tuple[str, str, str] = _POSE_RATE_UNITS
+    code_shape: str = "auto"
+
+
 class ElmanCompensator(Block):
     """Elman network compensator with online learning (§4), output Φ in physical units.
 
@@ -511,10 +538,11 @@ class ElmanCompensator(Block):
     with α = T_s/(τ_Φ + T_s); output enable·diag(e_s)·B·Φ_k. Update: w += learn·enable·
     (η/Φ_max)(∂Φ_raw/∂w)ᵀ Bᵀ(e⊘e_s); c ← h; Φ_f ← Φ_k.
 
-    Options: ``enn_out`` "per_axis" (B = I₃, 147 weights) or "broadcast" (B = [1,1,1]ᵀ, 129);
-    ``seed`` of the U(−0.1, 0.1) start weights (W2 = b2 = 0, so Φ = 0 at the start). Parameter
-    ``enable`` = 0 switches the network off (Φ ≡ 0, no learning) without another code path.
-    ``branch`` (e.g. ``"force"``) names the loop it serves in the description of Φ.
+    ``settings`` (:class:`ElmanSettings`): ``enn_out`` "per_axis" (B = I₃, 147 weights) or
+    "broadcast" (B = [1,1,1]ᵀ, 129); ``seed`` of the U(−0.1, 0.1) start weights (W2 = b2 = 0,
+    so Φ = 0 at the start). Parameter ``enable`` = 0 switches the network off (Φ ≡ 0, no
+    learning) without another code path. ``branch`` (e.g. ``"force"``) names the loop it serves
+    in the description of Φ.
 
     ``code_shape``: "inline" (SX, every scalar operation a line of C), "called" (MX matrix
     operations in an MX step: loops in C, see ``Block.called``) or "auto": inline up to
@@ -529,42 +557,42 @@ class ElmanCompensator(Block):
     #: 84 kB in 5.7 s and faster (71 / 46 µs).
     INLINE_MAX_HIDDEN = 8
 
-    def __init__(self, name: str, *, enn_out: str = "per_axis", n_hidden: int = 8, seed: int = 0,
-                 learning_rate: float = 0.002, phi_max: float = 0.3, filter_time: float = 0.1,
-                 error_scale=POSITION_ERROR_SCALE, rate_scale=POSITION_RATE_SCALE,
-                 enable: float = 1.0, error_units=_POSE_UNITS, rate_units=_POSE_RATE_UNITS,
-                 code_shape: str = "auto", branch: str = ""):
+    def __init__(self, name: str, settings: ElmanSettings = ElmanSettings(), *,
+                 branch: str = ""):
         super().__init__(name)
+        s = settings
         try:
-            self.layout = layout_for(enn_out, n_hidden)
+            self.layout = layout_for(s.enn_out, s.n_hidden)
         except ModelError as err:
             raise DiagramError(f"block {name!r}: {err}") from None
-        shape = _checked_choice(name, "code_shape", code_shape, self.CODE_SHAPES)
+        shape = _checked_choice(name, "code_shape", s.code_shape, self.CODE_SHAPES)
         if shape == "auto":
-            shape = "inline" if n_hidden <= self.INLINE_MAX_HIDDEN else "called"
+            shape = "inline" if s.n_hidden <= self.INLINE_MAX_HIDDEN else "called"
         self.code_shape = shape
-        if not (phi_max > 0 and filter_time >= 0 and learning_rate >= 0):
+        if not (s.phi_max > 0 and s.filter_time >= 0 and s.learning_rate >= 0):
             raise DiagramError(f"block {name!r}: need phi_max > 0, filter_time >= 0 s and "
-                               f"learning_rate >= 0, got {phi_max!r}, {filter_time!r}, "
-                               f"{learning_rate!r}")
-        self.B = distribution_matrix(enn_out)
+                               f"learning_rate >= 0, got {s.phi_max!r}, {s.filter_time!r}, "
+                               f"{s.learning_rate!r}")
+        self.settings = settings
+        error_units, rate_units = s.error_units, s.rate_units
+        self.B = distribution_matrix(s.enn_out)
         _labelled(self, "e", 3, error_units, "error")
         _labelled(self, "edot", 3, rate_units, "error rate")
         self.add_input("learn", 1, unit="1", description="1 enables learning in this sample")
-        self.add_discrete_state("w", self.layout.initial_weights(seed), unit="1",
+        self.add_discrete_state("w", self.layout.initial_weights(s.seed), unit="1",
                                 description="packed weights [W1, Wc, b1, W2, b2]")
         self.add_discrete_state("c", np.zeros(self.layout.n_hidden), unit="1",
                                 description="context (previous hidden activations)")
         self.add_discrete_state("phi_filt", np.zeros(self.layout.n_out), unit="1",
                                 description="filtered network output (normalised)")
-        self.add_param("eta", learning_rate, unit="1", description="learning rate η")
-        self.add_param("phi_max", phi_max, unit="1", description="output bound Φ_max")
-        self.add_param("tau_phi", filter_time, unit="s", description="output filter time τ_Φ")
-        self.add_param("e_scale", _vector(name, "error_scale", error_scale, 3, positive=True),
+        self.add_param("eta", s.learning_rate, unit="1", description="learning rate η")
+        self.add_param("phi_max", s.phi_max, unit="1", description="output bound Φ_max")
+        self.add_param("tau_phi", s.filter_time, unit="s", description="output filter time τ_Φ")
+        self.add_param("e_scale", _vector(name, "error_scale", s.error_scale, 3, positive=True),
                        unit=tuple(error_units), description="error normalisation e_s")
-        self.add_param("edot_scale", _vector(name, "rate_scale", rate_scale, 3, positive=True),
+        self.add_param("edot_scale", _vector(name, "rate_scale", s.rate_scale, 3, positive=True),
                        unit=tuple(rate_units), description="error-rate normalisation ė_s")
-        self.add_param("enable", enable, unit="1", description="1 on, 0 off (Φ ≡ 0)")
+        self.add_param("enable", s.enable, unit="1", description="1 on, 0 off (Φ ≡ 0)")
         _labelled(self, "Phi", 3, error_units,
                   f"{branch} ENN compensation (physical units)" if branch
                   else "compensation in physical units", output=True, depends_on=["e", "edot"])

@@ -74,9 +74,9 @@ from ..model.path import sample_path, segment_slots
 from ..model.plant import VARIANTS, controller_model, wheeled_robot_plant
 from ..model.scenario import DEFAULT_OPTIONS, SELECTIONS, Scenario, load_scenario
 from .blocks import (FORCE_ERROR_SCALE, POSITION_ERROR_SCALE, POSITION_RATE_SCALE,
-                     ElmanCompensator, ForceReference, FuzzyGainScheduler, HybridForcePositionLaw,
-                     ReferenceGenerator, SelectionSwitch, TaskErrors, VirtualForceField,
-                     force_rate_scale)
+                     ElmanCompensator, ElmanSettings, ForceReference, FuzzyGainScheduler,
+                     HybridForcePositionLaw, ReferenceGenerator, SelectionSwitch, TaskErrors,
+                     VirtualForceField, force_rate_scale)
 from .elman import OUTPUT_MODES, layout_for
 
 #: The controller configurations of the paper's comparison (spec §7).
@@ -420,9 +420,10 @@ def assemble(scenario: Scenario | str | Path, controller: str = "enn_fpd",
                                          stiffness=k_e, influence_width=rho0)
     gain_range = opt["fuzzy_range"] if fuzzy_on else 0.0
     gains = {"kp0": opt["Kp0"], "kd0": opt["Kd0"], "fuzzy_gain": gain_range}
-    enn = {"enn_out": opt["enn_out"], "n_hidden": opt["enn_hidden"],
-           "learning_rate": opt["enn_learning_rate"], "phi_max": opt["enn_phi_max"],
-           "filter_time": opt["enn_filter_time"], "enable": 1.0 if enn_on else 0.0}
+    enn = ElmanSettings(enn_out=opt["enn_out"], n_hidden=opt["enn_hidden"],
+                        learning_rate=opt["enn_learning_rate"], phi_max=opt["enn_phi_max"],
+                        filter_time=opt["enn_filter_time"], enable=1.0 if enn_on else 0.0,
+                        error_scale=POSITION_ERROR_SCALE, rate_scale=POSITION_RATE_SCALE)
     blocks = [
         plant, reference, force_reference,
         VirtualForceField(FORCE_FIELD, obstacles, stiffness=k_e, influence_width=rho0),
@@ -430,12 +431,11 @@ def assemble(scenario: Scenario | str | Path, controller: str = "enn_fpd",
         TaskErrors(ERRORS, geometry=geometry, stiffness=k_e),
         FuzzyGainScheduler(FUZZY_POSITION, error_scale=POSITION_ERROR_SCALE,
                            rate_scale=POSITION_RATE_SCALE, branch="position", **gains),
-        ElmanCompensator(ENN_POSITION, seed=opt["enn_seed_position"],
-                         error_scale=POSITION_ERROR_SCALE, rate_scale=POSITION_RATE_SCALE,
-                         branch="position", **enn),
+        ElmanCompensator(ENN_POSITION, replace(enn, seed=opt["enn_seed_position"]),
+                         branch="position"),
         FuzzyGainScheduler(FUZZY_FORCE, branch="force", **gains, **force_units),
-        ElmanCompensator(ENN_FORCE, seed=opt["enn_seed_force"], branch="force", **enn,
-                         **force_units),
+        ElmanCompensator(ENN_FORCE, replace(enn, seed=opt["enn_seed_force"], **force_units),
+                         branch="force"),
         HybridForcePositionLaw(LAW, ctrl.D_hat, C_hat=opt["C_hat"],
                                C_hat_coefficient=ctrl.coriolis_coefficient,
                                h_hat=opt["load"], h_ff=opt["h_ff"], stiffness=k_e,
