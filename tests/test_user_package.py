@@ -9,33 +9,14 @@ a subprocess that sees that folder on PYTHONPATH, from an unrelated working dire
 """
 
 import json
-import os
-import subprocess
-import sys
 import textwrap
 
 import pytest
 from fmpy.validation import validate_fmu
+from user_packages import install, pyproject, run_toolkit
 
 PACKAGE = {
-    "pyproject.toml": """\
-        [build-system]
-        requires = ["setuptools>=61"]
-        build-backend = "setuptools.build_meta"
-
-        [project]
-        name = "rig-models"
-        version = "0.1.0"
-
-        [project.entry-points."toolkit.model_packages"]
-        rig = "rig_models.package:package"
-
-        [tool.setuptools]
-        packages = ["rig_models"]
-
-        [tool.setuptools.package-data]
-        rig_models = ["experiments/*.toml"]
-        """,
+    "pyproject.toml": pyproject("rig-models", "rig_models", "rig"),
     "rig_models/__init__.py": '"""Servo models of the test rig."""\n',
     "rig_models/package.py": """\
         from pathlib import Path
@@ -121,23 +102,14 @@ def installed(tmp_path_factory):
     for name, text in PACKAGE.items():
         (src / name).parent.mkdir(parents=True, exist_ok=True)
         (src / name).write_text(textwrap.dedent(text))
-    # Built in pip's usual isolated environment (the venv's old setuptools cannot make wheels).
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", "-w",
-                    str(tmp / "dist"), str(src)], check=True, capture_output=True, text=True)
-    wheel = next((tmp / "dist").glob("rig_models-*.whl"))
-    subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--quiet", "--target",
-                    str(tmp / "site"), str(wheel)], check=True, capture_output=True, text=True)
+    site = install(src, tmp)
     elsewhere = tmp / "elsewhere"
     elsewhere.mkdir()
-    return tmp / "site", elsewhere
+    return site, elsewhere
 
 
 def _toolkit(installed, *args):
-    site, cwd = installed
-    env = dict(os.environ, PYTHONPATH=str(site), TOOLKIT_BUILD_DIR=str(cwd / "build"))
-    return subprocess.run(
-        [sys.executable, "-c", "import sys; from toolkit.cli import main; sys.exit(main())",
-         *args], cwd=cwd, env=env, capture_output=True, text=True)
+    return run_toolkit(*installed, *args)
 
 
 def test_the_installed_package_appears_in_toolkit_list(installed):
