@@ -18,11 +18,11 @@ structure, cached), so a report is deterministic: the same code gives the same n
 The work is split by responsibility; this module runs it (:func:`reproduce`) and re-exports what
 the command and the tests use:
 
-* :mod:`.reproduction_runs`: the run plan, :class:`Reproduction` (runs, summaries, results);
-* :mod:`.reproduction_checks`: Tier A (correctness) and Tier B (the paper's claims);
-* :mod:`.reproduction_prose`: claims and verdicts, qualifications, assumptions, the paper's errors;
-* :mod:`.reproduction_figures`: the report's figures (drawn by :mod:`.figures`);
-* :mod:`.reproduction_write`: Rerun recordings, metrics files and the markdown report.
+* :mod:`.runs`: the run plan, :class:`Reproduction` (runs, summaries, results);
+* :mod:`.checks`: Tier A (correctness) and Tier B (the paper's claims);
+* :mod:`.prose`: claims and verdicts, qualifications, assumptions, the paper's errors;
+* :mod:`.figures`: the report's figures (drawn by :mod:`.plots`);
+* :mod:`.write`: Rerun recordings, metrics files and the markdown report.
 """
 
 from __future__ import annotations
