@@ -17,7 +17,8 @@ Also: compile time cold (empty cache) and cached (generation + hash + load).
 
     python benchmarks/simulate_speed.py                    # built-in demo diagram
     python benchmarks/simulate_speed.py --diagram pkg.mod:make_diagram --numpy pkg.mod:run_numpy
-    python benchmarks/simulate_speed.py --diagram toolkit.models.wheeled_robot.control.fig1:build_diagram \
+    python benchmarks/simulate_speed.py \
+        --diagram toolkit.models.wheeled_robot.control.fig1:build_diagram \
         --arg E4 --steps 20000
 
 ``make_diagram(*args)`` returns a Diagram or FlatDiagram (``--arg`` values are passed to it);

@@ -292,7 +292,8 @@ KNOWN_CLI_IMPORTS = {(f"{ROBOT}.commands", f"toolkit.commands.{m}")
 
 
 def _package_of(module: str) -> str:
-    """The model package a ``toolkit.models.*`` module belongs to (``toolkit.models.cart_pole``)."""
+    """The model package a ``toolkit.models.*`` module belongs to, e.g.
+    ``toolkit.models.cart_pole``."""
     return ".".join(module.split(".")[:3])
 
 

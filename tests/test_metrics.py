@@ -454,7 +454,8 @@ def test_generic_metrics_work_on_a_users_own_signal_names():
 
 
 def test_toolkit_metrics_names_no_robot_signal():
-    # The robot's signal names and obstacle metrics live in models/wheeled_robot/reproduction/metrics.py.
+    # The robot's signal names and obstacle metrics live in
+    # models/wheeled_robot/reproduction/metrics.py.
     source = Path(metrics.__file__).read_text("utf-8")
     for word in ('"Z"', '"Z_d"', '"F_d"', '"tau"', '"q"', '"S"', "theta_", "clearance",
                  "obstacle"):

@@ -339,7 +339,8 @@ def test_a_tier_a_failure_on_full_runs_sets_the_exit_status(tiny, tmp_path, monk
     full = dataclasses.replace(tiny, duration_scale=1.0, tier_a=tiny.tier_a[:7] + [failing]
                                + tiny.tier_a[8:])
     monkeypatch.setattr(reproduction, "reproduce", lambda *args, **kwargs: full)
-    monkeypatch.setattr("toolkit.models.wheeled_robot.reproduction.tuning.IN_REPORT", False)   # minutes
+    # the tuning section would take minutes
+    monkeypatch.setattr("toolkit.models.wheeled_robot.reproduction.tuning.IN_REPORT", False)
     assert cli.main(["report", "--no-rerun", "--mc-runs", "2", "--out",
                      str(tmp_path / "r")]) == 1
     assert "  A8   FAIL   E3 and E4 limits" in capsys.readouterr().out

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from toolkit.errors import ModelError
-from toolkit.models.wheeled_robot.control.elman import (ElmanLayout, distribution_matrix, layout_for)
+from toolkit.models.wheeled_robot.control.elman import ElmanLayout, distribution_matrix, layout_for
 
 PHI_MAX = 0.3
 ETA = 0.002

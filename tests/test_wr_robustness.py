@@ -203,7 +203,8 @@ set = { "r.value" = 2.0 }
 
 def test_the_hook_on_an_unperturbed_run_gives_the_reports_metrics(tmp_path):
     from toolkit.models.wheeled_robot.control import fig1
-    from toolkit.models.wheeled_robot.reproduction.reproduce import summarize   # what the report uses
+    # what the report uses
+    from toolkit.models.wheeled_robot.reproduction.reproduce import summarize
     from toolkit.models.wheeled_robot.model.body import summary
     from toolkit.sweep.run import SweepSettings, read_table, run_sweep
 

@@ -5,7 +5,7 @@ The generic commands hand these calls to the package (:class:`toolkit.packages.C
 * ``toolkit simulate SCENARIO --controller pd|fpd|enn-pd|enn-fpd`` (and ``toolkit simulate
   fig1 SCENARIO``): a scenario through the compiled Fig. 1 diagram; writes
   ``<out>/<scenario>_<controller>.npz`` and ``.csv``, prints the key metrics of spec §7.3
-  (:func:`toolkit.models.wheeled_robot.reproduction.metrics.summarize`), streams into ``.rrd`` with ``--rerun``;
+  (:func:`.reproduction.metrics.summarize`), streams into ``.rrd`` with ``--rerun``;
 * ``toolkit cosim SCENARIO --controller ... [--fmi 2|3] [--controller-as compiled|fmu]``: the
   plant as an FMU closed around the controller, compared with the monolithic run
   (:func:`run_cosim`);

@@ -22,7 +22,7 @@ The loop is cut at the plant (see :func:`controller_diagram`)::
 
 The master's ordering (:mod:`toolkit.fmi.cosim`) gives τ_k = g(x_c,k, y(t_k)) to the plant over
 [t_k, t_k+1] exactly as the monolithic diagram does, so the co-simulation reproduces
-:func:`~toolkit.models.wheeled_robot.control.fig1.run` up to floating-point round-off. The result holds
+:func:`~.fig1.run` up to floating-point round-off. The result holds
 the signals the Fig. 1 diagram records, with the components, units and descriptions of its ports
 (``build.diagram.recorded_info()``): those the plant block produces (Z, wheel_rates, q) come
 from the plant FMU, the others from the controller's Outports.
