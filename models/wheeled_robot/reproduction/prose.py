@@ -9,8 +9,8 @@ from typing import Mapping, Sequence
 from toolkit.report import NOT_EVALUATED, PASS, Check
 
 from ..model.scenario import DEFAULT_OPTIONS, Scenario
-from .checks import (PLANAR_FORCE_IAE, PLANAR_IAE, ZERO_FORCE_ERROR, _Metrics, _defined, _num)
-from .runs import (BASELINE, CONTROLLERS, METHOD, OBSTACLE_SCENARIOS, Reproduction, RunSpec)
+from .checks import PLANAR_FORCE_IAE, PLANAR_IAE, ZERO_FORCE_ERROR, _Metrics, _defined, _num
+from .runs import BASELINE, CONTROLLERS, METHOD, OBSTACLE_SCENARIOS, Reproduction, RunSpec
 
 
 # ------------------------------------------------------------------------------------ claims

@@ -42,7 +42,7 @@ from .checks import (A5_STEPS, A5_TOLERANCE, A8_CLEARANCE_ERROR, A8_FINAL_ERROR,
                      PLANAR_IAE, POSE_IAE, SPEC_DYNAMICS_TABLE, UNDECIDED_COMPONENT, WORSE,
                      ZERO_FORCE_ERROR, _force_overshoot_check, _num, _tested, overshoot_outcome,
                      tier_a_checks, tier_b_checks)
-from .figures import (FigureFile, extra_figures, paper_figures, sweep_figures, sweep_table)
+from .figures import FigureFile, extra_figures, paper_figures, sweep_figures, sweep_table
 from .metrics import summarize, summary_units
 from .prose import (ASSUMPTIONS, CLAIMS, NOT_REPRODUCED, PAPER_ERRORS, PAPER_VALUE_OPTIONS, PARTLY,
                     RC_SCENARIOS, REPRODUCED, UNDECIDED, Assumption, Claim,
