@@ -110,7 +110,7 @@ def test_export_refuses_what_the_hooks_call_does_not_take_before_building(monkey
 
 # ------------------------------------------------------------------- the Experiment protocol
 def test_the_toolkits_experiments_and_the_robots_scenarios_are_experiments(tmp_path):
-    from toolkit.models.wheeled_robot.scenario import load_scenario
+    from toolkit.models.wheeled_robot.model.scenario import load_scenario
 
     path = tmp_path / "short.toml"
     path.write_text('description = "short"\nduration = 0.5\nsample_time = 0.01\n')

@@ -248,7 +248,7 @@ def _refused(reader, error, tmp_path, text: str, old: str, new: str, line: int, 
 
 
 def test_scenario_obstacle_keys_get_their_own_line(tmp_path):
-    from toolkit.models.wheeled_robot.scenario import SCENARIO_DIR, load_scenario
+    from toolkit.models.wheeled_robot.model.scenario import SCENARIO_DIR, load_scenario
 
     text = (SCENARIO_DIR / "E4.toml").read_text()
     second = _lines_of(text, "[[obstacle]]")[1]
@@ -271,7 +271,7 @@ def test_scenario_obstacle_keys_get_their_own_line(tmp_path):
 def test_scenario_e2_reads_as_before():
     import math
 
-    from toolkit.models.wheeled_robot.scenario import DEFAULT_OPTIONS, load_scenario
+    from toolkit.models.wheeled_robot.model.scenario import DEFAULT_OPTIONS, load_scenario
 
     s = load_scenario("E2")
     assert (s.name, s.mode, s.selection, s.duration, s.sample_time, s.reference) == \
@@ -419,7 +419,7 @@ DOCS = ROOT / "docs" / "toml-files.md"
 def _page() -> str:
     from toolkit.experiment import EXPERIMENT_FILE
     from toolkit.fmi.connections import CONNECTION_FILE
-    from toolkit.models.wheeled_robot.scenario import SCENARIO_FILE
+    from toolkit.models.wheeled_robot.model.scenario import SCENARIO_FILE
     from toolkit.parameters import PARAMETER_FILE
     from toolkit.schema import reference
     from toolkit.sweep.spec import SWEEP_FILE
@@ -432,7 +432,7 @@ def _page() -> str:
         "Tuning specs": ("toolkit.tune.load_spec", TUNE_FILE),
         "Connection files (co-simulation)": ("toolkit.fmi.connections.load_connections",
                                              CONNECTION_FILE),
-        "Wheeled-robot scenarios": ("toolkit.models.wheeled_robot.scenario.load_scenario",
+        "Wheeled-robot scenarios": ("toolkit.models.wheeled_robot.model.scenario.load_scenario",
                                     SCENARIO_FILE),
     })
 

@@ -2,7 +2,7 @@
 
 Every metric takes a result and the names of the signals it reads, picked by the caller; nothing
 here knows a particular model (a model package builds its own summary from these, e.g. the
-robot's :mod:`toolkit.models.wheeled_robot.metrics`)::
+robot's :mod:`toolkit.models.wheeled_robot.reproduction.metrics`)::
 
     iae(res, "pos", "pos_ref")        # {"x": ..., "y": ...}  [m.s, m.s], e = pos_ref - pos
     iae(res, "err")                   # no reference: the signal itself is the error

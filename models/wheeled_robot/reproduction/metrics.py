@@ -23,7 +23,7 @@ from toolkit.metrics import (check_run, component_unit, control_effort, error_en
                              final_position_error, has_signals, heading_oscillation,
                              integral_unit, path_length, peak_magnitude, peak_speed,
                              run_duration, sample_time, squared_unit, total_variation)
-from toolkit.models.wheeled_robot.rerun_layout import SCENARIO_KEY   # its runs' scenario entry
+from toolkit.models.wheeled_robot.reproduction.rerun_layout import SCENARIO_KEY   # its runs' scenario entry
 from toolkit.result import SimResult
 
 #: Threshold that splits a selection signal into its two states (1 position, 0 force) [-].
