@@ -466,7 +466,7 @@ def test_experiment_reads_as_before_and_input_table_keys_get_their_line(tmp_path
 
 
 def test_parameter_file_reads_as_before(tmp_path):
-    from toolkit.models.wheeled_robot import plant as wr
+    from toolkit.models.wheeled_robot.model import plant as wr
     from toolkit.parameters import load_parameter_file
 
     plant = wr.wheeled_robot_plant()
