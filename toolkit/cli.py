@@ -23,6 +23,7 @@ COMMANDS = (
     "sweep",
     "sensitivity",
     "tune",
+    "fit",
 )
 
 

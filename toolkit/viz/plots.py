@@ -758,3 +758,52 @@ def box_panels(panels: Sequence[BoxPanel], *, path: Path | str,
                 ax.axhline(line.value, label=line.label, **line.style)
             ax.grid(alpha=0.3)
     return _save(fig, path, formats)
+
+
+# -------------------------------------------------------------------------------------- fits
+@dataclass(frozen=True)
+class FitPanel:
+    """One measured signal of :func:`fit_panels`: its label (with unit), the measured times
+    [s] and values, and the fitted model's values at those times."""
+
+    label: str
+    time: Sequence[float]
+    measured: Sequence[float]
+    model: Sequence[float]
+
+
+def fit_panels(panels: Sequence[FitPanel], *, path: Path | str, title: str | None = None,
+               lags: int = 30, formats: Sequence[str] = ("png",)) -> SavedFigure:
+    """One row per signal: the fit against the data, the residuals (model − data) over time,
+    and their autocorrelation up to ``lags`` samples with the ±1.96/√N band of white noise."""
+    if not panels:
+        raise SimulationError(f"fit_panels: no signals to draw into {path}")
+    with matplotlib.rc_context(_STYLE):
+        fig = _new_figure((11.0, 2.4 * len(panels) + 0.6))
+        axes = fig.subplots(len(panels), 3, squeeze=False)
+        for row, panel in zip(axes, panels):
+            t, y, m = (np.asarray(v, dtype=float) for v in (panel.time, panel.measured,
+                                                           panel.model))
+            row[0].plot(t, y, ".", color="tab:grey", markersize=2, label="data")
+            row[0].plot(t, m, color=RUN_COLORS[0], label="fitted model")
+            row[0].set_ylabel(panel.label)
+            row[0].set_xlabel("time t [s]")
+            e = m - y
+            row[1].plot(t, e, ".", color=RUN_COLORS[1], markersize=2)
+            row[1].axhline(0.0, color="tab:grey", linewidth=0.8)
+            row[1].set_ylabel("residual")
+            row[1].set_xlabel("time t [s]")
+            c = e - e.mean()
+            d = float(c @ c) or 1.0
+            k = min(lags, max(c.size - 1, 0))
+            acf = [float(c[:c.size - j] @ c[j:]) / d for j in range(k + 1)]
+            row[2].bar(range(k + 1), acf, color=RUN_COLORS[2], width=0.6)
+            band = 1.96 / np.sqrt(max(c.size, 1))
+            row[2].axhline(band, color="tab:red", linewidth=0.8, linestyle="--")
+            row[2].axhline(-band, color="tab:red", linewidth=0.8, linestyle="--")
+            row[2].set_ylabel("autocorrelation")
+            row[2].set_xlabel("lag [samples]")
+        axes[0, 0].legend(loc="best")
+        if title:
+            fig.suptitle(title)
+    return _save(fig, path, formats)
