@@ -210,6 +210,20 @@ def read_parquet(path: Path | str) -> DataFile:
     return _columns(path, names, units, rows, [f"row {r}" for r in range(table.num_rows)])
 
 
+def data_from_columns(label: str, columns: dict, units: dict[str, str] | None = None
+                      ) -> DataFile:
+    """A data set from arrays in memory (``{"time": ..., NAME: ...}``, NaN: missing), checked
+    like a file's; ``label`` names it in messages."""
+    names = list(columns)
+    arrays = [np.asarray(columns[n], dtype=float).ravel() for n in names]
+    if len({a.size for a in arrays}) > 1:
+        raise FitError(f"{label}: the columns differ in length; give each the same rows")
+    rows = [[None if math.isnan(a[r]) else float(a[r]) for a in arrays]
+            for r in range(arrays[0].size if arrays else 0)]
+    return _columns(Path(label), names, dict(units or {}), rows,
+                    [f"row {r}" for r in range(len(rows))])
+
+
 def read_data(path: Path | str) -> DataFile:
     """A data file by its suffix: ``.parquet`` (pyarrow) or CSV (anything else)."""
     path = Path(path)
@@ -217,4 +231,5 @@ def read_data(path: Path | str) -> DataFile:
 
 
 __all__ = ["FitError", "Signal", "DataFile", "read_csv", "read_parquet", "read_data",
+           "data_from_columns",
            "TIME_NAMES"]

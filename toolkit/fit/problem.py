@@ -306,9 +306,16 @@ class FitProblem:
                                "bounds")
         self.scale = np.array([e.scale if e.scale is not None else
                                (abs(self.start[i]) or 1.0) for i, e in enumerate(estimates)])
+        for out in outputs:   # every output a signal of the target, before any data is read
+            target.signal(out.signal, out.where)
         files = files or {}
         self.experiments = [build_experiment(target, d, self.selection, outputs,
                                              files.get(d.name)) for d in data]
+        for out in outputs:
+            if data and not any(m.output is out for e in self.experiments for m in e.matched):
+                raise FitError(f"{out.where}: output {out.signal!r} is in none of the data sets "
+                               f"({', '.join(str(d.file.name) for d in data)}); add its column "
+                               "or drop the output")
         self.sqrt_w = np.concatenate([np.full(m.time.size, math.sqrt(m.output.weight))
                                       for e in self.experiments for m in e.matched])
         self.measured = np.concatenate([m.values for e in self.experiments for m in e.matched])

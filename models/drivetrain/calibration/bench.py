@@ -69,6 +69,14 @@ def noisy(clean: dict[str, np.ndarray], seed: int) -> dict[str, np.ndarray]:
     return out
 
 
+def data_set(name: str, seed: int, clean: dict[str, np.ndarray] | None = None):
+    """Record ``name`` with the noise of ``seed`` as an in-memory data set of the fit (``clean``:
+    its noise-free samples, when already computed)."""
+    from toolkit.fit.data import data_from_columns
+
+    return data_from_columns(f"{name} (seed {seed})", noisy(clean or truth(name), seed), UNITS)
+
+
 def csv_text(columns: dict[str, np.ndarray], title: str) -> str:
     """The columns as CSV with the toolkit's commented header (units in brackets)."""
     buf = io.StringIO()
