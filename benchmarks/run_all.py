@@ -68,6 +68,14 @@ BENCHMARKS = (
     ("gradient_cost.py", ["--repeats", "3"],
      "Cost of the gradient of a run metric in runs: forward vs adjoint vs central finite "
      "differences, 1, 10 and 100 parameters (`toolkit.sensitivity`)."),
+    ("fit.py", ["--repeats", "3"],
+     "`toolkit fit` (Levenberg-Marquardt, exact Jacobian by one tangent pass per iteration) "
+     "against `scipy.optimize.least_squares` with 2-point finite differences and with the exact "
+     "Jacobian, on the drivetrain's test-bench step response: runs and wall time to the same "
+     "cost, 3 and 7 parameters. Goal: >= 10x fewer runs than finite differences."),
+    ("fit_coverage.py", ["--seeds", "200"],
+     "Coverage of `toolkit fit`'s 95 % intervals over 200 noise seeds of the drivetrain "
+     "example: the true parameters inside in 95 +- 3 % of the fits."),
     ("rerun_logging.py", ["--result", "build/benchmarks/E4_enn_fpd.npz"],
      "Bulk logging of a finished E4 run with ENN+fuzzy, all signals (`send_columns`), against "
      "per-sample `log`."),
