@@ -147,6 +147,24 @@ def test_a_fit_on_irregular_samples_with_gaps_recovers_the_parameters(tmp_path):
     assert all(ci[i, 0] <= bench.TRUE[n] <= ci[i, 1] for i, n in enumerate(res.names))
 
 
+def test_multiple_shooting_and_a_start_value_reach_the_single_shooting_optimum(tmp_path,
+                                                                               result):
+    for f in ("step_response.csv", "validation.csv"):
+        shutil.copy(HERE / f, tmp_path)
+    spec = tmp_path / SPEC.name
+    spec.write_text(SPEC.read_text().replace("starts = 1", "starts = 1\nsegments = 3"))
+    shot = fit(spec)
+    assert shot.solution.shooting is not None
+    assert np.allclose(shot.theta, result.theta, rtol=1e-5)
+    assert np.allclose(shot.standard_errors, result.standard_errors, rtol=1e-3)
+    spec.write_text(SPEC.read_text().replace(
+        "[[output]]", '[start_values]\n"load.w" = { min = -5.0, max = 5.0 }\n\n[[output]]', 1))
+    started = fit(spec)
+    assert started.names == ("motor.R", "motor.k", "load.J", "start.load.w")
+    lo, hi = started.intervals()[3]
+    assert lo <= 0.0 <= hi                  # the bench starts at rest
+
+
 def test_several_starts_are_seeded_and_keep_the_best(tmp_path):
     spec = tmp_path / SPEC.name
     for f in ("step_response.csv", "validation.csv"):
@@ -198,6 +216,11 @@ BAD = {
         lambda s: s.replace('"motor.k" = { min = 0.005, max = 0.5 }',
                             '"motor.k" = { min = 0.005, max = 0.5, start = 0.9 }'),
         None, r"motor_and_load.toml:7: 'motor.k': the start 0.9 is outside its bounds"),
+    "start values of a diagram": (
+        lambda s: s.replace('model = "drivetrain"', 'model = "drivetrain:speed_loop"').replace(
+            "[[output]]", '[start_values]\n"load.w" = { min = 0.0, max = 1.0 }\n\n[[output]]', 1),
+        None, r"motor_and_load.toml: drivetrain:speed_loop is a diagram; start values to "
+              r"estimate and multiple shooting \(segments > 1\) need a model"),
 }
 
 

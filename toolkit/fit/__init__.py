@@ -36,10 +36,23 @@ def fit(spec: FitSpec | Path | str, *, target: Target | None = None,
     line per iteration."""
     spec = spec if isinstance(spec, FitSpec) else load_spec(spec)
     target = resolve_target(spec) if target is None else target
-    problem = build_problem(spec, target, files=files)
+    options = {k: v for k, v in spec.solver.items() if k != "segments"}
+    problem = build_problem(spec, target, files=files, segments=1)
+    if spec.solver["segments"] > 1:
+        # multiple shooting finds the basin; single shooting from its optimum then polishes
+        # it (a few iterations) and gives the Jacobian the analysis reads
+        shooting = build_problem(spec, target, files=files)
+        found = solve(shooting, report=report, **options)
+        start = found.theta[:shooting.n_reported]
+        solution = solve(problem, report=report, **{**options, "starts": 1}, theta0=start)
+        solution.runs += found.runs
+        solution.tangent_runs += found.tangent_runs
+        solution.shooting = found
+        solution.start = problem.start.copy()
+    else:
+        solution = solve(problem, report=report, **options)
     held_out = build_problem(spec, target, use="validation", files=files) \
         if spec.validation_data else None
-    solution = solve(problem, report=report, **spec.solver)
     return analyse(problem, solution, held_out, spec.description)
 
 

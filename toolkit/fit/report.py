@@ -128,14 +128,14 @@ def autocorrelation(e: np.ndarray, lags: int) -> np.ndarray:
 def signal_stats(problem: FitProblem, theta: np.ndarray) -> list[SignalStats]:
     """Per data set and output: residual statistics and the model at the measured times."""
     out = []
-    for e, preds in zip(problem.experiments, problem.predictions(theta)):
-        for m, y in zip(e.matched, preds):
-            res = y - m.values
+    for e, per in zip(problem.experiments, problem.predictions(theta)):
+        for o, unit, t, measured, y in e.series(per):
+            res = y - measured
             rms = float(np.sqrt(np.mean(res ** 2))) if res.size else math.nan
-            out.append(SignalStats(e.name, m.output.signal, m.unit, res.size, float(np.mean(res)),
-                                   rms, rms * math.sqrt(m.output.weight),
+            out.append(SignalStats(e.name, o.signal, unit, res.size, float(np.mean(res)),
+                                   rms, rms * math.sqrt(o.weight),
                                    float(autocorrelation(res, 1)[1]) if res.size > 1 else 0.0,
-                                   m.time, m.values, y))
+                                   t, measured, y))
     return out
 
 

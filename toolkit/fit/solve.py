@@ -2,7 +2,8 @@
 starts.
 
 In the scaled variables ``z = θ / scale`` each iteration solves
-``(JᵀJ + λ·diag(JᵀJ)) δ = −Jᵀr`` (Marquardt's scaling, so a parameter's units do not matter),
+``(JᵀJ + λ·diag(JᵀJ)) δ = −Jᵀr`` (as the least-squares problem ``[J; √λ D] δ ≈ [−r; 0]``,
+never forming JᵀJ, so heavy continuity rows of multiple shooting do not square its condition) (Marquardt's scaling, so a parameter's units do not matter),
 projects ``z + δ`` onto the bounds and accepts the step when the cost ``½ rᵀr`` drops, then
 lowers λ (×0.3), else raises it (×10) and tries again from the same Jacobian. It stops when the
 relative drop of the cost is below ``tol``, the scaled step below √tol, the projected gradient
@@ -38,11 +39,15 @@ class Solution:
     starts: list[tuple[np.ndarray, float, str]] = field(default_factory=list)
     runs: int = 0
     tangent_runs: int = 0
+    shooting: "Solution | None" = None   # the multiple-shooting solve it was polished from
 
 
 def _draw(problem: FitProblem, rng: np.random.Generator) -> np.ndarray:
-    out = np.empty(len(problem.names))
-    for i, (lo, hi, x0) in enumerate(zip(problem.lower, problem.upper, problem.start)):
+    """A start within the bounds for the reported entries; shooting nodes keep theirs."""
+    out = problem.start.copy()
+    n = problem.n_reported
+    for i, (lo, hi, x0) in enumerate(zip(problem.lower[:n], problem.upper[:n],
+                                         problem.start[:n])):
         a = lo if math.isfinite(lo) else (x0 / 2 if x0 > 0 else x0 - max(abs(x0), 1.0))
         b = hi if math.isfinite(hi) else (x0 * 2 if x0 > 0 else x0 + max(abs(x0), 1.0))
         if a > 0 and b / a >= 10:
@@ -71,16 +76,13 @@ def levenberg_marquardt(problem: FitProblem, theta0: np.ndarray, *, max_iter: in
                     cost, 1e-300):
                 reason = "the gradient vanishes"
                 break
-            a = js.T @ js
-            d = np.diag(a).copy()
+            d = np.sqrt(np.sum(js * js, axis=0))
             d[d <= 0] = 1.0
             accepted = False
+            rhs = np.concatenate([-r, np.zeros(d.size)])
             while lam < 1e16:
-                try:
-                    step = np.linalg.solve(a + lam * np.diag(d), -g)
-                except np.linalg.LinAlgError:
-                    lam *= 10
-                    continue
+                step = np.linalg.lstsq(np.vstack([js, math.sqrt(lam) * np.diag(d)]), rhs,
+                                       rcond=None)[0]
                 z_new = np.clip(z + step, lo, hi)
                 r_new, jac_new = problem.residual_jacobian(z_new * scale)
                 cost_new = 0.5 * float(r_new @ r_new)
@@ -109,16 +111,20 @@ def levenberg_marquardt(problem: FitProblem, theta0: np.ndarray, *, max_iter: in
 
 
 def solve(problem: FitProblem, *, starts: int = 1, seed: int = 0, max_iter: int = 100,
-          tol: float = 1e-10, report: Callable[[str], None] | None = None) -> Solution:
-    """The best of ``starts`` Levenberg–Marquardt runs (the problem's start first)."""
+          tol: float = 1e-10, report: Callable[[str], None] | None = None,
+          theta0: np.ndarray | None = None) -> Solution:
+    """The best of ``starts`` Levenberg–Marquardt runs: from ``theta0`` (default: the
+    problem's start), then from seeded draws within the bounds."""
     rng = np.random.default_rng(seed)
     best, tried = None, []
     for i in range(starts):
-        theta0 = problem.start if i == 0 else _draw(problem, rng)
+        if i == 0:
+            first = problem.start if theta0 is None else np.asarray(theta0, dtype=float)
+        theta0_i = first if i == 0 else _draw(problem, rng)
         label = f" (start {i + 1}/{starts})" if starts > 1 else ""
-        sol = levenberg_marquardt(problem, theta0, max_iter=max_iter, tol=tol, report=report,
+        sol = levenberg_marquardt(problem, theta0_i, max_iter=max_iter, tol=tol, report=report,
                                   label=label)
-        tried.append((theta0, sol.cost, sol.reason))
+        tried.append((theta0_i, sol.cost, sol.reason))
         if best is None or sol.cost < best.cost:
             best = sol
     best.starts = tried

@@ -9,6 +9,9 @@ outputs to match with which noise levels, which data sets::
     "motor.R" = { min = 0.1, max = 10.0 }
     "load.J" = { min = 1e-4, max = 0.1, start = 1e-3 }
 
+    [start_values]                # start values of states, estimated per fit data set (a model)
+    "load.w" = { min = -10.0, max = 10.0 }   # start: the data set's known one, else the model's
+
     [[output]]                    # a measured signal, compared with the model's by name
     signal = "motor.l.i"
     sigma = 0.05                  # its noise level [its unit]: weight 1/sigma² (or weight = w)
@@ -27,6 +30,7 @@ outputs to match with which noise levels, which data sets::
     seed = 0
     max_iter = 100
     tol = 1e-10                   # on the relative decrease of the cost
+    segments = 1                  # > 1: multiple shooting, each record cut into this many runs
 
 Every error names the file and line of the key at fault. (One reader function, written so that
 it can move onto the toolkit's declarative schema layer when there is one.)
@@ -42,12 +46,13 @@ from toolkit.fit.data import FitError
 from toolkit.names import did_you_mean
 from toolkit.parameters import key_line, read_toml
 
-TOP = ("description", "model", "sample_time", "parameters", "output", "data", "solver")
+TOP = ("description", "model", "sample_time", "parameters", "start_values", "output", "data",
+       "solver")
 ESTIMATE_FIELDS = ("min", "max", "start", "scale")
 OUTPUT_FIELDS = ("signal", "sigma", "weight")
 DATA_FIELDS = ("name", "file", "duration", "inputs", "start", "use")
 INTERPOLATIONS = ("hold", "linear")
-SOLVER = {"starts": 1, "seed": 0, "max_iter": 100, "tol": 1e-10}
+SOLVER = {"starts": 1, "seed": 0, "max_iter": 100, "tol": 1e-10, "segments": 1}
 
 
 @dataclass(frozen=True)
@@ -104,6 +109,7 @@ class FitSpec:
     model: str
     sample_time: float | None
     parameters: tuple[Estimate, ...]
+    start_values: tuple[Estimate, ...]
     outputs: tuple[Output, ...]
     data: tuple[DataSpec, ...]
     solver: dict = field(default_factory=lambda: dict(SOLVER))
@@ -216,8 +222,10 @@ def load_spec(path: Path | str) -> FitSpec:
         sample_time = _number(sample_time, f"{path}:{key_line(text, 'sample_time')}",
                               "sample_time", positive=True)
     parameters = _estimates(data, text, path, "parameters")
-    if not parameters:
-        raise FitError(f"{path}: nothing to estimate; list the parameters in [parameters]")
+    start_values = _estimates(data, text, path, "start_values")
+    if not parameters and not start_values:
+        raise FitError(f"{path}: nothing to estimate; list the parameters in [parameters] (or "
+                       "start values in [start_values])")
     outputs = []
     for where, o in _tables(data, text, path, "output", OUTPUT_FIELDS, 'signal = "NAME"'):
         if not isinstance(o.get("signal"), str):
@@ -264,14 +272,14 @@ def load_spec(path: Path | str) -> FitSpec:
         if key not in SOLVER:
             raise FitError(f"{where}: unknown solver option {key!r}" + did_you_mean(key, SOLVER)
                            + f"; options: {', '.join(SOLVER)}")
-        if key in ("starts", "max_iter", "seed"):
+        if key in ("starts", "max_iter", "seed", "segments"):
             if isinstance(value, bool) or not isinstance(value, int) or value < (key != "seed"):
                 raise FitError(f"{where}: {key} must be a whole number "
                                f"{'>= 1' if key != 'seed' else '>= 0'}, got {value!r}")
             solver[key] = value
         else:
             solver[key] = _number(value, where, key, positive=True)
-    return FitSpec(path, data["model"].strip(), sample_time, parameters,
+    return FitSpec(path, data["model"].strip(), sample_time, parameters, start_values,
                    tuple(outputs), tuple(sets), solver, str(data.get("description", "")))
 
 

@@ -80,16 +80,15 @@ def data_set(name: str, seed: int, clean: dict[str, np.ndarray] | None = None):
 def coverage(seeds, spec_path: Path | None = None, progress=None) -> dict[str, int]:
     """How many of the fits of ``step_response`` under the noise of each of ``seeds`` hold
     each true parameter inside their 95 % interval (one compiled target for all fits)."""
-    from toolkit.fit import analyse, build_problem, load_spec, resolve_target, solve
+    from toolkit.fit import fit, load_spec, resolve_target
 
     spec = load_spec(spec_path or HERE / "motor_and_load.toml")
     target = resolve_target(spec)
     clean = truth("step_response")
     inside = {e.name: 0 for e in spec.parameters}
     for n, seed in enumerate(seeds):
-        problem = build_problem(spec, target, files={"step_response": data_set(
+        result = fit(spec, target=target, files={"step_response": data_set(
             "step_response", seed, clean)})
-        result = analyse(problem, solve(problem, **spec.solver))
         for (lo, hi), name in zip(result.intervals(), result.names):
             inside[name] += int(lo <= TRUE[name] <= hi)
         if progress is not None:
