@@ -27,9 +27,8 @@ def main(argv=None) -> int:
     n = args.seeds
     start = time.perf_counter()
     inside = coverage(range(args.first, args.first + n),
-                      progress=lambda k, total: print(f"\rfit {k}/{total}", end="",
-                                                      file=sys.stderr, flush=True))
-    print(file=sys.stderr)
+                      progress=lambda k, total: k % 50 == 0 and print(
+                          f"fit {k}/{total}", file=sys.stderr, flush=True))
     wall = time.perf_counter() - start
     sd = math.sqrt(n * 0.95 * 0.05)
     print(f"coverage of the 95 % intervals over {n} noise seeds (seeds {args.first}.."

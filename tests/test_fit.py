@@ -254,3 +254,26 @@ def test_a_missing_parquet_reader_names_the_extra(tmp_path, monkeypatch):
     monkeypatch.setattr(builtins, "__import__", refuse)
     with pytest.raises(FitError, match=r"pip install 'toolkit\[parquet\]'"):
         read_data(tmp_path / "x.parquet")
+
+
+def test_a_diagram_is_fitted_from_what_simulate_wrote(tmp_path):
+    from toolkit.packages import find_runnable
+    from toolkit.simulate import simulate
+
+    flat = find_runnable("drivetrain:speed_loop").runnable(None).flatten()
+    res = simulate(flat, duration=0.4, p={"plant.load.J": 5e-3}, record=["plant.speed"],
+                   progress=False)
+    res.to_csv(tmp_path / "loop.csv")          # the toolkit's own CSV: commented header, units
+    (tmp_path / "loop.toml").write_text(
+        'model = "drivetrain:speed_loop"\n[parameters]\n"plant.load.J" = { min = 1e-4, max = 1.0 }'
+        '\n[[output]]\nsignal = "plant.speed.load.w"\nsigma = 0.1\n[[data]]\nfile = "loop.csv"\n')
+    fitted = fit(tmp_path / "loop.toml")
+    assert fitted.problem.target.model is None
+    assert abs(fitted.theta[0] - 5e-3) < 1e-6 * 5e-3
+    assert fitted.solution.start[0] == 3e-3
+    toml = fitted.toml()
+    assert '"plant.load.J" = ' in toml and "model =" not in toml
+    from toolkit.commands.linearize import diagram_parameters
+
+    (tmp_path / "fitted.toml").write_text(toml)
+    assert abs(diagram_parameters(tmp_path / "fitted.toml", flat)["plant.load.J"] - 5e-3) < 1e-8

@@ -119,6 +119,32 @@ class Target:
             return [v.name for v in self.model.states] + [v.name for v in self.model.outputs]
         return list(self.flat.signals.names()) + list(self.flat.outport_sources)
 
+    def csv_columns(self) -> dict[str, str]:
+        """A diagram's signal components by the column names ``toolkit simulate`` writes
+        (``plant.speed.load.w``: a signal and its component label) -> ``block.port[i]``."""
+        key = ("fit", "csv columns")
+        if key not in self.flat.cache:
+            found = {}
+            for name in [*self.flat.signals.names(), *self.flat.outport_sources]:
+                cols, info = self.flat.signal_columns(name)
+                for i in range(cols.size):
+                    found[info.column(i)] = f"{name}[{i}]" if cols.size > 1 else name
+            self.flat.cache[key] = found
+        return self.flat.cache[key]
+
+    def knows(self, name: str) -> bool:
+        """Whether ``name`` is a signal of the target (a diagram's also as ``block.port[i]``
+        or as the column ``toolkit simulate`` writes for it)."""
+        if self.model is not None or name in self.signals():
+            return name in self.signals()
+        if name in self.csv_columns():
+            return True
+        try:
+            self.flat.signal_columns(name)
+        except ToolkitError:
+            return False
+        return True
+
     def inputs(self) -> list[str]:
         """The names of the external inputs, in the order of the run's ``u``."""
         if self.model is not None:
@@ -134,6 +160,8 @@ class Target:
                                f"{self.model.name}" + did_you_mean(name, self.signals())
                                + f"; its states and outputs: {', '.join(self.signals())}")
             ref = f"{PLANT}.out_{_safe(name)}"
+        else:
+            ref = self.csv_columns().get(name, name)
         try:
             cols, info = self.flat.signal_columns(ref)
         except ToolkitError:
@@ -347,11 +375,10 @@ def _read_record(target: Target, spec: DataSpec, outputs: tuple[Output, ...],
         _check_unit(sig, target.input_unit(j), f"input {inp.name}")
         u[:, j] = _sample_input(sig, inp.interpolation, times, inp.name)
         used.add(inp.column)
-    known = set(target.signals())
     for col in data.signals:
-        if col not in used and col not in known:
+        if col not in used and not target.knows(col):
             raise FitError(f"{data.path}: column {col!r} is no signal of {target.name}"
-                           + did_you_mean(col, [*known, *names])
+                           + did_you_mean(col, [*target.signals(), *names])
                            + "; name the columns after the model's states, outputs and inputs")
     starts = {target.state(k, spec.where): v for k, v in spec.start.items()}
     found = []
