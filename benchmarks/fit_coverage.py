@@ -35,9 +35,10 @@ def main(argv=None) -> int:
           f"{args.first + n - 1}), {wall:.1f} s for {n} fits")
     print(f"{'parameter':10s} {'true':>8s} {'inside':>7s} {'coverage':>9s}  "
           f"{'band of a correct interval':s}")
+    low, high = 100 * (0.95 - 1.96 * sd / n), min(100.0, 100 * (0.95 + 1.96 * sd / n))
     for name, count in inside.items():
         print(f"{name:10s} {TRUE[name]:8.4g} {count:7d} {100 * count / n:8.1f} %  "
-              f"{100 * (0.95 - 1.96 * sd / n):.1f}..{100 * (0.95 + 1.96 * sd / n):.1f} %")
+              f"{low:.1f}..{high:.1f} %")
     total = sum(inside.values())
     print(f"{'all':10s} {'':8s} {total:7d} {100 * total / (n * len(inside)):8.1f} %  "
           f"(goal: 95 ± 3 %)")
