@@ -163,6 +163,13 @@ def test_multiple_shooting_and_a_start_value_reach_the_single_shooting_optimum(t
     assert started.names == ("motor.R", "motor.k", "load.J", "start.load.w")
     lo, hi = started.intervals()[3]
     assert lo <= 0.0 <= hi                  # the bench starts at rest
+    (tmp_path / "fitted.toml").write_text(started.toml())   # the start value as a comment only
+    from toolkit.models.drivetrain.plant import drivetrain_plant
+    from toolkit.parameters import load_parameter_file
+
+    assert list(load_parameter_file(tmp_path / "fitted.toml", drivetrain_plant())) == [
+        "motor.R", "motor.k", "load.J"]
+    assert "# estimated start.load.w = " in started.toml()
 
 
 def test_several_starts_are_seeded_and_keep_the_best(tmp_path):

@@ -182,7 +182,7 @@ class FitResult:
                          self.problem.units[i] or "1"))
         widths = [max(len(r[c]) for r in rows) for c in range(len(rows[0]))]
         lines = ["  ".join(c.ljust(w) if j in (0, 4, 5) else c.rjust(w)
-                           for j, (c, w) in enumerate(zip(r, widths))) for r in rows]
+                           for j, (c, w) in enumerate(zip(r, widths))).rstrip() for r in rows]
         lines += ["", "correlation of the estimates:"]
         w = max(len(n) for n in self.names)
         for i, n in enumerate(self.names):
@@ -239,9 +239,14 @@ class FitResult:
                  f"description = {_toml_string(self.description or 'fitted parameters')}"]
         if model is not None:
             lines.append(f"model = {_toml_string(model.name)}")
-        lines += ["", "[parameters]"]
         ci = self.intervals()
-        for i, (name, value) in enumerate(self.parameters().items()):
+        first = self.problem.n_parameters
+        for i, name in enumerate(self.names[first:], start=first):
+            # a start value belongs to its data set, not to the model's parameters
+            lines.append(f"# estimated {name} = {self.theta[i]!r} ± {self.standard_errors[i]:.3g}"
+                         + (f" [{self.problem.units[i]}]" if self.problem.units[i] else ""))
+        lines += ["", "[parameters]"]
+        for i, (name, value) in enumerate(list(self.parameters().items())[:first]):
             se = self.standard_errors[i]
             note = (f"  # ± {se:.3g} (95 %: {ci[i, 0]:.6g} .. {ci[i, 1]:.6g})"
                     if np.isfinite(se) and name not in self.identifiability.unidentifiable
