@@ -70,6 +70,14 @@ def test_a_start_value_is_estimated_with_its_interval(tmp_path, oscillator):
     lo, hi = res.intervals()[2]
     assert lo <= 0.8 <= hi and hi - lo < 0.02
     assert abs(res.theta[0] - OMEGA) < 0.02
+    # the same start value known instead, in both forms of the model
+    text = spec.read_text().replace('"x" = { min = 0.0, max = 2.0 }', "")
+    spec.write_text(text.replace('file = "ring.csv"', 'file = "ring.csv"\nstart = { x = 0.8 }'))
+    plain, shifted = (fit(spec, target=model_target(oscillator, 0.01, starts=starts))
+                      for starts in (False, True))
+    assert plain.names == shifted.names == ("omega", "zeta")
+    assert np.allclose(plain.theta, shifted.theta, rtol=1e-8)
+    assert abs(plain.theta[0] - OMEGA) < 0.02 and abs(plain.theta[1] - ZETA) < 0.002
 
 
 def test_multiple_shooting_finds_the_frequency_single_shooting_misses(tmp_path, oscillator):
