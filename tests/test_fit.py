@@ -284,3 +284,30 @@ def test_a_diagram_is_fitted_from_what_simulate_wrote(tmp_path):
 
     (tmp_path / "fitted.toml").write_text(toml)
     assert abs(diagram_parameters(tmp_path / "fitted.toml", flat)["plant.load.J"] - 5e-3) < 1e-8
+
+
+@pytest.mark.parametrize("text, message", [
+    ("time,a\n0,1\n0.1\n", r"bad.csv:3: 1 cells, the header has 2"),
+    ("time,a\n0,1\n0.1,x\n", r"bad.csv:3: column 'a' holds 'x', not a number"),
+    ("time,a,a\n0,1,2\n", r"bad.csv: column 'a' appears twice"),
+    ("when,a\n0,1\n", r"bad.csv: no time column"),
+    ("time [ms],a\n0,1\n", r"bad.csv: the time column is in \[ms\]; give it in seconds"),
+    ("# only a comment\n", r"bad.csv: no header row"),
+    ("time,a\n,1\n", r"bad.csv:2: the time is missing"),
+])
+def test_a_malformed_csv_is_refused_with_its_line(tmp_path, text, message):
+    (tmp_path / "bad.csv").write_text(text)
+    with pytest.raises(FitError, match=message):
+        read_data(tmp_path / "bad.csv")
+
+
+def test_a_nan_in_parquet_is_refused_and_a_null_is_missing(tmp_path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    pq.write_table(pa.table({"time": [0.0, 0.1], "a": [1.0, None]}), tmp_path / "ok.parquet")
+    assert read_data(tmp_path / "ok.parquet").signals["a"].time.tolist() == [0.0]
+    pq.write_table(pa.table({"time": [0.0, 0.1], "a": [1.0, float("nan")]}),
+                   tmp_path / "bad.parquet")
+    with pytest.raises(FitError, match=r"bad.parquet: row 1: column 'a' is NaN; write a null"):
+        read_data(tmp_path / "bad.parquet")
