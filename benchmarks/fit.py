@@ -9,10 +9,12 @@ residuals), the same bounds and start (the datasheet defaults) and the same scal
   each Jacobian from p + 1 runs;
 * by **scipy exact**: the same scipy call with ``jac=`` the toolkit's exact Jacobian.
 
-For each, the runs (simulations of the whole record; a tangent pass counts as one) and the wall
+For each, the runs (passes over the whole record: a plain run, or a tangent pass carrying up to 8
+parameter directions, so 11 unknowns take two) and the wall
 time until the cost first reaches the best final cost of the three to a relative 1e-6, and the
 final cost. Compilation is excluded (every library is built before timing). Two problems: the
-example's 3 parameters and 7 (every motor parameter, the shaft and the load).
+example's 3 parameters, 7 (every motor parameter, the shaft and the load), and those 7 with 4
+start values (every state but the load angle, which nothing measured depends on).
 
     python benchmarks/fit.py [--repeats 3]
 """
@@ -37,6 +39,9 @@ WIDE = (Estimate("motor.R", 0.1, 10.0), Estimate("motor.L", 1e-5, 1e-2),
         Estimate("motor.k", 0.005, 0.5), Estimate("motor.J", 1e-6, 1e-3),
         Estimate("shaft.c", 1.0, 1e4), Estimate("shaft.d", 1e-4, 1.0),
         Estimate("load.J", 1e-4, 0.1))
+#: Start values a bench record might not pin down (the load angle is left out: nothing sees it).
+STARTS = (Estimate("motor.l.i", -5.0, 5.0), Estimate("motor.rotor.w", -50.0, 50.0),
+          Estimate("shaft.phi_rel", -0.1, 0.1), Estimate("load.w", -5.0, 5.0))
 
 
 class Recorder:
@@ -44,9 +49,14 @@ class Recorder:
 
     def __init__(self, problem):
         self.problem, self.trace, self.runs, self.t0 = problem, [], 0, time.perf_counter()
+        self.before = self._passes()
+
+    def _passes(self) -> int:
+        return sum(seg.engine.counts.passes for e in self.problem.experiments
+                   for seg in e.segments)
 
     def _keep(self, r):
-        self.runs += 1
+        self.runs = self._passes() - self.before
         self.trace.append((self.runs, time.perf_counter() - self.t0, 0.5 * float(r @ r)))
 
     def residual(self, theta):
@@ -109,7 +119,7 @@ def compare(spec, label: str, repeats: int) -> list[str]:
             if name not in best or rec.trace[-1][1] < best[name][0].trace[-1][1]:
                 best[name] = (rec, cost)
     goal = min(c for _, c in best.values()) * (1 + 1e-6)
-    lines = [f"{label}: {len(spec.parameters)} parameters, {problem.size} residuals, cost "
+    lines = [f"{label}: {len(problem.names)} unknowns, {problem.size} residuals, cost "
              f"target {goal:.9g} (best final cost + 1e-6 relative); best of {repeats}",
              f"{'solver':12s} {'runs to target':>15s} {'time to target':>15s} "
              f"{'runs in all':>12s} {'final cost':>14s}"]
@@ -138,6 +148,9 @@ def main(argv=None) -> int:
     print()
     print("\n".join(compare(replace(spec, parameters=WIDE),
                             "every motor, shaft and load parameter", args.repeats)))
+    print()
+    print("\n".join(compare(replace(spec, parameters=WIDE, start_values=STARTS),
+                            "those and 4 start values", args.repeats)))
     return 0
 
 

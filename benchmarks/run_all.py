@@ -72,7 +72,7 @@ BENCHMARKS = (
      "`toolkit fit` (Levenberg-Marquardt, exact Jacobian by one tangent pass per iteration) "
      "against `scipy.optimize.least_squares` with 2-point finite differences and with the exact "
      "Jacobian, on the drivetrain's test-bench step response: runs and wall time to the same "
-     "cost, 3 and 7 parameters. Goal: >= 10x fewer runs than finite differences."),
+     "cost, 3 and 7 parameters and 7 with 4 start values. Goal: >= 10x fewer runs than finite differences."),
     ("fit_coverage.py", ["--seeds", "200"],
      "Coverage of `toolkit fit`'s 95 % intervals over 200 noise seeds of the drivetrain "
      "example: the true parameters inside in 95 +- 3 % of the fits."),

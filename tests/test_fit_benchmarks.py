@@ -5,7 +5,7 @@ from test_benchmarks import run_benchmark
 
 def test_fit_against_scipy_finite_differences(tmp_path):
     out = run_benchmark(tmp_path, "fit.py", "--repeats", "1")
-    assert out.count("scipy FD / toolkit fit:") == 2
+    assert out.count("scipy FD / toolkit fit:") == 3
     assert "toolkit fit " in out and "scipy exact " in out
 
 
