@@ -196,16 +196,18 @@ class Target:
 
 
 def model_target(model: FinalizedModel, sample_time: float | None = None, *,
-                 starts: bool = False) -> Target:
+                 starts: bool = False, observe=None) -> Target:
     """A model alone, every input an Inport ``input_<name>``, states and outputs as signals
     ``plant.out_<name>``, run every ``sample_time`` [s] (default :data:`MODEL_SAMPLE_TIME`);
-    ``starts``: in the start-value form (start values as parameters ``plant.start.<state>``)."""
+    ``starts``: in the start-value form (start values as parameters ``plant.start.<state>``);
+    ``observe``: the outputs to compute (default: all; fewer make the tangent pass cheaper)."""
     from toolkit.blocks import Inport, PlantBlock
 
     dt = MODEL_SAMPLE_TIME if sample_time is None else sample_time
     name = f"{model.name}_fit" + ("_starts" if starts else "")
     d = Diagram(name, dt, description=f"{model.name} driven by measured inputs")
-    observed = [v.name for v in model.states] + [v.name for v in model.outputs]
+    observed = [v.name for v in model.states] + [v.name for v in model.outputs
+                                                  if observe is None or v.name in observe]
     run = start_value_model(model) if starts else model
     d.add(PlantBlock(PLANT, run, inputs={f"in_{_safe(v.name)}": [v.name] for v in model.inputs},
                      outputs={f"out_{_safe(n)}": [n] for n in observed}))
@@ -239,7 +241,8 @@ def resolve_target(spec: FitSpec) -> Target:
     starts = bool(spec.start_values) or spec.solver["segments"] > 1
     if found.kind == "model":
         return model_target(found.package.model(found.name) if found.package is not None
-                            else found.build(), spec.sample_time, starts=starts)
+                            else found.build(), spec.sample_time, starts=starts,
+                            observe={o.signal for o in spec.outputs})
     if starts:
         raise FitError(f"{spec.path}: {spec.model} is a diagram; start values to estimate and "
                        "multiple shooting (segments > 1) need a model")
