@@ -61,8 +61,9 @@ def test_the_command_writes_the_set_that_simulate_reads(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "identifiability: rank 3 of 3" in text and "validation on held-out data" in text
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["motor_and_load_parameters.toml", "motor_and_load_report.txt",
-                     "motor_and_load_step_response.png", "motor_and_load_validation.png"]
+    assert names == ["motor_and_load_parameters.toml", "motor_and_load_plant_parameters.toml",
+                     "motor_and_load_report.txt", "motor_and_load_step_response.png",
+                     "motor_and_load_validation.png"]
     from toolkit.models.drivetrain.plant import drivetrain_plant
     from toolkit.parameters import load_parameter_file
 
@@ -71,6 +72,13 @@ def test_the_command_writes_the_set_that_simulate_reads(tmp_path, capsys):
     assert all(abs(values[k] - v) < 0.02 * v for k, v in bench.TRUE.items())
     assert main(["simulate", "drivetrain", "--params", str(out / "motor_and_load_parameters.toml"),
                  "--duration", "0.01", "--out", str(tmp_path / "sim"), "--no-progress"]) == 0
+    # the same values for the speed loop around the plant
+    from toolkit.commands.linearize import diagram_parameters
+    from toolkit.packages import find_runnable
+
+    loop = find_runnable("drivetrain:speed_loop").runnable(None).flatten()
+    plant = diagram_parameters(out / "motor_and_load_plant_parameters.toml", loop)
+    assert plant == {f"plant.{k}": v for k, v in values.items()}
 
 
 def _decay_model():

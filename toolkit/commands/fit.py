@@ -10,7 +10,10 @@ Parquet; some held out for validation) and solver options. Prints one line per i
 stderr, then the estimates with standard errors, 95 % intervals and correlations, the residual
 variance, the identifiability analysis and the residual statistics (and those of the held-out
 data). Writes, all together or none: ``<out>/<spec>_parameters.toml`` (the fitted set, a
-parameter file: ``toolkit simulate MODEL --params FILE`` reads it), ``<out>/<spec>_report.txt``
+parameter file: ``toolkit simulate MODEL --params FILE`` reads it; for a model also
+``<out>/<spec>_plant_parameters.toml``, the same as ``"plant.NAME"`` keys, for a diagram with
+the model as block ``plant``: ``--values`` of tune and sensitivity, ``simulate DIAGRAM
+--params``), ``<out>/<spec>_report.txt``
 and one figure ``<out>/<spec>_<data set>.png`` per data set (fit against data, residuals,
 autocorrelation per signal).
 """
@@ -22,6 +25,7 @@ import sys
 from pathlib import Path
 
 from toolkit.fit.data import FitError
+from toolkit.fit.problem import PLANT
 from toolkit.paths import FileSet, build_dir, safe_file_name, writable_dir
 
 
@@ -43,6 +47,9 @@ def run(args: argparse.Namespace) -> int:
     with FileSet(out / stem) as files:
         files.aside("_parameters.toml").write_text(result.toml(Path(args.spec).name),
                                                    encoding="utf-8")
+        if result.problem.target.model is not None:
+            files.aside("_plant_parameters.toml").write_text(
+                result.toml(Path(args.spec).name, block=PLANT), encoding="utf-8")
         files.aside("_report.txt").write_text(text + "\n", encoding="utf-8")
         for data in sorted({s.data for s in result.stats + result.validation}):
             rows = [s for s in result.stats + result.validation if s.data == data]

@@ -227,17 +227,19 @@ class FitResult:
         """The fitted parameters by the spec's names."""
         return {n: float(v) for n, v in zip(self.names, self.theta)}
 
-    def toml(self, source: str = "a fit spec") -> str:
+    def toml(self, source: str = "a fit spec", block: str | None = None) -> str:
         """The fitted parameters as a parameter file: for a model its ``[parameters]`` with the
         model's names (``toolkit simulate MODEL --params FILE``, build, export-fmu, linearize),
         for a diagram ``"block.param"`` keys (``--params`` of simulate, ``--values`` of tune
-        and sensitivity). Standard errors and intervals are comments."""
+        and sensitivity); ``block``: a model's parameters as those of the diagram block of that
+        name (``plant``: the model in its open-loop diagram or a loop around it). Standard
+        errors and intervals are comments."""
         model = self.problem.target.model
         lines = [f"# written by toolkit fit from {source}",
                  f"# cost {self.solution.cost:.9g}, residual variance {self.residual_variance:.4g}"
                  f", {self.problem.size} residuals",
                  f"description = {_toml_string(self.description or 'fitted parameters')}"]
-        if model is not None:
+        if model is not None and block is None:
             lines.append(f"model = {_toml_string(model.name)}")
         ci = self.intervals()
         first = self.problem.n_parameters
@@ -252,8 +254,9 @@ class FitResult:
                     if np.isfinite(se) and name not in self.identifiability.unidentifiable
                     else "  # not identifiable from these data")
             unit = self.problem.units[i]
-            lines.append(f"{_toml_string(name)} = {value!r}{note}" + (f" [{unit}]" if unit
-                                                                        else ""))
+            key = f"{block}.{name}" if block and model is not None else name
+            lines.append(f"{_toml_string(key)} = {value!r}{note}" + (f" [{unit}]" if unit
+                                                                       else ""))
         return "\n".join(lines) + "\n"
 
 
