@@ -108,6 +108,7 @@ def test_two_parameters_that_enter_only_as_a_product_are_named(tmp_path):
     assert ident.null_directions == (
         ident.null_directions[0],) and "only a·b is determined" in ident.null_directions[0]
     assert "not identifiable" in res.table()
+    assert np.isnan(res.correlation).all()
     assert abs(res.theta[0] * res.theta[1] - 3.0) < 0.05
 
 

@@ -282,6 +282,8 @@ def analyse(problem: FitProblem, solution: Solution, validation: FitProblem | No
     with np.errstate(divide="ignore", invalid="ignore"):
         corr = cov / np.outer(se, se)
     corr[~np.isfinite(corr)] = math.nan
+    bad = [problem.names.index(n) for n in ident.unidentifiable]
+    corr[bad, :] = corr[:, bad] = math.nan   # no correlation of what the data do not determine
     np.fill_diagonal(corr, [1.0 if np.isfinite(x) else math.nan for x in se])
     stats = signal_stats(problem, solution.theta)
     checked = signal_stats(validation, solution.theta) if validation is not None else []
