@@ -26,7 +26,6 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
 from scipy.optimize import least_squares
 
 from toolkit.fit import build_problem, load_spec, resolve_target

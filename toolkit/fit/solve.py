@@ -2,10 +2,12 @@
 starts.
 
 In the scaled variables ``z = θ / scale`` each iteration solves
-``(JᵀJ + λ·diag(JᵀJ)) δ = −Jᵀr`` (as the least-squares problem ``[J; √λ D] δ ≈ [−r; 0]``,
-never forming JᵀJ, so heavy continuity rows of multiple shooting do not square its condition) (Marquardt's scaling, so a parameter's units do not matter),
+``(JᵀJ + λ·D²) δ = −Jᵀr`` with ``D² = diag(JᵀJ)`` (Marquardt's scaling, so a parameter's units
+do not matter), as the least-squares problem ``[J; √λ D] δ ≈ [−r; 0]``: JᵀJ is never formed,
+so the heavy continuity rows of multiple shooting do not square its condition. It
 projects ``z + δ`` onto the bounds and accepts the step when the cost ``½ rᵀr`` drops, then
-lowers λ (×0.3), else raises it (×10) and tries again from the same Jacobian. It stops when the
+lowers λ (×0.3), else raises it (×10) and tries again (each trial is one tangent pass, so an
+accepted step brings the next Jacobian along). It stops when the
 relative drop of the cost is below ``tol``, the scaled step below √tol, the projected gradient
 vanishes, or after ``max_iter`` iterations. Further starts after the given one are drawn
 uniformly within the bounds (log-uniformly when both bounds are positive and a decade or more
