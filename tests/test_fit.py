@@ -320,3 +320,12 @@ def test_a_nan_in_parquet_is_refused_and_a_null_is_missing(tmp_path):
                    tmp_path / "bad.parquet")
     with pytest.raises(FitError, match=r"bad.parquet: row 1: column 'a' is NaN; write a null"):
         read_data(tmp_path / "bad.parquet")
+
+
+def test_the_t_quantile_of_the_intervals():
+    from toolkit.fit.report import t_quantile_975
+
+    # Student's t, 97.5 % (tables): exact up to 4 degrees of freedom, then the expansion
+    for dof, value, tol in ((1, 12.7062, 1e-4), (4, 2.7764, 1e-4), (5, 2.5706, 3e-3),
+                            (10, 2.2281, 2e-4), (30, 2.0423, 1e-4), (599, 1.96393, 1e-5)):
+        assert abs(t_quantile_975(dof) - value) < tol, dof

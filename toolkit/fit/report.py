@@ -31,11 +31,15 @@ COMPONENT_CUTOFF = 0.05
 
 
 def t_quantile_975(dof: int) -> float:
-    """The 97.5 % quantile of Student's t with ``dof`` degrees of freedom (Cornish–Fisher
-    expansion to 1/ν², within 1e-3 from ν = 5 on; the normal 1.95996 as ν → ∞)."""
+    """The 97.5 % quantile of Student's t with ``dof`` degrees of freedom: tabulated up to 4,
+    then the Cornish–Fisher expansion to 1/ν³ (within 3e-3 at ν = 5, 2e-4 at 10, 2e-6 at 30;
+    the normal 1.95996 as ν → ∞)."""
     z = 1.959963984540054
     if dof <= 0:
         return math.inf
+    if dof <= 4:
+        return (12.706204736174694, 4.302652729749462, 3.182446305283708,
+                2.7764451051977934)[dof - 1]
     v = float(dof)
     return (z + (z ** 3 + z) / (4 * v) + (5 * z ** 5 + 16 * z ** 3 + 3 * z) / (96 * v ** 2)
             + (3 * z ** 7 + 19 * z ** 5 + 17 * z ** 3 - 15 * z) / (384 * v ** 3))
