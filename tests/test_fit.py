@@ -329,3 +329,18 @@ def test_the_t_quantile_of_the_intervals():
     for dof, value, tol in ((1, 12.7062, 1e-4), (4, 2.7764, 1e-4), (5, 2.5706, 3e-3),
                             (10, 2.2281, 2e-4), (30, 2.0423, 1e-4), (599, 1.96393, 1e-5)):
         assert abs(t_quantile_975(dof) - value) < tol, dof
+
+
+def test_a_record_on_a_logger_clock_fits_like_one_from_zero(tmp_path, result):
+    lines = []
+    for line in (HERE / "step_response.csv").read_text().splitlines():
+        if line[:1].isdigit():
+            t, rest = line.split(",", 1)
+            line = f"{float(t) + 1000.0:.4f},{rest}"
+        lines.append(line)
+    (tmp_path / "step_response.csv").write_text("\n".join(lines) + "\n")
+    shutil.copy(HERE / "validation.csv", tmp_path)    # each record on its own clock
+    shutil.copy(SPEC, tmp_path)
+    shifted = fit(tmp_path / SPEC.name)
+    assert np.allclose(shifted.theta, result.theta, rtol=1e-6)
+    assert shifted.stats[0].time[0] == 1000.0

@@ -344,6 +344,7 @@ class _Record:
     u: np.ndarray
     known: dict[str, float]
     outputs: list[tuple[Output, str, str, Signal]]   # output, ref, unit, measured
+    t0: float = 0.0                                  # the time of the first sample [s]
 
 
 def _read_record(target: Target, spec: DataSpec, outputs: tuple[Output, ...],
@@ -351,16 +352,18 @@ def _read_record(target: Target, spec: DataSpec, outputs: tuple[Output, ...],
     data = read_data(spec.file) if data is None else data
     flat = target.flat
     dt = flat.sample_time
-    stop = data.stop if spec.duration is None else spec.duration
-    if spec.duration is not None and data.stop < spec.duration - 1e-9 * max(1.0, stop):
-        raise FitError(f"{spec.where}: data set {spec.name!r} lasts {data.stop:g} s ({spec.file})"
+    # the run starts at the file's first time (a logger's clock need not start at 0)
+    lasts = data.stop - data.start
+    stop = lasts if spec.duration is None else spec.duration
+    if spec.duration is not None and lasts < spec.duration - 1e-9 * max(1.0, stop):
+        raise FitError(f"{spec.where}: data set {spec.name!r} lasts {lasts:g} s ({spec.file})"
                        f", shorter than its experiment's duration {spec.duration:g} s; shorten "
                        "the duration or give the whole record")
     n = int(math.floor(stop / dt + 1e-9)) + 1
     if n < 2:
         raise FitError(f"{spec.where}: data set {spec.name!r} is shorter than one sample "
                        f"({dt:g} s)")
-    times = np.arange(n) * dt
+    times = data.start + np.arange(n) * dt
     names = target.inputs()
     u = np.tile(flat.u0, (n, 1)) if flat.nu else np.zeros((n, 0))
     used = {"time", "t"}
@@ -393,14 +396,14 @@ def _read_record(target: Target, spec: DataSpec, outputs: tuple[Output, ...],
     if not found:
         raise FitError(f"{spec.where}: data set {spec.name!r} ({spec.file}) holds none of the "
                        f"outputs {', '.join(o.signal for o in outputs)}")
-    return _Record(spec, data, n, u, starts, found)
+    return _Record(spec, data, n, u, starts, found, data.start)
 
 
 def _match(out: Output, ref: str, unit: str, sig: Signal, first: int, last: int, dt: float,
-           closed: bool) -> Matched:
+           closed: bool, start: float = 0.0) -> Matched:
     """The samples of ``sig`` within the run of samples ``first``..``last`` (the end sample
     itself only when ``closed``: the last run of a record)."""
-    t0, t1 = first * dt, last * dt
+    t0, t1 = start + first * dt, start + last * dt
     eps = 1e-9 * dt
     keep = (sig.time >= t0 - eps) & ((sig.time <= t1 + eps) if closed else (sig.time < t1 - eps))
     t = sig.time[keep]
@@ -443,11 +446,12 @@ def build_experiment(target: Target, record: _Record, parameters: list[str],
         # the known start values: parameters in the start-value form, else the state's x0
         where = {"p": known} if target.starts else {"x0": known}
         try:
-            run = Run.of(flat, last - first + 1, u=record.u[first:last + 1], t0=first * dt,
+            run = Run.of(flat, last - first + 1, u=record.u[first:last + 1],
+                         t0=record.t0 + first * dt,
                          name=record.spec.name + (f"#{j}" if k > 1 else ""), **where)
         except ToolkitError as exc:
             raise FitError(f"{record.spec.where}: {exc}") from None
-        matched = [_match(o, ref, unit, sig, first, last, dt, j == k - 1)
+        matched = [_match(o, ref, unit, sig, first, last, dt, j == k - 1, record.t0)
                    for o, ref, unit, sig in record.outputs]
         segments.append(Segment(run, _engine(run, refs, names), matched, columns,
                                 [refs.index(r) for r in refs_out],
