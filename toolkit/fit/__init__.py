@@ -42,7 +42,10 @@ def fit(spec: FitSpec | Path | str, *, target: Target | None = None,
         # multiple shooting finds the basin; single shooting from its optimum then polishes
         # it (a few iterations) and gives the Jacobian the analysis reads
         shooting = build_problem(spec, target, files=files)
-        found = solve(shooting, report=report, **options)
+        k = spec.solver["segments"]
+        found = solve(shooting, report=None if report is None else (
+            lambda line: report(line.replace("fit", f"fit, {k} shooting segments", 1))),
+            **options)
         start = found.theta[:shooting.n_reported]
         solution = solve(problem, report=report, **{**options, "starts": 1}, theta0=start)
         solution.runs += found.runs

@@ -217,9 +217,17 @@ class FitResult:
                  "with the exact Jacobian",
                  f"residual variance s² = rᵀr/(N − p) = {self.residual_variance:.4g} "
                  f"(N − p = {self.dof}; near 1 when sigma is the noise level)"]
-        if len(sol.starts) > 1:
+        if sol.shooting is not None:
+            ms = sol.shooting
+            lines.insert(1, f"multiple shooting: cost {ms.cost:.9g} (data and continuity rows) "
+                            f"after {ms.iterations} iterations from {len(ms.starts)} start(s); "
+                            "then single shooting from its optimum:")
+            tried = ms.starts
+        else:
+            tried = sol.starts
+        if len(tried) > 1:
             lines.append("starts: " + "; ".join(f"{i + 1}: cost {c:.6g}" for i, (_, c, _) in
-                                                enumerate(sol.starts)))
+                                                enumerate(tried)))
         lines += ["", self.table(), "", self.identifiability.text(), "",
                   self.stats_table(self.stats, "residuals (model − data) of the fitted data:")]
         if self.validation:
