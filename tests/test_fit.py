@@ -210,7 +210,7 @@ BAD = {
                        r"step_response.csv: column 'load.ww' is no signal of Drivetrain "
                        r"\(did you mean 'load.w'\?\)"),
     "unknown output": (lambda s: s.replace('signal = "load.w"', 'signal = "load.v"'), None,
-                       r"motor_and_load.toml:14: 'load.v' is no state or output of model "
+                       r"motor_and_load.toml:15: 'load.v' is no state or output of model "
                        r"Drivetrain"),
     "wrong unit": (lambda s: s, lambda c: c.replace("(measured) [A]", "(measured) [mA]"),
                    r"step_response.csv, column 'motor.l.i': the data are in \[mA\], the model's "
@@ -344,3 +344,29 @@ def test_a_record_on_a_logger_clock_fits_like_one_from_zero(tmp_path, result):
     shifted = fit(tmp_path / SPEC.name)
     assert np.allclose(shifted.theta, result.theta, rtol=1e-6)
     assert shifted.stats[0].time[0] == 1000.0
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda s: s.replace("[solver]", "[solverr]"),
+     r"motor_and_load.toml:\d+: field 'solverr': unknown key in a fit spec \(did you mean "
+     r"'solver'\?\)"),
+    (lambda s: s.replace("sigma = 0.05 ", "sigma = -0.05 "),
+     r"motor_and_load.toml:12: field 'output\[0\].sigma' must be > 0"),
+    (lambda s: s.replace("sigma = 0.05 ", "sigma = 0.05\nweight = 2.0 "),
+     r"motor_and_load.toml:11: give sigma \(noise level\) or weight, not both"),
+    (lambda s: s.replace('"motor.v" = "hold", "load_torque.tau" = "hold" }\n\n[[data]]',
+                         '"motor.v" = "held", "load_torque.tau" = "hold" }\n\n[[data]]'),
+     r"field 'data\[0\].inputs.\"motor.v\"' must be hold or linear"),
+    (lambda s: s.replace('"motor.R" = { min = 0.1, max = 10.0 }',
+                         '"motor.R" = { min = 10.0, max = 0.1 }'),
+     r"motor_and_load.toml:6: 'motor.R': min = 10 is not below max = 0.1"),
+    (lambda s: s.replace("max_iter = 50", "max_iter = 0"),
+     r"field 'solver.max_iter' must be >= 1"),
+    (lambda s: s.replace('use = "validation"', 'use = "fit"').replace(
+        'name = "step_response"', 'name = "validation"'),
+     r"two data sets are named 'validation'"),
+])
+def test_a_bad_spec_is_refused_with_its_line(tmp_path, edit, message):
+    (tmp_path / SPEC.name).write_text(edit(SPEC.read_text()))
+    with pytest.raises(FitError, match=message):
+        load_spec(tmp_path / SPEC.name)

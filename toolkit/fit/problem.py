@@ -155,9 +155,12 @@ class Target:
         ref = name
         if self.model is not None:
             if name not in self.signals():
+                known = self.signals()
+                shown = ", ".join(known[:12]) + (f", ... ({len(known)} in all)"
+                                                 if len(known) > 12 else "")
                 raise FitError(f"{where}: {name!r} is no state or output of model "
-                               f"{self.model.name}" + did_you_mean(name, self.signals())
-                               + f"; its states and outputs: {', '.join(self.signals())}")
+                               f"{self.model.name}" + did_you_mean(name, known)
+                               + f"; its states and outputs: {shown}")
             ref = f"{PLANT}.out_{_safe(name)}"
         else:
             ref = self.csv_columns().get(name, name)

@@ -32,8 +32,10 @@ outputs to match with which noise levels, which data sets::
     tol = 1e-10                   # on the relative decrease of the cost
     segments = 1                  # > 1: multiple shooting, each record cut into this many runs
 
-Every error names the file and line of the key at fault. (One reader function, written so that
-it can move onto the toolkit's declarative schema layer when there is one.)
+The fields are declared once, as :data:`FIT_FILE` for the toolkit's schema layer
+(:mod:`toolkit.schema`), which checks types, bounds and choices and refuses unknown keys; the
+rules across fields (min below max, a start within its bounds, sigma or weight) are
+:func:`load_spec`'s. Every error names the file, the line and the field at fault.
 """
 
 from __future__ import annotations
@@ -43,16 +45,66 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from toolkit.fit.data import FitError
-from toolkit.names import did_you_mean
-from toolkit.parameters import key_line, read_toml
+from toolkit.schema import Array, Document, Field, Table, read
 
-TOP = ("description", "model", "sample_time", "parameters", "start_values", "output", "data",
-       "solver")
-ESTIMATE_FIELDS = ("min", "max", "start", "scale")
-OUTPUT_FIELDS = ("signal", "sigma", "weight")
-DATA_FIELDS = ("name", "file", "duration", "inputs", "start", "use")
 INTERPOLATIONS = ("hold", "linear")
 SOLVER = {"starts": 1, "seed": 0, "max_iter": 100, "tol": 1e-10, "segments": 1}
+
+
+def _interpolation(value) -> str | None:
+    if isinstance(value, str) and value not in INTERPOLATIONS:
+        return f"must be {' or '.join(INTERPOLATIONS)} (or a number, or {{ column = ... }})"
+    return None
+
+
+_POSITIVE = dict(min=0.0, exclusive_min=True)
+#: The field tables of a fit spec (the rules across fields are in :func:`load_spec`).
+ESTIMATE = Table("an estimated value", (
+    Field("min", float, default=-math.inf, finite=False),
+    Field("max", float, default=math.inf, finite=False),
+    Field("start", float, doc="default: the model's value"),
+    Field("scale", float, **_POSITIVE, doc="default: |start|, or 1 at 0"),
+))
+OUTPUT = Table("[[output]]", (
+    Field("signal", str, required=True, doc="a state or output of the model (block.port)"),
+    Field("sigma", float, **_POSITIVE, doc="noise level, in the signal's unit: weight 1/sigma²"),
+    Field("weight", float, **_POSITIVE, doc="default 1"),
+))
+INPUT = Table("an input of a data set", (
+    Field("column", str, doc="default: the input's name"),
+    Field("interpolation", str, default="hold", choices=INTERPOLATIONS),
+))
+DATA = Table("[[data]]", (
+    Field("name", str, doc="default: the file's stem"),
+    Field("file", str, required=True, doc="CSV or Parquet, relative to the spec"),
+    Field("duration", float, **_POSITIVE, unit="s", doc="default: the file's span"),
+    Field("inputs", Table("inputs", values=Field("", (float, str, INPUT),
+                                                  check=_interpolation)), default={},
+          doc='a column held ("hold") or "linear"ly interpolated, or a constant'),
+    Field("start", Table("start", values=Field("", float)), default={},
+          doc="known start values of states"),
+    Field("use", str, default="fit", choices=("fit", "validation")),
+))
+FIT_FILE = Table("a fit spec", (
+    Field("description", str, default=""),
+    Field("model", str, required=True, doc="NAME, PACKAGE:NAME or FILE.py:FACTORY"),
+    Field("sample_time", float, **_POSITIVE, unit="s", doc="of a model's run (default 1 ms)"),
+    Field("parameters", Table("[parameters]", values=Field("", (float, ESTIMATE))), default={},
+          doc="estimated: NAME = { min, max, start, scale } (a number: the start)"),
+    Field("start_values", Table("[start_values]", values=Field("", (float, ESTIMATE))),
+          default={}, doc="states whose start is estimated per data set"),
+    Field("output", Array(OUTPUT), required=True),
+    Field("data", Array(DATA), required=True),
+    Field("solver", Table("[solver]", (
+        Field("starts", int, default=SOLVER["starts"], min=1,
+              doc="the given start, then seeded draws within the bounds"),
+        Field("seed", int, default=SOLVER["seed"], min=0),
+        Field("max_iter", int, default=SOLVER["max_iter"], min=1),
+        Field("tol", float, default=SOLVER["tol"], **_POSITIVE),
+        Field("segments", int, default=SOLVER["segments"], min=1,
+              doc="> 1: multiple shooting"),
+    )), default={}),
+))
 
 
 @dataclass(frozen=True)
@@ -124,163 +176,74 @@ class FitSpec:
         return tuple(d for d in self.data if d.use == "validation")
 
 
-def _number(value, where: str, what: str, positive: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
-        raise FitError(f"{where}: {what} must be a number, got {value!r}")
-    if positive and not (value > 0 and math.isfinite(value)):
-        raise FitError(f"{where}: {what} must be a positive finite number, got {value!r}")
-    return float(value)
-
-
-def _tables(data: dict, text: str, path: Path, table: str, fields: tuple[str, ...],
-            needs: str):
-    """``(file:line, entry)`` of each ``[[table]]``, its fields checked against ``fields``."""
-    raw = data.get(table, [])
-    if not isinstance(raw, list) or not raw or not all(isinstance(o, dict) for o in raw):
-        raise FitError(f"{path}: give [[{table}]] tables with {needs}")
-    lines = [i for i, line in enumerate(text.splitlines(), 1)
-             if line.strip().startswith(f"[[{table}]]")]
-    for i, entry in enumerate(raw):
-        where = f"{path}:{lines[i] if i < len(lines) else '?'}"
-        for key in entry:
-            if key not in fields:
-                raise FitError(f"{where}: [[{table}]] has unknown field {key!r}"
-                               + did_you_mean(key, fields) + f"; fields: {', '.join(fields)}")
-        yield where, entry
-
-
-def _estimates(data: dict, text: str, path: Path, table: str) -> tuple[Estimate, ...]:
-    raw = data.get(table, {})
-    if not isinstance(raw, dict):
-        raise FitError(f"{path}:{key_line(text, table) or '?'}: [{table}] must be a table of "
-                       "NAME = { min = ..., max = ... }")
+def _estimates(doc: Document, table: str) -> tuple[Estimate, ...]:
     out = []
-    for name, fields in raw.items():
-        where = f"{path}:{key_line(text, name, table) or '?'}"
-        if isinstance(fields, (int, float)) and not isinstance(fields, bool):
-            fields = {"start": fields}
-        if not isinstance(fields, dict):
-            raise FitError(f"{where}: {name!r} must be {{ min = ..., max = ..., start = ... }}")
-        for key in fields:
-            if key not in ESTIMATE_FIELDS:
-                raise FitError(f"{where}: {name!r} has unknown field {key!r}"
-                               + did_you_mean(key, ESTIMATE_FIELDS)
-                               + f"; fields: {', '.join(ESTIMATE_FIELDS)}")
-        lo = _number(fields.get("min", -math.inf), where, f"{name}.min")
-        hi = _number(fields.get("max", math.inf), where, f"{name}.max")
+    for name, fields in doc.values[table].items():
+        where = doc.where(table, name)
+        if isinstance(fields, float):
+            fields = {"start": fields, "min": -math.inf, "max": math.inf}
+        lo, hi, start = fields["min"], fields["max"], fields.get("start")
         if not lo < hi:
             raise FitError(f"{where}: {name!r}: min = {lo:g} is not below max = {hi:g}")
-        start = fields.get("start")
-        if start is not None:
-            start = _number(start, where, f"{name}.start")
-            if not lo <= start <= hi:
-                raise FitError(f"{where}: {name!r}: the start {start:g} is outside its bounds "
-                               f"[{lo:g}, {hi:g}]; move the start or the bounds")
-        scale = fields.get("scale")
-        if scale is not None:
-            scale = _number(scale, where, f"{name}.scale", positive=True)
-        out.append(Estimate(str(name), lo, hi, start, scale, where))
+        if start is not None and not lo <= start <= hi:
+            raise FitError(f"{where}: {name!r}: the start {start:g} is outside its bounds "
+                           f"[{lo:g}, {hi:g}]; move the start or the bounds")
+        out.append(Estimate(str(name), lo, hi, start, fields.get("scale"), where))
     return tuple(out)
 
 
-def _inputs(raw, where: str) -> tuple[Input, ...]:
-    if not isinstance(raw, dict):
-        raise FitError(f"{where}: inputs must be a table NAME = \"hold\" | \"linear\" | number "
-                       "| { column = ..., interpolation = ... }")
+def _inputs(raw: dict) -> tuple[Input, ...]:
     out = []
     for name, how in raw.items():
-        if isinstance(how, (int, float)) and not isinstance(how, bool):
-            out.append(Input(name, value=_number(how, where, f"input {name}")))
-            continue
-        if isinstance(how, str):
-            how = {"interpolation": how}
-        if not isinstance(how, dict) or set(how) - {"column", "interpolation"}:
-            raise FitError(f"{where}: input {name!r}: give \"hold\", \"linear\", a number or "
-                           "{ column = \"...\", interpolation = \"hold\" }")
-        interp = how.get("interpolation", "hold")
-        if interp not in INTERPOLATIONS:
-            raise FitError(f"{where}: input {name!r}: interpolation {interp!r} is not one of "
-                           f"{', '.join(INTERPOLATIONS)}" + did_you_mean(str(interp),
-                                                                         INTERPOLATIONS))
-        out.append(Input(name, interp, str(how.get("column", name))))
+        if isinstance(how, float):
+            out.append(Input(name, value=how))
+        elif isinstance(how, str):
+            out.append(Input(name, how, name))
+        else:
+            out.append(Input(name, how["interpolation"], how.get("column", name)))
     return tuple(out)
 
 
 def load_spec(path: Path | str) -> FitSpec:
-    """Read and check a fit spec; every error names the file and line at fault."""
+    """Read and check a fit spec (fields: :data:`FIT_FILE`); every error names the file, the
+    line and the field at fault."""
     path = Path(path)
-    data, text = read_toml(path, FitError)
-    for key in data:
-        if key not in TOP:
-            raise FitError(f"{path}:{key_line(text, key) or '?'}: unknown key {key!r}"
-                           + did_you_mean(key, TOP) + f"; a fit spec has {', '.join(TOP)}")
-    if not isinstance(data.get("model"), str) or not data["model"].strip():
-        raise FitError(f"{path}: give model = \"NAME\" (a model or a diagram: NAME, "
-                       "PACKAGE:NAME or FILE.py:FACTORY)")
-    sample_time = data.get("sample_time")
-    if sample_time is not None:
-        sample_time = _number(sample_time, f"{path}:{key_line(text, 'sample_time')}",
-                              "sample_time", positive=True)
-    parameters = _estimates(data, text, path, "parameters")
-    start_values = _estimates(data, text, path, "start_values")
+    doc = read(path, FIT_FILE, error=FitError)
+    data = doc.values
+    if not data["model"].strip():
+        raise doc.error(("model",), "give model = \"NAME\" (a model or a diagram: NAME, "
+                        "PACKAGE:NAME or FILE.py:FACTORY)")
+    parameters = _estimates(doc, "parameters")
+    start_values = _estimates(doc, "start_values")
     if not parameters and not start_values:
-        raise FitError(f"{path}: nothing to estimate; list the parameters in [parameters] (or "
-                       "start values in [start_values])")
+        raise doc.error((), "nothing to estimate; list the parameters in [parameters] (or "
+                        "start values in [start_values])")
     outputs = []
-    for where, o in _tables(data, text, path, "output", OUTPUT_FIELDS, 'signal = "NAME"'):
-        if not isinstance(o.get("signal"), str):
-            raise FitError(f"{where}: [[output]] needs signal = \"NAME\"")
+    for i, o in enumerate(data["output"]):
+        where = doc.where("output", i, "signal")
         if "sigma" in o and "weight" in o:
             raise FitError(f"{where}: give sigma (noise level) or weight, not both")
-        weight = 1.0
-        if "sigma" in o:
-            weight = 1.0 / _number(o["sigma"], where, "sigma", positive=True) ** 2
-        elif "weight" in o:
-            weight = _number(o["weight"], where, "weight", positive=True)
+        weight = 1.0 / o["sigma"] ** 2 if "sigma" in o else o.get("weight", 1.0)
         if any(x.signal == o["signal"] for x in outputs):
             raise FitError(f"{where}: output {o['signal']!r} is listed twice")
         outputs.append(Output(o["signal"], weight, where))
     sets = []
-    for where, d in _tables(data, text, path, "data", DATA_FIELDS, 'file = "FILE.csv"'):
-        if not isinstance(d.get("file"), str):
-            raise FitError(f"{where}: [[data]] needs file = \"FILE.csv\"")
+    for i, d in enumerate(data["data"]):
+        where = doc.where("data", i)
         name = str(d.get("name", Path(d["file"]).stem))
         if any(s.name == name for s in sets):
             raise FitError(f"{where}: two data sets are named {name!r}; name each once")
         file = Path(d["file"])
-        file = file if file.is_absolute() else path.parent / file
-        duration = d.get("duration")
-        if duration is not None:
-            duration = _number(duration, where, "duration", positive=True)
-        start = d.get("start", {})
-        if not isinstance(start, dict):
-            raise FitError(f"{where}: start must be a table STATE = value")
-        start = {k: _number(v, where, f"start value {k}") for k, v in start.items()}
-        use = d.get("use", "fit")
-        if use not in ("fit", "validation"):
-            raise FitError(f"{where}: use = {use!r}: give \"fit\" or \"validation\"")
-        sets.append(DataSpec(name, file, duration, _inputs(d.get("inputs", {}), where), start,
-                             use, where))
+        sets.append(DataSpec(name, file if file.is_absolute() else path.parent / file,
+                             d.get("duration"), _inputs(d["inputs"]), dict(d["start"]),
+                             d["use"], where))
     if not any(s.use == "fit" for s in sets):
-        raise FitError(f"{path}: every data set is for validation; give one with use = \"fit\"")
-    solver = dict(SOLVER)
-    raw = data.get("solver", {})
-    if not isinstance(raw, dict):
-        raise FitError(f"{path}: [solver] must be a table")
-    for key, value in raw.items():
-        where = f"{path}:{key_line(text, key, 'solver') or '?'}"
-        if key not in SOLVER:
-            raise FitError(f"{where}: unknown solver option {key!r}" + did_you_mean(key, SOLVER)
-                           + f"; options: {', '.join(SOLVER)}")
-        if key in ("starts", "max_iter", "seed", "segments"):
-            if isinstance(value, bool) or not isinstance(value, int) or value < (key != "seed"):
-                raise FitError(f"{where}: {key} must be a whole number "
-                               f"{'>= 1' if key != 'seed' else '>= 0'}, got {value!r}")
-            solver[key] = value
-        else:
-            solver[key] = _number(value, where, key, positive=True)
-    return FitSpec(path, data["model"].strip(), sample_time, parameters, start_values,
-                   tuple(outputs), tuple(sets), solver, str(data.get("description", "")))
+        raise doc.error(("data",), "every data set is for validation; give one with use = "
+                        "\"fit\"")
+    return FitSpec(path, data["model"].strip(), data.get("sample_time"), parameters,
+                   start_values, tuple(outputs), tuple(sets), dict(data["solver"]),
+                   data["description"])
 
 
-__all__ = ["FitSpec", "Estimate", "Output", "Input", "DataSpec", "load_spec", "INTERPOLATIONS"]
+__all__ = ["FitSpec", "Estimate", "Output", "Input", "DataSpec", "load_spec", "FIT_FILE",
+           "INTERPOLATIONS"]
