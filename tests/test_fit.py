@@ -370,3 +370,13 @@ def test_a_bad_spec_is_refused_with_its_line(tmp_path, edit, message):
     (tmp_path / SPEC.name).write_text(edit(SPEC.read_text()))
     with pytest.raises(FitError, match=message):
         load_spec(tmp_path / SPEC.name)
+
+
+def test_the_docs_list_every_field_of_the_spec():
+    from toolkit.fit.spec import FIT_FILE
+    from toolkit.schema import describe
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "fit.md").read_text(encoding="utf-8")
+    section = text.split("## Every field of the spec\n")[1].split("\n## ")[0]
+    table = [line for line in section.splitlines() if line.startswith("| `")]
+    assert table == describe(FIT_FILE)

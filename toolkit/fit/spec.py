@@ -63,7 +63,7 @@ ESTIMATE = Table("an estimated value", (
     Field("min", float, default=-math.inf, finite=False),
     Field("max", float, default=math.inf, finite=False),
     Field("start", float, doc="default: the model's value"),
-    Field("scale", float, **_POSITIVE, doc="default: |start|, or 1 at 0"),
+    Field("scale", float, **_POSITIVE, doc="default: the magnitude of the start, or 1 at 0"),
 ))
 OUTPUT = Table("[[output]]", (
     Field("signal", str, required=True, doc="a state or output of the model (block.port)"),
