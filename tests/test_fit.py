@@ -274,7 +274,7 @@ def test_a_missing_parquet_reader_names_the_extra(tmp_path, monkeypatch):
 
 def test_a_diagram_is_fitted_from_what_simulate_wrote(tmp_path):
     from toolkit.packages import find_runnable
-    from toolkit.simulate import simulate
+    from toolkit import simulate
 
     flat = find_runnable("drivetrain:speed_loop").runnable(None).flatten()
     res = simulate(flat, duration=0.4, p={"plant.load.J": 5e-3}, record=["plant.speed"],
