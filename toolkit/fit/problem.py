@@ -29,13 +29,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import casadi as ca
 import numpy as np
 
 from toolkit.diagram import Diagram, FlatDiagram
 from toolkit.errors import ToolkitError
 from toolkit.fit.data import DataFile, FitError, Signal, read_data
 from toolkit.fit.spec import DataSpec, Estimate, FitSpec, Output
-from toolkit.model import FinalizedModel
+from toolkit.model import FinalizedModel, Model
 from toolkit.names import did_you_mean
 from toolkit.sensitivity import Run, RunDerivatives, select_parameters
 
@@ -54,8 +55,6 @@ def start_value_model(model: FinalizedModel) -> FinalizedModel:
     0, parameters ``start.<state>`` (the start values, units and bounds of the states), and
     every state of ``model`` an output ``<state> = start.<state> + deviation.<state>`` beside its
     outputs, so that a start value is differentiated like any parameter."""
-    from toolkit.model import Model
-
     m = Model(model.name, model.description)
     # the model's current values (with_parameters changes p, not the declarations)
     p = [m.parameter(n, float(value), unit=v.unit, min=v.min, max=v.max,
@@ -68,8 +67,6 @@ def start_value_model(model: FinalizedModel) -> FinalizedModel:
          for v in model.states]
     u = [m.input(v.name, start=v.start, unit=v.unit, min=v.min, max=v.max,
                  description=v.description) for v in model.inputs]
-    import casadi as ca
-
     x = ca.vertcat(*x0) + ca.vertcat(*d)
     args = (m.time, x, ca.vertcat(*u) if u else ca.SX(0, 1), ca.vertcat(*p) if p else
             ca.SX(0, 1))
