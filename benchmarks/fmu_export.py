@@ -55,8 +55,8 @@ def old_export(scenario: str, out: Path) -> None:
 
     from toolkit.codegen import compile_shared, generate_c
     from toolkit.fmi import export as ex
-    from toolkit.fmi.description import (as_system, describe, render_build_description,
-                                         render_fmi2_xml, render_fmi3_xml, render_model_header)
+    from toolkit.fmi.c_header import render_build_description, render_model_header
+    from toolkit.fmi.description import as_system, describe, render_fmi2_xml, render_fmi3_xml
     from toolkit.fmu_runtime import runtime_dir
     from toolkit.models.wheeled_robot.fig1 import build_diagram
     from toolkit.paths import atomic_write, build_dir

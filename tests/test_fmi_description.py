@@ -14,10 +14,10 @@ import xmlschema
 from fmu_cases import forced_pendulum, pendulum_model, servo_diagram
 from toolkit import Model, ToolkitWarning
 from toolkit.errors import FmiError
+from toolkit.fmi.c_header import render_build_description, render_model_header
 from toolkit.fmi.description import (ROLES, FmuSystem, check_structured_name, describe,
-                                     render_build_description, render_fmi2_xml, render_fmi3_xml,
-                                     render_model_header, sampled_system, system_from_diagram,
-                                     unit_definition)
+                                     render_fmi2_xml, render_fmi3_xml, sampled_system,
+                                     system_from_diagram, unit_definition)
 from toolkit.model import Variable
 
 SCHEMA = Path(fmpy.__file__).parent / "schema"

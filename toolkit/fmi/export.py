@@ -43,9 +43,9 @@ import fmpy
 from toolkit.codegen import (ObjectFile, compile_object, compile_shared, default_opt_flags,
                              generate_c)
 from toolkit.errors import FmiError
+from toolkit.fmi.c_header import render_build_description, render_model_header
 from toolkit.fmi.description import (FmuSystem, ModelDescription, as_system, describe,
-                                     render_build_description, render_fmi2_xml, render_fmi3_xml,
-                                     render_model_header)
+                                     render_fmi2_xml, render_fmi3_xml)
 from toolkit.fmu_runtime import runtime_dir
 from toolkit.paths import atomic_write, build_dir, write_if_changed
 
