@@ -12,6 +12,14 @@
 #include "fmi2Functions.h"
 #include "fmu_core.h"
 
+/* With FMI2_FUNCTION_PREFIX defined the FMI 2.0 functions are named <prefix>fmi2GetReal etc.
+   (FMI 2.0 sec. 2.1.1), as the standard's fmi2Functions.h does; fmpy's copy of the header
+   always uses the plain names, so the name macro is set here again. */
+#ifdef FMI2_FUNCTION_PREFIX
+#undef fmi2FullName
+#define fmi2FullName(name) FMU_PASTE(FMI2_FUNCTION_PREFIX, name)
+#endif
+
 #define INST FMU_MODE_INSTANTIATED
 #define INIT FMU_MODE_INITIALIZATION
 #define EVENT FMU_MODE_EVENT

@@ -16,6 +16,8 @@
 
 #include <stddef.h>
 
+#include "fmu_prefix.h"
+
 #if defined(__GNUC__)
 #define FMU_INTERNAL __attribute__((visibility("hidden")))
 #else

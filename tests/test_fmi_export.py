@@ -40,7 +40,8 @@ def test_archive_layout(case, version):
         assert binary == b.library.read_bytes()
         assert all(info.date_time == (1980, 1, 1, 0, 0, 0) for info in zf.infolist())
     sources = {n.split("/", 1)[1] for n in names if n.startswith("sources/")}
-    expected = {"fmu_core.c", "fmu_core.h", f"fmi{version}_functions.c", "fmu_model.h",
+    expected = {"fmu_core.c", "fmu_core.h", "fmu_prefix.h", f"fmi{version}_functions.c",
+                "fmu_model.h",
                 f"{ident}_functions.c", f"{ident}_functions.h",
                 f"{ident}_derivatives.c", f"{ident}_derivatives.h",
                 f"fmi{version}Functions.h", f"fmi{version}FunctionTypes.h",

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import shutil
 import zipfile
 from concurrent.futures import ThreadPoolExecutor
@@ -55,7 +56,7 @@ FMI_HEADERS = {
     3: ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h"),
 }
 RUNTIME_SOURCES = {2: "fmi2_functions.c", 3: "fmi3_functions.c"}
-CORE_FILES = ("fmu_core.c", "fmu_core.h")
+CORE_FILES = ("fmu_core.c", "fmu_core.h", "fmu_prefix.h")
 #: Only the FMI API leaves the shared library; everything else (runtime, casadi code) is hidden.
 VISIBILITY_FLAGS = ("-fvisibility=hidden",)
 #: Runtime slots whose Functions go into the derivative unit ``<id>_derivatives.c``.
@@ -183,8 +184,10 @@ def _compile_model_code(system: FmuSystem, ident: str, sources: Path,
     jobs = []
     for unit, group in groups.items():
         code = generate_c(list(group.values()), f"{code_name}_{unit}", generated)
+        c_code = code.c_file.read_bytes()
         for path, suffix in ((code.c_file, ".c"), (code.h_file, ".h")):
-            write_if_changed(sources / f"{ident}_{unit}{suffix}", path.read_bytes())
+            block = symbol_prefix_block(c_code, header=suffix == ".h")
+            write_if_changed(sources / f"{ident}_{unit}{suffix}", block + path.read_bytes())
         # the model code as the simulation compiles it (loops of called blocks get -O3)
         opt = DERIVATIVE_OPT_FLAGS if unit == "derivatives" else \
             default_opt_flags(list(group.values()))
@@ -195,6 +198,35 @@ def _compile_model_code(system: FmuSystem, ident: str, sources: Path,
             job[2], cc=cc, opt_flags=job[3], extra_flags=VISIBILITY_FLAGS), jobs))
     return [_ModelUnit(group, f"{stem}.c", f"{stem}.h", obj)
             for (group, stem, _, _), obj in zip(jobs, objects)]
+
+
+#: What casadi's code generator marks as an external symbol: ``CASADI_SYMBOL_EXPORT <type> NAME(``.
+_CASADI_EXPORT = re.compile(rb"^CASADI_SYMBOL_EXPORT[ \t]+[^;{(\n]*?\b([A-Za-z_][A-Za-z0-9_]*)\s*\(",
+                            re.MULTILINE)
+#: The default prefix of its helpers (``casadi_sq`` is ``<unit>_sq``, some of them not static).
+_CASADI_HELPER_PREFIX = re.compile(rb"^\s*#define CASADI_PREFIX\(ID\) ([A-Za-z_][A-Za-z0-9_]*) ## ID",
+                                   re.MULTILINE)
+
+
+def symbol_prefix_block(code: bytes, header: bool) -> bytes:
+    """The lines that head a unit of generated casadi C in ``sources/`` (its ``.c``, or its
+    ``.h`` if ``header``): they rename each external symbol of ``code`` (the unit's ``.c``) to
+    ``FMU_PREFIXED(name)`` when the importer defines ``FMI2_FUNCTION_PREFIX`` /
+    ``FMI3_FUNCTION_PREFIX`` (see ``fmu/fmu_prefix.h``), so that several source FMUs link into
+    one program. Without either macro they rename nothing: the unit compiles to what the
+    binary was built from."""
+    names = sorted(set(m.group(1).decode() for m in _CASADI_EXPORT.finditer(code)))
+    renames = [f"#define {name} FMU_PREFIXED({name})" for name in names]
+    helpers = _CASADI_HELPER_PREFIX.search(code)
+    if helpers and not header:
+        # casadi's generated code tests CASADI_CODEGEN_PREFIX but pastes CODEGEN_PREFIX
+        renames += ["#define CASADI_CODEGEN_PREFIX",
+                    f"#define CODEGEN_PREFIX FMU_PREFIXED({helpers.group(1).decode()})"]
+    lines = ["/* Added by the toolkit's FMU export: with FMI2_FUNCTION_PREFIX or "
+             "FMI3_FUNCTION_PREFIX defined,", "   every external symbol below carries that "
+             "prefix too (see fmu_prefix.h). */", '#include "fmu_prefix.h"', "#ifdef FMU_PREFIX",
+             *renames, "#endif", "", ""]
+    return "\n".join(lines).encode()
 
 
 def _zip_bytes(entries: dict[str, bytes]) -> bytes:
