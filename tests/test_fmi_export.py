@@ -18,6 +18,7 @@ from toolkit import ToolkitWarning
 from toolkit.cli import main
 from toolkit.errors import CodegenError, FmiError
 from toolkit.fmi.export import build_fmu, export_fmu, fmi_headers_dir, unpack_fmu, validate_fmu
+from toolkit.fmi.glassbox import FOLDER
 
 PLATFORM = {2: fmpy.platform, 3: fmpy.platform_tuple}
 
@@ -49,8 +50,11 @@ def test_archive_layout(case, version):
     if version == 3:
         expected.add("buildDescription.xml")
     assert sources == expected
+    functions = ("dynamics",) if b.description.sampled else ("dynamics", "output")
+    glassbox = {f"{FOLDER[version]}/{name}"
+                for name in ("manifest.json", *(f"{f}.casadi" for f in functions))}
     assert names == {"modelDescription.xml", f"binaries/{PLATFORM[version]}/{ident}.so"} | {
-        f"sources/{s}" for s in expected}
+        f"sources/{s}" for s in expected} | glassbox
 
 
 @pytest.mark.parametrize("version", [2, 3])

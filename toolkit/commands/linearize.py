@@ -10,7 +10,8 @@
 MODEL is a model or diagram of an installed package (``NAME`` or ``PACKAGE:NAME``, see ``toolkit
 list``) or ``FILE.py:FACTORY``, a function of no arguments in a Python file that returns a
 finalized Model (linearized in continuous time) or a Diagram / FlatDiagram (linearized as the
-sampled system of one step). ``--at NAME=VALUE,...`` sets states and inputs (the rest keep their
+sampled system of one step), or ``FILE.fmu``, a continuous-time FMU exported by the toolkit
+(glass-box: it carries its casadi Functions, so the Jacobians are exact, not finite differences). ``--at NAME=VALUE,...`` sets states and inputs (the rest keep their
 start values); ``--params`` a model's parameter set name, or a TOML file with a
 ``[parameters]`` table (a model's parameter file, or a diagram's ``"block.param" = value``
 keys). ``--trim NAME[=VALUE],...`` first finds an equilibrium holding the named states and
@@ -35,7 +36,17 @@ from toolkit.paths import atomic_write, writable_dir
 def resolve_model(spec: str):
     """The model or diagram that MODEL names: ``NAME`` or ``PACKAGE:NAME`` of an installed model
     package (see ``toolkit list``; a diagram is built for its default experiment), or
-    ``FILE.py:FACTORY``, a function in a Python file returning a model or a diagram."""
+    ``FILE.py:FACTORY``, a function in a Python file returning a model or a diagram, or
+    ``FILE.fmu``, a glass-box FMU the toolkit exported (its exact casadi Functions)."""
+    if spec.endswith(".fmu"):
+        from toolkit.fmi.glassbox import load_glassbox
+        from toolkit.model import FinalizedModel
+
+        loaded = load_glassbox(spec)
+        if not isinstance(loaded, FinalizedModel):
+            raise LinearizationError(f"{spec} is the FMU of a sampled diagram; linearize the "
+                                     "diagram it was exported from (NAME or FILE.py:FACTORY)")
+        return loaded
     from toolkit.packages import find
 
     return find(spec, ("model", "diagram")).build()
@@ -164,7 +175,8 @@ def register(subparsers) -> None:
         "pole-zero, step and Bode figures (needs the python-control extra).")
     p.add_argument("model", metavar="MODEL",
                    help="NAME or PACKAGE:NAME of a registered model or diagram (toolkit list), "
-                   "or FILE.py:FACTORY returning a finalized Model or a Diagram")
+                   "FILE.py:FACTORY returning a finalized Model or a Diagram, or FILE.fmu "
+                   "exported by the toolkit")
     p.add_argument("--at", default=None, metavar="NAME=VALUE,...",
                    help="states and inputs of the point (others: their start values)")
     add_params_argument(p)

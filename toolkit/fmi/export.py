@@ -19,9 +19,14 @@ Steps (no network, no tool beyond the C compiler and the Python dependencies):
    headers shipped with fmpy are gathered in ``sources/``;
    :func:`toolkit.codegen.compile_shared` compiles the runtime and links it with the model
    objects, all with hidden visibility, so only the FMI API is exported;
-5. ``modelDescription.xml`` (and ``sources/buildDescription.xml`` for FMI 3.0), the binary and
-   the sources are zipped (fixed timestamps: identical inputs give an identical archive) into a
-   temporary file that is renamed into place.
+5. ``modelDescription.xml`` (and ``sources/buildDescription.xml`` for FMI 3.0), the binary,
+   the sources and the glass-box files (the casadi Functions serialized, with a manifest, see
+   :mod:`toolkit.fmi.glassbox`) are zipped (fixed timestamps: identical inputs give an
+   identical archive) into a temporary file that is renamed into place.
+
+The sources build the binary as it is; defining ``FMI2_FUNCTION_PREFIX`` /
+``FMI3_FUNCTION_PREFIX`` prefixes every external symbol (``fmu/README.md``), so several source
+FMUs link into one program.
 
 A sampled (discrete-time) system, see :func:`toolkit.fmi.description.sampled_system`, is
 exported as Co-Simulation only: each doStep of one sample time executes one step.
@@ -47,6 +52,7 @@ from toolkit.errors import FmiError
 from toolkit.fmi.c_header import render_build_description, render_model_header
 from toolkit.fmi.description import (FmuSystem, ModelDescription, as_system, describe,
                                      render_fmi2_xml, render_fmi3_xml)
+from toolkit.fmi.glassbox import glassbox_entries
 from toolkit.fmu_runtime import runtime_dir
 from toolkit.paths import atomic_write, build_dir, write_if_changed
 
@@ -333,6 +339,7 @@ def build_fmu(source, fmi_version: int = 3, out_dir: Path | str | None = None, *
                f"binaries/{_platform(version)}/{ident}.so": library.path.read_bytes()}
     for path in sorted(sources.iterdir()):
         entries[f"sources/{path.name}"] = path.read_bytes()
+    entries.update(glassbox_entries(system, md, version))
 
     target = out_dir / f"{ident}_fmi{version}.fmu"
     # atomic_write, not a bare mkstemp: the archive gets the usual permissions, not 0600.

@@ -1,0 +1,198 @@
+"""Glass-box FMUs: each exported FMU carries its casadi Functions and a manifest
+(toolkit/fmi/glassbox.py), stays an ordinary FMU for other tools, and loads back as the model it
+came from, exactly."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+from fmpy.validation import validate_fmu
+
+from fmu_cases import forced_pendulum, pendulum_model, servo_diagram
+from toolkit.cli import main
+from toolkit.errors import FmiError
+from toolkit.fmi.description import FmuSystem, system_from_diagram
+from toolkit.fmi.export import build_fmu
+from toolkit.fmi.glassbox import FOLDER, MANIFEST, is_glassbox, load_glassbox
+from toolkit.linearize import linearize
+from toolkit.model import FinalizedModel
+
+REFERENCE_FMUS = Path(__file__).resolve().parents[2] / "shared" / "fmus" / "reference-fmus-v0.0.39"
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    out = tmp_path_factory.mktemp("glassbox")
+    model = pendulum_model().with_parameters({"L": 1.7})
+    return model, {version: build_fmu(model, version, out) for version in (2, 3)}
+
+
+def _points(model: FinalizedModel, n: int = 20):
+    rng = np.random.default_rng(7)
+    for _ in range(n):
+        yield (rng.uniform(-3, 3), rng.uniform(-2, 2, model.nx), rng.uniform(-2, 2, model.nu),
+               model.p * rng.uniform(0.5, 1.5, model.p.size))
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_a_glassbox_fmu_loads_back_as_the_model_it_came_from(exported, version):
+    model, builds = exported
+    path = builds[version].path
+    assert is_glassbox(path)
+    with zipfile.ZipFile(path) as zf:
+        manifest = json.loads(zf.read(f"{FOLDER[version]}/{MANIFEST}"))
+    assert manifest["functions"]["dynamics"]["name"] == model.ode.name()
+    assert manifest["casadi_version"] == ca.__version__
+    assert [v["name"] for v in manifest["variables"]["state"]] == ["theta", "omega"]
+    loaded = load_glassbox(path)
+    assert isinstance(loaded, FinalizedModel)
+    assert loaded.name == model.name
+    for kind in ("states", "inputs", "outputs"):
+        assert getattr(loaded, kind) == getattr(model, kind)
+    assert [(v.name, v.unit, v.min, v.max) for v in loaded.parameters.values()] == [
+        (v.name, v.unit, v.min, v.max) for v in model.parameters.values()]
+    assert loaded.p.tolist() == model.p.tolist() == [9.81, 1.7]   # the FMU's values, not 1.0
+    worst = 0.0
+    for point in _points(model):
+        for name in ("ode", "out", "ode_jac", "out_jac"):
+            got, want = getattr(loaded, name)(*point), getattr(model, name)(*point)
+            got, want = (got if isinstance(got, tuple) else (got,)), \
+                (want if isinstance(want, tuple) else (want,))
+            for a, b in zip(got, want):
+                worst = max(worst, float(np.max(np.abs(np.asarray(a) - np.asarray(b)),
+                                                initial=0.0)))
+    assert worst == 0.0
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_a_glassbox_fmu_is_an_ordinary_fmu_to_fmpy(exported, version):
+    assert validate_fmu(str(exported[1][version].path)) == []
+
+
+def test_the_loaded_model_linearizes_exactly_as_the_original(exported):
+    model, builds = exported
+    loaded = load_glassbox(builds[3].path)
+    point = ({"theta": 0.3, "omega": -0.1}, {"tau": 0.2})
+    want, got = linearize(model, *point), linearize(loaded, *point)
+    for m in ("A", "B", "C", "D"):
+        assert np.array_equal(getattr(got, m), getattr(want, m)), m
+    assert got.states == want.states and got.outputs == want.outputs
+
+
+def test_toolkit_linearize_takes_a_glassbox_fmu(exported, capsys):
+    model, builds = exported
+    assert main(["linearize", str(builds[2].path), "--at", "theta=0.3,tau=0.2"]) == 0
+    printed = capsys.readouterr().out
+    lin = linearize(model, {"theta": 0.3}, {"tau": 0.2})
+    # A of the pendulum: [[0, 1], [-g/L cos(theta), 0]], printed with its names
+    assert "theta" in printed and "omega" in printed
+    assert f"{lin.A[1, 0]:.6g}" in printed
+
+
+def test_a_sampled_glassbox_fmu_loads_back_as_its_system(tmp_path):
+    diagram = servo_diagram()
+    build = build_fmu(diagram, 3, tmp_path)
+    loaded = load_glassbox(build.path)
+    original = system_from_diagram(diagram)
+    assert isinstance(loaded, FmuSystem) and loaded.sampled
+    assert loaded.sample_time == original.sample_time
+    assert [v.name for v in loaded.states] == [v.name for v in original.states]
+    t, x, u, p = 0.1, np.linspace(-1, 1, original.nx), np.full(original.nu, 0.4), \
+        np.asarray(original.parameter_values)
+    for a, b in zip(loaded.dynamics(t, x, u, p), original.dynamics(t, x, u, p)):
+        assert np.array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_a_time_dependent_system_keeps_its_functions(tmp_path):
+    """An FmuSystem given directly (its ode depends on t) comes back with the same Functions."""
+    system = forced_pendulum()
+    loaded = load_glassbox(build_fmu(system, 3, tmp_path).path)
+    point = (0.7, [0.4, -0.2], [0.1], list(system.parameter_values))
+    assert np.array_equal(loaded.ode(*point).full(), system.dynamics(*point).full())
+    assert np.array_equal(loaded.out(*point).full(), system.output(*point).full())
+
+
+# ------------------------------------------------------------------------------------ refusals
+def _rewrite(source: Path, target: Path, change) -> Path:
+    """A copy of the archive ``source`` with ``change(name, data) -> data | None`` applied."""
+    with zipfile.ZipFile(source) as zin, zipfile.ZipFile(target, "w") as zout:
+        for info in zin.infolist():
+            data = change(info.filename, zin.read(info))
+            if data is not None:
+                zout.writestr(info, data)
+    return target
+
+
+def _manifest_edit(edit):
+    def change(name, data):
+        if name.endswith(MANIFEST):
+            manifest = json.loads(data)
+            edit(manifest)
+            return json.dumps(manifest).encode()
+        return data
+    return change
+
+
+@pytest.mark.skipif(not REFERENCE_FMUS.is_dir(), reason=f"needs {REFERENCE_FMUS}")
+def test_an_fmu_of_another_tool_is_not_a_glassbox_fmu():
+    fmu = REFERENCE_FMUS / "fmi3" / "Dahlquist.fmu"
+    assert not is_glassbox(fmu)
+    with pytest.raises(FmiError, match=r"Dahlquist.fmu is not a glass-box FMU: it carries no "
+                       r"extra/org.toolkit.glassbox/manifest.json"):
+        load_glassbox(fmu)
+
+
+def test_a_file_that_is_no_fmu_is_refused(tmp_path):
+    text = tmp_path / "notes.fmu"
+    text.write_text("not a zip")
+    assert not is_glassbox(text) and not is_glassbox(tmp_path / "missing.fmu")
+    with pytest.raises(FmiError, match="notes.fmu is not an FMU"):
+        load_glassbox(text)
+
+
+def test_functions_of_a_newer_casadi_are_refused(exported, tmp_path):
+    path = _rewrite(exported[1][3].path, tmp_path / "newer.fmu",
+                    _manifest_edit(lambda m: m.update(casadi_version="99.1.0")))
+    assert is_glassbox(path)
+    with pytest.raises(FmiError, match=r"newer.fmu: its casadi Functions were serialized by "
+                       r"casadi 99.1.0, newer than the installed .*; install casadi>=99.1.0"):
+        load_glassbox(path)
+
+
+def test_a_missing_function_file_is_refused(exported, tmp_path):
+    path = _rewrite(exported[1][2].path, tmp_path / "lacking.fmu",
+                    lambda name, data: None if name.endswith("output.casadi") else data)
+    with pytest.raises(FmiError, match=r"lacking.fmu: resources/org.toolkit.glassbox/"
+                       r"manifest.json names resources/org.toolkit.glassbox/output.casadi "
+                       r"\(output\), which the archive lacks"):
+        load_glassbox(path)
+
+
+def test_a_manifest_of_another_fmu_is_refused(exported, tmp_path):
+    path = _rewrite(exported[1][3].path, tmp_path / "token.fmu",
+                    _manifest_edit(lambda m: m.update(instantiation_token="{0-0-0-0-0}")))
+    with pytest.raises(FmiError, match=r"token.fmu: .* belongs to the FMU with instantiation "
+                       r"token \{0-0-0-0-0\}, but modelDescription.xml says \{"):
+        load_glassbox(path)
+
+
+def test_a_manifest_with_other_value_references_is_refused(exported, tmp_path):
+    def swap(manifest):
+        manifest["variables"]["state"][0]["value_reference"] = 99
+    path = _rewrite(exported[1][3].path, tmp_path / "refs.fmu", _manifest_edit(swap))
+    with pytest.raises(FmiError, match=r"refs.fmu: .* gives state 'theta' the value reference "
+                       r"99, but modelDescription.xml 1"):
+        load_glassbox(path)
+
+
+def test_a_manifest_whose_tables_do_not_fit_the_functions_is_refused(exported, tmp_path):
+    def drop(manifest):
+        del manifest["variables"]["output"][0]
+    path = _rewrite(exported[1][3].path, tmp_path / "sizes.fmu", _manifest_edit(drop))
+    with pytest.raises(FmiError, match=r"sizes.fmu: the manifest does not match its Functions"):
+        load_glassbox(path)

@@ -1,0 +1,280 @@
+"""Glass-box FMUs: every FMU the toolkit exports also carries the casadi Functions it was built from.
+
+::
+
+    is_glassbox("build/fmu/Pendulum_fmi3.fmu")     # True: a cheap look at the zip directory
+    model = load_glassbox("build/fmu/Pendulum_fmi3.fmu")   # a FinalizedModel again
+
+Inside the archive, in a folder other tools leave alone (FMI 3.0: ``extra/``, FMI 2.0:
+``resources/``, see :data:`FOLDER`):
+
+* ``manifest.json``: what the folder holds (format and its version), the toolkit and casadi
+  versions that wrote it, the FMU's identifier, instantiation token and FMI version, which file
+  holds which Function (slot ``dynamics``: ``(t, x, u, p) -> xdot``, or ``-> (x_next, y)`` for a
+  sampled system; slot ``output``: ``(t, x, u, p) -> y``), and the variables of each role in
+  vector order with their value references, units, descriptions, start values, parameter values
+  and bounds (``null`` for an infinite bound);
+* one ``<slot>.casadi`` file per Function, written by ``casadi.Function.serialize``.
+
+:func:`load_glassbox` reads them back as the model the FMU came from, with the exact
+Functions: a continuous-time FMU gives a :class:`~toolkit.model.FinalizedModel` (outputs and
+Jacobians equal the original's to the last bit, so ``toolkit.linearize`` needs no finite
+differences); a sampled FMU (an exported diagram) gives its sampled
+:class:`~toolkit.fmi.description.FmuSystem`. An FMU without the folder, a manifest that does not
+match the model description, a missing file or Functions serialized by a newer casadi are
+refused with one :class:`~toolkit.errors.FmiError` line naming the file.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import xml.etree.ElementTree as ET
+import zipfile
+from pathlib import Path
+
+import casadi as ca
+
+from toolkit import __version__
+from toolkit.errors import FmiError
+from toolkit.fmi.description import FmuSystem, ModelDescription, sampled_system
+from toolkit.model import FinalizedModel, Model, Variable
+
+#: The folder of the glass-box files in the archive, by FMI version (FMI 3.0 reserves
+#: ``extra/`` for such additions, named in reverse domain notation; FMI 2.0 has only
+#: ``resources/``).
+FOLDER = {3: "extra/org.toolkit.glassbox", 2: "resources/org.toolkit.glassbox"}
+MANIFEST = "manifest.json"
+FORMAT = "toolkit glass-box FMU"
+FORMAT_VERSION = 1
+#: Function slots by kind of system, and what each one computes.
+SLOTS = {False: {"dynamics": "(t, x, u, p) -> xdot", "output": "(t, x, u, p) -> y"},
+         True: {"dynamics": "(t, x, u, p) -> (x_next, y)"}}
+#: Roles of the variable tables, in the FmuSystem's field names.
+_TABLES = {"state": "states", "input": "inputs", "output": "outputs", "parameter": "parameters"}
+
+
+def _bound(value: float) -> float | None:
+    return None if math.isinf(value) else float(value)
+
+
+def glassbox_entries(system: FmuSystem, md: ModelDescription, fmi_version: int) -> dict[str, bytes]:
+    """The archive entries (path -> bytes) that make the FMU of ``system`` a glass-box FMU."""
+    folder = FOLDER[fmi_version]
+    functions = {"dynamics": system.dynamics, "output": system.output}
+    entries, listed = {}, {}
+    for slot, computes in SLOTS[system.sampled].items():
+        fn = functions[slot]
+        entries[f"{folder}/{slot}.casadi"] = fn.serialize().encode()
+        listed[slot] = {"file": f"{slot}.casadi", "name": fn.name(), "computes": computes}
+    variables = {}
+    for role, field in _TABLES.items():
+        described = md.by_role(role)
+        table = getattr(system, field)
+        values = system.parameter_values if role == "parameter" else [None] * len(table)
+        variables[role] = [{
+            "name": v.name, "value_reference": described[i].value_reference, "unit": v.unit,
+            "description": v.description, "start": float(v.start),
+            **({"value": float(value)} if role == "parameter" else {}),
+            "min": _bound(v.min), "max": _bound(v.max)} for i, (v, value) in enumerate(
+                zip(table, values))]
+    manifest = {
+        "format": FORMAT, "format_version": FORMAT_VERSION, "toolkit_version": __version__,
+        "casadi_version": ca.__version__, "fmi_version": fmi_version,
+        "model_identifier": md.model_identifier, "instantiation_token": md.instantiation_token,
+        "model_name": system.name, "description": system.description,
+        "code_name": system.code_name, "sampled": system.sampled,
+        "sample_time": system.sample_time, "functions": listed, "variables": variables,
+    }
+    entries[f"{folder}/{MANIFEST}"] = (json.dumps(manifest, indent=1, sort_keys=True)
+                                       + "\n").encode()
+    return entries
+
+
+def _manifest_path(names) -> str | None:
+    for folder in FOLDER.values():
+        if f"{folder}/{MANIFEST}" in names:
+            return f"{folder}/{MANIFEST}"
+    return None
+
+
+def is_glassbox(path: Path | str) -> bool:
+    """Whether ``path`` is an FMU archive with a glass-box manifest (reads only the zip's
+    directory, not the Functions; says nothing of whether the manifest is sound, which
+    :func:`load_glassbox` checks)."""
+    try:
+        with zipfile.ZipFile(path) as zf:
+            return _manifest_path(zf.namelist()) is not None
+    except (OSError, zipfile.BadZipFile):
+        return False
+
+
+def _version(text: str) -> tuple[int, ...]:
+    return tuple(int(n) for n in re.findall(r"\d+", str(text))[:3])
+
+
+def _model_description_token(zf: zipfile.ZipFile, path: Path) -> tuple[str | None, dict]:
+    """The instantiation token and the value references by name of modelDescription.xml."""
+    try:
+        root = ET.fromstring(zf.read("modelDescription.xml"))
+    except (KeyError, ET.ParseError) as exc:
+        raise FmiError(f"{path}: cannot read modelDescription.xml ({exc}); the FMU is "
+                       "damaged, export it again") from None
+    token = root.get("instantiationToken") or root.get("guid")
+    refs = {v.get("name"): int(v.get("valueReference")) for v in root.iter()
+            if v.get("valueReference") is not None and v.get("name") is not None}
+    return token, refs
+
+
+def read_glassbox(path: Path | str) -> tuple[dict, dict[str, ca.Function]]:
+    """The manifest and the Functions by slot of the glass-box FMU at ``path``, checked
+    against each other and against the FMU's model description."""
+    path = Path(path)
+    if not path.is_file():
+        raise FmiError(f"{path}: no such FMU file")
+    if not zipfile.is_zipfile(path):
+        raise FmiError(f"{path} is not an FMU (not a zip archive)")
+    with zipfile.ZipFile(path) as zf:
+        where = _manifest_path(zf.namelist())
+        if where is None:
+            raise FmiError(f"{path} is not a glass-box FMU: it carries no {FOLDER[3]}/{MANIFEST} "
+                           f"or {FOLDER[2]}/{MANIFEST} with its casadi Functions; export the "
+                           "model again with the toolkit, or use the FMU as an ordinary one "
+                           "(toolkit cosim)")
+        folder = where.rsplit("/", 1)[0]
+        try:
+            manifest = json.loads(zf.read(where))
+        except ValueError as exc:
+            raise FmiError(f"{path}: {where} is not valid JSON ({exc}); export the FMU "
+                           "again") from None
+        if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+            raise FmiError(f"{path}: {where} is not a manifest of a {FORMAT} (format "
+                           f"{manifest.get('format') if isinstance(manifest, dict) else None!r})")
+        if manifest.get("format_version") != FORMAT_VERSION:
+            raise FmiError(f"{path}: {where} has format version "
+                           f"{manifest.get('format_version')!r}, this toolkit reads version "
+                           f"{FORMAT_VERSION}; load it with the toolkit that wrote it "
+                           f"({manifest.get('toolkit_version')})")
+        written = manifest.get("casadi_version", "")
+        if _version(written) > _version(ca.__version__):
+            raise FmiError(f"{path}: its casadi Functions were serialized by casadi {written}, "
+                           f"newer than the installed {ca.__version__}; install casadi>={written} "
+                           "to load it")
+        token, refs = _model_description_token(zf, path)
+        if manifest.get("instantiation_token") != token:
+            raise FmiError(f"{path}: {where} belongs to the FMU with instantiation token "
+                           f"{manifest.get('instantiation_token')}, but modelDescription.xml says "
+                           f"{token}; the archive was altered, export the FMU again")
+        try:
+            sampled = bool(manifest["sampled"])
+            for role in _TABLES:
+                for v in manifest["variables"][role]:
+                    if refs.get(v["name"]) != v["value_reference"]:
+                        raise FmiError(
+                            f"{path}: {where} gives {role} {v['name']!r} the value reference "
+                            f"{v['value_reference']}, but modelDescription.xml "
+                            + (f"{refs[v['name']]}" if v["name"] in refs else "has no such "
+                               "variable") + "; the archive was altered, export the FMU again")
+            listed = manifest["functions"]
+            functions = {}
+            for slot in SLOTS[sampled]:
+                member = f"{folder}/{listed[slot]['file']}"
+                try:
+                    text = zf.read(member).decode()
+                except KeyError:
+                    raise FmiError(f"{path}: {where} names {member} ({slot}), which the "
+                                   "archive lacks; export the FMU again") from None
+                try:
+                    functions[slot] = ca.Function.deserialize(text)
+                except RuntimeError as exc:
+                    first = str(exc).strip().splitlines()[-1] if str(exc).strip() else ""
+                    raise FmiError(f"{path}: casadi cannot read {member} ({first}); export "
+                                   "the FMU again") from None
+        except (KeyError, TypeError) as exc:
+            raise FmiError(f"{path}: {where} lacks the entry {exc}; export the FMU "
+                           "again") from None
+    return manifest, functions
+
+
+def _variables(entries: list[dict], kind: str) -> tuple[Variable, ...]:
+    out = []
+    for i, v in enumerate(entries):
+        lo, hi = v.get("min"), v.get("max")
+        out.append(Variable(name=v["name"], kind=kind, index=i, unit=v.get("unit", ""),
+                            description=v.get("description", ""), start=float(v["start"]),
+                            value=float(v.get("value", 0.0)),
+                            min=-math.inf if lo is None else float(lo),
+                            max=math.inf if hi is None else float(hi)))
+    return tuple(out)
+
+
+def load_glassbox_system(path: Path | str) -> FmuSystem:
+    """The :class:`FmuSystem` a glass-box FMU was built from (its exact casadi Functions)."""
+    manifest, functions = read_glassbox(path)
+    tables = {field: _variables(manifest["variables"][role], role)
+              for role, field in _TABLES.items()}
+    values = tuple(v.value for v in tables["parameters"])
+    try:
+        if manifest["sampled"]:
+            return sampled_system(manifest["model_name"], functions["dynamics"],
+                                  parameter_values=values, sample_time=manifest["sample_time"],
+                                  description=manifest.get("description", ""),
+                                  code_name=manifest.get("code_name", ""), **tables)
+        return FmuSystem(name=manifest["model_name"], description=manifest.get("description", ""),
+                         sampled=False, parameter_values=values, dynamics=functions["dynamics"],
+                         output=functions["output"], code_name=manifest.get("code_name", ""),
+                         **tables)
+    except FmiError as exc:
+        raise FmiError(f"{path}: the manifest does not match its Functions: {exc}") from None
+
+
+def _vec(symbols: list) -> ca.SX:
+    return ca.vertcat(*symbols) if symbols else ca.SX(0, 1)
+
+
+def model_from_system(system: FmuSystem) -> FinalizedModel:
+    """A :class:`FinalizedModel` with the variables of a continuous-time ``system`` whose
+    equations are its Functions applied to the model's symbols (the same operations: equal
+    results and derivatives)."""
+    if system.sampled or not system.dynamics.is_a("SXFunction") \
+            or not system.output.is_a("SXFunction"):
+        raise FmiError(f"system {system.name}: only a continuous-time system of SX Functions "
+                       "becomes a FinalizedModel")
+    m = Model(system.name, system.description)
+    p = [m.parameter(v.name, value, unit=v.unit, min=v.min, max=v.max,
+                     description=v.description)
+         for v, value in zip(system.parameters, system.parameter_values)]
+    x = [m.state(v.name, start=v.start, unit=v.unit, min=v.min, max=v.max,
+                 description=v.description) for v in system.states]
+    u = [m.input(v.name, start=v.start, unit=v.unit, min=v.min, max=v.max,
+                 description=v.description) for v in system.inputs]
+    args = (m.time, _vec(x), _vec(u), _vec(p))
+    xdot, y = system.dynamics(*args), system.output(*args)
+    for i, state in enumerate(x):
+        m.der(state, xdot[i])
+    for i, v in enumerate(system.outputs):
+        m.output(v.name, y[i], unit=v.unit, description=v.description)
+    return m.finalize()
+
+
+def load_glassbox(path: Path | str) -> FinalizedModel | FmuSystem:
+    """The model a glass-box FMU was exported from, with its exact casadi Functions.
+
+    A continuous-time FMU (an exported FinalizedModel) gives a :class:`FinalizedModel`; a sampled
+    one (an exported diagram) its sampled :class:`FmuSystem` (what ``export_fmu`` takes). Raises
+    :class:`FmiError` in one line for an FMU that is not a glass-box FMU, a manifest that does
+    not match the model description or its Functions, a missing file, or Functions serialized
+    by a newer casadi than the installed one.
+    """
+    system = load_glassbox_system(path)
+    if system.sampled:
+        return system
+    try:
+        return model_from_system(system)
+    except FmiError as exc:
+        raise FmiError(f"{path}: {exc}") from None
+
+
+__all__ = ["FOLDER", "MANIFEST", "glassbox_entries", "is_glassbox", "load_glassbox",
+           "load_glassbox_system", "model_from_system", "read_glassbox"]
