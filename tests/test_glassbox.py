@@ -196,3 +196,71 @@ def test_a_manifest_whose_tables_do_not_fit_the_functions_is_refused(exported, t
     path = _rewrite(exported[1][3].path, tmp_path / "sizes.fmu", _manifest_edit(drop))
     with pytest.raises(FmiError, match=r"sizes.fmu: the manifest does not match its Functions"):
         load_glassbox(path)
+
+
+def _dc_motor():
+    from toolkit.acausal import System
+    from toolkit.acausal.library import electrical as E, rotational as R
+
+    s = System("DCMotor", "24 V DC motor, 10:1 gear, load inertia")
+    s.add(v=E.SignalVoltage(), r=E.Resistor(R=1.0), l=E.Inductor(L=5e-4), emf=E.EMF(k=0.05),
+          ground=E.Ground(), rotor=R.Inertia(J=3e-5), gear=R.IdealGear(ratio=10.0),
+          load=R.Inertia(J=3e-3), friction=R.Damper(d=1e-3), housing=R.Fixed())
+    s.connect(s.v.p, s.r.p)
+    s.connect(s.r.n, s.l.p)
+    s.connect(s.l.n, s.emf.p)
+    s.connect(s.emf.n, s.v.n, s.ground.p)
+    s.connect(s.emf.flange, s.rotor.flange_a)
+    s.connect(s.rotor.flange_b, s.gear.flange_a)
+    s.connect(s.gear.flange_b, s.load.flange_a)
+    s.connect(s.load.flange_b, s.friction.flange_a)
+    s.connect(s.friction.flange_b, s.housing.flange)
+    return s.finalize()
+
+
+def test_an_acausal_model_with_hierarchical_names_comes_back(tmp_path):
+    motor = _dc_motor()
+    loaded = load_glassbox(build_fmu(motor, 2, tmp_path).path)
+    assert [v.name for v in loaded.outputs] == [v.name for v in motor.outputs]
+    assert "emf.i" in {v.name for v in loaded.outputs}
+    assert [v.name for v in loaded.states] == [v.name for v in motor.states]
+    point = {"v.v": 24.0}
+    want, got = linearize(motor, None, point), linearize(loaded, None, point)
+    for m in ("A", "B", "C", "D"):
+        assert np.array_equal(getattr(got, m), getattr(want, m)), m
+
+
+def test_finite_differences_of_the_plain_fmu_miss_what_the_glass_box_gives(exported, tmp_path):
+    """What an importer without the Functions has: central differences of the Model Exchange
+    derivatives through fmpy. They are off by round-off and truncation (measured 8.8e-11 here),
+    where the loaded model's A equals the original's bit for bit."""
+    from ctypes import POINTER, c_double
+
+    from fmpy import extract, instantiate_fmu, read_model_description
+
+    model, builds = exported
+    path = str(builds[3].path)
+    md = read_model_description(path)
+    fmu = instantiate_fmu(extract(path, str(tmp_path / "fmu")), md, fmi_type="ModelExchange")
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    fmu.enterContinuousTimeMode()
+    x0, h = np.array([0.3, -0.1]), 1e-6
+    fmu.setFloat64([md.modelVariables[[v.name for v in md.modelVariables].index("tau")]
+                    .valueReference], [0.2])
+    def derivatives(x):
+        x, xdot = np.ascontiguousarray(x, dtype=float), np.zeros(2)
+        fmu.setContinuousStates(x.ctypes.data_as(POINTER(c_double)), 2)
+        fmu.getContinuousStateDerivatives(xdot.ctypes.data_as(POINTER(c_double)), 2)
+        return xdot
+
+    columns = [(derivatives(x0 + np.eye(2)[j] * h) - derivatives(x0 - np.eye(2)[j] * h))
+               / (2 * h) for j in range(2)]
+    fmu.terminate()
+    fmu.freeInstance()
+    finite = np.column_stack(columns)
+    exact = linearize(model, x0, [0.2]).A
+    glass = linearize(load_glassbox(path), x0, [0.2]).A
+    assert np.array_equal(glass, exact)
+    print(f"max |finite differences - exact| = {np.max(np.abs(finite - exact)):.1e}")
+    assert 0 < np.max(np.abs(finite - exact)) < 1e-6
