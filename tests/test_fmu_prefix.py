@@ -171,6 +171,8 @@ def test_two_structures_and_two_fmi_versions_step_in_one_executable(fmus, tmp_pa
         expected = np.array([[row[name] for name in RECORDED] for row in alone[1:]])
         got = np.array(together[ident])
         assert got.shape == expected.shape == (STEPS, len(RECORDED))
+        # measured: 1.2e-14 at most (theta_deg ~ 30): the program is compiled with other
+        # flags than the FMU's binary, so the last bit may differ
         assert np.max(np.abs(got - expected)) <= 1e-13, ident
     # one structure, two FMUs: each ran with its own values
     assert np.max(np.abs(np.subtract(together["PendulumA"], together["PendulumB"]))) > 0.1
