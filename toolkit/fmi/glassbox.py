@@ -37,7 +37,7 @@ from pathlib import Path
 import casadi as ca
 
 from toolkit import __version__
-from toolkit.errors import FmiError
+from toolkit.errors import FmiError, ToolkitError
 from toolkit.fmi.description import FmuSystem, ModelDescription, sampled_system
 from toolkit.model import FinalizedModel, Model, Variable
 
@@ -261,18 +261,20 @@ def model_from_system(system: FmuSystem) -> FinalizedModel:
 def load_glassbox(path: Path | str) -> FinalizedModel | FmuSystem:
     """The model a glass-box FMU was exported from, with its exact casadi Functions.
 
-    A continuous-time FMU (an exported FinalizedModel) gives a :class:`FinalizedModel`; a sampled
-    one (an exported diagram) its sampled :class:`FmuSystem` (what ``export_fmu`` takes). Raises
+    A continuous-time FMU of SX Functions (an exported FinalizedModel) gives a
+    :class:`FinalizedModel`; a sampled one (an exported diagram), or one exported from an
+    :class:`FmuSystem` of MX Functions, that :class:`FmuSystem` (what ``export_fmu`` takes). Raises
     :class:`FmiError` in one line for an FMU that is not a glass-box FMU, a manifest that does
     not match the model description or its Functions, a missing file, or Functions serialized
     by a newer casadi than the installed one.
     """
     system = load_glassbox_system(path)
-    if system.sampled:
+    if system.sampled or not (system.dynamics.is_a("SXFunction")
+                              and system.output.is_a("SXFunction")):
         return system
     try:
         return model_from_system(system)
-    except FmiError as exc:
+    except ToolkitError as exc:   # a name or bound a Model refuses
         raise FmiError(f"{path}: {exc}") from None
 
 
