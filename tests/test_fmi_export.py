@@ -50,7 +50,8 @@ def test_archive_layout(case, version):
     if version == 3:
         expected.add("buildDescription.xml")
     assert sources == expected
-    functions = ("dynamics",) if b.description.sampled else ("dynamics", "output")
+    functions = ("dynamics", "diagram_step") if b.description.sampled else (
+        "dynamics", "output")
     glassbox = {f"{FOLDER[version]}/{name}"
                 for name in ("manifest.json", *(f"{f}.casadi" for f in functions))}
     assert names == {"modelDescription.xml", f"binaries/{PLATFORM[version]}/{ident}.so"} | {

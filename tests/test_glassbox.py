@@ -15,6 +15,7 @@ from fmpy.validation import validate_fmu
 
 from fmu_cases import forced_pendulum, pendulum_model, servo_diagram
 from toolkit.cli import main
+from toolkit.diagram import FlatDiagram
 from toolkit.errors import FmiError
 from toolkit.fmi.description import FmuSystem, system_from_diagram
 from toolkit.fmi.export import build_fmu
@@ -94,18 +95,36 @@ def test_toolkit_linearize_takes_a_glassbox_fmu(exported, capsys):
     assert f"{lin.A[1, 0]:.6g}" in printed
 
 
-def test_a_sampled_glassbox_fmu_loads_back_as_its_system(tmp_path):
-    diagram = servo_diagram()
-    build = build_fmu(diagram, 3, tmp_path)
-    loaded = load_glassbox(build.path)
-    original = system_from_diagram(diagram)
+def test_the_fmu_of_a_diagram_loads_back_as_its_flat_diagram(tmp_path):
+    flat = servo_diagram().flatten()
+    loaded = load_glassbox(build_fmu(servo_diagram(), 3, tmp_path).path)
+    assert isinstance(loaded, FlatDiagram)
+    assert (loaded.name, loaded.sample_time, loaded.integrator, loaded.substeps) == (
+        flat.name, flat.sample_time, flat.integrator, flat.substeps)
+    for key in ("states", "params", "inputs", "outputs", "signals"):
+        assert getattr(loaded, key).slots == getattr(flat, key).slots, key
+    for key in ("x0", "p0", "u0"):
+        assert getattr(loaded, key).tolist() == getattr(flat, key).tolist(), key
+    assert loaded.recorded == flat.recorded
+    assert dict(loaded.outport_sources) == dict(flat.outport_sources)
+    t, x, u, p = 0.1, np.linspace(-1, 1, flat.nx), np.full(flat.nu, 0.4), flat.p0
+    for a, b in zip(loaded.step(t, x, u, p), flat.step(t, x, u, p)):
+        assert np.array_equal(a.full(), b.full())
+    want, got = linearize(flat, {"plant.x.theta": 0.2}), linearize(loaded, {"plant.x.theta": 0.2})
+    for m in ("A", "B", "C", "D"):
+        assert np.array_equal(getattr(got, m), getattr(want, m)), m
+
+
+def test_an_fmu_of_a_sampled_system_loads_back_as_that_system(tmp_path):
+    original = system_from_diagram(servo_diagram())   # an FmuSystem, no diagram behind it
+    loaded = load_glassbox(build_fmu(original, 2, tmp_path).path)
     assert isinstance(loaded, FmuSystem) and loaded.sampled
     assert loaded.sample_time == original.sample_time
     assert [v.name for v in loaded.states] == [v.name for v in original.states]
     t, x, u, p = 0.1, np.linspace(-1, 1, original.nx), np.full(original.nu, 0.4), \
         np.asarray(original.parameter_values)
     for a, b in zip(loaded.dynamics(t, x, u, p), original.dynamics(t, x, u, p)):
-        assert np.array_equal(np.asarray(a), np.asarray(b))
+        assert np.array_equal(a.full(), b.full())
 
 
 def test_a_time_dependent_system_keeps_its_functions(tmp_path):
@@ -264,3 +283,15 @@ def test_finite_differences_of_the_plain_fmu_miss_what_the_glass_box_gives(expor
     assert np.array_equal(glass, exact)
     print(f"max |finite differences - exact| = {np.max(np.abs(finite - exact)):.1e}")
     assert 0 < np.max(np.abs(finite - exact)) < 1e-6
+
+
+def test_toolkit_linearize_takes_the_fmu_of_a_diagram_and_refuses_a_plain_file(tmp_path,
+                                                                                capsys):
+    path = build_fmu(servo_diagram(), 2, tmp_path).path
+    assert main(["linearize", str(path), "--at", "plant.x.theta=0.2"]) == 0
+    assert "hold.x" in capsys.readouterr().out
+    text = tmp_path / "notes.fmu"
+    text.write_text("not a zip")
+    assert main(["linearize", str(text)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "notes.fmu is not an FMU (not a zip archive)" in err[0]

@@ -10,8 +10,9 @@
 MODEL is a model or diagram of an installed package (``NAME`` or ``PACKAGE:NAME``, see ``toolkit
 list``) or ``FILE.py:FACTORY``, a function of no arguments in a Python file that returns a
 finalized Model (linearized in continuous time) or a Diagram / FlatDiagram (linearized as the
-sampled system of one step), or ``FILE.fmu``, a continuous-time FMU exported by the toolkit
-(glass-box: it carries its casadi Functions, so the Jacobians are exact, not finite differences). ``--at NAME=VALUE,...`` sets states and inputs (the rest keep their
+sampled system of one step), or ``FILE.fmu``, the FMU of a model or a diagram exported by the
+toolkit (glass-box: it carries its casadi Functions, so the Jacobians are exact, not finite
+differences). ``--at NAME=VALUE,...`` sets states and inputs (the rest keep their
 start values); ``--params`` a model's parameter set name, or a TOML file with a
 ``[parameters]`` table (a model's parameter file, or a diagram's ``"block.param" = value``
 keys). ``--trim NAME[=VALUE],...`` first finds an equilibrium holding the named states and
@@ -39,13 +40,13 @@ def resolve_model(spec: str):
     ``FILE.py:FACTORY``, a function in a Python file returning a model or a diagram, or
     ``FILE.fmu``, a glass-box FMU the toolkit exported (its exact casadi Functions)."""
     if spec.endswith(".fmu"):
+        from toolkit.fmi.description import FmuSystem
         from toolkit.fmi.glassbox import load_glassbox
-        from toolkit.model import FinalizedModel
 
         loaded = load_glassbox(spec)
-        if not isinstance(loaded, FinalizedModel):
-            raise LinearizationError(f"{spec} is the FMU of a sampled diagram; linearize the "
-                                     "diagram it was exported from (NAME or FILE.py:FACTORY)")
+        if isinstance(loaded, FmuSystem):
+            raise LinearizationError(f"{spec} was exported from an FmuSystem, not from a model "
+                                     "or a diagram; linearize what it was built from")
         return loaded
     from toolkit.packages import find
 

@@ -278,9 +278,13 @@ def build_fmu(source, fmi_version: int = 3, out_dir: Path | str | None = None, *
               fixed_step: float = 1e-3, stop_time: float = 10.0, tolerance: float = 1e-6,
               model_identifier: str | None = None, cc: str | None = None) -> FmuBuild:
     """Build the FMU of ``source`` and return the :class:`FmuBuild`; see :func:`export_fmu`."""
+    from toolkit.diagram import Diagram, FlatDiagram
+
     version = check_fmi_version(fmi_version)
     warn_idle_inports(source)
-    system = as_system(source)
+    # a diagram is flattened once: its FmuSystem and its glass-box files come from the one flat
+    flat = source.flatten() if isinstance(source, Diagram) else source
+    system = as_system(flat)
     md = describe(system, fixed_step=fixed_step, stop_time=stop_time, tolerance=tolerance,
                   model_identifier=model_identifier)
     ident = md.model_identifier
@@ -339,7 +343,8 @@ def build_fmu(source, fmi_version: int = 3, out_dir: Path | str | None = None, *
                f"binaries/{_platform(version)}/{ident}.so": library.path.read_bytes()}
     for path in sorted(sources.iterdir()):
         entries[f"sources/{path.name}"] = path.read_bytes()
-    entries.update(glassbox_entries(system, md, version))
+    entries.update(glassbox_entries(system, md, version,
+                                    flat if isinstance(flat, FlatDiagram) else None))
 
     target = out_dir / f"{ident}_fmi{version}.fmu"
     # atomic_write, not a bare mkstemp: the archive gets the usual permissions, not 0600.

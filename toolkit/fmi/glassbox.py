@@ -19,8 +19,9 @@ Inside the archive, in a folder other tools leave alone (FMI 3.0: ``extra/``, FM
 :func:`load_glassbox` reads them back as the model the FMU came from, with the exact
 Functions: a continuous-time FMU gives a :class:`~toolkit.model.FinalizedModel` (outputs and
 Jacobians equal the original's to the last bit, so ``toolkit.linearize`` needs no finite
-differences); a sampled FMU (an exported diagram) gives its sampled
-:class:`~toolkit.fmi.description.FmuSystem`. An FMU without the folder, a manifest that does not
+differences); the FMU of a diagram its :class:`~toolkit.diagram.FlatDiagram` (the manifest's
+``diagram`` entry keeps its layouts and ``diagram_step.casadi`` its whole step, signals
+included). An FMU without the folder, a manifest that does not
 match the model description, a missing file or Functions serialized by a newer casadi are
 refused with one :class:`~toolkit.errors.FmiError` line naming the file.
 """
@@ -35,6 +36,7 @@ import zipfile
 from pathlib import Path
 
 import casadi as ca
+import numpy as np
 
 from toolkit import __version__
 from toolkit.errors import FmiError, ToolkitError
@@ -51,6 +53,10 @@ FORMAT_VERSION = 1
 #: Function slots by kind of system, and what each one computes.
 SLOTS = {False: {"dynamics": "(t, x, u, p) -> xdot", "output": "(t, x, u, p) -> y"},
          True: {"dynamics": "(t, x, u, p) -> (x_next, y)"}}
+#: The step of the flat diagram a sampled FMU was exported from (when it was a diagram).
+DIAGRAM_STEP = "(t, x, u, p) -> (x_next, y, signals)"
+#: The layouts of a FlatDiagram, by field name.
+_LAYOUTS = ("states", "params", "inputs", "outputs", "signals")
 #: Roles of the variable tables, in the FmuSystem's field names.
 _TABLES = {"state": "states", "input": "inputs", "output": "outputs", "parameter": "parameters"}
 
@@ -59,12 +65,37 @@ def _bound(value: float) -> float | None:
     return None if math.isinf(value) else float(value)
 
 
-def glassbox_entries(system: FmuSystem, md: ModelDescription, fmi_version: int) -> dict[str, bytes]:
-    """The archive entries (path -> bytes) that make the FMU of ``system`` a glass-box FMU."""
+def _layout_json(layout) -> dict:
+    return {"what": layout.what, "slots": [
+        {"name": s.name, "start": s.start, "width": s.width, "units": list(s.units),
+         "labels": list(s.labels), "description": s.description, "kind": s.kind}
+        for s in layout]}
+
+
+def _diagram_json(flat) -> dict:
+    """What a :class:`~toolkit.diagram.FlatDiagram` is besides its step: names and layouts."""
+    return {
+        "name": flat.name, "description": flat.description, "sample_time": flat.sample_time,
+        "integrator": flat.integrator, "substeps": flat.substeps, "code_name": flat.code_name,
+        "layouts": {key: _layout_json(getattr(flat, key)) for key in _LAYOUTS},
+        "x0": [float(v) for v in flat.x0], "p0": [float(v) for v in flat.p0],
+        "u0": [float(v) for v in flat.u0],
+        "outport_sources": {k: [list(r) for r in v] for k, v in flat.outport_sources.items()},
+        "recorded": dict(flat.recorded)}
+
+
+def glassbox_entries(system: FmuSystem, md: ModelDescription, fmi_version: int,
+                     flat=None) -> dict[str, bytes]:
+    """The archive entries (path -> bytes) that make the FMU of ``system`` a glass-box FMU;
+    ``flat``, the :class:`~toolkit.diagram.FlatDiagram` a sampled ``system`` was made from (if
+    any), adds its step and layouts, so the FMU loads back as that diagram."""
     folder = FOLDER[fmi_version]
-    functions = {"dynamics": system.dynamics, "output": system.output}
+    functions = {"dynamics": system.dynamics, "output": system.output,
+                 "diagram_step": flat.step if flat is not None else None}
     entries, listed = {}, {}
-    for slot, computes in SLOTS[system.sampled].items():
+    slots = dict(SLOTS[system.sampled], **({"diagram_step": DIAGRAM_STEP}
+                                           if flat is not None else {}))
+    for slot, computes in slots.items():
         fn = functions[slot]
         entries[f"{folder}/{slot}.casadi"] = fn.serialize().encode()
         listed[slot] = {"file": f"{slot}.casadi", "name": fn.name(), "computes": computes}
@@ -87,6 +118,8 @@ def glassbox_entries(system: FmuSystem, md: ModelDescription, fmi_version: int) 
         "code_name": system.code_name, "sampled": system.sampled,
         "sample_time": system.sample_time, "functions": listed, "variables": variables,
     }
+    if flat is not None:
+        manifest["diagram"] = _diagram_json(flat)
     entries[f"{folder}/{MANIFEST}"] = (json.dumps(manifest, indent=1, sort_keys=True)
                                        + "\n").encode()
     return entries
@@ -178,7 +211,7 @@ def read_glassbox(path: Path | str) -> tuple[dict, dict[str, ca.Function]]:
                                "variable") + "; the archive was altered, export the FMU again")
             listed = manifest["functions"]
             functions = {}
-            for slot in SLOTS[sampled]:
+            for slot in [*SLOTS[sampled], *(["diagram_step"] if "diagram" in manifest else [])]:
                 member = f"{folder}/{listed[slot]['file']}"
                 try:
                     text = zf.read(member).decode()
@@ -211,7 +244,10 @@ def _variables(entries: list[dict], kind: str) -> tuple[Variable, ...]:
 
 def load_glassbox_system(path: Path | str) -> FmuSystem:
     """The :class:`FmuSystem` a glass-box FMU was built from (its exact casadi Functions)."""
-    manifest, functions = read_glassbox(path)
+    return _system_of(path, *read_glassbox(path))
+
+
+def _system_of(path, manifest: dict, functions: dict[str, ca.Function]) -> FmuSystem:
     tables = {field: _variables(manifest["variables"][role], role)
               for role, field in _TABLES.items()}
     values = tuple(v.value for v in tables["parameters"])
@@ -227,6 +263,41 @@ def load_glassbox_system(path: Path | str) -> FmuSystem:
                          **tables)
     except FmiError as exc:
         raise FmiError(f"{path}: the manifest does not match its Functions: {exc}") from None
+
+
+def _layout(entry: dict):
+    from toolkit.layout import Layout, Slot
+
+    return Layout(entry["what"], [Slot(s["name"], int(s["start"]), int(s["width"]),
+                                       tuple(s["units"]), tuple(s["labels"]),
+                                       s["description"], s["kind"]) for s in entry["slots"]])
+
+
+def _frozen(values) -> np.ndarray:
+    vec = np.asarray(values, dtype=float)
+    vec.flags.writeable = False
+    return vec
+
+
+def flat_diagram_from_manifest(manifest: dict, step: ca.Function):
+    """The :class:`~toolkit.diagram.FlatDiagram` described by a manifest's ``diagram`` entry,
+    with its exact ``step``."""
+    from toolkit.diagram import FlatDiagram
+
+    d = manifest["diagram"]
+    layouts = {key: _layout(d["layouts"][key]) for key in _LAYOUTS}
+    sizes = {"states": step.numel_in(1), "inputs": step.numel_in(2), "params": step.numel_in(3),
+             "outputs": step.numel_out(1), "signals": step.numel_out(2)}
+    for key, layout in layouts.items():
+        if layout.size != sizes[key]:
+            raise FmiError(f"the diagram's {key} layout has {layout.size} elements but its step "
+                           f"{step.name()} {sizes[key]}")
+    return FlatDiagram(
+        name=d["name"], sample_time=float(d["sample_time"]), integrator=d["integrator"],
+        substeps=int(d["substeps"]), step=step, **layouts, x0=_frozen(d["x0"]),
+        p0=_frozen(d["p0"]), u0=_frozen(d["u0"]),
+        outport_sources={k: tuple(tuple(r) for r in v) for k, v in d["outport_sources"].items()},
+        description=d["description"], recorded=dict(d["recorded"]), code_name=d["code_name"])
 
 
 def _vec(symbols: list) -> ca.SX:
@@ -258,17 +329,28 @@ def model_from_system(system: FmuSystem) -> FinalizedModel:
     return m.finalize()
 
 
-def load_glassbox(path: Path | str) -> FinalizedModel | FmuSystem:
+def load_glassbox(path: Path | str):
     """The model a glass-box FMU was exported from, with its exact casadi Functions.
 
     A continuous-time FMU of SX Functions (an exported FinalizedModel) gives a
-    :class:`FinalizedModel`; a sampled one (an exported diagram), or one exported from an
-    :class:`FmuSystem` of MX Functions, that :class:`FmuSystem` (what ``export_fmu`` takes). Raises
+    :class:`FinalizedModel`; the FMU of a diagram its :class:`~toolkit.diagram.FlatDiagram`
+    (step, layouts, start and parameter values: what every command takes for a diagram); any
+    other (an exported :class:`FmuSystem`: sampled, or of MX Functions) that
+    :class:`FmuSystem` (what ``export_fmu`` takes). Raises
     :class:`FmiError` in one line for an FMU that is not a glass-box FMU, a manifest that does
     not match the model description or its Functions, a missing file, or Functions serialized
     by a newer casadi than the installed one.
     """
-    system = load_glassbox_system(path)
+    manifest, functions = read_glassbox(path)
+    if "diagram" in manifest:
+        try:
+            return flat_diagram_from_manifest(manifest, functions["diagram_step"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise FmiError(f"{path}: the manifest's diagram lacks or mangles {exc}; export the "
+                           "FMU again") from None
+        except FmiError as exc:
+            raise FmiError(f"{path}: {exc}") from None
+    system = _system_of(path, manifest, functions)
     if system.sampled or not (system.dynamics.is_a("SXFunction")
                               and system.output.is_a("SXFunction")):
         return system
