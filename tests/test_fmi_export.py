@@ -18,6 +18,7 @@ from toolkit import ToolkitWarning
 from toolkit.cli import main
 from toolkit.errors import CodegenError, FmiError
 from toolkit.fmi.export import build_fmu, export_fmu, fmi_headers_dir, unpack_fmu, validate_fmu
+from toolkit.fmi.glassbox import FOLDER
 
 PLATFORM = {2: fmpy.platform, 3: fmpy.platform_tuple}
 
@@ -40,7 +41,8 @@ def test_archive_layout(case, version):
         assert binary == b.library.read_bytes()
         assert all(info.date_time == (1980, 1, 1, 0, 0, 0) for info in zf.infolist())
     sources = {n.split("/", 1)[1] for n in names if n.startswith("sources/")}
-    expected = {"fmu_core.c", "fmu_core.h", f"fmi{version}_functions.c", "fmu_model.h",
+    expected = {"fmu_core.c", "fmu_core.h", "fmu_prefix.h", f"fmi{version}_functions.c",
+                "fmu_model.h",
                 f"{ident}_functions.c", f"{ident}_functions.h",
                 f"{ident}_derivatives.c", f"{ident}_derivatives.h",
                 f"fmi{version}Functions.h", f"fmi{version}FunctionTypes.h",
@@ -48,8 +50,12 @@ def test_archive_layout(case, version):
     if version == 3:
         expected.add("buildDescription.xml")
     assert sources == expected
+    functions = ("dynamics", "diagram_step") if b.description.sampled else (
+        "dynamics", "output")
+    glassbox = {f"{FOLDER[version]}/{name}"
+                for name in ("manifest.json", *(f"{f}.casadi" for f in functions))}
     assert names == {"modelDescription.xml", f"binaries/{PLATFORM[version]}/{ident}.so"} | {
-        f"sources/{s}" for s in expected}
+        f"sources/{s}" for s in expected} | glassbox
 
 
 @pytest.mark.parametrize("version", [2, 3])

@@ -10,7 +10,9 @@
 MODEL is a model or diagram of an installed package (``NAME`` or ``PACKAGE:NAME``, see ``toolkit
 list``) or ``FILE.py:FACTORY``, a function of no arguments in a Python file that returns a
 finalized Model (linearized in continuous time) or a Diagram / FlatDiagram (linearized as the
-sampled system of one step). ``--at NAME=VALUE,...`` sets states and inputs (the rest keep their
+sampled system of one step), or ``FILE.fmu``, the FMU of a model or a diagram exported by the
+toolkit (glass-box: it carries its casadi Functions, so the Jacobians are exact, not finite
+differences). ``--at NAME=VALUE,...`` sets states and inputs (the rest keep their
 start values); ``--params`` a model's parameter set name, or a TOML file with a
 ``[parameters]`` table (a model's parameter file, or a diagram's ``"block.param" = value``
 keys). ``--trim NAME[=VALUE],...`` first finds an equilibrium holding the named states and
@@ -39,7 +41,17 @@ def resolve_model(spec: str, options=None):
     """The model or diagram that MODEL names: ``NAME`` or ``PACKAGE:NAME`` of an installed model
     package (see ``toolkit list``; a diagram is built for its default experiment, with its
     diagram ``options``), or ``FILE.py:FACTORY``, a function in a Python file returning a model
-    or a diagram."""
+    or a diagram, or ``FILE.fmu``, a glass-box FMU the toolkit exported (its exact casadi
+    Functions)."""
+    if spec.endswith(".fmu"):
+        from toolkit.fmi.description import FmuSystem
+        from toolkit.fmi.glassbox import load_glassbox
+
+        loaded = load_glassbox(spec)
+        if isinstance(loaded, FmuSystem):
+            raise LinearizationError(f"{spec} was exported from an FmuSystem, not from a model "
+                                     "or a diagram; linearize what it was built from")
+        return loaded
     from toolkit.packages import resolve
 
     return resolve(spec, ("model", "diagram")).build(options=options)
@@ -117,7 +129,8 @@ def register(subparsers) -> None:
         "pole-zero, step and Bode figures (needs the python-control extra).")
     p.add_argument("model", metavar="MODEL",
                    help="NAME or PACKAGE:NAME of a registered model or diagram (toolkit list), "
-                   "or FILE.py:FACTORY returning a finalized Model or a Diagram")
+                   "FILE.py:FACTORY returning a finalized Model or a Diagram, or FILE.fmu "
+                   "exported by the toolkit")
     p.add_argument("--at", default=None, metavar="NAME=VALUE,...",
                    help="states and inputs of the point (others: their start values)")
     add_params_argument(p)
