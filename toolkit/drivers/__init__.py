@@ -10,6 +10,7 @@ template                    entry points (``PREFIX_...``)       used by
 ``batch.c``                 ``batch``                           :mod:`toolkit.batch`
 ``sensitivity_adjoint.c``   ``sens_forward``, ``sens_backward`` :mod:`toolkit.sensitivity`
 ``sensitivity_tangent.c``   ``sens_tangent``                    :mod:`toolkit.sensitivity`
+``ode.c``                   ``ode``                             :mod:`toolkit.solvers`
 ==========================  ==================================  ===============================
 
 ``common.c`` is pasted in front of each: the work arrays, the finiteness test, the sample
@@ -45,6 +46,10 @@ class Status(enum.IntEnum):
     OK = 0
     NON_FINITE = 1     # a state (or a derivative a loop carries) became NaN or Inf
     STEP_FAILED = 2    # a generated Function reported an error
+    TOO_MANY_STEPS = 3  # a variable-step solver used its step budget
+    STEP_TOO_SMALL = 4  # a variable-step solver's step fell below round-off of the time
+    SINGULAR = 5       # a stiff solver's iteration matrix stayed singular
+    BAD_ARGUMENT = 6   # an argument the loop does not know (a solver method number)
     NO_MEMORY = -1
 
 
@@ -78,12 +83,18 @@ ENTRY_POINTS: dict[str, dict[str, tuple]] = {
         "sens_tangent": (ctypes.c_int, [_DBL, _DBL, _D, _L, _D, _DBL, _DBL, _L, _DBL, _LONGS,
                                         _L, _DBL, _DBL, _DBL, _DBL, _LONGS]),
     },
+    "ode": {
+        # method, u_rows, x0, p, u, n_out, t_out, rtol, atol, h0, hmax, max_steps, x_out,
+        # stats, bad
+        "ode": (ctypes.c_int, [ctypes.c_int, ctypes.c_int, _DBL, _DBL, _DBL, _L, _DBL, _D, _D,
+                               _D, _D, _L, _DBL, _DBL, _LONGS]),
+    },
 }
 
 #: ``template -> the roles of the Functions it calls`` (each role a macro of its text).
 ROLES: dict[str, tuple[str, ...]] = {
     "run": ("STEP",), "batch": ("STEP",), "sensitivity_adjoint": ("STEP", "ADJOINT"),
-    "sensitivity_tangent": ("TANGENT",),
+    "sensitivity_tangent": ("TANGENT",), "ode": ("ODE", "JAC"),
 }
 
 
