@@ -60,6 +60,26 @@ class Variable:
         return f"[{self.min:g}, {self.max:g}]"
 
 
+#: ``Model.when`` directions by name, and the number the solvers know each by.
+DIRECTIONS = {"falling": -1, "rising": 1, "both": 0}
+
+
+@dataclass(frozen=True)
+class Event:
+    """A state event of a finalized model: where its indicator crosses zero in ``direction``
+    (-1 falling, 1 rising, 0 both), the states in ``reinit`` take new values computed from
+    those just before, and ``terminate`` ends the run. ``source`` is ``"when"`` for a
+    declared event, ``"relation"`` for the switching instant of a relation (``x > 1`` inside
+    an ``if_else``) found in the equations: it only stops the solver there."""
+
+    name: str
+    index: int
+    direction: int
+    reinit: tuple[str, ...] = ()
+    terminate: bool = False
+    source: str = "when"
+
+
 class Model:
     """A symbolic model under construction. Call :meth:`finalize` to check and freeze it."""
 
@@ -77,6 +97,8 @@ class Model:
         self._finalized = False
         self._t = ca.SX.sym("t")
         self._by_hash: dict[int, str] = {}
+        self._events: list[dict] = []
+        self._discrete: list[str] = []
 
     @property
     def time(self) -> ca.SX:
@@ -123,6 +145,63 @@ class Model:
         """Declare an input; ``start`` is its default value (used e.g. as an FMU start value)."""
         return self._declare(name, "input", start=float(start), unit=unit, min=min, max=max,
                              description=description)
+
+    def discrete(self, name: str, *, start: float = 0.0, unit: str = "", min: float = -math.inf,
+                 max: float = math.inf, description: str = "") -> ca.SX:
+        """Declare a discrete variable: constant between events, changed only by a
+        :meth:`when`'s ``reinit`` (Modelica's ``discrete Real``; a relay's state, a counter).
+        It is a state whose derivative is 0, so every solver and export carries it."""
+        sym = self.state(name, start=start, unit=unit, min=min, max=max,
+                         description=description)
+        self._der[name] = ca.SX(0)
+        self._discrete.append(name)
+        return sym
+
+    def when(self, indicator, *, direction: str = "falling", reinit: Mapping | None = None,
+             terminate: bool = False, name: str | None = None) -> None:
+        """A state event where ``indicator`` (an expression) crosses zero in ``direction``
+        (``"falling"``, ``"rising"`` or ``"both"``), as Modelica's ``when``: at that instant
+        each state (or discrete variable) in ``reinit`` takes the value of its expression,
+        evaluated with the values just before the event (Modelica's ``pre()``); ``terminate``
+        ends the run there. A bouncing ball::
+
+            m.when(h, direction="falling", reinit={v: -e * v})
+
+        Variable-step solvers locate the instant (``toolkit.solvers``); a fixed-step run of a
+        model with events is refused.
+        """
+        if self._finalized:
+            raise ModelError(f"model {self.name} is finalized: cannot add an event")
+        label = name or f"event{len(self._events) + 1}"
+        check_name(label, "event")
+        if any(e["name"] == label for e in self._events):
+            raise ModelError(f"model {self.name}: event {label!r} is declared twice")
+        if direction not in DIRECTIONS:
+            raise ModelError(f"model {self.name}: event {label!r}: direction {direction!r} is "
+                             f"not one of {', '.join(DIRECTIONS)}"
+                             + did_you_mean(str(direction), DIRECTIONS))
+        expr = self._expression(indicator, f"event {label!r}'s indicator")
+        if expr.numel() != 1:
+            raise ModelError(f"model {self.name}: event {label!r}: the indicator must be "
+                             f"scalar, got {expr.shape}")
+        resets = {}
+        for target, value in (reinit or {}).items():
+            state = target if isinstance(target, str) else self._name_of(target)
+            if state not in self._vars or self._vars[state].kind != "state":
+                raise ModelError(
+                    f"model {self.name}: event {label!r} reinitialises {state!r}, which is not "
+                    "a state or discrete variable" + did_you_mean(state, self._order["state"]))
+            value = self._expression(value, f"event {label!r}: the reinit of {state!r}")
+            if value.numel() != 1:
+                raise ModelError(f"model {self.name}: event {label!r}: the reinit of "
+                                 f"{state!r} must be scalar")
+            resets[state] = value
+        if not resets and not terminate:
+            raise ModelError(f"model {self.name}: event {label!r} neither reinitialises a state "
+                             "nor terminates the run; give reinit={state: expression} or "
+                             "terminate=True")
+        self._events.append({"name": label, "indicator": expr, "direction": direction,
+                             "reinit": resets, "terminate": bool(terminate)})
 
     def _expression(self, expr, where: str) -> ca.SX:
         """``expr`` as SX; an MX expression or a non-number is refused with a clear message."""
@@ -237,7 +316,9 @@ class Model:
 
     def _equations(self) -> list[tuple[str, ca.SX]]:
         return [(f"der({k})", e) for k, e in self._der.items()] + [
-            (f"output {k!r}", e) for k, e in self._out_expr.items()]
+            (f"output {k!r}", e) for k, e in self._out_expr.items()] + [
+            (f"event {ev['name']!r}", e) for ev in self._events
+            for e in (ev["indicator"], *ev["reinit"].values())]
 
     def _check_symbols(self) -> None:
         """Every symbol of every equation is one of this model's (not just named like one)."""
@@ -277,14 +358,99 @@ class Model:
         syms = [self._sym[n] for n in names]
         exprs = [self._out_expr[n] for n in names]
         ders = list(self._der)
-        resolved, (xdot,) = ca.substitute_inplace(
-            syms, exprs, [_vec([self._der[k] for k in ders])], False)
+        event_exprs = [e for ev in self._events for e in (ev["indicator"], *ev["reinit"].values())]
+        resolved, (xdot, events) = ca.substitute_inplace(
+            syms, exprs, [_vec([self._der[k] for k in ders]), _vec(event_exprs)], False)
         self._out_expr = dict(zip(names, resolved))
         self._der = {k: xdot[i] for i, k in enumerate(ders)}
+        at = 0
+        for ev in self._events:
+            ev["indicator"] = events[at]
+            ev["reinit"] = {k: events[at + 1 + i] for i, k in enumerate(ev["reinit"])}
+            at += 1 + len(ev["reinit"])
 
 
 def _vec(syms: list[ca.SX]) -> ca.SX:
     return ca.vertcat(*syms) if syms else ca.SX(0, 1)
+
+
+#: CasADi's comparison operations: a relation ``a < b`` (or ``<=``) switches where b - a = 0.
+_RELATIONS = (ca.OP_LT, ca.OP_LE)
+
+
+def _lock_relations(expr: ca.SX, args: list[ca.SX], varying: list[ca.SX]):
+    """``expr`` with each relation ``a < b`` / ``a <= b`` (``>`` and ``>=`` are these with the
+    sides swapped) that depends on ``varying`` (time, inputs, continuous states) replaced by a
+    mode symbol; returns (the locked expression, the switching functions ``b - a``, whether
+    each is strict (``<``), the mode symbols). One mode per distinct switching function. The
+    expression graph is rebuilt instruction by instruction (CasADi has no graph substitution
+    for SX); a graph that calls other Functions is left unlocked."""
+    fn = ca.Function("relations", args, [expr])
+    inputs = fn.sx_in()
+    varying = ca.vertcat(*(v for v in varying if v.numel()))
+    work: dict[int, ca.SX] = {}
+    out = [None] * expr.numel()
+    switches, strict, modes, known = [], [], [], {}
+    for k in range(fn.n_instructions()):
+        op = fn.instruction_id(k)
+        ins, outs = fn.instruction_input(k), fn.instruction_output(k)
+        if op == ca.OP_INPUT:
+            value = inputs[ins[0]][ins[1]]
+        elif op == ca.OP_OUTPUT:
+            out[outs[1]] = work[ins[0]]
+            continue
+        elif op == ca.OP_CONST:
+            value = ca.SX(fn.instruction_constant(k))
+        elif op in _RELATIONS and ca.depends_on(work[ins[1]] - work[ins[0]], varying):
+            switch = ca.simplify(work[ins[1]] - work[ins[0]])
+            key = (str(switch), op)
+            if key not in known:
+                known[key] = ca.SX.sym(f"mode{len(modes)}")
+                switches.append(switch)
+                strict.append(op == ca.OP_LT)
+                modes.append(known[key])
+            value = known[key]
+        elif len(ins) == 1:
+            value = ca.SX.unary(op, work[ins[0]])
+        elif len(ins) == 2:
+            value = ca.SX.binary(op, work[ins[0]], work[ins[1]])
+        else:  # a call node: keep the graph as it is (no locking)
+            return expr, [], [], ca.SX(0, 1)
+        work[outs[0]] = value
+    if not modes:
+        return expr, [], [], ca.SX(0, 1)
+    # the map gives the inputs' own symbols back: rewrite onto the model's symbols
+    locked = ca.substitute(_vec(out), ca.vertcat(*(i for i in inputs if i.numel())),
+                           ca.vertcat(*(a for a in args if a.numel())))
+    found = ca.substitute(_vec(switches), ca.vertcat(*(i for i in inputs if i.numel())),
+                          ca.vertcat(*(a for a in args if a.numel())))
+    return locked, [found[i] for i in range(found.numel())], strict, _vec(modes)
+
+
+@dataclass(frozen=True)
+class Hybrid:
+    """A model's events as a variable-step solver sees them (:meth:`FinalizedModel.hybrid`):
+    every expression of ``(t, x, u, p_ext)`` with ``p_ext`` = the parameters then the modes of
+    the locked relations."""
+
+    events: tuple[Event, ...]
+    p_ext: ca.SX
+    xdot: ca.SX              # the state equations with the relations locked
+    g: ca.SX                 # the event indicators
+    fired: ca.SX             # symbol: 1 for each event that fires
+    x_plus: ca.SX            # the states after an instant, from those before and ``fired``
+    switches: ca.SX          # the relations' switching functions (the last indicators)
+    strict: tuple[bool, ...]  # per relation: ``<`` (True) or ``<=``
+
+    @property
+    def n_modes(self) -> int:
+        return len(self.strict)
+
+    def modes(self, values: np.ndarray) -> np.ndarray:
+        """The modes from the switching functions' values (a relation holds where its
+        switching function is positive, or zero for ``<=``)."""
+        v = np.asarray(values, dtype=float).ravel()
+        return np.array([float(x > 0 or (x == 0 and not s)) for x, s in zip(v, self.strict)])
 
 
 class FinalizedModel:
@@ -331,7 +497,45 @@ class FinalizedModel:
         # the derivative functions are built on first use (shared by with_parameters copies):
         # a model with thousands of outputs need not pay for dy/dx unless someone asks
         self._derivatives = {}
+        self.events = tuple(Event(ev["name"], i, DIRECTIONS[ev["direction"]],
+                                  tuple(ev["reinit"]), ev["terminate"])
+                            for i, ev in enumerate(m._events))
+        self.discrete = tuple(m._discrete)
+        self._event_exprs = [(ev["indicator"], dict(ev["reinit"])) for ev in m._events]
         return self
+
+    def hybrid(self) -> "Hybrid":
+        """What a variable-step solver needs for this model's events (built on first use).
+
+        The relations of the state equations (``x > y`` inside an ``if_else``) are locked
+        between events, as Modelica does: each becomes a mode (0 or 1) appended to the
+        parameter vector, the equations are smooth within a step, and the relation's switching
+        function (``y - x``) is an event indicator whose crossing flips the mode. The events:
+        the declared ones, then one per relation.
+        """
+        cache = self._derivatives
+        if "hybrid" not in cache:
+            sym = self.symbols
+            args = [sym["t"], sym["x"], sym["u"], sym["p"]]
+            continuous = [sym["x"][v.index] for v in self.states if v.name not in self.discrete]
+            xdot, switches, strict, modes = _lock_relations(
+                sym["xdot"], args, [sym["t"], sym["u"], *continuous])
+            events = self.events + tuple(
+                Event(f"relation{k + 1}", len(self.events) + k, 0, (), False, "relation")
+                for k in range(len(switches)))
+            g = _vec([e for e, _ in self._event_exprs] + switches)
+            fired = ca.SX.sym("fired", len(events))
+            x_plus = []
+            for j, state in enumerate(self.states):
+                value = sym["x"][j]
+                for i in reversed(range(len(self.events))):
+                    reinit = self._event_exprs[i][1]
+                    if state.name in reinit:
+                        value = ca.if_else(fired[i] > 0.5, reinit[state.name], value)
+                x_plus.append(value)
+            cache["hybrid"] = Hybrid(events, ca.vertcat(sym["p"], modes), xdot, g, fired,
+                                     _vec(x_plus), _vec(switches), tuple(strict))
+        return cache["hybrid"]
 
     def _derivative(self, kind: str) -> ca.Function:
         cache = self._derivatives

@@ -44,7 +44,14 @@ METHODS: dict[str, int] = {"dopri5": 0, "rodas4": 1}
 
 #: The counters ``ode.c`` writes, in its order.
 STATS = ("steps", "accepted", "rejected", "ode_evaluations", "jacobian_evaluations",
-         "lu_factorizations", "t_reached", "last_step")
+         "lu_factorizations", "t_reached", "last_step", "events", "event_iterations")
+
+#: Statuses of ``ode.c`` that end a run early without an error: the solution so far is the
+#: result, with one line saying why it ended.
+TERMINATED, ZENO = 7, 8
+
+#: At most this many events are recorded with their states per run (all are counted).
+RECORDED_EVENTS = 10_000
 
 
 @dataclass(frozen=True)
@@ -54,6 +61,9 @@ class SolverSettings:
     ``rtol``/``atol``: the local error per step is kept below ``atol + rtol*|x|`` (weighted
     RMS over the states); ``first_step`` 0 lets the solver choose; ``max_step`` bounds every
     step; ``max_steps`` bounds the steps tried (accepted and rejected) of one run.
+    Events: a run ends at a Zeno point when 5 successive event instants are each closer than
+    ``min_event_interval`` [s] to the one before (a bouncing ball coming to rest), and with an
+    error after ``max_events`` events.
     """
 
     method: str = "dopri5"
@@ -62,6 +72,8 @@ class SolverSettings:
     first_step: float = 0.0
     max_step: float = math.inf
     max_steps: int = 1_000_000
+    min_event_interval: float = 1e-9
+    max_events: int = 1_000_000
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -77,14 +89,33 @@ class SolverSettings:
                                   "finite step >= 0 (0: the solver chooses)")
         if not self.max_step > 0:
             raise SimulationError(f"solver setting max_step={self.max_step!r} must be > 0")
-        if int(self.max_steps) != self.max_steps or self.max_steps < 1:
-            raise SimulationError(f"solver setting max_steps={self.max_steps!r} must be a "
-                                  "whole number >= 1")
+        for name in ("max_steps", "max_events"):
+            value = getattr(self, name)
+            if int(value) != value or value < 1:
+                raise SimulationError(f"solver setting {name}={value!r} must be a whole "
+                                      "number >= 1")
+        if not (self.min_event_interval >= 0 and math.isfinite(self.min_event_interval)):
+            raise SimulationError(f"solver setting min_event_interval="
+                                  f"{self.min_event_interval!r} must be a finite time >= 0")
+
+
+@dataclass(frozen=True)
+class EventRecord:
+    """One event of a run: its instant, which event fired, the states just before and after."""
+
+    t: float
+    name: str
+    x_before: np.ndarray
+    x_after: np.ndarray
 
 
 @dataclass(frozen=True)
 class OdeSolution:
-    """The states of one run at the output times (rows), and what the solver did."""
+    """The states of one run at the output times (rows), its events, and what the solver did.
+
+    A run that an event ended (``terminate``) or that reached a Zeno point holds the output
+    times up to that instant; ``stopped`` says why in one line (None: it ran to the end).
+    """
 
     model: str
     t: np.ndarray
@@ -92,6 +123,18 @@ class OdeSolution:
     state_names: tuple[str, ...]
     settings: SolverSettings
     stats: dict = field(default_factory=dict)
+    events: tuple[EventRecord, ...] = ()
+    stopped: str | None = None
+
+    def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
+        """The output times and the event instants merged, in time order: at an event instant
+        two rows, the states just before and just after (a plot shows the jump)."""
+        rows = [(t, 0, x) for t, x in zip(self.t, self.x)]
+        for e in self.events:
+            rows += [(e.t, -1, e.x_before), (e.t, 1, e.x_after)]
+        rows.sort(key=lambda r: (r[0], r[1]))
+        return (np.array([r[0] for r in rows]),
+                np.array([r[2] for r in rows]).reshape(len(rows), len(self.state_names)))
 
     def __getitem__(self, name: str) -> np.ndarray:
         try:
@@ -107,10 +150,13 @@ _STATUS_TEXT = {
        "evaluation)",
     3: "the solver used its step budget (raise SolverSettings.max_steps, or the model is "
        "stiff: use method='rodas4')",
-    4: "the step size fell below the round-off of the time (a singularity, or a model that "
-       "switches: events are not located yet)",
+    4: "the step size fell below the round-off of the time (a singularity, or a switch the "
+       "model does not declare as an event)",
     5: "the stiff solver's iteration matrix stayed singular",
     6: "the loop driver does not know this method",
+    9: "the event iteration did not settle at one instant (events that keep firing each "
+       "other: chattering)",
+    10: "the run reached SolverSettings.max_events events",
     -1: "out of memory",
 }
 
@@ -130,17 +176,28 @@ class CompiledOde:
             raise SimulationError("a variable-step run needs a FinalizedModel "
                                   f"(Model(...).finalize()), got {type(model).__name__}")
         self.model = model
+        hy = self.hybrid = model.hybrid()
+        self.events = hy.events
         sym = model.symbols
-        args, names = [sym["t"], sym["x"], sym["u"], sym["p"]], ["t", "x", "u", "p"]
+        t, x, u = sym["t"], sym["x"], sym["u"]
+        args, names = [t, x, u, hy.p_ext], ["t", "x", "u", "p"]
         prefix = _c_identifier(model.name) + "_vs"
-        ode = ca.Function(f"{prefix}_f", args, [sym["xdot"]], names, ["xdot"])
-        jac = ca.Function(f"{prefix}_jac", args,
-                          [ca.densify(ca.jacobian(sym["xdot"], sym["x"])),
-                           ca.densify(ca.jacobian(sym["xdot"], sym["t"]))],
-                          names, ["dxdot_dx", "dxdot_dt"])
-        self.loop = compile_loop("ode", prefix, {"ODE": ode, "JAC": jac}, prefix=prefix,
-                                 nx=model.nx, nu=model.nu, n_params=len(model.p),
-                                 n_signals=0, cc=cc)
+        fn = lambda role, ins, outs, onames: ca.Function(  # noqa: E731
+            f"{prefix}_{role}", ins, outs, names + (["fired"] if len(ins) > 4 else []), onames)
+        functions = {
+            "ODE": fn("f", args, [hy.xdot], ["xdot"]),
+            "JAC": fn("jac", args, [ca.densify(ca.jacobian(hy.xdot, x)),
+                                    ca.densify(ca.jacobian(hy.xdot, t))],
+                      ["dxdot_dx", "dxdot_dt"]),
+            "EVT": fn("evt", args, [hy.g], ["g"]),
+            "RESET": fn("reset", args + [hy.fired], [hy.x_plus], ["x_plus"])}
+        self._switches = ca.Function(f"{prefix}_switches", args, [hy.switches])
+        self.loop = compile_loop("ode", prefix, functions, prefix=prefix, nx=model.nx,
+                                 nu=model.nu, n_params=hy.p_ext.numel(), n_signals=0,
+                                 defines={"NEV": len(self.events), "NREL": hy.n_modes}, cc=cc)
+        self._dir = np.array([e.direction for e in self.events] or [0], dtype=np.intc)
+        self._terminate = np.array([int(e.terminate) for e in self.events] or [0],
+                                   dtype=np.intc)
 
     def solve(self, times: Sequence[float], *, x0=None, u=None, p=None,
               settings: SolverSettings | None = None) -> OdeSolution:
@@ -157,27 +214,54 @@ class CompiledOde:
         if p.size != len(m.p):
             raise SimulationError(f"{m.name}: {p.size} parameter values for {len(m.p)} "
                                   "parameters")
+        if self.hybrid.n_modes:  # the relations' modes at the start, after the parameters
+            u_start = u[0] if u_rows else u
+            p = np.concatenate([p, self.hybrid.modes(self._switches(t[0], x0, u_start,
+                                                                    np.concatenate([p, np.zeros(
+                                                                        self.hybrid.n_modes)])))])
         x_out = np.zeros((t.size, m.nx))
         stats = np.zeros(len(STATS))
+        n_rec = min(settings.max_events, RECORDED_EVENTS) if self.events else 0
+        rec_t, rec_i = np.zeros(max(n_rec, 1)), np.zeros(max(n_rec, 1), dtype=np.int_)
+        rec_x = np.zeros((max(n_rec, 1), 2 * max(m.nx, 1)))
         import ctypes
 
         bad = ctypes.c_long(-1)
         ptr = lambda a: a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))  # noqa: E731
+        iptr = lambda a: a.ctypes.data_as(ctypes.POINTER(ctypes.c_int))  # noqa: E731
         keep = np.zeros(1)
         status = self.loop["ode"](
             METHODS[settings.method], u_rows, ptr(x0 if x0.size else keep),
             ptr(p if p.size else keep), ptr(u if u.size else keep), t.size, ptr(t),
             settings.rtol, settings.atol, settings.first_step,
             settings.max_step if math.isfinite(settings.max_step) else 1e300,
-            int(settings.max_steps), ptr(x_out if x_out.size else keep), ptr(stats),
-            ctypes.byref(bad))
+            int(settings.max_steps), iptr(self._dir), iptr(self._terminate),
+            settings.min_event_interval, int(settings.max_events), n_rec, ptr(rec_t),
+            rec_i.ctypes.data_as(ctypes.POINTER(ctypes.c_long)), ptr(rec_x),
+            ptr(x_out if x_out.size else keep), ptr(stats), ctypes.byref(bad))
         info = {k: (float(v) if k in ("t_reached", "last_step") else int(v))
                 for k, v in zip(STATS, stats)}
-        if status != 0:
+        records = tuple(EventRecord(float(rec_t[r]), self.events[int(rec_i[r])].name,
+                                    rec_x[r, :m.nx].copy(), rec_x[r, m.nx:2 * m.nx].copy())
+                        for r in range(min(info["events"], n_rec)))
+        stopped = None
+        if status == TERMINATED:
+            names = sorted({r.name for r in records if r.t == info["t_reached"]
+                            and self.events[[e.name for e in self.events].index(r.name)].terminate})
+            stopped = (f"{m.name}: event {', '.join(names) or '?'} ended the run at "
+                       f"t = {info['t_reached']:.12g} s")
+        elif status == ZENO:
+            stopped = (f"{m.name}: events accumulate at t = {info['t_reached']:.12g} s (a Zeno "
+                       f"point: 5 successive instants closer than {settings.min_event_interval:g}"
+                       f" s after {info['events']:,} events); the run ends there")
+        elif status != 0:
             raise SimulationError(
                 f"{m.name}: the {settings.method} run stopped at t = {info['t_reached']:.9g} s "
                 f"after {info['steps']:,} steps: {_STATUS_TEXT.get(status, f'status {status}')}")
-        return OdeSolution(m.name, t, x_out, tuple(v.name for v in m.states), settings, info)
+        if stopped is not None and bad.value >= 0:
+            t, x_out = t[:bad.value], x_out[:bad.value]
+        return OdeSolution(m.name, t, x_out, tuple(v.name for v in m.states), settings, info,
+                           records, stopped)
 
 
 def _vector(model: FinalizedModel, what: str, values, variables) -> np.ndarray:
@@ -227,4 +311,4 @@ def integrate(model: FinalizedModel, times: Sequence[float], *, x0=None, u=None,
     return compiled.solve(times, x0=x0, u=u, p=p, settings=settings)
 
 
-__all__ = ["METHODS", "SolverSettings", "OdeSolution", "CompiledOde", "integrate"]
+__all__ = ["METHODS", "SolverSettings", "OdeSolution", "EventRecord", "CompiledOde", "integrate"]

@@ -64,6 +64,12 @@ class PlantBlock(Block):
         if not isinstance(model, FinalizedModel):
             raise DiagramError(f"block {name!r}: PlantBlock needs a finalized model "
                                f"(Model(...).finalize()), got {type(model).__name__}")
+        if model.events:
+            raise DiagramError(
+                f"block {name!r}: model {model.name} has events "
+                f"({', '.join(e.name for e in model.events)}); a diagram steps its plants with "
+                "a fixed step, which cannot locate them: integrate the model alone with a "
+                "variable-step solver (toolkit.solvers.integrate)")
         self.model = model
         self.description = description or model.description
         self._state_index = {v.name: v.index for v in model.states}

@@ -50,6 +50,10 @@ class Status(enum.IntEnum):
     STEP_TOO_SMALL = 4  # a variable-step solver's step fell below round-off of the time
     SINGULAR = 5       # a stiff solver's iteration matrix stayed singular
     BAD_ARGUMENT = 6   # an argument the loop does not know (a solver method number)
+    TERMINATED = 7     # an event asked to end the run (not an error)
+    ZENO = 8           # events accumulate (successive instants closer than the limit)
+    CHATTERING = 9     # the event iteration at one instant did not settle
+    TOO_MANY_EVENTS = 10
     NO_MEMORY = -1
 
 
@@ -84,17 +88,19 @@ ENTRY_POINTS: dict[str, dict[str, tuple]] = {
                                         _L, _DBL, _DBL, _DBL, _DBL, _LONGS]),
     },
     "ode": {
-        # method, u_rows, x0, p, u, n_out, t_out, rtol, atol, h0, hmax, max_steps, x_out,
-        # stats, bad
+        # method, u_rows, x0, p, u, n_out, t_out, rtol, atol, h0, hmax, max_steps, dir,
+        # terminate, min_interval, max_events, capacity, rec_t, rec_i, rec_x, x_out, stats,
+        # bad
         "ode": (ctypes.c_int, [ctypes.c_int, ctypes.c_int, _DBL, _DBL, _DBL, _L, _DBL, _D, _D,
-                               _D, _D, _L, _DBL, _DBL, _LONGS]),
+                               _D, _D, _L, _INTS, _INTS, _D, _L, _L, _DBL, _LONGS, _DBL,
+                               _DBL, _DBL, _LONGS]),
     },
 }
 
 #: ``template -> the roles of the Functions it calls`` (each role a macro of its text).
 ROLES: dict[str, tuple[str, ...]] = {
     "run": ("STEP",), "batch": ("STEP",), "sensitivity_adjoint": ("STEP", "ADJOINT"),
-    "sensitivity_tangent": ("TANGENT",), "ode": ("ODE", "JAC"),
+    "sensitivity_tangent": ("TANGENT",), "ode": ("ODE", "JAC", "EVT", "RESET"),
 }
 
 

@@ -3,7 +3,9 @@
    held over the run or, row by row, over each output interval (see the entry point).
 
    Roles: ODE(t, x, u, p) -> xdot; JAC(t, x, u, p) -> (dxdot_dx dense NX x NX column-major,
-   dxdot_dt NX), used by the stiff method only.
+   dxdot_dt NX), used by the stiff method only. The last NREL entries of p are the modes of
+   the model's relations (0 or 1, locked between events; the last NREL indicators are their
+   switching functions, and an event of one sets its mode to the side it crossed to).
 
    Methods (argument `method`):
      ODE_DOPRI5  Dormand-Prince 5(4), the embedded explicit pair with FSAL and its 4th-order
@@ -18,36 +20,66 @@
    output). The end of a run, and of each input interval, is reached exactly (the step that
    would pass it is clipped to it).
 
+   Events: EVT(t, x, u, p) -> g (NEV indicators) and RESET(t, x, u, p, fired) -> x+ (the states
+   after the event, from those just before; fired[i] is 1 for the indicators that fire). An
+   indicator fires where it crosses zero in its direction (dir[i]: -1 falling, 1 rising, 0
+   both: a crossing is from > 0 to <= 0 or from < 0 to >= 0). After each accepted step the
+   indicators at its end are compared with those at its start; the earliest crossing is located
+   on the step's dense output by the Illinois method to 1e-13 s (or 4 ulp of the time), the
+   step is cut there, the state reset, and the indicators checked again at the same instant
+   (event iteration: a reset that makes another indicator cross fires it too, until nothing
+   changes; EVENT_ITERATIONS at most). An indicator that just fired is judged next from the
+   side the dynamics after the event move it to (so one instant does not fire twice, and a
+   ball that bounced lands again even within one long step). A change of the inputs between
+   output intervals is a time event too. Each event is recorded (time, indicator, states before
+   and after) while there is room (max_events). Rules that end a run: an indicator with
+   terminate[i] fires (LOOP_TERMINATED: the run ends at that instant); ZENO_COUNT successive
+   event instants each closer than min_interval to the one before (LOOP_ZENO: the events
+   accumulate); more than max_events events (LOOP_TOO_MANY_EVENTS).
+
    stats (ODE_NSTATS doubles): steps tried, accepted, rejected, ODE evaluations, JAC
-   evaluations, LU factorizations, the time reached, the last step size. *bad is the index of
-   the first output time not written (-1 when all are). */
+   evaluations, LU factorizations, the time reached, the last step size, events, event
+   iterations. *bad is the index of the first output time not written (-1 when all are). */
 
 #define ODE_DOPRI5 0
 #define ODE_RODAS4 1
-#define ODE_NSTATS 8
+#define ODE_NSTATS 10
 
 #define LOOP_TOO_MANY_STEPS 3
 #define LOOP_STEP_TOO_SMALL 4
 #define LOOP_SINGULAR 5
 #define LOOP_BAD_ARGUMENT 6
+#define LOOP_TERMINATED 7     /* an event asked to end the run (not an error) */
+#define LOOP_ZENO 8           /* events accumulate: ZENO_COUNT intervals below min_interval */
+#define LOOP_CHATTERING 9     /* the event iteration did not settle in EVENT_ITERATIONS */
+#define LOOP_TOO_MANY_EVENTS 10
+
+#define ZENO_COUNT 5
+#define EVENT_ITERATIONS 50
 
 /* stage s, component i of the stage vectors k (7 rows of NX) */
 #define KS(k, s, i) ((k)[(size_t) (s) * NX + (i)])
 
 typedef struct {
   loop_work wk;
-  int mem_ode, mem_jac;
+  int mem_ode, mem_jac, mem_evt, mem_reset;
   const double* u;
   const double* p;
+  double* p_ext; /* c->p's own copy: the parameters, then the modes of the NREL relations */
   double* stats;
 } ode_ctx;
 
-/* xdot = ODE(t, x); 0 on success. */
-static int ode_f(ode_ctx* c, double t, const double* x, double* xdot) {
-  c->wk.arg[0] = &t;
+/* The arguments (t, x, u, p) every generated Function of the loop takes first. */
+static void ode_args(ode_ctx* c, const double* t, const double* x) {
+  c->wk.arg[0] = t;
   c->wk.arg[1] = x;
   c->wk.arg[2] = NU ? c->u : &loop_zero;
   c->wk.arg[3] = c->p;
+}
+
+/* xdot = ODE(t, x); 0 on success. */
+static int ode_f(ode_ctx* c, double t, const double* x, double* xdot) {
+  ode_args(c, &t, x);
   c->wk.res[0] = xdot;
   c->stats[3] += 1.0;
   return ODE(c->wk.arg, c->wk.res, c->wk.iw, c->wk.w, c->mem_ode) != 0;
@@ -223,10 +255,7 @@ static void lu_solve(const double* a, const int* piv, double* b) {
 
 /* J = d(ODE)/dx (column-major) and dfdt at (t, x); 0 on success. */
 static int ode_jac(ode_ctx* c, double t, const double* x, double* jac, double* dfdt) {
-  c->wk.arg[0] = &t;
-  c->wk.arg[1] = x;
-  c->wk.arg[2] = NU ? c->u : &loop_zero;
-  c->wk.arg[3] = c->p;
+  ode_args(c, &t, x);
   c->wk.res[0] = jac;
   c->wk.res[1] = dfdt;
   c->stats[4] += 1.0;
@@ -283,21 +312,25 @@ static void hermite(double theta, double h, const double* x0, const double* f0,
 }
 
 /* ------------------------------------------------------------------------------ driver */
-/* The work of one run: the state, the vectors of a step, the stiff method's matrices. */
+/* The work of one run: the state, the vectors of a step, the stiff method's matrices, the
+   event indicators. */
 typedef struct {
   double *x, *x1, *xs, *e, *f0, *f1, *fs, *dfdt, *work, *k, *jac, *g;
+  double *g0, *g1, *ga, *gb, *xb, *fired;
   int* piv;
 } ode_mem;
 
 static int ode_mem_alloc(ode_mem* m, int method) {
-  size_t n = NX ? NX : 1;
-  m->x = (double*) malloc(sizeof(double) * 17 * n);
+  size_t n = NX ? NX : 1, ne = NEV ? NEV : 1;
+  m->x = (double*) malloc(sizeof(double) * (18 * n + 5 * ne));
   m->jac = m->g = 0;
   m->piv = 0;
   if (!m->x) return 0;
   m->x1 = m->x + n; m->xs = m->x + 2 * n; m->e = m->x + 3 * n; m->f0 = m->x + 4 * n;
   m->f1 = m->x + 5 * n; m->fs = m->x + 6 * n; m->dfdt = m->x + 7 * n; m->work = m->x + 8 * n;
-  m->k = m->x + 10 * n;
+  m->k = m->x + 10 * n; m->xb = m->x + 17 * n;
+  m->g0 = m->x + 18 * n; m->g1 = m->g0 + ne; m->ga = m->g1 + ne; m->gb = m->ga + ne;
+  m->fired = m->gb + ne;
   if (method == ODE_RODAS4) {
     m->jac = (double*) malloc(sizeof(double) * n * n);
     m->g = (double*) malloc(sizeof(double) * n * n);
@@ -311,22 +344,214 @@ static void ode_mem_free(ode_mem* m) {
   free(m->x); free(m->jac); free(m->g); free(m->piv);
 }
 
-/* Integrate m->x from t_a to t_b (> t_a) with the inputs c->u, writing every output time
-   t_out[*next..] <= t_b (all of them up to t_b when it is the last segment's end). *h is the
-   step to try first and, on return, the step to try next. */
-static int ode_segment(ode_ctx* c, ode_mem* m, int method, double t_a, double t_b,
-                       const double* t_out, long n_out, long* next, double* x_out,
-                       double rtol, double atol, double hmax, long max_steps, double* h) {
-  double t = t_a, err, q = method == ODE_RODAS4 ? 4.0 : 5.0;
+/* What a run's events need besides the step: directions, terminate flags, the record. */
+typedef struct {
+  const int* dir;
+  const int* terminate;
+  double min_interval;
+  long max_events, n_events, close_in_a_row, capacity;
+  double last_t;
+  int last_index;
+  double* rec_t;      /* max_events times */
+  long* rec_i;        /* their indicators */
+  double* rec_x;      /* max_events rows of 2 NX: the states before and after */
+} ode_events;
+
+/* g = EVT(t, x); 0 on success. */
+static int ode_g(ode_ctx* c, double t, const double* x, double* g) {
+  ode_args(c, &t, x);
+  c->wk.res[0] = g;
+  return EVT(c->wk.arg, c->wk.res, c->wk.iw, c->wk.w, c->mem_evt) != 0;
+}
+
+/* x_after = RESET(t, x, fired); 0 on success. */
+static int ode_reset(ode_ctx* c, double t, const double* x, const double* fired,
+                     double* x_after) {
+  ode_args(c, &t, x);
+  c->wk.arg[4] = fired;
+  c->wk.res[0] = x_after;
+  return RESET(c->wk.arg, c->wk.res, c->wk.iw, c->wk.w, c->mem_reset) != 0;
+}
+
+/* 1 when indicator i crosses from a to b in its direction. */
+static int ode_crosses(int dir, double a, double b) {
+  int falling = a > 0.0 && b <= 0.0, rising = a < 0.0 && b >= 0.0;
+  return dir < 0 ? falling : dir > 0 ? rising : (falling || rising);
+}
+
+/* The state at t + theta*hh on the step just taken (the method's dense output). */
+static void ode_dense(ode_mem* m, int method, double theta, double hh, double* out) {
+  if (method == ODE_DOPRI5)
+    dp_dense(theta, hh, m->x, m->x1, m->k, out);
+  else
+    hermite(theta, hh, m->x, m->f0, m->x1, m->f1, out);
+}
+
+/* The earliest crossing on the step [t, t + hh] whose end has indicators m->g1. The
+   indicators are also looked at inside the step (at a quarter, half and three quarters of it,
+   on the dense output): an indicator can cross twice within one step (a ball that leaves the
+   floor and falls back in one long step of an exact polynomial), or leave zero (just after it
+   fired) and cross again. The first sub-interval with a crossing is narrowed by the Illinois
+   method to 1e-13 s (or 4 ulp of the time): *tb is the time just after the crossing, m->xb the
+   state there, m->gb its indicators, and m->g0 the indicators just before it (what the
+   crossing is judged against). Returns 1 when there is a crossing, 0 when none, -1 when a
+   Function failed. */
+static int ode_locate(ode_ctx* c, ode_mem* m, const ode_events* ev, int method, double t,
+                      double hh, double* tb) {
+  static const double probe[4] = {0.25, 0.5, 0.75, 1.0};
+  double a = t, b = t, ga_i, gb_i, tol, tm;
+  int i, j, first = -1, side = 0, it;
+  for (j = 0; j < 4 && first < 0; ++j) {
+    a = b;
+    b = j == 3 ? t + hh : t + probe[j] * hh;
+    if (j == 3) {
+      for (i = 0; i < NEV; ++i) m->gb[i] = m->g1[i];
+      for (i = 0; i < NX; ++i) m->xb[i] = m->x1[i];
+    } else {
+      ode_dense(m, method, probe[j], hh, m->xb);
+      if (ode_g(c, b, m->xb, m->gb)) return -1;
+    }
+    for (i = 0; i < NEV; ++i)
+      if (ode_crosses(ev->dir[i], m->g0[i], m->gb[i])) { first = i; break; }
+    if (first < 0) /* none here: the next sub-interval is judged from these values */
+      for (i = 0; i < NEV; ++i) m->g0[i] = m->gb[i];
+  }
+  if (first < 0) return 0;
+  ga_i = m->g0[first];
+  gb_i = m->gb[first];
+  tol = fabs(b) * 4.0 * 2.220446049250313e-16;
+  if (tol < 1e-13) tol = 1e-13;
+  for (it = 0; it < 200 && b - a > tol; ++it) {
+    int crossed = -1;
+    tm = (gb_i != ga_i) ? b - gb_i * (b - a) / (gb_i - ga_i) : 0.5 * (a + b);
+    if (!(tm > a + 0.25 * tol && tm < b - 0.25 * tol)) tm = 0.5 * (a + b);
+    ode_dense(m, method, (tm - t) / hh, hh, m->xs);
+    if (ode_g(c, tm, m->xs, m->ga)) return -1;
+    for (i = 0; i < NEV; ++i)
+      if (ode_crosses(ev->dir[i], m->g0[i], m->ga[i])) { crossed = i; break; }
+    if (crossed >= 0) { /* a crossing in [a, tm]: tm is the new right end */
+      if (crossed != first) {
+        first = crossed;
+        ga_i = m->g0[first];
+        side = 0;
+      } else if (side == 1) {
+        ga_i *= 0.5;
+      }
+      b = tm;
+      gb_i = m->ga[first];
+      for (i = 0; i < NEV; ++i) m->gb[i] = m->ga[i];
+      for (i = 0; i < NX; ++i) m->xb[i] = m->xs[i];
+      side = 1;
+    } else { /* none in [a, tm]: tm is the new left end */
+      if (side == -1) gb_i *= 0.5;
+      a = tm;
+      for (i = 0; i < NEV; ++i) m->g0[i] = m->ga[i];
+      ga_i = m->g0[first];
+      side = -1;
+    }
+  }
+  *tb = b;
+  return 1;
+}
+
+/* Record the event of indicator i at t (states before xb, after xa). */
+static void ode_record(ode_events* ev, double t, int i, const double* xb, const double* xa) {
+  long r = ev->n_events;
+  int j;
+  if (r < ev->capacity) {
+    ev->rec_t[r] = t;
+    ev->rec_i[r] = i;
+    for (j = 0; j < NX; ++j) {
+      ev->rec_x[(size_t) r * 2 * NX + j] = xb[j];
+      ev->rec_x[(size_t) r * 2 * NX + NX + j] = xa[j];
+    }
+  }
+  ev->n_events = r + 1;
+}
+
+/* The events at tb with the state m->xb and indicators m->gb (crossings against m->g0):
+   reset, event iteration, the rules that end a run. On return m->x holds the state after the
+   events and m->g0 the indicators to compare the next step with. */
+static int ode_fire(ode_ctx* c, ode_mem* m, ode_events* ev, double tb) {
+  int i, it, any = 0, stop = 0;
   double* stats = c->stats;
-  int i, rejected = 0, fail;
+  double* was_above = m->g1; /* per fired indicator: 1 (it fell), -1 (it rose), 0 (not fired) */
+  double delta = 1e-9 * (fabs(tb) > 1.0 ? fabs(tb) : 1.0);
+  if (ev->last_index >= 0 && tb - ev->last_t < ev->min_interval)
+    ev->close_in_a_row += 1; /* counted per instant: simultaneous events are one */
+  else
+    ev->close_in_a_row = 0;
+  for (i = 0; i < NEV; ++i) {
+    was_above[i] = 0.0;
+    m->fired[i] = ode_crosses(ev->dir[i], m->g0[i], m->gb[i]) ? 1.0 : 0.0;
+    any |= m->fired[i] != 0.0;
+  }
+  for (it = 0; any; ++it) {
+    if (it >= EVENT_ITERATIONS) return LOOP_CHATTERING;
+    stats[9] += 1.0;
+    if (ode_reset(c, tb, m->xb, m->fired, m->xs)) return LOOP_STEP_FAILED;
+    for (i = 0; i < NEV; ++i) {
+      if (m->fired[i] == 0.0) continue;
+      if (was_above[i] == 0.0) was_above[i] = m->g0[i] > 0.0 ? 1.0 : -1.0;
+      ode_record(ev, tb, i, m->xb, m->xs);
+      stop |= ev->terminate[i];
+      ev->last_t = tb;
+      ev->last_index = i;
+    }
+    /* event iteration: what the reset itself makes cross (a jump of an indicator's value at
+       this instant) fires too */
+    for (i = 0; i < NX; ++i) m->xb[i] = m->xs[i];
+    if (!loop_all_finite(m->xb, NX)) return LOOP_NON_FINITE;
+    for (i = 0; i < NEV; ++i) m->g0[i] = m->gb[i];
+    if (ode_g(c, tb, m->xb, m->gb)) return LOOP_STEP_FAILED;
+    any = 0;
+    for (i = 0; i < NEV; ++i) {
+      m->fired[i] = ode_crosses(ev->dir[i], m->g0[i], m->gb[i]) ? 1.0 : 0.0;
+      any |= m->fired[i] != 0.0;
+    }
+  }
+  for (i = 0; i < NX; ++i) m->x[i] = m->xb[i];
+  /* The side each fired indicator leaves zero to, from the dynamics after the events (one
+     Euler step of delta): a ball that bounced is above the floor again even while h is 0 to
+     round-off, so its next landing is a crossing even when one long step holds the whole
+     flight. An indicator that does not move stays on the side it crossed to. */
+  if (ode_f(c, tb, m->x, m->fs)) return LOOP_STEP_FAILED;
+  for (i = 0; i < NX; ++i) m->xs[i] = m->x[i] + delta * m->fs[i];
+  if (ode_g(c, tb + delta, m->xs, m->ga)) return LOOP_STEP_FAILED;
+  for (i = 0; i < NEV; ++i) {
+    if (was_above[i] == 0.0)
+      m->g0[i] = m->gb[i];
+    else if (m->ga[i] != m->gb[i])
+      m->g0[i] = m->ga[i] > m->gb[i] ? 1e-300 : -1e-300;
+    else
+      m->g0[i] = was_above[i] > 0.0 ? -1e-300 : 1e-300;
+    /* a relation's mode follows the side its switching function is on now */
+    if (was_above[i] != 0.0 && i >= NEV - NREL)
+      c->p_ext[NP - NREL + (i - (NEV - NREL))] = m->g0[i] > 0.0 ? 1.0 : 0.0;
+  }
+  stats[8] = (double) ev->n_events;
+  if (stop) return LOOP_TERMINATED;
+  if (ev->close_in_a_row >= ZENO_COUNT) return LOOP_ZENO;
+  if (ev->n_events > ev->max_events) return LOOP_TOO_MANY_EVENTS;
+  return LOOP_OK;
+}
+
+/* Integrate m->x from t_a to t_b (> t_a) with the inputs c->u, writing every output time
+   t_out[*next..] <= t_b (all of them up to t_b when it is the last segment's end), stopping at
+   events on the way. *h is the step to try first and, on return, the step to try next. */
+static int ode_segment(ode_ctx* c, ode_mem* m, ode_events* ev, int method, double t_a,
+                       double t_b, const double* t_out, long n_out, long* next, double* x_out,
+                       double rtol, double atol, double hmax, long max_steps, double* h) {
+  double t = t_a, err, q = method == ODE_RODAS4 ? 4.0 : 5.0, tb;
+  double* stats = c->stats;
+  int i, rejected = 0, fail, status;
   if (ode_f(c, t, m->x, m->f0)) return LOOP_STEP_FAILED;
   if (!(*h > 0.0) && ode_first_h(c, t, m->x, m->f0, rtol, atol, q, hmax, m->work, h))
     return LOOP_STEP_FAILED;
   if (*h > hmax) *h = hmax;
   while (t < t_b) {
-    int last = 0;
-    double hh = *h;
+    int last = 0, event;
+    double hh = *h, t_end;
     if (stats[0] >= (double) max_steps) return LOOP_TOO_MANY_STEPS;
     if (t + 1.01 * hh >= t_b) { hh = t_b - t; last = 1; }
     if (hh <= 1e-14 * (fabs(t) > 1.0 ? fabs(t) : 1.0)) return LOOP_STEP_TOO_SMALL;
@@ -361,37 +586,57 @@ static int ode_segment(ode_ctx* c, ode_mem* m, int method, double t_a, double t_
       return LOOP_STEP_FAILED;
     }
     stats[1] += 1.0;
-    while (*next < n_out && (t_out[*next] < t + hh || (last && t_out[*next] <= t_b))) {
+    event = 0;
+    t_end = last ? t_b : t + hh;
+    if (NEV > 0) {
+      if (ode_g(c, t_end, m->x1, m->g1)) return LOOP_STEP_FAILED;
+      event = ode_locate(c, m, ev, method, t, hh, &tb);
+      if (event < 0) return LOOP_STEP_FAILED;
+      if (event) { t_end = tb; last = 0; }
+    }
+    while (*next < n_out && (event ? t_out[*next] < t_end
+                                   : (t_out[*next] < t + hh || (last && t_out[*next] <= t_b)))) {
       double* out = x_out + (size_t) *next * NX;
-      if (t_out[*next] >= t_b) {
+      if (!event && t_out[*next] >= t_b)
         for (i = 0; i < NX; ++i) out[i] = m->x1[i];
-      } else if (method == ODE_DOPRI5) {
-        dp_dense((t_out[*next] - t) / hh, hh, m->x, m->x1, m->k, out);
-      } else {
-        hermite((t_out[*next] - t) / hh, hh, m->x, m->f0, m->x1, m->f1, out);
-      }
+      else
+        ode_dense(m, method, (t_out[*next] - t) / hh, hh, out);
       ++*next;
     }
-    t = last ? t_b : t + hh;
-    for (i = 0; i < NX; ++i) { m->x[i] = m->x1[i]; m->f0[i] = m->f1[i]; }
     *h = ode_next_h(hh, err, q, rejected);
     if (*h > hmax) *h = hmax;
     rejected = 0;
-    stats[6] = t;
     stats[7] = hh;
+    if (event) {
+      stats[6] = t = tb;
+      status = ode_fire(c, m, ev, tb);
+      if (status != LOOP_OK) return status;
+      if (ode_f(c, t, m->x, m->f0)) return LOOP_STEP_FAILED;
+      if (*h > hh) *h = hh; /* restart no larger than the step that held the event */
+      continue;
+    }
+    t = t_end;
+    for (i = 0; i < NX; ++i) { m->x[i] = m->x1[i]; m->f0[i] = m->f1[i]; }
+    for (i = 0; i < NEV; ++i) m->g0[i] = m->g1[i];
+    stats[6] = t;
   }
   return LOOP_OK;
 }
 
-/* A run through the output times t_out[0..n_out) from x0 at t0 = t_out[0]. With u_rows 0 the
+/* A run through the output times t_out[0..n_out) from x0 at t_out[0]. With u_rows 0 the
    inputs u (NU values) hold for the whole run; with u_rows 1, u has a row per output time and
    row j holds on [t_out[j], t_out[j+1]): each output time is then a time event where the
-   integration stops and restarts with the new inputs (a sampled input's zero-order hold). */
+   integration stops and restarts with the new inputs (a sampled input's zero-order hold).
+   dir, terminate: NEV flags of the indicators (see above); rec_t, rec_i, rec_x: room for
+   `capacity` event records (the first ones; max_events bounds the count). */
 int LOOP_ENTRY(ode)(int method, int u_rows, const double* x0, const double* p, const double* u,
                     long n_out, const double* t_out, double rtol, double atol, double h_init,
-                    double hmax, long max_steps, double* x_out, double* stats, long* bad) {
+                    double hmax, long max_steps, const int* dir, const int* terminate,
+                    double min_interval, long max_events, long capacity, double* rec_t,
+                    long* rec_i, double* rec_x, double* x_out, double* stats, long* bad) {
   ode_ctx c;
   ode_mem m;
+  ode_events ev;
   int i, status = LOOP_OK;
   long next = 0, j, seg;
   double h = h_init;
@@ -401,33 +646,62 @@ int LOOP_ENTRY(ode)(int method, int u_rows, const double* x0, const double* p, c
   if (n_out < 1) return LOOP_OK;
   c.stats = stats;
   c.u = u;
-  c.p = p;
+  c.p_ext = (double*) malloc(sizeof(double) * AT_LEAST_1(NP));
+  if (!c.p_ext) return LOOP_NO_MEMORY;
+  for (j = 0; j < NP; ++j) c.p_ext[j] = p[j];
+  c.p = c.p_ext;
+  ev.dir = dir;
+  ev.terminate = terminate;
+  ev.min_interval = min_interval;
+  ev.max_events = max_events;
+  ev.capacity = capacity;
+  ev.n_events = ev.close_in_a_row = 0;
+  ev.last_t = t_out[0];
+  ev.last_index = -1;
+  ev.rec_t = rec_t;
+  ev.rec_i = rec_i;
+  ev.rec_x = rec_x;
   stats[6] = t_out[0];
   if (!ode_mem_alloc(&m, method) || !loop_work_alloc(&c.wk)) {
     ode_mem_free(&m);
+    free(c.p_ext);
     *bad = 0;
     return LOOP_NO_MEMORY;
   }
   c.mem_ode = LOOP_JOIN(ODE, checkout)();
   c.mem_jac = LOOP_JOIN(JAC, checkout)();
+  c.mem_evt = LOOP_JOIN(EVT, checkout)();
+  c.mem_reset = LOOP_JOIN(RESET, checkout)();
   for (i = 0; i < NX; ++i) m.x[i] = x_out[i] = x0[i];
+  if (NEV > 0 && ode_g(&c, t_out[0], m.x, m.g0)) status = LOOP_STEP_FAILED;
   next = 1;
   for (seg = 0; status == LOOP_OK && next < n_out; ++seg) {
     long end = u_rows ? seg + 1 : n_out - 1; /* the segment ends at t_out[end] */
+    double t_a = u_rows ? t_out[seg] : t_out[0];
     c.u = u_rows ? u + (size_t) seg * NU : u;
-    if (t_out[end] > t_out[seg])
-      status = ode_segment(&c, &m, method, u_rows ? t_out[seg] : t_out[0], t_out[end], t_out,
-                           n_out, &next, x_out, rtol, atol, hmax, max_steps, &h);
-    while (next <= end && next < n_out) { /* output times at the segment's start */
+    if (u_rows && NEV > 0 && seg > 0) { /* new inputs: a time event that may fire some */
+      for (i = 0; i < NX; ++i) m.xb[i] = m.x[i];
+      if (ode_g(&c, t_a, m.xb, m.gb)) { status = LOOP_STEP_FAILED; break; }
+      status = ode_fire(&c, &m, &ev, t_a);
+      if (status != LOOP_OK) break;
+    }
+    if (t_out[end] > t_a)
+      status = ode_segment(&c, &m, &ev, method, t_a, t_out[end], t_out, n_out, &next, x_out,
+                           rtol, atol, hmax, max_steps, &h);
+    while (status == LOOP_OK && next <= end && next < n_out) { /* times at the start */
       for (i = 0; i < NX; ++i) x_out[(size_t) next * NX + i] = m.x[i];
       ++next;
     }
   }
   if (status == LOOP_OK && !loop_all_finite(m.x, NX)) status = LOOP_NON_FINITE;
+  stats[8] = (double) ev.n_events;
   LOOP_JOIN(ODE, release)(c.mem_ode);
   LOOP_JOIN(JAC, release)(c.mem_jac);
+  LOOP_JOIN(EVT, release)(c.mem_evt);
+  LOOP_JOIN(RESET, release)(c.mem_reset);
   if (next < n_out) *bad = next;
   loop_work_free(&c.wk);
   ode_mem_free(&m);
+  free(c.p_ext);
   return status;
 }
