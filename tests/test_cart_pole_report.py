@@ -11,7 +11,7 @@ import pytest
 
 from toolkit import metrics
 from toolkit.cli import main
-from toolkit.linearize import linearize
+from toolkit.linearization import linearize
 from toolkit.models.cart_pole.control import (POLE_BAND, balance_diagram, linearization,
                                               lqr_gain)
 from toolkit.models.cart_pole.plant import cart_pole_plant

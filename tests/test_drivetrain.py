@@ -215,7 +215,7 @@ def test_toolkit_linearize_gives_the_poles_of_the_hand_derived_a(capsys):
     code, out, err = _run(capsys, "linearize", "drivetrain", "--outputs", "load.w,shaft.tau")
     assert code == 0, err
     a = hand_a_matrix(drivetrain_plant().parameter_values())
-    from toolkit.linearize import linearize
+    from toolkit.linearization import linearize
 
     lin = linearize(drivetrain_plant(), np.zeros(5), np.zeros(2))
     assert list(lin.states) == STATES

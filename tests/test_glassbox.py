@@ -17,11 +17,12 @@ from fmu_cases import forced_pendulum, pendulum_model, servo_diagram
 from toolkit.cli import main
 from toolkit.diagram import FlatDiagram
 from toolkit.errors import FmiError
-from toolkit.fmi.description import FmuSystem, system_from_diagram
+from toolkit.fmi.description import system_from_diagram
 from toolkit.fmi.export import build_fmu
 from toolkit.fmi.glassbox import FOLDER, MANIFEST, is_glassbox, load_glassbox
-from toolkit.linearize import linearize
+from toolkit.linearization import linearize
 from toolkit.model import FinalizedModel
+from toolkit.system import System
 
 REFERENCE_FMUS = Path(__file__).resolve().parents[2] / "shared" / "fmus" / "reference-fmus-v0.0.39"
 
@@ -118,7 +119,7 @@ def test_the_fmu_of_a_diagram_loads_back_as_its_flat_diagram(tmp_path):
 def test_an_fmu_of_a_sampled_system_loads_back_as_that_system(tmp_path):
     original = system_from_diagram(servo_diagram())   # an FmuSystem, no diagram behind it
     loaded = load_glassbox(build_fmu(original, 2, tmp_path).path)
-    assert isinstance(loaded, FmuSystem) and loaded.sampled
+    assert isinstance(loaded, System) and loaded.sampled
     assert loaded.sample_time == original.sample_time
     assert [v.name for v in loaded.states] == [v.name for v in original.states]
     t, x, u, p = 0.1, np.linspace(-1, 1, original.nx), np.full(original.nu, 0.4), \

@@ -474,7 +474,7 @@ def test_moved_helpers_are_imported_from_their_new_module():
 
 
 def test_the_old_import_locations_still_work():
-    # import_module: the package attribute toolkit.linearize is the function, not the module
+    # import_module: a package attribute may be a re-exported function of the same name
     for (old, name), new in MOVED.items():
         moved = getattr(importlib.import_module(new), name)
         assert getattr(importlib.import_module(old), name) is moved, (old, name)

@@ -1,4 +1,4 @@
-"""Linearization and trim (toolkit.linearize) of models and diagrams, python-control hand-off
+"""Linearization and trim (toolkit.linearization) of models and diagrams, python-control hand-off
 and the ``toolkit linearize`` command.
 
 The models are defined here with the Model API; the factories at module level also serve the
@@ -22,7 +22,7 @@ from toolkit.blocks.plant import PlantBlock
 from toolkit.cli import main
 from toolkit.diagram import Diagram
 from toolkit.errors import LinearizationError
-from toolkit.linearize import split_point, write_figures
+from toolkit.linearization import split_point, write_figures
 
 HERE = Path(__file__)
 

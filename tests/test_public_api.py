@@ -10,9 +10,6 @@ import types
 
 import toolkit
 
-#: Re-exported functions still named like their module, until that module is renamed as
-#: ``toolkit/simulate.py`` became ``toolkit/simulation.py`` (then the entry goes).
-SHADOWED_UNTIL_RENAMED = {"linearize"}
 
 
 def test_every_name_in_all_imports_in_a_fresh_interpreter():
@@ -44,9 +41,13 @@ def test_import_toolkit_simulation_gives_the_module_and_toolkit_simulate_the_fun
 def test_no_module_of_the_package_is_named_like_a_re_exported_name():
     modules = {m.name for m in pkgutil.iter_modules(toolkit.__path__)}
     shadowed = modules & set(toolkit._EXPORTS)
-    assert shadowed == SHADOWED_UNTIL_RENAMED, (
+    assert not shadowed, (
         f"toolkit modules named like a re-exported function: {sorted(shadowed)}; rename the "
-        "module (as simulate.py became simulation.py)")
-    for name in SHADOWED_UNTIL_RENAMED:   # meanwhile the attribute stays the function
-        importlib.import_module(f"toolkit.{name}")
-        assert not isinstance(getattr(toolkit, name), types.ModuleType), name
+        "module (as simulate.py became simulation.py and linearize.py linearization.py)")
+
+
+def test_import_toolkit_linearization_gives_the_module_and_toolkit_linearize_the_function():
+    import toolkit.linearization as module
+
+    assert isinstance(module, types.ModuleType) and module.__name__ == "toolkit.linearization"
+    assert toolkit.linearize is module.linearize and toolkit.trim is module.trim

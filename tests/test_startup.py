@@ -49,12 +49,12 @@ def test_list_loads_neither_the_other_commands_nor_the_robots_command_hooks(tmp_
 
 def test_import_toolkit_imports_no_casadi_and_its_names_load_on_use(tmp_path):
     assert "casadi" not in loaded_after("import toolkit", tmp_path)
-    code = ("import toolkit.simulation, toolkit.linearize\n"
+    code = ("import toolkit.simulation, toolkit.linearization\n"
             "from toolkit import Diagram, Model, ToolkitError, linearize, simulate\n"
             "import toolkit\n"
             "assert callable(simulate) and simulate is toolkit.simulate\n"
             "assert simulate.__module__ == 'toolkit.simulation'\n"
-            "assert linearize.__module__ == 'toolkit.linearize'\n"
+            "assert linearize.__module__ == 'toolkit.linearization'\n"
             "assert Model.__name__ == 'Model' and issubclass(ToolkitError, Exception)\n"
             "assert {'Diagram', 'simulate', 'trim'} <= set(dir(toolkit))")
     assert "casadi" in loaded_after(code, tmp_path)

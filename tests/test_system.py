@@ -12,7 +12,7 @@ from toolkit.blocks.plant import PlantBlock
 from toolkit.diagram import Diagram
 from toolkit.errors import FmiError, LinearizationError, ModelError, SensitivityError
 from toolkit.fmi.description import FmuSystem, describe, fmu_system
-from toolkit.linearize import linearize
+from toolkit.linearization import linearize
 from toolkit.model import Variable
 from toolkit.sensitivity import Run
 from toolkit.system import System, as_system

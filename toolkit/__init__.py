@@ -11,8 +11,6 @@ command, which imports this package first — costs nothing beyond what the comm
 from __future__ import annotations
 
 import importlib
-import sys
-import types
 
 __version__ = "0.1.0"
 
@@ -23,8 +21,8 @@ _EXPORTS = {
     "SimResult": "toolkit.result", "SignalInfo": "toolkit.result",
     "Diagram": "toolkit.diagram", "FlatDiagram": "toolkit.diagram",
     "simulate": "toolkit.simulation",
-    "linearize": "toolkit.linearize", "trim": "toolkit.linearize",
-    "LinearSystem": "toolkit.linearize", "OperatingPoint": "toolkit.linearize",
+    "linearize": "toolkit.linearization", "trim": "toolkit.linearization",
+    "LinearSystem": "toolkit.linearization", "OperatingPoint": "toolkit.linearization",
 }
 
 
@@ -40,21 +38,6 @@ def __getattr__(name: str):
 def __dir__() -> list[str]:
     return sorted(set(globals()) | set(_EXPORTS))
 
-
-class _Package(types.ModuleType):
-    """``toolkit.linearize`` is a function named like its module (until that module is renamed,
-    as ``toolkit/simulate.py`` became ``toolkit/simulation.py``). Importing such a module binds
-    it as an attribute of this package; the attribute stays the function, as the re-export
-    promises."""
-
-    def __setattr__(self, name: str, value) -> None:
-        if isinstance(value, types.ModuleType) and value.__name__ == f"{__name__}.{name}" \
-                and _EXPORTS.get(name) == value.__name__:
-            value = getattr(value, name)
-        super().__setattr__(name, value)
-
-
-sys.modules[__name__].__class__ = _Package
 
 #: Every re-exported name, from the one table above (``from toolkit import *`` gives them all).
 __all__ = [*_EXPORTS, "__version__"]

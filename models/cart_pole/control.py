@@ -1,7 +1,7 @@
 """Balancing the cart–pole: an LQR state feedback built from library blocks.
 
 The gain comes from the plant itself: the model is linearized at the upright equilibrium by
-:func:`toolkit.linearize.linearize` (CasADi's exact Jacobians), and K minimises ∫ xᵀQx + RF² dt
+:func:`toolkit.linearization.linearize` (CasADi's exact Jacobians), and K minimises ∫ xᵀQx + RF² dt
 with Q and R from Bryson's rule — each state and the force weighted by one over the square of
 the excursion the design allows (:data:`DESIGN_LIMITS`). SciPy's
 ``scipy.linalg.solve_continuous_are`` solves the Riccati equation (SciPy comes with the

@@ -5,7 +5,7 @@ under ``fmu/`` and one Rerun recording per experiment under ``rerun/``:
 
 1. the equations of motion derived from the stated Lagrangian, and their measured agreement with
    the textbook closed form on random points;
-2. the linearization at the upright equilibrium (:func:`toolkit.linearize.linearize`): A, B,
+2. the linearization at the upright equilibrium (:func:`toolkit.linearization.linearize`): A, B,
    open-loop poles;
 3. the LQR design of :mod:`toolkit.models.cart_pole.control` (gain, closed-loop poles);
 4. every experiment of the package simulated with :func:`toolkit.simulation.simulate`: the pole
@@ -278,7 +278,7 @@ def _write(out: Path, pkg: ModelPackage, rerun: bool) -> list[Path]:
     doc.heading("Linearization at the upright equilibrium")
     des = design()
     lin = des.lin
-    doc.paragraph("`toolkit.linearize.linearize` at x = θ = ẋ = θ̇ = 0, F = F_dist = 0, "
+    doc.paragraph("`toolkit.linearization.linearize` at x = θ = ẋ = θ̇ = 0, F = F_dist = 0, "
                   "nominal parameters: dx/dt = A x + B u.")
     doc.table(*_matrix(lin.A, lin.states, lin.states), align=["l"] + ["r"] * len(lin.states))
     doc.table(*_matrix(lin.B, lin.states, lin.inputs), align=["l"] + ["r"] * len(lin.inputs))

@@ -6,7 +6,7 @@ under ``fmu/`` (a run's Rerun recording: ``toolkit simulate drivetrain:speed_loo
 
 1. the plant as the acausal pipeline compiled it (components, selected states, structure) and
    its measured agreement with the hand-derived ODE on random points;
-2. the linearization of the plant (:func:`toolkit.linearize.linearize`): A, poles;
+2. the linearization of the plant (:func:`toolkit.linearization.linearize`): A, poles;
 3. the PI design of :mod:`toolkit.models.drivetrain.control` and the sampled loop's poles;
 4. every experiment of the package simulated with :func:`toolkit.simulation.simulate`: metrics
    and figures of the load speed, the armature current and the shaft torsion;
@@ -28,7 +28,7 @@ import casadi as ca
 import numpy as np
 
 from toolkit.experiment import Experiment
-from toolkit.linearize import LinearSystem, linearize
+from toolkit.linearization import LinearSystem, linearize
 from toolkit.open_loop import simulate_model
 from toolkit.report import Check, Document, ReportFolder, status_of
 from toolkit.result import SimResult
@@ -195,7 +195,7 @@ def _plant_section(doc: Document) -> None:
                   f"ẋ_hand| / max(1, |ẋ_hand|) = {number(worst)} "
                   f"({'within' if worst <= 1e-10 else 'OUTSIDE'} 1e-10).")
     lin = plant_linearization()
-    doc.paragraph("`toolkit.linearize.linearize` at rest (the plant is linear): dx/dt = A x + "
+    doc.paragraph("`toolkit.linearization.linearize` at rest (the plant is linear): dx/dt = A x + "
                   "B u.")
     doc.table(["", *lin.states], [[r, *(number(v) for v in row)]
                                   for r, row in zip(lin.states, lin.A)],

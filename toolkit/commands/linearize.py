@@ -44,11 +44,11 @@ def resolve_model(spec: str, options=None):
     or a diagram, or ``FILE.fmu``, a glass-box FMU the toolkit exported (its exact casadi
     Functions)."""
     if spec.endswith(".fmu"):
-        from toolkit.fmi.description import FmuSystem
         from toolkit.fmi.glassbox import load_glassbox
+        from toolkit.system import System
 
         loaded = load_glassbox(spec)
-        if isinstance(loaded, FmuSystem):
+        if isinstance(loaded, System):
             raise LinearizationError(f"{spec} was exported from an FmuSystem, not from a model "
                                      "or a diagram; linearize what it was built from")
         return loaded
@@ -81,7 +81,7 @@ def parse_assignments(text: str, option: str, values_required: bool = True) -> d
 def run(args: argparse.Namespace) -> int:
     """Run ``toolkit linearize`` with parsed ``args``."""
     from toolkit.diagram import Diagram
-    from toolkit.linearize import figures_skipped, linearize, split_point, trim, write_figures
+    from toolkit.linearization import figures_skipped, linearize, split_point, trim, write_figures
 
     if not math.isfinite(args.time):
         raise LinearizationError(f"--time {args.time}: give a finite time in seconds")
