@@ -165,3 +165,16 @@ def test_an_event_may_use_outputs_and_parameters():
     assert [e.name for e in sol.events[:3]] == ["off", "on", "off"]
     assert sol["T"][sol.t > 5].max() < 20.5 + 1e-6
     assert sol["T"][sol.t > 5].min() > 19.5 - 1e-6
+
+
+def test_a_reset_that_moves_an_indicator_away_from_zero_keeps_its_value():
+    """A counter: every time x passes n + 1, n += 1; the indicator x - 1 - n jumps from 0 to
+    -1 at each event, and the next crossing is found even in one long step."""
+    m = Model("counter")
+    x = m.state("x")
+    n = m.discrete("n")
+    m.der(x, 1.0)
+    m.when(x - 1.0 - n, direction="rising", reinit={n: n + 1.0}, name="tick")
+    sol = integrate(m.finalize(), [0.0, 10.5], settings=SolverSettings(rtol=1e-10))
+    np.testing.assert_allclose([e.t for e in sol.events], np.arange(1.0, 11.0), rtol=1e-12)
+    assert sol["n"][-1] == 10.0

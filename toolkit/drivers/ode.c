@@ -511,18 +511,21 @@ static int ode_fire(ode_ctx* c, ode_mem* m, ode_events* ev, double tb) {
     }
   }
   for (i = 0; i < NX; ++i) m->x[i] = m->xb[i];
-  /* The side each fired indicator leaves zero to, from the dynamics after the events (one
-     Euler step of delta): a ball that bounced is above the floor again even while h is 0 to
-     round-off, so its next landing is a crossing even when one long step holds the whole
-     flight. An indicator that does not move stays on the side it crossed to. */
+  /* The side each fired indicator is on just after the events, from its value one Euler step
+     of delta later: a reset that moved it away from zero (a counter's x - n after n += 1)
+     keeps its value; one left at zero to round-off takes the side the dynamics move it to (a
+     ball that bounced is above the floor again even while h is 0 to round-off, so its next
+     landing is a crossing even when one long step holds the whole flight). One that does not
+     move stays on the side it crossed to. */
   if (ode_f(c, tb, m->x, m->fs)) return LOOP_STEP_FAILED;
   for (i = 0; i < NX; ++i) m->xs[i] = m->x[i] + delta * m->fs[i];
   if (ode_g(c, tb + delta, m->xs, m->ga)) return LOOP_STEP_FAILED;
   for (i = 0; i < NEV; ++i) {
     if (was_above[i] == 0.0)
       m->g0[i] = m->gb[i];
-    else if (m->ga[i] != m->gb[i])
-      m->g0[i] = m->ga[i] > m->gb[i] ? 1e-300 : -1e-300;
+    else if (m->ga[i] != 0.0) /* the side just after: its value, or where it moves from 0 */
+      m->g0[i] = (m->gb[i] > 0.0) == (m->ga[i] > 0.0) && m->gb[i] != 0.0
+                     ? m->gb[i] : (m->ga[i] > 0.0 ? 1e-300 : -1e-300);
     else
       m->g0[i] = was_above[i] > 0.0 ? -1e-300 : 1e-300;
     /* a relation's mode follows the side its switching function is on now */
