@@ -178,3 +178,51 @@ def test_a_reset_that_moves_an_indicator_away_from_zero_keeps_its_value():
     sol = integrate(m.finalize(), [0.0, 10.5], settings=SolverSettings(rtol=1e-10))
     np.testing.assert_allclose([e.t for e in sol.events], np.arange(1.0, 11.0), rtol=1e-12)
     assert sol["n"][-1] == 10.0
+
+
+def test_derivatives_through_the_bounces_equal_central_differences(ball):
+    """Issue 20 item 7: d h(2 s) / d (e, g, h0) with the event-time sensitivity (saltation)
+    against central differences of whole runs."""
+    from toolkit.solvers import sensitivities
+
+    tight = SolverSettings(rtol=1e-12, atol=1e-12)
+    res = sensitivities(ball, [0.0, 1.0, 2.0], ["e", "g", "start(h)"], settings=tight)
+    assert len(res.solution.events) == 4
+    d = 1e-6
+
+    def h_at_2(p=None, x0=None):
+        return integrate(ball, [0.0, 2.0], p=p, x0=x0, settings=tight)["h"][-1]
+
+    central = []
+    for index in (ball.parameters["e"].index, ball.parameters["g"].index):
+        up, down = ball.p.copy(), ball.p.copy()
+        up[index] += d
+        down[index] -= d
+        central.append((h_at_2(p=up) - h_at_2(p=down)) / (2 * d))
+    central.append((h_at_2(x0=[1 + d, 0.0]) - h_at_2(x0=[1 - d, 0.0])) / (2 * d))
+    np.testing.assert_allclose(res["h"][-1], central, rtol=1e-6)
+    # without the saltation term the derivative by e would miss the bounce-time shifts
+    assert abs(res["h"][-1][0]) > 1.0
+
+
+def test_derivatives_through_a_relation_switch():
+    """x' = 1 once t > a: x(1) = 1 - a, so dx(1)/da = -1 (all of it from the switching time)."""
+    from toolkit.solvers import sensitivities
+
+    m = Model("late_ramp")
+    a = m.parameter("a", 0.3)
+    x = m.state("x")
+    m.der(x, ca.if_else(m.time > a, 1.0, 0.0))
+    res = sensitivities(m.finalize(), [0.0, 1.0], ["a"], settings=SolverSettings(rtol=1e-10))
+    assert res.solution["x"][-1] == pytest.approx(0.7, abs=1e-10)
+    assert res["x"][-1][0] == pytest.approx(-1.0, abs=1e-8)
+
+
+def test_sensitivities_name_what_they_cannot_differentiate_by(ball):
+    from toolkit.solvers import sensitivities
+
+    with pytest.raises(Exception, match=r"ball: cannot differentiate by 'mass': give a parameter "
+                                        r"or start\(STATE\)"):
+        sensitivities(ball, [0.0, 1.0], ["mass"])
+    with pytest.raises(Exception, match=r"ball: start\(z\): no state 'z'"):
+        sensitivities(ball, [0.0, 1.0], ["start(z)"])

@@ -36,7 +36,7 @@ import casadi as ca
 import numpy as np
 
 from toolkit.errors import SimulationError
-from toolkit.model import FinalizedModel
+from toolkit.model import FinalizedModel, Hybrid
 from toolkit.names import did_you_mean
 
 #: Method name -> the number ``ode.c`` knows it by.
@@ -166,35 +166,32 @@ def _c_identifier(name: str) -> str:
     return ident if not ident[:1].isdigit() else "m_" + ident
 
 
+@dataclass(frozen=True)
+class _Problem:
+    """What the driver integrates: symbols, the hybrid expressions, tables for messages."""
+
+    name: str
+    t: ca.SX
+    x: ca.SX
+    u: ca.SX
+    hybrid: Hybrid
+
+
 class CompiledOde:
     """A model's right-hand side and Jacobian compiled with the variable-step driver."""
 
-    def __init__(self, model: FinalizedModel, *, cc: str | None = None):
-        from toolkit.codegen import compile_loop
-
+    def __init__(self, model: FinalizedModel, *, cc: str | None = None,
+                 problem: _Problem | None = None):
         if not isinstance(model, FinalizedModel):
             raise SimulationError("a variable-step run needs a FinalizedModel "
                                   f"(Model(...).finalize()), got {type(model).__name__}")
         self.model = model
-        hy = self.hybrid = model.hybrid()
-        self.events = hy.events
         sym = model.symbols
-        t, x, u = sym["t"], sym["x"], sym["u"]
-        args, names = [t, x, u, hy.p_ext], ["t", "x", "u", "p"]
-        prefix = _c_identifier(model.name) + "_vs"
-        fn = lambda role, ins, outs, onames: ca.Function(  # noqa: E731
-            f"{prefix}_{role}", ins, outs, names + (["fired"] if len(ins) > 4 else []), onames)
-        functions = {
-            "ODE": fn("f", args, [hy.xdot], ["xdot"]),
-            "JAC": fn("jac", args, [ca.densify(ca.jacobian(hy.xdot, x)),
-                                    ca.densify(ca.jacobian(hy.xdot, t))],
-                      ["dxdot_dx", "dxdot_dt"]),
-            "EVT": fn("evt", args, [hy.g], ["g"]),
-            "RESET": fn("reset", args + [hy.fired], [hy.x_plus], ["x_plus"])}
-        self._switches = ca.Function(f"{prefix}_switches", args, [hy.switches])
-        self.loop = compile_loop("ode", prefix, functions, prefix=prefix, nx=model.nx,
-                                 nu=model.nu, n_params=hy.p_ext.numel(), n_signals=0,
-                                 defines={"NEV": len(self.events), "NREL": hy.n_modes}, cc=cc)
+        self.problem = problem or _Problem(model.name, sym["t"], sym["x"], sym["u"],
+                                           model.hybrid())
+        self.hybrid = hy = self.problem.hybrid
+        self.events = hy.events
+        self.loop, self._switches = _compile(self.problem, cc)
         self._dir = np.array([e.direction for e in self.events] or [0], dtype=np.intc)
         self._terminate = np.array([int(e.terminate) for e in self.events] or [0],
                                    dtype=np.intc)
@@ -202,7 +199,12 @@ class CompiledOde:
     def solve(self, times: Sequence[float], *, x0=None, u=None, p=None,
               settings: SolverSettings | None = None) -> OdeSolution:
         """The states at ``times`` (increasing; the run starts at ``times[0]``)."""
-        settings = settings or SolverSettings()
+        m = self.model
+        t, x0, u, u_rows, p = self._arguments(times, x0, u, p)
+        return self._run(t, x0, u, u_rows, p, settings or SolverSettings(),
+                         tuple(v.name for v in m.states))
+
+    def _arguments(self, times, x0, u, p):
         m = self.model
         t = np.ascontiguousarray(times, dtype=float).ravel()
         if t.size == 0 or not np.all(np.isfinite(t)) or np.any(np.diff(t) < 0):
@@ -214,24 +216,30 @@ class CompiledOde:
         if p.size != len(m.p):
             raise SimulationError(f"{m.name}: {p.size} parameter values for {len(m.p)} "
                                   "parameters")
+        return t, x0, u, u_rows, p
+
+    def _run(self, t, z0, u, u_rows, p, settings: SolverSettings,
+             state_names: tuple[str, ...]) -> OdeSolution:
+        """One call of the driver from ``z0`` (the problem's states) with parameters ``p``
+        (the relations' modes at the start are appended here)."""
+        import ctypes
+
+        name, nz = self.problem.name, self.problem.x.numel()
         if self.hybrid.n_modes:  # the relations' modes at the start, after the parameters
             u_start = u[0] if u_rows else u
-            p = np.concatenate([p, self.hybrid.modes(self._switches(t[0], x0, u_start,
-                                                                    np.concatenate([p, np.zeros(
-                                                                        self.hybrid.n_modes)])))])
-        x_out = np.zeros((t.size, m.nx))
+            trial = np.concatenate([p, np.zeros(self.hybrid.n_modes)])
+            p = np.concatenate([p, self.hybrid.modes(self._switches(t[0], z0, u_start, trial))])
+        x_out = np.zeros((t.size, nz))
         stats = np.zeros(len(STATS))
         n_rec = min(settings.max_events, RECORDED_EVENTS) if self.events else 0
         rec_t, rec_i = np.zeros(max(n_rec, 1)), np.zeros(max(n_rec, 1), dtype=np.int_)
-        rec_x = np.zeros((max(n_rec, 1), 2 * max(m.nx, 1)))
-        import ctypes
-
+        rec_x = np.zeros((max(n_rec, 1), 2 * max(nz, 1)))
         bad = ctypes.c_long(-1)
         ptr = lambda a: a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))  # noqa: E731
         iptr = lambda a: a.ctypes.data_as(ctypes.POINTER(ctypes.c_int))  # noqa: E731
         keep = np.zeros(1)
         status = self.loop["ode"](
-            METHODS[settings.method], u_rows, ptr(x0 if x0.size else keep),
+            METHODS[settings.method], u_rows, ptr(z0 if z0.size else keep),
             ptr(p if p.size else keep), ptr(u if u.size else keep), t.size, ptr(t),
             settings.rtol, settings.atol, settings.first_step,
             settings.max_step if math.isfinite(settings.max_step) else 1e300,
@@ -242,26 +250,150 @@ class CompiledOde:
         info = {k: (float(v) if k in ("t_reached", "last_step") else int(v))
                 for k, v in zip(STATS, stats)}
         records = tuple(EventRecord(float(rec_t[r]), self.events[int(rec_i[r])].name,
-                                    rec_x[r, :m.nx].copy(), rec_x[r, m.nx:2 * m.nx].copy())
+                                    rec_x[r, :nz].copy(), rec_x[r, nz:2 * nz].copy())
                         for r in range(min(info["events"], n_rec)))
         stopped = None
         if status == TERMINATED:
             names = sorted({r.name for r in records if r.t == info["t_reached"]
                             and self.events[[e.name for e in self.events].index(r.name)].terminate})
-            stopped = (f"{m.name}: event {', '.join(names) or '?'} ended the run at "
+            stopped = (f"{name}: event {', '.join(names) or '?'} ended the run at "
                        f"t = {info['t_reached']:.12g} s")
         elif status == ZENO:
-            stopped = (f"{m.name}: events accumulate at t = {info['t_reached']:.12g} s (a Zeno "
+            stopped = (f"{name}: events accumulate at t = {info['t_reached']:.12g} s (a Zeno "
                        f"point: 5 successive instants closer than {settings.min_event_interval:g}"
                        f" s after {info['events']:,} events); the run ends there")
         elif status != 0:
             raise SimulationError(
-                f"{m.name}: the {settings.method} run stopped at t = {info['t_reached']:.9g} s "
+                f"{name}: the {settings.method} run stopped at t = {info['t_reached']:.9g} s "
                 f"after {info['steps']:,} steps: {_STATUS_TEXT.get(status, f'status {status}')}")
         if stopped is not None and bad.value >= 0:
             t, x_out = t[:bad.value], x_out[:bad.value]
-        return OdeSolution(m.name, t, x_out, tuple(v.name for v in m.states), settings, info,
-                           records, stopped)
+        return OdeSolution(name, t, x_out, state_names, settings, info, records, stopped)
+
+
+def _compile(problem: _Problem, cc: str | None):
+    """The driver ``ode.c`` compiled with the problem's Functions; and its switching
+    functions (for the relations' modes at the start)."""
+    from toolkit.codegen import compile_loop
+
+    hy, t, x, u = problem.hybrid, problem.t, problem.x, problem.u
+    args, names = [t, x, u, hy.p_ext], ["t", "x", "u", "p"]
+    prefix = _c_identifier(problem.name) + "_vs"
+    fn = lambda role, ins, outs, onames: ca.Function(  # noqa: E731
+        f"{prefix}_{role}", ins, outs, names + (["fired"] if len(ins) > 4 else []), onames)
+    # every output dense: the driver reads whole vectors, and generated code writes only the
+    # structural nonzeros of a sparse one (a sensitivity's zero columns)
+    functions = {
+        "ODE": fn("f", args, [ca.densify(hy.xdot)], ["xdot"]),
+        "JAC": fn("jac", args, [ca.densify(ca.jacobian(hy.xdot, x)),
+                                ca.densify(ca.jacobian(hy.xdot, t))], ["dxdot_dx", "dxdot_dt"]),
+        "EVT": fn("evt", args, [ca.densify(hy.g)], ["g"]),
+        "RESET": fn("reset", args + [hy.fired], [ca.densify(hy.x_plus)], ["x_plus"])}
+    loop = compile_loop("ode", prefix, functions, prefix=prefix, nx=x.numel(), nu=u.numel(),
+                        n_params=hy.p_ext.numel(), n_signals=0,
+                        defines={"NEV": len(hy.events), "NREL": hy.n_modes}, cc=cc)
+    return loop, ca.Function(f"{prefix}_switches", args, [hy.switches])
+
+
+@dataclass(frozen=True)
+class OdeSensitivity:
+    """The states of a run and their derivatives by the parameters and start values ``wrt``:
+    ``dx[k, i, j]`` = d x_i(t_k) / d wrt_j, events included (their time shifts: saltation)."""
+
+    solution: OdeSolution
+    wrt: tuple[str, ...]
+    dx: np.ndarray
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        """d state(t) / d wrt: a row per output time, a column per ``wrt``."""
+        return self.dx[:, self.solution.state_names.index(name), :]
+
+
+def _sensitivity_problem(model: FinalizedModel, params: list[int], starts: list[int]):
+    """The model's states with their forward sensitivities S = dx/dθ as one hybrid problem:
+    S' = f_x S + f_θ between events, and at an event of indicator g with reset R, the
+    saltation S+ = R_x S + R_θ + (R_x f- + R_t - f+) τ, τ = -(g_x S + g_θ) / (g_t + g_x f-)
+    (the derivative of the event time). One event per instant is assumed for S (two
+    simultaneous ones add their jumps)."""
+    hy, sym = model.hybrid(), model.symbols
+    t, x, u, p_ext = sym["t"], sym["x"], sym["u"], hy.p_ext
+    nx, n_theta = model.nx, len(params) + len(starts)
+    S = ca.SX.sym("S", nx, n_theta)
+    theta = [p_ext[i] for i in params]
+
+    def d_theta(expr):  # d expr / d θ: the parameters' columns, then 0 for the starts
+        by_params = ca.jacobian(expr, ca.vertcat(*theta)) if theta else ca.SX(expr.numel(), 0)
+        return ca.horzcat(by_params, ca.SX(expr.numel(), len(starts)))
+
+    f = hy.xdot
+    s_dot = ca.jacobian(f, x) @ S + d_theta(f)
+    n_when = len(model.events)
+    modes = p_ext[len(model.p):]
+    s_plus, fired = S, hy.fired
+    for i, event in enumerate(hy.events):
+        unit = ca.DM.zeros(len(hy.events))
+        unit[i] = 1
+        R = ca.substitute(hy.x_plus, fired, unit)
+        g = hy.g[i]
+        gx, gt, g_theta = ca.jacobian(g, x), ca.jacobian(g, t), d_theta(g)
+        f_after = ca.substitute(f, x, R)
+        if i >= n_when:  # a relation: its mode flips at the instant
+            r = i - n_when
+            flipped = ca.vertcat(*[1 - modes[k] if k == r else modes[k]
+                                   for k in range(modes.numel())])
+            f_after = ca.substitute(f_after, modes, flipped)
+        tau = -(gx @ S + g_theta) / (gt + gx @ f)
+        Rx = ca.jacobian(R, x)
+        jump = Rx @ S + d_theta(R) + (Rx @ f + ca.jacobian(R, t) - f_after) @ tau
+        s_plus = s_plus + fired[i] * (jump - S)
+    z = ca.vertcat(x, ca.vec(S))
+    hybrid = Hybrid(hy.events, p_ext, ca.vertcat(f, ca.vec(s_dot)), hy.g, fired,
+                    ca.vertcat(hy.x_plus, ca.vec(s_plus)), hy.switches, hy.strict)
+    return _Problem(f"{model.name}_sens", t, z, u, hybrid)
+
+
+def sensitivities(model: FinalizedModel, times: Sequence[float], wrt: Sequence[str], *,
+                  x0=None, u=None, p=None, settings: SolverSettings | None = None
+                  ) -> OdeSensitivity:
+    """Forward sensitivities of a variable-step run: d x(t) / d θ for the parameters and start
+    values ``wrt`` (a parameter's name, or ``start(STATE)``), integrated with the states (the
+    error control covers both) and carried through events by the saltation matrices, so the
+    event times' dependence on θ is included (a bouncing ball's height after its bounces)."""
+    params, starts, names = [], [], []
+    states = [v.name for v in model.states]
+    for name in wrt:
+        if name.startswith("start(") and name.endswith(")"):
+            state = name[6:-1]
+            if state not in states:
+                raise SimulationError(f"{model.name}: {name}: no state {state!r}"
+                                      + did_you_mean(state, states))
+            starts.append(states.index(state))
+        elif name in model.parameters:
+            params.append(model.parameters[name].index)
+        else:
+            raise SimulationError(
+                f"{model.name}: cannot differentiate by {name!r}: give a parameter or "
+                "start(STATE)" + did_you_mean(name, list(model.parameters)
+                                              + [f"start({s})" for s in states]))
+        names.append(name)
+    ordered = [n for n in names if not n.startswith("start(")] + \
+        [n for n in names if n.startswith("start(")]
+    compiled = CompiledOde(model, problem=_sensitivity_problem(model, params, starts))
+    t, x0, u, u_rows, p = compiled._arguments(times, x0, u, p)
+    S0 = np.zeros((model.nx, len(names)))
+    for j, k in enumerate(starts):
+        S0[k, len(params) + j] = 1.0
+    z0 = np.concatenate([x0, S0.ravel(order="F")])
+    sol = compiled._run(t, z0, u, u_rows, p, settings or SolverSettings(),
+                        tuple(f"z{i}" for i in range(z0.size)))
+    nx = model.nx
+    x_sol = OdeSolution(model.name, sol.t, sol.x[:, :nx], tuple(states), sol.settings,
+                        sol.stats, tuple(EventRecord(e.t, e.name, e.x_before[:nx],
+                                                     e.x_after[:nx]) for e in sol.events),
+                        sol.stopped)
+    dx = sol.x[:, nx:].reshape(len(sol.t), len(names), nx).transpose(0, 2, 1)
+    order = [ordered.index(n) for n in names]
+    return OdeSensitivity(x_sol, tuple(names), dx[:, :, order])
 
 
 def _vector(model: FinalizedModel, what: str, values, variables) -> np.ndarray:
@@ -311,4 +443,5 @@ def integrate(model: FinalizedModel, times: Sequence[float], *, x0=None, u=None,
     return compiled.solve(times, x0=x0, u=u, p=p, settings=settings)
 
 
-__all__ = ["METHODS", "SolverSettings", "OdeSolution", "EventRecord", "CompiledOde", "integrate"]
+__all__ = ["METHODS", "SolverSettings", "OdeSolution", "EventRecord", "OdeSensitivity",
+           "sensitivities", "CompiledOde", "integrate"]
