@@ -153,26 +153,39 @@ def test_sensitivity_loops_equal_their_functions_called_per_sample_bitwise(flat)
 
 
 def test_every_loop_exports_its_entry_points_under_the_prefix_and_nothing_else(flat):
-    libraries = {"run": compile_step(flat).library.path,
-                 "sensitivity_adjoint": _compile(flat, "adjoint").loop.library.path,
-                 "sensitivity_tangent": _compile(flat, "tangent", (0,)).loop.library.path}
-    batch = compile_batch(flat)
-    libraries["batch"] = batch.path()
+    from toolkit.solvers import CompiledOde
+
+    libraries = {"run": (compile_step(flat).library.path, flat.c_name),
+                 "sensitivity_adjoint": (_compile(flat, "adjoint").loop.library.path,
+                                         flat.c_name),
+                 "sensitivity_tangent": (_compile(flat, "tangent", (0,)).loop.library.path,
+                                         flat.c_name),
+                 "batch": (compile_batch(flat).path(), flat.c_name)}
+    ode = CompiledOde(_ode_model())
+    libraries["ode"] = (ode.loop.library.path, ode.loop.prefix)
     assert set(libraries) == set(drivers.ENTRY_POINTS)
-    for template, path in libraries.items():
+    for template, (path, prefix) in libraries.items():
         out = subprocess.run(["nm", "-D", "--defined-only", str(path)], capture_output=True,
                              text=True, check=True).stdout
         exported = set(re.findall(r" T (\w+)$", out, re.MULTILINE))
-        entries = {f"{flat.c_name}_{e}" for e in drivers.ENTRY_POINTS[template]}
+        entries = {f"{prefix}_{e}" for e in drivers.ENTRY_POINTS[template]}
         assert entries <= exported, template
-        # everything else is the generated CasADi code of the step's Functions
-        assert all(s.startswith(flat.c_name) for s in exported - entries), template
+        # everything else is the generated CasADi code of the loop's Functions
+        assert all(s.startswith(prefix) for s in exported - entries), template
+
+
+def _ode_model():
+    from toolkit import Model
+
+    m = Model("decay")
+    x = m.state("x", start=1.0)
+    m.der(x, -x)
+    return m.finalize()
 
 
 def test_the_status_codes_are_those_of_the_c_text():
     text = drivers.template_text("common")
-    defined = dict(re.findall(r"#define LOOP_(OK|NON_FINITE|STEP_FAILED|NO_MEMORY) \(?(-?\d+)",
-                              text))
+    defined = dict(re.findall(r"#define LOOP_([A-Z_]+) \(?(-?\d+)", text))
     assert {k: int(v) for k, v in defined.items()} == {s.name: s.value for s in drivers.Status}
     for template in drivers.ENTRY_POINTS:   # every loop returns through them, no bare numbers
         body = drivers.template_text(template)

@@ -24,6 +24,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from toolkit.commands._common import add_option
+
 from toolkit.fit.data import FitError
 from toolkit.fit.problem import PLANT
 from toolkit.paths import FileSet, build_dir, safe_file_name, writable_dir
@@ -74,7 +76,6 @@ def register(subparsers) -> None:
         "correlations, identifiability, residual statistics and plots, held-out validation, "
         "a parameter file of the result.")
     p.add_argument("spec", type=Path, metavar="SPEC.toml", help="the fit spec")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="output folder (default: build/fit)")
-    p.add_argument("--no-progress", action="store_true", help="no iteration lines on stderr")
+    add_option(p, "--out", "default: build/fit")
+    add_option(p, "--no-progress", "no iteration lines")
     p.set_defaults(func=run)

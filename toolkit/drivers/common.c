@@ -10,7 +10,7 @@
      - exported names are LOOP_PREFIX##_##entry (LOOP_ENTRY(entry));
      - a loop returns (or writes per run) a status: LOOP_OK, LOOP_NON_FINITE (a state, or a
        derivative it carries, became NaN or Inf), LOOP_STEP_FAILED (a Function reported an
-       error), LOOP_NO_MEMORY;
+       error), LOOP_NO_MEMORY, and those of the variable-step loop below;
      - *bad names the sample at fault, counted from the first sample of the call (-1: none).
    Sample k is at time t0 + k*dt (computed, not accumulated: any chunking gives the same
    bits). */
@@ -24,6 +24,15 @@
 #define LOOP_NON_FINITE 1
 #define LOOP_STEP_FAILED 2
 #define LOOP_NO_MEMORY (-1)
+/* the variable-step loop's (ode.c) besides */
+#define LOOP_TOO_MANY_STEPS 3
+#define LOOP_STEP_TOO_SMALL 4
+#define LOOP_SINGULAR 5
+#define LOOP_BAD_ARGUMENT 6
+#define LOOP_TERMINATED 7     /* an event asked to end the run (not an error) */
+#define LOOP_ZENO 8           /* events accumulate: ZENO_COUNT intervals below min_interval */
+#define LOOP_CHATTERING 9     /* the event iteration did not settle in EVENT_ITERATIONS */
+#define LOOP_TOO_MANY_EVENTS 10
 
 #define LOOP_PASTE(a, b) a##_##b
 #define LOOP_JOIN(a, b) LOOP_PASTE(a, b)

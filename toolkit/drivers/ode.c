@@ -45,14 +45,6 @@
 #define ODE_RODAS4 1
 #define ODE_NSTATS 10
 
-#define LOOP_TOO_MANY_STEPS 3
-#define LOOP_STEP_TOO_SMALL 4
-#define LOOP_SINGULAR 5
-#define LOOP_BAD_ARGUMENT 6
-#define LOOP_TERMINATED 7     /* an event asked to end the run (not an error) */
-#define LOOP_ZENO 8           /* events accumulate: ZENO_COUNT intervals below min_interval */
-#define LOOP_CHATTERING 9     /* the event iteration did not settle in EVENT_ITERATIONS */
-#define LOOP_TOO_MANY_EVENTS 10
 
 #define ZENO_COUNT 5
 #define EVENT_ITERATIONS 50
