@@ -47,7 +47,7 @@ import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping
+from typing import Callable, Mapping
 
 import casadi as ca
 import numpy as np
@@ -124,6 +124,18 @@ class Connection:
 
 # ----------------------------------------------------------------------------------- flat
 @dataclass(frozen=True, eq=False)
+class ContinuousPart:
+    """A diagram split for a variable-step run: ``functions`` by the roles of the ``hybrid``
+    loop driver (SAMPLE: the sample instant; ODE, JAC: the continuous states between instants
+    with the held values ``v``; EVT, RESET: their events), the indices of the continuous
+    states in the diagram's state (``continuous``) and the size of ``v``."""
+
+    functions: Mapping[str, ca.Function]
+    continuous: np.ndarray
+    n_held: int
+
+
+@dataclass(frozen=True, eq=False)
 class FlatDiagram:
     """A flattened diagram: one pure step Function plus the names of everything in it.
 
@@ -152,6 +164,9 @@ class FlatDiagram:
     #: Recorded signals ``{name: "block.port"}`` declared with :meth:`Diagram.record`.
     recorded: Mapping[str, str] = field(default_factory=dict)
     code_name: str = ""  # the step's name in generated C ("": the diagram's name)
+    #: Builds the :class:`ContinuousPart` a variable-step run needs (None: the diagram calls
+    #: MX blocks, which only the fixed-step loop runs).
+    continuous_part: Callable[[], "ContinuousPart"] | None = field(default=None, repr=False)
 
     @property
     def c_name(self) -> str:
@@ -617,6 +632,11 @@ class _Flattener:
                                      xc=xc[b], p=pv[b])
                 x_next.update({f"{b}.{n}": v for n, v in zip(e.updates, vals)})
 
+        # the same instant for a variable-step loop: built when a run asks for it
+        discrete_next = dict(x_next)
+        self.continuous_part = None if self.calls else (
+            lambda: self._continuous_part(sig, discrete_next, batches, xd, pv))
+
         # 3. continuous integration
         cont = [s for s in self.states if s.kind == "continuous"]
         if cont:
@@ -657,7 +677,8 @@ class _Flattener:
             u0=_frozen(np.concatenate([[], *(blk.default for blk in blocks.values()
                                             if isinstance(blk, Inport))])),
             outport_sources=self._outport_sources(), description=d.description,
-            recorded=self._recorded(), code_name=d.code_name)
+            recorded=self._recorded(), code_name=d.code_name,
+            continuous_part=self.continuous_part)
 
     def _outputs(self, b: str, outs: list[str], t, lookup, xc_b, xd_b, p_b) -> dict:
         if b in self.calls:
@@ -669,8 +690,10 @@ class _Flattener:
                              p=p_b)
         return {(b, o): v for o, v in zip(outs, vals)}
 
-    def _integrate(self, cont: list[Slot], batches, sig, xd, pv) -> list[ca.SX]:
-        """Continuous states at t_k+1 (one SX per continuous slot)."""
+    def _rhs(self, cont: list[Slot], batches, held, xd, pv):
+        """``rhs(tau, big_x)``: the derivatives of the continuous slots ``cont`` (stacked in
+        ``big_x``) at time ``tau``, reading the outputs of blocks that are not continuous-time
+        from ``held`` (their values at the sample instant: zero-order hold)."""
         blocks = self.d.blocks
         ct_batches = [(b, outs) for b, outs in batches if blocks[b].is_continuous_time]
         widths = [s.width for s in cont]
@@ -683,7 +706,7 @@ class _Flattener:
             stage: dict[tuple[str, str], ca.SX] = {}
 
             def lookup(b, o):
-                return stage[(b, o)] if blocks[b].is_continuous_time else sig[(b, o)]
+                return stage[(b, o)] if blocks[b].is_continuous_time else held[(b, o)]
 
             for b, outs in ct_batches:
                 stage.update(self._outputs(b, outs, tau, lookup, xc_stage[b], xd[b], pv[b]))
@@ -697,6 +720,57 @@ class _Flattener:
                     ders.update({f"{b}.{n}": v for n, v in zip(e.derivatives, vals)})
             return ca.vertcat(*(ders[s.name] for s in cont))
 
+        return rhs, offsets
+
+    def _continuous_part(self, sig, discrete_next, batches, xd, pv) -> "ContinuousPart":
+        """The diagram split for a variable-step loop (``toolkit/drivers/hybrid.c``): what
+        happens at a sample instant, and the continuous states' ODE between instants with the
+        outputs of every block that is not continuous-time held (zero-order hold)."""
+        d, blocks = self.d, self.d.blocks
+        name = d.code_name
+        cont = [s for s in self.states if s.kind == "continuous"]
+        keys = [k for k in sig if not blocks[k[0]].is_continuous_time]
+        held = {k: ca.SX.sym(f"held.{k[0]}.{k[1]}", sig[k].numel()) for k in keys}
+        rhs, _ = self._rhs(cont, batches, held, xd, pv)
+        tau = ca.SX.sym("tau")
+        xc = ca.SX.sym("xc", sum(s.width for s in cont))
+        v = ca.vertcat(self.x, *(held[k] for k in keys))
+        xdot = rhs(tau, xc) if cont else ca.SX(0, 1)
+        args, names = [tau, xc, v, self.p], ["t", "x", "u", "p"]
+        fired = ca.SX.sym("fired", 0)
+        lookup = lambda b, o: sig[(b, o)]  # noqa: E731
+        x_next = ca.vertcat(*(discrete_next.get(s.name, self._slice(self.x, s))
+                              for s in self.states)) if len(self.states) else ca.SX(0, 1)
+        y = ca.vertcat(*(self._input(s.name, "u", lookup) for s in self.outputs)) \
+            if len(self.outputs) else ca.SX(0, 1)
+        signals = ca.vertcat(*(sig[tuple(s.name.split(".", 1))] for s in self.signals)) \
+            if len(self.signals) else ca.SX(0, 1)
+        opts = {"cse": True, "allow_free": True}
+        sample = ca.Function(f"{name}_vs_sample", [self.t, self.x, self.u, self.p],
+                             [x_next, y, signals, ca.vertcat(self.x, *(sig[k] for k in keys))],
+                             ["t", "x", "u", "p"], ["x_next", "y", "signals", "held"], opts)
+        functions = {
+            "SAMPLE": sample,
+            "ODE": ca.Function(f"{name}_vs_f", args, [xdot], names, ["xdot"], opts),
+            "JAC": ca.Function(f"{name}_vs_jac", args,
+                               [ca.densify(ca.jacobian(xdot, xc)),
+                                ca.densify(ca.jacobian(xdot, tau))],
+                               names, ["dxdot_dx", "dxdot_dt"], opts),
+            "EVT": ca.Function(f"{name}_vs_evt", args, [ca.SX(0, 1)], names, ["g"]),
+            "RESET": ca.Function(f"{name}_vs_reset", args + [fired], [xc],
+                                 names + ["fired"], ["x_plus"])}
+        for f in functions.values():
+            if f.has_free():
+                free = ", ".join(sorted({s.name() for s in f.free_sx()}))
+                raise DiagramError(f"diagram {d.name!r}: the continuous part uses free symbols "
+                                   f"{free}; a block created SX symbols outside its declared "
+                                   "inputs/states/params")
+        index = np.concatenate([[], *(np.arange(s.start, s.stop) for s in cont)])
+        return ContinuousPart(functions, index.astype(np.int_), int(v.numel()))
+
+    def _integrate(self, cont: list[Slot], batches, sig, xd, pv) -> list[ca.SX]:
+        """Continuous states at t_k+1 (one SX per continuous slot)."""
+        rhs, offsets = self._rhs(cont, batches, sig, xd, pv)
         big_x = ca.vertcat(*(self._slice(self.x, s) for s in cont))
         h = self.d.sample_time / self.d.substeps
         for k in range(self.d.substeps):

@@ -150,6 +150,85 @@ def compile_step(flat: FlatDiagram, *, cc: str | None = None,
     return compiled
 
 
+#: ``SimulationSettings.solver`` values: "rk4" is the diagram's own fixed-step integrator
+#: inside its step (rk4 or euler, with its substeps), bit for bit as ever; the others
+#: integrate the continuous states with a variable-step solver between sample instants.
+SOLVERS = ("rk4", "dopri5", "rodas4")
+
+
+@dataclass
+class CompiledHybrid:
+    """A diagram compiled with the variable-step loop ``toolkit/drivers/hybrid.c``: the sample
+    instants by the SAMPLE Function, the continuous states between them by ode_core.c's
+    Dormand-Prince or RODAS4. :meth:`run` has :meth:`CompiledStep.run`'s shape."""
+
+    flat: FlatDiagram
+    loop: LoopLibrary
+    continuous: np.ndarray
+    method: int
+    rtol: float
+    atol: float
+    stats: dict
+
+    def run(self, x0: np.ndarray, k0: int, t0: float, p: np.ndarray, u_rows: np.ndarray,
+            signals_out: np.ndarray) -> tuple[int, np.ndarray, int]:
+        """Run ``len(signals_out)`` samples from sample ``k0``; returns (status, x_last, bad)
+        and adds the solver's counters of the call to :attr:`stats`."""
+        from toolkit.solvers import STATS
+
+        n = signals_out.shape[0]
+        keep = np.zeros(1)
+        x0 = np.ascontiguousarray(x0, dtype=float)
+        p = np.ascontiguousarray(p, dtype=float)
+        u_rows = np.ascontiguousarray(u_rows, dtype=float)
+        x_last = np.empty(max(self.flat.nx, 1))
+        stats = np.zeros(len(STATS))
+        bad = ctypes.c_long(-1)
+        ptr = lambda a: a.ctypes.data_as(ctypes.POINTER(ctypes.c_double)) \
+            if a.size else keep.ctypes.data_as(ctypes.POINTER(ctypes.c_double))  # noqa: E731
+        cont = self.continuous if self.continuous.size else np.zeros(1, dtype=np.int_)
+        status = self.loop["hybrid"](
+            self.method, ptr(x0), t0, k0, self.flat.sample_time, ptr(p), ptr(u_rows), n,
+            self.continuous.size, cont.ctypes.data_as(ctypes.POINTER(ctypes.c_long)),
+            self.rtol, self.atol, 0.0, 1e300, 1_000_000_000, ptr(x_last), ptr(signals_out),
+            stats.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), ctypes.byref(bad))
+        for key, value in zip(STATS, stats):
+            if key in ("t_reached", "last_step"):
+                self.stats[key] = float(value)
+            else:
+                self.stats[key] = self.stats.get(key, 0) + int(value)
+        return int(status), x_last[:self.flat.nx].copy(), int(bad.value)
+
+
+def compile_hybrid(flat: FlatDiagram, solver: str, rtol: float, atol: float, *,
+                   cc: str | None = None, opt_flags: Sequence[str] | None = None,
+                   status: Callable[[str], None] | None = None) -> CompiledHybrid:
+    """The variable-step loop of ``flat`` for ``solver`` ("dopri5" or "rodas4"), compiled
+    (cached by content) and remembered on ``flat``; ``rtol``/``atol`` as in
+    :class:`toolkit.solvers.SolverSettings` (checked there)."""
+    from toolkit.solvers import METHODS, SolverSettings
+
+    SolverSettings(method=solver, rtol=rtol, atol=atol)  # the checks of every variable-step run
+    if flat.continuous_part is None:
+        raise SimulationError(f"diagram {flat.name}: solver {solver!r} cannot run it (it calls "
+                              "blocks as MX Functions, which only the fixed-step step holds); "
+                              "use solver='rk4'")
+    key = ("hybrid", cc, None if opt_flags is None else tuple(opt_flags))
+    if key not in flat.cache:
+        say = status or (lambda text: None)
+        part = flat.continuous_part()
+        name = f"{flat.c_name}_vs"
+        say(f"{flat.name}: generating C for the {solver} loop...")
+        loop = compile_loop("hybrid", name, dict(part.functions), prefix=name,
+                            nx=part.continuous.size, nu=part.n_held, n_params=flat.n_params,
+                            n_signals=flat.n_signals, cc=cc, opt_flags=opt_flags,
+                            defines={"NEV": 0, "NREL": 0, "NXF": flat.nx, "NUF": flat.nu})
+        flat.cache[key] = (loop, part)
+    loop, part = flat.cache[key]
+    return CompiledHybrid(flat, loop, part.continuous, METHODS[solver], float(rtol),
+                          float(atol), {})
+
+
 # ------------------------------------------------------------------------------------ settings
 @dataclass(frozen=True)
 class SimulationSettings:
@@ -168,7 +247,12 @@ class SimulationSettings:
       line on stderr, False, or ``fn(done, total)``; ``on_chunk(result)`` receives each chunk's
       new samples. Results do not depend on the chunking (bit for bit);
     * ``metadata``: extra entries of the result's metadata; ``cc``, ``opt_flags``: the C
-      compiler and its optimisation flags (default: ``codegen.default_opt_flags``).
+      compiler and its optimisation flags (default: ``codegen.default_opt_flags``);
+    * ``solver``: ``"rk4"`` (the diagram's fixed-step integrator inside its step, as it
+      declares it: rk4 or euler with its substeps) or a variable-step solver, ``"dopri5"``
+      (Dormand-Prince 5(4)) or ``"rodas4"`` (stiff), that integrates the continuous states
+      between the sample instants with the local error below ``atol + rtol*|x|``; sampled
+      blocks still run at their instants, their outputs held in between (``docs/solvers.md``).
     """
 
     n_steps: int | None = None
@@ -184,6 +268,15 @@ class SimulationSettings:
     metadata: Mapping | None = None
     cc: str | None = None
     opt_flags: Sequence[str] | None = None
+    solver: str = "rk4"
+    rtol: float = 1e-6
+    atol: float = 1e-9
+
+    def __post_init__(self):
+        if self.solver not in SOLVERS:
+            raise SimulationError(f"solver {self.solver!r} is unknown; the solvers: "
+                                  f"{', '.join(SOLVERS)}" + did_you_mean(str(self.solver),
+                                                                       SOLVERS))
 
 
 _SETTING_NAMES = tuple(f.name for f in fields(SimulationSettings))
@@ -460,7 +553,14 @@ def simulate(flat: FlatDiagram, settings: SimulationSettings | int | None = None
     size = int(chunk or DEFAULT_CHUNK)
     plan = _plan(flat, settings, "compiled")
     status = status_line if progress is True else None
-    compiled = compile_step(flat, cc=settings.cc, opt_flags=settings.opt_flags, status=status)
+    if settings.solver == "rk4":
+        compiled = compile_step(flat, cc=settings.cc, opt_flags=settings.opt_flags,
+                                status=status)
+    else:
+        compiled = compile_hybrid(flat, settings.solver, settings.rtol, settings.atol,
+                                  cc=settings.cc, opt_flags=settings.opt_flags, status=status)
+        plan.metadata.update({"solver": settings.solver, "rtol": settings.rtol,
+                              "atol": settings.atol})
     n, ncols = plan.n, plan.columns.size
     rec = np.empty((n, ncols))
     # recording every signal in order: the compiled loop writes straight into the result
@@ -479,6 +579,13 @@ def simulate(flat: FlatDiagram, settings: SimulationSettings | int | None = None
                                                out)
             if chunk is None and _time.perf_counter() - started < CHUNK_SECONDS / 2:
                 size = min(2 * size, MAX_CHUNK)
+            if status not in (0, 1) and settings.solver != "rk4":
+                from toolkit.solvers import _STATUS_TEXT
+
+                raise SimulationError(
+                    f"diagram {flat.name}: the {settings.solver} run stopped in step "
+                    f"{done + max(bad, 0)} (t = {compiled.stats.get('t_reached', 0.0):.9g} s): "
+                    + _STATUS_TEXT.get(status, f"status {status}"))
             if status not in (0, 1):
                 raise SimulationError(
                     f"diagram {flat.name}: the compiled step failed (status {status}) at step "
@@ -499,8 +606,9 @@ def simulate(flat: FlatDiagram, settings: SimulationSettings | int | None = None
                 interrupted = True
                 report(done, final=True, note="  (interrupted)")
                 break
+    extra = {} if settings.solver == "rk4" else {"solver_stats": dict(compiled.stats)}
     return plan.result(rec[:done], 0, done, {"interrupted": interrupted, "x_final": x.tolist(),
-                                             "n_steps_done": done})
+                                             "n_steps_done": done, **extra})
 
 
 def simulate_python(flat: FlatDiagram, settings: SimulationSettings | int | None = None, /, *,
@@ -531,7 +639,8 @@ def simulate_python(flat: FlatDiagram, settings: SimulationSettings | int | None
 
 
 __all__ = ["simulate", "simulate_python", "SimulationSettings", "simulation_settings",
-           "compile_step", "CompiledStep", "driver_source",
+           "compile_step", "CompiledStep", "driver_source", "SOLVERS", "compile_hybrid",
+           "CompiledHybrid",
            "step_count", "Progress", "InterruptFlag", "DEFAULT_CHUNK", "CHUNK_SECONDS",
            "MAX_CHUNK", "MAX_STEPS", "available_memory", "check_memory", "memory_problem",
            "format_bytes",

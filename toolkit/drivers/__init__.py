@@ -11,7 +11,12 @@ template                    entry points (``PREFIX_...``)       used by
 ``sensitivity_adjoint.c``   ``sens_forward``, ``sens_backward`` :mod:`toolkit.sensitivity`
 ``sensitivity_tangent.c``   ``sens_tangent``                    :mod:`toolkit.sensitivity`
 ``ode.c``                   ``ode``                             :mod:`toolkit.solvers`
+``hybrid.c``                ``hybrid``                          :mod:`toolkit.simulation`
 ==========================  ==================================  ===============================
+
+The variable-step loops (``ode.c``, ``hybrid.c``) share one solver core, ``ode_core.c``
+(Dormand-Prince, RODAS4, step control, event location), pasted between ``common.c`` and them
+(:data:`CORES`).
 
 ``common.c`` is pasted in front of each: the work arrays, the finiteness test, the sample
 time ``t0 + k*dt`` and the driver ABI every loop keeps, so a new solver (an adaptive or a stiff
@@ -95,12 +100,22 @@ ENTRY_POINTS: dict[str, dict[str, tuple]] = {
                                _D, _D, _L, _INTS, _INTS, _D, _L, _L, _DBL, _LONGS, _DBL,
                                _DBL, _DBL, _LONGS]),
     },
+    "hybrid": {
+        # method, x0, t0, k0, dt, p, u, n, n_cont, cont, rtol, atol, h0, hmax, max_steps,
+        # x_out_last, signals_out, stats, bad
+        "hybrid": (ctypes.c_int, [ctypes.c_int, _DBL, _D, _L, _D, _DBL, _DBL, _L, _L, _LONGS,
+                                  _D, _D, _D, _D, _L, _DBL, _DBL, _DBL, _LONGS]),
+    },
 }
+
+#: ``template -> the shared parts pasted between common.c and it``.
+CORES: dict[str, tuple[str, ...]] = {"ode": ("ode_core",), "hybrid": ("ode_core",)}
 
 #: ``template -> the roles of the Functions it calls`` (each role a macro of its text).
 ROLES: dict[str, tuple[str, ...]] = {
     "run": ("STEP",), "batch": ("STEP",), "sensitivity_adjoint": ("STEP", "ADJOINT"),
     "sensitivity_tangent": ("TANGENT",), "ode": ("ODE", "JAC", "EVT", "RESET"),
+    "hybrid": ("SAMPLE", "ODE", "JAC", "EVT", "RESET"),
 }
 
 
@@ -134,7 +149,8 @@ def render(template: str, prefix: str, header: str, functions: Mapping[str, str]
              f"#define NX {nx}", f"#define NU {nu}", f"#define NP {n_params}",
              f"#define NSIG {n_signals}",
              *(f"#define {k} {v}" for k, v in (defines or {}).items())]
-    return "\n".join(lines) + "\n" + template_text("common") + "\n" + template_text(template)
+    return "\n".join(lines) + "\n" + "\n".join(
+        template_text(part) for part in ("common", *CORES.get(template, ()), template))
 
 
 def bind(lib: ctypes.CDLL, template: str, prefix: str) -> dict[str, ctypes._CFuncPtr]:
@@ -148,4 +164,4 @@ def bind(lib: ctypes.CDLL, template: str, prefix: str) -> dict[str, ctypes._CFun
     return out
 
 
-__all__ = ["Status", "ENTRY_POINTS", "ROLES", "render", "bind", "template_text"]
+__all__ = ["Status", "ENTRY_POINTS", "CORES", "ROLES", "render", "bind", "template_text"]
