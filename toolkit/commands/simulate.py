@@ -52,7 +52,7 @@ from toolkit.paths import FileSet, build_dir, writable_dir
 from toolkit.result import SimResult
 from toolkit.runs import (completed, output_stem, overrides_from, publish_run,  # noqa: F401
                           record_run)
-from toolkit.simulation import step_count
+from toolkit.simulation import SOLVERS, step_count
 from toolkit.viz.rerun import add_rerun_arguments
 
 #: The sample time [s] of a model run without an experiment.
@@ -200,6 +200,10 @@ def run(args: argparse.Namespace) -> int:
     if handler is not None:
         pkg, hook = handler
         refuse_foreign_options(args, pkg.name, args.target, SimulationError)
+        if args.solver != "rk4":
+            raise SimulationError(f"--solver does not apply to {args.target}: model package "
+                                  f"{pkg.name!r} runs it its own way; remove it, or simulate "
+                                  "a diagram or model by name")
         if options:
             raise SimulationError(f"--option does not apply to {args.target}: model package "
                                   f"{pkg.name!r} runs it with options of its own (see toolkit "
@@ -231,7 +235,8 @@ def run(args: argparse.Namespace) -> int:
 
         def execute(on_chunk):
             return simulate_model(model, exp, duration=duration, sample_time=sample_time,
-                                  progress=progress, on_chunk=on_chunk, **settings)
+                                  progress=progress, on_chunk=on_chunk, **settings,
+                                  **_solver_options(args))
     else:
         diagram = found.build(exp, options)
         flat = diagram.flatten() if isinstance(diagram, Diagram) else diagram
@@ -250,7 +255,8 @@ def run(args: argparse.Namespace) -> int:
 
         def execute(on_chunk):
             return simulate(flat, duration=duration, p=p or None, x0=x0 or None,
-                            progress=progress, on_chunk=on_chunk, metadata=meta)
+                            progress=progress, on_chunk=on_chunk, metadata=meta,
+                            **_solver_options(args))
     out_dir = writable_dir(args.out if args.out is not None else build_dir() / "runs",
                            SimulationError)
     stem = output_stem(out_dir, found.name, exp.name if exp is not None else "default")
@@ -267,6 +273,24 @@ def run(args: argparse.Namespace) -> int:
     print(metrics_lines(metrics(result)) if metrics is not None else signal_summary(result))
     print("wrote " + ", ".join(str(p) for p in written))
     return 0
+
+
+def add_solver_arguments(p) -> None:
+    """``--solver``, ``--rtol``, ``--atol``: how the continuous states are integrated."""
+    p.add_argument("--solver", choices=SOLVERS, default="rk4",
+                   help="rk4 (default): the diagram's fixed-step integrator at its sample time; "
+                   "dopri5 (adaptive) or rodas4 (stiff): a variable-step solver between the "
+                   "sample instants (docs/solvers.md)")
+    p.add_argument("--rtol", type=float, default=1e-6,
+                   help="relative tolerance of a variable-step solver (default 1e-6)")
+    p.add_argument("--atol", type=float, default=1e-9,
+                   help="absolute tolerance of a variable-step solver (default 1e-9)")
+
+
+def _solver_options(args) -> dict:
+    if args.solver == "rk4":
+        return {}
+    return {"solver": args.solver, "rtol": args.rtol, "atol": args.atol}
 
 
 def register(subparsers) -> None:
@@ -292,6 +316,7 @@ def register(subparsers) -> None:
                       "spelling (e.g. a wheeled-robot scenario, also fig1 SCENARIO) reads its "
                       "own settings instead, e.g. --set enn_learning_rate=0.005")
     add_params_argument(p)
+    add_solver_arguments(p)
     add_option(p, "--option")
     add_rerun_arguments(p)
     add_package_options(p, "simulate")

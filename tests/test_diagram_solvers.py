@@ -1,0 +1,141 @@
+"""Variable-step solvers in the compiled loop of a diagram (toolkit/drivers/hybrid.c).
+
+The tolerances are measured: on the cart-pole closed loop (5 s, dt = 1 ms) RK4 at its sample
+time is 8.7e-12 from a dopri5 run at rtol 1e-12, dopri5 at rtol 1e-8 is 3e-21 from it; on the
+wheeled robot's E1 (2 s) RK4 is 3.8e-9 m (task position) from it, dopri5 at 1e-8 7e-13 m.
+"""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from toolkit.blocks import PlantBlock
+from toolkit.blocks.library import Constant, Integrator, TimeFunction
+from toolkit.diagram import Diagram
+from toolkit.errors import SimulationError
+from toolkit.model import Model
+from toolkit.models.wheeled_robot.control import fig1
+from toolkit.packages import Registry
+from toolkit.simulation import SimulationSettings, simulate
+
+
+@pytest.fixture(scope="module")
+def cart_pole():
+    pkg = Registry().package("cart_pole")
+    exp = pkg.check_experiment("initial_tilt")
+    return pkg.diagram("balance", exp).flatten(), exp.duration
+
+
+def _max_error(result, reference, names):
+    return max(float(np.max(np.abs(result[n] - reference[n]))) for n in names)
+
+
+def test_rk4_is_the_default_and_stays_bit_for_bit(cart_pole):
+    flat, duration = cart_pole
+    default = simulate(flat, duration=duration, progress=False)
+    explicit = simulate(flat, duration=duration, progress=False, solver="rk4", rtol=1e-3)
+    for name in default.data:
+        assert np.array_equal(default[name], explicit[name]), name
+    assert "solver" not in explicit.metadata and "solver_stats" not in explicit.metadata
+    robot = fig1.flat_diagram("E1")
+    a = simulate(robot, 300, progress=False)
+    b = simulate(robot, SimulationSettings(n_steps=300, progress=False, solver="rk4"))
+    for name in a.data:
+        assert np.array_equal(a[name], b[name]), name
+
+
+def test_dopri5_on_the_cart_pole_agrees_with_rk4_to_rk4s_accuracy(cart_pole):
+    flat, duration = cart_pole
+    run = lambda **kw: simulate(flat, duration=duration, progress=False, **kw)  # noqa: E731
+    reference = run(solver="dopri5", rtol=1e-12, atol=1e-14)
+    rk4 = run()
+    dopri5 = run(solver="dopri5", rtol=1e-8, atol=1e-10)
+    names = ["plant.state"]
+    e_rk4, e_dp = _max_error(rk4, reference, names), _max_error(dopri5, reference, names)
+    assert 1e-14 < e_rk4 < 1e-10            # RK4's error at dt = 1 ms (8.7e-12 measured)
+    assert e_dp < 1e-3 * e_rk4              # the adaptive run is far closer than that
+    assert dopri5.metadata["solver"] == "dopri5"
+    stats = dopri5.metadata["solver_stats"]
+    assert stats["accepted"] >= dopri5.time.size and stats["t_reached"] == pytest.approx(
+        duration)
+    # the sampled controller is the same in both: its force agrees to the plant's accuracy
+    assert _max_error(rk4, reference, ["force_limit.y"]) < 1e-8
+
+
+def test_dopri5_on_a_wheeled_robot_experiment_agrees_with_rk4():
+    flat = fig1.flat_diagram("E1")
+    run = lambda **kw: simulate(flat, 2000, progress=False, **kw)  # noqa: E731
+    reference = run(solver="dopri5", rtol=1e-12, atol=1e-14)
+    rk4, dopri5 = run(), run(solver="dopri5", rtol=1e-8, atol=1e-10)
+    names = ["plant.Z", "plant.q"]
+    e_rk4, e_dp = _max_error(rk4, reference, names), _max_error(dopri5, reference, names)
+    assert e_rk4 < 1e-6                      # 3.3e-8 measured (plant.q)
+    assert e_dp < 0.05 * e_rk4               # 4.2e-12 measured
+
+
+def _integrator_of(fn, continuous_time):
+    d = Diagram("zoh_probe", sample_time=0.1)
+    d.add(TimeFunction("src", fn, continuous_time=continuous_time), Integrator("int"))
+    d.connect("src.y", "int.u")
+    return d.flatten()
+
+
+@pytest.mark.parametrize("continuous_time", [False, True])
+def test_sampled_signals_are_held_between_instants_and_continuous_ones_are_not(
+        continuous_time):
+    flat = _integrator_of(ca.sin, continuous_time)
+    res = simulate(flat, 30, progress=False, solver="dopri5", rtol=1e-11, atol=1e-13)
+    t = res.time
+    if continuous_time:   # integrated as an ODE: 1 - cos(t), to the tolerance
+        expected = 1.0 - np.cos(t)
+    else:                 # held at each instant: the sum of dt*sin(t_k) before t
+        expected = np.concatenate([[0.0], np.cumsum(0.1 * np.sin(t[:-1]))])
+    assert np.max(np.abs(res["int.y"].ravel() - expected)) < 1e-10
+
+
+def _fast_lag(pole):
+    m = Model("fast_lag")
+    a = m.parameter("a", pole, unit="1/s")
+    x, u = m.state("x", start=0.0), m.input("u")
+    m.der(x, -a * (x - u))
+    m.output("y", x)
+    d = Diagram("stiff_lag", sample_time=1e-3)
+    d.add(Constant("ref", 1.0), PlantBlock("plant", m.finalize()))
+    d.connect("ref.y", "plant.u")
+    return d.flatten()
+
+
+def test_rodas4_runs_a_stiff_diagram_that_rk4_cannot_at_its_sample_time():
+    flat = _fast_lag(1e5)          # h*lambda = -100: far outside RK4's stability region
+    with pytest.raises(SimulationError, match="non-finite"):
+        simulate(flat, 200, progress=False)
+    res = simulate(flat, 200, progress=False, solver="rodas4", rtol=1e-8, atol=1e-10)
+    expected = 1.0 - np.exp(-1e5 * res.time)
+    assert np.max(np.abs(res["plant.y"].ravel() - expected)) < 1e-7
+    assert res.metadata["solver_stats"]["lu_factorizations"] > 0
+
+
+def test_unknown_solvers_and_tolerances_are_refused_in_one_line(cart_pole):
+    flat, _ = cart_pole
+    with pytest.raises(SimulationError, match=r"solver 'dopri' is unknown; the solvers: rk4, "
+                                              r"dopri5, rodas4.*dopri5"):
+        simulate(flat, 10, progress=False, solver="dopri")
+    with pytest.raises(SimulationError, match="rtol=2.0 is out of range"):
+        simulate(flat, 10, progress=False, solver="dopri5", rtol=2.0)
+
+
+def test_toolkit_simulate_takes_the_solver_and_its_tolerances(tmp_path, capsys):
+    from toolkit.cli import main
+
+    base = ["simulate", "cart_pole:balance", "initial_tilt", "--duration", "0.5",
+            "--no-progress"]
+    assert main([*base, "--out", str(tmp_path / "rk4")]) == 0
+    assert main([*base, "--solver", "dopri5", "--rtol", "1e-9", "--out",
+                 str(tmp_path / "dp")]) == 0
+    rk4 = np.load(tmp_path / "rk4" / "balance_initial_tilt.npz")
+    dp = np.load(tmp_path / "dp" / "balance_initial_tilt.npz")
+    assert not np.array_equal(rk4["signal/plant.state"], dp["signal/plant.state"])
+    assert np.max(np.abs(rk4["signal/plant.state"] - dp["signal/plant.state"])) < 1e-9
+    capsys.readouterr()
+    assert main([*base, "--solver", "rodas4", "--rtol", "3", "--out", str(tmp_path)]) == 1
+    assert "rtol=3.0 is out of range" in capsys.readouterr().err
