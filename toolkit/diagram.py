@@ -53,7 +53,7 @@ import casadi as ca
 import numpy as np
 
 from toolkit.blocks.base import Block, BlockExpressions
-from toolkit.blocks.library import Inport, Outport
+from toolkit.blocks.library import Constant, Inport, Outport, RateTransition
 from toolkit.diagram_render import write_svg
 from toolkit.errors import DiagramError
 from toolkit.graph import depth_first, longest_paths, on_path
@@ -63,6 +63,9 @@ from toolkit.names import check_prefix_name, did_you_mean
 from toolkit.result import SignalInfo
 
 INTEGRATORS = ("rk4", "euler")
+#: The state holding an output of a slower block between its sample instants:
+#: ``block.output`` + this.
+HELD_SUFFIX = "_held"
 
 #: Names a diagram may not take: its step becomes a C function of that name, linked next to the
 #: C library, the maths library and CasADi's runtime (the last line: names CasADi refuses for a
@@ -167,6 +170,8 @@ class FlatDiagram:
     #: Builds the :class:`ContinuousPart` a variable-step run needs (None: the diagram calls
     #: MX blocks, which only the fixed-step loop runs).
     continuous_part: Callable[[], "ContinuousPart"] | None = field(default=None, repr=False)
+    #: ``block -> sample time [s]`` of the blocks slower than ``sample_time`` (multi-rate).
+    rates: Mapping[str, float] = field(default_factory=dict)
 
     @property
     def c_name(self) -> str:
@@ -278,6 +283,8 @@ class Diagram:
         self.blocks: dict[str, Block] = {}
         self.connections: list[Connection] = []
         self.recorded: dict[str, str] = {}
+        #: ``block -> sample time [s]`` of blocks not at the base rate (set_sample_time)
+        self.sample_times: dict[str, float] = {}
         # the connections into each input port, ordered by destination component (their
         # components never overlap); rebuilt from ``connections`` if that list was changed
         # by hand (see _into)
@@ -341,6 +348,61 @@ class Diagram:
             raise DiagramError(f"{where}: slice [{a}:{b}] is out of range for {bname}.{pname}, "
                                f"which is {width} wide")
         return Endpoint(bname, pname, a, b, sliced=True)
+
+    def set_sample_time(self, block: str, seconds: float) -> "Diagram":
+        """Run sampled block ``block`` every ``seconds`` [s], an integer multiple k of the
+        diagram's ``sample_time``: it runs at every k-th base sample (from t = 0) and its
+        outputs are held in between. Returns the diagram."""
+        blk = self.block(block)
+        if _takes_any_rate(blk):
+            what = ("continuous-time" if blk.is_continuous_time else
+                    f"a {blk.kind}, which takes the rate of what it is wired to")
+            raise DiagramError(f"diagram {self.name!r}: block {block!r} is {what}; only sampled "
+                               "blocks take a sample time of their own")
+        ratio = seconds / self.sample_time if isinstance(seconds, (int, float)) \
+            and not isinstance(seconds, bool) and math.isfinite(seconds) else math.nan
+        k = round(ratio) if math.isfinite(ratio) else 0
+        if k < 1 or abs(ratio - k) > 1e-9 * k:
+            raise DiagramError(
+                f"diagram {self.name!r}: block {block!r}: sample time {seconds!r} s is not a "
+                f"whole multiple of the diagram's sample time {self.sample_time:g} s; give "
+                f"k*{self.sample_time:g} s with k = 1, 2, ...")
+        if k == 1:
+            self.sample_times.pop(block, None)
+        else:
+            self.sample_times[block] = k * self.sample_time
+        return self
+
+    def rates(self) -> dict[str, int]:
+        """``block -> k`` for every block that runs every k-th base sample (k > 1); a
+        RateTransition runs at the slower of the rates it joins."""
+        rates = {b: int(round(t / self.sample_time)) for b, t in self.sample_times.items()
+                 if b in self.blocks}
+        for b, blk in self.blocks.items():
+            if isinstance(blk, RateTransition):
+                ends = [c.src.block for c in self.connections if c.dst.block == b] \
+                    + [c.dst.block for c in self.connections if c.src.block == b]
+                k = max([rates.get(e, 1) for e in ends] or [1])
+                if k > 1:
+                    rates[b] = k
+        return rates
+
+    def _rate_problems(self) -> list[str]:
+        """Connections between two blocks of different sample rates without a RateTransition
+        (continuous-time blocks, Inports, Outports and Constants take any rate)."""
+        rates = self.rates()
+
+        def rate(b):
+            return None if _takes_any_rate(self.blocks[b]) else rates.get(b, 1)
+
+        problems = []
+        for c in self.connections:
+            a, b = rate(c.src.block), rate(c.dst.block)
+            if a is not None and b is not None and a != b:
+                problems.append(
+                    f"connection {c} crosses sample rates ({a * self.sample_time:g} s -> "
+                    f"{b * self.sample_time:g} s); put a RateTransition block between them")
+        return problems
 
     def connect(self, src: str, *dsts: str) -> "Diagram":
         """Wire output ``src`` to each input in ``dsts`` (``"block.port"``, slices allowed)."""
@@ -479,6 +541,7 @@ class Diagram:
                 elif not covered.all():
                     missing = ", ".join(str(k) for k in np.flatnonzero(~covered))
                     problems.append(f"input {b}.{i}: component(s) {missing} are not connected")
+        problems += self._rate_problems()
         for loop in self.algebraic_loops():
             problems.append(
                 "algebraic loop " + " -> ".join(loop) + " -> " + loop[0] + ": every output on it "
@@ -560,12 +623,27 @@ class _Flattener:
             (b, o): ca.SX.sym(f"{b}.{o}", port.width) for b in self.calls
             for o, port in d.blocks[b].outputs.items()}
         blocks = d.blocks.values()
-        self.states = _layout("state", (
-            (f"{b.name}.{s.name}", s.width, s.units(), s.labels, s.description, kind)
-            for b in blocks
-            for kind, decls in (("discrete", b.discrete_states),
-                                ("continuous", b.continuous_states))
-            for s in decls.values()))
+        # multi-rate: block -> k (runs every k-th sample); each output of such a block is held
+        # in a discrete state of its own between its sample instants
+        self.rates = d.rates()
+        if self.rates and self.calls:
+            raise DiagramError(f"diagram {d.name!r}: a multi-rate diagram cannot call blocks as "
+                               f"Functions ({', '.join(self.calls)}); run them at one rate")
+        self.held = {(b, o): f"{b}.{o}{HELD_SUFFIX}" for b in self.rates
+                     for o in d.blocks[b].outputs}
+        for (b, o), name in self.held.items():
+            if name.split(".", 1)[1] in d.blocks[b].discrete_states:
+                raise DiagramError(f"block {b!r}: state name {name.split('.', 1)[1]!r} is "
+                                   "taken by the held output of its sample time; rename it")
+        self.states = _layout("state", [
+            *((f"{b.name}.{s.name}", s.width, s.units(), s.labels, s.description, kind)
+              for b in blocks
+              for kind, decls in (("discrete", b.discrete_states),
+                                  ("continuous", b.continuous_states))
+              for s in decls.values()),
+            *((name, d.blocks[b].outputs[o].width, d.blocks[b].outputs[o].units(),
+               d.blocks[b].outputs[o].labels, f"{b}.{o} held between its sample instants",
+               "discrete") for (b, o), name in self.held.items())])
         self.params = _layout("parameter", (
             (f"{b.name}.{q.name}", q.width, q.units(), (), q.description, "")
             for b in blocks for q in b.params.values()))
@@ -620,7 +698,12 @@ class _Flattener:
                 sig[(b, "y")] = self._slice(self.u, self.inputs[b])
         lookup = lambda b, o: sig[(b, o)]  # noqa: E731
         for b, outs in batches:
-            sig.update(self._outputs(b, outs, self.t, lookup, xc[b], xd[b], pv[b]))
+            values = self._outputs(b, outs, self.t, lookup, xc[b], xd[b], pv[b])
+            if b in self.rates:  # off its sample instants a slower block's outputs are held
+                values = {key: ca.if_else(self._hit(b), v,
+                                          self._slice(self.x, self.states[self.held[key]]))
+                          for key, v in values.items()}
+            sig.update(values)
 
         # 2. discrete updates
         x_next: dict[str, ca.SX] = {}
@@ -630,7 +713,11 @@ class _Flattener:
                 u_all = {i: self._input(b, i, lookup) for i in blk.inputs}
                 vals = e.instantiate(list(e.updates.values()), t=self.t, u=u_all, xd=xd[b],
                                      xc=xc[b], p=pv[b])
+                if b in self.rates:
+                    vals = [ca.if_else(self._hit(b), v, xd[b][n]) for n, v in zip(e.updates,
+                                                                                  vals)]
                 x_next.update({f"{b}.{n}": v for n, v in zip(e.updates, vals)})
+        x_next.update({name: sig[key] for key, name in self.held.items()})
 
         # the same instant for a variable-step loop: built when a run asks for it
         discrete_next = dict(x_next)
@@ -662,6 +749,12 @@ class _Flattener:
                                "created SX symbols outside its declared inputs/states/params")
         return self._flat(step)
 
+    def _hit(self, b: str) -> ca.SX:
+        """1 at the sample instants of block ``b`` (every k-th base sample counted from t = 0,
+        the sample index rounded from the time), else 0."""
+        k, dt = self.rates[b], self.d.sample_time
+        return ca.fmod(ca.floor(self.t / dt + 0.5), k) == 0
+
     def _flat(self, step: ca.Function) -> FlatDiagram:
         d, blocks = self.d, self.d.blocks
         return FlatDiagram(
@@ -671,14 +764,17 @@ class _Flattener:
             x0=_frozen(np.concatenate([[], *(s.initial for blk in blocks.values()
                                             for decls in (blk.discrete_states,
                                                           blk.continuous_states)
-                                            for s in decls.values())])),
+                                            for s in decls.values()),
+                                       *(np.zeros(self.states[n].width)
+                                         for n in self.held.values())])),
             p0=_frozen(np.concatenate([[], *(q.value for blk in blocks.values()
                                             for q in blk.params.values())])),
             u0=_frozen(np.concatenate([[], *(blk.default for blk in blocks.values()
                                             if isinstance(blk, Inport))])),
             outport_sources=self._outport_sources(), description=d.description,
             recorded=self._recorded(), code_name=d.code_name,
-            continuous_part=self.continuous_part)
+            continuous_part=self.continuous_part,
+            rates={b: k * d.sample_time for b, k in self.rates.items()})
 
     def _outputs(self, b: str, outs: list[str], t, lookup, xc_b, xd_b, p_b) -> dict:
         if b in self.calls:
@@ -801,6 +897,14 @@ class _Flattener:
                 ranges.append((slot.start + c.src.start, slot.start + c.src.stop))
             sources[s.name] = tuple(ranges)
         return sources
+
+
+def _takes_any_rate(block: Block) -> bool:
+    """True for the blocks a connection may join to any sample rate: continuous-time blocks
+    (sampled at the reader's instants, or holding what they read), Inports, Outports,
+    Constants and RateTransitions."""
+    return block.is_continuous_time or isinstance(block, (Inport, Outport, Constant,
+                                                          RateTransition))
 
 
 def _frozen(vec: np.ndarray) -> np.ndarray:

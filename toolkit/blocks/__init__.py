@@ -9,10 +9,10 @@ names are re-exported here::
 
 from toolkit.blocks.base import Block, Context, ParamDecl, Port, StateDecl
 from toolkit.blocks.library import (Constant, Demux, Gain, Inport, Integrator, Mux, Outport,
-                                    Product, Saturation, Step, Sum, Switch, TimeFunction,
-                                    UnitDelay)
+                                    Product, RateTransition, Saturation, Step, Sum, Switch,
+                                    TimeFunction, UnitDelay)
 from toolkit.blocks.plant import PlantBlock, PortSpec
 
 __all__ = ["Block", "Context", "ParamDecl", "Port", "StateDecl", "Constant", "Demux", "Gain",
-           "Inport", "Integrator", "Mux", "Outport", "Product", "Saturation", "Step", "Sum",
-           "Switch", "TimeFunction", "UnitDelay", "PlantBlock", "PortSpec"]
+           "Inport", "Integrator", "Mux", "Outport", "Product", "RateTransition", "Saturation",
+           "Step", "Sum", "Switch", "TimeFunction", "UnitDelay", "PlantBlock", "PortSpec"]

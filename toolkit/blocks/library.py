@@ -411,6 +411,28 @@ class UnitDelay(Block):
         return {"x": ctx.u["u"]}
 
 
+class RateTransition(_Stateless):
+    """``y = u`` across two sample rates of a multi-rate diagram (``Diagram.set_sample_time``).
+
+    It runs at the slower of the rates it joins, so a slow block reading a fast one through it
+    sees the fast value at the slow block's own sample instant, and a fast block reading a
+    slow one sees the slow value held between the slow instants (zero-order hold). A
+    connection between blocks of two different sample rates must pass through one of these
+    (``docs/solvers.md``).
+    """
+
+    kind = "RateTransition"
+
+    def __init__(self, name: str, width: int = 1, *, unit: str = "", labels: Sequence[str] = (),
+                 description: str = ""):
+        super().__init__(name)
+        self.add_input("u", width, unit=unit)
+        self.add_output("y", width, unit=unit, labels=labels, description=description)
+
+    def output(self, ctx: Context) -> dict[str, ca.SX]:
+        return {"y": ctx.u["u"]}
+
+
 class Integrator(Block):
     """Continuous integrator ``dx/dt = u``, ``y = x``, ``x(0) = initial`` (in ``unit``).
 
@@ -438,4 +460,4 @@ class Integrator(Block):
 
 
 __all__ = ["Constant", "Step", "TimeFunction", "Inport", "Outport", "Gain", "Sum", "Product",
-           "Saturation", "Switch", "Mux", "Demux", "UnitDelay", "Integrator"]
+           "Saturation", "Switch", "Mux", "Demux", "UnitDelay", "RateTransition", "Integrator"]
