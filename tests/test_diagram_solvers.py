@@ -12,7 +12,7 @@ import pytest
 from toolkit.blocks import PlantBlock
 from toolkit.blocks.library import Constant, Integrator, TimeFunction
 from toolkit.diagram import Diagram
-from toolkit.errors import SimulationError
+from toolkit.errors import DiagramError, SimulationError
 from toolkit.model import Model
 from toolkit.models.wheeled_robot.control import fig1
 from toolkit.packages import Registry
@@ -139,3 +139,48 @@ def test_toolkit_simulate_takes_the_solver_and_its_tolerances(tmp_path, capsys):
     capsys.readouterr()
     assert main([*base, "--solver", "rodas4", "--rtol", "3", "--out", str(tmp_path)]) == 1
     assert "rtol=3.0 is out of range" in capsys.readouterr().err
+
+
+def _ball_diagram(terminate_after=None):
+    g, e = 9.81, 0.7
+    m = Model("ball", "a ball dropped from 1 m onto a floor, restitution 0.7")
+    h, v = m.state("h", start=1.0, unit="m"), m.state("v", unit="m/s")
+    m.der(h, v)
+    m.der(v, -m.parameter("g", g, unit="m/s2"))
+    m.when(h, direction="falling", reinit={v: -m.parameter("e", e) * v}, name="bounce")
+    if terminate_after is not None:
+        m.when(m.time - terminate_after, direction="rising", terminate=True, name="stop")
+    d = Diagram("ball_loop", sample_time=0.01)
+    d.add(PlantBlock("plant", m.finalize(), outputs={"h": ["h"], "v": ["v"]}))
+    return d.flatten(), g, e
+
+
+def test_a_plants_state_events_are_located_in_a_variable_step_diagram_run():
+    flat, g, e = _ball_diagram()
+    with pytest.raises(DiagramError, match=r"block 'plant': model ball has events \(bounce\); "
+                                           r"a diagram stepped with a fixed step cannot locate "
+                                           r"them: run it with a variable-step solver"):
+        simulate(flat, 10, progress=False)
+    res = simulate(flat, 300, progress=False, solver="dopri5", rtol=1e-10, atol=1e-12)
+    t1 = np.sqrt(2.0 / g)                       # the first landing, then flights 2 e^k v1 / g
+    landings = t1 + np.concatenate([[0.0], np.cumsum(2.0 * e ** np.arange(1, 40) * t1)])
+    zeno = t1 + 2.0 * e * t1 / (1.0 - e)
+    # between the landings the height is the parabola from the last one, exactly
+    t, h = res.time, res["plant.h"].ravel()
+    k = np.searchsorted(landings, t, side="right") - 1
+    start = np.where(k >= 0, landings[np.maximum(k, 0)], 0.0)
+    v0 = np.where(k >= 0, e ** np.maximum(k + 1, 1) * g * t1, 0.0)
+    exact = np.where(k >= 0, v0 * (t - start) - 0.5 * g * (t - start) ** 2,
+                     1.0 - 0.5 * g * t ** 2)
+    assert np.max(np.abs(h - exact)) < 1e-8
+    # the Zeno end: reported in one line, the run ends there without hanging
+    assert res.metadata["stopped"].startswith("diagram ball_loop: events accumulate at t = ")
+    assert abs(res.metadata["solver_stats"]["t_reached"] - zeno) < 1e-6
+    assert res.time[-1] <= zeno < res.time[-1] + flat.sample_time
+
+
+def test_an_event_that_terminates_ends_the_diagram_run_there():
+    flat, _, _ = _ball_diagram(terminate_after=0.734)
+    res = simulate(flat, 300, progress=False, solver="rodas4", rtol=1e-9, atol=1e-11)
+    assert res.metadata["stopped"] == "diagram ball_loop: an event ended the run at t = 0.734 s"
+    assert res.time[-1] == pytest.approx(0.73) and res.time.size == 74

@@ -127,9 +127,13 @@ def test_a_sliding_switch_is_reported_as_zeno_not_a_hang():
 
 
 def test_events_are_refused_in_a_fixed_step_diagram(ball):
+    from toolkit.diagram import Diagram
+    from toolkit.simulation import simulate
+
+    flat = Diagram("ball_loop", sample_time=0.01).add(PlantBlock("plant", ball)).flatten()
     with pytest.raises(DiagramError, match=r"block 'plant': model ball has events \(bounce\); "
                                            r".*variable-step solver"):
-        PlantBlock("plant", ball)
+        simulate(flat, 10, progress=False)     # rk4: the diagram's fixed step
 
 
 @pytest.mark.parametrize("call, msg", [

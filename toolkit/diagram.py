@@ -52,8 +52,9 @@ from typing import Callable, Mapping
 import casadi as ca
 import numpy as np
 
-from toolkit.blocks.base import Block, BlockExpressions
+from toolkit.blocks.base import Block, BlockExpressions, Context
 from toolkit.blocks.library import Constant, Inport, Outport, RateTransition
+from toolkit.blocks.plant import PlantBlock
 from toolkit.diagram_render import write_svg
 from toolkit.errors import DiagramError
 from toolkit.graph import depth_first, longest_paths, on_path
@@ -136,6 +137,11 @@ class ContinuousPart:
     functions: Mapping[str, ca.Function]
     continuous: np.ndarray
     n_held: int
+    #: the events of the PlantBlocks' models (``plant.bounce``), their directions (-1, 0, 1)
+    #: and whether each ends the run
+    events: tuple[str, ...] = ()
+    directions: tuple[int, ...] = ()
+    terminate: tuple[bool, ...] = ()
 
 
 @dataclass(frozen=True, eq=False)
@@ -625,6 +631,8 @@ class _Flattener:
         blocks = d.blocks.values()
         # multi-rate: block -> k (runs every k-th sample); each output of such a block is held
         # in a discrete state of its own between its sample instants
+        self.event_blocks = {b: blk.fixed_step_refusal() for b, blk in d.blocks.items()
+                             if isinstance(blk, PlantBlock) and blk.fixed_step_refusal()}
         self.rates = d.rates()
         if self.rates and self.calls:
             raise DiagramError(f"diagram {d.name!r}: a multi-rate diagram cannot call blocks as "
@@ -757,6 +765,8 @@ class _Flattener:
 
     def _flat(self, step: ca.Function) -> FlatDiagram:
         d, blocks = self.d, self.d.blocks
+        if self.event_blocks:  # every fixed-step use of the step refuses, in one line
+            step = _RefusingStep(next(iter(self.event_blocks.values())))
         return FlatDiagram(
             name=d.name, sample_time=d.sample_time, integrator=d.integrator,
             substeps=d.substeps, step=step, states=self.states, params=self.params,
@@ -795,7 +805,9 @@ class _Flattener:
         widths = [s.width for s in cont]
         offsets = np.cumsum([0] + widths)
 
-        def rhs(tau, big_x):
+        def rhs(tau, big_x, fired=None):
+            """The derivatives; with ``fired`` (a symbol per event of the event blocks) also
+            the event indicators and ``big_x`` after an instant at which ``fired`` fire."""
             parts = {s.name: big_x[offsets[k]:offsets[k + 1]] for k, s in enumerate(cont)}
             xc_stage = {b: {n: parts[f"{b}.{n}"] for n in blk.continuous_states}
                         for b, blk in blocks.items()}
@@ -806,7 +818,7 @@ class _Flattener:
 
             for b, outs in ct_batches:
                 stage.update(self._outputs(b, outs, tau, lookup, xc_stage[b], xd[b], pv[b]))
-            ders = {}
+            ders, indicators, after, first = {}, [], dict(parts), 0
             for b, blk in blocks.items():
                 if blk.continuous_states:
                     e = self.exprs[b]
@@ -814,7 +826,19 @@ class _Flattener:
                     vals = e.instantiate(list(e.derivatives.values()), t=tau, u=u_all,
                                          xd=xd[b], xc=xc_stage[b], p=pv[b])
                     ders.update({f"{b}.{n}": v for n, v in zip(e.derivatives, vals)})
-            return ca.vertcat(*(ders[s.name] for s in cont))
+                    if fired is not None and b in self.event_blocks:
+                        n_ev = len(blk.model.events)
+                        ctx = Context(t=tau, dt=self.d.sample_time, u=u_all, xd=xd[b],
+                                      xc=xc_stage[b], p=pv[b])
+                        g, x_plus = blk.event_expressions(ctx, fired[first:first + n_ev])
+                        indicators.append(g)
+                        after[f"{b}.x"] = x_plus
+                        first += n_ev
+            xdot = ca.vertcat(*(ders[s.name] for s in cont))
+            if fired is None:
+                return xdot
+            return (xdot, ca.vertcat(*indicators) if indicators else ca.SX(0, 1),
+                    ca.vertcat(*(after[s.name] for s in cont)) if cont else ca.SX(0, 1))
 
         return rhs, offsets
 
@@ -831,9 +855,10 @@ class _Flattener:
         tau = ca.SX.sym("tau")
         xc = ca.SX.sym("xc", sum(s.width for s in cont))
         v = ca.vertcat(self.x, *(held[k] for k in keys))
-        xdot = rhs(tau, xc) if cont else ca.SX(0, 1)
+        events = [(b, e) for b in self.event_blocks for e in blocks[b].model.events]
+        fired = ca.SX.sym("fired", len(events))
+        xdot, g, x_plus = rhs(tau, xc, fired) if cont else (ca.SX(0, 1),) * 3
         args, names = [tau, xc, v, self.p], ["t", "x", "u", "p"]
-        fired = ca.SX.sym("fired", 0)
         lookup = lambda b, o: sig[(b, o)]  # noqa: E731
         x_next = ca.vertcat(*(discrete_next.get(s.name, self._slice(self.x, s))
                               for s in self.states)) if len(self.states) else ca.SX(0, 1)
@@ -852,9 +877,9 @@ class _Flattener:
                                [ca.densify(ca.jacobian(xdot, xc)),
                                 ca.densify(ca.jacobian(xdot, tau))],
                                names, ["dxdot_dx", "dxdot_dt"], opts),
-            "EVT": ca.Function(f"{name}_vs_evt", args, [ca.SX(0, 1)], names, ["g"]),
-            "RESET": ca.Function(f"{name}_vs_reset", args + [fired], [xc],
-                                 names + ["fired"], ["x_plus"])}
+            "EVT": ca.Function(f"{name}_vs_evt", args, [g], names, ["g"], opts),
+            "RESET": ca.Function(f"{name}_vs_reset", args + [fired], [x_plus],
+                                 names + ["fired"], ["x_plus"], opts)}
         for f in functions.values():
             if f.has_free():
                 free = ", ".join(sorted({s.name() for s in f.free_sx()}))
@@ -862,7 +887,10 @@ class _Flattener:
                                    f"{free}; a block created SX symbols outside its declared "
                                    "inputs/states/params")
         index = np.concatenate([[], *(np.arange(s.start, s.stop) for s in cont)])
-        return ContinuousPart(functions, index.astype(np.int_), int(v.numel()))
+        return ContinuousPart(functions, index.astype(np.int_), int(v.numel()),
+                              tuple(f"{b}.{e.name}" for b, e in events),
+                              tuple(e.direction for _, e in events),
+                              tuple(bool(e.terminate) for _, e in events))
 
     def _integrate(self, cont: list[Slot], batches, sig, xd, pv) -> list[ca.SX]:
         """Continuous states at t_k+1 (one SX per continuous slot)."""
@@ -897,6 +925,25 @@ class _Flattener:
                 ranges.append((slot.start + c.src.start, slot.start + c.src.stop))
             sources[s.name] = tuple(ranges)
         return sources
+
+
+class _RefusingStep:
+    """The step of a diagram whose plants have events: a fixed step cannot locate them, so
+    whatever would use it (a rk4 run, a batch, an FMU, a linearization) gets ``message``."""
+
+    def __init__(self, message: str):
+        self.message = message
+
+    def __repr__(self) -> str:
+        return f"<no fixed-step step: {self.message}>"
+
+    def __call__(self, *args, **kwargs):
+        raise DiagramError(self.message)
+
+    def __getattr__(self, name):
+        if name.startswith("__"):
+            raise AttributeError(name)
+        raise DiagramError(self.message)
 
 
 def _takes_any_rate(block: Block) -> bool:

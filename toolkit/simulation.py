@@ -43,7 +43,7 @@ import numpy as np
 from toolkit import drivers
 from toolkit.codegen import (GeneratedCode, LoopLibrary, SharedLibrary, compile_loop,
                              load_functions)
-from toolkit.diagram import FlatDiagram
+from toolkit.diagram import ContinuousPart, FlatDiagram
 from toolkit.errors import SimulationError, ToolkitError
 from toolkit.names import did_you_mean
 # Progress and InterruptFlag moved to toolkit.progress; still importable from here
@@ -164,7 +164,7 @@ class CompiledHybrid:
 
     flat: FlatDiagram
     loop: LoopLibrary
-    continuous: np.ndarray
+    part: ContinuousPart
     method: int
     rtol: float
     atol: float
@@ -174,7 +174,7 @@ class CompiledHybrid:
             signals_out: np.ndarray) -> tuple[int, np.ndarray, int]:
         """Run ``len(signals_out)`` samples from sample ``k0``; returns (status, x_last, bad)
         and adds the solver's counters of the call to :attr:`stats`."""
-        from toolkit.solvers import STATS
+        from toolkit.solvers import STATS, SolverSettings
 
         n = signals_out.shape[0]
         keep = np.zeros(1)
@@ -186,11 +186,18 @@ class CompiledHybrid:
         bad = ctypes.c_long(-1)
         ptr = lambda a: a.ctypes.data_as(ctypes.POINTER(ctypes.c_double)) \
             if a.size else keep.ctypes.data_as(ctypes.POINTER(ctypes.c_double))  # noqa: E731
-        cont = self.continuous if self.continuous.size else np.zeros(1, dtype=np.int_)
+        part = self.part
+        cont = part.continuous if part.continuous.size else np.zeros(1, dtype=np.int_)
+        ints = lambda v: np.array(v or [0], dtype=np.intc)  # noqa: E731
+        directions, terminate = ints(part.directions), ints(part.terminate)
+        rules = SolverSettings()
         status = self.loop["hybrid"](
             self.method, ptr(x0), t0, k0, self.flat.sample_time, ptr(p), ptr(u_rows), n,
-            self.continuous.size, cont.ctypes.data_as(ctypes.POINTER(ctypes.c_long)),
-            self.rtol, self.atol, 0.0, 1e300, 1_000_000_000, ptr(x_last), ptr(signals_out),
+            part.continuous.size, cont.ctypes.data_as(ctypes.POINTER(ctypes.c_long)),
+            self.rtol, self.atol, 0.0, 1e300, 1_000_000_000,
+            directions.ctypes.data_as(ctypes.POINTER(ctypes.c_int)),
+            terminate.ctypes.data_as(ctypes.POINTER(ctypes.c_int)), rules.min_event_interval,
+            rules.max_events, ptr(x_last), ptr(signals_out),
             stats.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), ctypes.byref(bad))
         for key, value in zip(STATS, stats):
             if key in ("t_reached", "last_step"):
@@ -222,11 +229,11 @@ def compile_hybrid(flat: FlatDiagram, solver: str, rtol: float, atol: float, *,
         loop = compile_loop("hybrid", name, dict(part.functions), prefix=name,
                             nx=part.continuous.size, nu=part.n_held, n_params=flat.n_params,
                             n_signals=flat.n_signals, cc=cc, opt_flags=opt_flags,
-                            defines={"NEV": 0, "NREL": 0, "NXF": flat.nx, "NUF": flat.nu})
+                            defines={"NEV": len(part.events), "NREL": 0, "NXF": flat.nx,
+                                     "NUF": flat.nu})
         flat.cache[key] = (loop, part)
     loop, part = flat.cache[key]
-    return CompiledHybrid(flat, loop, part.continuous, METHODS[solver], float(rtol),
-                          float(atol), {})
+    return CompiledHybrid(flat, loop, part, METHODS[solver], float(rtol), float(atol), {})
 
 
 # ------------------------------------------------------------------------------------ settings
@@ -567,7 +574,7 @@ def simulate(flat: FlatDiagram, settings: SimulationSettings | int | None = None
     direct = ncols == flat.n_signals and np.array_equal(plan.columns, np.arange(ncols))
     buf = None
     report = Progress(progress, flat.name, n)
-    x, done, interrupted = plan.x0, 0, False
+    x, done, interrupted, stopped = plan.x0, 0, False, None
     with InterruptFlag() as stop:
         while done < n:
             m = min(size, n - done)
@@ -579,6 +586,21 @@ def simulate(flat: FlatDiagram, settings: SimulationSettings | int | None = None
                                                out)
             if chunk is None and _time.perf_counter() - started < CHUNK_SECONDS / 2:
                 size = min(2 * size, MAX_CHUNK)
+            ended = status in (drivers.Status.TERMINATED, drivers.Status.ZENO)
+            if ended and settings.solver != "rk4":
+                rows = bad + 1
+                if not direct:
+                    rec[done:done + rows] = buf[:rows, plan.columns]
+                if on_chunk is not None:
+                    on_chunk(plan.result(rec[done:done + rows].copy(), done, done + rows, {}))
+                x, done = x_last, done + rows
+                t_end = compiled.stats["t_reached"]
+                stopped = (f"diagram {flat.name}: " + (
+                    f"an event ended the run at t = {t_end:.12g} s"
+                    if status == drivers.Status.TERMINATED else f"events accumulate at t = {t_end:.12g} s (a Zeno point); the run "
+                    "ends there"))
+                report(done, final=True, note="  (stopped by an event)")
+                break
             if status not in (0, 1) and settings.solver != "rk4":
                 from toolkit.solvers import _STATUS_TEXT
 
@@ -606,7 +628,8 @@ def simulate(flat: FlatDiagram, settings: SimulationSettings | int | None = None
                 interrupted = True
                 report(done, final=True, note="  (interrupted)")
                 break
-    extra = {} if settings.solver == "rk4" else {"solver_stats": dict(compiled.stats)}
+    extra = {} if settings.solver == "rk4" else {"solver_stats": dict(compiled.stats),
+                                                 "stopped": stopped}
     return plan.result(rec[:done], 0, done, {"interrupted": interrupted, "x_final": x.tolist(),
                                              "n_steps_done": done, **extra})
 

@@ -16,7 +16,8 @@
   from the model (as set by ``with_parameters``); tunable at run time.
 
 The plant's inputs driven by sampled blocks are held over each sample (zero-order hold) while its
-states are integrated by the diagram's fixed-step integrator.
+states are integrated by the diagram's fixed-step integrator, or by a variable-step solver
+(``simulate(..., solver="dopri5")``), which also locates the model's events (``when``).
 """
 
 from __future__ import annotations
@@ -64,12 +65,6 @@ class PlantBlock(Block):
         if not isinstance(model, FinalizedModel):
             raise DiagramError(f"block {name!r}: PlantBlock needs a finalized model "
                                f"(Model(...).finalize()), got {type(model).__name__}")
-        if model.events:
-            raise DiagramError(
-                f"block {name!r}: model {model.name} has events "
-                f"({', '.join(e.name for e in model.events)}); a diagram steps its plants with "
-                "a fixed step, which cannot locate them: integrate the model alone with a "
-                "variable-step solver (toolkit.solvers.integrate)")
         self.model = model
         self.description = description or model.description
         self._state_index = {v.name: v.index for v in model.states}
@@ -194,6 +189,34 @@ class PlantBlock(Block):
         m = self.model
         return tuple((m.outputs[i] if kind == "y" else m.states[i]).name
                      for kind, i in self._output_ports[port])
+
+    # -------------------------------------------------------------------------------- events
+    def fixed_step_refusal(self) -> str | None:
+        """Why a fixed-step (rk4) run cannot step this plant (None: it can): its model has
+        events, which only a variable-step solver locates."""
+        if not self.model.events:
+            return None
+        return (f"block {self.name!r}: model {self.model.name} has events "
+                f"({', '.join(e.name for e in self.model.events)}); a diagram stepped with a "
+                "fixed step cannot locate them: run it with a variable-step solver "
+                "(solver='dopri5' or 'rodas4'), or integrate the model alone "
+                "(toolkit.solvers.integrate)")
+
+    def event_expressions(self, ctx: Context, fired: ca.SX) -> tuple[ca.SX, ca.SX]:
+        """The model's event indicators at ``ctx`` and its states after an instant at which
+        the events ``fired`` (1 each) fire, for a variable-step run of the diagram."""
+        hy = self.model.hybrid()
+        if hy.n_modes:
+            raise DiagramError(f"block {self.name!r}: model {self.model.name} switches on "
+                               f"{hy.n_modes} relation(s) (if_else on a comparison); in a "
+                               "diagram only its declared events (when) are located: integrate "
+                               "the model alone (toolkit.solvers.integrate)")
+        sym = self.model.symbols
+        args = [sym["t"], sym["x"], sym["u"], hy.p_ext]
+        g = ca.Function("g", args, [hy.g])
+        x_plus = ca.Function("x_plus", args + [hy.fired], [hy.x_plus])
+        x, u, p = self._model_args(ctx)
+        return g(ctx.t, x, u, p), x_plus(ctx.t, x, u, p, fired)
 
     # ------------------------------------------------------------------------------ behaviour
     def _model_args(self, ctx: Context) -> tuple[ca.SX, ca.SX, ca.SX]:

@@ -8,18 +8,24 @@
    next instant (zero-order hold: the outputs of sampled blocks and external inputs, and the
    state at t_k). ODE(t, xc, v, p) -> xc' is the continuous part (NX here is the number of
    continuous states, NU the size of v), JAC its Jacobian (rodas4). EVT and RESET are the
-   continuous part's events (NEV of them; the sample instants are time events already: the
-   solver starts each interval afresh with the new v).
+   continuous part's events (NEV of them, located and fired as ode_core.c does; dir and
+   terminate per indicator, min_interval and max_events its Zeno and count rules). The sample
+   instants are time events already: the solver starts each interval afresh with the new v,
+   its indicators judged from their values with it (an indicator that moves only because a
+   held input jumps at an instant does not fire there).
 
    The prologue defines NXF (the diagram's full state) and NUF (its external inputs) besides the
    sizes of the ODE. cont[0..n_cont) are the indices of the continuous states in the full state.
    stats: the ODE_NSTATS counters of ode_core.c, summed over the samples of the call (the time
    reached and the last step as they are at its end). Returns like run.c (*bad the sample at
-   fault), or a variable-step status of ode_core.c. */
+   fault), or a variable-step status of ode_core.c: after LOOP_TERMINATED or LOOP_ZENO (not
+   errors) x_out_last holds the state at the instant the run ended, in sample *bad. */
 int LOOP_ENTRY(hybrid)(int method, const double* x0, double t0, long k0, double dt,
                        const double* p, const double* u, long n, long n_cont, const long* cont,
                        double rtol, double atol, double h_init, double hmax, long max_steps,
-                       double* x_out_last, double* signals_out, double* stats, long* bad) {
+                       const int* dir, const int* terminate, double min_interval,
+                       long max_events, double* x_out_last, double* signals_out,
+                       double* stats, long* bad) {
   ode_ctx c;
   ode_mem m;
   ode_events ev;
@@ -37,10 +43,10 @@ int LOOP_ENTRY(hybrid)(int method, const double* x0, double t0, long k0, double 
   c.stats = stats;
   c.u = v;
   c.p_ext = (double*) malloc(sizeof(double) * AT_LEAST_1(NP));
-  ev.dir = 0;
-  ev.terminate = 0;
-  ev.min_interval = 0.0;
-  ev.max_events = 0;
+  ev.dir = dir;
+  ev.terminate = terminate;
+  ev.min_interval = min_interval;
+  ev.max_events = max_events;
   ev.capacity = 0;
   ev.n_events = ev.close_in_a_row = 0;
   ev.last_t = t0;
@@ -92,11 +98,12 @@ int LOOP_ENTRY(hybrid)(int method, const double* x0, double t0, long k0, double 
       next = 1;
       status = ode_segment(&c, &m, &ev, method, t_out[0], t_out[1], t_out, 2, &next, scratch,
                            rtol, atol, hmax, max_steps, &h);
-      if (status != LOOP_OK) {
+      for (i = 0; i < NX; ++i) x_new[cont[i]] = m.x[i];
+      if (status != LOOP_OK) { /* an error, or an event that ended the run: its state kept */
         *bad = k;
+        swap = x_now; x_now = x_new; x_new = swap;
         break;
       }
-      for (i = 0; i < NX; ++i) x_new[cont[i]] = m.x[i];
     }
     swap = x_now; x_now = x_new; x_new = swap;
     if (!loop_all_finite(x_now, NXF)) {
