@@ -134,3 +134,25 @@ def test_the_two_rate_diagram_exports_as_a_co_simulation_fmu_that_fmpy_runs(flat
     assert np.allclose(out["time"][:n], res.time[:n], rtol=0, atol=1e-12)
     assert np.array_equal(out["setpoint"][:n], res["supervisor.setpoint"].ravel()[:n])
     assert np.max(np.abs(out["position.position"][:n] - res["plant.y"].ravel()[:n])) < 1e-12
+
+
+def test_toolkit_export_fmu_and_simulate_agree_on_the_two_rate_diagram(tmp_path):
+    from pathlib import Path
+
+    from toolkit.cli import main
+
+    target = f"{Path(__file__).resolve()}:two_rate_diagram"
+    assert main(["export-fmu", target, "--fmi", "3", "--out", str(tmp_path),
+                 "--stop-time", "0.5"]) == 0
+    assert main(["simulate", target, "--duration", "0.5", "--no-progress", "--out",
+                 str(tmp_path)]) == 0
+    run = np.load(tmp_path / "two_rate_diagram_default.npz")
+    out = simulate_fmu(str(tmp_path / "two_rate_fmi3.fmu"), fmi_type="CoSimulation",
+                       stop_time=0.5, output_interval=BASE,
+                       output=["setpoint", "position.position"])
+    n = run["time"].size
+    assert out.size >= n == 500
+    assert np.array_equal(out["setpoint"][:n], run["signal/supervisor.setpoint"].ravel())
+    assert np.max(np.abs(out["position.position"][:n]
+                         - run["signal/plant.y"].ravel())) < 1e-12
+    assert np.flatnonzero(np.diff(out["setpoint"][:n])).tolist() == [99, 199, 299, 399]
