@@ -184,3 +184,23 @@ def test_an_event_that_terminates_ends_the_diagram_run_there():
     res = simulate(flat, 300, progress=False, solver="rodas4", rtol=1e-9, atol=1e-11)
     assert res.metadata["stopped"] == "diagram ball_loop: an event ended the run at t = 0.734 s"
     assert res.time[-1] == pytest.approx(0.73) and res.time.size == 74
+
+
+def test_the_hybrid_loop_exports_its_entry_point_under_the_prefix_and_nothing_else(cart_pole):
+    import re
+    import subprocess
+
+    from toolkit import drivers
+    from toolkit.simulation import compile_hybrid
+
+    flat, _ = cart_pole
+    compiled = compile_hybrid(flat, "rodas4", 1e-6, 1e-9)
+    out = subprocess.run(["nm", "-D", "--defined-only", str(compiled.loop.library.path)],
+                         capture_output=True, text=True, check=True).stdout
+    exported = set(re.findall(r" T (\w+)$", out, re.MULTILINE))
+    prefix = f"{flat.c_name}_vs"
+    assert {f"{prefix}_{e}" for e in drivers.ENTRY_POINTS["hybrid"]} <= exported
+    assert all(s.startswith(prefix) for s in exported)
+    # the solver core is pasted once, shared with the model loop ode.c
+    text = compiled.loop.driver_c.read_text()
+    assert text.count("static int dp_step(") == 1 and "ode_segment(&c, &m, &ev" in text
