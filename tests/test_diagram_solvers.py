@@ -204,3 +204,16 @@ def test_the_hybrid_loop_exports_its_entry_point_under_the_prefix_and_nothing_el
     # the solver core is pasted once, shared with the model loop ode.c
     text = compiled.loop.driver_c.read_text()
     assert text.count("static int dp_step(") == 1 and "ode_segment(&c, &m, &ev" in text
+
+
+@pytest.mark.parametrize("case", ["sine", "stiff_lag", "ball"])
+def test_a_variable_step_run_does_not_depend_on_its_chunks(case):
+    # cases with several solver steps per sample, where a restart at a chunk would show
+    flat, solver = {"sine": lambda: (_integrator_of(lambda t: ca.sin(5 * t), True), "dopri5"),
+                    "stiff_lag": lambda: (_fast_lag(1e5), "rodas4"),
+                    "ball": lambda: (_ball_diagram()[0], "dopri5")}[case]()
+    whole = simulate(flat, 150, progress=False, solver=solver, rtol=1e-5, atol=1e-8)
+    split = simulate(flat, 150, progress=False, solver=solver, rtol=1e-5, atol=1e-8, chunk=7)
+    for name in whole.data:
+        assert np.array_equal(whole[name], split[name]), name
+    assert whole.metadata["solver_stats"] == split.metadata["solver_stats"]

@@ -169,6 +169,8 @@ class CompiledHybrid:
     rtol: float
     atol: float
     stats: dict
+    #: the step the solver tries next, carried from call to call (chunks) of one run
+    h_next: float = 0.0
 
     def run(self, x0: np.ndarray, k0: int, t0: float, p: np.ndarray, u_rows: np.ndarray,
             signals_out: np.ndarray) -> tuple[int, np.ndarray, int]:
@@ -191,14 +193,16 @@ class CompiledHybrid:
         ints = lambda v: np.array(v or [0], dtype=np.intc)  # noqa: E731
         directions, terminate = ints(part.directions), ints(part.terminate)
         rules = SolverSettings()
+        h = ctypes.c_double(self.h_next)
         status = self.loop["hybrid"](
             self.method, ptr(x0), t0, k0, self.flat.sample_time, ptr(p), ptr(u_rows), n,
             part.continuous.size, cont.ctypes.data_as(ctypes.POINTER(ctypes.c_long)),
-            self.rtol, self.atol, 0.0, 1e300, 1_000_000_000,
+            self.rtol, self.atol, ctypes.byref(h), 1e300, 1_000_000_000,
             directions.ctypes.data_as(ctypes.POINTER(ctypes.c_int)),
             terminate.ctypes.data_as(ctypes.POINTER(ctypes.c_int)), rules.min_event_interval,
             rules.max_events, ptr(x_last), ptr(signals_out),
             stats.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), ctypes.byref(bad))
+        self.h_next = h.value
         for key, value in zip(STATS, stats):
             if key in ("t_reached", "last_step"):
                 self.stats[key] = float(value)
