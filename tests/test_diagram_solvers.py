@@ -217,3 +217,21 @@ def test_a_variable_step_run_does_not_depend_on_its_chunks(case):
     for name in whole.data:
         assert np.array_equal(whole[name], split[name]), name
     assert whole.metadata["solver_stats"] == split.metadata["solver_stats"]
+
+
+def test_a_diagram_that_calls_blocks_runs_with_rk4_only():
+    from toolkit.blocks import Gain
+
+    class CalledGain(Gain):
+        def called(self):
+            return True
+
+    d = Diagram("called_gain", sample_time=0.01)
+    d.add(Constant("ref", 1.0), CalledGain("k", 2.0), Integrator("int"))
+    d.connect("ref.y", "k.u")
+    d.connect("k.y", "int.u")
+    flat = d.flatten()
+    assert simulate(flat, 10, progress=False)["int.y"][-1, 0] == pytest.approx(0.18)
+    with pytest.raises(SimulationError, match=r"diagram called_gain: solver 'dopri5' cannot "
+                                              r"run it: only its fixed-step step is known"):
+        simulate(flat, 10, progress=False, solver="dopri5")

@@ -156,3 +156,7 @@ def test_toolkit_export_fmu_and_simulate_agree_on_the_two_rate_diagram(tmp_path)
     assert np.max(np.abs(out["position.position"][:n]
                          - run["signal/plant.y"].ravel())) < 1e-12
     assert np.flatnonzero(np.diff(out["setpoint"][:n])).tolist() == [99, 199, 299, 399]
+
+
+def test_the_summary_names_the_slower_blocks(flat):
+    assert "  rates: supervisor every 0.1 s, hold every 0.1 s" in flat.summary().splitlines()

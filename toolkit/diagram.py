@@ -242,8 +242,13 @@ class FlatDiagram:
 
     def summary(self) -> str:
         """A short text of the layouts (sizes and names)."""
+        shape = (f"{self.step.n_instructions()} instructions"
+                 if not isinstance(self.step, _RefusingStep) else "events: variable-step only")
         lines = [f"flat diagram {self.name}: dt = {self.sample_time:g} s, {self.integrator} x "
-                 f"{self.substeps}, {self.step.n_instructions()} instructions"]
+                 f"{self.substeps}, {shape}"]
+        if self.rates:
+            lines.append("  rates: " + ", ".join(f"{b} every {t:g} s"
+                                                 for b, t in self.rates.items()))
         for layout in (self.states, self.inputs, self.params, self.outputs, self.signals):
             lines.append(f"  {layout.what}s ({layout.size}): "
                          + (", ".join(f"{s.name}[{s.width}]" for s in layout) or "-"))

@@ -221,9 +221,9 @@ def compile_hybrid(flat: FlatDiagram, solver: str, rtol: float, atol: float, *,
 
     SolverSettings(method=solver, rtol=rtol, atol=atol)  # the checks of every variable-step run
     if flat.continuous_part is None:
-        raise SimulationError(f"diagram {flat.name}: solver {solver!r} cannot run it (it calls "
-                              "blocks as MX Functions, which only the fixed-step step holds); "
-                              "use solver='rk4'")
+        raise SimulationError(f"diagram {flat.name}: solver {solver!r} cannot run it: only its "
+                              "fixed-step step is known (it calls blocks as MX Functions, or "
+                              "it was read back from an FMU); use solver='rk4'")
     key = ("hybrid", cc, None if opt_flags is None else tuple(opt_flags))
     if key not in flat.cache:
         say = status or (lambda text: None)
