@@ -173,6 +173,12 @@ def test_a_plants_state_events_are_located_in_a_variable_step_diagram_run():
     exact = np.where(k >= 0, v0 * (t - start) - 0.5 * g * (t - start) ** 2,
                      1.0 - 0.5 * g * t ** 2)
     assert np.max(np.abs(h - exact)) < 1e-8
+    # the event instants: the first 10 landings against the closed form to 1e-10 relative
+    events = res.metadata["events"]
+    assert {e["event"] for e in events} == {"plant.bounce"}
+    assert len(events) == res.metadata["solver_stats"]["events"] > 10
+    times = np.array([e["t"] for e in events[:10]])
+    assert np.max(np.abs(times / landings[:10] - 1.0)) < 1e-10
     # the Zeno end: reported in one line, the run ends there without hanging
     assert res.metadata["stopped"].startswith("diagram ball_loop: events accumulate at t = ")
     assert abs(res.metadata["solver_stats"]["t_reached"] - zeno) < 1e-6

@@ -33,7 +33,7 @@ from __future__ import annotations
 import ctypes
 import os
 import time as _time
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
@@ -171,12 +171,14 @@ class CompiledHybrid:
     stats: dict
     #: the step the solver tries next, carried from call to call (chunks) of one run
     h_next: float = 0.0
+    #: the events of the run so far (at most ``RECORDED_EVENTS`` per call), in time order
+    events: list = field(default_factory=list)
 
     def run(self, x0: np.ndarray, k0: int, t0: float, p: np.ndarray, u_rows: np.ndarray,
             signals_out: np.ndarray) -> tuple[int, np.ndarray, int]:
         """Run ``len(signals_out)`` samples from sample ``k0``; returns (status, x_last, bad)
         and adds the solver's counters of the call to :attr:`stats`."""
-        from toolkit.solvers import STATS, SolverSettings
+        from toolkit.solvers import RECORDED_EVENTS, STATS, SolverSettings
 
         n = signals_out.shape[0]
         keep = np.zeros(1)
@@ -194,15 +196,22 @@ class CompiledHybrid:
         directions, terminate = ints(part.directions), ints(part.terminate)
         rules = SolverSettings()
         h = ctypes.c_double(self.h_next)
+        capacity = RECORDED_EVENTS if part.events else 0
+        rec_t, rec_i = np.zeros(max(capacity, 1)), np.zeros(max(capacity, 1), dtype=np.int_)
+        rec_x = np.zeros((max(capacity, 1), 2 * max(part.continuous.size, 1)))
         status = self.loop["hybrid"](
             self.method, ptr(x0), t0, k0, self.flat.sample_time, ptr(p), ptr(u_rows), n,
             part.continuous.size, cont.ctypes.data_as(ctypes.POINTER(ctypes.c_long)),
             self.rtol, self.atol, ctypes.byref(h), 1e300, 1_000_000_000,
             directions.ctypes.data_as(ctypes.POINTER(ctypes.c_int)),
             terminate.ctypes.data_as(ctypes.POINTER(ctypes.c_int)), rules.min_event_interval,
-            rules.max_events, ptr(x_last), ptr(signals_out),
+            rules.max_events, capacity, ptr(rec_t),
+            rec_i.ctypes.data_as(ctypes.POINTER(ctypes.c_long)), ptr(rec_x), ptr(x_last),
+            ptr(signals_out),
             stats.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), ctypes.byref(bad))
         self.h_next = h.value
+        self.events += [(float(rec_t[r]), part.events[int(rec_i[r])])
+                        for r in range(min(int(stats[8]), capacity))]
         for key, value in zip(STATS, stats):
             if key in ("t_reached", "last_step"):
                 self.stats[key] = float(value)
@@ -632,8 +641,9 @@ def simulate(flat: FlatDiagram, settings: SimulationSettings | int | None = None
                 interrupted = True
                 report(done, final=True, note="  (interrupted)")
                 break
-    extra = {} if settings.solver == "rk4" else {"solver_stats": dict(compiled.stats),
-                                                 "stopped": stopped}
+    extra = {} if settings.solver == "rk4" else {
+        "solver_stats": dict(compiled.stats), "stopped": stopped,
+        "events": [{"t": t, "event": name} for t, name in compiled.events]}
     return plan.result(rec[:done], 0, done, {"interrupted": interrupted, "x_final": x.tolist(),
                                              "n_steps_done": done, **extra})
 

@@ -102,10 +102,11 @@ ENTRY_POINTS: dict[str, dict[str, tuple]] = {
     },
     "hybrid": {
         # method, x0, t0, k0, dt, p, u, n, n_cont, cont, rtol, atol, h_carry, hmax, max_steps,
-        # dir, terminate, min_interval, max_events, x_out_last, signals_out, stats, bad
+        # dir, terminate, min_interval, max_events, capacity, rec_t, rec_i, rec_x,
+        # x_out_last, signals_out, stats, bad
         "hybrid": (ctypes.c_int, [ctypes.c_int, _DBL, _D, _L, _D, _DBL, _DBL, _L, _L, _LONGS,
-                                  _D, _D, _DBL, _D, _L, _INTS, _INTS, _D, _L, _DBL, _DBL, _DBL,
-                                  _LONGS]),
+                                  _D, _D, _DBL, _D, _L, _INTS, _INTS, _D, _L, _L, _DBL, _LONGS,
+                                  _DBL, _DBL, _DBL, _DBL, _LONGS]),
     },
 }
 

@@ -12,7 +12,9 @@
    terminate per indicator, min_interval and max_events its Zeno and count rules). The sample
    instants are time events already: the solver starts each interval afresh with the new v,
    its indicators judged from their values with it (an indicator that moves only because a
-   held input jumps at an instant does not fire there).
+   held input jumps at an instant does not fire there). The first `capacity` events of the
+   call are recorded as ode.c records them (rec_t, rec_i, rec_x: the instant, the indicator,
+   the continuous states before and after); stats[8] counts them all.
 
    The prologue defines NXF (the diagram's full state) and NUF (its external inputs) besides the
    sizes of the ODE. cont[0..n_cont) are the indices of the continuous states in the full state.
@@ -27,7 +29,8 @@ int LOOP_ENTRY(hybrid)(int method, const double* x0, double t0, long k0, double 
                        const double* p, const double* u, long n, long n_cont, const long* cont,
                        double rtol, double atol, double* h_carry, double hmax, long max_steps,
                        const int* dir, const int* terminate, double min_interval,
-                       long max_events, double* x_out_last, double* signals_out,
+                       long max_events, long capacity, double* rec_t, long* rec_i,
+                       double* rec_x, double* x_out_last, double* signals_out,
                        double* stats, long* bad) {
   ode_ctx c;
   ode_mem m;
@@ -50,13 +53,13 @@ int LOOP_ENTRY(hybrid)(int method, const double* x0, double t0, long k0, double 
   ev.terminate = terminate;
   ev.min_interval = min_interval;
   ev.max_events = max_events;
-  ev.capacity = 0;
+  ev.capacity = capacity;
   ev.n_events = ev.close_in_a_row = 0;
   ev.last_t = t0;
   ev.last_index = -1;
-  ev.rec_t = 0;
-  ev.rec_i = 0;
-  ev.rec_x = 0;
+  ev.rec_t = rec_t;
+  ev.rec_i = rec_i;
+  ev.rec_x = rec_x;
   have_mem = ode_mem_alloc(&m, method);
   if (!loop_work_alloc(&c.wk) || !have_mem || !x_now || !x_new || !v || !scratch || !c.p_ext) {
     status = LOOP_NO_MEMORY;
