@@ -183,6 +183,12 @@ def test_a_plants_state_events_are_located_in_a_variable_step_diagram_run():
     assert res.metadata["stopped"].startswith("diagram ball_loop: events accumulate at t = ")
     assert abs(res.metadata["solver_stats"]["t_reached"] - zeno) < 1e-6
     assert res.time[-1] <= zeno < res.time[-1] + flat.sample_time
+    # the same end whatever the chunking (the Zeno count is carried from call to call)
+    split = simulate(flat, 300, progress=False, solver="dopri5", rtol=1e-10, atol=1e-12,
+                     chunk=3)
+    assert split.metadata["stopped"] == res.metadata["stopped"]
+    assert split.metadata["events"] == res.metadata["events"]
+    assert np.array_equal(split["plant.h"], res["plant.h"])
 
 
 def test_an_event_that_terminates_ends_the_diagram_run_there():

@@ -169,8 +169,9 @@ class CompiledHybrid:
     rtol: float
     atol: float
     stats: dict
-    #: the step the solver tries next, carried from call to call (chunks) of one run
-    h_next: float = 0.0
+    #: what one compiled call leaves the next of the run (hybrid.c's ``carry``: the step to
+    #: try next, the Zeno count, the last event's instant and indicator)
+    carry: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, -np.inf, -1.0]))
     #: the events of the run so far (at most ``RECORDED_EVENTS`` per call), in time order
     events: list = field(default_factory=list)
 
@@ -195,21 +196,19 @@ class CompiledHybrid:
         ints = lambda v: np.array(v or [0], dtype=np.intc)  # noqa: E731
         directions, terminate = ints(part.directions), ints(part.terminate)
         rules = SolverSettings()
-        h = ctypes.c_double(self.h_next)
         capacity = RECORDED_EVENTS if part.events else 0
         rec_t, rec_i = np.zeros(max(capacity, 1)), np.zeros(max(capacity, 1), dtype=np.int_)
         rec_x = np.zeros((max(capacity, 1), 2 * max(part.continuous.size, 1)))
         status = self.loop["hybrid"](
             self.method, ptr(x0), t0, k0, self.flat.sample_time, ptr(p), ptr(u_rows), n,
             part.continuous.size, cont.ctypes.data_as(ctypes.POINTER(ctypes.c_long)),
-            self.rtol, self.atol, ctypes.byref(h), 1e300, 1_000_000_000,
+            self.rtol, self.atol, ptr(self.carry), 1e300, 1_000_000_000,
             directions.ctypes.data_as(ctypes.POINTER(ctypes.c_int)),
             terminate.ctypes.data_as(ctypes.POINTER(ctypes.c_int)), rules.min_event_interval,
             rules.max_events, capacity, ptr(rec_t),
             rec_i.ctypes.data_as(ctypes.POINTER(ctypes.c_long)), ptr(rec_x), ptr(x_last),
             ptr(signals_out),
             stats.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), ctypes.byref(bad))
-        self.h_next = h.value
         self.events += [(float(rec_t[r]), part.events[int(rec_i[r])])
                         for r in range(min(int(stats[8]), capacity))]
         for key, value in zip(STATS, stats):

@@ -101,7 +101,7 @@ ENTRY_POINTS: dict[str, dict[str, tuple]] = {
                                _DBL, _DBL, _LONGS]),
     },
     "hybrid": {
-        # method, x0, t0, k0, dt, p, u, n, n_cont, cont, rtol, atol, h_carry, hmax, max_steps,
+        # method, x0, t0, k0, dt, p, u, n, n_cont, cont, rtol, atol, carry, hmax, max_steps,
         # dir, terminate, min_interval, max_events, capacity, rec_t, rec_i, rec_x,
         # x_out_last, signals_out, stats, bad
         "hybrid": (ctypes.c_int, [ctypes.c_int, _DBL, _D, _L, _D, _DBL, _DBL, _L, _L, _LONGS,

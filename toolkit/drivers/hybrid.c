@@ -18,16 +18,17 @@
 
    The prologue defines NXF (the diagram's full state) and NUF (its external inputs) besides the
    sizes of the ODE. cont[0..n_cont) are the indices of the continuous states in the full state.
-   *h_carry is the step to try first (0: the solver chooses) and, on return, the step to try
-   next: a run split into calls passes it on, so its steps (and bits) do not depend on the
-   split.
+   carry[0..4) is what one call leaves the next of the same run: the step to try first (0:
+   the solver chooses; on return, the step to try next), the count of close event instants in
+   a row, the last event's instant and indicator (-1: none yet). A run split into calls passes
+   it on, so its steps, events and bits do not depend on the split.
    stats: the ODE_NSTATS counters of ode_core.c, summed over the samples of the call (the time
    reached and the last step as they are at its end). Returns like run.c (*bad the sample at
    fault), or a variable-step status of ode_core.c: after LOOP_TERMINATED or LOOP_ZENO (not
    errors) x_out_last holds the state at the instant the run ended, in sample *bad. */
 int LOOP_ENTRY(hybrid)(int method, const double* x0, double t0, long k0, double dt,
                        const double* p, const double* u, long n, long n_cont, const long* cont,
-                       double rtol, double atol, double* h_carry, double hmax, long max_steps,
+                       double rtol, double atol, double* carry, double hmax, long max_steps,
                        const int* dir, const int* terminate, double min_interval,
                        long max_events, long capacity, double* rec_t, long* rec_i,
                        double* rec_x, double* x_out_last, double* signals_out,
@@ -39,7 +40,7 @@ int LOOP_ENTRY(hybrid)(int method, const double* x0, double t0, long k0, double 
   double *x_new = (double*) malloc(sizeof(double) * AT_LEAST_1(NXF));
   double *v = (double*) malloc(sizeof(double) * AT_LEAST_1(NU));
   double *scratch = (double*) malloc(sizeof(double) * 2 * AT_LEAST_1(NX));
-  double *swap, t, t_out[2], h = *h_carry;
+  double *swap, t, t_out[2], h = carry[0];
   long k, j, next;
   int i, mem, status = LOOP_OK, have_mem;
   *bad = -1;
@@ -54,9 +55,10 @@ int LOOP_ENTRY(hybrid)(int method, const double* x0, double t0, long k0, double 
   ev.min_interval = min_interval;
   ev.max_events = max_events;
   ev.capacity = capacity;
-  ev.n_events = ev.close_in_a_row = 0;
-  ev.last_t = t0;
-  ev.last_index = -1;
+  ev.n_events = 0;
+  ev.close_in_a_row = (long) carry[1];
+  ev.last_t = carry[2];
+  ev.last_index = (int) carry[3];
   ev.rec_t = rec_t;
   ev.rec_i = rec_i;
   ev.rec_x = rec_x;
@@ -124,7 +126,10 @@ int LOOP_ENTRY(hybrid)(int method, const double* x0, double t0, long k0, double 
   LOOP_JOIN(EVT, release)(c.mem_evt);
   LOOP_JOIN(RESET, release)(c.mem_reset);
   for (i = 0; i < NXF; ++i) x_out_last[i] = x_now[i];
-  *h_carry = h;
+  carry[0] = h;
+  carry[1] = (double) ev.close_in_a_row;
+  carry[2] = ev.last_t;
+  carry[3] = (double) ev.last_index;
 done:
   stats[8] = (double) ev.n_events;
   loop_work_free(&c.wk);
