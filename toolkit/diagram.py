@@ -47,13 +47,14 @@ import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping
+from typing import Callable, Mapping
 
 import casadi as ca
 import numpy as np
 
-from toolkit.blocks.base import Block, BlockExpressions
-from toolkit.blocks.library import Inport, Outport
+from toolkit.blocks.base import Block, BlockExpressions, Context
+from toolkit.blocks.library import Constant, Inport, Outport, RateTransition
+from toolkit.blocks.plant import PlantBlock
 from toolkit.diagram_render import write_svg
 from toolkit.errors import DiagramError
 from toolkit.graph import depth_first, longest_paths, on_path
@@ -63,6 +64,9 @@ from toolkit.names import check_prefix_name, did_you_mean
 from toolkit.result import SignalInfo
 
 INTEGRATORS = ("rk4", "euler")
+#: The state holding an output of a slower block between its sample instants:
+#: ``block.output`` + this.
+HELD_SUFFIX = "_held"
 
 #: Names a diagram may not take: its step becomes a C function of that name, linked next to the
 #: C library, the maths library and CasADi's runtime (the last line: names CasADi refuses for a
@@ -124,6 +128,23 @@ class Connection:
 
 # ----------------------------------------------------------------------------------- flat
 @dataclass(frozen=True, eq=False)
+class ContinuousPart:
+    """A diagram split for a variable-step run: ``functions`` by the roles of the ``hybrid``
+    loop driver (SAMPLE: the sample instant; ODE, JAC: the continuous states between instants
+    with the held values ``v``; EVT, RESET: their events), the indices of the continuous
+    states in the diagram's state (``continuous``) and the size of ``v``."""
+
+    functions: Mapping[str, ca.Function]
+    continuous: np.ndarray
+    n_held: int
+    #: the events of the PlantBlocks' models (``plant.bounce``), their directions (-1, 0, 1)
+    #: and whether each ends the run
+    events: tuple[str, ...] = ()
+    directions: tuple[int, ...] = ()
+    terminate: tuple[bool, ...] = ()
+
+
+@dataclass(frozen=True, eq=False)
 class FlatDiagram:
     """A flattened diagram: one pure step Function plus the names of everything in it.
 
@@ -152,6 +173,11 @@ class FlatDiagram:
     #: Recorded signals ``{name: "block.port"}`` declared with :meth:`Diagram.record`.
     recorded: Mapping[str, str] = field(default_factory=dict)
     code_name: str = ""  # the step's name in generated C ("": the diagram's name)
+    #: Builds the :class:`ContinuousPart` a variable-step run needs (None: the diagram calls
+    #: MX blocks, which only the fixed-step loop runs).
+    continuous_part: Callable[[], "ContinuousPart"] | None = field(default=None, repr=False)
+    #: ``block -> sample time [s]`` of the blocks slower than ``sample_time`` (multi-rate).
+    rates: Mapping[str, float] = field(default_factory=dict)
 
     @property
     def c_name(self) -> str:
@@ -216,8 +242,13 @@ class FlatDiagram:
 
     def summary(self) -> str:
         """A short text of the layouts (sizes and names)."""
+        shape = (f"{self.step.n_instructions()} instructions"
+                 if not isinstance(self.step, _RefusingStep) else "events: variable-step only")
         lines = [f"flat diagram {self.name}: dt = {self.sample_time:g} s, {self.integrator} x "
-                 f"{self.substeps}, {self.step.n_instructions()} instructions"]
+                 f"{self.substeps}, {shape}"]
+        if self.rates:
+            lines.append("  rates: " + ", ".join(f"{b} every {t:g} s"
+                                                 for b, t in self.rates.items()))
         for layout in (self.states, self.inputs, self.params, self.outputs, self.signals):
             lines.append(f"  {layout.what}s ({layout.size}): "
                          + (", ".join(f"{s.name}[{s.width}]" for s in layout) or "-"))
@@ -263,6 +294,8 @@ class Diagram:
         self.blocks: dict[str, Block] = {}
         self.connections: list[Connection] = []
         self.recorded: dict[str, str] = {}
+        #: ``block -> sample time [s]`` of blocks not at the base rate (set_sample_time)
+        self.sample_times: dict[str, float] = {}
         # the connections into each input port, ordered by destination component (their
         # components never overlap); rebuilt from ``connections`` if that list was changed
         # by hand (see _into)
@@ -326,6 +359,61 @@ class Diagram:
             raise DiagramError(f"{where}: slice [{a}:{b}] is out of range for {bname}.{pname}, "
                                f"which is {width} wide")
         return Endpoint(bname, pname, a, b, sliced=True)
+
+    def set_sample_time(self, block: str, seconds: float) -> "Diagram":
+        """Run sampled block ``block`` every ``seconds`` [s], an integer multiple k of the
+        diagram's ``sample_time``: it runs at every k-th base sample (from t = 0) and its
+        outputs are held in between. Returns the diagram."""
+        blk = self.block(block)
+        if _takes_any_rate(blk):
+            what = ("continuous-time" if blk.is_continuous_time else
+                    f"a {blk.kind}, which takes the rate of what it is wired to")
+            raise DiagramError(f"diagram {self.name!r}: block {block!r} is {what}; only sampled "
+                               "blocks take a sample time of their own")
+        ratio = seconds / self.sample_time if isinstance(seconds, (int, float)) \
+            and not isinstance(seconds, bool) and math.isfinite(seconds) else math.nan
+        k = round(ratio) if math.isfinite(ratio) else 0
+        if k < 1 or abs(ratio - k) > 1e-9 * k:
+            raise DiagramError(
+                f"diagram {self.name!r}: block {block!r}: sample time {seconds!r} s is not a "
+                f"whole multiple of the diagram's sample time {self.sample_time:g} s; give "
+                f"k*{self.sample_time:g} s with k = 1, 2, ...")
+        if k == 1:
+            self.sample_times.pop(block, None)
+        else:
+            self.sample_times[block] = k * self.sample_time
+        return self
+
+    def rates(self) -> dict[str, int]:
+        """``block -> k`` for every block that runs every k-th base sample (k > 1); a
+        RateTransition runs at the slower of the rates it joins."""
+        rates = {b: int(round(t / self.sample_time)) for b, t in self.sample_times.items()
+                 if b in self.blocks}
+        for b, blk in self.blocks.items():
+            if isinstance(blk, RateTransition):
+                ends = [c.src.block for c in self.connections if c.dst.block == b] \
+                    + [c.dst.block for c in self.connections if c.src.block == b]
+                k = max([rates.get(e, 1) for e in ends] or [1])
+                if k > 1:
+                    rates[b] = k
+        return rates
+
+    def _rate_problems(self) -> list[str]:
+        """Connections between two blocks of different sample rates without a RateTransition
+        (continuous-time blocks, Inports, Outports and Constants take any rate)."""
+        rates = self.rates()
+
+        def rate(b):
+            return None if _takes_any_rate(self.blocks[b]) else rates.get(b, 1)
+
+        problems = []
+        for c in self.connections:
+            a, b = rate(c.src.block), rate(c.dst.block)
+            if a is not None and b is not None and a != b:
+                problems.append(
+                    f"connection {c} crosses sample rates ({a * self.sample_time:g} s -> "
+                    f"{b * self.sample_time:g} s); put a RateTransition block between them")
+        return problems
 
     def connect(self, src: str, *dsts: str) -> "Diagram":
         """Wire output ``src`` to each input in ``dsts`` (``"block.port"``, slices allowed)."""
@@ -464,6 +552,7 @@ class Diagram:
                 elif not covered.all():
                     missing = ", ".join(str(k) for k in np.flatnonzero(~covered))
                     problems.append(f"input {b}.{i}: component(s) {missing} are not connected")
+        problems += self._rate_problems()
         for loop in self.algebraic_loops():
             problems.append(
                 "algebraic loop " + " -> ".join(loop) + " -> " + loop[0] + ": every output on it "
@@ -545,12 +634,29 @@ class _Flattener:
             (b, o): ca.SX.sym(f"{b}.{o}", port.width) for b in self.calls
             for o, port in d.blocks[b].outputs.items()}
         blocks = d.blocks.values()
-        self.states = _layout("state", (
-            (f"{b.name}.{s.name}", s.width, s.units(), s.labels, s.description, kind)
-            for b in blocks
-            for kind, decls in (("discrete", b.discrete_states),
-                                ("continuous", b.continuous_states))
-            for s in decls.values()))
+        # multi-rate: block -> k (runs every k-th sample); each output of such a block is held
+        # in a discrete state of its own between its sample instants
+        self.event_blocks = {b: blk.fixed_step_refusal() for b, blk in d.blocks.items()
+                             if isinstance(blk, PlantBlock) and blk.fixed_step_refusal()}
+        self.rates = d.rates()
+        if self.rates and self.calls:
+            raise DiagramError(f"diagram {d.name!r}: a multi-rate diagram cannot call blocks as "
+                               f"Functions ({', '.join(self.calls)}); run them at one rate")
+        self.held = {(b, o): f"{b}.{o}{HELD_SUFFIX}" for b in self.rates
+                     for o in d.blocks[b].outputs}
+        for (b, o), name in self.held.items():
+            if name.split(".", 1)[1] in d.blocks[b].discrete_states:
+                raise DiagramError(f"block {b!r}: state name {name.split('.', 1)[1]!r} is "
+                                   "taken by the held output of its sample time; rename it")
+        self.states = _layout("state", [
+            *((f"{b.name}.{s.name}", s.width, s.units(), s.labels, s.description, kind)
+              for b in blocks
+              for kind, decls in (("discrete", b.discrete_states),
+                                  ("continuous", b.continuous_states))
+              for s in decls.values()),
+            *((name, d.blocks[b].outputs[o].width, d.blocks[b].outputs[o].units(),
+               d.blocks[b].outputs[o].labels, f"{b}.{o} held between its sample instants",
+               "discrete") for (b, o), name in self.held.items())])
         self.params = _layout("parameter", (
             (f"{b.name}.{q.name}", q.width, q.units(), (), q.description, "")
             for b in blocks for q in b.params.values()))
@@ -605,7 +711,12 @@ class _Flattener:
                 sig[(b, "y")] = self._slice(self.u, self.inputs[b])
         lookup = lambda b, o: sig[(b, o)]  # noqa: E731
         for b, outs in batches:
-            sig.update(self._outputs(b, outs, self.t, lookup, xc[b], xd[b], pv[b]))
+            values = self._outputs(b, outs, self.t, lookup, xc[b], xd[b], pv[b])
+            if b in self.rates:  # off its sample instants a slower block's outputs are held
+                values = {key: ca.if_else(self._hit(b), v,
+                                          self._slice(self.x, self.states[self.held[key]]))
+                          for key, v in values.items()}
+            sig.update(values)
 
         # 2. discrete updates
         x_next: dict[str, ca.SX] = {}
@@ -615,7 +726,16 @@ class _Flattener:
                 u_all = {i: self._input(b, i, lookup) for i in blk.inputs}
                 vals = e.instantiate(list(e.updates.values()), t=self.t, u=u_all, xd=xd[b],
                                      xc=xc[b], p=pv[b])
+                if b in self.rates:
+                    vals = [ca.if_else(self._hit(b), v, xd[b][n]) for n, v in zip(e.updates,
+                                                                                  vals)]
                 x_next.update({f"{b}.{n}": v for n, v in zip(e.updates, vals)})
+        x_next.update({name: sig[key] for key, name in self.held.items()})
+
+        # the same instant for a variable-step loop: built when a run asks for it
+        discrete_next = dict(x_next)
+        self.continuous_part = None if self.calls else (
+            lambda: self._continuous_part(sig, discrete_next, batches, xd, pv))
 
         # 3. continuous integration
         cont = [s for s in self.states if s.kind == "continuous"]
@@ -642,8 +762,16 @@ class _Flattener:
                                "created SX symbols outside its declared inputs/states/params")
         return self._flat(step)
 
+    def _hit(self, b: str) -> ca.SX:
+        """1 at the sample instants of block ``b`` (every k-th base sample counted from t = 0,
+        the sample index rounded from the time), else 0."""
+        k, dt = self.rates[b], self.d.sample_time
+        return ca.fmod(ca.floor(self.t / dt + 0.5), k) == 0
+
     def _flat(self, step: ca.Function) -> FlatDiagram:
         d, blocks = self.d, self.d.blocks
+        if self.event_blocks:  # every fixed-step use of the step refuses, in one line
+            step = _RefusingStep(next(iter(self.event_blocks.values())))
         return FlatDiagram(
             name=d.name, sample_time=d.sample_time, integrator=d.integrator,
             substeps=d.substeps, step=step, states=self.states, params=self.params,
@@ -651,13 +779,17 @@ class _Flattener:
             x0=_frozen(np.concatenate([[], *(s.initial for blk in blocks.values()
                                             for decls in (blk.discrete_states,
                                                           blk.continuous_states)
-                                            for s in decls.values())])),
+                                            for s in decls.values()),
+                                       *(np.zeros(self.states[n].width)
+                                         for n in self.held.values())])),
             p0=_frozen(np.concatenate([[], *(q.value for blk in blocks.values()
                                             for q in blk.params.values())])),
             u0=_frozen(np.concatenate([[], *(blk.default for blk in blocks.values()
                                             if isinstance(blk, Inport))])),
             outport_sources=self._outport_sources(), description=d.description,
-            recorded=self._recorded(), code_name=d.code_name)
+            recorded=self._recorded(), code_name=d.code_name,
+            continuous_part=self.continuous_part,
+            rates={b: k * d.sample_time for b, k in self.rates.items()})
 
     def _outputs(self, b: str, outs: list[str], t, lookup, xc_b, xd_b, p_b) -> dict:
         if b in self.calls:
@@ -669,25 +801,29 @@ class _Flattener:
                              p=p_b)
         return {(b, o): v for o, v in zip(outs, vals)}
 
-    def _integrate(self, cont: list[Slot], batches, sig, xd, pv) -> list[ca.SX]:
-        """Continuous states at t_k+1 (one SX per continuous slot)."""
+    def _rhs(self, cont: list[Slot], batches, held, xd, pv):
+        """``rhs(tau, big_x)``: the derivatives of the continuous slots ``cont`` (stacked in
+        ``big_x``) at time ``tau``, reading the outputs of blocks that are not continuous-time
+        from ``held`` (their values at the sample instant: zero-order hold)."""
         blocks = self.d.blocks
         ct_batches = [(b, outs) for b, outs in batches if blocks[b].is_continuous_time]
         widths = [s.width for s in cont]
         offsets = np.cumsum([0] + widths)
 
-        def rhs(tau, big_x):
+        def rhs(tau, big_x, fired=None):
+            """The derivatives; with ``fired`` (a symbol per event of the event blocks) also
+            the event indicators and ``big_x`` after an instant at which ``fired`` fire."""
             parts = {s.name: big_x[offsets[k]:offsets[k + 1]] for k, s in enumerate(cont)}
             xc_stage = {b: {n: parts[f"{b}.{n}"] for n in blk.continuous_states}
                         for b, blk in blocks.items()}
             stage: dict[tuple[str, str], ca.SX] = {}
 
             def lookup(b, o):
-                return stage[(b, o)] if blocks[b].is_continuous_time else sig[(b, o)]
+                return stage[(b, o)] if blocks[b].is_continuous_time else held[(b, o)]
 
             for b, outs in ct_batches:
                 stage.update(self._outputs(b, outs, tau, lookup, xc_stage[b], xd[b], pv[b]))
-            ders = {}
+            ders, indicators, after, first = {}, [], dict(parts), 0
             for b, blk in blocks.items():
                 if blk.continuous_states:
                     e = self.exprs[b]
@@ -695,8 +831,75 @@ class _Flattener:
                     vals = e.instantiate(list(e.derivatives.values()), t=tau, u=u_all,
                                          xd=xd[b], xc=xc_stage[b], p=pv[b])
                     ders.update({f"{b}.{n}": v for n, v in zip(e.derivatives, vals)})
-            return ca.vertcat(*(ders[s.name] for s in cont))
+                    if fired is not None and b in self.event_blocks:
+                        n_ev = len(blk.model.events)
+                        ctx = Context(t=tau, dt=self.d.sample_time, u=u_all, xd=xd[b],
+                                      xc=xc_stage[b], p=pv[b])
+                        g, x_plus = blk.event_expressions(ctx, fired[first:first + n_ev])
+                        indicators.append(g)
+                        after[f"{b}.x"] = x_plus
+                        first += n_ev
+            xdot = ca.vertcat(*(ders[s.name] for s in cont))
+            if fired is None:
+                return xdot
+            return (xdot, ca.vertcat(*indicators) if indicators else ca.SX(0, 1),
+                    ca.vertcat(*(after[s.name] for s in cont)) if cont else ca.SX(0, 1))
 
+        return rhs, offsets
+
+    def _continuous_part(self, sig, discrete_next, batches, xd, pv) -> "ContinuousPart":
+        """The diagram split for a variable-step loop (``toolkit/drivers/hybrid.c``): what
+        happens at a sample instant, and the continuous states' ODE between instants with the
+        outputs of every block that is not continuous-time held (zero-order hold)."""
+        d, blocks = self.d, self.d.blocks
+        name = d.code_name
+        cont = [s for s in self.states if s.kind == "continuous"]
+        keys = [k for k in sig if not blocks[k[0]].is_continuous_time]
+        held = {k: ca.SX.sym(f"held.{k[0]}.{k[1]}", sig[k].numel()) for k in keys}
+        rhs, _ = self._rhs(cont, batches, held, xd, pv)
+        tau = ca.SX.sym("tau")
+        xc = ca.SX.sym("xc", sum(s.width for s in cont))
+        v = ca.vertcat(self.x, *(held[k] for k in keys))
+        events = [(b, e) for b in self.event_blocks for e in blocks[b].model.events]
+        fired = ca.SX.sym("fired", len(events))
+        xdot, g, x_plus = rhs(tau, xc, fired) if cont else (ca.SX(0, 1),) * 3
+        args, names = [tau, xc, v, self.p], ["t", "x", "u", "p"]
+        lookup = lambda b, o: sig[(b, o)]  # noqa: E731
+        x_next = ca.vertcat(*(discrete_next.get(s.name, self._slice(self.x, s))
+                              for s in self.states)) if len(self.states) else ca.SX(0, 1)
+        y = ca.vertcat(*(self._input(s.name, "u", lookup) for s in self.outputs)) \
+            if len(self.outputs) else ca.SX(0, 1)
+        signals = ca.vertcat(*(sig[tuple(s.name.split(".", 1))] for s in self.signals)) \
+            if len(self.signals) else ca.SX(0, 1)
+        opts = {"cse": True, "allow_free": True}
+        sample = ca.Function(f"{name}_vs_sample", [self.t, self.x, self.u, self.p],
+                             [x_next, y, signals, ca.vertcat(self.x, *(sig[k] for k in keys))],
+                             ["t", "x", "u", "p"], ["x_next", "y", "signals", "held"], opts)
+        functions = {
+            "SAMPLE": sample,
+            "ODE": ca.Function(f"{name}_vs_f", args, [xdot], names, ["xdot"], opts),
+            "JAC": ca.Function(f"{name}_vs_jac", args,
+                               [ca.densify(ca.jacobian(xdot, xc)),
+                                ca.densify(ca.jacobian(xdot, tau))],
+                               names, ["dxdot_dx", "dxdot_dt"], opts),
+            "EVT": ca.Function(f"{name}_vs_evt", args, [g], names, ["g"], opts),
+            "RESET": ca.Function(f"{name}_vs_reset", args + [fired], [x_plus],
+                                 names + ["fired"], ["x_plus"], opts)}
+        for f in functions.values():
+            if f.has_free():
+                free = ", ".join(sorted({s.name() for s in f.free_sx()}))
+                raise DiagramError(f"diagram {d.name!r}: the continuous part uses free symbols "
+                                   f"{free}; a block created SX symbols outside its declared "
+                                   "inputs/states/params")
+        index = np.concatenate([[], *(np.arange(s.start, s.stop) for s in cont)])
+        return ContinuousPart(functions, index.astype(np.int_), int(v.numel()),
+                              tuple(f"{b}.{e.name}" for b, e in events),
+                              tuple(e.direction for _, e in events),
+                              tuple(bool(e.terminate) for _, e in events))
+
+    def _integrate(self, cont: list[Slot], batches, sig, xd, pv) -> list[ca.SX]:
+        """Continuous states at t_k+1 (one SX per continuous slot)."""
+        rhs, offsets = self._rhs(cont, batches, sig, xd, pv)
         big_x = ca.vertcat(*(self._slice(self.x, s) for s in cont))
         h = self.d.sample_time / self.d.substeps
         for k in range(self.d.substeps):
@@ -727,6 +930,33 @@ class _Flattener:
                 ranges.append((slot.start + c.src.start, slot.start + c.src.stop))
             sources[s.name] = tuple(ranges)
         return sources
+
+
+class _RefusingStep:
+    """The step of a diagram whose plants have events: a fixed step cannot locate them, so
+    whatever would use it (a rk4 run, a batch, an FMU, a linearization) gets ``message``."""
+
+    def __init__(self, message: str):
+        self.message = message
+
+    def __repr__(self) -> str:
+        return f"<no fixed-step step: {self.message}>"
+
+    def __call__(self, *args, **kwargs):
+        raise DiagramError(self.message)
+
+    def __getattr__(self, name):
+        if name.startswith("__"):
+            raise AttributeError(name)
+        raise DiagramError(self.message)
+
+
+def _takes_any_rate(block: Block) -> bool:
+    """True for the blocks a connection may join to any sample rate: continuous-time blocks
+    (sampled at the reader's instants, or holding what they read), Inports, Outports,
+    Constants and RateTransitions."""
+    return block.is_continuous_time or isinstance(block, (Inport, Outport, Constant,
+                                                          RateTransition))
 
 
 def _frozen(vec: np.ndarray) -> np.ndarray:
