@@ -153,6 +153,7 @@ def test_sensitivity_loops_equal_their_functions_called_per_sample_bitwise(flat)
 
 
 def test_every_loop_exports_its_entry_points_under_the_prefix_and_nothing_else(flat):
+    from toolkit.simulation import compile_hybrid
     from toolkit.solvers import CompiledOde
 
     libraries = {"run": (compile_step(flat).library.path, flat.c_name),
@@ -163,6 +164,8 @@ def test_every_loop_exports_its_entry_points_under_the_prefix_and_nothing_else(f
                  "batch": (compile_batch(flat).path(), flat.c_name)}
     ode = CompiledOde(_ode_model())
     libraries["ode"] = (ode.loop.library.path, ode.loop.prefix)
+    hybrid = compile_hybrid(flat, "dopri5", 1e-6, 1e-9).loop
+    libraries["hybrid"] = (hybrid.library.path, hybrid.prefix)
     assert set(libraries) == set(drivers.ENTRY_POINTS)
     for template, (path, prefix) in libraries.items():
         out = subprocess.run(["nm", "-D", "--defined-only", str(path)], capture_output=True,
