@@ -173,7 +173,7 @@ class Model:
         if self._finalized:
             raise ModelError(f"model {self.name} is finalized: cannot add an event")
         label = name or f"event{len(self._events) + 1}"
-        check_name(label, "event")
+        check_variable_name(label, "event")  # hierarchical names too: ball.bounce
         if any(e["name"] == label for e in self._events):
             raise ModelError(f"model {self.name}: event {label!r} is declared twice")
         if direction not in DIRECTIONS:

@@ -8,12 +8,12 @@ like any other model, or put it in a diagram as a :class:`toolkit.blocks.PlantBl
 """
 
 from toolkit.acausal.compile import Structure, compile_component
-from toolkit.acausal.component import (TIME, Component, Connector, Flow, Parameter, Potential,
-                                       RealInput, RealOutput, Start, System, Variable, der, fixed,
-                                       guess)
+from toolkit.acausal.component import (TIME, Component, Connector, Discrete, Flow, Parameter,
+                                       Potential, RealInput, RealOutput, Start, System, Variable,
+                                       When, der, fixed, guess)
 
 time = TIME
 
-__all__ = ["Component", "Connector", "Flow", "Parameter", "Potential", "RealInput", "RealOutput",
+__all__ = ["Component", "Connector", "Discrete", "When", "Flow", "Parameter", "Potential", "RealInput", "RealOutput",
            "Start", "System", "Variable", "der", "fixed", "guess", "time", "compile_component",
            "Structure"]

@@ -22,6 +22,17 @@ The pipeline, each step linear (or N log N) in the size of the system:
 7. Consistent initial values from the start values and ``fixed`` attributes.
 8. A :class:`toolkit.model.Model` with the selected states, every variable as an output under
    its hierarchical name, the parameters as runtime parameters; finalized as usual.
+
+Events: a relation (``a < b``, ``a <= b``; ``>`` and ``>=`` are these swapped) of the unknowns
+inside an equation is locked between events, as in Modelica: after step 2 it is replaced by a
+mode (a discrete variable of the model, 1 while the relation holds, named
+``<component>.relation<k>``) that the equations treat as known, so every mode gives a smooth
+system (a piecewise-linear characteristic stays a linear block); the relation's switching
+function ``b - a`` (mapped onto the states like every other variable) becomes a pair of events
+``<...>.relation<k>.true`` / ``.false`` that set the mode where it crosses zero, and the
+solver stops there. The start modes are iterated with the initial values until they agree.
+A component's ``When`` events and ``Discrete`` variables become :meth:`Model.when` and
+:meth:`Model.discrete`; a ``reinit`` must address a selected state (through its aliases).
 """
 
 from __future__ import annotations
@@ -39,7 +50,7 @@ from toolkit.acausal.flatten import Equation, FlatSystem, flatten
 from toolkit.acausal.structure import (IndexReductionError, dm_parts, max_matching,
                                        pantelides, tarjan)
 from toolkit.errors import ModelError
-from toolkit.model import FinalizedModel, Model
+from toolkit.model import FinalizedModel, Model, _lock_relations
 
 
 @dataclass
@@ -326,8 +337,15 @@ class _Compiler:
         self.flat, self.st = flat, st
         self.iterations, self.tolerance = int(iterations), float(tolerance)
         self.u = _vec(fv.sym for fv in flat.inputs)
-        self.p = _vec(fv.sym for fv in flat.parameters)
+        self.p = _vec(fv.sym for fv in flat.parameters + flat.discretes)
         self.known = (TIME, self.u, self.p)
+        self.modes: list[dict] = []
+
+    def _p0(self) -> list[float]:
+        """The values of ``self.p``: the parameters, the discretes' starts, the modes."""
+        return ([float(fv.info.value) for fv in self.flat.parameters]
+                + [fv.info.start for fv in self.flat.discretes]
+                + [md["value"] for md in self.modes])
 
     # ---------------------------------------------------------------------- main
     def run(self, outputs) -> Model:
@@ -337,9 +355,11 @@ class _Compiler:
                 flat, (TIME, self.u, self.p))
             st.n_aliases = len(alias_of) + len(bound_of)
             self.alias_from, self.alias_to = sub_from, sub_to
+            self.alias_of, self.bound_of = alias_of, bound_of
         with st.timed("matching"):
             self._index_space(kept)
             self.eqs = eqs
+            self._lock_modes()
             self._check_structure()
         with st.timed("index_reduction"):
             self._reduce_index()
@@ -349,6 +369,60 @@ class _Compiler:
             self._sort_and_solve()
         with st.timed("model"):
             return self._model(outputs)
+
+    # ---------------------------------------------------------------------- relations
+    def _lock_modes(self) -> None:
+        """Lock the relations of the unknowns in the equations as modes (module docs)."""
+        cand = [q for q in self.eqs if "<" in str(q.residual)]   # cheap: most have none
+        if not cand:
+            return
+        res = _vec(q.residual for q in cand)
+        varying = [v.sym for v in self.vars]
+        locked, switches, strict, modes = _lock_relations(res, [_vec(ca.symvar(res))], varying)
+        if not switches:
+            return
+        for q, r in zip(cand, ca.vertsplit(locked)):
+            q.residual = r
+        per_owner: dict[str, int] = {}
+        for k, sym in enumerate(ca.vertsplit(modes)):
+            owner = next(q.owner for q in cand if ca.depends_on(q.residual, sym))
+            per_owner[owner] = per_owner.get(owner, 0) + 1
+            label = f"relation{per_owner[owner]}"
+            self.modes.append(dict(sym=sym, switch=switches[k], strict=strict[k], value=0.0,
+                                   name=f"{owner}.{label}" if owner else label))
+        self.p = _vec(list(ca.vertsplit(self.p)) + [md["sym"] for md in self.modes])
+        self.known = (TIME, self.u, self.p)
+
+    def _event_expressions(self) -> list[ca.SX]:
+        """The switching functions of the modes, then each event's indicator and reinits."""
+        out = [md["switch"] for md in self.modes]
+        for ev in self.flat.events:
+            out += [ev.indicator] + [v for _, v in ev.reinit]
+        return out
+
+    def _mode_values(self, switches: np.ndarray) -> list[float]:
+        return [float(g > 0 or (g == 0 and not md["strict"]))
+                for g, md in zip(switches, self.modes)]
+
+    def _reinit_target(self, ev, target: ca.SX, msym: dict) -> tuple[ca.SX, float]:
+        """The model symbol a reinit of ``target`` sets and the factor of its value."""
+        flat, h = self.flat, target.element_hash()
+        if h in msym:                      # a discrete variable, or a state itself
+            return msym[h], 1.0
+        index = {fv.sym.element_hash(): j for j, fv in enumerate(flat.unknowns)}
+        j = index.get(h)
+        sign = 1.0
+        if j in self.alias_of:
+            j, sign = self.alias_of[j]
+        root = flat.unknowns[j].sym.element_hash() if j is not None else None
+        states = {self.vars[k].sym.element_hash() for k in self.states}
+        if root in states:
+            return msym[root], 1.0 / sign
+        raise ModelError(
+            f"{flat.name}: {ev.origin} reinitialises {flat.name_of(target)}, which is not a "
+            f"state after index reduction and state selection (the states: "
+            f"{', '.join(self.st.states) or '(none)'}); declare it with "
+            "state_select='always' to make it a state, or reinitialise a state")
 
     # ---------------------------------------------------------------------- index space
     def _index_space(self, kept: list[int]) -> None:
@@ -464,7 +538,7 @@ class _Compiler:
     def _numeric(self, exprs: ca.SX, wrt: ca.SX) -> np.ndarray:
         syms, vals = self._start_point()
         u0 = [fv.info.start for fv in self.flat.inputs]
-        p0 = [fv.info.value for fv in self.flat.parameters]
+        p0 = self._p0()
         f = ca.Function("dummy_selection", [syms, self.u, self.p, TIME], [ca.jacobian(exprs, wrt)])
         return np.array(f(vals, u0, p0, 0.0))
 
@@ -708,7 +782,8 @@ class _Compiler:
         every = []
         for fv in flat.unknowns:
             every.append(fv.sym)
-        targets = _vec(every)
+        n_every = len(every)
+        targets = _vec(every + self._event_expressions())
         if self.alias_from:
             targets = ca.substitute([targets], [_vec(self.alias_from)], [_vec(self.alias_to)])[0]
         if self.defs_syms:
@@ -718,6 +793,18 @@ class _Compiler:
             xdot_e = _vec(xdot)
         self.xdot_expr, self.all_expr = xdot_e, targets
         x0 = self._initial_values(state_syms, targets)
+        if self.modes:   # the start modes: those the relations give at the initial values
+            n_modes = len(self.modes)
+            switches = ca.Function("start_modes", [_vec(state_syms), self.u, self.p, TIME],
+                                   [targets[n_every:n_every + n_modes]])
+            u0 = [fv.info.start for fv in flat.inputs]
+            for _ in range(10):
+                values = self._mode_values(np.array(switches(x0, u0, self._p0(), 0.0)).ravel())
+                if values == [md["value"] for md in self.modes]:
+                    break
+                for md, value in zip(self.modes, values):
+                    md["value"] = value
+                x0 = self._initial_values(state_syms, targets)
         for j, k in zip(self.states, range(len(self.states))):
             v = self.vars[j]
             unit = v.info.unit if v.order == 0 else _der_unit(v.info.unit, v.order)
@@ -725,14 +812,24 @@ class _Compiler:
                 self._state_name(j), start=float(x0[k]), unit=unit,
                 description=v.info.description if v.order == 0 else
                 f"derivative of {v.name}")
+        discretes = [(fv.sym, fv.name, fv.info) for fv in flat.discretes] + [
+            (md["sym"], md["name"], None) for md in self.modes]
+        for (sym, dname, info), start in zip(discretes, self._p0()[len(flat.parameters):]):
+            msym[sym.element_hash()] = m.discrete(
+                dname, start=start, unit=info.unit if info else "",
+                min=info.min if info else -math.inf, max=info.max if info else math.inf,
+                description=info.description if info else "1 while the relation holds")
+        self.discrete_syms = [sym for sym, _, _ in discretes]
         src = _vec(list(state_syms) + [fv.sym for fv in flat.inputs]
-                   + [fv.sym for fv in flat.parameters] + [TIME])
+                   + [fv.sym for fv in flat.parameters] + self.discrete_syms + [TIME])
         dst = _vec([msym[s.element_hash()] for s in state_syms]
                    + [msym[fv.sym.element_hash()] for fv in flat.inputs]
-                   + [msym[fv.sym.element_hash()] for fv in flat.parameters] + [m.time])
+                   + [msym[fv.sym.element_hash()] for fv in flat.parameters]
+                   + [msym[s.element_hash()] for s in self.discrete_syms] + [m.time])
         xdot_m, all_m = ca.substitute([xdot_e, targets], [src], [dst])
         for k, j in enumerate(self.states):
             m.der(msym[self.vars[j].sym.element_hash()], xdot_m[k])
+        self._events(m, all_m[n_every:], msym)
         wanted = self._wanted_outputs(outputs)
         state_names = set(st.states)
         for k, fv in enumerate(flat.unknowns):
@@ -741,7 +838,27 @@ class _Compiler:
             i = fv.info
             m.output(fv.name, all_m[k], unit=i.unit, description=i.description)
         self.state_syms_model = [msym[s.element_hash()] for s in state_syms]
+        self.discrete_syms_model = [msym[s.element_hash()] for s in self.discrete_syms]
         return m
+
+    def _events(self, m: Model, exprs: ca.SX, msym: dict) -> None:
+        """The components' events and the modes' switching events onto the model."""
+        at = list(ca.vertsplit(exprs)) if exprs.numel() else []
+        n_modes = len(self.modes)
+        for ev in self.flat.events:
+            indicator = at[n_modes]
+            values = at[n_modes + 1:n_modes + 1 + len(ev.reinit)]
+            del at[n_modes:n_modes + 1 + len(ev.reinit)]
+            reinit = {}
+            for (target, _), value in zip(ev.reinit, values):
+                sym, factor = self._reinit_target(ev, target, msym)
+                reinit[sym] = value if factor == 1.0 else factor * value
+            m.when(indicator, direction=ev.direction, reinit=reinit, terminate=ev.terminate,
+                   name=ev.name)
+        for md, switch in zip(self.modes, at):
+            mode = msym[md["sym"].element_hash()]
+            m.when(switch, direction="rising", reinit={mode: 1.0}, name=f"{md['name']}.true")
+            m.when(switch, direction="falling", reinit={mode: 0.0}, name=f"{md['name']}.false")
 
     def _wanted_outputs(self, outputs) -> set[str]:
         names = [fv.name for fv in self.flat.unknowns]
@@ -775,7 +892,7 @@ class _Compiler:
                 fixed_rows.append(every[k] - fv.info.start)
                 fixed_names.append(f"{fv.name} = {fv.info.start:g}")
         u0 = [fv.info.start for fv in flat.inputs]
-        p0 = [float(fv.info.value) for fv in flat.parameters]
+        p0 = self._p0()
         if ns == 0:
             self._check_fixed(fixed_rows, fixed_names, xs, np.zeros(0), u0, p0)
             return np.zeros(0)
@@ -850,9 +967,11 @@ class _Compiler:
                                                [_vec(self.defs_syms)] + jacs, False)
                 src = _vec([self.vars[j].sym for j in self.states]
                            + [fv.sym for fv in self.flat.inputs]
-                           + [fv.sym for fv in self.flat.parameters] + [TIME])
+                           + [fv.sym for fv in self.flat.parameters]
+                           + self.discrete_syms + [TIME])
                 dst = _vec(list(self.state_syms_model) + list(ca.vertsplit(s["u"]))
-                           + list(ca.vertsplit(s["p"])) + [s["t"]])
+                           + list(ca.vertsplit(s["p"])) + self.discrete_syms_model
+                           + [s["t"]])
                 out = ca.substitute(out, [src], [dst])
                 cache["f"] = ca.Function("diagnose", [s["t"], s["x"], s["u"], s["p"]], out)
                 cache["ref"] = None

@@ -34,6 +34,25 @@ parameter given a symbolic expression of the parent's parameters is bound to it 
 connectors gives Modelica's connection equations: potentials equal, flows sum to zero (a flow
 counts positive into a sub-component's connector, negative into the component's own); a
 sub-component's connector connected nowhere gets zero flow.
+
+Events, as Modelica's ``when``: a component returns :class:`When` records from
+:meth:`Component.events` (beside :meth:`Component.equations`), or adds them with
+:meth:`Component.when`; a :func:`Discrete` declaration is a variable that only a ``reinit``
+changes (Modelica's ``discrete Real``)::
+
+    class Ball(Component):
+        h = Variable("m", start=1.0, fixed=True)
+        v = Variable("m/s")
+
+        def equations(self):
+            return [der(self.h) == self.v, der(self.v) == -9.81]
+
+        def events(self):
+            return [When(self.h, direction="falling", reinit={self.v: -0.7 * self.v},
+                         name="bounce")]
+
+A relation (``a < b``) inside an ``if_else`` of an equation is locked between events and its
+switching instant is an event (see :mod:`toolkit.acausal.compile`).
 """
 
 from __future__ import annotations
@@ -93,6 +112,35 @@ class Variable:
                              f"got {self.state_select!r}")
         if not (isinstance(self.nominal, (int, float)) and self.nominal > 0):
             raise ModelError(f"nominal must be a positive number, got {self.nominal!r}")
+
+
+@dataclass(frozen=True)
+class Discrete:
+    """Declaration of a discrete variable: constant between events, changed only by a
+    :class:`When`'s ``reinit`` (Modelica's ``discrete Real``; a relay's state). ``start`` is
+    its value at the start of a run."""
+
+    unit: str = ""
+    start: float = 0.0
+    min: float = -math.inf
+    max: float = math.inf
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class When:
+    """A state event of a component, as Modelica's ``when``: where ``indicator`` (an
+    expression of the component's symbols) crosses zero in ``direction`` (``"falling"``,
+    ``"rising"`` or ``"both"``), each variable in ``reinit`` takes the value of its
+    expression evaluated just before the instant (Modelica's ``pre()``), and ``terminate``
+    ends the run. ``name`` (default ``event1``, ``event2``, ... in the order of
+    :meth:`Component.events`) is prefixed with the component's path: ``ball.bounce``."""
+
+    indicator: Any
+    direction: str = "falling"
+    reinit: Any = None
+    terminate: bool = False
+    name: str | None = None
 
 
 @dataclass(frozen=True)
@@ -214,7 +262,7 @@ def der(expr) -> ca.SX:
 
 
 def _der_symbol(info: VarInfo) -> ca.SX:
-    if info.kind == "parameter":
+    if info.kind in ("parameter", "discrete"):  # a discrete variable is constant between events
         return ca.SX(0)
     if info.kind == "input":
         raise ModelError(f"der({info.local}): {info.local} is an input signal, whose derivative "
@@ -347,7 +395,7 @@ class Component:
         decls: dict[str, Any] = {}
         for base in reversed(cls.__mro__):
             for k, v in vars(base).items():
-                if isinstance(v, (Parameter, Variable, Connector, _Signal)):
+                if isinstance(v, (Parameter, Variable, Connector, _Signal, Discrete)):
                     decls[k] = v
                 elif k in decls and not k.startswith("_"):
                     del decls[k]          # a subclass redefined the name as something else
@@ -360,6 +408,7 @@ class Component:
         object.__setattr__(self, "_connectors", {})
         object.__setattr__(self, "_own", {})
         object.__setattr__(self, "_extra_equations", [])
+        object.__setattr__(self, "_extra_events", [])
         object.__setattr__(self, "_connections", [])
         if name is not None:
             check_name(name, "component")
@@ -376,6 +425,8 @@ class Component:
                 self._declare_parameter(k, decl, mod)
             elif isinstance(decl, Variable):
                 self._declare_variable(k, decl, mod)
+            elif isinstance(decl, Discrete):
+                self._declare_discrete(k, decl, mod)
             elif isinstance(decl, Connector):
                 if mod is not None:
                     raise ModelError(f"{kind_name}({k}=...): {k} is a connector; connect it "
@@ -421,6 +472,22 @@ class Component:
         sym = _register(VarInfo(ca.SX.sym(k), self, k, "variable", decl.unit, decl.description,
                                 float(start), bool(fix), decl.nominal, decl.min, decl.max,
                                 decl.state_select))
+        self._own[k] = sym
+        object.__setattr__(self, k, sym)
+
+    def _declare_discrete(self, k: str, decl: Discrete, mod) -> None:
+        start = decl.start
+        if mod is not None:
+            if isinstance(mod, Start):
+                mod = mod.value
+            if not isinstance(mod, (int, float)) or isinstance(mod, bool):
+                raise ModelError(f"{type(self).__name__}({k}=...): a discrete variable takes a "
+                                 f"start value, got {mod!r:.60}")
+            start = float(mod)
+        if not math.isfinite(start):
+            raise ModelError(f"{type(self).__name__}: start of {k} must be finite, got {start}")
+        sym = _register(VarInfo(ca.SX.sym(k), self, k, "discrete", decl.unit, decl.description,
+                                float(start), True, 1.0, decl.min, decl.max))
         self._own[k] = sym
         object.__setattr__(self, k, sym)
 
@@ -503,6 +570,15 @@ class Component:
         """The component's own equations (override in subclasses): ``lhs == rhs`` or residuals."""
         return []
 
+    def when(self, indicator, *, direction: str = "falling", reinit=None,
+             terminate: bool = False, name: str | None = None) -> None:
+        """Add a :class:`When` event besides those of :meth:`events`."""
+        self._extra_events.append(When(indicator, direction, reinit, terminate, name))
+
+    def events(self) -> list:
+        """The component's own :class:`When` events (override in subclasses)."""
+        return []
+
     # -------------------------------------------------------------------- naming
     def kind_name(self) -> str:
         return type(self).__name__
@@ -562,7 +638,8 @@ class Component:
                              f"({_label(a) if ka == 'physical' else _label(b)}) cannot be joined "
                              "to a signal; use a sensor or a source component between them")
         ia, ib = info_of(a), info_of(b)
-        if ia.unit != ib.unit:
+        # a signal without a unit (the blocks of Modelica.Blocks) takes any unit, as in Modelica
+        if ia.unit != ib.unit and ia.unit and ib.unit:
             raise ModelError(f"connect({_label(a)}, {_label(b)}): the signal is in {ia.unit!r} at "
                              f"{_label(a)} but in {ib.unit!r} at {_label(b)}")
 
@@ -615,5 +692,5 @@ def _finalize(self, name: str | None = None, **options):
 Component.finalize = _finalize  # type: ignore[attr-defined]
 
 __all__ = ["Component", "Connector", "ConnectorInstance", "Potential", "Flow", "Variable",
-           "Parameter", "RealInput", "RealOutput", "System", "Start", "guess", "fixed", "der",
+           "Parameter", "Discrete", "When", "RealInput", "RealOutput", "System", "Start", "guess", "fixed", "der",
            "TIME", "STATE_SELECT", "info_of"]

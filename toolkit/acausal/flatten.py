@@ -3,7 +3,9 @@
 Names are hierarchical, as in a Modelica result file: ``motor.inertia.w``, ``r1.p.v``. Each
 ``connect`` scope (a component and its direct sub-components) yields the connection equations
 of its connection sets; a sub-component's physical connector connected nowhere gets zero flow,
-a RealInput connected nowhere becomes an input of the model.
+a RealInput connected nowhere becomes an input of the model. A component's ``when`` events
+get hierarchical names too (``ball.bounce``); its discrete variables are kept apart from the
+unknowns of the equations (only events change them).
 """
 
 from __future__ import annotations
@@ -13,9 +15,11 @@ from typing import Any
 
 import casadi as ca
 
-from toolkit.acausal.component import (TIME, Component, ConnectorInstance, VarInfo, _equation,
-                                       _label, info_of)
+from toolkit.acausal.component import (TIME, Component, ConnectorInstance, VarInfo, When,
+                                       _as_sx, _equation, _label, info_of)
 from toolkit.errors import ModelError
+from toolkit.model import DIRECTIONS
+from toolkit.names import did_you_mean
 
 
 @dataclass
@@ -57,6 +61,18 @@ class FlatVar:
 
 
 @dataclass
+class FlatEvent:
+    """A ``when`` of a component: ``reinit`` pairs (the variable's symbol, its new value)."""
+
+    name: str                   # hierarchical: 'ball.bounce'
+    indicator: ca.SX
+    direction: str
+    reinit: list[tuple[ca.SX, ca.SX]]
+    terminate: bool
+    origin: str                 # 'event 1 (bounce) of ball (BouncingBall)'
+
+
+@dataclass
 class FlatSystem:
     """Everything the structural pipeline needs, in declaration order."""
 
@@ -66,6 +82,8 @@ class FlatSystem:
     inputs: list[FlatVar] = field(default_factory=list)
     parameters: list[FlatVar] = field(default_factory=list)
     equations: list[Equation] = field(default_factory=list)
+    discretes: list[FlatVar] = field(default_factory=list)
+    events: list[FlatEvent] = field(default_factory=list)
     names: dict[int, str] = field(default_factory=dict)     # element hash -> full name
     owner_of: dict[int, str] = field(default_factory=dict)  # element hash -> component path
 
@@ -130,6 +148,8 @@ def flatten(root: Component, name: str, description: str = "") -> FlatSystem:
                     flat.parameters.append(fv)
             elif info.kind == "input" and sym.element_hash() not in sinks_in_parent:
                 flat.inputs.append(fv)
+            elif info.kind == "discrete":
+                flat.discretes.append(fv)
             else:
                 flat.unknowns.append(fv)
         for cname, conn in comp._connectors.items():
@@ -142,6 +162,8 @@ def flatten(root: Component, name: str, description: str = "") -> FlatSystem:
         for k, eq in enumerate(eqs):
             where = f"equation {k + 1} of {comp.describe()}"
             flat.equations.append(Equation(_equation(eq, where), comp.path(), where))
+        whens = list(comp.events() or []) + list(comp._extra_events)
+        flat.events += [_event(comp, k, w) for k, w in enumerate(whens)]
     flat.equations += scope_eqs
     if bound:
         syms = [s for s, _ in bound]
@@ -150,7 +172,16 @@ def flatten(root: Component, name: str, description: str = "") -> FlatSystem:
                                          [ca.vertcat(*(q.residual for q in own))], False)
         for q, r in zip(own, ca.vertsplit(ex[0])):
             q.residual = r
+        if flat.events:
+            exprs = [e for ev in flat.events for e in (ev.indicator, *(v for _, v in ev.reinit))]
+            _, ex = ca.substitute_inplace(syms, [e for _, e in bound], [ca.vertcat(*exprs)],
+                                          False)
+            at = ca.vertsplit(ex[0])
+            for ev in flat.events:
+                ev.indicator = at.pop(0)
+                ev.reinit = [(target, at.pop(0)) for target, _ in ev.reinit]
     _check_symbols(flat)
+    _check_events(flat)
     return flat
 
 
@@ -240,6 +271,59 @@ def _signal_set(comp: Component, members: list, sinks: set[int]) -> list[Equatio
         eqs.append(Equation(None, comp.path(), f"connect({_label(src)}, {_label(s)})",
                             alias=(s, src, 1.0)))
     return eqs
+
+
+def _event(comp: Component, k: int, w) -> FlatEvent:
+    """The flat record of the k-th ``When`` of ``comp``, checked."""
+    label = w.name if isinstance(w, When) and w.name else f"event{k + 1}"
+    where = f"event {k + 1} ({label}) of {comp.describe()}"
+    if not isinstance(w, When):
+        raise ModelError(f"{where}: events() must return When(...) records, got "
+                         f"{type(w).__name__}")
+    if w.direction not in DIRECTIONS:
+        raise ModelError(f"{where}: direction {w.direction!r} is not one of "
+                         f"{', '.join(DIRECTIONS)}" + did_you_mean(str(w.direction), DIRECTIONS))
+    indicator = _as_sx(w.indicator, f"{where}: the indicator")
+    if indicator.numel() != 1:
+        raise ModelError(f"{where}: the indicator must be scalar, got {indicator.shape}")
+    reinit = []
+    for target, value in dict(w.reinit or {}).items():
+        info = info_of(target) if isinstance(target, ca.SX) else None
+        if info is None or info.kind in ("parameter", "input"):
+            what = f"the {info.kind} {info.local}" if info is not None else repr(target)[:40]
+            raise ModelError(f"{where} reinitialises {what}, which is not a variable or a "
+                             "Discrete of a component; reinit a state (a Variable whose der() "
+                             "appears) or a Discrete")
+        value = _as_sx(value, f"{where}: the reinit of {info.local}")
+        if value.numel() != 1:
+            raise ModelError(f"{where}: the reinit of {info.local} must be scalar")
+        reinit.append((target, value))
+    if not reinit and not w.terminate:
+        raise ModelError(f"{where} neither reinitialises a variable nor terminates the run; "
+                         "give reinit={variable: expression} or terminate=True")
+    return FlatEvent(_full(comp, label), indicator, w.direction, reinit, bool(w.terminate),
+                     where)
+
+
+def _check_events(flat: FlatSystem) -> None:
+    """Every event uses this system's symbols and has its own name."""
+    seen: set[str] = set()
+    known = set(flat.names) | {TIME.element_hash()}
+    for ev in flat.events:
+        if ev.name in seen:
+            raise ModelError(f"{flat.name}: two events are named {ev.name!r}; give each "
+                             "When of a component its own name")
+        seen.add(ev.name)
+        for e in (ev.indicator, *(v for _, v in ev.reinit)):
+            strangers = [s for s in ca.symvar(e) if s.element_hash() not in known]
+            if strangers:
+                raise ModelError(f"{flat.name}: {ev.origin} uses the symbol "
+                                 f"{strangers[0].name()!r}, which is not part of {flat.name}; "
+                                 "use the symbols of components in the system")
+        for target, _ in ev.reinit:
+            if target.element_hash() not in flat.names:
+                raise ModelError(f"{flat.name}: {ev.origin} reinitialises "
+                                 f"{target.name()!r}, which is not part of {flat.name}")
 
 
 def _check_symbols(flat: FlatSystem) -> None:

@@ -1,6 +1,7 @@
 """The standard library of acausal components, named and signed like the Modelica Standard
 Library (MSL 4): ``electrical`` (Modelica.Electrical.Analog), ``translational`` and
-``rotational`` (Modelica.Mechanics), ``thermal`` (Modelica.Thermal.HeatTransfer); the
+``rotational`` (Modelica.Mechanics), ``thermal`` (Modelica.Thermal.HeatTransfer), ``blocks``
+(Modelica.Blocks: sources and logical blocks for the signals between them); the
 electromechanical ``EMF`` lives in ``electrical``, as in the MSL.
 
 Every component's docstring states its equations with units; :func:`reference` renders them
@@ -11,13 +12,13 @@ from __future__ import annotations
 
 import inspect
 
-from toolkit.acausal.component import Component, Parameter, Variable, _Signal, Connector
+from toolkit.acausal.component import Component, Connector, Discrete, Parameter, Variable, _Signal
 
 
 def modules():
     """The library's modules, in the order of the reference page."""
-    from toolkit.acausal.library import electrical, rotational, thermal, translational
-    return [electrical, translational, rotational, thermal]
+    from toolkit.acausal.library import blocks, electrical, rotational, thermal, translational
+    return [electrical, translational, rotational, thermal, blocks]
 
 
 def components(module) -> list[type]:
@@ -37,6 +38,8 @@ def _declaration_rows(cls) -> list[str]:
             rows.append(f"| `{k}` | parameter | {d.unit or '1'} | {d.value:g} | {d.description} |")
         elif isinstance(d, Variable):
             rows.append(f"| `{k}` | variable | {d.unit or '1'} | {d.start:g} | {d.description} |")
+        elif isinstance(d, Discrete):
+            rows.append(f"| `{k}` | discrete | {d.unit or '1'} | {d.start:g} | {d.description} |")
         elif isinstance(d, _Signal):
             rows.append(f"| `{k}` | Real{d.causality.capitalize()} | {d.unit or '1'} | | "
                         f"{d.description} |")

@@ -4,7 +4,9 @@
 
 from __future__ import annotations
 
-from toolkit.acausal.component import (Component, Connector, Flow, Parameter, Potential,
+import casadi as ca
+
+from toolkit.acausal.component import (TIME, Component, Connector, Flow, Parameter, Potential,
                                        RealInput, RealOutput, Variable, der)
 from toolkit.acausal.library.rotational import Flange as RotationalFlange
 
@@ -82,6 +84,41 @@ class ConstantVoltage(OnePort):
         return super().equations() + [self.v == self.V]
 
 
+class SineVoltage(OnePort):
+    """Sine voltage source (Modelica.Electrical.Analog.Sources.SineVoltage, with the signal
+    starting at t = 0): ``v = offset + V*sin(2*pi*f*time + phase)`` [V]."""
+
+    V = Parameter(1.0, "V", description="amplitude of the sine wave")
+    phase = Parameter(0.0, "rad", description="phase of the sine wave")
+    f = Parameter(1.0, "Hz", min=0.0, description="frequency of the sine wave")
+    offset = Parameter(0.0, "V", description="voltage offset")
+
+    def equations(self):
+        return super().equations() + [
+            self.v == self.offset + self.V * ca.sin(2 * ca.pi * self.f * TIME + self.phase)]
+
+
+class IdealDiode(OnePort):
+    """Ideal diode (Modelica.Electrical.Analog.Ideal.IdealDiode): a piecewise-linear
+    characteristic with the auxiliary variable ``s``, ``off = s < 0``,
+    ``v = s*(if off then 1 else Ron) + Vknee`` [V], ``i = s*(if off then Goff else 1) +
+    Goff*Vknee`` [A]. The relation ``s < 0`` is locked between events: the solver stops where
+    the diode starts or stops conducting."""
+
+    Ron = Parameter(1e-5, "Ohm", min=0.0, description="forward state-on differential resistance "
+                                                       "(closed resistance)")
+    Goff = Parameter(1e-5, "S", min=0.0, description="backward state-off conductance (opened "
+                                                      "conductance)")
+    Vknee = Parameter(0.0, "V", min=0.0, description="forward threshold voltage")
+    s = Variable("1", description="auxiliary variable: v - Vknee when off, i - Goff*Vknee when on")
+
+    def equations(self):
+        off = self.s < 0
+        return super().equations() + [
+            self.v == self.s * ca.if_else(off, 1.0, self.Ron) + self.Vknee,
+            self.i == self.s * ca.if_else(off, self.Goff, 1.0) + self.Goff * self.Vknee]
+
+
 class SignalVoltage(OnePort):
     """Voltage source driven by the input signal ``v`` [V]: ``p.v - n.v = v``."""
 
@@ -136,5 +173,5 @@ class EMF(OnePort):
 
 
 __all__ = ["Pin", "PartialTwoPin", "OnePort", "Ground", "Resistor", "Capacitor", "Inductor",
-           "ConstantVoltage", "SignalVoltage", "SignalCurrent", "VoltageSensor", "CurrentSensor",
+           "ConstantVoltage", "SineVoltage", "IdealDiode", "SignalVoltage", "SignalCurrent", "VoltageSensor", "CurrentSensor",
            "EMF"]
