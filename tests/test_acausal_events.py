@@ -191,6 +191,31 @@ def test_a_reinit_of_a_variable_that_is_not_a_state_is_refused_in_one_line():
                    "with state_select='always' to make it a state, or reinitialise a state")
 
 
+class AlwaysStateCapacitor(Capacitor):
+    """A Capacitor whose voltage is always a state."""
+
+    v = Variable("V", state_select="always", description="voltage drop p.v - n.v")
+
+
+def test_state_select_always_makes_a_reinit_of_a_constrained_variable_possible():
+    def pair(first):
+        c = System("Pair")
+        c.add(r=Resistor(R=1.0), c1=first(C=1.0, v=1.0), c2=Capacitor(C=1.0), gnd=Ground())
+        c.connect(c.r.p, c.c1.p, c.c2.p)
+        c.connect(c.r.n, c.c1.n, c.c2.n, c.gnd.p)
+        c.when(time - 0.5, direction="rising", reinit={c.c1.v: 2.0}, name="kick")
+        return c
+    # two capacitors in parallel have one state between them: here c2.v
+    with pytest.raises(ModelError, match=r"reinitialises c1.v, which is not a state .*\(the "
+                                         r"states: c2.v\); declare it with state_select="):
+        pair(Capacitor).finalize()
+    model = pair(AlwaysStateCapacitor).finalize()
+    assert [v.name for v in model.states] == ["c1.v"]
+    sol = integrate(model, np.linspace(0.0, 1.0, 3), settings=SolverSettings(**TIGHT))
+    assert sol.events[0].x_after[0] == 2.0
+    assert sol["c1.v"][-1] == pytest.approx(2.0 * math.exp(-0.5 / 2.0), rel=1e-9)
+
+
 def test_a_reinit_through_an_alias_sets_the_state():
     s = System("Lift")
     s.add(ball=BouncingBall(s=1.0))
