@@ -692,5 +692,5 @@ def _finalize(self, name: str | None = None, **options):
 Component.finalize = _finalize  # type: ignore[attr-defined]
 
 __all__ = ["Component", "Connector", "ConnectorInstance", "Potential", "Flow", "Variable",
-           "Parameter", "Discrete", "When", "RealInput", "RealOutput", "System", "Start", "guess", "fixed", "der",
-           "TIME", "STATE_SELECT", "info_of"]
+           "Parameter", "Discrete", "When", "RealInput", "RealOutput", "System", "Start", "guess",
+           "fixed", "der", "TIME", "STATE_SELECT", "info_of"]

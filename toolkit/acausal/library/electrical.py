@@ -173,5 +173,5 @@ class EMF(OnePort):
 
 
 __all__ = ["Pin", "PartialTwoPin", "OnePort", "Ground", "Resistor", "Capacitor", "Inductor",
-           "ConstantVoltage", "SineVoltage", "IdealDiode", "SignalVoltage", "SignalCurrent", "VoltageSensor", "CurrentSensor",
-           "EMF"]
+           "ConstantVoltage", "SineVoltage", "IdealDiode", "SignalVoltage", "SignalCurrent",
+           "VoltageSensor", "CurrentSensor", "EMF"]
