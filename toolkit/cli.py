@@ -17,6 +17,7 @@ COMMANDS = (
     "simulate",
     "export_fmu",
     "cosim",
+    "export_ssp",
     "view",
     "report",
     "linearize",

@@ -4,6 +4,7 @@
 
     toolkit cosim loop.toml                 # a connection file: participants and wiring
     toolkit cosim plant.fmu --duration 2    # one FMU alone, inputs held at their start values
+    toolkit cosim loop.ssp                  # an SSP 1.0 system (toolkit.fmi.ssp)
     toolkit cosim E4 --controller enn-fpd   # a package's own spelling (the wheeled robot's)
     toolkit cosim E3 --controller pd --fmi 2 --controller-as fmu --duration 2
 
@@ -44,7 +45,8 @@ from toolkit.viz.rerun import add_rerun_arguments
 #: Top-level keys that make a TOML file a connection file (:mod:`toolkit.fmi.connections`).
 CONNECTION_KEYS = ("participant", "connection", "step_size", "stop_time")
 #: What the positional argument may be besides a package's own spelling.
-SETUP_HELP = "a connection file (.toml with [[participant]] tables) or an .fmu file"
+SETUP_HELP = ("a connection file (.toml with [[participant]] tables), an SSP system (.ssp) or "
+              "an .fmu file")
 
 
 def agreement_table(diffs: dict[str, float], reference: SimResult, against: str) -> str:
@@ -59,16 +61,16 @@ def agreement_table(diffs: dict[str, float], reference: SimResult, against: str)
 
 
 def kind_of(target: str) -> str:
-    """``fmu``, ``connections`` or ``package``: what the positional argument names.
+    """``fmu``, ``ssp``, ``connections`` or ``package``: what the positional argument names.
 
-    An ``.fmu`` file is an FMU; a TOML file with ``[[participant]]`` or ``[[connection]]``
+    An ``.fmu`` file is an FMU, an ``.ssp`` file an SSP system; a TOML file with ``[[participant]]`` or ``[[connection]]``
     tables, or a connection file's ``step_size`` or ``stop_time``, is a connection file;
     anything else is for a package's own spelling (a name, or a TOML file in a package's
     format, whose reader names the file and line at fault).
     """
     path = Path(target)
-    if path.suffix.lower() == ".fmu":
-        return "fmu"
+    if path.suffix.lower() in (".fmu", ".ssp"):
+        return path.suffix.lower()[1:]
     if path.suffix.lower() == ".toml" and path.is_file():
         try:
             data = tomllib.loads(path.read_text(encoding="utf-8"))
@@ -86,7 +88,7 @@ def run_setup(args: argparse.Namespace, kind: str) -> int:
     from toolkit.fmi.connections import fmu_setup, load_connections, open_setup, run_master
     from toolkit.packages import build_diagram
 
-    what = "an FMU" if kind == "fmu" else "a connection file"
+    what = {"fmu": "an FMU", "ssp": "an SSP"}.get(kind, "a connection file")
     refuse_foreign_options(args, None, f"{args.target} ({what})", FmiError)
     if args.set is not None:
         raise FmiError(f"{args.target}: --set applies to a package's own spellings (e.g. a "
@@ -94,8 +96,15 @@ def run_setup(args: argparse.Namespace, kind: str) -> int:
     if args.no_validate and kind != "fmu":
         raise FmiError(f"{args.target}: --no-validate applies to an FMU alone; in a "
                        "connection file write validate = false in the FMU's [[participant]]")
-    setup = (fmu_setup(args.target, stop_time=args.duration, validate=not args.no_validate)
-             if kind == "fmu" else load_connections(args.target))
+    finder = build_diagram
+    if kind == "ssp":
+        from toolkit.fmi.ssp import load_ssp, ssp_diagrams
+
+        setup = load_ssp(args.target)
+        finder = ssp_diagrams(setup)
+    else:
+        setup = (fmu_setup(args.target, stop_time=args.duration, validate=not args.no_validate)
+                 if kind == "fmu" else load_connections(args.target))
     if args.duration is not None and kind != "fmu":
         from dataclasses import replace
 
@@ -105,7 +114,7 @@ def run_setup(args: argparse.Namespace, kind: str) -> int:
     step_count(setup.step_size, duration=setup.duration, error=FmiError)
     out_dir = writable_dir(args.out if args.out is not None else build_dir() / "runs", FmiError)
     stem = output_stem(out_dir, Path(args.target).stem, "cosim")
-    opened = open_setup(setup, build_diagram)
+    opened = open_setup(setup, finder)
     names = ", ".join(f"{p.name} ({p.kind})" for p in opened.participants)
     print(f"{setup.path.name}: {names}; {setup.duration:g} s in macro steps of "
           f"{setup.step_size * 1e3:g} ms", flush=True)
@@ -183,7 +192,8 @@ def register(subparsers) -> None:
         "spelling, e.g. a scenario)",
         description="SETUP is a connection file (TOML with [[participant]] and "
         "[[connection]] tables: FMUs from any tool, Co-Simulation or Model Exchange, and "
-        "package diagrams), an .fmu file (run alone), or a package's own spelling. A connection "
+        "package diagrams), an SSP 1.0 system (.ssp, e.g. from toolkit export-ssp), an .fmu file "
+        "(run alone), or a package's own spelling. A connection "
         "file runs in the fixed-step master and in an fmucontainer container, and the agreement "
         "of the two is printed; writes <out>/<name>_cosim.npz and .csv. Model packages may add "
         "spellings and options of their own (listed below).",
