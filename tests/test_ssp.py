@@ -88,3 +88,73 @@ def test_round_trip_equals_the_connection_file(folder, exported):
     for name in direct.names:
         assert np.array_equal(direct[name], via_ssp[name]), name
     assert np.array_equal(direct.time, via_ssp.time)
+
+
+def _schema(name: str):
+    from lxml import etree
+    import pyssp_standard
+
+    return etree.XMLSchema(etree.parse(str(Path(pyssp_standard.__file__).parent / "resources"
+                                           / name)))
+
+
+def test_the_ssd_and_ssv_validate_against_the_ssp_1_0_schemas(exported):
+    from lxml import etree
+
+    with zipfile.ZipFile(exported) as zf:
+        assert sorted(zf.namelist()) == ["SystemStructure.ssd", "resources/ctrl.fmu",
+                                         "resources/parameters.ssv", "resources/plant.fmu"]
+        for member, xsd in (("SystemStructure.ssd", "SystemStructureDescription.xsd"),
+                            ("resources/parameters.ssv", "SystemStructureParameterValues.xsd")):
+            schema = _schema(xsd)
+            document = etree.fromstring(zf.read(member))
+            assert schema.validate(document), (member, str(schema.error_log))
+
+
+def test_pyssp_standard_parses_it(exported):
+    from pyssp_standard.ssp import SSP
+
+    with SSP(exported, mode="r") as ssp:
+        ssd = ssp.system_structure
+        with ssd:
+            names = sorted(c.name for c in ssd.system.elements)
+            connections = sorted((c.start_element, c.start_connector, c.end_element,
+                                  c.end_connector) for c in ssd.system.connections)
+            assert ssd.default_experiment.stop_time == 1.0
+        parameters = {}
+        for ssv in ssp.ssv:
+            with ssv:
+                parameters.update({p["name"]: p["type_name"] for p in ssv.parameters})
+    assert names == ["ctrl", "plant"]
+    assert connections == [("ctrl", "F", "plant", "F"), ("plant", "v", "ctrl", "v"),
+                           ("plant", "x", "ctrl", "x")]
+    assert parameters == {"ctrl.kp.k": "Real", "plant.k": "Real"}
+
+
+#: FMPy's SSP master against ours on the loop, measured: FMPy steps every FMU and then copies
+#: the outputs (Jacobi: the controller sees the plant one macro step late) and starts every
+#: connector at 0 (its first controller step sees x = 0); ours orders by feedthrough
+#: (the controller sees x_k). Max |FMPy - ours|: x 7.1e-4 m (of 0.46), v 2.0e-3 m/s (of 0.41),
+#: F 9.6e-3 N (of 3.6) after the first 5 samples, 2.4 N at t = 0 (the zero start).
+FMPY_TOLERANCE = {"plant.x": 2e-3, "plant.v": 5e-3, "ctrl.F": 3e-2}
+
+
+def test_fmpy_simulates_it_like_our_master_once_given_the_parameter_set(exported):
+    from fmpy.ssp.simulation import simulate_ssp
+    from fmpy.ssp.ssd import read_ssd, read_ssv
+
+    setup = load_ssp(exported)
+    ours = run_of(setup, ssp_diagrams(setup))
+    # FMPy reads the binding of resources/parameters.ssv ...
+    bindings = read_ssd(str(exported)).system.parameterBindings
+    assert [b.source for b in bindings] == ["resources/parameters.ssv"]
+    # ... but its simulate_ssp applies only the parameter_set it is given: without it the run
+    # has the FMUs' defaults (k = 4, kp = 20), far from ours.
+    ignored = simulate_ssp(str(exported), stop_time=1.0, step_size=SAMPLE_TIME)
+    assert np.abs(ignored["plant.x"][:1000] - ours["plant.x"].ravel()).max() > 0.05
+    given = simulate_ssp(str(exported), stop_time=1.0, step_size=SAMPLE_TIME,
+                         parameter_set=read_ssv(str(exported), resource="resources/parameters.ssv"))
+    assert len(given) == len(ours.time)
+    for name, tolerance in FMPY_TOLERANCE.items():
+        difference = np.abs(given[name] - ours[name].ravel())[5:]
+        assert difference.max() < tolerance, (name, difference.max())

@@ -124,7 +124,7 @@ def _local(element) -> str:
 
 def _annotation(element) -> dict[str, str]:
     """The attributes of this toolkit's annotation on ``element`` (empty if none)."""
-    for a in element.findall("ssc:Annotations/ssc:Annotation", NS):
+    for a in element.findall("*/ssc:Annotation", NS):
         if a.get("type") == ANNOTATION:
             settings = a.find("tk:Settings", NS)
             return dict(settings.attrib) if settings is not None else {}
@@ -259,7 +259,7 @@ def _mapping(doc: _Document, mapping) -> dict[str, tuple[str, float, float, obje
     for e in mapping.findall("ssm:MappingEntry", NS):
         factor, offset = 1.0, 0.0
         for t in e:
-            if not isinstance(t.tag, str) or t.tag == _tag("ssc", "Annotations"):
+            if not isinstance(t.tag, str) or t.tag.endswith("}Annotations"):
                 continue
             if t.tag == _tag("ssc", "LinearTransformation"):
                 factor = _number(doc, t, "factor", 1.0)

@@ -49,7 +49,7 @@ def _e(parent, prefix: str, tag: str, **attributes):
 
 
 def _settings(parent, **attributes) -> None:
-    annotations = _e(parent, "ssc", "Annotations")
+    annotations = _e(parent, "ssd", "Annotations")   # of ssc:TAnnotations, in ssd's namespace
     annotation = _e(annotations, "ssc", "Annotation", type=ANNOTATION)
     _e(annotation, "tk", "Settings", **attributes)
 
