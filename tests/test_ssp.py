@@ -158,3 +158,54 @@ def test_fmpy_simulates_it_like_our_master_once_given_the_parameter_set(exported
     for name, tolerance in FMPY_TOLERANCE.items():
         difference = np.abs(given[name] - ours[name].ravel())[5:]
         assert difference.max() < tolerance, (name, difference.max())
+
+
+def pack(folder: Path, fixture: Path, fmus: dict[str, Path], name: str) -> Path:
+    """An .ssp of the files of ``fixture`` (an SSD written by hand, .ssv, .ssm) and ``fmus``
+    (archive member -> file)."""
+    path = folder / name
+    with zipfile.ZipFile(path, "w") as zf:
+        for f in sorted(fixture.rglob("*")):
+            if f.is_file():
+                zf.write(f, f.relative_to(fixture).as_posix())
+        for member, f in fmus.items():
+            zf.write(f, member)
+    return path
+
+
+@pytest.fixture(scope="module")
+def handwritten(folder):
+    assert main(["export-fmu", f"{folder / 'pi.py'}:pi_controller", "--fmi", "2", "--out",
+                 str(folder), "--identifier", "pi"]) == 0
+    plant = next(folder.glob("MsdOutputs_fmi2.fmu"))
+    return pack(folder, DATA / "ssp_handwritten", {"resources/plant.fmu": plant,
+                                                   "resources/pi.fmu": folder / "pi_fmi2.fmu"},
+                "handwritten.ssp")
+
+
+def test_an_ssp_written_by_hand_runs_with_the_connection_files_results(folder, handwritten):
+    setup = load_ssp(handwritten)
+    # the nested system is flattened, the .ssv mapped by the .ssm (0.005 kN/m -> 5 N/m), the
+    # inline binding's prefix applied, the macro step taken from the FMUs
+    assert [p.name for p in setup.participants] == ["plant", "control_pi"]
+    assert dict(setup.participants[0].start) == {"k": pytest.approx(STIFFNESS)}
+    assert dict(setup.participants[1].start) == {"kp.k": KP}
+    assert (setup.step_size, setup.stop_time) == (SAMPLE_TIME, 1.0)
+    assert [(c.source, c.target) for c in setup.connections] == [
+        (("plant", "x"), ("control_pi", "x")), (("plant", "v"), ("control_pi", "v")),
+        (("control_pi", "F"), ("plant", "F"))]
+    hand = run_of(setup, ssp_diagrams(setup))
+    direct = run_of(load_connections(folder / "loop.toml"), build_diagram)
+    for ours, theirs in (("plant.x", "plant.x"), ("plant.v", "plant.v"),
+                         ("ctrl.F", "control_pi.F")):
+        # the controller as its FMU, not as the diagram: the same operations in C compiled
+        # apart, measured equal to round-off
+        assert np.abs(direct[ours] - hand[theirs]).max() < 1e-12, ours
+
+
+def test_cosim_runs_an_ssp_from_the_command_line(folder, exported, capsys, tmp_path):
+    assert main(["cosim", str(exported), "--out", str(tmp_path), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "loop.ssp: plant (" in out and "ctrl (compiled)" in out
+    assert "fmucontainer: not run" in out
+    assert (tmp_path / "loop_cosim.csv").is_file()
