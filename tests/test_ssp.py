@@ -209,3 +209,69 @@ def test_cosim_runs_an_ssp_from_the_command_line(folder, exported, capsys, tmp_p
     assert "loop.ssp: plant (" in out and "ctrl (compiled)" in out
     assert "fmucontainer: not run" in out
     assert (tmp_path / "loop_cosim.csv").is_file()
+
+
+PLANT_X = '<ssd:Connector name="x" kind="output"><ssc:Real unit="m"/></ssd:Connector>'
+X_LINK = ('<ssd:Connection startElement="plant" startConnector="x" endElement="control" '
+          'endConnector="x"/>')
+
+
+@pytest.mark.parametrize("old, new, needle, pattern", [
+    ('source="resources/pi.fmu"', 'source="resources/pi.ssp" type="application/x-ssp-definition"',
+     'name="pi"', r"component 'pi' is of type 'application/x-ssp-definition'; only FMUs "
+                  r"\(application/x-fmu-sharedlibrary\) are supported, not nested SSPs"),
+    (PLANT_X, PLANT_X.replace('<ssc:Real unit="m"/>', "<ssc:Integer/>"), PLANT_X[:30],
+     r"connector 'x' is of type Integer; the master exchanges Real values only"),
+    ('<ssd:Connector name="x" kind="input"><ssc:Real unit="m"/>',
+     '<ssd:Connector name="x" kind="input"><ssc:Real unit="mm"/>', 'startConnector="x" endElement="pi"',
+     r"connection x -> pi\.x joins unit 'mm' to unit 'm'; the master does not convert units"),
+    ('source="resources/plant.fmu"', 'source="../plant.fmu"', 'name="plant"',
+     r"<Component name='plant'> source='\.\./plant\.fmu' leaves the archive"),
+    ('source="resources/plant.fmu"', 'source="https://example.org/plant.fmu"', 'name="plant"',
+     r"only files inside the archive"),
+    (X_LINK, X_LINK[:-2] + '><ssc:LinearTransformation factor="2.0"/></ssd:Connection>',
+     X_LINK[:40], r"connection plant\.x -> control\.x has a transformation; the master copies "
+                  r"values unchanged"),
+    (X_LINK, X_LINK.replace('endConnector="x"', 'endConnector="xx"'), X_LINK[:40],
+     r"connection plant\.x -> control\.xx: control\.xx is not a declared connector"),
+    (X_LINK, X_LINK.replace('startConnector="x"', 'startConnector="F"'), X_LINK[:40],
+     r"connector 'F' is of kind 'input'; a connection goes from an output to an input"),
+    ('source="resources/plant.ssv"', 'source="resources/nothing.ssv"', "nothing.ssv",
+     r"names 'resources/nothing\.ssv', which the archive does not contain"),
+    ('<ssv:Real value="12.0"/>', '<ssv:String value="twelve"/>', 'name="kp.k"',
+     r"parameter 'kp\.k' is of type String; the master takes Real, Integer and Boolean"),
+], ids=["nested-ssp", "integer-connector", "unit-mismatch", "outside-archive", "url-source",
+        "transformation", "unknown-connector", "input-as-source", "missing-ssv",
+        "string-parameter"])
+def test_what_we_do_not_support_is_refused_in_one_line(folder, handwritten, tmp_path, old, new,
+                                                       needle, pattern):
+    fixture = tmp_path / "fixture"
+    shutil.copytree(DATA / "ssp_handwritten", fixture)
+    ssd = fixture / "SystemStructure.ssd"
+    text = ssd.read_text(encoding="utf-8")
+    assert old in text
+    ssd.write_text(text.replace(old, new, 1), encoding="utf-8")
+    with zipfile.ZipFile(handwritten) as zf:
+        fmus = {m: tmp_path / Path(m).name for m in zf.namelist() if m.endswith(".fmu")}
+        for member, f in fmus.items():
+            f.write_bytes(zf.read(member))
+    path = pack(tmp_path, fixture, fmus, "bad.ssp")
+    with pytest.raises(FmiError, match=pattern) as info:
+        setup = load_ssp(path)
+        open_setup(setup, ssp_diagrams(setup))
+    message = str(info.value)
+    assert "\n" not in message
+    assert message.startswith(f"{path}:SystemStructure.ssd:{line_of(ssd, needle)}: "), message
+
+
+def test_an_archive_without_an_ssd_and_the_cli_say_so_in_one_line(tmp_path, capsys):
+    path = tmp_path / "empty.ssp"
+    with zipfile.ZipFile(path, "w") as zf:
+        zf.writestr("resources/readme.txt", "no system here")
+    assert main(["cosim", str(path), "--no-progress"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.endswith(f"{path}: the archive has no SystemStructure.ssd at its top level")
+    assert "\n" not in err and "Traceback" not in err
+    (tmp_path / "text.ssp").write_text("not a zip")
+    with pytest.raises(FmiError, match=r"text\.ssp is not an SSP \(not a zip archive\)"):
+        load_ssp(tmp_path / "text.ssp")

@@ -91,8 +91,8 @@ class _Document:
         try:
             data = zf.read(name)
         except KeyError:
-            raise FmiError(f"{ssp}: {referrer or 'the archive'} names {name!r}, which the "
-                           "archive does not contain") from None
+            raise FmiError(f"{ssp}:{referrer}: names {name!r}, which the archive does not "
+                           "contain" if referrer else f"{ssp}: the archive has no {name}") from None
         try:
             self.root = etree.fromstring(data, etree.XMLParser(resolve_entities=False))
         except etree.XMLSyntaxError as exc:
@@ -215,7 +215,30 @@ def _walk(doc: _Document, system, path: tuple[str, ...], out: _Structure, order:
                 [t for t in c if isinstance(t.tag, str) and t.tag.endswith("Transformation")]):
             raise doc.error(c, f"connection {_connection_text(c)} has a transformation; the "
                             "master copies values unchanged: convert inside a component")
+        _check_edge(doc, out, path, ends, c)
         out.edges.append((ends[0], ends[1], c))
+
+
+def _check_edge(doc: _Document, out: _Structure, path: tuple[str, ...], ends, c) -> None:
+    """Kinds, types and units of the two connectors of one connection of system ``path``: a
+    connection goes from an element's output (or the system's own input) to an element's
+    input (or the system's own output)."""
+    found = []
+    for (owner, name), role in zip(ends, ("output", "input")):
+        kind, vtype, unit, connector = out.connectors[(owner, name)]
+        if owner == path:   # the system's own connector: seen from inside, reversed
+            role = "input" if role == "output" else "output"
+        if kind not in (role, "inout"):
+            raise doc.error(c, f"connection {_connection_text(c)}: connector {name!r} is of "
+                            f"kind {kind!r}; a connection goes from an output to an input")
+        if vtype not in (None, "Real"):
+            raise doc.error(connector, f"connector {name!r} is of type {vtype}; the master "
+                            "exchanges Real values only")
+        found.append(unit)
+    if found[0] and found[1] and found[0] != found[1]:
+        raise doc.error(c, f"connection {_connection_text(c)} joins unit {found[0]!r} to unit "
+                        f"{found[1]!r}; the master does not convert units: connect connectors "
+                        "of one unit")
 
 
 def _connection_text(c) -> str:
@@ -352,7 +375,7 @@ def _driver(doc: _Document, s: _Structure, end, edge_element):
         if len(into) > 1:
             raise doc.error(into[1][2], f"system connector {start[1]!r} is driven twice")
         start, edge_element = into[0][0], into[0][2]
-    return start, edge_element
+    return start
 
 
 def _connections(doc: _Document, s: _Structure) -> list[ConnectionSpec]:
@@ -360,20 +383,7 @@ def _connections(doc: _Document, s: _Structure) -> list[ConnectionSpec]:
     for src, dst, element in s.edges:
         if dst[0] not in s.components:
             continue        # into a system connector: the chain is followed from its end
-        origin, first = _driver(doc, s, src, element)
-        a, b = s.connectors[origin], s.connectors[dst]
-        for (kind, vtype, unit, c), want in ((a, "output"), (b, "input")):
-            if kind not in (want, "inout"):
-                raise doc.error(element, f"connection {_connection_text(element)}: connector "
-                                f"{c.get('name')!r} is of kind {kind!r}; a connection goes "
-                                "from an output to an input")
-            if vtype not in (None, "Real"):
-                raise doc.error(c, f"connector {c.get('name')!r} is of type {vtype}; the master "
-                                "exchanges Real values only")
-        if a[2] and b[2] and a[2] != b[2]:
-            raise doc.error(element, f"connection {_connection_text(element)} joins unit "
-                            f"{a[2]!r} to unit {b[2]!r}; the master does not convert units: "
-                            "connect connectors of one unit")
+        origin = _driver(doc, s, src, element)
         line = element.sourceline or 0
         specs.append(ConnectionSpec((s.components[origin[0]].name, origin[1]),
                                     (s.components[dst[0]].name, dst[1]), line, line))
