@@ -245,17 +245,8 @@ X_LINK = ('<ssd:Connection startElement="plant" startConnector="x" endElement="c
         "string-parameter"])
 def test_what_we_do_not_support_is_refused_in_one_line(folder, handwritten, tmp_path, old, new,
                                                        needle, pattern):
-    fixture = tmp_path / "fixture"
-    shutil.copytree(DATA / "ssp_handwritten", fixture)
-    ssd = fixture / "SystemStructure.ssd"
-    text = ssd.read_text(encoding="utf-8")
-    assert old in text
-    ssd.write_text(text.replace(old, new, 1), encoding="utf-8")
-    with zipfile.ZipFile(handwritten) as zf:
-        fmus = {m: tmp_path / Path(m).name for m in zf.namelist() if m.endswith(".fmu")}
-        for member, f in fmus.items():
-            f.write_bytes(zf.read(member))
-    path = pack(tmp_path, fixture, fmus, "bad.ssp")
+    path = variant(tmp_path, handwritten, {"SystemStructure.ssd": {old: new}})
+    ssd = tmp_path / "fixture" / "SystemStructure.ssd"
     with pytest.raises(FmiError, match=pattern) as info:
         setup = load_ssp(path)
         open_setup(setup, ssp_diagrams(setup))
@@ -275,3 +266,43 @@ def test_an_archive_without_an_ssd_and_the_cli_say_so_in_one_line(tmp_path, caps
     (tmp_path / "text.ssp").write_text("not a zip")
     with pytest.raises(FmiError, match=r"text\.ssp is not an SSP \(not a zip archive\)"):
         load_ssp(tmp_path / "text.ssp")
+
+
+def variant(tmp_path: Path, handwritten: Path, edits: dict[str, dict[str, str]]) -> Path:
+    """The hand-written SSP with ``edits`` ({file of the fixture: {old: new}}) applied."""
+    fixture = tmp_path / "fixture"
+    shutil.copytree(DATA / "ssp_handwritten", fixture)
+    for name, replacements in edits.items():
+        text = (fixture / name).read_text(encoding="utf-8")
+        for old, new in replacements.items():
+            assert old in text, old
+            text = text.replace(old, new, 1)
+        (fixture / name).write_text(text, encoding="utf-8")
+    with zipfile.ZipFile(handwritten) as zf:
+        fmus = {m: tmp_path / Path(m).name for m in zf.namelist() if m.endswith(".fmu")}
+        for member, f in fmus.items():
+            f.write_bytes(zf.read(member))
+    return pack(tmp_path, fixture, fmus, "variant.ssp")
+
+
+UNITS = {"SystemStructure.ssd": {'<ssd:ParameterMapping source="resources/plant.ssm"/>': "",
+                                 'implementation="CoSimulation"': 'implementation="ModelExchange"'},
+         "resources/plant.ssv": {'name="stiffness_kN"><ssv:Real value="0.005"/>':
+                                 'name="k"><ssv:Real value="0.005" unit="kN/m"/>'}}
+
+
+def test_a_value_in_another_unit_is_converted_to_the_connectors(handwritten, tmp_path):
+    setup = load_ssp(variant(tmp_path, handwritten, UNITS))
+    plant = setup.participants[0]
+    assert plant.start == {"k": pytest.approx(STIFFNESS, rel=1e-15)}
+    assert plant.interface == "ME"
+
+
+def test_a_value_in_a_unit_that_does_not_convert_is_refused(handwritten, tmp_path):
+    edits = {**UNITS, "resources/plant.ssv": {'name="stiffness_kN"><ssv:Real value="0.005"/>':
+                                              'name="k"><ssv:Real value="0.005" unit="kg"/>'}}
+    path = variant(tmp_path, handwritten, edits)
+    with pytest.raises(FmiError, match=r"^.*variant\.ssp:resources/plant\.ssv:\d+: parameter "
+                                       r"'k' is given in 'kg', which does not "
+                                       r"convert to the connector's unit 'N/m'$"):
+        load_ssp(path)

@@ -259,6 +259,48 @@ def _member(doc: _Document, element, source: str) -> str:
 
 
 # ------------------------------------------------------------------------------- parameters
+def _unit_table(doc: _Document, element) -> dict[str, tuple[dict[str, int], float, float]]:
+    """``{name: (SI base exponents, factor, offset)}`` of the ``ssc:Unit`` definitions in the
+    ``Units`` child of ``element`` (of an SSD or an SSV)."""
+    table = {}
+    for u in element.findall("*/ssc:Unit", NS):
+        base = u.find("ssc:BaseUnit", NS)
+        if base is None:
+            raise doc.error(u, f"unit {u.get('name')!r} has no ssc:BaseUnit")
+        exponents = {k: int(v) for k, v in base.attrib.items() if k not in ("factor", "offset")
+                     and int(v)}
+        table[u.get("name")] = (exponents, _number(doc, base, "factor", 1.0),
+                                _number(doc, base, "offset", 0.0))
+    return table
+
+
+def _convert(doc: _Document, element, value: float, unit: str, target: str | None,
+             units: dict) -> float:
+    """``value`` [``unit``] in the unit ``target`` of the connector it binds (by the files'
+    ssc:Unit definitions, else the Modelica unit syntax of :mod:`toolkit.fmi.units`)."""
+    from toolkit.fmi.units import unit_definition
+
+    if not unit or unit == target:
+        return value
+    name = element.get("name")
+    if not target:
+        raise doc.error(element, f"parameter {name!r} is given in {unit!r}, and the connector "
+                        "it binds declares no unit; declare the connector's unit (ssc:Real "
+                        "unit=...) so that the value can be converted")
+
+    def definition(u: str):
+        if u in units:
+            return units[u]
+        d = unit_definition(u)
+        return dict(d.base), d.factor, d.offset
+
+    (base_a, fa, oa), (base_b, fb, ob) = definition(unit), definition(target)
+    if not base_a or base_a != base_b:
+        raise doc.error(element, f"parameter {name!r} is given in {unit!r}, which does not "
+                        f"convert to the connector's unit {target!r}")
+    return (fa * value + oa - ob) / fb
+
+
 def _parameter_values(doc: _Document, parameter_set) -> list[tuple[str, float, object]]:
     values = []
     for p in parameter_set.findall("ssv:Parameters/ssv:Parameter", NS):
@@ -266,10 +308,10 @@ def _parameter_values(doc: _Document, parameter_set) -> list[tuple[str, float, o
         typed = [t for t in p if isinstance(t.tag, str) and t.tag.startswith(f"{{{NS['ssv']}}}")]
         kind = typed[0].tag.rsplit("}", 1)[-1] if typed else "?"
         if kind == "Real" or kind == "Integer":
-            values.append((name, _number(doc, typed[0], "value"), p))
+            values.append((name, _number(doc, typed[0], "value"), p, typed[0].get("unit")))
         elif kind == "Boolean":
             raw = typed[0].get("value")
-            values.append((name, 1.0 if raw in ("true", "1") else 0.0, p))
+            values.append((name, 1.0 if raw in ("true", "1") else 0.0, p, None))
         else:
             raise doc.error(p, f"parameter {name!r} is of type {kind}; the master takes "
                             "Real, Integer and Boolean values only")
@@ -294,9 +336,9 @@ def _mapping(doc: _Document, mapping) -> dict[str, tuple[str, float, float, obje
     return entries
 
 
-def _binding_values(doc: _Document, zf, binding) -> list[tuple[str, float, object, _Document]]:
-    """``(name, value, element, document)`` of one ssd:ParameterBinding, prefix and mapping
-    applied."""
+def _binding_values(doc: _Document, zf, binding) -> list[tuple]:
+    """``(name, value, element, document, unit, unit definitions)`` of one
+    ssd:ParameterBinding, prefix and mapping applied."""
     btype = binding.get("type", PARAMETER_SET)
     if btype != PARAMETER_SET:
         raise doc.error(binding, f"parameter binding of type {btype!r}; only {PARAMETER_SET} "
@@ -323,23 +365,27 @@ def _binding_values(doc: _Document, zf, binding) -> list[tuple[str, float, objec
     prefix = binding.get("prefix", "")
     values = []
     for where, s in sets:
-        for name, value, element in _parameter_values(where, s):
+        units = {**_unit_table(doc, doc.root), **_unit_table(where, s)}
+        for name, value, element, unit in _parameter_values(where, s):
             name = prefix + name
             if name in mapping:
                 name, factor, offset, _ = mapping[name]
-                value = factor * value + offset
-            values.append((name, value, element, where))
+                if (factor, offset) != (1.0, 0.0):   # the transformation gives the unit
+                    value, unit = factor * value + offset, None
+            values.append((name, value, element, where, unit, units))
     return values
 
 
 def _apply_bindings(doc: _Document, zf, s: _Structure) -> None:
     """Start values of the components; outer systems win, later bindings win."""
     for _, _, path, binding in sorted(s.bindings, key=lambda b: (-b[0], b[1])):
-        for name, value, element, where in _binding_values(doc, zf, binding):
+        for name, value, element, where, unit, units in _binding_values(doc, zf, binding):
             target = _resolve_parameter(s, path, name)
             if target is not None:
                 comp, variable = target
-                comp.start[variable] = value
+                connector = comp.connectors.get(variable)
+                comp.start[variable] = _convert(where, element, value, unit,
+                                                connector[2] if connector else None, units)
 
 
 def _resolve_parameter(s: _Structure, path: tuple[str, ...], name: str):
