@@ -43,31 +43,16 @@ import hashlib
 import re
 import zipfile
 from dataclasses import dataclass, field
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 
 from toolkit.errors import FmiError
 from toolkit.fmi.connections import ConnectionSpec, CosimSetup, ParticipantSpec
+from toolkit.fmi.ssp_files import (ANNOTATION, FMU_TYPE, NS, SSD, SspFile, binding_values,
+                                   convert, describe, member, number, tag)
 from toolkit.names import IDENTIFIER
 
-#: The namespaces of SSP 1.0 (and this toolkit's annotation).
-NS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
-      "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
-      "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
-      "ssm": "http://ssp-standard.org/SSP1/SystemStructureParameterMapping",
-      "ssb": "http://ssp-standard.org/SSP1/SystemStructureSignalDictionary",
-      "tk": "urn:toolkit:cosim"}
-#: ``type`` of this toolkit's annotations.
-ANNOTATION = "org.toolkit.cosim"
-SSD = "SystemStructure.ssd"
-FMU_TYPE = "application/x-fmu-sharedlibrary"
-PARAMETER_SET = "application/x-ssp-parameter-set"
-PARAMETER_MAPPING = "application/x-ssp-parameter-mapping"
 INTERFACE = {"any": "auto", "CoSimulation": "CS", "ModelExchange": "ME"}
 _VALUE_TYPES = ("Real", "Integer", "Boolean", "String", "Enumeration", "Binary")
-
-
-def _tag(prefix: str, name: str) -> str:
-    return f"{{{NS[prefix]}}}{name}"
 
 
 @dataclass(frozen=True)
@@ -79,47 +64,6 @@ class SspSetup(CosimSetup):
 
     def where(self, line: int | None) -> str:
         return f"{self.path}:{SSD}:{line}" if line else f"{self.path}:{SSD}"
-
-
-class _Document:
-    """One XML file of the archive, parsed with line numbers, and its error messages."""
-
-    def __init__(self, ssp: Path, zf: zipfile.ZipFile, name: str, referrer: str = ""):
-        from lxml import etree
-
-        self.ssp, self.name = ssp, name
-        try:
-            data = zf.read(name)
-        except KeyError:
-            raise FmiError(f"{ssp}:{referrer}: names {name!r}, which the archive does not "
-                           "contain" if referrer else f"{ssp}: the archive has no {name}") from None
-        try:
-            self.root = etree.fromstring(data, etree.XMLParser(resolve_entities=False))
-        except etree.XMLSyntaxError as exc:
-            raise FmiError(f"{ssp}:{name}:{exc.lineno}: not well-formed XML: {exc.msg}") from None
-
-    def error(self, element, text: str) -> FmiError:
-        line = getattr(element, "sourceline", None)
-        return FmiError(f"{self.ssp}:{self.name}" + (f":{line}" if line else "") + f": {text}")
-
-
-def _number(doc: _Document, element, attribute: str, default: float | None = None) -> float:
-    raw = element.get(attribute)
-    if raw is None:
-        if default is None:
-            raise doc.error(element, f"{_local(element)} lacks the attribute {attribute}")
-        return default
-    try:
-        return float(raw)
-    except ValueError:
-        raise doc.error(element, f"{_local(element)} {attribute}={raw!r} is not a "
-                        "number") from None
-
-
-def _local(element) -> str:
-    tag = element.tag if isinstance(element.tag, str) else "?"
-    name = element.get("name")
-    return f"<{tag.rsplit('}', 1)[-1]}" + (f" name={name!r}>" if name else ">")
 
 
 def _annotation(element) -> dict[str, str]:
@@ -151,7 +95,7 @@ class _Structure:
     bindings: list = field(default_factory=list)     # (depth, order, path, binding element)
 
 
-def _connectors(doc: _Document, element) -> dict:
+def _connectors(doc: SspFile, element) -> dict:
     found = {}
     for c in element.findall("ssd:Connectors/ssd:Connector", NS):
         kind = c.get("kind")
@@ -163,7 +107,7 @@ def _connectors(doc: _Document, element) -> dict:
     return found
 
 
-def _walk(doc: _Document, system, path: tuple[str, ...], out: _Structure, order: list) -> None:
+def _walk(doc: SspFile, system, path: tuple[str, ...], out: _Structure, order: list) -> None:
     out.systems[path] = system
     for key, value in _connectors(doc, system).items():
         out.connectors[(path, key)] = value
@@ -178,7 +122,7 @@ def _walk(doc: _Document, system, path: tuple[str, ...], out: _Structure, order:
             _walk(doc, element, sub, out, order)
             continue
         if local != "Component":
-            raise doc.error(element, f"{_local(element)}: a {local} is not supported in a "
+            raise doc.error(element, f"{describe(element)}: a {local} is not supported in a "
                             "co-simulation (components and systems only)")
         ctype = element.get("type", FMU_TYPE)
         if ctype != FMU_TYPE:
@@ -186,7 +130,7 @@ def _walk(doc: _Document, system, path: tuple[str, ...], out: _Structure, order:
                             f"({FMU_TYPE}) are supported, not nested SSPs: unpack it into an "
                             "ssd:System of this file")
         source = element.get("source", "")
-        member = _member(doc, element, source)
+        fmu = member(doc, element, source)
         participant = "_".join(sub)
         if not IDENTIFIER.match(participant):
             participant = re.sub(r"[^A-Za-z0-9_]", "_", participant)
@@ -194,7 +138,7 @@ def _walk(doc: _Document, system, path: tuple[str, ...], out: _Structure, order:
         if any(c.name == participant for c in out.components.values()):
             raise doc.error(element, f"component {name!r} gives the participant name "
                             f"{participant!r} twice; rename one of the elements")
-        comp = _Component(participant, sub, element, member, _connectors(doc, element))
+        comp = _Component(participant, sub, element, fmu, _connectors(doc, element))
         out.components[sub] = comp
         for key, value in comp.connectors.items():
             out.connectors[(sub, key)] = value
@@ -219,7 +163,7 @@ def _walk(doc: _Document, system, path: tuple[str, ...], out: _Structure, order:
         out.edges.append((ends[0], ends[1], c))
 
 
-def _check_edge(doc: _Document, out: _Structure, path: tuple[str, ...], ends, c) -> None:
+def _check_edge(doc: SspFile, out: _Structure, path: tuple[str, ...], ends, c) -> None:
     """Kinds, types and units of the two connectors of one connection of system ``path``: a
     connection goes from an element's output (or the system's own input) to an element's
     input (or the system's own output)."""
@@ -247,144 +191,16 @@ def _connection_text(c) -> str:
     return f"{start} -> {end}"
 
 
-def _member(doc: _Document, element, source: str) -> str:
-    """The archive member a relative ``source`` URI names."""
-    if not source or re.match(r"^[A-Za-z][A-Za-z0-9+.-]*:", source) or source.startswith("/"):
-        raise doc.error(element, f"{_local(element)} source={source!r}: only files inside the "
-                        "archive (a relative path such as resources/plant.fmu) are supported")
-    parts = PurePosixPath(source).parts
-    if ".." in parts:
-        raise doc.error(element, f"{_local(element)} source={source!r} leaves the archive")
-    return str(PurePosixPath(*parts))
-
-
 # ------------------------------------------------------------------------------- parameters
-def _unit_table(doc: _Document, element) -> dict[str, tuple[dict[str, int], float, float]]:
-    """``{name: (SI base exponents, factor, offset)}`` of the ``ssc:Unit`` definitions in the
-    ``Units`` child of ``element`` (of an SSD or an SSV)."""
-    table = {}
-    for u in element.findall("*/ssc:Unit", NS):
-        base = u.find("ssc:BaseUnit", NS)
-        if base is None:
-            raise doc.error(u, f"unit {u.get('name')!r} has no ssc:BaseUnit")
-        exponents = {k: int(v) for k, v in base.attrib.items() if k not in ("factor", "offset")
-                     and int(v)}
-        table[u.get("name")] = (exponents, _number(doc, base, "factor", 1.0),
-                                _number(doc, base, "offset", 0.0))
-    return table
-
-
-def _convert(doc: _Document, element, value: float, unit: str, target: str | None,
-             units: dict) -> float:
-    """``value`` [``unit``] in the unit ``target`` of the connector it binds (by the files'
-    ssc:Unit definitions, else the Modelica unit syntax of :mod:`toolkit.fmi.units`)."""
-    from toolkit.fmi.units import unit_definition
-
-    if not unit or unit == target:
-        return value
-    name = element.get("name")
-    if not target:
-        raise doc.error(element, f"parameter {name!r} is given in {unit!r}, and the connector "
-                        "it binds declares no unit; declare the connector's unit (ssc:Real "
-                        "unit=...) so that the value can be converted")
-
-    def definition(u: str):
-        if u in units:
-            return units[u]
-        d = unit_definition(u)
-        return dict(d.base), d.factor, d.offset
-
-    (base_a, fa, oa), (base_b, fb, ob) = definition(unit), definition(target)
-    if not base_a or base_a != base_b:
-        raise doc.error(element, f"parameter {name!r} is given in {unit!r}, which does not "
-                        f"convert to the connector's unit {target!r}")
-    return (fa * value + oa - ob) / fb
-
-
-def _parameter_values(doc: _Document, parameter_set) -> list[tuple[str, float, object]]:
-    values = []
-    for p in parameter_set.findall("ssv:Parameters/ssv:Parameter", NS):
-        name = p.get("name")
-        typed = [t for t in p if isinstance(t.tag, str) and t.tag.startswith(f"{{{NS['ssv']}}}")]
-        kind = typed[0].tag.rsplit("}", 1)[-1] if typed else "?"
-        if kind == "Real" or kind == "Integer":
-            values.append((name, _number(doc, typed[0], "value"), p, typed[0].get("unit")))
-        elif kind == "Boolean":
-            raw = typed[0].get("value")
-            values.append((name, 1.0 if raw in ("true", "1") else 0.0, p, None))
-        else:
-            raise doc.error(p, f"parameter {name!r} is of type {kind}; the master takes "
-                            "Real, Integer and Boolean values only")
-    return values
-
-
-def _mapping(doc: _Document, mapping) -> dict[str, tuple[str, float, float, object]]:
-    """``{source name: (target name, factor, offset, element)}`` of an ssm:ParameterMapping."""
-    entries = {}
-    for e in mapping.findall("ssm:MappingEntry", NS):
-        factor, offset = 1.0, 0.0
-        for t in e:
-            if not isinstance(t.tag, str) or t.tag.endswith("}Annotations"):
-                continue
-            if t.tag == _tag("ssc", "LinearTransformation"):
-                factor = _number(doc, t, "factor", 1.0)
-                offset = _number(doc, t, "offset", 0.0)
-            else:
-                raise doc.error(t, f"mapping entry {e.get('source')!r}: {_local(t)} is not "
-                                "supported (only ssc:LinearTransformation)")
-        entries[e.get("source")] = (e.get("target"), factor, offset, e)
-    return entries
-
-
-def _binding_values(doc: _Document, zf, binding) -> list[tuple]:
-    """``(name, value, element, document, unit, unit definitions)`` of one
-    ssd:ParameterBinding, prefix and mapping applied."""
-    btype = binding.get("type", PARAMETER_SET)
-    if btype != PARAMETER_SET:
-        raise doc.error(binding, f"parameter binding of type {btype!r}; only {PARAMETER_SET} "
-                        "(.ssv) is supported")
-    if binding.get("sourceBase", "SSD") != "SSD":
-        raise doc.error(binding, "parameter binding with sourceBase='component' is not "
-                        "supported; give the .ssv relative to the SSD")
-    sets = []
-    if binding.get("source"):
-        ssv = _Document(doc.ssp, zf, _member(doc, binding, binding.get("source")),
-                        f"{doc.name}:{binding.sourceline}")
-        sets.append((ssv, ssv.root))
-    sets += [(doc, s) for s in binding.findall("ssd:ParameterValues/ssv:ParameterSet", NS)]
-    mapping = {}
-    m = binding.find("ssd:ParameterMapping", NS)
-    if m is not None:
-        if m.get("source"):
-            ssm = _Document(doc.ssp, zf, _member(doc, m, m.get("source")),
-                            f"{doc.name}:{m.sourceline}")
-            mapping = _mapping(ssm, ssm.root)
-        else:
-            inline = m.find("ssm:ParameterMapping", NS)
-            mapping = _mapping(doc, inline) if inline is not None else {}
-    prefix = binding.get("prefix", "")
-    values = []
-    for where, s in sets:
-        units = {**_unit_table(doc, doc.root), **_unit_table(where, s)}
-        for name, value, element, unit in _parameter_values(where, s):
-            name = prefix + name
-            if name in mapping:
-                name, factor, offset, _ = mapping[name]
-                if (factor, offset) != (1.0, 0.0):   # the transformation gives the unit
-                    value, unit = factor * value + offset, None
-            values.append((name, value, element, where, unit, units))
-    return values
-
-
-def _apply_bindings(doc: _Document, zf, s: _Structure) -> None:
+def _apply_bindings(doc: SspFile, zf, s: _Structure) -> None:
     """Start values of the components; outer systems win, later bindings win."""
     for _, _, path, binding in sorted(s.bindings, key=lambda b: (-b[0], b[1])):
-        for name, value, element, where, unit, units in _binding_values(doc, zf, binding):
+        for name, value, element, where, unit, units in binding_values(doc, zf, binding):
             target = _resolve_parameter(s, path, name)
             if target is not None:
                 comp, variable = target
                 connector = comp.connectors.get(variable)
-                comp.start[variable] = _convert(where, element, value, unit,
+                comp.start[variable] = convert(where, element, value, unit,
                                                 connector[2] if connector else None, units)
 
 
@@ -403,7 +219,7 @@ def _resolve_parameter(s: _Structure, path: tuple[str, ...], name: str):
 
 
 # ------------------------------------------------------------------------------ connections
-def _driver(doc: _Document, s: _Structure, end, edge_element):
+def _driver(doc: SspFile, s: _Structure, end, edge_element):
     """The component output at the start of the chain of connections that ends at ``end``."""
     seen = set()
     start = end
@@ -424,7 +240,7 @@ def _driver(doc: _Document, s: _Structure, end, edge_element):
     return start
 
 
-def _connections(doc: _Document, s: _Structure) -> list[ConnectionSpec]:
+def _connections(doc: SspFile, s: _Structure) -> list[ConnectionSpec]:
     specs = []
     for src, dst, element in s.edges:
         if dst[0] not in s.components:
@@ -437,21 +253,21 @@ def _connections(doc: _Document, s: _Structure) -> list[ConnectionSpec]:
 
 
 # ------------------------------------------------------------------------------------ timing
-def _timing(doc: _Document, zf, root, s: _Structure, members: dict) -> tuple[float, float, float]:
+def _timing(doc: SspFile, zf, root, s: _Structure, members: dict) -> tuple[float, float, float]:
     from fmpy import read_model_description
 
     experiment = root.find("ssd:DefaultExperiment", NS)
     start = stop = step = None
     if experiment is not None:
-        start = _number(doc, experiment, "startTime", 0.0)
-        stop = experiment.get("stopTime") and _number(doc, experiment, "stopTime")
+        start = number(doc, experiment, "startTime", 0.0)
+        stop = experiment.get("stopTime") and number(doc, experiment, "stopTime")
         settings = _annotation(experiment)
         if "stepSize" in settings:
             step = float(settings["stepSize"])
     if step is None:
         master = root.find(".//ssd:SimulationInformation/ssd:FixedStepMaster", NS)
         if master is not None:
-            step = _number(doc, master, "stepSize")
+            step = number(doc, master, "stepSize")
     steps, stops = [], []
     for comp in s.components.values():
         md = read_model_description(str(members[comp.fmu]), validate=False)
@@ -495,10 +311,10 @@ def load_ssp(path: Path | str) -> SspSetup:
     with zipfile.ZipFile(path) as zf:
         if SSD not in zf.namelist():
             raise FmiError(f"{path}: the archive has no {SSD} at its top level")
-        doc = _Document(path, zf, SSD)
+        doc = SspFile(path, zf, SSD)
         root = doc.root
-        if root.tag != _tag("ssd", "SystemStructureDescription"):
-            raise doc.error(root, f"the root element is {_local(root)}, not "
+        if root.tag != tag("ssd", "SystemStructureDescription"):
+            raise doc.error(root, f"the root element is {describe(root)}, not "
                             "ssd:SystemStructureDescription (SSP 1.0 namespaces)")
         if root.get("version") not in ("1.0", "2.0"):
             raise doc.error(root, f"SSP version {root.get('version')!r} is not supported "
@@ -546,7 +362,7 @@ def load_ssp(path: Path | str) -> SspSetup:
                     tuple(connections), diagrams)
 
 
-def _diagram_spec(doc: _Document, comp: _Component, fmu: Path, line: int) -> ParticipantSpec:
+def _diagram_spec(doc: SspFile, comp: _Component, fmu: Path, line: int) -> ParticipantSpec:
     """A diagram participant: the start values split into parameters, states and inputs."""
     from toolkit.fmi.glassbox import load_glassbox
 
