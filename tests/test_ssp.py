@@ -306,3 +306,14 @@ def test_a_value_in_a_unit_that_does_not_convert_is_refused(handwritten, tmp_pat
                                        r"'k' is given in 'kg', which does not "
                                        r"convert to the connector's unit 'N/m'$"):
         load_ssp(path)
+
+
+def test_export_is_deterministic_and_takes_connection_files_only(folder, exported, tmp_path,
+                                                                 capsys):
+    again = tmp_path / "again"
+    assert main(["export-ssp", str(folder / "loop.toml"), "--out", str(again)]) == 0
+    assert (again / "loop.ssp").read_bytes() == exported.read_bytes()
+    assert main(["export-ssp", str(exported)]) == 1
+    err = capsys.readouterr().err
+    assert err.strip().endswith(f"{exported}: export-ssp takes a connection file (.toml with "
+                                "[[participant]] tables)")
