@@ -317,3 +317,15 @@ def test_export_is_deterministic_and_takes_connection_files_only(folder, exporte
     err = capsys.readouterr().err
     assert err.strip().endswith(f"{exported}: export-ssp takes a connection file (.toml with "
                                 "[[participant]] tables)")
+
+
+def test_an_input_nothing_drives_keeps_its_start_value(handwritten, tmp_path):
+    inner_v = '<ssd:Connection startConnector="v" endElement="pi" endConnector="v"/>'
+    setup = load_ssp(variant(tmp_path, handwritten, {"SystemStructure.ssd": {inner_v: ""}}))
+    assert setup.participants[1].start == {"kp.k": KP, "v": 0.0}   # the FMU's start value
+    held = run_of(setup, ssp_diagrams(setup))
+    full = load_ssp(handwritten)
+    wired = run_of(full, ssp_diagrams(full))
+    # without the velocity feedback kd·v the controller pushes harder: the runs part
+    assert np.isfinite(held["plant.x"]).all() and len(held.time) == 1000
+    assert np.abs(held["plant.x"] - wired["plant.x"]).max() > 1e-3

@@ -343,6 +343,7 @@ def load_ssp(path: Path | str) -> SspSetup:
         connections = _connections(doc, s)
         start, stop, step = _timing(doc, zf, root, s, members)
     participants, diagrams = [], {}
+    driven = {c.target for c in connections}
     for comp in s.components.values():
         settings = _annotation(comp.element)
         fmu = members[comp.fmu]
@@ -350,20 +351,35 @@ def load_ssp(path: Path | str) -> SspSetup:
         interface = INTERFACE.get(comp.element.get("implementation", "any"), "auto")
         if settings.get("run") == "diagram":
             diagrams[comp.name] = fmu
-            participants.append(_diagram_spec(doc, comp, fmu, line))
+            participants.append(_diagram_spec(doc, comp, fmu, line, driven))
             continue
+        held = {name: value for name, value in _input_starts(fmu).items()
+                if (comp.name, name) not in driven}
         participants.append(ParticipantSpec(
             comp.name, line, fmu, interface=interface,
             substeps=int(settings.get("substeps", 1)),
             feedthrough={"true": True, "false": False}.get(settings.get("feedthrough", "")),
-            validate=settings.get("validate", "true") != "false", start=dict(comp.start)))
+            validate=settings.get("validate", "true") != "false",
+            start={**held, **comp.start}))
     description = system.get("description") or root.get("name", "")
     return SspSetup(path, description, step, stop, start, tuple(participants),
                     tuple(connections), diagrams)
 
 
-def _diagram_spec(doc: SspFile, comp: _Component, fmu: Path, line: int) -> ParticipantSpec:
-    """A diagram participant: the start values split into parameters, states and inputs."""
+def _input_starts(fmu: Path) -> dict[str, float]:
+    """The start values of an FMU's Real inputs: an SSP input nothing drives keeps its start
+    value (SSP 1.0 binds no value to it)."""
+    from fmpy import read_model_description
+
+    md = read_model_description(str(fmu), validate=False)
+    return {v.name: float(v.start or 0.0) for v in md.modelVariables
+            if v.causality == "input" and v.type in ("Real", "Float64")}
+
+
+def _diagram_spec(doc: SspFile, comp: _Component, fmu: Path, line: int,
+                  driven: set) -> ParticipantSpec:
+    """A diagram participant: the start values split into parameters, states and inputs (an
+    input nothing drives keeps its Inport's default)."""
     from toolkit.fmi.glassbox import load_glassbox
 
     flat = load_glassbox(fmu)
@@ -378,6 +394,9 @@ def _diagram_spec(doc: SspFile, comp: _Component, fmu: Path, line: int) -> Parti
                             f"sets {name!r}, which its diagram has not (parameters, states and "
                             "inputs only)")
         split[role][name] = value
+    defaults = dict(zip(flat.inputs.component_names(), flat.input_vector(None).tolist()))
+    split["inputs"] = {**{n: v for n, v in defaults.items() if (comp.name, n) not in driven},
+                       **split["inputs"]}
     return ParticipantSpec(comp.name, line, diagram=f"ssp:{comp.name}", **split)
 
 
