@@ -23,9 +23,11 @@ under ``resources/``. What is read, and how it maps onto the connection TOML
 * ``ssd:ParameterBinding`` (inline ``ssv:ParameterSet`` or ``source=".ssv"``, with ``prefix``,
   and an ``ssd:ParameterMapping``: inline or ``.ssm``, entries by name with an optional
   ``ssc:LinearTransformation``) -> start values; bindings of an enclosing system win over those
-  of the element, later ones over earlier ones (SSP 1.0, 5.3.3); a name that resolves to no
-  element is ignored, as the standard says, a name of an element that has no such variable is
-  an error of the FMU participant;
+  of the element, later ones over earlier ones (SSP 1.0, 5.3.3); a value with a unit other
+  than its connector's is converted (refused when it does not convert); a name that resolves
+  to no element is ignored, as the standard says, a name of an element that has no such
+  variable is an error of the participant; an input nothing drives keeps its start value (the
+  files themselves: :mod:`toolkit.fmi.ssp_files`);
 * ``ssd:DefaultExperiment`` -> start and stop time; the macro step comes from this toolkit's
   annotation (``org.toolkit.cosim``, written by :func:`toolkit.fmi.ssp_export.export_ssp`), an
   SSP 1.1 ``ssd:FixedStepMaster``, else the smallest DefaultExperiment step of its FMUs.
