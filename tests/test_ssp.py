@@ -329,3 +329,29 @@ def test_an_input_nothing_drives_keeps_its_start_value(handwritten, tmp_path):
     # without the velocity feedback kd·v the controller pushes harder: the runs part
     assert np.isfinite(held["plant.x"]).all() and len(held.time) == 1000
     assert np.abs(held["plant.x"] - wired["plant.x"]).max() > 1e-3
+
+
+def test_start_values_of_states_go_through_the_ssv_too(folder, tmp_path):
+    from lxml import etree
+
+    text = (folder / "loop.toml").read_text(encoding="utf-8")
+    text = text.replace("[participant.start]\nk = ", "[participant.start]\nx_state = 0.3\nk = ")
+    text = text.replace('[participant.parameters]\n', '[participant.start]\n"z.x" = 0.25\n'
+                        '[participant.parameters]\n')
+    toml = folder / "states.toml"
+    toml.write_text(text, encoding="utf-8")
+    assert main(["export-ssp", str(toml), "--out", str(tmp_path)]) == 0
+    path = tmp_path / "states.ssp"
+    with zipfile.ZipFile(path) as zf:
+        ssd = zf.read("SystemStructure.ssd").decode()
+        ssv = zf.read("resources/parameters.ssv").decode()
+    assert _schema("SystemStructureDescription.xsd").validate(etree.fromstring(ssd.encode()))
+    # bound by the variable's name, without a connector of kind parameter
+    assert 'name="plant.x_state"' in ssv and 'name="ctrl.z.x"' in ssv
+    assert 'Connector name="x_state"' not in ssd and 'Connector name="z.x"' not in ssd
+    setup = load_ssp(path)
+    assert setup.participants[1].start == {"z.x": 0.25}
+    direct = run_of(load_connections(toml), build_diagram)
+    via_ssp = run_of(setup, ssp_diagrams(setup))
+    assert all(np.array_equal(direct[n], via_ssp[n]) for n in direct.names)
+    assert direct["plant.x"][0, 0] == 0.3

@@ -104,7 +104,11 @@ def ssd_document(opened: OpenSetup, fmus: dict[str, Path]):
                       spec.interface) if not diagram else "CoSimulation")
         connectors = _e(comp, "ssd", "Connectors")
         names = [(n, "input") for n in p.inputs] + [(n, "output") for n in p.outputs]
-        names += [(n, "parameter") for n in given if n not in p.inputs]
+        # a parameter gets a connector of its own; a start value of a state or an output is
+        # bound by its variable's name (SSP 1.0: "parameters or other variables")
+        names += [(n, "parameter") for n in given
+                  if n not in p.inputs and n not in p.outputs
+                  and variables.get(n, ("parameter",))[0] == "parameter"]
         for name, kind in names:
             causality, vtype, unit = variables.get(name, ("", "Real", ""))
             c = _e(connectors, "ssd", "Connector", name=name, kind=kind)
