@@ -329,7 +329,8 @@ def test_cosim_command_reports_bad_choices(tmp_path, capsys):
     assert main(["cosim", "E44", "--controller", "pd", "--out", str(tmp_path)]) == 1
     err = capsys.readouterr().err
     assert err.startswith("toolkit cosim: error: SETUP 'E44' is not a connection file (.toml "
-                          "with [[participant]] tables) or an .fmu file, nor a name a model "
+                          "with [[participant]] tables), an SSP system (.ssp) or an .fmu file, "
+                          "nor a name a model "
                           "package answers to (wheeled_robot: E1, E2, ") and err.count("\n") == 1
     assert err.endswith("(did you mean 'E4'?)\n")
     assert not any(tmp_path.iterdir())  # nothing written
