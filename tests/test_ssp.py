@@ -355,3 +355,26 @@ def test_start_values_of_states_go_through_the_ssv_too(folder, tmp_path):
     via_ssp = run_of(setup, ssp_diagrams(setup))
     assert all(np.array_equal(direct[n], via_ssp[n]) for n in direct.names)
     assert direct["plant.x"][0, 0] == 0.3
+
+
+def test_fmpy_reads_an_inline_binding_but_does_not_apply_it(handwritten):
+    from fmpy.ssp.simulation import simulate_ssp
+    from fmpy.ssp.ssd import Parameter, ParameterSet, read_ssd
+
+    setup = load_ssp(handwritten)
+    ours = run_of(setup, ssp_diagrams(setup))
+    (binding,) = read_ssd(str(handwritten)).system.parameterBindings
+    assert binding.prefix == "control.pi."
+    assert [(p.name, p.value) for p in binding.parameterValues[0].parameters] == [("kp.k", "12.0")]
+    # simulate_ssp leaves the inline value (and the plant's .ssv through its .ssm) unapplied
+    ignored = simulate_ssp(str(handwritten), stop_time=1.0, step_size=SAMPLE_TIME)
+    assert np.abs(ignored["plant.x"] - ours["plant.x"].ravel()).max() > 0.05
+    # the same values handed to it as its parameter_set: agreement to the masters' difference
+    given = simulate_ssp(str(handwritten), stop_time=1.0, step_size=SAMPLE_TIME,
+                         parameter_set=ParameterSet(parameters=[
+                             Parameter(name="control.pi.kp.k", value=repr(KP)),
+                             Parameter(name="plant.k", value=repr(STIFFNESS))]))
+    for theirs, name in (("plant.x", "plant.x"), ("plant.v", "plant.v"),
+                         ("control.pi.F", "control_pi.F")):
+        difference = np.abs(given[theirs] - ours[name].ravel())[5:]
+        assert difference.max() < FMPY_TOLERANCE.get(name, FMPY_TOLERANCE["ctrl.F"]), name
