@@ -240,9 +240,13 @@ X_LINK = ('<ssd:Connection startElement="plant" startConnector="x" endElement="c
      r"names 'resources/nothing\.ssv', which the archive does not contain"),
     ('<ssv:Real value="12.0"/>', '<ssv:String value="twelve"/>', 'name="kp.k"',
      r"parameter 'kp\.k' is of type String; the master takes Real, Integer and Boolean"),
+    ('<ssd:Component name="pi"', '<ssd:SignalDictionaryReference name="bus" dictionary="d"/>\n'
+     '          <ssd:Component name="pi"', 'name="bus"',
+     r"<SignalDictionaryReference name='bus'>: a SignalDictionaryReference is not supported in "
+     r"a co-simulation \(components and systems only\)"),
 ], ids=["nested-ssp", "integer-connector", "unit-mismatch", "outside-archive", "url-source",
         "transformation", "unknown-connector", "input-as-source", "missing-ssv",
-        "string-parameter"])
+        "string-parameter", "signal-dictionary"])
 def test_what_we_do_not_support_is_refused_in_one_line(folder, handwritten, tmp_path, old, new,
                                                        needle, pattern):
     path = variant(tmp_path, handwritten, {"SystemStructure.ssd": {old: new}})
