@@ -51,9 +51,9 @@ def test_a_good_file_opens_with_every_input_wired(folder):
     # an unknown diagram port, with a did-you-mean
     (0, ("plant:x", "ctrl:xx"), r"participant 'ctrl' has no input 'xx' \(did you mean 'x'\?\)"),
     # a type mismatch: the pythonfmu plant's Integer output
-    (0, ("plant:steps", "ctrl:x"), r"output 'steps' of participant 'plant' is of type Integer; "
-                                   r"the master exchanges Real / Float64 values only \(type "
-                                   r"mismatch\)"),
+    (0, ("plant:steps", "ctrl:x"), r"type mismatch: output 'plant.steps' is Integer but input "
+                                   r"'ctrl.x' is Real; the master converts neither Real to "
+                                   r"Integer or Boolean nor back"),
 ], ids=["unknown-fmu-variable", "unknown-diagram-port", "type-mismatch"])
 def test_a_bad_endpoint_names_file_line_and_name(folder, index, bad, pattern):
     pairs = [bad if i == index else pair for i, pair in enumerate(GOOD)]

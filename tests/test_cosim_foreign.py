@@ -120,7 +120,8 @@ def test_pythonfmu_plant_runs_in_the_master_and_in_fmucontainer_with_the_same_re
     print("pythonfmu plant + PI, master vs fmucontainer:", diffs)
     # The container steps our PI's FMU (held outputs) then the plant, with the values the
     # master hands over: the same arithmetic, so round-off at most (measured: 0).
-    assert set(diffs) == {"plant.x", "plant.v", "ctrl.F"}
+    # plant.steps is the plant's Integer output: recorded, in the container too.
+    assert set(diffs) == {"plant.x", "plant.v", "plant.steps", "ctrl.F"}
     assert max(diffs.values()) <= 1e-12
     # Both are the closed loop, not a plant left alone: the monolithic run agrees too (the
     # pythonfmu plant's RK4 is ours, written in Python: round-off of a different evaluation).
@@ -136,7 +137,7 @@ def test_cli_runs_a_connection_file_in_master_and_container(folder, tmp_path, ca
     assert "max |master - fmucontainer|" in out
     rows = {line.split()[0]: float(line.split()[1]) for line in out.splitlines()
             if line.strip().startswith(("plant.", "ctrl."))}
-    assert set(rows) == {"plant.x", "plant.v", "ctrl.F"} and max(rows.values()) <= 1e-12
+    assert set(rows) == {"plant.x", "plant.v", "plant.steps", "ctrl.F"} and max(rows.values()) <= 1e-12
     assert (tmp_path / "cli_loop_cosim.npz").is_file()
     assert (tmp_path / "cli_loop_cosim.csv").is_file()
 

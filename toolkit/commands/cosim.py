@@ -109,6 +109,8 @@ def run_setup(args: argparse.Namespace, kind: str) -> int:
     names = ", ".join(f"{p.name} ({p.kind})" for p in opened.participants)
     print(f"{setup.path.name}: {names}; {setup.duration:g} s in macro steps of "
           f"{setup.step_size * 1e3:g} ms", flush=True)
+    for line in unrecorded_lines(opened.participants):
+        print(line, flush=True)
     files = FileSet(stem)
     with files:   # the run's files are published together, or the old set stays whole
         master = record_run(args, files, lambda on_chunk: run_master(
@@ -121,6 +123,23 @@ def run_setup(args: argparse.Namespace, kind: str) -> int:
         written = publish_run(files, master)
     print("wrote " + ", ".join(str(p) for p in written))
     return 0
+
+
+def unrecorded_lines(participants) -> list[str]:
+    """One line per participant with outputs the master can neither carry nor record (String,
+    Binary, Clock), saying which and whether anything of it is recorded."""
+    lines = []
+    for p in participants:
+        skipped = {n: t for n, t in getattr(p, "unexchanged", {}).items()
+                   if p.variables[n].causality == "output"}
+        if not skipped:
+            continue
+        listed = ", ".join(f"{n} ({t})" for n, t in skipped.items())
+        rest = (f"its other {len(p.outputs)} output(s) are" if p.outputs
+                else "nothing of it is")
+        lines.append(f"participant {p.name!r}: output(s) {listed} not recorded (the master "
+                     f"carries Real, Integer and Boolean values only); {rest} recorded")
+    return lines
 
 
 def _run_container(args, setup, opened, master: SimResult, stem: Path) -> None:

@@ -53,6 +53,7 @@ from typing import Callable, Mapping
 import numpy as np
 
 from toolkit.errors import FmiError, ToolkitError
+from toolkit.fmi.participants import connection_mismatch
 from toolkit.fmi.cosim import (DiagramParticipant, FmuParticipant, Participant, compare_results,
                                cosimulate, pack_container, simulate_with_fmpy)
 from toolkit.names import IDENTIFIER, did_you_mean
@@ -239,8 +240,9 @@ def fmu_setup(fmu: Path | str, *, step_size: float | None = None,
     exp = md.defaultExperiment
     step = step_size or (exp and exp.stepSize and float(exp.stepSize)) or 1e-3
     stop = stop_time or (exp and exp.stopTime and float(exp.stopTime)) or 1.0
-    inputs = {v.name: float(v.start or 0.0) for v in md.modelVariables
-              if v.causality == "input" and v.type in ("Real", "Float64")}
+    from toolkit.fmi.fmu_participant import input_starts
+
+    inputs = input_starts(md)   # every input element the master carries (arrays: y[1], ...)
     name = re.sub(r"[^A-Za-z0-9_]", "_", fmu.stem)
     name = name if name[:1].isalpha() else f"fmu_{name}"
     alone = ParticipantSpec(name, 0, fmu, validate=validate, start=inputs)
@@ -316,7 +318,9 @@ def _resolve(setup: CosimSetup, p: Participant, var: str, role: str, line: int) 
     kind = getattr(p, "unexchanged", {}).get(var)
     if kind is not None:
         raise FmiError(f"{where}: {role} {var!r} of participant {p.name!r} is of type {kind}; "
-                       "the master exchanges Real / Float64 values only (type mismatch)")
+                       "the master exchanges Real, Integer and Boolean values only (type "
+                       "mismatch)")
+    var = getattr(p, "aliases", {}).get(var, var)   # an alias is its variable
     if var in names:
         return [var]
     group = [n for n in names if n.startswith(var + ".") or n.startswith(var + "[")]
@@ -359,6 +363,9 @@ def open_setup(setup: CosimSetup, find_diagram: DiagramFinder | None = None) -> 
             raise FmiError(f"{setup.where(c.line_to)}: connects participant {c.source[0]!r} to "
                            "itself; feed it back inside the participant")
         for a, b in zip(src, dst):
+            why = connection_mismatch(by_name[c.source[0]], a, by_name[c.target[0]], b)
+            if why:
+                raise FmiError(f"{setup.where(c.line_to)}: {why}")
             key = (c.target[0], b)
             if key in driven:
                 raise FmiError(f"{setup.where(c.line_to)}: input '{c.target[0]}:{b}' is already "
@@ -413,6 +420,17 @@ def container_obstacle(opened: OpenSetup) -> str | None:
                     "its outputs after its step, one step later than the master")
         else:
             plain.add(p.name)
+    for p in opened.participants:
+        if not isinstance(p, FmuParticipant):
+            continue
+        array = next((n for n in p.outputs + p.inputs if p.scalars[n][0].shape), None)
+        if array is not None:
+            return (f"{array!r} of {p.name!r} is an element of an FMI 3 array variable, which "
+                    "the container does not expose element by element")
+        if p.model_description.fmiMajorVersion == 3 and _has_resources(p.path):
+            return (f"{p.path.name} reads files from its resources folder, and fmucontainer "
+                    "hands an embedded FMI 3 FMU a resource path without the trailing "
+                    "separator FMI 3.0 requires")
     driven = {b for _, b in opened.connections}
     for p in opened.participants:
         free = [i for i in p.inputs if f"{p.name}.{i}" not in driven]
@@ -424,6 +442,15 @@ def container_obstacle(opened: OpenSetup) -> str | None:
             return f"FMUs without feedthrough feed one another ({a} -> {b}); the container would "\
                    "hand over the value after the source's step"
     return None
+
+
+def _has_resources(path: Path) -> bool:
+    """True if the FMU at ``path`` carries files under ``resources/``."""
+    import zipfile
+
+    with zipfile.ZipFile(path) as archive:
+        return any(n.startswith("resources/") and not n.endswith("/")
+                   for n in archive.namelist())
 
 
 def _held_diagram(diagram):

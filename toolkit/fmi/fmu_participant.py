@@ -15,7 +15,8 @@ import numpy as np
 
 from toolkit.errors import FmiError
 from toolkit.fmi.participants import (_REAL_TYPES, Participant, StopRequest,
-                                      _check_participant_name, _components, _finite_value)
+                                      _check_participant_name, _components, _finite_value,
+                                      kind_of_type)
 from toolkit.names import did_you_mean
 from toolkit.paths import build_dir
 from toolkit.result import SignalInfo
@@ -37,8 +38,76 @@ def _validated(path: Path, name: str) -> None:
                        "[[participant]], or toolkit cosim FILE.fmu --no-validate, runs it anyway)")
 
 
-#: FMI types of the integer variables that can be recorded (not exchanged).
-_INTEGER_TYPES = ("Integer", "Int32")
+def unit_of(var) -> str:
+    """The unit of ``var``: its own, else its declared type's (FMI 2 TypeDefinitions, FMI 3
+    type definitions); ``""`` if neither says."""
+    declared = getattr(var, "declaredType", None)
+    return var.unit or (getattr(declared, "unit", None) if declared is not None else None) or ""
+
+
+def display_unit_of(var) -> str:
+    """The display unit of ``var`` (its own, an alias's, or its declared type's), or ``""``."""
+    declared = getattr(var, "declaredType", None)
+    return (var.displayUnit or (getattr(declared, "displayUnit", None)
+                                if declared is not None else None) or "")
+
+
+def alias_map(md) -> dict[str, str]:
+    """``alias name -> name of the variable it stands for``: FMI 3 ``<Alias>`` elements, and in
+    FMI 2 every later variable with the value reference and type of an earlier one."""
+    aliases, first = {}, {}
+    for v in md.modelVariables:
+        base = getattr(v, "alias", None)
+        if base is not None:
+            aliases[v.name] = base.name
+            continue
+        if md.fmiMajorVersion == 2 and v.causality != "independent":
+            key = (v.type, v.valueReference)
+            if key in first:
+                aliases[v.name] = first[key]
+            else:
+                first[key] = v.name
+    return aliases
+
+
+def _start_array(var) -> np.ndarray:
+    """The start value(s) of ``var`` as floats, one per element (zeros where none is given)."""
+    size = int(np.prod(getattr(var, "shape", ()) or (), dtype=int))
+    text = (var.start or "").split()
+    if not text:
+        return np.zeros(size)
+    values = [1.0 if t in ("true", "1") and var.type == "Boolean" else
+              0.0 if t == "false" else float(t) for t in text]
+    return np.resize(np.asarray(values, float), size) if len(values) != size else \
+        np.asarray(values, float)
+
+
+def scalars_of(md) -> list[tuple[str, object, int]]:
+    """Every scalar the master can carry or record, as ``(name, variable, element)``: the
+    variables of a :func:`~toolkit.fmi.participants.kind_of_type` kind that are no alias, an
+    FMI 3 array ``y`` of shape (3,) as ``y[1]``, ``y[2]``, ``y[3]`` (a matrix ``A[1,2]``, row
+    major as FMI 3 stores it)."""
+    aliases = alias_map(md)
+    out = []
+    for v in md.modelVariables:
+        if v.name in aliases or kind_of_type(v.type) is None or v.causality == "independent":
+            continue
+        shape = tuple(getattr(v, "shape", ()) or ())
+        if not shape:
+            out.append((v.name, v, 0))
+            continue
+        for k, index in enumerate(np.ndindex(*shape)):
+            out.append((f"{v.name}[{','.join(str(i + 1) for i in index)}]", v, k))
+    return out
+
+
+def input_starts(md) -> dict[str, float]:
+    """The start values of every input element the master carries (``name -> value``)."""
+    starts = {}
+    for name, var, k in scalars_of(md):
+        if var.causality == "input":
+            starts[name] = float(_start_array(var)[k]) if var.start else 0.0
+    return starts
 
 
 class FmuParticipant(Participant):
@@ -87,23 +156,25 @@ class FmuParticipant(Participant):
             _validated(self.path, name)
         self._interface = self._interface_of(md)
         self.variables = {v.name: v for v in md.modelVariables}
-        exchanged = [v for v in md.modelVariables if v.causality in ("input", "output")]
+        #: alias name -> the variable it stands for (never an input or output of its own)
+        self.aliases = alias_map(md)
+        #: every scalar element the master can carry or record: name -> (variable, element)
+        self.scalars = {n: (v, k) for n, v, k in scalars_of(md)}
+        exchanged = [v for v in md.modelVariables
+                     if v.causality in ("input", "output") and v.name not in self.aliases]
         #: inputs and outputs of a type the master does not exchange: name -> FMI type
-        self.unexchanged = {v.name: v.type for v in exchanged if v.type not in _REAL_TYPES}
-        real = [v for v in exchanged if v.type in _REAL_TYPES]
-        self.inputs = tuple(v.name for v in real if v.causality == "input")
-        self.outputs = tuple(v.name for v in real if v.causality == "output")
-        self._in_vr = [self.variables[n].valueReference for n in self.inputs]
-        self._out_vr = [self.variables[n].valueReference for n in self.outputs]
+        self.unexchanged = {v.name: v.type for v in exchanged if kind_of_type(v.type) is None}
+        self.inputs = tuple(n for n, (v, _) in self.scalars.items() if v.causality == "input")
+        self.outputs = tuple(n for n, (v, _) in self.scalars.items() if v.causality == "output")
+        self._in_vr = [self.scalars[n][0].valueReference for n in self.inputs]
+        self._out_vr = [self.scalars[n][0].valueReference for n in self.outputs]
         self.feedthrough = self._feedthrough(md, feedthrough)
         self.start = {}
         for key, value in (start or {}).items():
-            var = self._variable(key, "start value for")
-            self.start[var.name] = _finite_value(
+            self.start[self._scalar(key, "start value for")] = _finite_value(
                 f"participant {name!r}: start value of {key!r}", value)
-        self._observed: list[int] = []      # value references of the recorded variables
-        self._observed_keys: list[tuple[bool, int]] = []   # (integer?, value reference) of each
-        self._observed_integers: list[int] = []            # positions of the integer ones
+        self._observed: list[str] = []      # scalar names of the recorded variables
+        self._in_values: dict[int, np.ndarray] = {}   # value reference -> an array input's values
         self._fmu = None
         self._unzip: Path | None = None
         self._messages: list[str] = []
@@ -122,7 +193,7 @@ class FmuParticipant(Participant):
         on every input)."""
         if not self.inputs:
             return False
-        inputs = set(self.inputs)
+        inputs = {self.scalars[n][0].name for n in self.inputs}
         declared = [u for u in md.outputs if u.dependencies is not None]
         direct = any(any(d.name in inputs for d in u.dependencies) for u in declared)
         undeclared = [u.variable.name for u in md.outputs if u.dependencies is None]
@@ -138,37 +209,135 @@ class FmuParticipant(Participant):
         return given
 
     # ------------------------------------------------------------------------ variables
-    def _variable(self, key: str, what: str):
+    def type_of(self, name: str) -> str:
+        return self.scalars[self.aliases.get(name, name)][0].type
+
+    def _scalar(self, key: str, what: str) -> str:
+        """The scalar name ``key`` means (an alias resolved to its variable); raises
+        :class:`FmiError` naming ``key`` when the master cannot carry it."""
+        name = self.aliases.get(key, key)
+        if name in self.scalars:
+            return name
         var = self.variables.get(key)
         if var is None:
             raise FmiError(f"participant {self.name!r}: {what} {key!r}: {self.path.name} has "
-                           "no such variable" + did_you_mean(str(key), self.variables))
-        if var.type not in _REAL_TYPES:
+                           "no such variable" + did_you_mean(str(key), list(self.scalars)))
+        if kind_of_type(var.type) is None:
             raise FmiError(f"participant {self.name!r}: {what} {key!r}: variable is a "
-                           f"{var.type}; only Real / Float64 variables are supported")
-        return var
+                           f"{var.type}; only Real, Integer and Boolean variables are supported")
+        raise FmiError(f"participant {self.name!r}: {what} {key!r}: it is an array of shape "
+                       f"{tuple(var.shape)}; name its elements, e.g. {key}[1]")
+
+    def _variable(self, key: str, what: str):
+        """The variable ``key`` names (an alias resolved), if the master can carry it."""
+        return self.scalars[self._scalar(key, what)][0]
 
     def locate(self, ref) -> tuple[np.ndarray, SignalInfo]:
         # Time is the result's own axis; some tools give it a value reference they refuse.
-        # Integer variables are recorded (as numbers), not exchanged.
-        known = [n for n, v in self.variables.items()
-                 if v.type in _REAL_TYPES + _INTEGER_TYPES and v.causality != "independent"]
+        known = list(self.scalars) + list(self.aliases)
         names = self._names_of(ref, known, "variable")
         cols = []
         for n in names:
-            var = self.variables[n]
-            key = (var.type in _INTEGER_TYPES, var.valueReference)
-            if key not in self._observed_keys:
-                self._observed_keys.append(key)
-                if key[0]:
-                    self._observed_integers.append(len(self._observed))
-                self._observed.append(var.valueReference)
-            cols.append(self._observed_keys.index(key))
-        units = tuple(self.variables[n].unit or "" for n in names)
+            base = self.aliases.get(n, n)
+            if base not in self._observed:
+                self._observed.append(base)
+            cols.append(self._observed.index(base))
+        units = tuple(unit_of(self.scalars[self.aliases.get(n, n)][0]) for n in names)
         label = ref if isinstance(ref, str) else ",".join(names)
-        description = (self.variables[names[0]].description or "") if len(names) == 1 else ""
+        description = self._description(names[0]) if len(names) == 1 else ""
         return np.array(cols, dtype=np.intp), SignalInfo(label, _components(names, ref), units,
                                                          description)
+
+    def _description(self, name: str) -> str:
+        """What the scalar ``name`` is: its description, its display unit, its aliases (their
+        names, descriptions and display units) or, for an alias, what it stands for."""
+        var = self.variables.get(name) or self.scalars[name][0]
+        base = self.aliases.get(name)
+        parts = [var.description or ""]
+        shown = display_unit_of(var)
+        unit = unit_of(var)
+        if base is not None:
+            parts.append(f"alias of {base}" + (f", display unit {shown}" if shown and shown !=
+                                               unit else ""))
+            return "; ".join(p for p in parts if p)
+        if shown and shown != unit:
+            parts.append(f"display unit {shown}")
+        for alias, of in self.aliases.items():
+            if of == var.name:
+                a = self.variables.get(alias)
+                more = ", ".join(x for x in ((a.description or "") if a else "",
+                                             f"display unit {display_unit_of(a)}"
+                                             if a is not None and display_unit_of(a) else "") if x)
+                parts.append(f"alias {alias}" + (f" ({more})" if more else ""))
+        return "; ".join(p for p in parts if p)
+
+    # ------------------------------------------------------------------------- values
+    def _plain(self, names) -> bool:
+        """True if every scalar of ``names`` is a Real / Float64 scalar (one get/set call)."""
+        return all(self.scalars[n][0].type in _REAL_TYPES and not self.scalars[n][0].shape
+                   for n in names)
+
+    def _accessor(self, fmi_type: str, setter: bool):
+        fmu, v2 = self._fmu, self.model_description.fmiMajorVersion == 2
+        if v2:
+            kind = {"Real": "Real", "Boolean": "Boolean"}.get(fmi_type, "Integer")
+        else:
+            kind = "Int64" if fmi_type == "Enumeration" else fmi_type
+        return getattr(fmu, ("set" if setter else "get") + kind)
+
+    def _get_values(self, names, what: str) -> np.ndarray:
+        """The values of the scalars ``names`` as floats (one call per FMI type)."""
+        if self._plain(names):
+            return np.asarray(self._call(what, self._get,
+                                         [self.scalars[n][0].valueReference for n in names]),
+                              float)
+        values = np.empty(len(names))
+        groups: dict[str, list[int]] = {}
+        for i, n in enumerate(names):
+            groups.setdefault(self.scalars[n][0].type, []).append(i)
+        for fmi_type, rows in groups.items():
+            variables = list({id(self.scalars[names[i]][0]): self.scalars[names[i]][0]
+                              for i in rows}.values())
+            start, offset = 0, {}
+            for v in variables:
+                offset[id(v)] = start
+                start += int(np.prod(v.shape or (), dtype=int))
+            get = self._accessor(fmi_type, False)
+            vrs = [v.valueReference for v in variables]
+            got = (self._call(what, get, vrs) if self.model_description.fmiMajorVersion == 2
+                   else self._call(what, get, vrs, start))
+            for i in rows:
+                v, k = self.scalars[names[i]]
+                values[i] = float(got[offset[id(v)] + k])
+        return values
+
+    def _set_values(self, names, values, what: str) -> None:
+        """Set the scalars ``names`` to ``values`` (an array element sets its whole array)."""
+        if self._plain(names):
+            self._call(what, self._set, [self.scalars[n][0].valueReference for n in names],
+                       [float(v) for v in values])
+            return
+        touched: dict[int, object] = {}
+        scalar: dict[int, float] = {}
+        for n, value in zip(names, values):
+            v, k = self.scalars[n]
+            if v.shape:
+                buffer = self._in_values.setdefault(v.valueReference, _start_array(v))
+                buffer[k] = value
+            else:
+                scalar[v.valueReference] = float(value)
+            touched[v.valueReference] = v
+        groups: dict[str, list] = {}
+        for v in touched.values():
+            groups.setdefault(v.type, []).append(v)
+        for fmi_type, variables in groups.items():
+            flat = np.concatenate([self._in_values[v.valueReference] if v.shape else
+                                   [scalar[v.valueReference]] for v in variables])
+            kind = kind_of_type(fmi_type)
+            cast = (lambda x: bool(x != 0)) if kind == "Boolean" else \
+                (lambda x: int(round(x))) if kind == "Integer" else float
+            self._call(what, self._accessor(fmi_type, True), [v.valueReference for v in variables],
+                       [cast(x) for x in flat])
 
     # ---------------------------------------------------------------------------- calls
     def _log(self, message: bytes | str, status: int) -> None:
@@ -244,11 +413,11 @@ class FmuParticipant(Participant):
                            False, False, log_message)
             self._set = self._fmu.setFloat64
             self._get = self._fmu.getFloat64
+        self._in_values = {}
         before = self._start_before_initialization()
         if before:
-            vrs = [self.variables[n].valueReference for n in before]
-            self._call(f"setting start values of {', '.join(before)}", self._set, vrs,
-                       list(before.values()))
+            self._set_values(list(before), list(before.values()),
+                             f"setting start values of {', '.join(before)}")
         if md.fmiMajorVersion == 2:
             self._call("fmi2SetupExperiment", self._fmu.setupExperiment, None, t0, t_end)
             self._call("fmi2EnterInitializationMode", self._fmu.enterInitializationMode)
@@ -262,34 +431,18 @@ class FmuParticipant(Participant):
         return dict(self.start)
 
     def set_inputs(self, indices: np.ndarray, values: np.ndarray) -> None:
-        vrs = [self._in_vr[i] for i in indices]
-        self._call(f"setting inputs {', '.join(self.inputs[i] for i in indices)}", self._set,
-                   vrs, [float(v) for v in values])
+        names = [self.inputs[i] for i in indices]
+        self._set_values(names, values, f"setting inputs {', '.join(names)}")
 
     def read(self, t: float) -> np.ndarray:
         if not self._out_vr:
             return np.zeros(0)
-        return np.asarray(self._call("reading the outputs", self._get, self._out_vr), float)
+        return self._get_values(self.outputs, "reading the outputs")
 
     def observe(self) -> np.ndarray:
         if not self._observed:
             return np.zeros(0)
-        if not self._observed_integers:
-            return np.asarray(self._call("reading recorded variables", self._get,
-                                         self._observed), float)
-        values = np.empty(len(self._observed))
-        integer = np.zeros(len(self._observed), dtype=bool)
-        integer[self._observed_integers] = True
-        for mask, get in ((~integer, self._get), (integer, self._get_integer)):
-            if mask.any():
-                vrs = [vr for vr, m in zip(self._observed, mask) if m]
-                values[mask] = self._call("reading recorded variables", get, vrs)
-        return values
-
-    def _get_integer(self, vrs: list[int]) -> list[int]:
-        fmu = self._fmu
-        return fmu.getInteger(vrs) if self.model_description.fmiMajorVersion == 2 \
-            else fmu.getInt32(vrs)
+        return self._get_values(self._observed, "reading recorded variables")
 
     def step(self, t: float, step_size: float) -> None:
         if self.model_description.fmiMajorVersion == 2:

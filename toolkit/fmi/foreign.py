@@ -100,8 +100,16 @@ class ModelExchangeParticipant(FmuParticipant):
         super().__init__(name, path, start=start, feedthrough=feedthrough, validate=validate)
         md = self.model_description
         self.substeps = int(substeps)
-        # State k is the variable that derivative k is the derivative of (FMI order).
-        self.state_names = tuple(d.variable.derivative.name for d in md.derivatives)
+        # State k is the variable that derivative k is the derivative of (FMI order), an
+        # FMI 3 array state one name per element (as in :attr:`scalars`).
+        by_variable: dict[str, list[str]] = {}
+        for n, (v, _) in self.scalars.items():
+            by_variable.setdefault(v.name, []).append(n)
+        self.state_names = tuple(
+            n for d in md.derivatives
+            for n in by_variable.get(self.aliases.get(d.variable.derivative.name,
+                                                      d.variable.derivative.name),
+                                     [d.variable.derivative.name]))
         self.nx = len(self.state_names)
         self.n_indicators = int(md.numberOfEventIndicators or 0)
         self._x = np.zeros(self.nx)
@@ -334,7 +342,8 @@ class ModelExchangeParticipant(FmuParticipant):
 
 
 def interfaces_of(path: Path | str) -> tuple[str, ...]:
-    """The interfaces an FMU offers, as ``("CS", "ME")`` (either may be missing)."""
+    """The interfaces an FMU offers, as ``("CS", "ME", "SE")`` (any may be missing; "SE":
+    FMI 3.0 Scheduled Execution, which the master refuses)."""
     from fmpy import read_model_description
 
     path = Path(path)
@@ -344,8 +353,21 @@ def interfaces_of(path: Path | str) -> tuple[str, ...]:
         md = read_model_description(str(path), validate=False)
     except Exception as exc:  # fmpy raises plain Exceptions for unreadable descriptions
         raise FmiError(f"{path}: cannot read the model description: {exc}") from None
-    return tuple(k for k, present in (("CS", md.coSimulation), ("ME", md.modelExchange))
+    return tuple(k for k, present in (("CS", md.coSimulation), ("ME", md.modelExchange),
+                                       ("SE", getattr(md, "scheduledExecution", None)))
                  if present is not None)
+
+
+def _clocked(path: Path) -> str | None:
+    """The first Clock variable (or variable ticked by a clock) of the FMU at ``path``, or
+    None: the master has no clocks to activate them."""
+    from fmpy import read_model_description
+
+    md = read_model_description(str(path), validate=False)
+    for v in md.modelVariables:
+        if v.type == "Clock" or (v.clocks and v.causality in ("input", "output")):
+            return v.name
+    return None
 
 
 def open_fmu(name: str, path: Path | str, *, interface: str = "auto",
@@ -362,11 +384,21 @@ def open_fmu(name: str, path: Path | str, *, interface: str = "auto",
     if not path.is_file():
         raise FmiError(f"participant {name!r}: FMU {path} does not exist")
     offered = interfaces_of(path)
+    if not {"CS", "ME"} & set(offered):
+        raise FmiError(f"participant {name!r}: {path.name} offers FMI 3.0 Scheduled Execution "
+                       "only, which this fixed-step master does not run (it has no clocks to "
+                       "activate its model partitions); export it with a Co-Simulation or Model "
+                       "Exchange interface")
+    clock = _clocked(path)
+    if clock is not None:
+        raise FmiError(f"participant {name!r}: {path.name} has the clocked variable {clock!r}; "
+                       "this fixed-step master does not activate FMI 3.0 clocks; remove the "
+                       "clocks or run it in a master that schedules them")
     chosen = ("CS" if "CS" in offered else "ME") if interface == "auto" else interface
     if chosen not in offered:
         raise FmiError(f"participant {name!r}: {path.name} has no "
                        f"{'Co-Simulation' if chosen == 'CS' else 'Model Exchange'} interface; "
-                       f"it offers {', '.join(offered) or 'neither'}")
+                       f"it offers {', '.join(o for o in offered if o != 'SE')}")
     if chosen == "ME":
         return ModelExchangeParticipant(name, path, start=start, substeps=substeps,
                                         feedthrough=feedthrough, validate=validate)

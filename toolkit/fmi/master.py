@@ -70,7 +70,8 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 
 from toolkit.errors import FmiError
-from toolkit.fmi.participants import TIME_TOLERANCE, Participant, StopRequest, _finite_value
+from toolkit.fmi.participants import (TIME_TOLERANCE, Participant, StopRequest, _finite_value,
+                                      connection_mismatch)
 from toolkit.names import did_you_mean
 from toolkit.result import SignalInfo, SimResult
 
@@ -105,6 +106,7 @@ def _endpoint(text, participants: dict[str, int], objects, role: str,
                        + f"; the participants are {', '.join(participants)}")
     p = objects[participants[pname]]
     names = p.outputs if role == "output" else p.inputs
+    var = getattr(p, "aliases", {}).get(var, var)   # an alias is its variable
     if var not in names:
         other = p.inputs if role == "output" else p.outputs
         hint = (f"; {var!r} is an {'input' if role == 'output' else 'output'}: a connection goes "
@@ -112,7 +114,7 @@ def _endpoint(text, participants: dict[str, int], objects, role: str,
         kind = getattr(p, "unexchanged", {}).get(var)
         if kind is not None:
             raise FmiError(f"{where}: {role} {var!r} of participant {pname!r} is of type "
-                           f"{kind}; the master exchanges Real / Float64 values only")
+                           f"{kind}; the master exchanges Real, Integer and Boolean values only")
         raise FmiError(f"{where}: participant {pname!r} has no {role} {var!r}"
                        + did_you_mean(var, names) + hint
                        + f"; its {role}s are {', '.join(names) or '(none)'}")
@@ -130,6 +132,10 @@ def _wires(objects, connections) -> list[_Wire]:
         where = f"connection {src_text!r} -> {dst_text!r}"
         src = _endpoint(src_text, index, objects, "output", where)
         dst = _endpoint(dst_text, index, objects, "input", where)
+        why = connection_mismatch(objects[src[0]], objects[src[0]].outputs[src[1]],
+                                  objects[dst[0]], objects[dst[0]].inputs[dst[1]])
+        if why:
+            raise FmiError(f"{where}: {why}")
         if dst in driven:
             raise FmiError(f"{where}: input {dst_text!r} is already driven by {driven[dst]!r}; "
                            "an input takes exactly one source")

@@ -18,6 +18,35 @@ from toolkit.result import SignalInfo
 #: Relative tolerance when a step size must equal a participant's sample time.
 TIME_TOLERANCE = 1e-9
 _REAL_TYPES = ("Real", "Float64")
+#: FMI types the master carries through connections, by kind: every value travels as a float
+#: (exact for integers up to 2**53) and is set at the input as its own type.
+VALUE_KINDS = {"Real": "Real", "Float64": "Real", "Float32": "Real",
+               "Integer": "Integer", "Enumeration": "Integer",
+               **{f"{s}Int{n}": "Integer" for s in ("", "U") for n in (8, 16, 32, 64)},
+               "Boolean": "Boolean"}
+
+
+def kind_of_type(fmi_type: str) -> str | None:
+    """``"Real"``, ``"Integer"`` or ``"Boolean"``: how the master carries a value of
+    ``fmi_type`` (None: it does not, e.g. String, Binary, Clock)."""
+    return VALUE_KINDS.get(fmi_type)
+
+
+def connection_mismatch(src: "Participant", output: str, dst: "Participant",
+                        input_: str) -> str | None:
+    """Why output ``src.output`` cannot feed input ``dst.input_`` (one clause naming both ends
+    and their types), or None. The rule: a Real feeds a Real (Float32 and Float64 convert), an
+    Integer (any width, or an Enumeration) an Integer, a Boolean a Boolean."""
+    a, b = src.type_of(output), dst.type_of(input_)
+    if kind_of_type(a) == kind_of_type(b):
+        return None
+    def shown(t: str) -> str:
+        kind = kind_of_type(t)
+        return t if kind in (t, None) else f"{t} (an {kind})"
+
+    return (f"type mismatch: output '{src.name}.{output}' is {shown(a)} but input "
+            f"'{dst.name}.{input_}' is {shown(b)}; the master converts neither Real to "
+            "Integer or Boolean nor back: connect variables of one kind")
 
 
 def _check_participant_name(name) -> str:
@@ -75,6 +104,10 @@ class Participant(abc.ABC):
     @abc.abstractmethod
     def locate(self, ref) -> tuple[np.ndarray, SignalInfo]:
         """Columns of :meth:`observe` and the SignalInfo of the signal ``ref`` names."""
+
+    def type_of(self, name: str) -> str:
+        """The FMI type of input or output ``name`` (``"Real"`` unless a subclass says else)."""
+        return "Real"
 
     def check_step(self, step_size: float) -> None:
         """Raise :class:`FmiError` if this participant cannot take macro steps of ``step_size``."""
@@ -314,4 +347,4 @@ class DiagramParticipant(Participant):
                 "states": self.flat.nx}
 
 
-__all__ = ["Participant", "StopRequest", "SampledSource", "DiagramParticipant", "TIME_TOLERANCE"]
+__all__ = ["Participant", "StopRequest", "VALUE_KINDS", "kind_of_type", "connection_mismatch", "SampledSource", "DiagramParticipant", "TIME_TOLERANCE"]
