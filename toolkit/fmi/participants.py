@@ -42,7 +42,8 @@ def connection_mismatch(src: "Participant", output: str, dst: "Participant",
         return None
     def shown(t: str) -> str:
         kind = kind_of_type(t)
-        return t if kind in (t, None) else f"{t} (an {kind})"
+        article = "an" if kind == "Integer" else "a"
+        return t if kind in (t, None) else f"{t} ({article} {kind})"
 
     return (f"type mismatch: output '{src.name}.{output}' is {shown(a)} but input "
             f"'{dst.name}.{input_}' is {shown(b)}; the master converts neither Real to "
