@@ -191,6 +191,7 @@ def test_an_fmi3_alias_is_its_variable_with_its_own_name_and_display_unit(tmp_pa
 
 def test_a_connection_may_name_an_alias():
     ball = open_fmu("ball", fmu(3, "BouncingBall"))
+    assert "h_ft" not in ball.outputs   # not an output of its own, still a name of h
     sink = open_fmu("sink", fmu(3, "Feedthrough"))
     res = cosimulate([ball, sink], [("ball.h_ft", "sink.Float64_continuous_input")],
                      step_size=0.01, n_steps=5, progress=False,

@@ -114,10 +114,17 @@ class FmuParticipant(Participant):
     """A Co-Simulation FMU (FMI 2.0 or 3.0) stepped through fmpy's low-level API.
 
     ``start`` sets variables by name before initialization (parameters, states that are
-    ``initial="exact"``, inputs, ``fixed_step`` ...). The master exchanges Real (FMI 2.0) /
-    Float64 (FMI 3.0) scalars: inputs and outputs of other types are listed in
-    :attr:`unexchanged` and refused when connected; Integer (FMI 2.0) / Int32 (FMI 3.0)
-    variables can be recorded. A request to terminate (FMI 2.0: ``fmi2DoStep`` returns
+    ``initial="exact"``, inputs, ``fixed_step`` ...). The master carries Real (FMI 3.0: Float32,
+    Float64), Integer (FMI 3.0: Int8 ... UInt64), Enumeration and Boolean values (as floats,
+    set at the input as its own type; :func:`~toolkit.fmi.participants.connection_mismatch`
+    says which kinds connect); an FMI 3.0 array ``y`` is one scalar per element, ``y[1]``,
+    ``y[2]``, ... (:attr:`scalars`), connected element-wise or as a whole by its name. An
+    alias (FMI 3.0 ``<Alias>``, FMI 2.0 a second variable on one value reference) is its
+    variable (:attr:`aliases`): never an input or output of its own, recorded and connected
+    under either name, its name, description and display unit in the variable's
+    description. Units come from the variable or its declared type. Inputs and outputs of
+    other types (String, Binary, Clock) are listed in :attr:`unexchanged` and refused when
+    connected. A request to terminate (FMI 2.0: ``fmi2DoStep`` returns
     ``fmi2Discard`` and ``fmi2GetBooleanStatus(fmi2Terminated)`` is true; FMI 3.0: the
     ``terminateSimulation`` out-argument of ``fmi3DoStep``) raises
     :class:`~toolkit.fmi.participants.StopRequest` at the FMU's last successful time. ``feedthrough`` overrides the model
@@ -175,6 +182,7 @@ class FmuParticipant(Participant):
                 f"participant {name!r}: start value of {key!r}", value)
         self._observed: list[str] = []      # scalar names of the recorded variables
         self._in_values: dict[int, np.ndarray] = {}   # value reference -> an array input's values
+        self._plans: dict[tuple[str, ...], list[int] | None] = {}   # see _plain
         self._fmu = None
         self._unzip: Path | None = None
         self._messages: list[str] = []
@@ -272,10 +280,17 @@ class FmuParticipant(Participant):
         return "; ".join(p for p in parts if p)
 
     # ------------------------------------------------------------------------- values
-    def _plain(self, names) -> bool:
-        """True if every scalar of ``names`` is a Real / Float64 scalar (one get/set call)."""
-        return all(self.scalars[n][0].type in _REAL_TYPES and not self.scalars[n][0].shape
-                   for n in names)
+    def _plain(self, names) -> list[int] | None:
+        """The value references of ``names`` if every one is a Real / Float64 scalar (one
+        get/set call does), else None; remembered per tuple of names (every step asks)."""
+        key = tuple(names)
+        plan = self._plans.get(key, False)
+        if plan is False:
+            plain = all(self.scalars[n][0].type in _REAL_TYPES and not self.scalars[n][0].shape
+                        for n in key)
+            plan = [self.scalars[n][0].valueReference for n in key] if plain else None
+            self._plans[key] = plan
+        return plan
 
     def _accessor(self, fmi_type: str, setter: bool):
         fmu, v2 = self._fmu, self.model_description.fmiMajorVersion == 2
@@ -287,10 +302,9 @@ class FmuParticipant(Participant):
 
     def _get_values(self, names, what: str) -> np.ndarray:
         """The values of the scalars ``names`` as floats (one call per FMI type)."""
-        if self._plain(names):
-            return np.asarray(self._call(what, self._get,
-                                         [self.scalars[n][0].valueReference for n in names]),
-                              float)
+        vrs = self._plain(names)
+        if vrs is not None:
+            return np.asarray(self._call(what, self._get, vrs), float)
         values = np.empty(len(names))
         groups: dict[str, list[int]] = {}
         for i, n in enumerate(names):
@@ -313,9 +327,9 @@ class FmuParticipant(Participant):
 
     def _set_values(self, names, values, what: str) -> None:
         """Set the scalars ``names`` to ``values`` (an array element sets its whole array)."""
-        if self._plain(names):
-            self._call(what, self._set, [self.scalars[n][0].valueReference for n in names],
-                       [float(v) for v in values])
+        vrs = self._plain(names)
+        if vrs is not None:
+            self._call(what, self._set, vrs, [float(v) for v in values])
             return
         touched: dict[int, object] = {}
         scalar: dict[int, float] = {}
