@@ -178,15 +178,16 @@ def test_an_fmi3_alias_is_its_variable_with_its_own_name_and_display_unit(tmp_pa
     cols_ft, info_ft = ball.locate("h_ft")
     assert list(cols_h) == list(cols_ft)          # one value, read once
     assert info_h.units == info_ft.units == ("m",)
-    assert "alias h_ft (Position in feet, display unit ft)" in info_h.description
-    assert info_ft.description == "Position in feet; alias of h, display unit ft"
+    rule = "display unit ft (x[ft] = 3.28084 * x[m])"   # from its UnitDefinitions
+    assert f"alias h_ft (Position in feet, {rule})" in info_h.description
+    assert info_ft.description == f"Position in feet; alias of h, {rule}"
     code, out, err = cosim(capsys, fmu(3, "BouncingBall"), "--out", tmp_path)
     assert code == 0, err
     assert "does not exist" not in out + err and "max |master - fmucontainer|" in out
     assert "BouncingBall.h_ft" not in out
     csv = (tmp_path / "BouncingBall_cosim.csv").read_text()
     assert "# BouncingBall.h: Position of the ball; alias h_ft (Position in feet, display unit " \
-           "ft) [m]" in csv and "h_ft," not in csv
+           "ft (x[ft] = 3.28084 * x[m])) [m]" in csv and "h_ft," not in csv
 
 
 def test_a_connection_may_name_an_alias():
@@ -282,26 +283,47 @@ def test_scheduled_execution_is_refused_by_name(tmp_path, capsys):
     assert interfaces_of(fmu(3, "Clocks")) == ("SE",)
 
 
-def test_a_co_simulation_fmu_with_clocks_is_refused_naming_the_clock(tmp_path):
-    """No Reference FMU has clocks besides Scheduled Execution: the FMI 3 Dahlquist with a
-    Clock input and a variable it ticks added to its model description."""
+def edited(source: Path, out: Path, edit) -> Path:
+    """A copy of the FMU ``source`` at ``out`` with ``edit(text)`` applied to its model
+    description (our own small FMUs for features the Reference FMUs lack)."""
     import zipfile
 
-    clocked = tmp_path / "ClockedDahlquist.fmu"
-    with zipfile.ZipFile(fmu(3, "Dahlquist")) as src, zipfile.ZipFile(clocked, "w") as dst:
+    with zipfile.ZipFile(source) as src, zipfile.ZipFile(out, "w") as dst:
         for item in src.infolist():
             data = src.read(item)
             if item.filename == "modelDescription.xml":
-                text = data.decode()
-                text = text.replace("</ModelVariables>",
-                                    '<Clock name="tick" valueReference="900" causality="input" '
-                                    'intervalVariability="triggered"/>\n'
-                                    '<Int32 name="count" valueReference="901" causality="output" '
-                                    'variability="discrete" clocks="900"/>\n</ModelVariables>')
-                text = text.replace("<ModelStructure>",
-                                    '<ModelStructure>\n<Output valueReference="901"/>')
-                data = text.encode()
+                data = edit(data.decode()).encode()
             dst.writestr(item, data)
+    return out
+
+
+def test_a_co_simulation_fmu_with_clocks_is_refused_naming_the_clock(tmp_path):
+    """No Reference FMU has clocks besides Scheduled Execution: the FMI 3 Dahlquist with a
+    Clock input and a variable it ticks added to its model description."""
+    def add_clock(text: str) -> str:
+        text = text.replace("</ModelVariables>",
+                            '<Clock name="tick" valueReference="900" causality="input" '
+                            'intervalVariability="triggered"/>\n'
+                            '<Int32 name="count" valueReference="901" causality="output" '
+                            'variability="discrete" clocks="900"/>\n</ModelVariables>')
+        return text.replace("<ModelStructure>", '<ModelStructure>\n<Output valueReference="901"/>')
+
+    clocked = edited(fmu(3, "Dahlquist"), tmp_path / "ClockedDahlquist.fmu", add_clock)
     with pytest.raises(FmiError, match=r"ClockedDahlquist.fmu has the clocked variable 'tick'; "
                                        r"this fixed-step master does not activate FMI 3\.0 clocks"):
         open_fmu("d", clocked, validate=False)
+
+
+def test_an_fmu_without_outputs_says_it_records_nothing(tmp_path, capsys):
+    """The FMI 2 Dahlquist with its output x made a local variable."""
+    def silence(text: str) -> str:
+        head, _, rest = text.partition('name="x"')
+        text = head + 'name="x"' + rest.replace('causality="output"', 'causality="local"', 1)
+        start, end = text.index("<Outputs>"), text.index("</Outputs>") + len("</Outputs>")
+        return text[:start] + text[end:]
+
+    silent = edited(fmu(2, "Dahlquist"), tmp_path / "Silent.fmu", silence)
+    code, out, err = cosim(capsys, silent, "--out", tmp_path, "--no-validate", "--duration",
+                           "0.1", "--no-container")
+    assert code == 0, err
+    assert "participant 'Silent': Silent.fmu declares no outputs; nothing of it is recorded" in out

@@ -13,7 +13,9 @@ in the fixed-step master of :mod:`toolkit.fmi.cosim`; then the same setup is pac
 fmucontainer container (each diagram exported as an FMU) and simulated with fmpy, and the
 largest difference of every signal between the two is printed. A setup fmucontainer cannot run
 with the master's ordering (a Model Exchange FMU, a foreign FMU with feedthrough) says why and
-runs in the master only; ``--no-container`` skips it. Writes ``<out>/<file>_cosim.npz`` and
+runs in the master only; ``--no-container`` skips it. Real, Integer and Boolean
+values (FMI 3.0: every numeric type) are carried and recorded, FMI 3.0 arrays element by element
+(``y[1]``, ...); outputs it cannot record (String, Binary) are named in one line. Writes ``<out>/<file>_cosim.npz`` and
 ``.csv`` (the master's run), default ``<out>`` = ``build/runs``. A participant that asks to
 terminate (the Reference FMUs' Stair at 9 s) ends the run there: one line says which one and
 when, the results so far are written, and the container is not run.
@@ -126,13 +128,17 @@ def run_setup(args: argparse.Namespace, kind: str) -> int:
 
 
 def unrecorded_lines(participants) -> list[str]:
-    """One line per participant with outputs the master can neither carry nor record (String,
-    Binary, Clock), saying which and whether anything of it is recorded."""
+    """One line per FMU participant with outputs the master can neither carry nor record
+    (String, Binary, Clock), saying which and whether anything of it is recorded, or with no
+    outputs at all."""
     lines = []
     for p in participants:
         skipped = {n: t for n, t in getattr(p, "unexchanged", {}).items()
                    if p.variables[n].causality == "output"}
         if not skipped:
+            if hasattr(p, "unexchanged") and not p.outputs:
+                lines.append(f"participant {p.name!r}: {p.path.name} declares no outputs; "
+                             "nothing of it is recorded")
             continue
         listed = ", ".join(f"{n} ({t})" for n, t in skipped.items())
         rest = (f"its other {len(p.outputs)} output(s) are" if p.outputs

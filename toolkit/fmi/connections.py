@@ -31,9 +31,11 @@ which input (TOML).
     from = "plant.fmu:x"         # PARTICIPANT:VARIABLE, PARTICIPANT = name or FMU file name
     to = "ctrl:y"
 
-An endpoint names one scalar variable, or a group: a diagram port of width n (``ctrl:state``)
-or the structured names under a prefix (``plant:q`` for ``q[1]``, ``q[2]``); ``from`` and ``to``
-must have the same width. Every input must be connected or given a value (``[participant.start]``
+An endpoint names one scalar variable (or an FMI 3 alias of one), or a group: a diagram port of
+width n (``ctrl:state``), an FMI 3 array (``plant:y`` for ``y[1]``, ``y[2]``) or the structured
+names under a prefix (``plant:q`` for ``q[1]``, ``q[2]``); ``from`` and ``to`` must have the same
+width, and each pair of ends one kind of value (Real, Integer or Boolean:
+:func:`~toolkit.fmi.participants.connection_mismatch`). Every input must be connected or given a value (``[participant.start]``
 for an FMU, ``[participant.inputs]`` for a diagram). Every error names the file, the line and the
 name at fault (:class:`~toolkit.errors.FmiError`), before anything is built or run.
 

@@ -52,6 +52,22 @@ def display_unit_of(var) -> str:
                                 if declared is not None else None) or "")
 
 
+def display_rule(md, unit: str, shown: str) -> str:
+    """``"ft (x[ft] = 3.28084 * x[m])"``: display unit ``shown`` of ``unit`` with its rule from
+    the FMU's UnitDefinitions (value in ``shown`` = factor * value in ``unit`` + offset), or
+    ``shown`` alone where they define none."""
+    for u in md.unitDefinitions or ():
+        if u.name == unit:
+            for d in u.displayUnits:
+                if d.name == shown:
+                    offset = float(d.offset or 0.0)
+                    tail = (f" {'+' if offset >= 0 else '-'} {abs(offset):.6g}"
+                            if offset else "")
+                    return (f"{shown} (x[{shown}] = {float(d.factor or 1.0):.6g} * x[{unit}]"
+                            f"{tail})")
+    return shown
+
+
 def alias_map(md) -> dict[str, str]:
     """``alias name -> name of the variable it stands for``: FMI 3 ``<Alias>`` elements, and in
     FMI 2 every later variable with the value reference and type of an earlier one."""
@@ -260,22 +276,21 @@ class FmuParticipant(Participant):
         """What the scalar ``name`` is: its description, its display unit, its aliases (their
         names, descriptions and display units) or, for an alias, what it stands for."""
         var = self.variables.get(name) or self.scalars[name][0]
-        base = self.aliases.get(name)
+        md, base = self.model_description, self.aliases.get(name)
+
+        def shown(v) -> str:
+            d, unit = display_unit_of(v), unit_of(v)
+            return f"display unit {display_rule(md, unit, d)}" if d and d != unit else ""
+
         parts = [var.description or ""]
-        shown = display_unit_of(var)
-        unit = unit_of(var)
         if base is not None:
-            parts.append(f"alias of {base}" + (f", display unit {shown}" if shown and shown !=
-                                               unit else ""))
+            parts.append(", ".join(x for x in (f"alias of {base}", shown(var)) if x))
             return "; ".join(p for p in parts if p)
-        if shown and shown != unit:
-            parts.append(f"display unit {shown}")
+        parts.append(shown(var))
         for alias, of in self.aliases.items():
-            if of == var.name:
-                a = self.variables.get(alias)
-                more = ", ".join(x for x in ((a.description or "") if a else "",
-                                             f"display unit {display_unit_of(a)}"
-                                             if a is not None and display_unit_of(a) else "") if x)
+            a = self.variables.get(alias)
+            if of == var.name and a is not None:
+                more = ", ".join(x for x in (a.description or "", shown(a)) if x)
                 parts.append(f"alias {alias}" + (f" ({more})" if more else ""))
         return "; ".join(p for p in parts if p)
 

@@ -7,7 +7,9 @@
 
 :func:`open_fmu` picks the interface: Co-Simulation when the FMU has it (its own solver steps it,
 :class:`toolkit.fmi.fmu_participant.FmuParticipant`), else Model Exchange (:class:`ModelExchangeParticipant`),
-or the one ``interface`` names.
+or the one ``interface`` names. An FMI 3.0 FMU that offers Scheduled Execution only, or has
+clocks (``<Clock>`` variables, variables ticked by one), is refused in one line saying so: this
+fixed-step master activates no clocks.
 
 **How a Model Exchange FMU is stepped.** Over each macro step [t_k, t_k + H] the inputs are held
 at their t_k values (zero-order hold, as every participant sees them) and the FMU's continuous
