@@ -15,6 +15,7 @@ from toolkit.errors import FmiError
 from toolkit.fmi.connections import load_connections, open_setup, run_master
 from toolkit.fmi.cosim import cosimulate
 from toolkit.fmi.foreign import interfaces_of, open_fmu
+from toolkit.fmi.participants import kind_of_type
 from toolkit.result import SimResult
 
 REFERENCE = Path(__file__).resolve().parents[1].parent / "shared" / "fmus" / "reference-fmus-v0.0.39"
@@ -33,14 +34,32 @@ def cosim(capsys, *argv) -> tuple[int, str, str]:
     return code, captured.out, captured.err
 
 
+#: Input values other than the Reference FMUs' zeros, by kind, so a passed-through value shows.
+LIVELY = {"Real": 0.625, "Integer": 3.0, "Boolean": 1.0, "Enumeration": 2.0}
+
+
+def lively_inputs(path: Path) -> dict[str, float]:
+    """``input name -> value`` for every scalar input of ``path`` the master carries (arrays
+    keep their own starts), as :data:`LIVELY` says."""
+    from fmpy import read_model_description
+
+    from toolkit.fmi.fmu_participant import scalars_of
+
+    md = read_model_description(str(path), validate=False)
+    return {n: LIVELY["Enumeration" if v.type == "Enumeration" else kind_of_type(v.type)]
+            for n, v, _ in scalars_of(md) if v.causality == "input" and not v.shape}
+
+
 def setup_file(tmp_path: Path, path: Path, interface: str, step: float, stop: float,
-               validate: bool = True) -> Path:
-    """A connection file running ``path`` alone through ``interface``, inputs at their starts."""
+               validate: bool = True, inputs: dict[str, float] | None = None) -> Path:
+    """A connection file running ``path`` alone through ``interface``, inputs at their starts
+    or at ``inputs``."""
     from fmpy import read_model_description
 
     from toolkit.fmi.fmu_participant import input_starts
 
-    starts = input_starts(read_model_description(str(path), validate=False))
+    starts = {**input_starts(read_model_description(str(path), validate=False)),
+              **(inputs or {})}
     lines = [f"step_size = {step!r}", f"stop_time = {stop!r}", "[[participant]]",
              f'name = "p"', f'fmu = "{path.as_posix()}"', f'interface = "{interface}"',
              f"validate = {'true' if validate else 'false'}", "[participant.start]"]
@@ -98,7 +117,8 @@ def test_every_reference_fmu_runs_like_fmpy_or_is_refused_in_one_line(version, m
     if not validate:   # its modelDescription is inconsistent: refused unless asked
         code, _, err = cosim(capsys, path, "--out", tmp_path)
         assert code == 1 and "fails fmpy's validator" in err and len(err.strip().splitlines()) == 1
-    toml = setup_file(tmp_path, path, interface, step, stop, validate)
+    inputs = lively_inputs(path)
+    toml = setup_file(tmp_path, path, interface, step, stop, validate, inputs)
     code, out, err = cosim(capsys, toml, "--out", tmp_path, "--no-container")
     assert code == 0, err
     assert "Traceback" not in out + err
@@ -106,10 +126,14 @@ def test_every_reference_fmu_runs_like_fmpy_or_is_refused_in_one_line(version, m
     names = [n for n in res.names if n.startswith("p.")]
     assert names, f"{model}: nothing recorded"
     kwargs = dict(relative_tolerance=1e-10) if interface == "ME" else {}
+    md_types = {v.name: v.type for v in md.modelVariables}
     rows = simulate_fmu(str(path), fmi_type="CoSimulation" if interface == "CS" else
                         "ModelExchange", stop_time=stop, output_interval=step,
                         step_size=step if interface == "ME" else None, validate=False,
-                        output=sorted({n[2:].partition("[")[0] for n in names}), **kwargs)
+                        output=sorted({n[2:].partition("[")[0] for n in names}),
+                        start_values={n: bool(x) if md_types[n] == "Boolean" else
+                                      int(x) if kind_of_type(md_types[n]) == "Integer" else x
+                                      for n, x in inputs.items()}, **kwargs)
     # fmpy's ME loop stops before it samples the values after a request to terminate.
     times = res.time[res.time <= rows["time"][-1] + 1e-9]
     if "terminated" in res.metadata and interface == "ME":
@@ -120,6 +144,11 @@ def test_every_reference_fmu_runs_like_fmpy_or_is_refused_in_one_line(version, m
         theirs = fmpy_at(rows, times, n[2:])
         scale = max(float(np.max(np.abs(theirs))), 1e-300)
         worst = max(worst, float(np.max(np.abs(ours - theirs))) / scale)
+    if model == "Feedthrough":   # every value passed through (a zero would hide a lost one)
+        for n in names:
+            given = inputs.get(n[2:].replace("_output", "_input"))
+            if given is not None:
+                assert np.all(res[n][:, 0] == given), n
     with capsys.disabled():
         print(f"\nfmi{version} {model} {interface}: {len(names)} signals over {len(times)} "
               f"samples, max |toolkit - fmpy| / max |signal| = {worst:.2g}")
