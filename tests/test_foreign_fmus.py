@@ -356,3 +356,23 @@ def test_an_fmu_without_outputs_says_it_records_nothing(tmp_path, capsys):
                            "0.1", "--no-container")
     assert code == 0, err
     assert "participant 'Silent': Silent.fmu declares no outputs; nothing of it is recorded" in out
+
+
+def test_an_fmi2_alias_on_the_value_reference_of_an_output_is_that_output(tmp_path):
+    """FMI 2 aliases are variables sharing a value reference: the BouncingBall with a local
+    ``pos`` on the value reference of its output ``h``."""
+    def add_alias(text: str) -> str:
+        return text.replace("</ModelVariables>",
+                            '<ScalarVariable name="pos" valueReference="1" causality="local" '
+                            'variability="continuous" initial="calculated" description="Height">'
+                            '<Real declaredType="Position"/></ScalarVariable>\n</ModelVariables>')
+
+    path = edited(fmu(2, "BouncingBall"), tmp_path / "AliasBall.fmu", add_alias)
+    ball = open_fmu("ball", path, validate=False)
+    assert ball.outputs == ("h", "v") and ball.aliases == {"pos": "h"}
+    assert ball.locate("pos")[1].units == ("m",)
+    assert "alias pos (Height)" in ball.locate("h")[1].description
+    res = cosimulate([ball], step_size=0.1, n_steps=5, progress=False,
+                     record={"h": ("ball", "h"), "pos": ("ball", "pos")})
+    np.testing.assert_array_equal(res["h"], res["pos"])
+    assert res["h"][-1, 0] < 1.0

@@ -70,19 +70,18 @@ def display_rule(md, unit: str, shown: str) -> str:
 
 def alias_map(md) -> dict[str, str]:
     """``alias name -> name of the variable it stands for``: FMI 3 ``<Alias>`` elements, and in
-    FMI 2 every later variable with the value reference and type of an earlier one."""
-    aliases, first = {}, {}
+    FMI 2 the variables sharing one value reference and type: the first input or output of
+    them (else the first) stands for the others."""
+    aliases, groups = {}, {}
     for v in md.modelVariables:
         base = getattr(v, "alias", None)
         if base is not None:
             aliases[v.name] = base.name
-            continue
-        if md.fmiMajorVersion == 2 and v.causality != "independent":
-            key = (v.type, v.valueReference)
-            if key in first:
-                aliases[v.name] = first[key]
-            else:
-                first[key] = v.name
+        elif md.fmiMajorVersion == 2 and v.causality != "independent":
+            groups.setdefault((v.type, v.valueReference), []).append(v)
+    for group in groups.values():
+        base = next((v for v in group if v.causality in ("input", "output")), group[0])
+        aliases.update({v.name: base.name for v in group if v is not base})
     return aliases
 
 
