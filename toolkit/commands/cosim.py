@@ -13,10 +13,10 @@ in the fixed-step master of :mod:`toolkit.fmi.cosim`; then the same setup is pac
 fmucontainer container (each diagram exported as an FMU) and simulated with fmpy, and the
 largest difference of every signal between the two is printed. A setup fmucontainer cannot run
 with the master's ordering (a Model Exchange FMU, a foreign FMU with feedthrough) says why and
-runs in the master only; ``--no-container`` skips it. Real, Integer and Boolean
-values (FMI 3.0: every numeric type) are carried and recorded, FMI 3.0 arrays element by element
-(``y[1]``, ...); outputs it cannot record (String, Binary) are named in one line. Writes ``<out>/<file>_cosim.npz`` and
-``.csv`` (the master's run), default ``<out>`` = ``build/runs``. A participant that asks to
+runs in the master only; ``--no-container`` skips it. Real, Integer and Boolean values (FMI 3.0:
+every numeric type) are carried and recorded, FMI 3.0 arrays element by element (``y[1]``, ...);
+outputs it cannot record (String, Binary) are named in one line. Writes
+``<out>/<file>_cosim.npz`` and ``.csv`` (the master's run), default ``<out>`` = ``build/runs``. A participant that asks to
 terminate (the Reference FMUs' Stair at 9 s) ends the run there: one line says which one and
 when, the results so far are written, and the container is not run.
 

@@ -31,13 +31,14 @@ which input (TOML).
     from = "plant.fmu:x"         # PARTICIPANT:VARIABLE, PARTICIPANT = name or FMU file name
     to = "ctrl:y"
 
-An endpoint names one scalar variable (or an FMI 3 alias of one), or a group: a diagram port of
-width n (``ctrl:state``), an FMI 3 array (``plant:y`` for ``y[1]``, ``y[2]``) or the structured
-names under a prefix (``plant:q`` for ``q[1]``, ``q[2]``); ``from`` and ``to`` must have the same
-width, and each pair of ends one kind of value (Real, Integer or Boolean:
-:func:`~toolkit.fmi.participants.connection_mismatch`). Every input must be connected or given a value (``[participant.start]``
-for an FMU, ``[participant.inputs]`` for a diagram). Every error names the file, the line and the
-name at fault (:class:`~toolkit.errors.FmiError`), before anything is built or run.
+An endpoint names one scalar variable (or an alias of one), or a group: a diagram port of width
+n (``ctrl:state``), an FMI 3 array (``plant:y`` for ``y[1]``, ``y[2]``) or the structured names
+under a prefix (``plant:q`` for ``q[1]``, ``q[2]``); ``from`` and ``to`` must have the same width,
+and each pair of ends one kind of value (Real, Integer or Boolean:
+:func:`~toolkit.fmi.participants.connection_mismatch`). Every input must be connected or given
+a value (``[participant.start]`` for an FMU, ``[participant.inputs]`` for a diagram). Every
+error names the file, the line and the name at fault (:class:`~toolkit.errors.FmiError`), before
+anything is built or run.
 
 :func:`load_connections` reads and checks the file's shape, :func:`open_setup` builds the
 participants and checks every name, width and type, :func:`run_master` co-simulates with
@@ -55,9 +56,9 @@ from typing import Callable, Mapping
 import numpy as np
 
 from toolkit.errors import FmiError, ToolkitError
-from toolkit.fmi.participants import connection_mismatch
 from toolkit.fmi.cosim import (DiagramParticipant, FmuParticipant, Participant, compare_results,
                                cosimulate, pack_container, simulate_with_fmpy)
+from toolkit.fmi.participants import connection_mismatch
 from toolkit.names import IDENTIFIER, did_you_mean
 from toolkit.schema import Array, Document, Field, Table, read
 from toolkit.result import SignalInfo, SimResult

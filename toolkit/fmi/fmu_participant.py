@@ -540,4 +540,5 @@ class FmuParticipant(Participant):
                 "start_values": len(self.start)}
 
 
-__all__ = ["FmuParticipant"]
+__all__ = ["FmuParticipant", "scalars_of", "input_starts", "alias_map", "unit_of",
+           "display_unit_of", "display_rule"]

@@ -348,4 +348,5 @@ class DiagramParticipant(Participant):
                 "states": self.flat.nx}
 
 
-__all__ = ["Participant", "StopRequest", "VALUE_KINDS", "kind_of_type", "connection_mismatch", "SampledSource", "DiagramParticipant", "TIME_TOLERANCE"]
+__all__ = ["Participant", "StopRequest", "VALUE_KINDS", "kind_of_type", "connection_mismatch",
+           "SampledSource", "DiagramParticipant", "TIME_TOLERANCE"]
