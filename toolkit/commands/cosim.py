@@ -14,8 +14,10 @@ in the fixed-step master of :mod:`toolkit.fmi.cosim`; then the same setup is pac
 fmucontainer container (each diagram exported as an FMU) and simulated with fmpy, and the
 largest difference of every signal between the two is printed. A setup fmucontainer cannot run
 with the master's ordering (a Model Exchange FMU, a foreign FMU with feedthrough) says why and
-runs in the master only; ``--no-container`` skips it. Writes ``<out>/<file>_cosim.npz`` and
-``.csv`` (the master's run), default ``<out>`` = ``build/runs``. A participant that asks to
+runs in the master only; ``--no-container`` skips it. Real, Integer and Boolean values (FMI 3.0:
+every numeric type) are carried and recorded, FMI 3.0 arrays element by element (``y[1]``, ...);
+outputs it cannot record (String, Binary) are named in one line. Writes
+``<out>/<file>_cosim.npz`` and ``.csv`` (the master's run), default ``<out>`` = ``build/runs``. A participant that asks to
 terminate (the Reference FMUs' Stair at 9 s) ends the run there: one line says which one and
 when, the results so far are written, and the container is not run.
 
@@ -118,6 +120,8 @@ def run_setup(args: argparse.Namespace, kind: str) -> int:
     names = ", ".join(f"{p.name} ({p.kind})" for p in opened.participants)
     print(f"{setup.path.name}: {names}; {setup.duration:g} s in macro steps of "
           f"{setup.step_size * 1e3:g} ms", flush=True)
+    for line in unrecorded_lines(opened.participants):
+        print(line, flush=True)
     files = FileSet(stem)
     with files:   # the run's files are published together, or the old set stays whole
         master = record_run(args, files, lambda on_chunk: run_master(
@@ -130,6 +134,27 @@ def run_setup(args: argparse.Namespace, kind: str) -> int:
         written = publish_run(files, master)
     print("wrote " + ", ".join(str(p) for p in written))
     return 0
+
+
+def unrecorded_lines(participants) -> list[str]:
+    """One line per FMU participant with outputs the master can neither carry nor record
+    (String, Binary, Clock), saying which and whether anything of it is recorded, or with no
+    outputs at all."""
+    lines = []
+    for p in participants:
+        skipped = {n: t for n, t in getattr(p, "unexchanged", {}).items()
+                   if p.variables[n].causality == "output"}
+        if not skipped:
+            if hasattr(p, "unexchanged") and not p.outputs:
+                lines.append(f"participant {p.name!r}: {p.path.name} declares no outputs; "
+                             "nothing of it is recorded")
+            continue
+        listed = ", ".join(f"{n} ({t})" for n, t in skipped.items())
+        rest = (f"its other {len(p.outputs)} output(s) are" if p.outputs
+                else "nothing of it is")
+        lines.append(f"participant {p.name!r}: output(s) {listed} not recorded (the master "
+                     f"carries Real, Integer and Boolean values only); {rest} recorded")
+    return lines
 
 
 def _run_container(args, setup, opened, master: SimResult, stem: Path) -> None:
