@@ -9,7 +9,12 @@
 DIAGRAM is a registered diagram (``NAME``, ``PACKAGE:NAME``) or ``FILE.py:FACTORY``, or a model:
 it runs alone, driven by its inputs, as block ``plant`` (parameters ``plant.NAME``, signals
 ``plant.out_NAME``); EXPERIMENT one of its package's experiments or a ``.toml`` file (without
-one, ``--duration`` is needed).
+one, ``--duration`` is needed). DIAGRAM may also be a glass-box ``FILE.fmu`` the toolkit
+exported (its exact casadi Functions, as the diagram or model it came from), or a connection
+file (``.toml`` with ``[[participant]]`` tables, see :mod:`toolkit.fmi.connections`): its
+co-simulation is differentiated in forward mode through the FMUs' directional derivatives
+(:mod:`toolkit.fmi.gradients`); metrics then name ``participant.signal`` and ``--wrt``
+``participant.block.param``.
 Each ``--metric`` (repeatable) is ``KIND(SIGNAL[, option=value])`` (see
 :mod:`toolkit.sensitivity`); ``--wrt`` the runtime parameters ``block.param`` to
 differentiate by (``--params``, its old spelling, still works and says so); ``--values
@@ -39,6 +44,61 @@ def _safe(text: str) -> str:
     return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in text).strip("_")
 
 
+def glassbox_run(path: str, duration: float | None, note=None):
+    """``(label, Run, diagram)`` of a glass-box FMU (``path``) with its exact casadi
+    Functions: the FMU of a diagram runs as that diagram, the FMU of a model alone in its
+    open-loop diagram (block ``plant``), for ``duration`` [s]."""
+    from toolkit.fmi.glassbox import load_glassbox
+    from toolkit.model import FinalizedModel
+    from toolkit.diagram import FlatDiagram
+    from toolkit.errors import FmiError
+    from toolkit.sensitivity import experiment_run
+
+    if not Path(path).is_file():
+        raise SensitivityError(f"{path}: no such FMU")
+    try:
+        loaded = load_glassbox(path)
+    except FmiError as exc:
+        raise SensitivityError(f"{exc} (sensitivity and tune take a glass-box FMU the toolkit "
+                               "exported, or a connection file around any FMU)") from None
+    if isinstance(loaded, FinalizedModel):
+        from toolkit.open_loop import open_loop_diagram
+        from toolkit.packages import MODEL_SAMPLE_TIME
+
+        if note is not None:
+            note(f"note: {Path(path).name} holds model {loaded.name!r}: it runs alone, driven "
+                 "by its inputs, as block 'plant' of an open-loop diagram (parameters "
+                 "plant.NAME, signals plant.out_NAME)")
+        loaded = open_loop_diagram(loaded, MODEL_SAMPLE_TIME)
+    elif not isinstance(loaded, FlatDiagram):
+        raise SensitivityError(f"{path} was exported from an FmuSystem, not from a model or a "
+                               "diagram; differentiate what it was built from")
+    return (*experiment_run(loaded, None, duration, owner=f"FMU {Path(path).name}"), loaded)
+
+
+def _cosim_result(args: argparse.Namespace, params: list[str]):
+    """``(label, CosimSensitivity)`` of the connection file ``args.diagram`` (forward mode)."""
+    from toolkit.errors import FmiError
+    from toolkit.fmi.connections import load_connections, open_setup
+    from toolkit.fmi.gradients import cosim_sensitivity
+    from toolkit.packages import build_diagram
+
+    for flag, given in (("--experiment", args.experiment), ("--values", args.values),
+                        ("--duration", args.duration)):
+        if given is not None:
+            raise SensitivityError(f"{flag} does not apply to a connection file "
+                                   f"({args.diagram}): set it in the file")
+    if args.mode == "adjoint":
+        raise SensitivityError("--mode adjoint: a co-simulation is differentiated in forward "
+                               "mode (the FMUs give J·v products); use --mode forward or auto")
+    try:
+        opened = open_setup(load_connections(args.diagram), build_diagram)
+    except FmiError as exc:
+        raise SensitivityError(str(exc)) from None
+    result = cosim_sensitivity(opened, args.metric, params, time_plain_run=True)
+    return Path(args.diagram).stem, result
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``toolkit sensitivity`` with parsed ``args``."""
     from toolkit.diagram import Diagram
@@ -55,12 +115,22 @@ def run(args: argparse.Namespace) -> int:
         raise SensitivityError("give --wrt NAME,...: the runtime parameters block.param to "
                                "differentiate by")
     params = [p.strip() for p in args.wrt.split(",") if p.strip()]
-    label, sim, diagram = package_run(args.diagram, args.experiment, args.duration,
-                                      note=_note)
-    if args.values is not None:
-        sim = apply_values(sim, args.values)
-    result = sensitivity(sim, args.metric, params, mode=args.mode, progress=not args.no_progress,
-                         diagram=diagram if isinstance(diagram, Diagram) else None)
+    from toolkit.commands.cosim import kind_of
+
+    kind = kind_of(args.diagram)
+    if kind == "connections":
+        label, result = _cosim_result(args, params)
+    else:
+        if kind == "fmu":
+            label, sim, diagram = glassbox_run(args.diagram, args.duration, note=_note)
+        else:
+            label, sim, diagram = package_run(args.diagram, args.experiment, args.duration,
+                                              note=_note)
+        if args.values is not None:
+            sim = apply_values(sim, args.values)
+        result = sensitivity(sim, args.metric, params, mode=args.mode,
+                             progress=not args.no_progress,
+                             diagram=diagram if isinstance(diagram, Diagram) else None)
     texts = [result.table(i) for i in range(len(result.metrics))]
     texts.append(result.smoothness_text())
     text = "\n\n".join(texts)
@@ -93,7 +163,8 @@ def register(subparsers) -> None:
         "relative sensitivity p/J dJ/dp.")
     p.add_argument("diagram", metavar="DIAGRAM",
                    help="NAME, PACKAGE:NAME or FILE.py:FACTORY of a diagram, or of a model "
-                   "(it runs alone, driven by its inputs)")
+                   "(it runs alone, driven by its inputs), a glass-box FILE.fmu, or a "
+                   "connection file (a co-simulation, forward mode)")
     add_experiment(p)
     p.add_argument("--metric", action="append", default=None, metavar="KIND(SIGNAL)",
                    help="metric to differentiate (repeatable), e.g. 'ise(error.y)', "

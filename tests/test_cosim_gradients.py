@@ -1,0 +1,191 @@
+"""Gradients through a co-simulation: ISE of our PI controller's tracking error by its gains,
+around a Model Exchange plant FMU (FMI 2.0 and 3.0), forward mode through the FMU's directional
+derivatives (or a glass-box FMU's CasADi Functions), checked against central differences."""
+
+from __future__ import annotations
+
+import zipfile
+
+import numpy as np
+import pytest
+
+from foreign_fmus import DAMPING, MASS, STIFFNESS, X0, controller_file, loop_file
+from toolkit.cli import main
+from toolkit.errors import SensitivityError
+from toolkit.fmi.connections import load_connections, open_setup
+from toolkit.fmi.export import export_fmu
+from toolkit.fmi.glassbox import FOLDER, is_glassbox
+from toolkit.fmi.gradients import cosim_sensitivity, metric_of_run
+from toolkit.model import Model
+from toolkit.packages import build_diagram
+
+METRIC = "ise(ctrl.e.y)"
+GAINS = ("ctrl.kp.k", "ctrl.ki_h.k")
+#: Central-difference step, relative to the gain: the truncation error is O(h²) (about 1e-9
+#: relative here), the round-off about 1e-16 · J / h (1e-11 relative).
+RELATIVE_STEP = 1e-4
+
+
+def _plain(path, version: int):
+    """A copy of our FMU without its glass-box folder: an ordinary FMU with directional
+    derivatives."""
+    out = path.with_name(path.stem + "_plain.fmu")
+    with zipfile.ZipFile(path) as src, zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as dst:
+        for info in src.infolist():
+            if not info.filename.startswith(FOLDER[version]):
+                dst.writestr(info, src.read(info.filename))
+    assert not is_glassbox(out)
+    return out
+
+
+def msd_plant():
+    """The mass-spring-damper of ``foreign_fmus`` with its position and velocity as outputs."""
+    m = Model("MsdPlant")
+    mass = m.parameter("m", MASS, unit="kg", min=0.0)
+    k = m.parameter("k", STIFFNESS, unit="N/m")
+    c = m.parameter("c", DAMPING, unit="N.s/m")
+    x, v = m.state("x", start=X0, unit="m"), m.state("v", unit="m/s")
+    force = m.input("F", unit="N")
+    m.der(x, v)
+    m.der(v, (force - k * x - c * v) / mass)
+    m.output("pos", x, unit="m")
+    m.output("vel", v, unit="m/s")
+    return m.finalize()
+
+
+WIRING = "".join(f'[[connection]]\nfrom = "{a}"\nto = "{b}"\n\n' for a, b in (
+    ("plant:pos", "ctrl:x"), ("plant:vel", "ctrl:v"), ("ctrl:F", "plant:F")))
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory):
+    path = tmp_path_factory.mktemp("cosim_gradients")
+    controller_file(path)
+    plant = msd_plant()
+    fmus = {}
+    for version in (2, 3):
+        fmu = export_fmu(plant, fmi_version=version, out_dir=path)
+        fmus[version, "glassbox"] = fmu
+        fmus[version, "plain"] = _plain(fmu, version)
+    return path, fmus
+
+
+def _opened(folder, fmu, interface="ME", name=None):
+    path, _ = folder
+    loop = loop_file(path, fmu, extra=f'interface = "{interface}"\n'
+                     + ("substeps = 2\n" if interface == "ME" else ""),
+                     name=name or f"{fmu.stem}_{interface}.toml", stop_time=1.0,
+                     connections=WIRING)
+    return open_setup(load_connections(loop), build_diagram), loop
+
+
+def _central(opened, sens):
+    grad = []
+    for name, value in zip(sens.parameters, sens.parameter_values):
+        h = RELATIVE_STEP * abs(value)
+        base = dict(zip(sens.parameters, sens.parameter_values))
+        up = metric_of_run(opened, METRIC, {**base, name: value + h})
+        down = metric_of_run(opened, METRIC, {**base, name: value - h})
+        grad.append((up - down) / (2 * h))
+    return np.array(grad)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("version", [2, 3])
+@pytest.mark.parametrize("kind", ["plain", "glassbox"])
+def test_ise_gradient_through_me_plant_fmu_matches_central_differences(folder, version, kind):
+    opened, _ = _opened(folder, folder[1][version, kind])
+    sens = cosim_sensitivity(opened, [METRIC], list(GAINS), time_plain_run=True)
+    # the value is that of a plain co-simulation (the same master, the same calls)
+    base = dict(zip(sens.parameters, sens.parameter_values))
+    assert sens.values[0] == pytest.approx(metric_of_run(opened, METRIC, base), rel=1e-13)
+    reference = _central(opened, sens)
+    assert np.all(np.abs(reference) > 1e-6)
+    relative = np.max(np.abs(sens.gradient[0] - reference) / np.abs(reference))
+    assert relative <= 1e-6
+    cost = sens.cost
+    assert cost.directions == 2 and cost.runs is not None
+    if kind == "plain":   # every RK4 stage: one J·v per direction, from the FMU
+        assert cost.fmi_products >= 2 * cost.derivative_calls and cost.casadi_products == 0
+    else:                 # the glass-box FMU's own CasADi Functions, no FMI products
+        assert cost.fmi_products == 0 and cost.casadi_products >= 2 * cost.derivative_calls
+    print(f"FMI {version} {kind}: gradient {sens.gradient[0]}, central {reference}, "
+          f"relative difference {relative:.2g}; "
+          + cost.text())
+
+
+def test_glassbox_and_plain_fmu_give_the_same_gradient(folder):
+    _, fmus = folder
+    grads = []
+    for kind in ("plain", "glassbox"):
+        opened, _ = _opened(folder, fmus[3, kind])
+        grads.append(cosim_sensitivity(opened, [METRIC], list(GAINS)).gradient)
+    np.testing.assert_allclose(grads[0], grads[1], rtol=1e-12)
+
+
+def test_a_co_simulation_fmu_is_named_and_refused(folder):
+    opened, _ = _opened(folder, folder[1][2, "plain"], interface="CS")
+    with pytest.raises(SensitivityError, match=r"participant 'plant' .*Co-Simulation FMU") as e:
+        cosim_sensitivity(opened, [METRIC], list(GAINS))
+    assert "\n" not in str(e.value)
+
+
+def test_an_me_fmu_without_directional_derivatives_is_refused(folder):
+    path, fmus = folder
+    src = fmus[2, "plain"]
+    out = path / "NoDerivatives.fmu"
+    with zipfile.ZipFile(src) as a, zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as b:
+        for info in a.infolist():
+            data = a.read(info.filename)
+            if info.filename == "modelDescription.xml":
+                data = data.replace(b'providesDirectionalDerivative="true"',
+                                    b'providesDirectionalDerivative="false"')
+            b.writestr(info, data)
+    opened, _ = _opened(folder, out)
+    with pytest.raises(SensitivityError, match=r"participant 'plant' \(NoDerivatives.fmu\) has "
+                       r"no derivatives: .*providesDirectionalDerivative"):
+        cosim_sensitivity(opened, [METRIC], list(GAINS))
+
+
+def test_an_fmu_parameter_is_refused(folder):
+    opened, _ = _opened(folder, folder[1][3, "plain"])
+    with pytest.raises(SensitivityError, match=r"participant 'plant' is an FMU"):
+        cosim_sensitivity(opened, [METRIC], ["plant.k"])
+
+
+@pytest.mark.slow
+def test_cli_sensitivity_takes_a_connection_file(folder, capsys):
+    _, loop = _opened(folder, folder[1][3, "plain"])
+    assert main(["sensitivity", str(loop), "--metric", METRIC, "--wrt", ",".join(GAINS),
+                 "--mode", "forward", "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "d ise(ctrl.e.y) / dp" in out and "ctrl.kp.k" in out and "ctrl.ki_h.k" in out
+    assert "central differences need 4 runs" in out
+
+
+def test_cli_refuses_a_participant_without_derivatives_in_one_line(folder, capsys):
+    _, loop = _opened(folder, folder[1][2, "plain"], interface="CS")
+    assert main(["sensitivity", str(loop), "--metric", METRIC, "--wrt", "ctrl.kp.k"]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "Co-Simulation FMU" in err[0]
+
+
+def test_cli_sensitivity_takes_a_glassbox_fmu_as_the_model_it_came_from(folder, capsys):
+    from toolkit.open_loop import open_loop_diagram
+    from toolkit.sensitivity import Run, sensitivity
+
+    _, fmus = folder
+    assert main(["sensitivity", str(fmus[3, "glassbox"]), "--duration", "0.5", "--metric",
+                 "ise(plant.out_pos)", "--wrt", "plant.k,plant.c", "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    mine = sensitivity(Run.of(open_loop_diagram(msd_plant(), 1e-3), duration=0.5),
+                       ["ise(plant.out_pos)"], ["plant.k", "plant.c"])
+    assert f"{mine.gradient[0][0]:.6g}" in out and f"{mine.gradient[0][1]:.6g}" in out
+
+
+def test_cli_refuses_a_plain_fmu_as_diagram(folder, capsys):
+    _, fmus = folder
+    assert main(["sensitivity", str(fmus[2, "plain"]), "--duration", "0.5", "--metric",
+                 "ise(plant.out_pos)", "--wrt", "plant.k"]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "glass-box" in err[0]
