@@ -189,3 +189,20 @@ def test_cli_refuses_a_plain_fmu_as_diagram(folder, capsys):
                  "ise(plant.out_pos)", "--wrt", "plant.k"]) != 0
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "glass-box" in err[0]
+
+
+@pytest.mark.slow
+def test_tune_takes_a_connection_file_and_lowers_the_ise(folder, tmp_path, capsys):
+    _, loop = _opened(folder, folder[1][3, "plain"], name="tune_loop.toml")
+    spec = tmp_path / "pi_tuning.toml"
+    spec.write_text(f'description = "PI gains around an FMU plant"\ndiagram = "{loop}"\n\n'
+                    '[parameters]\n"ctrl.kp.k" = { min = 5.0, max = 40.0 }\n\n'
+                    f'[[objective]]\nmetric = "{METRIC}"\n\n'
+                    '[solver]\nmax_iter = 4\nmode = "forward"\n', encoding="utf-8")
+    assert main(["tune", str(spec), "--out", str(tmp_path / "out")]) == 0
+    out = capsys.readouterr().out
+    rows = [line.split() for line in out.splitlines() if line.startswith("objective (AD)")]
+    before, after = map(float, rows[0][-2:])
+    assert after < before
+    tuned = (tmp_path / "out" / "pi_tuning_parameters.toml").read_text()
+    assert '"ctrl.kp.k" = ' in tuned

@@ -204,11 +204,43 @@ def build_runs(spec: TuneSpec, note=None) -> list[tuple[str, Run, Diagram | Flat
     from toolkit.packages import package_run
 
     base = spec.path.parent if spec.path is not None else None
+    cosim = _connection_runs(spec, base)
+    if cosim is not None:
+        return cosim
     try:
         return [package_run(spec.diagram, name, spec.duration, base, note if i == 0 else None)
                 for i, name in enumerate(spec.experiments or (None,))]
     except SensitivityError as exc:
         raise _err(spec.where("diagram"), str(exc)) from None
+
+
+def _connection_runs(spec: TuneSpec, base: Path | None):
+    """The one run of a spec whose ``diagram`` is a connection file (a co-simulation,
+    :class:`toolkit.fmi.gradients.CosimRun`), or None for a diagram or model."""
+    from toolkit.fmi.gradients import CosimRun, is_connection_file
+
+    path = Path(spec.diagram) if base is None else base / spec.diagram
+    if not is_connection_file(path):
+        return None
+    from toolkit.errors import FmiError
+    from toolkit.fmi.connections import load_connections, open_setup
+    from toolkit.packages import build_diagram
+
+    if spec.experiments or spec.duration is not None:
+        raise _err(spec.where("experiments" if spec.experiments else "duration"),
+                   f"{spec.diagram} is a connection file: its step and stop time are its own; "
+                   "remove experiments and duration")
+    try:
+        opened = open_setup(load_connections(path), build_diagram)
+    except FmiError as exc:
+        raise _err(spec.where("diagram"), str(exc)) from None
+    diagram = next((d for d in opened.diagrams.values() if d is not None), None)
+    return [(path.stem, CosimRun(opened, path.stem), diagram)]
+
+
+def _select(run, names):
+    """The chosen parameters of a run of a diagram, or of a co-simulation."""
+    return run.select(names) if hasattr(run, "select") else select_parameters(run.flat, names)
 
 
 # --------------------------------------------------------------------------------- problem
@@ -235,7 +267,7 @@ class Problem:
         selection = None
         for label, run, _ in runs:
             try:
-                sel = select_parameters(run.flat, self.names)
+                sel = _select(run, self.names)
             except SensitivityError as exc:
                 bad = next((n for n in self.names if f"'{n}'" in str(exc)), self.names[0])
                 raise _err(spec.parameters[bad]["where"], str(exc)) from None
@@ -245,7 +277,8 @@ class Problem:
             selection = sel
             metrics = [t.metric for t in spec.objective + spec.constraints if t.applies(label)]
             try:
-                engine = RunDerivatives(run, metrics, sel)
+                engine = (run.derivatives(metrics, sel) if hasattr(run, "derivatives")
+                          else RunDerivatives(run, metrics, sel))
             except SensitivityError as exc:
                 term = next((t for t in spec.objective + spec.constraints
                              if t.metric.text in str(exc)), None)
@@ -272,10 +305,10 @@ class Problem:
         lo, hi, start = [], [], []
         comp = {}
         for name in self.names:
-            comp[name] = select_parameters(run.flat, [name]).names
+            comp[name] = _select(run, [name]).names
         for name, entry in self.spec.parameters.items():
             width = len(comp[name])
-            values = run.p[select_parameters(run.flat, [name]).index]
+            values = run.p[_select(run, [name]).index]
             s = values if entry["start"] is None else np.full(width, entry["start"])
             lo += [entry["min"]] * width
             hi += [entry["max"]] * width
@@ -535,6 +568,11 @@ def _check(problem: Problem, runs, theta_before, theta_after) -> tuple[Check, ..
         record = {m.signal: m.signal for m in metrics}
         values, results = [], []
         for theta in (theta_before, theta_after):
+            if hasattr(engine, "result"):   # a co-simulation: a plain run of the master
+                value, res = engine.result(theta, metrics)
+                values.append(value)
+                results.append(res)
+                continue
             res = simulate(run.flat, run.n_steps, x0=run.x0, p=engine.full_parameters(theta),
                            u=run.u, record=record, progress=False)
             values.append({m.text: m.evaluate(res[m.signal], run.flat.sample_time,

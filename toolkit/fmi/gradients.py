@@ -485,31 +485,142 @@ def cosim_sensitivity(opened, metrics: Sequence[str | Metric] | str, parameters:
                             cost=cost)
 
 
-def metric_of_run(opened, metric: str | Metric, parameters: dict[str, float]) -> float:
-    """The metric of a plain co-simulation (:func:`toolkit.fmi.cosim.cosimulate`, no
-    tangents) of ``opened`` with the diagram parameters ``{participant.block.param: value}``
-    set, for central differences; the parameters are restored afterwards."""
+def plain_metrics(opened, metrics: Sequence[str | Metric]) -> tuple[np.ndarray, object]:
+    """Every metric of a plain co-simulation of ``opened`` (:func:`toolkit.fmi.cosim.cosimulate`,
+    no tangents) and the result, whose signals are the metrics' signals."""
     from toolkit.fmi.cosim import cosimulate
 
-    metric = parse_metric(metric)
+    metrics = [parse_metric(m) for m in metrics]
     participants = opened.participants
-    chosen = _parameters(participants, list(parameters))
-    _metric_signal(participants, metric)
-    who, _, ref = metric.signal.partition(".")
-    saved = [(participants[i], participants[i].p.copy()) for i, *_ in chosen]
+    record = {}
+    for m in metrics:
+        _metric_signal(participants, m)
+        who, _, ref = m.signal.partition(".")
+        record[m.signal] = (who, ref)
     s = opened.setup
+    res = cosimulate(participants, opened.connections, step_size=s.step_size,
+                     duration=s.duration, t0=s.start_time, progress=False, record=record)
+    values = np.array([m.evaluate(np.asarray(res[m.signal]).reshape(len(res), -1), s.step_size,
+                                  res.time)[0] for m in metrics])
+    return values, res
+
+
+def metric_of_run(opened, metric: str | Metric, parameters: dict[str, float]) -> float:
+    """The metric of a plain co-simulation of ``opened`` with the diagram parameters
+    ``{participant.block.param: value}`` set, for central differences; the parameters are
+    restored afterwards."""
+    chosen = _parameters(opened.participants, list(parameters))
+    with _ParametersSet(opened, chosen, [parameters[c[2]] for c in chosen]):
+        return float(plain_metrics(opened, [metric])[0][0])
+
+
+class _ParametersSet:
+    """Within the block the chosen diagram parameters hold ``values``; restored after."""
+
+    def __init__(self, opened, chosen, values):
+        self.participants = opened.participants
+        self.chosen, self.values = chosen, np.asarray(values, dtype=float).ravel()
+
+    def __enter__(self):
+        self.saved = {i: self.participants[i].p.copy() for i, *_ in self.chosen}
+        for (i, index, *_), value in zip(self.chosen, self.values):
+            self.participants[i].p[index] = value
+
+    def __exit__(self, *exc):
+        for i, values in self.saved.items():
+            self.participants[i].p = values
+
+
+# ------------------------------------------------------------------------------- tuning
+def is_connection_file(path) -> bool:
+    """Whether ``path`` is a connection file (a TOML file with ``[[participant]]`` tables)."""
+    import tomllib
+    from pathlib import Path
+
+    path = Path(path)
+    if path.suffix.lower() != ".toml" or not path.is_file():
+        return False
     try:
-        for (i, index, full, _, _) in chosen:
-            participants[i].p[index] = parameters[full]
-        res = cosimulate(participants, opened.connections, step_size=s.step_size,
-                         duration=s.duration, t0=s.start_time, progress=False,
-                         record={"metric": (who, ref)})
-    finally:
-        for p, values in saved:
-            p.p = values
-    value, _ = metric.evaluate(np.asarray(res["metric"]).reshape(len(res), -1), s.step_size,
-                               res.time)
-    return value
+        return "participant" in tomllib.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError, OSError):
+        return False
 
 
-__all__ = ["cosim_sensitivity", "CosimSensitivity", "GradientCost", "metric_of_run"]
+class CosimRun:
+    """A co-simulation as a run that :mod:`toolkit.tune` optimises: its parameters are the
+    runtime parameters of its diagram participants, ``participant.block.param``; ``p`` their
+    values, one vector in participant order."""
+
+    def __init__(self, opened, name: str):
+        self.opened, self.name = opened, name
+        self.offsets = {}
+        start, parts = 0, []
+        for i, q in enumerate(opened.participants):
+            if isinstance(q, DiagramParticipant):
+                self.offsets[i] = start
+                start += q.p.size
+                parts.append(q.p)
+        self.p = np.concatenate(parts) if parts else np.zeros(0)
+
+    def select(self, names: Sequence[str]):
+        """The :class:`~toolkit.sensitivity.Selection` of ``names`` (indices into :attr:`p`)."""
+        from toolkit.sensitivity.run import Selection
+
+        chosen = _parameters(self.opened.participants, [names] if isinstance(names, str)
+                             else list(names))
+        return Selection(tuple(c[2] for c in chosen),
+                         np.array([self.offsets[c[0]] + c[1] for c in chosen], dtype=np.intp),
+                         tuple(c[3] for c in chosen))
+
+    def derivatives(self, metrics, selection) -> "CosimDerivatives":
+        return CosimDerivatives(self, metrics, selection)
+
+
+class CosimDerivatives:
+    """What :class:`toolkit.tune.Problem` asks of a run's derivatives, for a co-simulation:
+    metric values (plain runs) and gradients (forward mode, :func:`cosim_sensitivity`)."""
+
+    def __init__(self, run: CosimRun, metrics, selection):
+        self.run = run
+        self.metrics = [parse_metric(m) for m in metrics]
+        self.selection = selection
+        self.chosen = _parameters(run.opened.participants, list(selection.names))
+        for m in self.metrics:
+            _metric_signal(run.opened.participants, m)
+
+    def full_parameters(self, theta) -> np.ndarray:
+        p = self.run.p.copy()
+        p[self.selection.index] = np.asarray(theta, dtype=float).ravel()
+        return p
+
+    def values(self, theta=None) -> np.ndarray:
+        theta = self.run.p[self.selection.index] if theta is None else theta
+        with _ParametersSet(self.run.opened, self.chosen, theta):
+            return plain_metrics(self.run.opened, self.metrics)[0]
+
+    def result(self, theta, metrics=None):
+        """``({metric text: value}, SimResult)`` of a plain run at ``theta``, of ``metrics``
+        (default: the engine's)."""
+        metrics = [parse_metric(m) for m in (metrics or self.metrics)]
+        with _ParametersSet(self.run.opened, self.chosen, theta):
+            values, res = plain_metrics(self.run.opened, metrics)
+        return dict(zip((m.text for m in metrics), map(float, values))), res
+
+    def evaluate(self, functions, theta=None, *, mode: str = "auto"):
+        """``(metric values, F, ∂F/∂θ, "forward")`` of the scalars ``F_r = Σ_i w_ri ·
+        metric_i`` (as :meth:`toolkit.sensitivity.RunDerivatives.evaluate`)."""
+        if mode == "adjoint":
+            raise SensitivityError("a co-simulation is differentiated in forward mode; set "
+                                   "mode = \"forward\" or \"auto\"")
+        theta = self.run.p[self.selection.index] if theta is None else theta
+        with _ParametersSet(self.run.opened, self.chosen, theta):
+            sens = cosim_sensitivity(self.run.opened, self.metrics, list(self.selection.names))
+        weights = np.zeros((len(functions), len(self.metrics)))
+        for r, fw in enumerate(functions):
+            for i, w in (fw.items() if isinstance(fw, dict) else enumerate(fw)):
+                weights[r, i] = w
+        return sens.values, weights @ sens.values, weights @ sens.gradient, "forward"
+
+
+__all__ = ["cosim_sensitivity", "CosimSensitivity", "GradientCost", "metric_of_run",
+           "plain_metrics", "is_connection_file", "CosimRun", "CosimDerivatives"]
