@@ -206,3 +206,17 @@ def test_tune_takes_a_connection_file_and_lowers_the_ise(folder, tmp_path, capsy
     assert after < before
     tuned = (tmp_path / "out" / "pi_tuning_parameters.toml").read_text()
     assert '"ctrl.kp.k" = ' in tuned
+
+
+def test_tune_takes_a_glassbox_fmu_as_the_plant(folder, tmp_path, capsys):
+    _, fmus = folder
+    spec = tmp_path / "fmu_tuning.toml"
+    # drive the plant's position to its rest by its damping: ise falls as c grows
+    spec.write_text(f'diagram = "{fmus[2, "glassbox"]}"\nduration = 0.5\n\n'
+                    '[parameters]\n"plant.c" = { min = 0.1, max = 5.0 }\n\n'
+                    '[[objective]]\nmetric = "ise(plant.out_vel)"\n\n'
+                    '[solver]\nmax_iter = 5\n', encoding="utf-8")
+    assert main(["tune", str(spec), "--out", str(tmp_path / "out")]) == 0
+    out = capsys.readouterr().out
+    row = next(line.split() for line in out.splitlines() if line.startswith("plant.c"))
+    assert float(row[-1]) > float(row[-2])

@@ -44,38 +44,6 @@ def _safe(text: str) -> str:
     return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in text).strip("_")
 
 
-def glassbox_run(path: str, duration: float | None, note=None):
-    """``(label, Run, diagram)`` of a glass-box FMU (``path``) with its exact casadi
-    Functions: the FMU of a diagram runs as that diagram, the FMU of a model alone in its
-    open-loop diagram (block ``plant``), for ``duration`` [s]."""
-    from toolkit.fmi.glassbox import load_glassbox
-    from toolkit.model import FinalizedModel
-    from toolkit.diagram import FlatDiagram
-    from toolkit.errors import FmiError
-    from toolkit.sensitivity import experiment_run
-
-    if not Path(path).is_file():
-        raise SensitivityError(f"{path}: no such FMU")
-    try:
-        loaded = load_glassbox(path)
-    except FmiError as exc:
-        raise SensitivityError(f"{exc} (sensitivity and tune take a glass-box FMU the toolkit "
-                               "exported, or a connection file around any FMU)") from None
-    if isinstance(loaded, FinalizedModel):
-        from toolkit.open_loop import open_loop_diagram
-        from toolkit.packages import MODEL_SAMPLE_TIME
-
-        if note is not None:
-            note(f"note: {Path(path).name} holds model {loaded.name!r}: it runs alone, driven "
-                 "by its inputs, as block 'plant' of an open-loop diagram (parameters "
-                 "plant.NAME, signals plant.out_NAME)")
-        loaded = open_loop_diagram(loaded, MODEL_SAMPLE_TIME)
-    elif not isinstance(loaded, FlatDiagram):
-        raise SensitivityError(f"{path} was exported from an FmuSystem, not from a model or a "
-                               "diagram; differentiate what it was built from")
-    return (*experiment_run(loaded, None, duration, owner=f"FMU {Path(path).name}"), loaded)
-
-
 def _cosim_result(args: argparse.Namespace, params: list[str]):
     """``(label, CosimSensitivity)`` of the connection file ``args.diagram`` (forward mode)."""
     from toolkit.errors import FmiError
@@ -122,7 +90,11 @@ def run(args: argparse.Namespace) -> int:
         label, result = _cosim_result(args, params)
     else:
         if kind == "fmu":
-            label, sim, diagram = glassbox_run(args.diagram, args.duration, note=_note)
+            from toolkit.packages import MODEL_SAMPLE_TIME
+            from toolkit.sensitivity.run import glassbox_run
+
+            label, sim, diagram = glassbox_run(args.diagram, args.duration, MODEL_SAMPLE_TIME,
+                                               note=_note)
         else:
             label, sim, diagram = package_run(args.diagram, args.experiment, args.duration,
                                               note=_note)
