@@ -83,13 +83,12 @@ def run(args: argparse.Namespace) -> int:
         raise SensitivityError("give --wrt NAME,...: the runtime parameters block.param to "
                                "differentiate by")
     params = [p.strip() for p in args.wrt.split(",") if p.strip()]
-    from toolkit.commands.cosim import kind_of
+    from toolkit.fmi.gradients import is_connection_file
 
-    kind = kind_of(args.diagram)
-    if kind == "connections":
+    if is_connection_file(args.diagram):
         label, result = _cosim_result(args, params)
     else:
-        if kind == "fmu":
+        if str(args.diagram).lower().endswith(".fmu"):
             from toolkit.packages import MODEL_SAMPLE_TIME
             from toolkit.sensitivity.run import glassbox_run
 
