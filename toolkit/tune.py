@@ -4,7 +4,10 @@ A tuning spec (TOML)::
 
     description = "PD gains of the servo"
     diagram = "servo.py:servo_loop"      # NAME, PACKAGE:NAME or FILE.py:FACTORY (relative here);
-                                         # a model runs alone (its parameters plant.NAME)
+                                         # a model runs alone (its parameters plant.NAME); a
+                                         # glass-box FILE.fmu; or a connection file (a
+                                         # co-simulation: parameters participant.block.param,
+                                         # no experiments, forward mode; docs/cosim-gradients.md)
     experiments = ["step", "push"]       # optional: the package's experiments or .toml files
     duration = 5.0                       # [s]: runs without experiments (or override theirs)
 
