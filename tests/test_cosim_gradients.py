@@ -220,3 +220,24 @@ def test_tune_takes_a_glassbox_fmu_as_the_plant(folder, tmp_path, capsys):
     out = capsys.readouterr().out
     row = next(line.split() for line in out.splitlines() if line.startswith("plant.c"))
     assert float(row[-1]) > float(row[-2])
+
+
+@pytest.mark.slow
+def test_gradient_through_casadis_own_fmi3_me_fmu(folder, tmp_path):
+    """A Model Exchange FMU none of our code wrote (CasADi's DaeBuilder export, FMI 3.0, with
+    providesDirectionalDerivatives): its J·v products give the gradient our FMU gives."""
+    from foreign_fmus import casadi_plant
+
+    path, fmus = folder
+    fmu = casadi_plant(tmp_path)
+    (path / fmu.name).write_bytes(fmu.read_bytes())
+    loop = loop_file(path, path / fmu.name, extra='interface = "ME"\nsubsteps = 2\n',
+                     name="casadi_loop.toml", stop_time=1.0)
+    opened = open_setup(load_connections(loop), build_diagram)
+    sens = cosim_sensitivity(opened, [METRIC], list(GAINS))
+    assert sens.cost.fmi_products > 0 and sens.cost.casadi_products == 0
+    ours = cosim_sensitivity(_opened(folder, fmus[3, "plain"])[0], [METRIC], list(GAINS))
+    np.testing.assert_allclose(sens.values, ours.values, rtol=1e-12)
+    np.testing.assert_allclose(sens.gradient, ours.gradient, rtol=1e-9)
+    reference = _central(opened, sens)
+    assert np.max(np.abs(sens.gradient[0] - reference) / np.abs(reference)) <= 1e-6
