@@ -63,7 +63,8 @@ def _cosim_result(args: argparse.Namespace, params: list[str]):
         opened = open_setup(load_connections(args.diagram), build_diagram)
     except FmiError as exc:
         raise SensitivityError(str(exc)) from None
-    result = cosim_sensitivity(opened, args.metric, params, time_plain_run=True)
+    result = cosim_sensitivity(opened, args.metric, params, time_plain_run=True,
+                               progress=not args.no_progress)
     return Path(args.diagram).stem, result
 
 

@@ -104,7 +104,7 @@ class CosimSensitivity(Sensitivity):
     def smoothness_text(self) -> str:
         return ("derivatives of the diagram steps from CasADi, of the FMUs from their "
                 "directional derivatives (or glass-box Functions) through the master's RK4 "
-                "substeps; " + self.cost.text())
+                "substeps\ncost: " + self.cost.text())
 
 
 # ------------------------------------------------------------------------- tangent providers
@@ -384,12 +384,13 @@ def _metric_signal(participants, metric: Metric):
 
 # ------------------------------------------------------------------------------- the run
 def cosim_sensitivity(opened, metrics: Sequence[str | Metric] | str, parameters: Sequence[str],
-                      *, time_plain_run: bool = False) -> CosimSensitivity:
+                      *, time_plain_run: bool = False, progress=False) -> CosimSensitivity:
     """Every metric of the co-simulation ``opened`` (:class:`toolkit.fmi.connections.OpenSetup`)
     and its gradient by ``parameters`` (``participant.block.param``), in forward mode (module
     docstring). ``metrics`` are texts like ``"ise(ctrl.e.y)"`` whose signal is
     ``participant.signal`` (a diagram signal or an FMU output). ``time_plain_run`` also times a
-    plain co-simulation, so :attr:`GradientCost.runs` says what the gradient cost in runs.
+    plain co-simulation, so :attr:`GradientCost.runs` says what the gradient cost in runs;
+    ``progress`` as :func:`~toolkit.fmi.cosim.cosimulate` takes it (a status line on stderr).
 
     Raises :class:`SensitivityError` in one line naming a participant without derivatives, a
     parameter that is not a diagram's runtime parameter or an unknown metric signal.
@@ -428,6 +429,9 @@ def cosim_sensitivity(opened, metrics: Sequence[str | Metric] | str, parameters:
         participants[w.dst].set_inputs(w.dst_inputs, outputs[w.src][w.src_outputs])
         du[w.dst][w.dst_inputs] = dy[w.src][w.src_outputs]
 
+    from toolkit.progress import Progress
+
+    report = Progress(progress, f"{setup.path.name} with tangents", n)
     started = time.perf_counter()
     opened_list: list[Participant] = []
     try:
@@ -460,6 +464,7 @@ def cosim_sensitivity(opened, metrics: Sequence[str | Metric] | str, parameters:
                 else:
                     prov.step()
                 p.step(t, step_size)
+            report(k + 1, final=k + 1 == n)
     except FmiError as exc:
         raise SensitivityError(f"{setup.path.name}: {exc}") from None
     finally:
