@@ -241,3 +241,37 @@ def test_gradient_through_casadis_own_fmi3_me_fmu(folder, tmp_path):
     np.testing.assert_allclose(sens.gradient, ours.gradient, rtol=1e-9)
     reference = _central(opened, sens)
     assert np.max(np.abs(sens.gradient[0] - reference) / np.abs(reference)) <= 1e-6
+
+
+DELAYED_PI = '''
+"""The PI of pi.py with its force held one sample (a UnitDelay): no feedthrough."""
+from toolkit.blocks import Inport, Outport, UnitDelay
+from toolkit.diagram import Diagram
+from pi import H, _pi
+
+
+def delayed_pi():
+    d = Diagram("DelayedPi", H)
+    d.add(Inport("x", unit="m"), Inport("v", unit="m/s"), Outport("F", unit="N"),
+          UnitDelay("hold", 0.0))
+    _pi(d, "x.y", "v.y", "hold.u")
+    d.connect("hold.y", "F.u")
+    return d
+'''
+
+
+def test_a_controller_without_feedthrough_sees_its_inputs_in_its_tangent(folder, monkeypatch):
+    """A diagram whose outputs come from its state is read before its inputs are set: its next
+    state's tangent must see the new inputs' tangents, as its values see the new inputs."""
+    path, fmus = folder
+    (path / "delayed_pi.py").write_text(DELAYED_PI, encoding="utf-8")
+    monkeypatch.syspath_prepend(str(path))
+    loop = path / "delayed.toml"
+    text = _opened(folder, fmus[2, "plain"])[1].read_text()
+    loop.write_text(text.replace("pi.py:pi_controller", "delayed_pi.py:delayed_pi")
+                    .replace("stop_time = 1.0", "stop_time = 0.3"), encoding="utf-8")
+    opened = open_setup(load_connections(loop), build_diagram)
+    assert not next(p for p in opened.participants if p.name == "ctrl").feedthrough
+    sens = cosim_sensitivity(opened, [METRIC], list(GAINS))
+    reference = _central(opened, sens)
+    assert np.max(np.abs(sens.gradient[0] - reference) / np.abs(reference)) <= 1e-6

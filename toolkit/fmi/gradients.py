@@ -114,7 +114,7 @@ class _DiagramTangent:
     def __init__(self, p: DiagramParticipant, param_index: np.ndarray, columns: int):
         flat = p.flat
         step = flat.step
-        args = step.mx_in()
+        args = step.sx_in() if step.is_a("SXFunction") else step.mx_in()
         outs = step(*args)
         whole = ca.vertcat(*[ca.vec(o) for o in outs])
         self.jac = ca.Function(f"{flat.name}_tangent", args,
@@ -157,7 +157,6 @@ class _MeTangent:
     def __init__(self, p, columns: int, cost: GradientCost):
         self.p = p
         md = p.model_description
-        self.v2 = md.fmiMajorVersion == 2
         variables = p.variables
         self.state_vr = [variables[n].valueReference for n in p.state_names]
         self.der_vr = [d.variable.valueReference for d in md.derivatives]
@@ -167,7 +166,6 @@ class _MeTangent:
         self.dy_ = np.zeros((len(self.out_vr), columns))
         self.cost = cost
         self.columns = columns
-        self.glassbox = None
 
     def reset(self) -> None:
         self.dx[:] = 0.0
@@ -449,6 +447,11 @@ def cosim_sensitivity(opened, metrics: Sequence[str | Metric] | str, parameters:
                 dy[i] = providers[i].dy()
             for w in late:
                 propagate(w)
+            # a diagram whose inputs were set after its outputs were read (no feedthrough):
+            # its next state and signals see the new inputs, as its values do
+            for i in {w.dst for w in late}:
+                if isinstance(providers[i], _DiagramTangent):
+                    providers[i].outputs(t, du[i])
             for j, (i, cols) in enumerate(signals):
                 p = participants[i]
                 if isinstance(p, DiagramParticipant):
