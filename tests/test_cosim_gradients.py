@@ -5,6 +5,7 @@ derivatives (or a glass-box FMU's CasADi Functions), checked against central dif
 from __future__ import annotations
 
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -275,3 +276,28 @@ def test_a_controller_without_feedthrough_sees_its_inputs_in_its_tangent(folder,
     sens = cosim_sensitivity(opened, [METRIC], list(GAINS))
     reference = _central(opened, sens)
     assert np.max(np.abs(sens.gradient[0] - reference) / np.abs(reference)) <= 1e-6
+
+
+REFERENCE_FMUS = Path(__file__).resolve().parents[2] / "shared" / "fmus" / "reference-fmus-v0.0.39"
+
+
+@pytest.mark.parametrize("version, fmu, output, why", [
+    (2, "Dahlquist", "x", r"\(Dahlquist.fmu\) has no derivatives: .*providesDirectionalDerivative="),
+    (3, "Dahlquist", "x", r"\(Dahlquist.fmu\) has no derivatives: .*providesDirectionalDerivatives="),
+    (2, "BouncingBall", "h", r"\(BouncingBall.fmu\) has 1 event indicator"),
+])
+def test_reference_fmus_without_derivatives_are_named_and_refused(folder, tmp_path, version, fmu,
+                                                                  output, why):
+    path, _ = folder
+    source = REFERENCE_FMUS / f"fmi{version}" / f"{fmu}.fmu"
+    (tmp_path / "pi.py").write_bytes((path / "pi.py").read_bytes())
+    (tmp_path / source.name).write_bytes(source.read_bytes())
+    loop = tmp_path / "reference.toml"
+    loop.write_text(f'step_size = 0.001\nstop_time = 0.1\n\n[[participant]]\nname = "plant"\n'
+                    f'fmu = "{source.name}"\ninterface = "ME"\n\n[[participant]]\nname = "ctrl"\n'
+                    'diagram = "pi.py:pi_controller"\n[participant.inputs]\nv = 0.0\n\n'
+                    f'[[connection]]\nfrom = "plant:{output}"\nto = "ctrl:x"\n', encoding="utf-8")
+    opened = open_setup(load_connections(loop), build_diagram)
+    with pytest.raises(SensitivityError, match=r"^participant 'plant' " + why) as e:
+        cosim_sensitivity(opened, [METRIC], list(GAINS))
+    assert "\n" not in str(e.value)

@@ -244,6 +244,10 @@ class _GlassboxTangent(_MeTangent):
         self.jac_dynamics, self.jac_output = jacs
         self.values = None
 
+    def reset(self) -> None:
+        super().reset()
+        self.values = None   # read again from the FMU of this run
+
     def _point(self, x_fmu: np.ndarray):
         p = self.p
         if self.values is None:   # the parameter values the FMU holds (start values applied)
@@ -466,7 +470,14 @@ def cosim_sensitivity(opened, metrics: Sequence[str | Metric] | str, parameters:
                     prov.step_tangent(t, step_size, du[i])
                 else:
                     prov.step()
+                events = len(p.events)
                 p.step(t, step_size)
+                if len(p.events) > events:
+                    when, what = p.events[events]
+                    raise SensitivityError(
+                        f"participant {p.name!r}: a {what} event at t = {when:.9g} s; the "
+                        "derivative through an event is not propagated: differentiate a run "
+                        "without events")
             report(k + 1, final=k + 1 == n)
     except FmiError as exc:
         raise SensitivityError(f"{setup.path.name}: {exc}") from None
