@@ -301,3 +301,15 @@ def test_reference_fmus_without_derivatives_are_named_and_refused(folder, tmp_pa
     with pytest.raises(SensitivityError, match=r"^participant 'plant' " + why) as e:
         cosim_sensitivity(opened, [METRIC], list(GAINS))
     assert "\n" not in str(e.value)
+
+
+def test_tune_refuses_values_for_a_connection_file(folder, tmp_path, capsys):
+    _, loop = _opened(folder, folder[1][3, "plain"], name="values_loop.toml")
+    spec = tmp_path / "values_tuning.toml"
+    spec.write_text(f'diagram = "{loop}"\n\n[parameters]\n"ctrl.kp.k" = {{ min = 5.0, '
+                    f'max = 40.0 }}\n\n[[objective]]\nmetric = "{METRIC}"\n', encoding="utf-8")
+    values = tmp_path / "values.toml"
+    values.write_text('[parameters]\n"kp.k" = 10.0\n', encoding="utf-8")
+    assert main(["tune", str(spec), "--values", str(values), "--out", str(tmp_path)]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--values does not apply to the connection file" in err[-1]

@@ -5,11 +5,12 @@
     toolkit tune servo_tuning.toml --out build/tune
     toolkit tune servo_tuning.toml --values build/tune/servo_tuning_parameters.toml
 
-SPEC is a tuning spec (see :mod:`toolkit.tune`): the diagram, its experiments, the parameters
-with bounds, a weighted objective, constraints and solver options. Prints one line per IPOPT
-iteration (objective, constraint violation) on stderr, then the before/after table from plain
-simulations (smoothed metrics also in their exact form), the constraint checks and where the
-gradient was a subgradient or smoothed. Writes ``<out>/<spec>_parameters.toml`` (the tuned set,
+SPEC is a tuning spec (see :mod:`toolkit.tune`): the diagram (or a glass-box FMU, or a
+connection file: a co-simulation differentiated through its FMUs, ``docs/cosim-gradients.md``),
+its experiments, the parameters with bounds, a weighted objective, constraints and solver
+options. Prints one line per IPOPT iteration (objective, constraint violation) on stderr, then
+the before/after table from plain simulations (smoothed metrics also in their exact form), the
+constraint checks and where the gradient was a subgradient or smoothed. Writes ``<out>/<spec>_parameters.toml`` (the tuned set,
 a ``[parameters]`` table that ``--values`` of ``tune`` and ``sensitivity`` and ``--params`` of
 ``linearize`` read), ``<out>/<spec>_comparison.txt`` and ``<out>/<spec>_comparison.png``.
 """
@@ -39,6 +40,10 @@ def run(args: argparse.Namespace) -> int:
                        SensitivityError)
     runs = build_runs(spec, note=_progress)
     if args.values is not None:
+        if any(not hasattr(r, "flat") for _, r, _ in runs):
+            raise SensitivityError(f"--values does not apply to the connection file "
+                                   f"{spec.diagram}: set the parameters in its "
+                                   "[participant.parameters] tables")
         runs = [(label, apply_values(r, args.values), d) for label, r, d in runs]
     result = tune(spec, runs=runs, report=_progress)
     lines = [result.table(), ""]
