@@ -236,7 +236,7 @@ class _GlassboxTangent(_MeTangent):
         self.dynamics, self.output = functions["dynamics"], functions["output"]
         jacs = []
         for fn in (self.dynamics, self.output):
-            args = fn.mx_in()
+            args = fn.sx_in() if fn.is_a("SXFunction") else fn.mx_in()
             y = fn(*args)
             jacs.append(ca.Function(f"{fn.name()}_jac", args,
                                     [ca.densify(ca.jacobian(y, args[1])),
