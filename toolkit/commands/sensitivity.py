@@ -9,7 +9,12 @@
 DIAGRAM is a registered diagram (``NAME``, ``PACKAGE:NAME``) or ``FILE.py:FACTORY``, or a model:
 it runs alone, driven by its inputs, as block ``plant`` (parameters ``plant.NAME``, signals
 ``plant.out_NAME``); EXPERIMENT one of its package's experiments or a ``.toml`` file (without
-one, ``--duration`` is needed).
+one, ``--duration`` is needed). DIAGRAM may also be a glass-box ``FILE.fmu`` the toolkit
+exported (its exact casadi Functions, as the diagram or model it came from), or a connection
+file (``.toml`` with ``[[participant]]`` tables, see :mod:`toolkit.fmi.connections`): its
+co-simulation is differentiated in forward mode through the FMUs' directional derivatives
+(:mod:`toolkit.fmi.gradients`); metrics then name ``participant.signal`` and ``--wrt``
+``participant.block.param``.
 Each ``--metric`` (repeatable) is ``KIND(SIGNAL[, option=value])`` (see
 :mod:`toolkit.sensitivity`); ``--wrt`` the runtime parameters ``block.param`` to
 differentiate by (``--params``, its old spelling, still works and says so); ``--values
@@ -39,6 +44,30 @@ def _safe(text: str) -> str:
     return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in text).strip("_")
 
 
+def _cosim_result(args: argparse.Namespace, params: list[str]):
+    """``(label, CosimSensitivity)`` of the connection file ``args.diagram`` (forward mode)."""
+    from toolkit.errors import FmiError
+    from toolkit.fmi.connections import load_connections, open_setup
+    from toolkit.fmi.gradients import cosim_sensitivity
+    from toolkit.packages import build_diagram
+
+    for flag, given in (("--experiment", args.experiment), ("--values", args.values),
+                        ("--duration", args.duration)):
+        if given is not None:
+            raise SensitivityError(f"{flag} does not apply to a connection file "
+                                   f"({args.diagram}): set it in the file")
+    if args.mode == "adjoint":
+        raise SensitivityError("--mode adjoint: a co-simulation is differentiated in forward "
+                               "mode (the FMUs give J·v products); use --mode forward or auto")
+    try:
+        opened = open_setup(load_connections(args.diagram), build_diagram)
+    except FmiError as exc:
+        raise SensitivityError(str(exc)) from None
+    result = cosim_sensitivity(opened, args.metric, params, time_plain_run=True,
+                               progress=not args.no_progress)
+    return Path(args.diagram).stem, result
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``toolkit sensitivity`` with parsed ``args``."""
     from toolkit.diagram import Diagram
@@ -55,12 +84,25 @@ def run(args: argparse.Namespace) -> int:
         raise SensitivityError("give --wrt NAME,...: the runtime parameters block.param to "
                                "differentiate by")
     params = [p.strip() for p in args.wrt.split(",") if p.strip()]
-    label, sim, diagram = package_run(args.diagram, args.experiment, args.duration,
-                                      note=_note)
-    if args.values is not None:
-        sim = apply_values(sim, args.values)
-    result = sensitivity(sim, args.metric, params, mode=args.mode, progress=not args.no_progress,
-                         diagram=diagram if isinstance(diagram, Diagram) else None)
+    from toolkit.fmi.gradients import is_connection_file
+
+    if is_connection_file(args.diagram):
+        label, result = _cosim_result(args, params)
+    else:
+        if str(args.diagram).lower().endswith(".fmu"):
+            from toolkit.packages import MODEL_SAMPLE_TIME
+            from toolkit.sensitivity.run import glassbox_run
+
+            label, sim, diagram = glassbox_run(args.diagram, args.duration, MODEL_SAMPLE_TIME,
+                                               note=_note)
+        else:
+            label, sim, diagram = package_run(args.diagram, args.experiment, args.duration,
+                                              note=_note)
+        if args.values is not None:
+            sim = apply_values(sim, args.values)
+        result = sensitivity(sim, args.metric, params, mode=args.mode,
+                             progress=not args.no_progress,
+                             diagram=diagram if isinstance(diagram, Diagram) else None)
     texts = [result.table(i) for i in range(len(result.metrics))]
     texts.append(result.smoothness_text())
     text = "\n\n".join(texts)
@@ -93,7 +135,8 @@ def register(subparsers) -> None:
         "relative sensitivity p/J dJ/dp.")
     p.add_argument("diagram", metavar="DIAGRAM",
                    help="NAME, PACKAGE:NAME or FILE.py:FACTORY of a diagram, or of a model "
-                   "(it runs alone, driven by its inputs)")
+                   "(it runs alone, driven by its inputs), a glass-box FILE.fmu, or a "
+                   "connection file (a co-simulation, forward mode)")
     add_experiment(p)
     p.add_argument("--metric", action="append", default=None, metavar="KIND(SIGNAL)",
                    help="metric to differentiate (repeatable), e.g. 'ise(error.y)', "
