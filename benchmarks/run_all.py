@@ -68,6 +68,12 @@ BENCHMARKS = (
     ("gradient_cost.py", ["--repeats", "3"],
      "Cost of the gradient of a run metric in runs: forward vs adjoint vs central finite "
      "differences, 1, 10 and 100 parameters (`toolkit.sensitivity`)."),
+    ("stiff_solvers.py", ["--repeats", "3"],
+     "The stiff solver (`toolkit.solvers`, RODAS4 in C with CasADi's exact Jacobian) against "
+     "scipy's `solve_ivp` (Radau, BDF, LSODA) and CasADi's `cvodes` at the same accuracy "
+     "(error 1e-6 against Radau at rtol 1e-12, each solver at the loosest tolerance reaching "
+     "it): Van der Pol with mu = 1,000 over 3,000 s and Robertson's kinetics over 1e5 s. "
+     "Goals: >= 10x faster than scipy, no slower than cvodes."),
     ("fit.py", ["--repeats", "3"],
      "`toolkit fit` (Levenberg-Marquardt, exact Jacobian by one tangent pass per iteration) "
      "against `scipy.optimize.least_squares` with 2-point finite differences and with the exact "

@@ -97,7 +97,8 @@ def test_the_acausal_section_runs_as_written(tmp_path):
     assert (tmp_path / "build/fmu/DCMotor_fmi2.fmu").is_file()
 
 
-@pytest.mark.parametrize("heading", ["## The Model API in five lines", "## Block diagrams"])
+@pytest.mark.parametrize("heading", ["## The Model API in five lines", "## Block diagrams",
+                                     "## Events and solvers"])
 def test_the_other_python_snippets_run(tmp_path, heading):
     blocks = [body for kind, body in _blocks(_section(README.read_text(encoding="utf-8"),
                                                       heading)) if kind == "python"]
