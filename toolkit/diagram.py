@@ -58,7 +58,7 @@ from toolkit.blocks.plant import PlantBlock
 from toolkit.diagram_render import write_svg
 from toolkit.errors import DiagramError
 from toolkit.graph import depth_first, longest_paths, on_path
-from toolkit.layout import Layout, Slot, signal_info
+from toolkit.layout import AxisSizes, Layout, Slot, signal_info
 from toolkit.layout import build_layout as _layout
 from toolkit.names import check_prefix_name, did_you_mean
 from toolkit.result import SignalInfo
@@ -145,7 +145,7 @@ class ContinuousPart:
 
 
 @dataclass(frozen=True, eq=False)
-class FlatDiagram:
+class FlatDiagram(AxisSizes):
     """A flattened diagram: one pure step Function plus the names of everything in it.
 
     ``step(t, x, u, p) -> (x_next, y, signals)``: time ``t`` [s], states ``x`` at ``t``, external
@@ -183,18 +183,6 @@ class FlatDiagram:
     def c_name(self) -> str:
         """The name of the step (and its library) in generated C."""
         return self.code_name or self.name
-
-    @property
-    def nx(self) -> int:
-        return self.states.size
-
-    @property
-    def nu(self) -> int:
-        return self.inputs.size
-
-    @property
-    def ny(self) -> int:
-        return self.outputs.size
 
     @property
     def n_params(self) -> int:

@@ -177,4 +177,22 @@ def build_layout(what: str, entries: Iterable[tuple[str, int, tuple, tuple, str,
     return Layout(what, slots)
 
 
-__all__ = ["Slot", "Layout", "build_layout", "component_labels", "per_component_units"]
+class AxisSizes:
+    """``nx``, ``nu``, ``ny``: the sizes of the ``states``, ``inputs`` and ``outputs`` layouts
+    of a system (a flattened diagram, a :class:`toolkit.system.System`)."""
+
+    @property
+    def nx(self) -> int:
+        return self.states.size
+
+    @property
+    def nu(self) -> int:
+        return self.inputs.size
+
+    @property
+    def ny(self) -> int:
+        return self.outputs.size
+
+
+__all__ = ["Slot", "Layout", "AxisSizes", "build_layout", "component_labels",
+           "per_component_units"]

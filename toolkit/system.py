@@ -45,7 +45,7 @@ import casadi as ca
 import numpy as np
 
 from toolkit.errors import ModelError, SimulationError, ToolkitError
-from toolkit.layout import Layout, build_layout
+from toolkit.layout import AxisSizes, Layout, build_layout
 from toolkit.model import FinalizedModel, Model, Variable
 from toolkit.names import did_you_mean
 
@@ -192,7 +192,7 @@ def _as_axis(what: str, axis) -> Axis:
 
 # ------------------------------------------------------------------------------------ system
 @dataclass(frozen=True, eq=False)
-class System:
+class System(AxisSizes):
     """A model or a diagram seen as ``f(t, x, u, p)`` with named axes (see the module doc).
 
     Continuous (``sample_time is None``): ``dynamics(t, x, u, p) -> ẋ`` and
@@ -259,18 +259,6 @@ class System:
     def owner(self) -> str:
         """``"model NAME"``, ``"diagram NAME"`` or ``"system NAME"``, for messages."""
         return f"{self.kind} {self.name}"
-
-    @property
-    def nx(self) -> int:
-        return self.states.size
-
-    @property
-    def nu(self) -> int:
-        return self.inputs.size
-
-    @property
-    def ny(self) -> int:
-        return self.outputs.size
 
     @property
     def n_parameters(self) -> int:
