@@ -268,12 +268,15 @@ fmi2Status fmi2EnterEventMode(fmi2Component c) {
 fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *eventInfo) {
     BEGIN(EVENT);
     KIND(FMU_MODEL_EXCHANGE);
+    int changed, terminate;
     if (!eventInfo) return (fmi2Status)fmu_error(inst, "%s: eventInfo is NULL", function);
-    /* No discrete states, no time or state events: the event iteration ends at once. */
+    /* The state events that crossed fire, iterated to the end at this instant; no time
+     * events. */
+    if (fmu_handle_events(inst, function, &changed, &terminate) != FMU_OK) return fmi2Error;
     eventInfo->newDiscreteStatesNeeded = fmi2False;
-    eventInfo->terminateSimulation = fmi2False;
+    eventInfo->terminateSimulation = terminate ? fmi2True : fmi2False;
     eventInfo->nominalsOfContinuousStatesChanged = fmi2False;
-    eventInfo->valuesOfContinuousStatesChanged = fmi2False;
+    eventInfo->valuesOfContinuousStatesChanged = changed ? fmi2True : fmi2False;
     eventInfo->nextEventTimeDefined = fmi2False;
     eventInfo->nextEventTime = 0.0;
     return fmi2OK;
@@ -295,7 +298,11 @@ fmi2Status fmi2CompletedIntegratorStep(fmi2Component c, fmi2Boolean noSetFMUStat
     if (!enterEventMode || !terminateSimulation)
         return (fmi2Status)fmu_error(inst, "%s: enterEventMode or "
                                            "terminateSimulation is NULL", function);
-    *enterEventMode = fmi2False;
+    {
+        int enter = 0;
+        if (fmu_completed_step(inst, function, &enter) != FMU_OK) return fmi2Error;
+        *enterEventMode = enter ? fmi2True : fmi2False;
+    }
     *terminateSimulation = fmi2False;
     return fmi2OK;
 }

@@ -491,11 +491,17 @@ fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance, fmi3Boolean *discrete
     if (!discreteStatesNeedUpdate || !terminateSimulation || !nominalsOfContinuousStatesChanged ||
         !valuesOfContinuousStatesChanged || !nextEventTimeDefined || !nextEventTime)
         return (fmi3Status)fmu_error(inst, "%s: an output pointer is NULL", function);
-    /* No discrete states, no time or state events: the event iteration ends at once. */
+    {
+        /* The state events that crossed fire, iterated to the end at this instant; no time
+         * events. */
+        int changed, terminate;
+        if (fmu_handle_events(inst, function, &changed, &terminate) != FMU_OK)
+            return fmi3Error;
+        *terminateSimulation = terminate ? fmi3True : fmi3False;
+        *valuesOfContinuousStatesChanged = changed ? fmi3True : fmi3False;
+    }
     *discreteStatesNeedUpdate = fmi3False;
-    *terminateSimulation = fmi3False;
     *nominalsOfContinuousStatesChanged = fmi3False;
-    *valuesOfContinuousStatesChanged = fmi3False;
     *nextEventTimeDefined = fmi3False;
     *nextEventTime = 0.0;
     return fmi3OK;
@@ -520,7 +526,11 @@ fmi3Status fmi3CompletedIntegratorStep(fmi3Instance instance,
     if (!enterEventMode || !terminateSimulation)
         return (fmi3Status)fmu_error(inst, "%s: enterEventMode or "
                                            "terminateSimulation is NULL", function);
-    *enterEventMode = fmi3False;
+    {
+        int enter = 0;
+        if (fmu_completed_step(inst, function, &enter) != FMU_OK) return fmi3Error;
+        *enterEventMode = enter ? fmi3True : fmi3False;
+    }
     *terminateSimulation = fmi3False;
     return fmi3OK;
 }
@@ -575,7 +585,7 @@ fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance instance, size_t *nEventI
     BEGIN(ANY);
     if (!nEventIndicators)
         return (fmi3Status)fmu_error(inst, "%s: nEventIndicators is NULL", function);
-    *nEventIndicators = 0;
+    *nEventIndicators = (size_t)fmu_number_of_event_indicators();
     return fmi3OK;
 }
 

@@ -46,6 +46,24 @@ static pthread_mutex_t registry_lock = PTHREAD_MUTEX_INITIALIZER;
  * would otherwise hang the importer. */
 #define MAX_SUBSTEPS 1000000000.0
 
+/* A model without events has no event indicators (fmu_model.h of such a model defines none of
+ * the event macros). With events: FMU_NEV indicators (the model's events, then one switching
+ * function per relation: the last FMU_NREL), FMU_EVENT_DIRECTION (-1 falling, 1 rising, 0
+ * both), FMU_EVENT_TERMINATE, FMU_RELATION_STRICT, and the Functions FMU_FN_EVENTS
+ * (t, x, u, p_ext) -> g and FMU_FN_RESET (t, x, u, p_ext, fired) -> x_plus; p_ext is the
+ * parameters followed by the relations' modes (0 or 1, locked between events). */
+#ifndef FMU_NEV
+#define FMU_NEV 0
+#endif
+#ifndef FMU_NREL
+#define FMU_NREL 0
+#endif
+#ifndef FMU_EVENTS_IN_CS
+#define FMU_EVENTS_IN_CS 0 /* Co-Simulation of a model with events: not yet */
+#endif
+/* Event iterations at one instant before the FMU calls it chattering (as the solvers). */
+#define EVENT_ITERATIONS 50
+
 /* Everything an FMU state snapshot holds: the values that define the instance's behaviour. */
 typedef struct {
     unsigned mode;
@@ -56,7 +74,10 @@ typedef struct {
     double step; /* fixed_step (continuous) or sample time (sampled) [s] */
     double x[ALLOC(FMU_NX)];
     double u[ALLOC(FMU_NU)];
-    double p[ALLOC(FMU_NP)];
+    double p[ALLOC(FMU_NP + FMU_NREL)]; /* the parameters, then the relations' modes */
+    /* The event indicators at the last accepted point (the end of the last completed
+     * integrator step, or just after the last event), as the crossings are judged against. */
+    double g_prev[ALLOC(FMU_NEV)];
 } fmu_values;
 
 typedef struct fmu_snapshot {
@@ -78,6 +99,10 @@ struct fmu_instance {
     /* Caches of the last evaluation; cleared by every change of t, x, u, p. */
     int dynamics_valid;
     int output_valid;
+    int indicators_valid;
+    double g[ALLOC(FMU_NEV)]; /* the event indicators at (t, x, u, p) */
+    double g_before[ALLOC(FMU_NEV)], g_side[ALLOC(FMU_NEV)], fired[ALLOC(FMU_NEV)];
+    double was_above[ALLOC(FMU_NEV)], x_after[ALLOC(FMU_NX)];
     double dynamics[ALLOC(FMU_NX)]; /* xdot, or x_next for a sampled system */
     double y[ALLOC(FMU_NY)];
     fmu_snapshot *snapshots;
@@ -144,7 +169,7 @@ static const unsigned initial_dependency_list[] = FMU_INITIAL_DEPENDENCY_LIST;
 static const char *const role_phrases[] = {
     "the independent variable (set by the importer's time functions)", "a state", "a state "
     "derivative (calculated)", "an input", "an output (calculated)", "a parameter",
-    "the fixed step", "the constant sample time"};
+    "the fixed step", "the constant sample time", "an event indicator (calculated)"};
 
 /* ============================================================================= logging */
 
@@ -224,9 +249,9 @@ static void reset_values(fmu_instance *inst) {
     inst->v.mode = FMU_MODE_INSTANTIATED;
     memcpy(inst->v.x, state_start, sizeof inst->v.x);
     memcpy(inst->v.u, input_start, sizeof inst->v.u);
-    memcpy(inst->v.p, parameter_start, sizeof inst->v.p);
+    memcpy(inst->v.p, parameter_start, sizeof parameter_start);
     inst->v.step = FMU_DEFAULT_STEP;
-    inst->dynamics_valid = inst->output_valid = 0;
+    inst->dynamics_valid = inst->output_valid = inst->indicators_valid = 0;
 }
 
 fmu_instance *fmu_instantiate(const char *function, const char *instance_name,
@@ -245,6 +270,12 @@ fmu_instance *fmu_instantiate(const char *function, const char *instance_name,
                     "the modelDescription.xml and the binary belong to different builds",
                     function, token ? token : "(null)", FMU_MODEL_IDENTIFIER,
                     FMU_INSTANTIATION_TOKEN);
+        return NULL;
+    }
+    if (FMU_NEV > 0 && !FMU_EVENTS_IN_CS && kind == FMU_CO_SIMULATION) {
+        early_error(logger, environment, instance_name,
+                    "%s: %s has events and provides Model Exchange only", function,
+                    FMU_MODEL_IDENTIFIER);
         return NULL;
     }
     if (FMU_SAMPLED && kind == FMU_MODEL_EXCHANGE) {
@@ -362,7 +393,9 @@ int fmu_allowed(fmu_instance *inst, const char *function, unsigned allowed) {
 
 /* ========================================================================= evaluation */
 
-static void invalidate(fmu_instance *inst) { inst->dynamics_valid = inst->output_valid = 0; }
+static void invalidate(fmu_instance *inst) {
+    inst->dynamics_valid = inst->output_valid = inst->indicators_valid = 0;
+}
 
 typedef int (*casadi_function)(const casadi_real **arg, casadi_real **res, casadi_int *iw,
                                casadi_real *w, int mem);
@@ -420,6 +453,166 @@ static fmu_status ensure_output(fmu_instance *inst, const char *function) {
 }
 #endif
 
+/* ============================================================================= events */
+
+#if FMU_NEV > 0
+static const int event_direction[FMU_NEV] = FMU_EVENT_DIRECTION;
+static const int event_terminate[FMU_NEV] = FMU_EVENT_TERMINATE;
+#if FMU_NREL > 0
+static const int relation_strict[FMU_NREL] = FMU_RELATION_STRICT;
+#endif
+
+static fmu_status ensure_indicators(fmu_instance *inst, const char *function) {
+    if (inst->indicators_valid) return FMU_OK;
+    clear_io(inst);
+    inst->res[0] = inst->g;
+    if (call(inst, FMU_FN_EVENTS, function, "the event indicators") != FMU_OK) return FMU_ERROR;
+    inst->indicators_valid = 1;
+    return FMU_OK;
+}
+
+/* 1 when an indicator of direction dir crosses from a to b: from > 0 to <= 0 (falling) or
+ * from < 0 to >= 0 (rising); the rule of toolkit/drivers/ode.c. */
+static int crosses(int dir, double a, double b) {
+    int falling = a > 0.0 && b <= 0.0, rising = a < 0.0 && b >= 0.0;
+    return dir < 0 ? falling : dir > 0 ? rising : (falling || rising);
+}
+
+/* The relations' modes from the side their switching functions are on now (a relation holds
+ * where its function is positive, or zero for <=), and the indicators as the reference the
+ * next crossings are judged against: the start of a run. */
+static fmu_status start_events(fmu_instance *inst, const char *function) {
+    int k;
+    if (ensure_indicators(inst, function) != FMU_OK) return FMU_ERROR;
+#if FMU_NREL > 0
+    for (k = 0; k < FMU_NREL; k++) {
+        double s = inst->g[FMU_NEV - FMU_NREL + k];
+        inst->v.p[FMU_NP + k] = (s > 0.0 || (s == 0.0 && !relation_strict[k])) ? 1.0 : 0.0;
+    }
+    invalidate(inst);
+    if (ensure_indicators(inst, function) != FMU_OK) return FMU_ERROR;
+#else
+    (void)k;
+#endif
+    memcpy(inst->v.g_prev, inst->g, sizeof inst->v.g_prev);
+    return FMU_OK;
+}
+
+/* 1 when some indicator crossed (in its direction) since the last accepted point. */
+static int any_crossing(const fmu_instance *inst) {
+    int i;
+    for (i = 0; i < FMU_NEV; i++)
+        if (crosses(event_direction[i], inst->v.g_prev[i], inst->g[i])) return 1;
+    return 0;
+}
+
+/* The end of an accepted integrator step: an indicator that crossed asks for Event Mode (and
+ * the last accepted point stays the reference, so the event finds the crossing); else this
+ * point becomes the reference. */
+fmu_status fmu_completed_step(fmu_instance *inst, const char *function, int *enter_event) {
+    if (ensure_indicators(inst, function) != FMU_OK) return FMU_ERROR;
+    *enter_event = any_crossing(inst);
+    if (!*enter_event) memcpy(inst->v.g_prev, inst->g, sizeof inst->v.g_prev);
+    return FMU_OK;
+}
+
+/* The events at the current time: every indicator that crossed since the last accepted point
+ * fires; the reset gives the states after the events from those before; what the reset itself
+ * makes cross fires too (event iteration, EVENT_ITERATIONS at most). An indicator that fired
+ * is judged next from the side the dynamics after the event move it to (one explicit Euler
+ * step of 1e-9 s, relative to t): the rule of toolkit/drivers/ode.c, so a ball that bounced
+ * at h = 0 falls again onto a crossing. A relation that fired takes the mode of that side. */
+fmu_status fmu_handle_events(fmu_instance *inst, const char *function, int *values_changed,
+                             int *terminate) {
+    int i, it, any = 0, count = 0;
+    double t = inst->v.time, delta = 1e-9 * (fabs(t) > 1.0 ? fabs(t) : 1.0), td;
+    *values_changed = *terminate = 0;
+    if (ensure_indicators(inst, function) != FMU_OK) return FMU_ERROR;
+    for (i = 0; i < FMU_NEV; i++) {
+        inst->was_above[i] = 0.0;
+        inst->fired[i] = crosses(event_direction[i], inst->v.g_prev[i], inst->g[i]) ? 1.0 : 0.0;
+        any |= inst->fired[i] != 0.0;
+    }
+    memcpy(inst->g_before, inst->v.g_prev, sizeof inst->g_before);
+    for (it = 0; any; it++) {
+        if (it >= EVENT_ITERATIONS)
+            return fmu_error(inst, "%s: the events at t = %.17g s did not settle in %d "
+                                   "iterations (events that keep firing each other: "
+                                   "chattering)", function, t, EVENT_ITERATIONS);
+        clear_io(inst);
+        inst->arg[4] = inst->fired;
+        inst->res[0] = inst->x_after;
+        if (call(inst, FMU_FN_RESET, function, "the event reset") != FMU_OK) return FMU_ERROR;
+        for (i = 0; i < FMU_NEV; i++) {
+            if (inst->fired[i] == 0.0) continue;
+            if (inst->was_above[i] == 0.0)
+                inst->was_above[i] = inst->g_before[i] > 0.0 ? 1.0 : -1.0;
+            *terminate |= event_terminate[i];
+            count++;
+        }
+        for (i = 0; i < FMU_NX; i++) {
+            if (!isfinite(inst->x_after[i]))
+                return fmu_error(inst, "%s: the event at t = %.17g s sets state %s to %g",
+                                 function, t, variable_names[1 + i], inst->x_after[i]);
+            if (inst->x_after[i] != inst->v.x[i]) *values_changed = 1;
+        }
+        if (FMU_NX > 0) memcpy(inst->v.x, inst->x_after, sizeof inst->v.x);
+        memcpy(inst->g_before, inst->g, sizeof inst->g_before);
+        invalidate(inst);
+        if (ensure_indicators(inst, function) != FMU_OK) return FMU_ERROR;
+        any = 0;
+        for (i = 0; i < FMU_NEV; i++) {
+            inst->fired[i] =
+                crosses(event_direction[i], inst->g_before[i], inst->g[i]) ? 1.0 : 0.0;
+            any |= inst->fired[i] != 0.0;
+        }
+    }
+    if (count == 0) { /* nothing fired (a crossing against its direction): a new reference */
+        memcpy(inst->v.g_prev, inst->g, sizeof inst->v.g_prev);
+        return FMU_OK;
+    }
+    /* the side each fired indicator leaves zero to */
+    if (ensure_dynamics(inst, function) != FMU_OK) return FMU_ERROR;
+    for (i = 0; i < FMU_NX; i++) inst->x_scratch[i] = inst->v.x[i] + delta * inst->dynamics[i];
+    td = t + delta;
+    clear_io(inst);
+    inst->arg[0] = &td;
+    inst->arg[1] = inst->x_scratch;
+    inst->res[0] = inst->g_side;
+    if (call(inst, FMU_FN_EVENTS, function, "the event indicators") != FMU_OK) return FMU_ERROR;
+    for (i = 0; i < FMU_NEV; i++) {
+        double *g0 = &inst->v.g_prev[i];
+        if (inst->was_above[i] == 0.0)
+            *g0 = inst->g[i];
+        else if (inst->g_side[i] != inst->g[i])
+            *g0 = inst->g_side[i] > inst->g[i] ? 1e-300 : -1e-300;
+        else
+            *g0 = inst->was_above[i] > 0.0 ? -1e-300 : 1e-300;
+        if (inst->was_above[i] != 0.0 && i >= FMU_NEV - FMU_NREL)
+            inst->v.p[FMU_NP + (i - (FMU_NEV - FMU_NREL))] = *g0 > 0.0 ? 1.0 : 0.0;
+    }
+    invalidate(inst);
+    return FMU_OK;
+}
+#else
+fmu_status fmu_completed_step(fmu_instance *inst, const char *function, int *enter_event) {
+    (void)inst;
+    (void)function;
+    *enter_event = 0;
+    return FMU_OK;
+}
+
+fmu_status fmu_handle_events(fmu_instance *inst, const char *function, int *values_changed,
+                             int *terminate) {
+    (void)inst;
+    (void)function;
+    *values_changed = *terminate = 0;
+    return FMU_OK;
+}
+#endif
+
+int fmu_number_of_event_indicators(void) { return FMU_NEV; }
+
 /* ================================================================== value references */
 
 static int role_of(unsigned vr, fmu_role *role, int *index) {
@@ -435,12 +628,14 @@ static int role_of(unsigned vr, fmu_role *role, int *index) {
          FMU_VR_FIRST_TIME + 1 + (FMU_SAMPLED ? 1 : 2) * FMU_NX + FMU_NU + FMU_NY},
         {FMU_SAMPLED ? FMU_ROLE_SAMPLE_TIME : FMU_ROLE_FIXED_STEP,
          FMU_VR_FIRST_TIME + 1 + (FMU_SAMPLED ? 1 : 2) * FMU_NX + FMU_NU + FMU_NY + FMU_NP},
+        {FMU_ROLE_EVENT_INDICATOR,
+         FMU_VR_FIRST_TIME + 2 + (FMU_SAMPLED ? 1 : 2) * FMU_NX + FMU_NU + FMU_NY + FMU_NP},
     };
     static const long sizes[] = {1,      FMU_NX,
 #if !FMU_SAMPLED
                                  FMU_NX,
 #endif
-                                 FMU_NU, FMU_NY, FMU_NP, 1};
+                                 FMU_NU, FMU_NY, FMU_NP, 1, FMU_NEV};
     size_t k;
     if (vr >= FMU_NVR) return 0;
     for (k = 0; k < sizeof sizes / sizeof sizes[0]; k++) {
@@ -499,6 +694,12 @@ fmu_status fmu_get_float64(fmu_instance *inst, const char *function, const unsig
         case FMU_ROLE_PARAMETER: values[i] = inst->v.p[index]; break;
         case FMU_ROLE_FIXED_STEP:
         case FMU_ROLE_SAMPLE_TIME: values[i] = inst->v.step; break;
+        case FMU_ROLE_EVENT_INDICATOR:
+#if FMU_NEV > 0
+            if (ensure_indicators(inst, function) != FMU_OK) return FMU_ERROR;
+            values[i] = inst->g[index];
+#endif
+            break;
         }
     }
     return FMU_OK;
@@ -615,6 +816,9 @@ fmu_status fmu_enter_initialization(fmu_instance *inst) {
 }
 
 fmu_status fmu_exit_initialization(fmu_instance *inst) {
+#if FMU_NEV > 0
+    if (start_events(inst, "fmiExitInitializationMode") != FMU_OK) return FMU_ERROR;
+#endif
     inst->v.mode = inst->kind == FMU_MODEL_EXCHANGE ? FMU_MODE_EVENT : FMU_MODE_STEP;
     return FMU_OK;
 }
@@ -687,10 +891,16 @@ fmu_status fmu_get_nominals(fmu_instance *inst, const char *function, double nom
 
 fmu_status fmu_get_event_indicators(fmu_instance *inst, const char *function,
                                     double indicators[], size_t n) {
+    if (n != FMU_NEV)
+        return fmu_error(inst, "%s: asked for %lu event indicators but this FMU has %d",
+                         function, (unsigned long)n, FMU_NEV);
+#if FMU_NEV > 0
+    if (!indicators) return fmu_error(inst, "%s: eventIndicators is NULL", function);
+    if (ensure_indicators(inst, function) != FMU_OK) return FMU_ERROR;
+    memcpy(indicators, inst->g, FMU_NEV * sizeof indicators[0]);
+#else
     (void)indicators;
-    if (n != 0)
-        return fmu_error(inst, "%s: asked for %lu event indicators but this FMU has none",
-                         function, (unsigned long)n);
+#endif
     return FMU_OK;
 }
 
@@ -846,10 +1056,13 @@ fmu_status fmu_free_fmu_state(fmu_instance *inst, const char *function, void **s
 /* Serialized layout (native byte order; for the same FMU on the same platform):
  *   char[8] "TKFMUST", char[48] instantiation token (NUL padded),
  *   uint32 format, interface, mode, stopTimeDefined, nx, nu, np,
- *   double time, startTime, stopTime, step, x[nx], u[nu], p[np]. */
+ *   double time, startTime, stopTime, step, x[nx], u[nu], p[np],
+ *   and with events: the relations' modes[nrel] and the indicators' reference g_prev[nev]. */
 #define SERIAL_WORDS 7
+#define SERIAL_EVENT_DOUBLES (FMU_NEV > 0 ? FMU_NREL + FMU_NEV : 0)
 #define SERIAL_SIZE                                                                          \
-    (8 + TOKEN_FIELD + SERIAL_WORDS * 4 + (4 + FMU_NX + FMU_NU + FMU_NP) * sizeof(double))
+    (8 + TOKEN_FIELD + SERIAL_WORDS * 4 +                                                    \
+     (4 + FMU_NX + FMU_NU + FMU_NP + SERIAL_EVENT_DOUBLES) * sizeof(double))
 
 fmu_status fmu_serialized_size(fmu_instance *inst, const char *function, void *state,
                                size_t *size) {
@@ -898,7 +1111,11 @@ fmu_status fmu_serialize(fmu_instance *inst, const char *function, void *state,
     at = put(at, times, sizeof times);
     at = put(at, v->x, FMU_NX * sizeof(double));
     at = put(at, v->u, FMU_NU * sizeof(double));
-    put(at, v->p, FMU_NP * sizeof(double));
+    at = put(at, v->p, FMU_NP * sizeof(double));
+    if (FMU_NEV > 0) {
+        at = put(at, v->p + FMU_NP, FMU_NREL * sizeof(double));
+        put(at, v->g_prev, FMU_NEV * sizeof(double));
+    }
     return FMU_OK;
 }
 
@@ -988,6 +1205,17 @@ fmu_status fmu_deserialize(fmu_instance *inst, const char *function,
     memcpy(v.u, at, FMU_NU * sizeof(double));
     at += FMU_NU * sizeof(double);
     memcpy(v.p, at, FMU_NP * sizeof(double));
+    if (FMU_NEV > 0) {
+        int k;
+        at += FMU_NP * sizeof(double);
+        memcpy(v.p + FMU_NP, at, FMU_NREL * sizeof(double));
+        at += FMU_NREL * sizeof(double);
+        memcpy(v.g_prev, at, FMU_NEV * sizeof(double));
+        for (k = 0; k < FMU_NREL; k++)
+            if (v.p[FMU_NP + k] != 0.0 && v.p[FMU_NP + k] != 1.0)
+                return fmu_error(inst, "%s: the serialized state holds a relation mode %g "
+                                       "(0 or 1 expected)", function, v.p[FMU_NP + k]);
+    }
     if (check_restored_values(inst, function, &v) != FMU_OK) return FMU_ERROR;
     /* Deserialize into a snapshot: reuse *state if it is ours, else make a new one. */
     target = *state;

@@ -56,7 +56,8 @@ typedef enum {
     FMU_ROLE_OUTPUT,
     FMU_ROLE_PARAMETER,
     FMU_ROLE_FIXED_STEP,
-    FMU_ROLE_SAMPLE_TIME
+    FMU_ROLE_SAMPLE_TIME,
+    FMU_ROLE_EVENT_INDICATOR
 } fmu_role;
 
 /* Logging categories (bits); names in fmu_category_name(). */
@@ -171,9 +172,18 @@ FMU_INTERNAL fmu_status fmu_get_derivatives(fmu_instance *inst, const char *func
                                             double xdot[], size_t nx);
 FMU_INTERNAL fmu_status fmu_get_nominals(fmu_instance *inst, const char *function,
                                          double nominals[], size_t nx);
-/* This FMU has no event indicators: n must be 0. */
+/* The event indicators g (n must be the FMU's number of them; 0 for a model without events). */
 FMU_INTERNAL fmu_status fmu_get_event_indicators(fmu_instance *inst, const char *function,
                                                  double indicators[], size_t n);
+FMU_INTERNAL int fmu_number_of_event_indicators(void);
+/* completedIntegratorStep: *enter_event 1 when an indicator crossed since the last accepted
+ * point (which then stays the reference for the event). */
+FMU_INTERNAL fmu_status fmu_completed_step(fmu_instance *inst, const char *function,
+                                           int *enter_event);
+/* newDiscreteStates / updateDiscreteStates: fire the indicators that crossed, reset the
+ * states, iterate until nothing more fires, update the relations' modes. */
+FMU_INTERNAL fmu_status fmu_handle_events(fmu_instance *inst, const char *function,
+                                          int *values_changed, int *terminate);
 
 /* ---- Co-Simulation ------------------------------------------------------------------------- */
 

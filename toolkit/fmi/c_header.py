@@ -121,8 +121,18 @@ def render_model_header(md: ModelDescription, functions: dict[str, str],
               "the list of value references it depends on. */"]
     lines += table("DEPENDENCY", md.outputs + md.derivatives)
     lines += table("INITIAL_DEPENDENCY", md.initial_unknowns)
+    if md.n_event_indicators:
+        n_rel = len(md.relation_strict)
+        lines += ["", "/* Event indicators: the model's events, then one per relation (the last "
+                  "FMU_NREL); their directions, which end the run, which relations are strict. */",
+                  f"#define FMU_NEV {md.n_event_indicators}", f"#define FMU_NREL {n_rel}",
+                  "#define FMU_EVENT_DIRECTION " + _c_array([str(d) for d in md.event_directions]),
+                  "#define FMU_EVENT_TERMINATE " + _c_array([str(int(t)) for t in
+                                                             md.event_terminate]),
+                  "#define FMU_RELATION_STRICT " + _c_array([str(int(t)) for t in
+                                                             md.relation_strict])]
     lines += ["", "/* Generated casadi Functions and their largest work sizes. */"]
-    for slot in ("dynamics", "output", "rk4", "fwd", "adj"):
+    for slot in ("dynamics", "output", "rk4", "fwd", "adj", "events", "reset"):
         if slot in functions:
             lines.append(f"#define FMU_FN_{slot.upper()} {functions[slot]}")
     for key in ("sz_arg", "sz_res", "sz_iw", "sz_w"):

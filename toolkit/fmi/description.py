@@ -22,8 +22,10 @@ Value references are contiguous per role, in this order (the C runtime relies on
     ...              inputs u
     ...              outputs y           (calculated)
     ...              parameters p        (tunable, initial exact)
-    last             fixed_step [s] (continuous: RK4 step of Co-Simulation, fixed parameter)
+    ...              fixed_step [s] (continuous: RK4 step of Co-Simulation, fixed parameter)
                      or sample_time [s] (sampled: a constant)
+    ...              event indicators    (local, calculated; a model with events only: its
+                                          ``when`` events, then one per relation)
 
 Names follow the ``structured`` naming convention of FMI; every name is checked against its grammar.
 """
@@ -50,7 +52,10 @@ from toolkit.system import as_system as _as_system
 
 #: Roles of FMU variables, in value-reference order.
 ROLES = ("time", "state", "derivative", "input", "output", "parameter", "fixed_step",
-         "sample_time")
+         "sample_time", "event_indicator")
+
+#: The name of the variable of an event indicator: ``event_indicator.<event name>``.
+EVENT_INDICATOR_PREFIX = "event_indicator"
 
 #: Logging categories of the C runtime (name, description), declared in the XML.
 LOG_CATEGORIES = (
@@ -252,10 +257,23 @@ class ModelDescription:
     default_experiment: DefaultExperiment
     log_categories: tuple[tuple[str, str], ...] = LOG_CATEGORIES
     generation_tool: str = f"toolkit {__version__}"
+    #: Per event indicator: its direction (-1 falling, 1 rising, 0 both) and whether its event
+    #: ends the run; per relation (the last indicators): whether it is strict (``<``).
+    event_directions: tuple[int, ...] = ()
+    event_terminate: tuple[bool, ...] = ()
+    relation_strict: tuple[bool, ...] = ()
+
+    @property
+    def n_event_indicators(self) -> int:
+        """The number of event indicators (0: the model has no events)."""
+        return len(self.event_directions)
 
     @property
     def interfaces(self) -> tuple[str, ...]:
-        """FMI interfaces provided: a sampled system is Co-Simulation only."""
+        """FMI interfaces provided: a sampled system is Co-Simulation only; a model with
+        events Model Exchange only."""
+        if self.n_event_indicators:
+            return ("ModelExchange",)
         return ("CoSimulation",) if self.sampled else ("ModelExchange", "CoSimulation")
 
     def by_role(self, role: str) -> tuple[ScalarVariable, ...]:
@@ -420,6 +438,15 @@ def describe(source, *, fixed_step: float = 1e-3, stop_time: float = 10.0,
                         "ceil(H/fixed_step) equal steps (unused in Model Exchange)",
             min=0.0)
 
+    hybrid = _hybrid_of(system)
+    for e in hybrid.events if hybrid else ():
+        way = {-1: "falling", 1: "rising", 0: "either way"}[e.direction]
+        what = "the switching of a relation of the equations" if e.source == "relation" else \
+            f"event {e.name}"
+        add(name=f"{EVENT_INDICATOR_PREFIX}.{e.name}", role="event_indicator", index=e.index,
+            causality="local", variability="continuous", initial="calculated", start=None,
+            description=f"event indicator of {what}: it fires where this crosses zero {way}")
+
     # ---- ModelStructure from CasADi sparsity
     sym = system.symbols()
     dyn, y = system.evaluate(*sym)
@@ -467,7 +494,20 @@ def describe(source, *, fixed_step: float = 1e-3, stop_time: float = 10.0,
         model_name=system.name, model_identifier=ident, description=system.description,
         instantiation_token=token, sampled=system.sampled, variables=tuple(variables),
         outputs=outputs, derivatives=derivatives, initial_unknowns=initial_unknowns,
-        units=units, default_experiment=experiment)
+        units=units, default_experiment=experiment,
+        event_directions=tuple(e.direction for e in hybrid.events) if hybrid else (),
+        event_terminate=tuple(e.terminate for e in hybrid.events) if hybrid else (),
+        relation_strict=tuple(hybrid.strict) if hybrid else ())
+
+
+def _hybrid_of(system: System):
+    """The :class:`toolkit.model.Hybrid` of a continuous system made from a model with events
+    (``Model.when``; its relations then become indicators too), else None. A model without
+    declared events is exported as before, its relations unlocked."""
+    model = system.source
+    if system.sampled or not isinstance(model, FinalizedModel) or not model.events:
+        return None
+    return model.hybrid()
 
 
 __all__ = [
@@ -475,4 +515,5 @@ __all__ = [
     "ScalarVariable", "Unknown",
     "UnitDefinition", "DefaultExperiment", "ModelDescription", "describe", "unit_definition",
     "check_structured_name", "render_fmi2_xml", "render_fmi3_xml", "LOG_CATEGORIES", "ROLES",
+    "EVENT_INDICATOR_PREFIX",
 ]

@@ -50,8 +50,8 @@ from toolkit.codegen import (ObjectFile, compile_object, compile_shared, default
                              generate_c)
 from toolkit.errors import FmiError
 from toolkit.fmi.c_header import render_build_description, render_model_header
-from toolkit.fmi.description import (FmuSystem, ModelDescription, as_system, describe,
-                                     render_fmi2_xml, render_fmi3_xml)
+from toolkit.fmi.description import (FmuSystem, ModelDescription, _hybrid_of, as_system,
+                                     describe, render_fmi2_xml, render_fmi3_xml)
 from toolkit.fmi.glassbox import glassbox_entries
 from toolkit.fmu_runtime import runtime_dir
 from toolkit.paths import atomic_write, build_dir, write_if_changed
@@ -128,11 +128,15 @@ def fmu_functions(system: FmuSystem, identifier: str) -> dict[str, ca.Function]:
     kind = type(x)
     dynamics, y = system.evaluate(t, x, u, p)
     out: dict[str, ca.Function] = {}
+    hybrid = _hybrid_of(system)
+    if hybrid is not None:
+        out.update(_event_functions(system.source, hybrid, identifier))
     if system.sampled:
         out["dynamics"] = ca.Function(f"{identifier}_fmu_step", [t, x, u, p], [dynamics, y],
                                       names, ["x_next", "y"])
     else:
-        out["dynamics"], out["output"] = system.dynamics, system.output
+        out.setdefault("dynamics", system.dynamics)
+        out["output"] = system.output
         h = kind.sym("h")
 
         def f(tt, xx):
@@ -162,6 +166,19 @@ def fmu_functions(system: FmuSystem, identifier: str) -> dict[str, ca.Function]:
                              names + ["dynamics_bar", "y_bar"], ["x_bar", "u_bar", "p_bar"])
     return out
 
+
+def _event_functions(model, hybrid, identifier: str) -> dict[str, ca.Function]:
+    """The Functions of a model with events, all of ``(t, x, u, p_ext)`` with ``p_ext`` the
+    parameters then the relations' modes (``FinalizedModel.hybrid``): ``dynamics`` (the state
+    equations with the relations locked), ``events`` -> g, ``reset`` (``fired`` extra) ->
+    x_plus."""
+    sym = model.symbols
+    args, names = [sym["t"], sym["x"], sym["u"], hybrid.p_ext], ["t", "x", "u", "p"]
+    return {"dynamics": ca.Function(f"{identifier}_fmu_ode", args, [hybrid.xdot], names,
+                                    ["xdot"]),
+            "events": ca.Function(f"{identifier}_fmu_events", args, [hybrid.g], names, ["g"]),
+            "reset": ca.Function(f"{identifier}_fmu_reset", args + [hybrid.fired],
+                                 [hybrid.x_plus], names + ["fired"], ["x_plus"])}
 
 
 @dataclass(frozen=True)

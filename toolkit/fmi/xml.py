@@ -59,8 +59,9 @@ def _capabilities(md: ModelDescription, version: int, kind: str) -> list[tuple[s
                   ("canNotUseMemoryManagementFunctions", "true"),
                   ("canGetAndSetFMUstate", "true"), ("canSerializeFMUstate", "true"),
                   ("providesDirectionalDerivative", "true")]
-        if kind == "ModelExchange":
-            return common[:1] + [("completedIntegratorStepNotNeeded", "true")] + common[1:]
+        if kind == "ModelExchange":  # with events, completedIntegratorStep keeps the reference
+            return common[:1] + [("completedIntegratorStepNotNeeded",
+                                  "false" if md.n_event_indicators else "true")] + common[1:]
         return common[:1] + [("canHandleVariableCommunicationStepSize", "true"),
                              ("canInterpolateInputs", "false"),
                              ("maxOutputDerivativeOrder", "0"),
@@ -69,7 +70,8 @@ def _capabilities(md: ModelDescription, version: int, kind: str) -> list[tuple[s
               ("canSerializeFMUState", "true"), ("providesDirectionalDerivatives", "true"),
               ("providesAdjointDerivatives", "true")]
     if kind == "ModelExchange":
-        return common + [("needsCompletedIntegratorStep", "false")]
+        return common + [("needsCompletedIntegratorStep",
+                          "true" if md.n_event_indicators else "false")]
     return common + [("canHandleVariableCommunicationStepSize", "true"),
                      ("maxOutputDerivativeOrder", "0"), ("hasEventMode", "false"),
                      ("providesIntermediateUpdate", "false")]
@@ -82,7 +84,7 @@ def _header(md: ModelDescription, version: int) -> list[str]:
              token, ("description", md.description), ("generationTool", md.generation_tool),
              ("variableNamingConvention", "structured")]
     if version == 2:
-        attrs.append(("numberOfEventIndicators", "0"))
+        attrs.append(("numberOfEventIndicators", str(md.n_event_indicators)))
     return ['<?xml version="1.0" encoding="UTF-8"?>', f"<fmiModelDescription{_attrs(attrs)}>"]
 
 
@@ -164,6 +166,8 @@ def render_fmi3_xml(md: ModelDescription) -> str:
 
     lines += unknowns("Output", md.outputs) + unknowns("ContinuousStateDerivative", md.derivatives)
     lines += unknowns("InitialUnknown", md.initial_unknowns)
+    lines += [f'    <EventIndicator valueReference="{v.value_reference}"/>'
+              for v in md.by_role("event_indicator")]
     lines += ["  </ModelStructure>", "</fmiModelDescription>", ""]
     return "\n".join(lines)
 
