@@ -429,7 +429,8 @@ fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boo
     if (s != fmi2Terminated)
         return (fmi2Status)fmu_error(inst, "%s: status kind %d is not a boolean status "
                                            "(only fmi2Terminated is)", function, (int)s);
-    *value = fmi2False; /* the FMU never asks to end the simulation */
+    /* true once an event of the model ended the simulation (doStep returned fmi2Discard) */
+    *value = fmu_terminated(inst) ? fmi2True : fmi2False;
     return fmi2OK;
 }
 

@@ -640,6 +640,11 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoi
     *terminateSimulation = fmi3False;
     *earlyReturn = fmi3False;
     *lastSuccessfulTime = fmu_time(inst);
+    if (status == FMU_DISCARD && fmu_terminated(inst)) {
+        /* an event of the model ended the simulation at lastSuccessfulTime */
+        *terminateSimulation = fmi3True;
+        return fmi3OK;
+    }
     return (fmi3Status)status;
 }
 

@@ -58,8 +58,13 @@ static pthread_mutex_t registry_lock = PTHREAD_MUTEX_INITIALIZER;
 #ifndef FMU_NREL
 #define FMU_NREL 0
 #endif
-#ifndef FMU_EVENTS_IN_CS
-#define FMU_EVENTS_IN_CS 0 /* Co-Simulation of a model with events: not yet */
+/* Co-Simulation of a model with events: the variable-step solver of toolkit/drivers/ode.c,
+ * compiled into the FMU from the same template (sources/<id>_solver.c), entry FMU_FN_SOLVER,
+ * method FMU_SOLVER_METHOD (0 dopri5, 1 rodas4), tolerances FMU_SOLVER_RTOL / _ATOL. */
+#ifdef FMU_FN_SOLVER
+#define FMU_EVENTS_IN_CS 1
+#else
+#define FMU_EVENTS_IN_CS 0
 #endif
 /* Event iterations at one instant before the FMU calls it chattering (as the solvers). */
 #define EVENT_ITERATIONS 50
@@ -78,6 +83,7 @@ typedef struct {
     /* The event indicators at the last accepted point (the end of the last completed
      * integrator step, or just after the last event), as the crossings are judged against. */
     double g_prev[ALLOC(FMU_NEV)];
+    int terminated; /* Co-Simulation: an event ended the run (at time) */
 } fmu_values;
 
 typedef struct fmu_snapshot {
@@ -935,10 +941,105 @@ static fmu_status non_finite_state(fmu_instance *inst, const char *function, dou
     return FMU_OK;
 }
 
+int fmu_terminated(const fmu_instance *inst) { return inst->v.terminated; }
+
+#if FMU_EVENTS_IN_CS
+/* The loop driver's statuses (toolkit/drivers/common.c and ode.c). */
+#define SOLVER_OK 0
+#define SOLVER_TERMINATED 7
+#define SOLVER_ZENO 8
+#define SOLVER_STEPS 1000000L
+#define SOLVER_EVENTS 1000000L
+/* Events closer than this [s] five times in a row are a Zeno point (SolverSettings' default). */
+#define SOLVER_MIN_EVENT_INTERVAL 1e-9
+
+extern int FMU_FN_SOLVER(int method, int u_rows, const double *x0, const double *p,
+                         const double *u, long n_out, const double *t_out, double rtol,
+                         double atol, double h_init, double hmax, long max_steps,
+                         const int *dir, const int *terminate, double min_interval,
+                         long max_events, long capacity, double *rec_t, long *rec_i,
+                         double *rec_x, double *x_out, double *stats, long *bad);
+
+static const char *solver_failure(int status) {
+    switch (status) {
+    case 1: return "a state became NaN or Inf";
+    case 2: return "a generated function reported an error";
+    case 3: return "the solver used its step budget (the model is stiff: export with "
+                   "--solver rodas4)";
+    case 4: return "the step size fell below the round-off of the time";
+    case 5: return "the stiff solver's iteration matrix stayed singular";
+    case 9: return "the event iteration did not settle at one instant (chattering)";
+    case 10: return "too many events";
+    case -1: return "out of memory";
+    default: return "the solver failed";
+    }
+}
+
+/* One run of the solver from (t0, x) to t1 with the inputs and modes held; x_out gets the
+ * state at t1 (row 1). Returns the driver's status; stats[6] is the time reached. */
+static int solve(fmu_instance *inst, double t0, double t1, const int *terminate,
+                 double *x_out, double *stats) {
+    double t_out[2], rec_t = 0.0, rec_x = 0.0;
+    long rec_i = 0, bad = -1;
+    t_out[0] = t0;
+    t_out[1] = t1;
+    return FMU_FN_SOLVER(FMU_SOLVER_METHOD, 0, inst->v.x, inst->v.p, inst->v.u, 2, t_out,
+                         FMU_SOLVER_RTOL, FMU_SOLVER_ATOL, 0.0, 1e300, SOLVER_STEPS,
+                         event_direction, terminate, SOLVER_MIN_EVENT_INTERVAL, SOLVER_EVENTS,
+                         0, &rec_t, &rec_i, &rec_x, x_out, stats, &bad);
+}
+
+/* doStep of a model with events: the solver integrates from t to t + h, locating and handling
+ * the events on the way as in a toolkit run; at the end the relations' modes are taken afresh
+ * from their switching functions (each step is a run of its own). An event with terminate
+ * ends the step at its instant: the state there (after the events), *terminated set. */
+static fmu_status do_step_with_events(fmu_instance *inst, const char *function,
+                                      double current_time, double step_size,
+                                      int *terminated) {
+    static const int no_terminate[FMU_NEV] = {0};
+    double x_out[2 * ALLOC(FMU_NX)], stats[10], t_end = current_time + step_size;
+    int status, i;
+    memcpy(inst->x_step_start, inst->v.x, sizeof inst->v.x);
+    status = solve(inst, current_time, t_end, event_terminate, x_out, stats);
+    if (status == SOLVER_TERMINATED || status == SOLVER_ZENO) {
+        double t_stop = stats[6];
+        if (status == SOLVER_ZENO)
+            fmu_error(inst, "%s: events accumulate at t = %.17g s (a Zeno point); the "
+                            "simulation ends there", function, t_stop);
+        /* again to the instant, without ending there, for the state after its events */
+        status = t_stop > current_time
+                     ? solve(inst, current_time, t_stop, no_terminate, x_out, stats)
+                     : SOLVER_OK;
+        if (t_stop <= current_time)
+            for (i = 0; i < FMU_NX; i++) x_out[FMU_NX + i] = inst->v.x[i];
+        if (status != SOLVER_OK && status != SOLVER_ZENO) {
+            fmu_error(inst, "%s: from t = %.17g s: %s", function, current_time,
+                      solver_failure(status));
+            return fail_step(inst, current_time);
+        }
+        t_end = t_stop;
+        *terminated = 1;
+    } else if (status != SOLVER_OK) {
+        fmu_error(inst, "%s: the step from t = %.17g s stopped at t = %.17g s: %s; the state "
+                        "is left at the start of the communication step", function,
+                  current_time, stats[6], solver_failure(status));
+        return fail_step(inst, current_time);
+    }
+    if (FMU_NX > 0) memcpy(inst->v.x, x_out + FMU_NX, sizeof inst->v.x);
+    inst->v.time = t_end;
+    invalidate(inst);
+    if (start_events(inst, function) != FMU_OK) return fail_step(inst, current_time);
+    return FMU_OK;
+}
+#endif
+
 fmu_status fmu_do_step(fmu_instance *inst, const char *function, double current_time,
                        double step_size) {
     double t0 = inst->v.time, count, dt;
     long n, i;
+    if (inst->v.terminated)
+        return fmu_error(inst, "%s: the simulation was ended by an event of the model at "
+                               "t = %.17g s; call fmiXTerminate", function, t0);
     if (!(isfinite(step_size) && step_size > 0))
         return fmu_error(inst, "%s: communicationStepSize must be > 0 and finite, got %g",
                          function, step_size);
@@ -950,6 +1051,20 @@ fmu_status fmu_do_step(fmu_instance *inst, const char *function, double current_
         inst->v.stop_time + TIME_TOLERANCE * fmax(1.0, fabs(inst->v.stop_time)))
         return fmu_error(inst, "%s: the step to %.17g s passes stopTime %.17g s", function,
                          current_time + step_size, inst->v.stop_time);
+#if FMU_EVENTS_IN_CS
+    {
+        int terminated = 0;
+        (void)count, (void)dt, (void)n, (void)i;
+        if (do_step_with_events(inst, function, current_time, step_size, &terminated) !=
+            FMU_OK)
+            return FMU_ERROR;
+        if (terminated) {
+            inst->v.terminated = 1;
+            return FMU_DISCARD;
+        }
+        return FMU_OK;
+    }
+#endif
 #if FMU_SAMPLED
     count = floor(step_size / inst->v.step + 0.5);
     if (count < 1 || fabs(step_size - count * inst->v.step) >

@@ -190,6 +190,9 @@ FMU_INTERNAL fmu_status fmu_handle_events(fmu_instance *inst, const char *functi
 FMU_INTERNAL fmu_status fmu_do_step(fmu_instance *inst, const char *function,
                                     double current_time, double step_size);
 FMU_INTERNAL double fmu_time(const fmu_instance *inst);
+/* 1 once an event of the model ended a Co-Simulation (fmu_do_step returned FMU_DISCARD, the
+ * FMU's time is the event's instant). */
+FMU_INTERNAL int fmu_terminated(const fmu_instance *inst);
 
 /* ---- FMU state ----------------------------------------------------------------------------- */
 

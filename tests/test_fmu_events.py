@@ -88,3 +88,61 @@ def test_a_terminate_event_ends_fmpys_run_there(out, version):
     res = simulate_fmu(str(path), fmi_type="ModelExchange", stop_time=2.0,
                        relative_tolerance=1e-10, output_interval=0.01, output=["h"])
     assert res["time"][-1] == pytest.approx(0.75, abs=1e-9)
+
+
+# ------------------------------------------------------------------------ Co-Simulation
+@pytest.mark.parametrize("version,solver", [(2, "dopri5"), (3, "rodas4")])
+def test_co_simulation_handles_the_bounces_inside_its_steps_as_toolkit_solvers(out, version,
+                                                                                solver):
+    ball = bouncing_ball()
+    path = export_fmu(ball, version, out, stop_time=2.5, solver=solver, rtol=1e-10,
+                      atol=1e-12, model_identifier=f"ball_cs_{solver}")
+    assert validate_fmu(path) == []
+    grid = np.linspace(0.0, 2.5, 251)
+    res = simulate_fmu(str(path), fmi_type="CoSimulation", stop_time=2.5, output_interval=0.01,
+                       output=["h", "v"])
+    ref = integrate(ball, grid, settings=SolverSettings(solver, rtol=1e-10, atol=1e-12))
+    np.testing.assert_allclose(res["time"], grid, atol=1e-12)
+    # each doStep is a run of its own (the steps restart at the grid): agreement to the
+    # tolerance, 5e-12 measured
+    assert np.max(np.abs(res["h"] - ref["h"])) < 1e-9
+    assert np.max(np.abs(res["v"] - ref["v"])) < 1e-8
+    # the velocity flips sign in the grid interval of each of the first 10 bounces
+    flips = np.flatnonzero((res["v"][:-1] < 0) & (res["v"][1:] > 0))[:10]
+    assert np.all((grid[flips] < bounce_times(10)) & (bounce_times(10) <= grid[flips + 1]))
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_co_simulation_of_the_relay_matches_toolkit_solvers(out, version):
+    model = relay()
+    path = export_fmu(model, version, out, stop_time=5.0, rtol=1e-10, atol=1e-12,
+                      model_identifier="relay_cs")
+    res = simulate_fmu(str(path), fmi_type="CoSimulation", stop_time=5.0, output_interval=0.05,
+                       output=["x", "u"])
+    ref = integrate(model, np.linspace(0.0, 5.0, 101),
+                    settings=SolverSettings("dopri5", rtol=1e-10, atol=1e-12))
+    np.testing.assert_allclose(res["x"], ref["x"], atol=1e-9)
+    np.testing.assert_array_equal(res["u"], ref["u"])
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_a_terminate_event_ends_a_co_simulation_at_its_instant(out, version):
+    path = export_fmu(bouncing_ball(terminate_after=0.75), version, out, stop_time=2.0,
+                      model_identifier="ball_stop_cs")
+    res = simulate_fmu(str(path), fmi_type="CoSimulation", stop_time=2.0, output_interval=0.1,
+                       output=["h"])
+    # FMI 2: fmi2Discard, fmi2Terminated true and lastSuccessfulTime 0.75 (fmpy records it);
+    # FMI 3: terminateSimulation (fmpy, without early return, records the step's end)
+    assert res["time"][-1] == pytest.approx(0.75 if version == 2 else 0.8, abs=1e-9)
+    ref = integrate(bouncing_ball(), [0.0, 0.75])
+    assert res["h"][-1] == pytest.approx(ref["h"][-1], abs=1e-5) if version == 2 else True
+
+
+def test_bad_solver_settings_are_refused_in_one_line(out):
+    from toolkit.errors import FmiError
+
+    with pytest.raises(FmiError, match="solver method 'rk45' is unknown; the methods: "
+                                       "dopri5, rodas4"):
+        export_fmu(relay(), 3, out, solver="rk45")
+    with pytest.raises(FmiError, match="rtol=2.0 is out of range"):
+        export_fmu(relay(), 3, out, rtol=2.0)

@@ -54,13 +54,16 @@ def _c_array(values: Sequence[str]) -> str:
 
 
 def render_model_header(md: ModelDescription, functions: dict[str, str],
-                        work: dict[str, int]) -> str:
+                        work: dict[str, int], solver: tuple[int, float, float] | None = None
+                        ) -> str:
     """The generated C header ``fmu_model.h``: sizes, value references, tables, Function names.
 
     ``functions`` maps runtime slots (``dynamics``, ``output``, ``rk4``, ``fwd``, ``adj``, plus
     ``header``: the generated header to include, or ``headers``: a list of them) to the C names
     of the generated Functions;
     ``work`` holds the maximal casadi work sizes ``sz_arg``, ``sz_res``, ``sz_iw``, ``sz_w``.
+    A model with events: ``functions["solver"]`` is the entry of the variable-step driver its
+    Co-Simulation calls, ``solver`` its (method number, rtol, atol).
     """
     s = md.sizes
     guard = f"FMU_MODEL_{md.model_identifier.upper()}_H"
@@ -137,6 +140,14 @@ def render_model_header(md: ModelDescription, functions: dict[str, str],
             lines.append(f"#define FMU_FN_{slot.upper()} {functions[slot]}")
     for key in ("sz_arg", "sz_res", "sz_iw", "sz_w"):
         lines.append(f"#define FMU_{key.upper()} {max(1, int(work[key]))}")
+    if "solver" in functions and solver is not None:
+        entry = functions["solver"]
+        lines += ["", "/* Co-Simulation: the variable-step solver (toolkit/drivers/ode.c) in "
+                  "sources/, its method (0 dopri5, 1 rodas4) and tolerances. */",
+                  "#ifdef FMU_PREFIX", f"#define {entry} FMU_PREFIXED({entry})", "#endif",
+                  f"#define FMU_FN_SOLVER {entry}", f"#define FMU_SOLVER_METHOD {solver[0]}",
+                  f"#define FMU_SOLVER_RTOL {_c_double(solver[1])}",
+                  f"#define FMU_SOLVER_ATOL {_c_double(solver[2])}"]
     lines += ["", f"#endif /* {guard} */", ""]
     return "\n".join(lines)
 

@@ -270,10 +270,7 @@ class ModelDescription:
 
     @property
     def interfaces(self) -> tuple[str, ...]:
-        """FMI interfaces provided: a sampled system is Co-Simulation only; a model with
-        events Model Exchange only."""
-        if self.n_event_indicators:
-            return ("ModelExchange",)
+        """FMI interfaces provided: a sampled system is Co-Simulation only."""
         return ("CoSimulation",) if self.sampled else ("ModelExchange", "CoSimulation")
 
     def by_role(self, role: str) -> tuple[ScalarVariable, ...]:
@@ -435,8 +432,10 @@ def describe(source, *, fixed_step: float = 1e-3, stop_time: float = 10.0,
         add(name=FIXED_STEP_NAME, role="fixed_step", index=0, causality="parameter",
             variability="fixed", initial="exact", start=float(fixed_step), unit="s",
             description="Co-Simulation: maximum RK4 step; each doStep of H takes "
-                        "ceil(H/fixed_step) equal steps (unused in Model Exchange)",
-            min=0.0)
+                        "ceil(H/fixed_step) equal steps (unused in Model Exchange)"
+            if _hybrid_of(system) is None else
+            "unused: this model has events, its Co-Simulation integrates with the "
+            "variable-step solver chosen at export", min=0.0)
 
     hybrid = _hybrid_of(system)
     for e in hybrid.events if hybrid else ():

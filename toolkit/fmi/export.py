@@ -171,11 +171,16 @@ def _event_functions(model, hybrid, identifier: str) -> dict[str, ca.Function]:
     """The Functions of a model with events, all of ``(t, x, u, p_ext)`` with ``p_ext`` the
     parameters then the relations' modes (``FinalizedModel.hybrid``): ``dynamics`` (the state
     equations with the relations locked), ``events`` -> g, ``reset`` (``fired`` extra) ->
-    x_plus."""
+    x_plus, ``jac`` (d xdot/dx dense, d xdot/dt) for the stiff solver of Co-Simulation."""
     sym = model.symbols
     args, names = [sym["t"], sym["x"], sym["u"], hybrid.p_ext], ["t", "x", "u", "p"]
+    x, t = sym["x"], sym["t"]
     return {"dynamics": ca.Function(f"{identifier}_fmu_ode", args, [hybrid.xdot], names,
                                     ["xdot"]),
+            "jac": ca.Function(f"{identifier}_fmu_jac", args,
+                               [ca.densify(ca.jacobian(hybrid.xdot, x)),
+                                ca.densify(ca.jacobian(hybrid.xdot, t))], names,
+                               ["dxdot_dx", "dxdot_dt"]),
             "events": ca.Function(f"{identifier}_fmu_events", args, [hybrid.g], names, ["g"]),
             "reset": ca.Function(f"{identifier}_fmu_reset", args + [hybrid.fired],
                                  [hybrid.x_plus], names + ["fired"], ["x_plus"])}
@@ -252,6 +257,52 @@ def symbol_prefix_block(code: bytes, header: bool) -> bytes:
     return "\n".join(lines).encode()
 
 
+#: The variable-step solvers a Co-Simulation FMU of a model with events integrates with, and
+#: their defaults (those of :class:`toolkit.solvers.SolverSettings`).
+DEFAULT_SOLVER, DEFAULT_RTOL, DEFAULT_ATOL = "dopri5", 1e-6, 1e-9
+
+
+def solver_settings(solver: str, rtol: float, atol: float):
+    """The checked :class:`toolkit.solvers.SolverSettings` of an export (an :class:`FmiError`
+    naming the bad one)."""
+    from toolkit.errors import SimulationError
+    from toolkit.solvers import SolverSettings
+
+    try:
+        return SolverSettings(method=solver, rtol=rtol, atol=atol)
+    except SimulationError as exc:
+        raise FmiError(f"export-fmu: {exc}") from None
+
+
+def _compile_solver(units: list["_ModelUnit"], ident: str, code_name: str, md: ModelDescription,
+                    sources: Path, cc: str | None) -> tuple[str, str, ObjectFile]:
+    """The variable-step driver ``toolkit/drivers/ode.c`` rendered around the model's Functions
+    (``sources/<ident>_solver.c``, the same template the toolkit's runs compile) and compiled;
+    returns (its file name, its entry point, the object)."""
+    from toolkit import drivers
+
+    unit = next(u for u in units if "events" in u.functions)
+    fns = unit.functions
+    prefix = f"{code_name}_fmu_solver"
+    text = drivers.render("ode", prefix, unit.header, {
+        "ODE": fns["dynamics"].name(), "JAC": fns["jac"].name(), "EVT": fns["events"].name(),
+        "RESET": fns["reset"].name()}, nx=md.sizes["nx"], nu=md.sizes["nu"],
+        n_params=md.sizes["np"] + len(md.relation_strict), n_signals=0,
+        defines={"NEV": md.n_event_indicators, "NREL": len(md.relation_strict)})
+    entry = f"{prefix}_ode"
+    head = ("/* The toolkit's variable-step solver for this FMU's Co-Simulation (with "
+            "FMI2_FUNCTION_PREFIX or\n   FMI3_FUNCTION_PREFIX defined its entry point carries "
+            'that prefix too, see fmu_prefix.h). */\n#include "fmu_prefix.h"\n'
+            f"#ifdef FMU_PREFIX\n#define {entry} FMU_PREFIXED({entry})\n#endif\n")
+    name = f"{ident}_solver.c"
+    # the driver's own first line must stay before any system header: it defines
+    # _POSIX_C_SOURCE (fmu_prefix.h includes none)
+    write_if_changed(sources / name, (head + text).encode())
+    obj = compile_object(sources / name, cc=cc, include_dirs=[sources],
+                         extra_flags=VISIBILITY_FLAGS)
+    return name, entry, obj
+
+
 def _zip_bytes(entries: dict[str, bytes]) -> bytes:
     import io
 
@@ -293,11 +344,15 @@ def warn_idle_inports(source) -> None:
 
 def build_fmu(source, fmi_version: int = 3, out_dir: Path | str | None = None, *,
               fixed_step: float = 1e-3, stop_time: float = 10.0, tolerance: float = 1e-6,
-              model_identifier: str | None = None, cc: str | None = None) -> FmuBuild:
+              model_identifier: str | None = None, cc: str | None = None,
+              solver: str = DEFAULT_SOLVER, rtol: float = DEFAULT_RTOL,
+              atol: float = DEFAULT_ATOL) -> FmuBuild:
     """Build the FMU of ``source`` and return the :class:`FmuBuild`; see :func:`export_fmu`."""
     from toolkit.diagram import Diagram, FlatDiagram
+    from toolkit.solvers import METHODS
 
     version = check_fmi_version(fmi_version)
+    settings = solver_settings(solver, rtol, atol)
     warn_idle_inports(source)
     # a diagram is flattened once: its FmuSystem and its glass-box files come from the one flat
     flat = source.flatten() if isinstance(source, Diagram) else source
@@ -306,8 +361,8 @@ def build_fmu(source, fmi_version: int = 3, out_dir: Path | str | None = None, *
                   model_identifier=model_identifier)
     ident = md.model_identifier
     runtime_files = set(RUNTIME_SOURCES.values()) | set(CORE_FILES) | {"fmu_model.h"}
-    clash = sorted({f"{ident}_{unit}.{ext}" for unit in ("functions", "derivatives")
-                    for ext in "ch"} & runtime_files)
+    clash = sorted(({f"{ident}_{unit}.{ext}" for unit in ("functions", "derivatives")
+                     for ext in "ch"} | {f"{ident}_solver.c"}) & runtime_files)
     if clash:
         raise FmiError(f"model identifier {ident!r} would name the generated code "
                        f"{clash[0]}, a file of the FMU runtime; choose another identifier")
@@ -328,15 +383,21 @@ def build_fmu(source, fmi_version: int = 3, out_dir: Path | str | None = None, *
     slots["headers"] = [unit.header for unit in units]
     work_sizes = {key: max(getattr(fn, key)() for fn in functions.values())
                   for key in ("sz_arg", "sz_res", "sz_iw", "sz_w")}
-    write_if_changed(sources / "fmu_model.h",
-                      render_model_header(md, slots, work_sizes).encode())
     runtime = runtime_dir()
     for name in CORE_FILES + (RUNTIME_SOURCES[version],):
         write_if_changed(sources / name, (runtime / name).read_bytes())
+    solver_file = None
+    if md.n_event_indicators:  # Co-Simulation integrates with the variable-step solver
+        solver_file, slots["solver"], solver_object = _compile_solver(
+            units, ident, system.code_name or system.name, md, sources, cc)
+    write_if_changed(sources / "fmu_model.h", render_model_header(
+        md, slots, work_sizes, (METHODS[settings.method], settings.rtol, settings.atol)
+        if solver_file else None).encode())
     headers = fmi_headers_dir()
     for name in FMI_HEADERS[version]:
         write_if_changed(sources / name, (headers / name).read_bytes())
-    c_files = [RUNTIME_SOURCES[version], "fmu_core.c"] + [unit.c_file for unit in units]
+    c_files = [RUNTIME_SOURCES[version], "fmu_core.c"] + [unit.c_file for unit in units] + (
+        [solver_file] if solver_file else [])
     if version == 3:
         write_if_changed(sources / "buildDescription.xml",
                           render_build_description(md, c_files).encode())
@@ -354,7 +415,8 @@ def build_fmu(source, fmi_version: int = 3, out_dir: Path | str | None = None, *
                            extra_flags=VISIBILITY_FLAGS)
     library = compile_shared([sources / "fmu_core.c"], ident, cc=cc, include_dirs=[sources],
                              extra_flags=VISIBILITY_FLAGS,
-                             objects=[layer.path] + [unit.object.path for unit in units])
+                             objects=[layer.path] + [unit.object.path for unit in units]
+                             + ([solver_object.path] if solver_file else []))
     xml = render_fmi2_xml(md, c_files) if version == 2 else render_fmi3_xml(md)
     entries = {"modelDescription.xml": xml.encode(),
                f"binaries/{_platform(version)}/{ident}.so": library.path.read_bytes()}
@@ -371,7 +433,9 @@ def build_fmu(source, fmi_version: int = 3, out_dir: Path | str | None = None, *
 
 def export_fmu(model, fmi_version: int = 3, out_dir: Path | str | None = None, *,
                fixed_step: float = 1e-3, stop_time: float = 10.0, tolerance: float = 1e-6,
-               model_identifier: str | None = None, cc: str | None = None) -> Path:
+               model_identifier: str | None = None, cc: str | None = None,
+               solver: str = DEFAULT_SOLVER, rtol: float = DEFAULT_RTOL,
+               atol: float = DEFAULT_ATOL) -> Path:
     """Write ``<identifier>_fmi<version>.fmu`` for ``model`` into ``out_dir``; return its path.
 
     ``model`` is a FinalizedModel (Model Exchange + Co-Simulation), a Diagram or FlatDiagram
@@ -379,9 +443,15 @@ def export_fmu(model, fmi_version: int = 3, out_dir: Path | str | None = None, *
     to ``build/fmu/``. ``fixed_step`` [s] is the default Co-Simulation RK4 step (a parameter of
     the FMU); ``stop_time`` [s] and ``tolerance`` form the default experiment. ``cc`` overrides
     the C compiler.
+
+    A model with events (``Model.when``) gets event indicators in Model Exchange, and its
+    Co-Simulation integrates with the variable-step ``solver`` (``"dopri5"`` or ``"rodas4"``,
+    :mod:`toolkit.solvers`) at ``rtol``/``atol`` (defaults dopri5, 1e-6, 1e-9), handling the
+    events inside each doStep; ``fixed_step`` is then unused.
     """
     return build_fmu(model, fmi_version, out_dir, fixed_step=fixed_step, stop_time=stop_time,
-                     tolerance=tolerance, model_identifier=model_identifier, cc=cc).path
+                     tolerance=tolerance, model_identifier=model_identifier, cc=cc,
+                     solver=solver, rtol=rtol, atol=atol).path
 
 
 def validate_fmu(path: Path | str) -> list[str]:
