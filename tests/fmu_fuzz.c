@@ -32,6 +32,9 @@
 #include <string.h>
 
 #include "fmu_model.h"
+#ifndef FMU_NEV
+#define FMU_NEV 0
+#endif
 #if FMI_VERSION == 2
 #include "fmi2Functions.h"
 #else
@@ -39,6 +42,7 @@
 #endif
 
 #define S_OK 0
+#define S_DISCARD 2 /* doStep of a model whose event ended the simulation */
 #define S_ERROR 3
 enum { INST = 1, INIT = 2, EVENT = 4, CONT = 8, STEP = 16, TERM = 32, ERR = 64, ANY = 127,
        UNKNOWN = 0 };
@@ -261,7 +265,12 @@ static void check_finite(fuzz_instance *f, long seq, int k) {
 #ifdef FMU_VR_FIRST_DERIVATIVE
         if (i >= FMU_VR_FIRST_DERIVATIVE && i < FMU_VR_FIRST_DERIVATIVE + FMU_NX) continue;
 #endif
+#ifdef FMU_VR_FIRST_OUTPUT
         if (i >= FMU_VR_FIRST_OUTPUT && i < FMU_VR_FIRST_OUTPUT + FMU_NY) continue;
+#endif
+#ifdef FMU_VR_FIRST_EVENT_INDICATOR
+        if (i >= FMU_VR_FIRST_EVENT_INDICATOR) continue; /* calculated, the last role */
+#endif
         vr[n++] = i;
     }
     if (get_real(f->h, vr, n, values, n) != S_OK) return; /* a mode without getters */
@@ -401,6 +410,13 @@ static void fuzz_sequence(long seq) {
             bad = !(isfinite(h) && h > 0) || !isfinite(t) ||
                   (f.time_known && fabs(t - f.time) > 1e-6 * fmax(1.0, fabs(f.time)));
             s = do_step(f.h, t, h);
+            if (s == S_DISCARD) { /* an event of the model ended the simulation there */
+                n_calls++;
+                check(!bad && !f.me && (f.mode == UNKNOWN || (f.mode & STEP)),
+                      "DoStep returned discard for an illegal call", seq, k);
+                f.time_known = 0;
+                break;
+            }
             if (judge(&f, s, f.me ? 0 : STEP, bad, seq, k, "DoStep")) {
                 n_steps++;
                 f.time = t + h;
@@ -588,9 +604,9 @@ static void fuzz_sequence(long seq) {
 #endif
             break;
         }
-        case 20: { /* event indicators: this FMU has none */
-            n = rnd(3) ? 0 : (size_t)rnd(3);
-            bad = n != 0;
+        case 20: { /* event indicators: FMU_NEV of them (none for a model without events) */
+            n = rnd(3) ? FMU_NEV : (size_t)rnd(3);
+            bad = n != FMU_NEV;
             s = V(GetEventIndicators)(f.h, x, n);
             judge(&f, s, f.me ? M_ME_READ : 0, bad, seq, k, "GetEventIndicators");
             break;

@@ -146,3 +146,45 @@ def test_bad_solver_settings_are_refused_in_one_line(out):
         export_fmu(relay(), 3, out, solver="rk45")
     with pytest.raises(FmiError, match="rtol=2.0 is out of range"):
         export_fmu(relay(), 3, out, rtol=2.0)
+
+
+# ------------------------------------------------------------- sanitizers, fuzzer, probes
+def _fuzz_harness(folder, version):
+    """The fuzz harness of tests/fmu_fuzz.c compiled against the bouncing ball's sources with
+    AddressSanitizer and UndefinedBehaviorSanitizer (as benchmarks/fmu_fuzz.py does for the
+    mass-spring-damper)."""
+    import importlib.util
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("fmu_fuzz", root / "benchmarks" / "fmu_fuzz.py")
+    fuzz = sys.modules.get("fmu_fuzz") or importlib.util.module_from_spec(spec)
+    if "fmu_fuzz" not in sys.modules:
+        sys.modules["fmu_fuzz"] = fuzz
+        spec.loader.exec_module(fuzz)
+    fmu = export_fmu(bouncing_ball(), version, folder, stop_time=2.5)
+    with zipfile.ZipFile(fmu) as archive:
+        archive.extractall(folder / f"fmi{version}")
+    sources = folder / f"fmi{version}" / "sources"
+    binary = folder / f"fuzz{version}"
+    subprocess.run(["gcc", f"-DFMI_VERSION={version}", *fuzz.SANITIZE, "-I", str(sources),
+                    str(fuzz.HARNESS), *sorted(str(p) for p in sources.glob("*.c")), "-lm",
+                    "-pthread", "-o", str(binary)], check=True)
+    return fuzz, binary
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("version", [2, 3])
+def test_the_event_fmu_under_the_sanitizers_and_the_fuzzer(tmp_path, version):
+    fuzz, binary = _fuzz_harness(tmp_path, version)
+    for kind in ("ME", "CS"):
+        stale = fuzz.run(binary, "stale", kind)
+        assert stale.sanitizer_reports == 0 and not stale.crashed, stale.stderr[-3000:]
+        assert "stale probe: 0 failures" in stale.stdout, stale.stdout
+    result = fuzz.run(binary, "fuzz", "7", "300", timeout=300)
+    assert result.sanitizer_reports == 0 and not result.crashed, result.stderr[-3000:]
+    counts = result.counts()
+    assert counts["sequences"] == 300 and counts["violations"] == 0, result.stderr[-3000:]
+    assert counts["steps"] > 100
