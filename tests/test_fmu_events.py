@@ -188,3 +188,43 @@ def test_the_event_fmu_under_the_sanitizers_and_the_fuzzer(tmp_path, version):
     counts = result.counts()
     assert counts["sequences"] == 300 and counts["violations"] == 0, result.stderr[-3000:]
     assert counts["steps"] > 100
+
+
+# ---------------------------------------------------------------------------------- CLI
+BALL_FILE = '''
+from toolkit import Model
+
+def ball():
+    m = Model("ball", "a bouncing ball")
+    h, v = m.state("h", start=1.0), m.state("v")
+    m.der(h, v)
+    m.der(v, -9.81)
+    m.when(h, direction="falling", reinit={v: -0.7 * v}, name="bounce")
+    return m.finalize()
+
+def smooth():
+    m = Model("smooth")
+    x = m.state("x", start=1.0)
+    m.der(x, -x)
+    return m.finalize()
+'''
+
+
+def test_cli_exports_a_model_with_events_with_its_co_simulation_solver(tmp_path, capsys):
+    from toolkit.cli import main
+
+    models = tmp_path / "models.py"
+    models.write_text(BALL_FILE)
+    assert main(["export-fmu", f"{models}:ball", "--fmi", "3", "--solver", "rodas4",
+                 "--rtol", "1e-8", "--out", str(tmp_path / "fmu")]) == 0
+    out = capsys.readouterr().out
+    assert "ModelExchange + CoSimulation, 2 states" in out
+    assert "1 event indicators (Co-Simulation: rodas4, rtol 1e-08, atol 1e-09)" in out
+    with zipfile.ZipFile(tmp_path / "fmu" / "ball_fmi3.fmu") as zf:
+        header = zf.read("sources/fmu_model.h").decode()
+    assert "#define FMU_SOLVER_METHOD 1" in header and "#define FMU_SOLVER_RTOL 1e-08" in header
+    # a model without events has no Co-Simulation solver to set
+    assert main(["export-fmu", f"{models}:smooth", "--solver", "rodas4"]) == 1
+    err = capsys.readouterr().err
+    assert "--solver does not apply to" in err and "a model with events" in err
+    assert "Traceback" not in err

@@ -21,7 +21,9 @@ Options apply where they mean something and are refused by name elsewhere: ``--p
 the parameters of a finalized model (a set name or a TOML file) or of a diagram (a TOML file of
 ``"block.param" = value`` lines), as in ``simulate`` and ``linearize``; ``--fixed-step`` the
 Co-Simulation step of a continuous-time model (at most ``--stop-time``); ``--experiment`` and
-``--option`` set up a package's diagram. A closed diagram's FMU outputs are its Outports and its
+``--option`` set up a package's diagram; ``--solver``, ``--rtol`` and ``--atol`` the
+variable-step solver of a model with events (``Model.when``), whose Co-Simulation handles its
+events inside each doStep (default dopri5 at rtol 1e-6, atol 1e-9; see fmu/README.md). A closed diagram's FMU outputs are its Outports and its
 recorded signals.
 """
 
@@ -49,7 +51,12 @@ OPTION_REASONS = {
     "experiment": ("--experiment", "it sets up a package's diagram (a model is exported with "
                                    "its own start values, a FILE.py:FACTORY as it returns it)"),
     "option": ("--option", "it passes a diagram option to a package's diagram factory"),
+    **{name: (f"--{name}", "it sets the variable-step solver that the Co-Simulation of a "
+                           "model with events (Model.when) integrates with")
+       for name in ("solver", "rtol", "atol")},
 }
+#: The options of a model with events only.
+EVENT_OPTIONS = ("solver", "rtol", "atol")
 
 
 def _fixed_step(args: argparse.Namespace) -> float:
@@ -136,7 +143,8 @@ def resolve_model(args: argparse.Namespace):
     from toolkit.diagram import Diagram, FlatDiagram
 
     diagram = isinstance(source, (Diagram, FlatDiagram))
-    refuse_options(args, ("params", "fixed_step") if continuous else
+    events = EVENT_OPTIONS if continuous and source.events else ()
+    refuse_options(args, ("params", "fixed_step", *events) if continuous else
                    ("params", "experiment", "option") if diagram and packaged else
                    ("params",) if diagram else (), what)
     if continuous and args.params is not None:
@@ -175,7 +183,8 @@ def _check_times(args: argparse.Namespace) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run ``toolkit export-fmu`` with parsed ``args``."""
     from toolkit.fmi.description import as_system
-    from toolkit.fmi.export import build_fmu, validate_fmu, warn_idle_inports
+    from toolkit.fmi.export import (DEFAULT_ATOL, DEFAULT_RTOL, DEFAULT_SOLVER, build_fmu,
+                                    validate_fmu, warn_idle_inports)
 
     _check_times(args)
     model = resolve_model(args)
@@ -183,9 +192,14 @@ def run(args: argparse.Namespace) -> int:
     # Converted (a diagram flattened, its warnings given) once for every FMI version.
     source = as_system(model)
     versions = sorted({int(v) for v in (args.fmi or ["2", "3"])})
+    solver, rtol, atol = (getattr(args, k, None) for k in EVENT_OPTIONS)
+    solver, rtol, atol = (solver or DEFAULT_SOLVER, DEFAULT_RTOL if rtol is None else rtol,
+                          DEFAULT_ATOL if atol is None else atol)
     for version in versions:
         build = build_fmu(source, version, args.out, fixed_step=_fixed_step(args),
-                          stop_time=args.stop_time, model_identifier=args.identifier, cc=args.cc)
+                          stop_time=args.stop_time, model_identifier=args.identifier, cc=args.cc,
+                          **{k: getattr(args, k) for k in EVENT_OPTIONS
+                             if getattr(args, k, None) is not None})
         problems = validate_fmu(build.path)
         if problems:
             raise FmiError(f"{build.path} fails fmpy's validation: " + "; ".join(problems))
@@ -193,8 +207,10 @@ def run(args: argparse.Namespace) -> int:
         sizes = md.sizes
         print(f"{build.path}  FMI {version}.0, {' + '.join(md.interfaces)}, "
               f"{sizes['nx']} states, {sizes['nu']} inputs, {sizes['ny']} outputs, "
-              f"{sizes['np']} parameters, {build.path.stat().st_size} bytes; "
-              "fmpy validation: no problems")
+              f"{sizes['np']} parameters, "
+              + (f"{md.n_event_indicators} event indicators (Co-Simulation: {solver}, rtol "
+                 f"{rtol:g}, atol {atol:g}), " if md.n_event_indicators else "")
+              + f"{build.path.stat().st_size} bytes; fmpy validation: no problems")
     return 0
 
 
@@ -215,6 +231,14 @@ def register(subparsers) -> None:
     p.add_argument("--fixed-step", type=float, default=None, metavar="SECONDS",
                    help="continuous-time models: default RK4 step of Co-Simulation, a parameter "
                    "of the FMU, at most the stop time (default: 1e-3)")
+    p.add_argument("--solver", default=None, choices=("dopri5", "rodas4"),
+                   help="a model with events (Model.when): the variable-step solver its "
+                   "Co-Simulation integrates with, handling the events inside each doStep "
+                   "(default: dopri5; rodas4 for stiff models)")
+    p.add_argument("--rtol", type=float, default=None, metavar="TOL",
+                   help="a model with events: the solver's relative tolerance (default: 1e-6)")
+    p.add_argument("--atol", type=float, default=None, metavar="TOL",
+                   help="a model with events: the solver's absolute tolerance (default: 1e-9)")
     p.add_argument("--stop-time", type=float, default=10.0, metavar="SECONDS",
                    help="stop time of the default experiment (default: 10)")
     p.add_argument("--identifier", default=None, metavar="NAME",
