@@ -484,21 +484,47 @@ static int crosses(int dir, double a, double b) {
     return dir < 0 ? falling : dir > 0 ? rising : (falling || rising);
 }
 
+/* The indicators one explicit Euler step of delta ahead (t + delta, x + delta f) in
+ * inst->g_side: the side the dynamics move each indicator to. */
+static fmu_status indicators_ahead(fmu_instance *inst, const char *function, double delta) {
+    double td = inst->v.time + delta;
+    int i;
+    if (ensure_dynamics(inst, function) != FMU_OK) return FMU_ERROR;
+    for (i = 0; i < FMU_NX; i++) inst->x_scratch[i] = inst->v.x[i] + delta * inst->dynamics[i];
+    clear_io(inst);
+    inst->arg[0] = &td;
+    inst->arg[1] = inst->x_scratch;
+    inst->res[0] = inst->g_side;
+    return call(inst, FMU_FN_EVENTS, function, "the event indicators");
+}
+
+static double event_delta(double t) { return 1e-9 * (fabs(t) > 1.0 ? fabs(t) : 1.0); }
+
 /* The relations' modes from the side their switching functions are on now (a relation holds
  * where its function is positive, or zero for <=), and the indicators as the reference the
- * next crossings are judged against: the start of a run. */
-static fmu_status start_events(fmu_instance *inst, const char *function) {
+ * next crossings are judged against: the start of a run. With ahead, a switching function at
+ * exactly zero takes the side the dynamics move it to (the end of a Co-Simulation step that
+ * ended on the switch: the mode the solver's event gave it). */
+static fmu_status start_events(fmu_instance *inst, const char *function, int ahead) {
     int k;
     if (ensure_indicators(inst, function) != FMU_OK) return FMU_ERROR;
 #if FMU_NREL > 0
+    if (ahead && indicators_ahead(inst, function, event_delta(inst->v.time)) != FMU_OK)
+        return FMU_ERROR;
     for (k = 0; k < FMU_NREL; k++) {
-        double s = inst->g[FMU_NEV - FMU_NREL + k];
-        inst->v.p[FMU_NP + k] = (s > 0.0 || (s == 0.0 && !relation_strict[k])) ? 1.0 : 0.0;
+        int at = FMU_NEV - FMU_NREL + k;
+        double s = inst->g[at];
+        if (ahead && s == 0.0 && inst->g_side[at] != 0.0)
+            inst->v.p[FMU_NP + k] = inst->g_side[at] > 0.0 ? 1.0 : 0.0;
+        else
+            inst->v.p[FMU_NP + k] =
+                (s > 0.0 || (s == 0.0 && !relation_strict[k])) ? 1.0 : 0.0;
     }
     invalidate(inst);
     if (ensure_indicators(inst, function) != FMU_OK) return FMU_ERROR;
 #else
     (void)k;
+    (void)ahead;
 #endif
     memcpy(inst->v.g_prev, inst->g, sizeof inst->v.g_prev);
     return FMU_OK;
@@ -531,7 +557,7 @@ fmu_status fmu_completed_step(fmu_instance *inst, const char *function, int *ent
 fmu_status fmu_handle_events(fmu_instance *inst, const char *function, int *values_changed,
                              int *terminate) {
     int i, it, any = 0, count = 0;
-    double t = inst->v.time, delta = 1e-9 * (fabs(t) > 1.0 ? fabs(t) : 1.0), td;
+    double t = inst->v.time, delta = event_delta(t);
     *values_changed = *terminate = 0;
     if (ensure_indicators(inst, function) != FMU_OK) return FMU_ERROR;
     for (i = 0; i < FMU_NEV; i++) {
@@ -578,14 +604,7 @@ fmu_status fmu_handle_events(fmu_instance *inst, const char *function, int *valu
         return FMU_OK;
     }
     /* the side each fired indicator leaves zero to */
-    if (ensure_dynamics(inst, function) != FMU_OK) return FMU_ERROR;
-    for (i = 0; i < FMU_NX; i++) inst->x_scratch[i] = inst->v.x[i] + delta * inst->dynamics[i];
-    td = t + delta;
-    clear_io(inst);
-    inst->arg[0] = &td;
-    inst->arg[1] = inst->x_scratch;
-    inst->res[0] = inst->g_side;
-    if (call(inst, FMU_FN_EVENTS, function, "the event indicators") != FMU_OK) return FMU_ERROR;
+    if (indicators_ahead(inst, function, delta) != FMU_OK) return FMU_ERROR;
     for (i = 0; i < FMU_NEV; i++) {
         double *g0 = &inst->v.g_prev[i];
         if (inst->was_above[i] == 0.0)
@@ -823,7 +842,7 @@ fmu_status fmu_enter_initialization(fmu_instance *inst) {
 
 fmu_status fmu_exit_initialization(fmu_instance *inst) {
 #if FMU_NEV > 0
-    if (start_events(inst, "fmiExitInitializationMode") != FMU_OK) return FMU_ERROR;
+    if (start_events(inst, "fmiExitInitializationMode", 0) != FMU_OK) return FMU_ERROR;
 #endif
     inst->v.mode = inst->kind == FMU_MODEL_EXCHANGE ? FMU_MODE_EVENT : FMU_MODE_STEP;
     return FMU_OK;
@@ -1028,7 +1047,7 @@ static fmu_status do_step_with_events(fmu_instance *inst, const char *function,
     if (FMU_NX > 0) memcpy(inst->v.x, x_out + FMU_NX, sizeof inst->v.x);
     inst->v.time = t_end;
     invalidate(inst);
-    if (start_events(inst, function) != FMU_OK) return fail_step(inst, current_time);
+    if (start_events(inst, function, 1) != FMU_OK) return fail_step(inst, current_time);
     return FMU_OK;
 }
 #endif

@@ -228,3 +228,37 @@ def test_cli_exports_a_model_with_events_with_its_co_simulation_solver(tmp_path,
     err = capsys.readouterr().err
     assert "--solver does not apply to" in err and "a model with events" in err
     assert "Traceback" not in err
+
+
+def ramp_with_a_counter():
+    """x' = 1 once t > 0.5 (a relation: an indicator of its own), and a discrete counter c
+    that a rising event at x = 0.25 increments (at t = 0.75)."""
+    import casadi as ca
+
+    from toolkit import Model
+
+    m = Model("ramp")
+    x = m.state("x")
+    c = m.discrete("c")
+    m.der(x, ca.if_else(m.time > 0.5, 1.0, 0.0))
+    m.when(x - 0.25, direction="rising", reinit={c: c + 1}, name="quarter")
+    return m.finalize()
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_a_relation_switches_at_its_instant_in_model_exchange_and_co_simulation(out, version):
+    model = ramp_with_a_counter()
+    path = export_fmu(model, version, out, stop_time=1.0)
+    assert read_model_description(str(path)).numberOfEventIndicators == 2
+    grid = np.linspace(0.0, 1.0, 11)
+    ref = integrate(model, grid)
+    assert [e.name for e in ref.events] == ["relation1", "quarter"]
+    me = simulate_fmu(str(path), fmi_type="ModelExchange", stop_time=1.0, output_interval=0.1,
+                      relative_tolerance=1e-10, record_events=False, output=["x", "c"])
+    # the CS step that ends on the switch (t = 0.5) hands the next one the mode it switched to
+    cs = simulate_fmu(str(path), fmi_type="CoSimulation", stop_time=1.0, output_interval=0.1,
+                      output=["x", "c"])
+    for res in (me, cs):
+        np.testing.assert_allclose(res["x"], ref["x"], atol=1e-9)
+        np.testing.assert_array_equal(res["c"], ref["c"])
+    assert cs["c"][-1] == 1.0
