@@ -262,3 +262,16 @@ def test_a_relation_switches_at_its_instant_in_model_exchange_and_co_simulation(
         np.testing.assert_allclose(res["x"], ref["x"], atol=1e-9)
         np.testing.assert_array_equal(res["c"], ref["c"])
     assert cs["c"][-1] == 1.0
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_prefixed_sources_of_an_event_fmu_prefix_the_solver_too(tmp_path, version):
+    from test_fmu_prefix import _compile_sources, _globals
+    from toolkit.fmi.export import build_fmu
+
+    build = build_fmu(bouncing_ball(), version, tmp_path, model_identifier="BallA")
+    names = _globals(_compile_sources(build, tmp_path, prefix=True))
+    assert "BallA_ball_fmu_solver_ode" in names
+    assert [n for n in names if not n.startswith("BallA_")] == []
+    plain = set(_globals(_compile_sources(build, tmp_path / "plain", prefix=False)))
+    assert {"ball_fmu_solver_ode", "ball_fmu_events", "ball_fmu_reset"} <= plain
