@@ -68,6 +68,11 @@ static pthread_mutex_t registry_lock = PTHREAD_MUTEX_INITIALIZER;
 #endif
 /* Event iterations at one instant before the FMU calls it chattering (as the solvers). */
 #define EVENT_ITERATIONS 50
+/* Model Exchange: ZENO_COUNT successive event instants each closer than ZENO_INTERVAL [s] to
+ * the one before are a Zeno point (the events accumulate) and end the simulation, the rule of
+ * toolkit.solvers (SolverSettings.min_event_interval). */
+#define ZENO_COUNT 5
+#define ZENO_INTERVAL 1e-9
 
 /* Everything an FMU state snapshot holds: the values that define the instance's behaviour. */
 typedef struct {
@@ -83,7 +88,12 @@ typedef struct {
     /* The event indicators at the last accepted point (the end of the last completed
      * integrator step, or just after the last event), as the crossings are judged against. */
     double g_prev[ALLOC(FMU_NEV)];
+    /* 1 where g_prev is not a value but the side an indicator left zero to at its last event
+     * (+-1e-300, the side rule): the indicator may still be on the other side by round-off */
+    double side_ref[ALLOC(FMU_NEV)];
     int terminated; /* Co-Simulation: an event ended the run (at time) */
+    double last_event_time; /* Model Exchange: the last instant an event fired */
+    int close_events;       /* successive instants closer than ZENO_INTERVAL to the one before */
 } fmu_values;
 
 typedef struct fmu_snapshot {
@@ -196,6 +206,12 @@ fmu_status fmu_error(fmu_instance *inst, const char *fmt, ...) {
     emit(inst, FMU_ERROR, FMU_LOG_ERROR, fmt, ap);
     va_end(ap);
     return FMU_ERROR;
+}
+
+/* A message in category logStatusError with status Warning (the call itself succeeds). */
+static void fmu_warning(fmu_instance *inst, const char *text) {
+    if (!inst->logger || !(inst->log_mask & FMU_LOG_ERROR)) return;
+    inst->logger(inst->environment, inst->name, FMU_WARNING, category_name(FMU_LOG_ERROR), text);
 }
 
 void fmu_log_call(fmu_instance *inst, const char *fmt, ...) {
@@ -527,24 +543,61 @@ static fmu_status start_events(fmu_instance *inst, const char *function, int ahe
     (void)ahead;
 #endif
     memcpy(inst->v.g_prev, inst->g, sizeof inst->v.g_prev);
+    memset(inst->v.side_ref, 0, sizeof inst->v.side_ref);
+    if (!ahead) inst->v.close_events = -1; /* the start of a run: no event yet */
     return FMU_OK;
 }
 
-/* 1 when some indicator crossed (in its direction) since the last accepted point. */
-static int any_crossing(const fmu_instance *inst) {
+/* 1 when indicator i fires: it crossed in its direction since the last accepted point, and
+ * is not moving back there now. An importer's integrator hands back states that carry its
+ * error: a root it reports just after a bounce with h = -1e-19 while the ball rises, or, near
+ * the end of a bouncing ball's flights, values that wobble around zero at its tolerance; a
+ * crossing counts only where the indicator is not moving back to the side it came from
+ * (inst->g_side: one Euler step ahead, computed once per call in *ahead). */
+static fmu_status fires(fmu_instance *inst, const char *function, int i, int *ahead,
+                        int *result) {
+    double ref = inst->v.g_prev[i];
+    *result = crosses(event_direction[i], ref, inst->g[i]);
+    if (!*result) return FMU_OK;
+    if (!*ahead) {
+        if (indicators_ahead(inst, function, event_delta(inst->v.time)) != FMU_OK)
+            return FMU_ERROR;
+        *ahead = 1;
+        if (ensure_indicators(inst, function) != FMU_OK) return FMU_ERROR;
+    }
+    if ((ref > 0.0 && inst->g_side[i] > inst->g[i]) || (ref < 0.0 && inst->g_side[i] < inst->g[i]))
+        *result = 0;
+    return FMU_OK;
+}
+
+/* The reference of indicator i from its value now, unless it crossed but is moving back (a
+ * crossing that did not fire: it keeps the side it came from, so that it fires when it does
+ * go on) or is still short of the side it left zero to at its last event. */
+static void accept_value(fmu_instance *inst, int i) {
+    double *ref = &inst->v.g_prev[i];
+    if (crosses(event_direction[i], *ref, inst->g[i])) return;
+    if (inst->v.side_ref[i] != 0.0 && !(inst->g[i] * *ref > 0.0)) return;
+    *ref = inst->g[i];
+    inst->v.side_ref[i] = 0.0;
+}
+
+static void accept_point(fmu_instance *inst) {
     int i;
-    for (i = 0; i < FMU_NEV; i++)
-        if (crosses(event_direction[i], inst->v.g_prev[i], inst->g[i])) return 1;
-    return 0;
+    for (i = 0; i < FMU_NEV; i++) accept_value(inst, i);
 }
 
 /* The end of an accepted integrator step: an indicator that crossed asks for Event Mode (and
  * the last accepted point stays the reference, so the event finds the crossing); else this
  * point becomes the reference. */
 fmu_status fmu_completed_step(fmu_instance *inst, const char *function, int *enter_event) {
+    int i, ahead = 0, f;
+    *enter_event = 0;
     if (ensure_indicators(inst, function) != FMU_OK) return FMU_ERROR;
-    *enter_event = any_crossing(inst);
-    if (!*enter_event) memcpy(inst->v.g_prev, inst->g, sizeof inst->v.g_prev);
+    for (i = 0; i < FMU_NEV && !*enter_event; i++) {
+        if (fires(inst, function, i, &ahead, &f) != FMU_OK) return FMU_ERROR;
+        *enter_event = f;
+    }
+    if (!*enter_event) accept_point(inst);
     return FMU_OK;
 }
 
@@ -559,11 +612,13 @@ fmu_status fmu_handle_events(fmu_instance *inst, const char *function, int *valu
     int i, it, any = 0, count = 0;
     double t = inst->v.time, delta = event_delta(t);
     *values_changed = *terminate = 0;
+    int ahead = 0, f;
     if (ensure_indicators(inst, function) != FMU_OK) return FMU_ERROR;
     for (i = 0; i < FMU_NEV; i++) {
         inst->was_above[i] = 0.0;
-        inst->fired[i] = crosses(event_direction[i], inst->v.g_prev[i], inst->g[i]) ? 1.0 : 0.0;
-        any |= inst->fired[i] != 0.0;
+        if (fires(inst, function, i, &ahead, &f) != FMU_OK) return FMU_ERROR;
+        inst->fired[i] = f ? 1.0 : 0.0;
+        any |= f;
     }
     memcpy(inst->g_before, inst->v.g_prev, sizeof inst->g_before);
     for (it = 0; any; it++) {
@@ -600,20 +655,36 @@ fmu_status fmu_handle_events(fmu_instance *inst, const char *function, int *valu
         }
     }
     if (count == 0) { /* nothing fired (a crossing against its direction): a new reference */
-        memcpy(inst->v.g_prev, inst->g, sizeof inst->v.g_prev);
+        accept_point(inst);
         return FMU_OK;
+    }
+    if (inst->v.close_events >= 0 && t - inst->v.last_event_time < ZENO_INTERVAL)
+        inst->v.close_events += 1;
+    else
+        inst->v.close_events = 0;
+    inst->v.last_event_time = t;
+    if (inst->v.close_events >= ZENO_COUNT) {
+        char text[200];
+        snprintf(text, sizeof text, "%s: events accumulate at t = %.17g s (a Zeno point: %d "
+                 "successive instants closer than %g s); the simulation ends there", function,
+                 t, ZENO_COUNT, ZENO_INTERVAL);
+        fmu_warning(inst, text);
+        *terminate = 1;
     }
     /* the side each fired indicator leaves zero to */
     if (indicators_ahead(inst, function, delta) != FMU_OK) return FMU_ERROR;
     for (i = 0; i < FMU_NEV; i++) {
         double *g0 = &inst->v.g_prev[i];
-        if (inst->was_above[i] == 0.0)
-            *g0 = inst->g[i];
-        else if (inst->g_side[i] != inst->g[i])
+        if (inst->was_above[i] == 0.0) { /* not fired: its value (or the side it keeps) */
+            accept_value(inst, i);
+            continue;
+        }
+        inst->v.side_ref[i] = 1.0;
+        if (inst->g_side[i] != inst->g[i])
             *g0 = inst->g_side[i] > inst->g[i] ? 1e-300 : -1e-300;
         else
             *g0 = inst->was_above[i] > 0.0 ? -1e-300 : 1e-300;
-        if (inst->was_above[i] != 0.0 && i >= FMU_NEV - FMU_NREL)
+        if (i >= FMU_NEV - FMU_NREL)
             inst->v.p[FMU_NP + (i - (FMU_NEV - FMU_NREL))] = *g0 > 0.0 ? 1.0 : 0.0;
     }
     invalidate(inst);
@@ -1191,9 +1262,10 @@ fmu_status fmu_free_fmu_state(fmu_instance *inst, const char *function, void **s
  *   char[8] "TKFMUST", char[48] instantiation token (NUL padded),
  *   uint32 format, interface, mode, stopTimeDefined, nx, nu, np,
  *   double time, startTime, stopTime, step, x[nx], u[nu], p[np],
- *   and with events: the relations' modes[nrel] and the indicators' reference g_prev[nev]. */
+ *   and with events: the relations' modes[nrel], the indicators' references g_prev[nev] and
+ *   whether each is a side (side_ref[nev], 0 or 1). */
 #define SERIAL_WORDS 7
-#define SERIAL_EVENT_DOUBLES (FMU_NEV > 0 ? FMU_NREL + FMU_NEV : 0)
+#define SERIAL_EVENT_DOUBLES (FMU_NEV > 0 ? FMU_NREL + 2 * FMU_NEV : 0)
 #define SERIAL_SIZE                                                                          \
     (8 + TOKEN_FIELD + SERIAL_WORDS * 4 +                                                    \
      (4 + FMU_NX + FMU_NU + FMU_NP + SERIAL_EVENT_DOUBLES) * sizeof(double))
@@ -1248,7 +1320,8 @@ fmu_status fmu_serialize(fmu_instance *inst, const char *function, void *state,
     at = put(at, v->p, FMU_NP * sizeof(double));
     if (FMU_NEV > 0) {
         at = put(at, v->p + FMU_NP, FMU_NREL * sizeof(double));
-        put(at, v->g_prev, FMU_NEV * sizeof(double));
+        at = put(at, v->g_prev, FMU_NEV * sizeof(double));
+        put(at, v->side_ref, FMU_NEV * sizeof(double));
     }
     return FMU_OK;
 }
@@ -1345,6 +1418,13 @@ fmu_status fmu_deserialize(fmu_instance *inst, const char *function,
         memcpy(v.p + FMU_NP, at, FMU_NREL * sizeof(double));
         at += FMU_NREL * sizeof(double);
         memcpy(v.g_prev, at, FMU_NEV * sizeof(double));
+        at += FMU_NEV * sizeof(double);
+        memcpy(v.side_ref, at, FMU_NEV * sizeof(double));
+        for (k = 0; k < FMU_NEV; k++)
+            if (!isfinite(v.g_prev[k]) || (v.side_ref[k] != 0.0 && v.side_ref[k] != 1.0))
+                return fmu_error(inst, "%s: the serialized state holds an event indicator "
+                                       "reference %g (flag %g)", function, v.g_prev[k],
+                                 v.side_ref[k]);
         for (k = 0; k < FMU_NREL; k++)
             if (v.p[FMU_NP + k] != 0.0 && v.p[FMU_NP + k] != 1.0)
                 return fmu_error(inst, "%s: the serialized state holds a relation mode %g "

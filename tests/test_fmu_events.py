@@ -52,6 +52,18 @@ def test_fmpy_cvode_locates_the_first_ten_bounces_of_our_me_fmu(ball_fmus, versi
     assert res["h"].min() > -1e-9
 
 
+@pytest.mark.parametrize("version", [2, 3])
+def test_past_the_zeno_point_the_ball_does_not_fall_through_the_floor(ball_fmus, version):
+    """Near the Zeno point (2.5586 s) the flights are shorter than CVode's tolerance resolves:
+    its states wobble around h = 0, roots it reports while the ball rises do not fire, and a
+    crossing that moves back keeps its side, so the next landing still fires."""
+    res = simulate_fmu(str(ball_fmus[version]), fmi_type="ModelExchange", stop_time=4.0,
+                       relative_tolerance=1e-10, output_interval=0.01, output=["h", "v"])
+    late = res["time"] > 2.6
+    assert res["time"][-1] == 4.0
+    assert np.all(np.abs(res["h"][late]) < 0.05)   # free fall would reach h = -10 m
+
+
 def test_the_event_indicator_is_a_variable_and_in_the_fmi3_model_structure(ball_fmus):
     with zipfile.ZipFile(ball_fmus[3]) as zf:
         xml = zf.read("modelDescription.xml").decode()
