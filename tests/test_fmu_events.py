@@ -38,6 +38,9 @@ def test_fmpy_cvode_locates_the_first_ten_bounces_of_our_me_fmu(ball_fmus, versi
     md = read_model_description(str(path))
     assert md.numberOfEventIndicators == 1
     assert validate_fmu(path) == []
+    from fmpy.validation import validate_fmu as fmpy_validate
+
+    assert fmpy_validate(str(path)) == []
     res = simulate_fmu(str(path), fmi_type="ModelExchange", stop_time=2.5,
                        relative_tolerance=1e-12, output_interval=0.01, record_events=True,
                        output=["h", "v"])
