@@ -208,11 +208,13 @@ fmu_status fmu_error(fmu_instance *inst, const char *fmt, ...) {
     return FMU_ERROR;
 }
 
+#if FMU_NEV > 0
 /* A message in category logStatusError with status Warning (the call itself succeeds). */
 static void fmu_warning(fmu_instance *inst, const char *text) {
     if (!inst->logger || !(inst->log_mask & FMU_LOG_ERROR)) return;
     inst->logger(inst->environment, inst->name, FMU_WARNING, category_name(FMU_LOG_ERROR), text);
 }
+#endif
 
 void fmu_log_call(fmu_instance *inst, const char *fmt, ...) {
     va_list ap;
