@@ -290,3 +290,23 @@ def test_prefixed_sources_of_an_event_fmu_prefix_the_solver_too(tmp_path, versio
     assert [n for n in names if not n.startswith("BallA_")] == []
     plain = set(_globals(_compile_sources(build, tmp_path / "plain", prefix=False)))
     assert {"ball_fmu_solver_ode", "ball_fmu_events", "ball_fmu_reset"} <= plain
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_the_runtime_of_an_event_fmu_compiles_without_warnings_and_exports_only_fmi(tmp_path,
+                                                                                    version):
+    import subprocess
+
+    from toolkit.fmi.export import build_fmu
+
+    build = build_fmu(ramp_with_a_counter(), version, tmp_path)
+    for name in ("fmu_core.c", f"fmi{version}_functions.c"):
+        res = subprocess.run(["cc", "-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Wshadow",
+                              "-Wconversion", "-Werror", "-fPIC", "-c",
+                              str(build.sources / name), f"-I{build.sources}", "-o",
+                              str(tmp_path / "x.o")], capture_output=True, text=True)
+        assert res.returncode == 0, res.stderr
+    res = subprocess.run(["nm", "-D", "--defined-only", str(build.library)],
+                         capture_output=True, text=True, check=True)
+    exported = [line.split()[-1] for line in res.stdout.splitlines() if line.strip()]
+    assert exported and all(n.startswith(f"fmi{version}") for n in exported)
