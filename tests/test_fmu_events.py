@@ -183,17 +183,24 @@ def _fuzz_harness(folder, version):
     with zipfile.ZipFile(fmu) as archive:
         archive.extractall(folder / f"fmi{version}")
     sources = folder / f"fmi{version}" / "sources"
-    binary = folder / f"fuzz{version}"
-    subprocess.run(["gcc", f"-DFMI_VERSION={version}", *fuzz.SANITIZE, "-I", str(sources),
-                    str(fuzz.HARNESS), *sorted(str(p) for p in sources.glob("*.c")), "-lm",
-                    "-pthread", "-o", str(binary)], check=True)
-    return fuzz, binary
+    binary, wrapped = folder / f"fuzz{version}", folder / f"fuzz{version}_failstep"
+    base = ["gcc", f"-DFMI_VERSION={version}", *fuzz.SANITIZE, "-I", str(sources),
+            str(fuzz.HARNESS), *sorted(str(p) for p in sources.glob("*.c")), "-lm", "-pthread"]
+    subprocess.run(base + ["-o", str(binary)], check=True)
+    # the failing-step probe: here the solver's right-hand side fails inside a doStep
+    ode = "ball_fmu_ode"
+    subprocess.run(base + [f"-Wl,--wrap={ode}", f"-DRK4_REAL=__real_{ode}",
+                           f"-DRK4_WRAP=__wrap_{ode}", "-o", str(wrapped)], check=True)
+    return fuzz, binary, wrapped
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("version", [2, 3])
 def test_the_event_fmu_under_the_sanitizers_and_the_fuzzer(tmp_path, version):
-    fuzz, binary = _fuzz_harness(tmp_path, version)
+    fuzz, binary, wrapped = _fuzz_harness(tmp_path, version)
+    failstep = fuzz.run(wrapped, "failstep")
+    assert failstep.sanitizer_reports == 0 and not failstep.crashed, failstep.stderr[-3000:]
+    assert "status 3, 0 failures" in failstep.stdout, failstep.stdout
     for kind in ("ME", "CS"):
         stale = fuzz.run(binary, "stale", kind)
         assert stale.sanitizer_reports == 0 and not stale.crashed, stale.stderr[-3000:]
