@@ -23,8 +23,8 @@ the parameters of a finalized model (a set name or a TOML file) or of a diagram 
 Co-Simulation step of a continuous-time model (at most ``--stop-time``); ``--experiment`` and
 ``--option`` set up a package's diagram; ``--solver``, ``--rtol`` and ``--atol`` the
 variable-step solver of a model with events (``Model.when``), whose Co-Simulation handles its
-events inside each doStep (default dopri5 at rtol 1e-6, atol 1e-9; see fmu/README.md). A closed diagram's FMU outputs are its Outports and its
-recorded signals.
+events inside each doStep (default dopri5 at rtol 1e-6, atol 1e-9; see fmu/README.md). A
+closed diagram's FMU outputs are its Outports and its recorded signals.
 """
 
 from __future__ import annotations

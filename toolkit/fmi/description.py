@@ -433,11 +433,11 @@ def describe(source, *, fixed_step: float = 1e-3, stop_time: float = 10.0,
             variability="fixed", initial="exact", start=float(fixed_step), unit="s",
             description="Co-Simulation: maximum RK4 step; each doStep of H takes "
                         "ceil(H/fixed_step) equal steps (unused in Model Exchange)"
-            if _hybrid_of(system) is None else
+            if hybrid_of(system) is None else
             "unused: this model has events, its Co-Simulation integrates with the "
             "variable-step solver chosen at export", min=0.0)
 
-    hybrid = _hybrid_of(system)
+    hybrid = hybrid_of(system)
     for e in hybrid.events if hybrid else ():
         way = {-1: "falling", 1: "rising", 0: "either way"}[e.direction]
         what = "the switching of a relation of the equations" if e.source == "relation" else \
@@ -499,7 +499,7 @@ def describe(source, *, fixed_step: float = 1e-3, stop_time: float = 10.0,
         relation_strict=tuple(hybrid.strict) if hybrid else ())
 
 
-def _hybrid_of(system: System):
+def hybrid_of(system: System):
     """The :class:`toolkit.model.Hybrid` of a continuous system made from a model with events
     (``Model.when``; its relations then become indicators too), else None. A model without
     declared events is exported as before, its relations unlocked."""
@@ -514,5 +514,5 @@ __all__ = [
     "ScalarVariable", "Unknown",
     "UnitDefinition", "DefaultExperiment", "ModelDescription", "describe", "unit_definition",
     "check_structured_name", "render_fmi2_xml", "render_fmi3_xml", "LOG_CATEGORIES", "ROLES",
-    "EVENT_INDICATOR_PREFIX",
+    "EVENT_INDICATOR_PREFIX", "hybrid_of",
 ]

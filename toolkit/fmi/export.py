@@ -50,8 +50,8 @@ from toolkit.codegen import (ObjectFile, compile_object, compile_shared, default
                              generate_c)
 from toolkit.errors import FmiError
 from toolkit.fmi.c_header import render_build_description, render_model_header
-from toolkit.fmi.description import (FmuSystem, ModelDescription, _hybrid_of, as_system,
-                                     describe, render_fmi2_xml, render_fmi3_xml)
+from toolkit.fmi.description import (FmuSystem, ModelDescription, as_system, describe,
+                                     hybrid_of, render_fmi2_xml, render_fmi3_xml)
 from toolkit.fmi.glassbox import glassbox_entries
 from toolkit.fmu_runtime import runtime_dir
 from toolkit.paths import atomic_write, build_dir, write_if_changed
@@ -128,7 +128,7 @@ def fmu_functions(system: FmuSystem, identifier: str) -> dict[str, ca.Function]:
     kind = type(x)
     dynamics, y = system.evaluate(t, x, u, p)
     out: dict[str, ca.Function] = {}
-    hybrid = _hybrid_of(system)
+    hybrid = hybrid_of(system)
     if hybrid is not None:
         out.update(_event_functions(system.source, hybrid, identifier))
     if system.sampled:
