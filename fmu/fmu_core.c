@@ -9,6 +9,11 @@
  *   dynamics (t, x, u, p) -> (x_next, y)     sampled system (FMU_SAMPLED), one sample
  *   fwd      (t, x, u, p, dx, du, dp) -> (d dynamics, dy)          forward-mode AD
  *   adj      (t, x, u, p, dynamics_bar, y_bar) -> (x_bar, u_bar, p_bar)  reverse-mode AD
+ * and for a model with events (p: the parameters, then the relations' modes)
+ *   events   (t, x, u, p) -> g               the event indicators
+ *   reset    (t, x, u, p, fired) -> x_plus   the states after the events that fired
+ *   solver   the variable-step driver of toolkit/drivers/ode.c (sources/<id>_solver.c),
+ *            Co-Simulation
  */
 #include "fmu_core.h"
 #include "fmu_model.h"
