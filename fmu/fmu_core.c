@@ -9,6 +9,11 @@
  *   dynamics (t, x, u, p) -> (x_next, y)     sampled system (FMU_SAMPLED), one sample
  *   fwd      (t, x, u, p, dx, du, dp) -> (d dynamics, dy)          forward-mode AD
  *   adj      (t, x, u, p, dynamics_bar, y_bar) -> (x_bar, u_bar, p_bar)  reverse-mode AD
+ * and for a model with events (p: the parameters, then the relations' modes)
+ *   events   (t, x, u, p) -> g               the event indicators
+ *   reset    (t, x, u, p, fired) -> x_plus   the states after the events that fired
+ *   solver   the variable-step driver of toolkit/drivers/ode.c (sources/<id>_solver.c),
+ *            Co-Simulation
  */
 #include "fmu_core.h"
 #include "fmu_model.h"
@@ -46,6 +51,34 @@ static pthread_mutex_t registry_lock = PTHREAD_MUTEX_INITIALIZER;
  * would otherwise hang the importer. */
 #define MAX_SUBSTEPS 1000000000.0
 
+/* A model without events has no event indicators (fmu_model.h of such a model defines none of
+ * the event macros). With events: FMU_NEV indicators (the model's events, then one switching
+ * function per relation: the last FMU_NREL), FMU_EVENT_DIRECTION (-1 falling, 1 rising, 0
+ * both), FMU_EVENT_TERMINATE, FMU_RELATION_STRICT, and the Functions FMU_FN_EVENTS
+ * (t, x, u, p_ext) -> g and FMU_FN_RESET (t, x, u, p_ext, fired) -> x_plus; p_ext is the
+ * parameters followed by the relations' modes (0 or 1, locked between events). */
+#ifndef FMU_NEV
+#define FMU_NEV 0
+#endif
+#ifndef FMU_NREL
+#define FMU_NREL 0
+#endif
+/* Co-Simulation of a model with events: the variable-step solver of toolkit/drivers/ode.c,
+ * compiled into the FMU from the same template (sources/<id>_solver.c), entry FMU_FN_SOLVER,
+ * method FMU_SOLVER_METHOD (0 dopri5, 1 rodas4), tolerances FMU_SOLVER_RTOL / _ATOL. */
+#ifdef FMU_FN_SOLVER
+#define FMU_EVENTS_IN_CS 1
+#else
+#define FMU_EVENTS_IN_CS 0
+#endif
+/* Event iterations at one instant before the FMU calls it chattering (as the solvers). */
+#define EVENT_ITERATIONS 50
+/* Model Exchange: ZENO_COUNT successive event instants each closer than ZENO_INTERVAL [s] to
+ * the one before are a Zeno point (the events accumulate) and end the simulation, the rule of
+ * toolkit.solvers (SolverSettings.min_event_interval). */
+#define ZENO_COUNT 5
+#define ZENO_INTERVAL 1e-9
+
 /* Everything an FMU state snapshot holds: the values that define the instance's behaviour. */
 typedef struct {
     unsigned mode;
@@ -56,7 +89,16 @@ typedef struct {
     double step; /* fixed_step (continuous) or sample time (sampled) [s] */
     double x[ALLOC(FMU_NX)];
     double u[ALLOC(FMU_NU)];
-    double p[ALLOC(FMU_NP)];
+    double p[ALLOC(FMU_NP + FMU_NREL)]; /* the parameters, then the relations' modes */
+    /* The event indicators at the last accepted point (the end of the last completed
+     * integrator step, or just after the last event), as the crossings are judged against. */
+    double g_prev[ALLOC(FMU_NEV)];
+    /* 1 where g_prev is not a value but the side an indicator left zero to at its last event
+     * (+-1e-300, the side rule): the indicator may still be on the other side by round-off */
+    double side_ref[ALLOC(FMU_NEV)];
+    int terminated; /* Co-Simulation: an event ended the run (at time) */
+    double last_event_time; /* Model Exchange: the last instant an event fired */
+    int close_events;       /* successive instants closer than ZENO_INTERVAL to the one before */
 } fmu_values;
 
 typedef struct fmu_snapshot {
@@ -78,6 +120,10 @@ struct fmu_instance {
     /* Caches of the last evaluation; cleared by every change of t, x, u, p. */
     int dynamics_valid;
     int output_valid;
+    int indicators_valid;
+    double g[ALLOC(FMU_NEV)]; /* the event indicators at (t, x, u, p) */
+    double g_before[ALLOC(FMU_NEV)], g_side[ALLOC(FMU_NEV)], fired[ALLOC(FMU_NEV)];
+    double was_above[ALLOC(FMU_NEV)], x_after[ALLOC(FMU_NX)];
     double dynamics[ALLOC(FMU_NX)]; /* xdot, or x_next for a sampled system */
     double y[ALLOC(FMU_NY)];
     fmu_snapshot *snapshots;
@@ -144,7 +190,7 @@ static const unsigned initial_dependency_list[] = FMU_INITIAL_DEPENDENCY_LIST;
 static const char *const role_phrases[] = {
     "the independent variable (set by the importer's time functions)", "a state", "a state "
     "derivative (calculated)", "an input", "an output (calculated)", "a parameter",
-    "the fixed step", "the constant sample time"};
+    "the fixed step", "the constant sample time", "an event indicator (calculated)"};
 
 /* ============================================================================= logging */
 
@@ -166,6 +212,14 @@ fmu_status fmu_error(fmu_instance *inst, const char *fmt, ...) {
     va_end(ap);
     return FMU_ERROR;
 }
+
+#if FMU_NEV > 0
+/* A message in category logStatusError with status Warning (the call itself succeeds). */
+static void fmu_warning(fmu_instance *inst, const char *text) {
+    if (!inst->logger || !(inst->log_mask & FMU_LOG_ERROR)) return;
+    inst->logger(inst->environment, inst->name, FMU_WARNING, category_name(FMU_LOG_ERROR), text);
+}
+#endif
 
 void fmu_log_call(fmu_instance *inst, const char *fmt, ...) {
     va_list ap;
@@ -224,9 +278,9 @@ static void reset_values(fmu_instance *inst) {
     inst->v.mode = FMU_MODE_INSTANTIATED;
     memcpy(inst->v.x, state_start, sizeof inst->v.x);
     memcpy(inst->v.u, input_start, sizeof inst->v.u);
-    memcpy(inst->v.p, parameter_start, sizeof inst->v.p);
+    memcpy(inst->v.p, parameter_start, sizeof parameter_start);
     inst->v.step = FMU_DEFAULT_STEP;
-    inst->dynamics_valid = inst->output_valid = 0;
+    inst->dynamics_valid = inst->output_valid = inst->indicators_valid = 0;
 }
 
 fmu_instance *fmu_instantiate(const char *function, const char *instance_name,
@@ -245,6 +299,12 @@ fmu_instance *fmu_instantiate(const char *function, const char *instance_name,
                     "the modelDescription.xml and the binary belong to different builds",
                     function, token ? token : "(null)", FMU_MODEL_IDENTIFIER,
                     FMU_INSTANTIATION_TOKEN);
+        return NULL;
+    }
+    if (FMU_NEV > 0 && !FMU_EVENTS_IN_CS && kind == FMU_CO_SIMULATION) {
+        early_error(logger, environment, instance_name,
+                    "%s: %s has events and provides Model Exchange only", function,
+                    FMU_MODEL_IDENTIFIER);
         return NULL;
     }
     if (FMU_SAMPLED && kind == FMU_MODEL_EXCHANGE) {
@@ -362,7 +422,9 @@ int fmu_allowed(fmu_instance *inst, const char *function, unsigned allowed) {
 
 /* ========================================================================= evaluation */
 
-static void invalidate(fmu_instance *inst) { inst->dynamics_valid = inst->output_valid = 0; }
+static void invalidate(fmu_instance *inst) {
+    inst->dynamics_valid = inst->output_valid = inst->indicators_valid = 0;
+}
 
 typedef int (*casadi_function)(const casadi_real **arg, casadi_real **res, casadi_int *iw,
                                casadi_real *w, int mem);
@@ -420,6 +482,240 @@ static fmu_status ensure_output(fmu_instance *inst, const char *function) {
 }
 #endif
 
+/* ============================================================================= events */
+
+#if FMU_NEV > 0
+static const int event_direction[FMU_NEV] = FMU_EVENT_DIRECTION;
+static const int event_terminate[FMU_NEV] = FMU_EVENT_TERMINATE;
+#if FMU_NREL > 0
+static const int relation_strict[FMU_NREL] = FMU_RELATION_STRICT;
+#endif
+
+static fmu_status ensure_indicators(fmu_instance *inst, const char *function) {
+    if (inst->indicators_valid) return FMU_OK;
+    clear_io(inst);
+    inst->res[0] = inst->g;
+    if (call(inst, FMU_FN_EVENTS, function, "the event indicators") != FMU_OK) return FMU_ERROR;
+    inst->indicators_valid = 1;
+    return FMU_OK;
+}
+
+/* 1 when an indicator of direction dir crosses from a to b: from > 0 to <= 0 (falling) or
+ * from < 0 to >= 0 (rising); the rule of toolkit/drivers/ode.c. */
+static int crosses(int dir, double a, double b) {
+    int falling = a > 0.0 && b <= 0.0, rising = a < 0.0 && b >= 0.0;
+    return dir < 0 ? falling : dir > 0 ? rising : (falling || rising);
+}
+
+/* The indicators one explicit Euler step of delta ahead (t + delta, x + delta f) in
+ * inst->g_side: the side the dynamics move each indicator to. */
+static fmu_status indicators_ahead(fmu_instance *inst, const char *function, double delta) {
+    double td = inst->v.time + delta;
+    int i;
+    if (ensure_dynamics(inst, function) != FMU_OK) return FMU_ERROR;
+    for (i = 0; i < FMU_NX; i++) inst->x_scratch[i] = inst->v.x[i] + delta * inst->dynamics[i];
+    clear_io(inst);
+    inst->arg[0] = &td;
+    inst->arg[1] = inst->x_scratch;
+    inst->res[0] = inst->g_side;
+    return call(inst, FMU_FN_EVENTS, function, "the event indicators");
+}
+
+static double event_delta(double t) { return 1e-9 * (fabs(t) > 1.0 ? fabs(t) : 1.0); }
+
+/* The relations' modes from the side their switching functions are on now (a relation holds
+ * where its function is positive, or zero for <=), and the indicators as the reference the
+ * next crossings are judged against: the start of a run. With ahead, a switching function at
+ * exactly zero takes the side the dynamics move it to (the end of a Co-Simulation step that
+ * ended on the switch: the mode the solver's event gave it). */
+static fmu_status start_events(fmu_instance *inst, const char *function, int ahead) {
+    int k;
+    if (ensure_indicators(inst, function) != FMU_OK) return FMU_ERROR;
+#if FMU_NREL > 0
+    if (ahead && indicators_ahead(inst, function, event_delta(inst->v.time)) != FMU_OK)
+        return FMU_ERROR;
+    for (k = 0; k < FMU_NREL; k++) {
+        int at = FMU_NEV - FMU_NREL + k;
+        double s = inst->g[at];
+        if (ahead && s == 0.0 && inst->g_side[at] != 0.0)
+            inst->v.p[FMU_NP + k] = inst->g_side[at] > 0.0 ? 1.0 : 0.0;
+        else
+            inst->v.p[FMU_NP + k] =
+                (s > 0.0 || (s == 0.0 && !relation_strict[k])) ? 1.0 : 0.0;
+    }
+    invalidate(inst);
+    if (ensure_indicators(inst, function) != FMU_OK) return FMU_ERROR;
+#else
+    (void)k;
+    (void)ahead;
+#endif
+    memcpy(inst->v.g_prev, inst->g, sizeof inst->v.g_prev);
+    memset(inst->v.side_ref, 0, sizeof inst->v.side_ref);
+    if (!ahead) inst->v.close_events = -1; /* the start of a run: no event yet */
+    return FMU_OK;
+}
+
+/* 1 when indicator i fires: it crossed in its direction since the last accepted point, and
+ * is not moving back there now. An importer's integrator hands back states that carry its
+ * error: a root it reports just after a bounce with h = -1e-19 while the ball rises, or, near
+ * the end of a bouncing ball's flights, values that wobble around zero at its tolerance; a
+ * crossing counts only where the indicator is not moving back to the side it came from
+ * (inst->g_side: one Euler step ahead, computed once per call in *ahead). */
+static fmu_status fires(fmu_instance *inst, const char *function, int i, int *ahead,
+                        int *result) {
+    double ref = inst->v.g_prev[i];
+    *result = crosses(event_direction[i], ref, inst->g[i]);
+    if (!*result) return FMU_OK;
+    if (!*ahead) {
+        if (indicators_ahead(inst, function, event_delta(inst->v.time)) != FMU_OK)
+            return FMU_ERROR;
+        *ahead = 1;
+        if (ensure_indicators(inst, function) != FMU_OK) return FMU_ERROR;
+    }
+    if ((ref > 0.0 && inst->g_side[i] > inst->g[i]) || (ref < 0.0 && inst->g_side[i] < inst->g[i]))
+        *result = 0;
+    return FMU_OK;
+}
+
+/* The reference of indicator i from its value now, unless it crossed but is moving back (a
+ * crossing that did not fire: it keeps the side it came from, so that it fires when it does
+ * go on) or is still short of the side it left zero to at its last event. */
+static void accept_value(fmu_instance *inst, int i) {
+    double *ref = &inst->v.g_prev[i];
+    if (crosses(event_direction[i], *ref, inst->g[i])) return;
+    if (inst->v.side_ref[i] != 0.0 && !(inst->g[i] * *ref > 0.0)) return;
+    *ref = inst->g[i];
+    inst->v.side_ref[i] = 0.0;
+}
+
+static void accept_point(fmu_instance *inst) {
+    int i;
+    for (i = 0; i < FMU_NEV; i++) accept_value(inst, i);
+}
+
+/* The end of an accepted integrator step: an indicator that crossed asks for Event Mode (and
+ * the last accepted point stays the reference, so the event finds the crossing); else this
+ * point becomes the reference. */
+fmu_status fmu_completed_step(fmu_instance *inst, const char *function, int *enter_event) {
+    int i, ahead = 0, f;
+    *enter_event = 0;
+    if (ensure_indicators(inst, function) != FMU_OK) return FMU_ERROR;
+    for (i = 0; i < FMU_NEV && !*enter_event; i++) {
+        if (fires(inst, function, i, &ahead, &f) != FMU_OK) return FMU_ERROR;
+        *enter_event = f;
+    }
+    if (!*enter_event) accept_point(inst);
+    return FMU_OK;
+}
+
+/* The events at the current time: every indicator that crossed since the last accepted point
+ * fires; the reset gives the states after the events from those before; what the reset itself
+ * makes cross fires too (event iteration, EVENT_ITERATIONS at most). An indicator that fired
+ * is judged next from the side the dynamics after the event move it to (one explicit Euler
+ * step of 1e-9 s, relative to t): the rule of toolkit/drivers/ode.c, so a ball that bounced
+ * at h = 0 falls again onto a crossing. A relation that fired takes the mode of that side. */
+fmu_status fmu_handle_events(fmu_instance *inst, const char *function, int *values_changed,
+                             int *terminate) {
+    int i, it, any = 0, count = 0;
+    double t = inst->v.time, delta = event_delta(t);
+    *values_changed = *terminate = 0;
+    int ahead = 0, f;
+    if (ensure_indicators(inst, function) != FMU_OK) return FMU_ERROR;
+    for (i = 0; i < FMU_NEV; i++) {
+        inst->was_above[i] = 0.0;
+        if (fires(inst, function, i, &ahead, &f) != FMU_OK) return FMU_ERROR;
+        inst->fired[i] = f ? 1.0 : 0.0;
+        any |= f;
+    }
+    memcpy(inst->g_before, inst->v.g_prev, sizeof inst->g_before);
+    for (it = 0; any; it++) {
+        if (it >= EVENT_ITERATIONS)
+            return fmu_error(inst, "%s: the events at t = %.17g s did not settle in %d "
+                                   "iterations (events that keep firing each other: "
+                                   "chattering)", function, t, EVENT_ITERATIONS);
+        clear_io(inst);
+        inst->arg[4] = inst->fired;
+        inst->res[0] = inst->x_after;
+        if (call(inst, FMU_FN_RESET, function, "the event reset") != FMU_OK) return FMU_ERROR;
+        for (i = 0; i < FMU_NEV; i++) {
+            if (inst->fired[i] == 0.0) continue;
+            if (inst->was_above[i] == 0.0)
+                inst->was_above[i] = inst->g_before[i] > 0.0 ? 1.0 : -1.0;
+            *terminate |= event_terminate[i];
+            count++;
+        }
+        for (i = 0; i < FMU_NX; i++) {
+            if (!isfinite(inst->x_after[i]))
+                return fmu_error(inst, "%s: the event at t = %.17g s sets state %s to %g",
+                                 function, t, variable_names[1 + i], inst->x_after[i]);
+            if (inst->x_after[i] != inst->v.x[i]) *values_changed = 1;
+        }
+        if (FMU_NX > 0) memcpy(inst->v.x, inst->x_after, sizeof inst->v.x);
+        memcpy(inst->g_before, inst->g, sizeof inst->g_before);
+        invalidate(inst);
+        if (ensure_indicators(inst, function) != FMU_OK) return FMU_ERROR;
+        any = 0;
+        for (i = 0; i < FMU_NEV; i++) {
+            inst->fired[i] =
+                crosses(event_direction[i], inst->g_before[i], inst->g[i]) ? 1.0 : 0.0;
+            any |= inst->fired[i] != 0.0;
+        }
+    }
+    if (count == 0) { /* nothing fired (a crossing against its direction): a new reference */
+        accept_point(inst);
+        return FMU_OK;
+    }
+    if (inst->v.close_events >= 0 && t - inst->v.last_event_time < ZENO_INTERVAL)
+        inst->v.close_events += 1;
+    else
+        inst->v.close_events = 0;
+    inst->v.last_event_time = t;
+    if (inst->v.close_events >= ZENO_COUNT) {
+        char text[200];
+        snprintf(text, sizeof text, "%s: events accumulate at t = %.17g s (a Zeno point: %d "
+                 "successive instants closer than %g s); the simulation ends there", function,
+                 t, ZENO_COUNT, ZENO_INTERVAL);
+        fmu_warning(inst, text);
+        *terminate = 1;
+    }
+    /* the side each fired indicator leaves zero to */
+    if (indicators_ahead(inst, function, delta) != FMU_OK) return FMU_ERROR;
+    for (i = 0; i < FMU_NEV; i++) {
+        double *g0 = &inst->v.g_prev[i];
+        if (inst->was_above[i] == 0.0) { /* not fired: its value (or the side it keeps) */
+            accept_value(inst, i);
+            continue;
+        }
+        inst->v.side_ref[i] = 1.0;
+        if (inst->g_side[i] != inst->g[i])
+            *g0 = inst->g_side[i] > inst->g[i] ? 1e-300 : -1e-300;
+        else
+            *g0 = inst->was_above[i] > 0.0 ? -1e-300 : 1e-300;
+        if (i >= FMU_NEV - FMU_NREL)
+            inst->v.p[FMU_NP + (i - (FMU_NEV - FMU_NREL))] = *g0 > 0.0 ? 1.0 : 0.0;
+    }
+    invalidate(inst);
+    return FMU_OK;
+}
+#else
+fmu_status fmu_completed_step(fmu_instance *inst, const char *function, int *enter_event) {
+    (void)inst;
+    (void)function;
+    *enter_event = 0;
+    return FMU_OK;
+}
+
+fmu_status fmu_handle_events(fmu_instance *inst, const char *function, int *values_changed,
+                             int *terminate) {
+    (void)inst;
+    (void)function;
+    *values_changed = *terminate = 0;
+    return FMU_OK;
+}
+#endif
+
+int fmu_number_of_event_indicators(void) { return FMU_NEV; }
+
 /* ================================================================== value references */
 
 static int role_of(unsigned vr, fmu_role *role, int *index) {
@@ -435,12 +731,14 @@ static int role_of(unsigned vr, fmu_role *role, int *index) {
          FMU_VR_FIRST_TIME + 1 + (FMU_SAMPLED ? 1 : 2) * FMU_NX + FMU_NU + FMU_NY},
         {FMU_SAMPLED ? FMU_ROLE_SAMPLE_TIME : FMU_ROLE_FIXED_STEP,
          FMU_VR_FIRST_TIME + 1 + (FMU_SAMPLED ? 1 : 2) * FMU_NX + FMU_NU + FMU_NY + FMU_NP},
+        {FMU_ROLE_EVENT_INDICATOR,
+         FMU_VR_FIRST_TIME + 2 + (FMU_SAMPLED ? 1 : 2) * FMU_NX + FMU_NU + FMU_NY + FMU_NP},
     };
     static const long sizes[] = {1,      FMU_NX,
 #if !FMU_SAMPLED
                                  FMU_NX,
 #endif
-                                 FMU_NU, FMU_NY, FMU_NP, 1};
+                                 FMU_NU, FMU_NY, FMU_NP, 1, FMU_NEV};
     size_t k;
     if (vr >= FMU_NVR) return 0;
     for (k = 0; k < sizeof sizes / sizeof sizes[0]; k++) {
@@ -499,6 +797,12 @@ fmu_status fmu_get_float64(fmu_instance *inst, const char *function, const unsig
         case FMU_ROLE_PARAMETER: values[i] = inst->v.p[index]; break;
         case FMU_ROLE_FIXED_STEP:
         case FMU_ROLE_SAMPLE_TIME: values[i] = inst->v.step; break;
+        case FMU_ROLE_EVENT_INDICATOR:
+#if FMU_NEV > 0
+            if (ensure_indicators(inst, function) != FMU_OK) return FMU_ERROR;
+            values[i] = inst->g[index];
+#endif
+            break;
         }
     }
     return FMU_OK;
@@ -615,6 +919,9 @@ fmu_status fmu_enter_initialization(fmu_instance *inst) {
 }
 
 fmu_status fmu_exit_initialization(fmu_instance *inst) {
+#if FMU_NEV > 0
+    if (start_events(inst, "fmiExitInitializationMode", 0) != FMU_OK) return FMU_ERROR;
+#endif
     inst->v.mode = inst->kind == FMU_MODEL_EXCHANGE ? FMU_MODE_EVENT : FMU_MODE_STEP;
     return FMU_OK;
 }
@@ -687,10 +994,16 @@ fmu_status fmu_get_nominals(fmu_instance *inst, const char *function, double nom
 
 fmu_status fmu_get_event_indicators(fmu_instance *inst, const char *function,
                                     double indicators[], size_t n) {
+    if (n != FMU_NEV)
+        return fmu_error(inst, "%s: asked for %lu event indicators but this FMU has %d",
+                         function, (unsigned long)n, FMU_NEV);
+#if FMU_NEV > 0
+    if (!indicators) return fmu_error(inst, "%s: eventIndicators is NULL", function);
+    if (ensure_indicators(inst, function) != FMU_OK) return FMU_ERROR;
+    memcpy(indicators, inst->g, FMU_NEV * sizeof indicators[0]);
+#else
     (void)indicators;
-    if (n != 0)
-        return fmu_error(inst, "%s: asked for %lu event indicators but this FMU has none",
-                         function, (unsigned long)n);
+#endif
     return FMU_OK;
 }
 
@@ -725,10 +1038,105 @@ static fmu_status non_finite_state(fmu_instance *inst, const char *function, dou
     return FMU_OK;
 }
 
+int fmu_terminated(const fmu_instance *inst) { return inst->v.terminated; }
+
+#if FMU_EVENTS_IN_CS
+/* The loop driver's statuses (toolkit/drivers/common.c and ode.c). */
+#define SOLVER_OK 0
+#define SOLVER_TERMINATED 7
+#define SOLVER_ZENO 8
+#define SOLVER_STEPS 1000000L
+#define SOLVER_EVENTS 1000000L
+/* Events closer than this [s] five times in a row are a Zeno point (SolverSettings' default). */
+#define SOLVER_MIN_EVENT_INTERVAL 1e-9
+
+extern int FMU_FN_SOLVER(int method, int u_rows, const double *x0, const double *p,
+                         const double *u, long n_out, const double *t_out, double rtol,
+                         double atol, double h_init, double hmax, long max_steps,
+                         const int *dir, const int *terminate, double min_interval,
+                         long max_events, long capacity, double *rec_t, long *rec_i,
+                         double *rec_x, double *x_out, double *stats, long *bad);
+
+static const char *solver_failure(int status) {
+    switch (status) {
+    case 1: return "a state became NaN or Inf";
+    case 2: return "a generated function reported an error";
+    case 3: return "the solver used its step budget (the model is stiff: export with "
+                   "--solver rodas4)";
+    case 4: return "the step size fell below the round-off of the time";
+    case 5: return "the stiff solver's iteration matrix stayed singular";
+    case 9: return "the event iteration did not settle at one instant (chattering)";
+    case 10: return "too many events";
+    case -1: return "out of memory";
+    default: return "the solver failed";
+    }
+}
+
+/* One run of the solver from (t0, x) to t1 with the inputs and modes held; x_out gets the
+ * state at t1 (row 1). Returns the driver's status; stats[6] is the time reached. */
+static int solve(fmu_instance *inst, double t0, double t1, const int *terminate,
+                 double *x_out, double *stats) {
+    double t_out[2], rec_t = 0.0, rec_x = 0.0;
+    long rec_i = 0, bad = -1;
+    t_out[0] = t0;
+    t_out[1] = t1;
+    return FMU_FN_SOLVER(FMU_SOLVER_METHOD, 0, inst->v.x, inst->v.p, inst->v.u, 2, t_out,
+                         FMU_SOLVER_RTOL, FMU_SOLVER_ATOL, 0.0, 1e300, SOLVER_STEPS,
+                         event_direction, terminate, SOLVER_MIN_EVENT_INTERVAL, SOLVER_EVENTS,
+                         0, &rec_t, &rec_i, &rec_x, x_out, stats, &bad);
+}
+
+/* doStep of a model with events: the solver integrates from t to t + h, locating and handling
+ * the events on the way as in a toolkit run; at the end the relations' modes are taken afresh
+ * from their switching functions (each step is a run of its own). An event with terminate
+ * ends the step at its instant: the state there (after the events), *terminated set. */
+static fmu_status do_step_with_events(fmu_instance *inst, const char *function,
+                                      double current_time, double step_size,
+                                      int *terminated) {
+    static const int no_terminate[FMU_NEV] = {0};
+    double x_out[2 * ALLOC(FMU_NX)], stats[10], t_end = current_time + step_size;
+    int status, i;
+    memcpy(inst->x_step_start, inst->v.x, sizeof inst->v.x);
+    status = solve(inst, current_time, t_end, event_terminate, x_out, stats);
+    if (status == SOLVER_TERMINATED || status == SOLVER_ZENO) {
+        double t_stop = stats[6];
+        if (status == SOLVER_ZENO)
+            fmu_error(inst, "%s: events accumulate at t = %.17g s (a Zeno point); the "
+                            "simulation ends there", function, t_stop);
+        /* again to the instant, without ending there, for the state after its events */
+        status = t_stop > current_time
+                     ? solve(inst, current_time, t_stop, no_terminate, x_out, stats)
+                     : SOLVER_OK;
+        if (t_stop <= current_time)
+            for (i = 0; i < FMU_NX; i++) x_out[FMU_NX + i] = inst->v.x[i];
+        if (status != SOLVER_OK && status != SOLVER_ZENO) {
+            fmu_error(inst, "%s: from t = %.17g s: %s", function, current_time,
+                      solver_failure(status));
+            return fail_step(inst, current_time);
+        }
+        t_end = t_stop;
+        *terminated = 1;
+    } else if (status != SOLVER_OK) {
+        fmu_error(inst, "%s: the step from t = %.17g s stopped at t = %.17g s: %s; the state "
+                        "is left at the start of the communication step", function,
+                  current_time, stats[6], solver_failure(status));
+        return fail_step(inst, current_time);
+    }
+    if (FMU_NX > 0) memcpy(inst->v.x, x_out + FMU_NX, sizeof inst->v.x);
+    inst->v.time = t_end;
+    invalidate(inst);
+    if (start_events(inst, function, 1) != FMU_OK) return fail_step(inst, current_time);
+    return FMU_OK;
+}
+#endif
+
 fmu_status fmu_do_step(fmu_instance *inst, const char *function, double current_time,
                        double step_size) {
     double t0 = inst->v.time, count, dt;
     long n, i;
+    if (inst->v.terminated)
+        return fmu_error(inst, "%s: the simulation was ended by an event of the model at "
+                               "t = %.17g s; call fmiXTerminate", function, t0);
     if (!(isfinite(step_size) && step_size > 0))
         return fmu_error(inst, "%s: communicationStepSize must be > 0 and finite, got %g",
                          function, step_size);
@@ -740,6 +1148,20 @@ fmu_status fmu_do_step(fmu_instance *inst, const char *function, double current_
         inst->v.stop_time + TIME_TOLERANCE * fmax(1.0, fabs(inst->v.stop_time)))
         return fmu_error(inst, "%s: the step to %.17g s passes stopTime %.17g s", function,
                          current_time + step_size, inst->v.stop_time);
+#if FMU_EVENTS_IN_CS
+    {
+        int terminated = 0;
+        (void)count, (void)dt, (void)n, (void)i;
+        if (do_step_with_events(inst, function, current_time, step_size, &terminated) !=
+            FMU_OK)
+            return FMU_ERROR;
+        if (terminated) {
+            inst->v.terminated = 1;
+            return FMU_DISCARD;
+        }
+        return FMU_OK;
+    }
+#endif
 #if FMU_SAMPLED
     count = floor(step_size / inst->v.step + 0.5);
     if (count < 1 || fabs(step_size - count * inst->v.step) >
@@ -846,10 +1268,14 @@ fmu_status fmu_free_fmu_state(fmu_instance *inst, const char *function, void **s
 /* Serialized layout (native byte order; for the same FMU on the same platform):
  *   char[8] "TKFMUST", char[48] instantiation token (NUL padded),
  *   uint32 format, interface, mode, stopTimeDefined, nx, nu, np,
- *   double time, startTime, stopTime, step, x[nx], u[nu], p[np]. */
+ *   double time, startTime, stopTime, step, x[nx], u[nu], p[np],
+ *   and with events: the relations' modes[nrel], the indicators' references g_prev[nev] and
+ *   whether each is a side (side_ref[nev], 0 or 1). */
 #define SERIAL_WORDS 7
+#define SERIAL_EVENT_DOUBLES (FMU_NEV > 0 ? FMU_NREL + 2 * FMU_NEV : 0)
 #define SERIAL_SIZE                                                                          \
-    (8 + TOKEN_FIELD + SERIAL_WORDS * 4 + (4 + FMU_NX + FMU_NU + FMU_NP) * sizeof(double))
+    (8 + TOKEN_FIELD + SERIAL_WORDS * 4 +                                                    \
+     (4 + FMU_NX + FMU_NU + FMU_NP + SERIAL_EVENT_DOUBLES) * sizeof(double))
 
 fmu_status fmu_serialized_size(fmu_instance *inst, const char *function, void *state,
                                size_t *size) {
@@ -898,7 +1324,12 @@ fmu_status fmu_serialize(fmu_instance *inst, const char *function, void *state,
     at = put(at, times, sizeof times);
     at = put(at, v->x, FMU_NX * sizeof(double));
     at = put(at, v->u, FMU_NU * sizeof(double));
-    put(at, v->p, FMU_NP * sizeof(double));
+    at = put(at, v->p, FMU_NP * sizeof(double));
+    if (FMU_NEV > 0) {
+        at = put(at, v->p + FMU_NP, FMU_NREL * sizeof(double));
+        at = put(at, v->g_prev, FMU_NEV * sizeof(double));
+        put(at, v->side_ref, FMU_NEV * sizeof(double));
+    }
     return FMU_OK;
 }
 
@@ -988,6 +1419,24 @@ fmu_status fmu_deserialize(fmu_instance *inst, const char *function,
     memcpy(v.u, at, FMU_NU * sizeof(double));
     at += FMU_NU * sizeof(double);
     memcpy(v.p, at, FMU_NP * sizeof(double));
+    if (FMU_NEV > 0) {
+        int k;
+        at += FMU_NP * sizeof(double);
+        memcpy(v.p + FMU_NP, at, FMU_NREL * sizeof(double));
+        at += FMU_NREL * sizeof(double);
+        memcpy(v.g_prev, at, FMU_NEV * sizeof(double));
+        at += FMU_NEV * sizeof(double);
+        memcpy(v.side_ref, at, FMU_NEV * sizeof(double));
+        for (k = 0; k < FMU_NEV; k++)
+            if (!isfinite(v.g_prev[k]) || (v.side_ref[k] != 0.0 && v.side_ref[k] != 1.0))
+                return fmu_error(inst, "%s: the serialized state holds an event indicator "
+                                       "reference %g (flag %g)", function, v.g_prev[k],
+                                 v.side_ref[k]);
+        for (k = 0; k < FMU_NREL; k++)
+            if (v.p[FMU_NP + k] != 0.0 && v.p[FMU_NP + k] != 1.0)
+                return fmu_error(inst, "%s: the serialized state holds a relation mode %g "
+                                       "(0 or 1 expected)", function, v.p[FMU_NP + k]);
+    }
     if (check_restored_values(inst, function, &v) != FMU_OK) return FMU_ERROR;
     /* Deserialize into a snapshot: reuse *state if it is ours, else make a new one. */
     target = *state;
