@@ -21,6 +21,7 @@ from toolkit.experiment import ExperimentProtocol
 from toolkit.names import did_you_mean
 from toolkit.result import SignalInfo
 from toolkit.sweep.spec import PREFIXES, MetricSpec, SweepError, SweepSpec, random_draws
+from toolkit.system import System, as_system
 
 #: Keys that fix the compiled structure, with what to do instead.
 STRUCTURAL = {"sample_time": "a [[variant]] with "
@@ -66,16 +67,17 @@ class Target:
         return out
 
 
-def resolve_key(flat: FlatDiagram, key: str, where: str) -> Slice:
-    """The runtime slot ``key`` names in ``flat`` (``x0:``, ``u:`` or a parameter)."""
+def resolve_key(system: System, key: str, where: str) -> Slice:
+    """The runtime slot ``key`` names in ``system`` (:func:`toolkit.system.as_system` of the
+    flattened diagram): ``x0:`` a start value, ``u:`` an input, else a parameter."""
     prefix = next((p for p in PREFIXES if key.startswith(p)), "")
     name = key[len(prefix):]
-    layout = {"x0:": flat.states, "u:": flat.inputs, "": flat.params}[prefix]
+    layout = {"x0:": system.states, "u:": system.inputs, "": system.parameters}[prefix].layout
     vector = {"x0:": "x0", "u:": "u", "": "p"}[prefix]
     what = PREFIXES.get(prefix, "parameter")
     if name in STRUCTURAL:
         raise SweepError(f"{where}: {key!r} is structural: it fixes the compiled step of diagram "
-                         f"{flat.name}, so it cannot vary between runs of one batch; use "
+                         f"{system.name}, so it cannot vary between runs of one batch; use "
                          f"{STRUCTURAL[name]}")
     try:
         _, a, b = layout.locate(name)
@@ -85,7 +87,8 @@ def resolve_key(flat: FlatDiagram, key: str, where: str) -> Slice:
         hint = f" (did you mean '{prefix}{close[0]}'?)" if close else did_you_mean(name, names)
         others = {"x0:": "start values (x0:)", "u:": "inputs (u:)", "": "parameters"}
         raise SweepError(
-            f"{where}: {key!r} is not a runtime {what} of the compiled diagram {flat.name}{hint}; "
+            f"{where}: {key!r} is not a runtime {what} of the compiled diagram "
+            f"{system.name}{hint}; "
             "only runtime values can be swept (a value fixed when the diagram is built is "
             f"structural: make it a [[variant]]); its {others[prefix]}: "
             f"{', '.join(prefix + n for n in names) or '(none)'}") from None
@@ -147,11 +150,12 @@ def build_target(found, experiment: ExperimentProtocol | None, variant, spec: Sw
     target = Target(variant.name if variant is not None else name, name, flat,
                     compile_batch(flat), n_steps, 0.0, union.astype(np.intp), record, metrics,
                     package_hook=use_package_metrics)
+    system = as_system(flat, error=SweepError, purpose="sweep")
     for axis in spec.axes:
-        target.slices[axis.key] = resolve_key(flat, axis.key, spec.where(axis.key, axis.kind))
+        target.slices[axis.key] = resolve_key(system, axis.key, spec.where(axis.key, axis.kind))
     if variant is not None:
         for key, value in variant.fixed.items():
-            target.slices[key] = s = resolve_key(flat, key, spec.where(key, "variant"))
+            target.slices[key] = s = resolve_key(system, key, spec.where(key, "variant"))
             v = np.atleast_1d(np.asarray(value, dtype=float))
             if v.size != s.width:
                 raise SweepError(f"{spec.where(key, 'variant')}: [[variant]] {variant.name!r}: "
