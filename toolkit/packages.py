@@ -43,6 +43,7 @@ import inspect
 import sys
 import traceback
 import warnings
+import zipfile
 from dataclasses import dataclass, field, replace
 from importlib import metadata
 from pathlib import Path
@@ -569,6 +570,35 @@ def load_file(spec: str) -> ModelPackage:
                        "ModelPackage")
 
 
+def load_fmu(spec: str) -> ModelPackage:
+    """The package of a glass-box ``FILE.fmu`` the toolkit exported: the model or diagram it
+    came from (:func:`toolkit.fmi.glassbox.load_glassbox`, its exact casadi Functions), named
+    as the model or diagram was, in a package named after the file. An FMU without the
+    glass-box files (another tool's), of an FmuSystem, or damaged is an :class:`FmiError` in
+    one line saying what to do."""
+    from toolkit.diagram import FlatDiagram
+    from toolkit.errors import FmiError
+    from toolkit.fmi.glassbox import is_glassbox, load_glassbox
+
+    path = Path(spec)
+    if path.is_file() and zipfile.is_zipfile(path) and not is_glassbox(path):
+        raise FmiError(f"{spec} is an ordinary FMU, not a glass-box FMU the toolkit exported: "
+                       "it holds no model or diagram to load; co-simulate it with `toolkit "
+                       f"cosim {spec}` (or name it in a connection file)")
+    made = load_glassbox(path)
+    source = str(path)
+    if isinstance(made, FinalizedModel):
+        return ModelPackage(path.stem, f"glass-box FMU {source}",
+                            models={made.name: lambda: made}, source=source)
+    if isinstance(made, FlatDiagram):
+        return ModelPackage(path.stem, f"glass-box FMU {source}",
+                            diagrams={made.name: lambda experiment=None: made}, source=source)
+    raise FmiError(f"{spec} was exported from a {type(made).__name__} (a sampled system or one "
+                   "of MX Functions), not from a model or a diagram: no command takes it by "
+                   "name; give the command what it was built from, or co-simulate it with "
+                   f"`toolkit cosim {spec}`")
+
+
 @dataclass(frozen=True)
 class Found:
     """A model or diagram found by name: its package, kind (``model``/``diagram``) and name;
@@ -705,14 +735,19 @@ def resolve(ref: str, kinds: tuple[str, ...] = ("model", "diagram"), *,
             prefer: bool = False, registry: Registry | None = None) -> Found:
     """The model or diagram ``ref`` names: the one resolution of a command's target.
 
-    ``ref`` is ``NAME`` (offered by exactly one installed package), ``PACKAGE:NAME`` or
-    ``FILE.py:FACTORY``; ``kinds`` what it may name. With ``prefer`` the first of ``kinds``
+    ``ref`` is ``NAME`` (offered by exactly one installed package), ``PACKAGE:NAME``,
+    ``FILE.py:FACTORY`` or ``FILE.fmu``, a glass-box FMU (:func:`load_fmu`: the model or
+    diagram it was exported from); ``kinds`` what it may name. With ``prefer`` the first of ``kinds``
     that offers ``ref`` wins (``("diagram", "model")``: a package's diagram before a model of
     the same name), else ``ref`` must name one thing of any of them. A name that names nothing
     is refused naming every kind. Libraries take what this returns, never a name.
     """
     head, sep, tail = ref.rpartition(":")
-    if sep and head.endswith(".py"):   # the file runs once
+    if ref.lower().endswith(".fmu"):   # a glass-box FMU: the one thing it holds
+        package = load_fmu(ref)
+        found = Registry._one(package, next(iter({**package.models, **package.diagrams})),
+                              kinds, ref)
+    elif sep and head.endswith(".py"):   # the file runs once
         found = Registry._one(load_file(ref), tail, kinds, ref)
     else:
         registry = registry or Registry()
@@ -753,6 +788,8 @@ def resolve_run(ref: str, experiment: str | None = None, *, base: Path | str | N
     head, sep, tail = ref.rpartition(":")
     if sep and head.endswith(".py") and base is not None and not Path(head).is_absolute():
         ref = f"{Path(base) / head}:{tail}"
+    elif ref.lower().endswith(".fmu") and base is not None and not Path(ref).is_absolute():
+        ref = str(Path(base) / ref)
     found = resolve(ref, ("diagram", "model"), prefer=True)
     return found, resolve_experiment(found, experiment, base=base, error=error)
 
@@ -805,7 +842,7 @@ __all__ = ["package_run", "ENTRY_POINT_GROUP", "ModelPackage", "Option", "Deprec
            "ExportHook", "ReportHook", "HOOK_TYPES", "hooks_of", "handler_of",
            "add_package_options", "refuse_foreign_options", "installed_packages",
            "forwarding_getattr", "Registry", "Found", "entry_points",
-           "load_entry_point", "load_file", "resolve", "resolve_experiment", "resolve_run",
+           "load_entry_point", "load_file", "load_fmu", "resolve", "resolve_experiment", "resolve_run",
            "build_diagram",
            "find", "find_model", "find_runnable",
            "MODEL_SAMPLE_TIME"]

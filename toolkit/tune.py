@@ -210,18 +210,6 @@ def build_runs(spec: TuneSpec, note=None) -> list[tuple[str, Run, Diagram | Flat
     cosim = _connection_runs(spec, base)
     if cosim is not None:
         return cosim
-    if spec.diagram.lower().endswith(".fmu"):   # a glass-box FMU: its exact Functions
-        from toolkit.packages import MODEL_SAMPLE_TIME
-        from toolkit.sensitivity.run import glassbox_run
-
-        if spec.experiments:
-            raise _err(spec.where("experiments"), f"{spec.diagram} is an FMU: it has no "
-                       "experiments; give duration instead")
-        path = Path(spec.diagram) if base is None else base / spec.diagram
-        try:
-            return [glassbox_run(path, spec.duration, MODEL_SAMPLE_TIME, note)]
-        except SensitivityError as exc:
-            raise _err(spec.where("diagram"), str(exc)) from None
     try:
         return [package_run(spec.diagram, name, spec.duration, base, note if i == 0 else None)
                 for i, name in enumerate(spec.experiments or (None,))]

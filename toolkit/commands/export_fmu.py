@@ -112,8 +112,11 @@ def resolve_model(args: argparse.Namespace):
             refuse_options(args, hook.takes(args), args.model, {**OPTION_REASONS, **own})
         return hook.target(args)
     head, sep, name = args.model.rpartition(":")
-    packaged = not (sep and head.endswith(".py"))
-    if not packaged:
+    fmu = args.model.lower().endswith(".fmu")   # a glass-box FMU: what it was exported from
+    packaged = not (fmu or (sep and head.endswith(".py")))
+    if fmu:
+        source = resolve(args.model).build()
+    elif not packaged:
         source = load_factory(args.model)
     else:
         registry = Registry()

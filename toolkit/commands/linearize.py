@@ -42,16 +42,7 @@ def resolve_model(spec: str, options=None):
     package (see ``toolkit list``; a diagram is built for its default experiment, with its
     diagram ``options``), or ``FILE.py:FACTORY``, a function in a Python file returning a model
     or a diagram, or ``FILE.fmu``, a glass-box FMU the toolkit exported (its exact casadi
-    Functions)."""
-    if spec.endswith(".fmu"):
-        from toolkit.fmi.glassbox import load_glassbox
-        from toolkit.system import System
-
-        loaded = load_glassbox(spec)
-        if isinstance(loaded, System):
-            raise LinearizationError(f"{spec} was exported from an FmuSystem, not from a model "
-                                     "or a diagram; linearize what it was built from")
-        return loaded
+    Functions; :func:`toolkit.packages.resolve`)."""
     from toolkit.packages import resolve
 
     return resolve(spec, ("model", "diagram")).build(options=options)

@@ -89,15 +89,8 @@ def run(args: argparse.Namespace) -> int:
     if is_connection_file(args.diagram):
         label, result = _cosim_result(args, params)
     else:
-        if str(args.diagram).lower().endswith(".fmu"):
-            from toolkit.packages import MODEL_SAMPLE_TIME
-            from toolkit.sensitivity.run import glassbox_run
-
-            label, sim, diagram = glassbox_run(args.diagram, args.duration, MODEL_SAMPLE_TIME,
-                                               note=_note)
-        else:
-            label, sim, diagram = package_run(args.diagram, args.experiment, args.duration,
-                                              note=_note)
+        label, sim, diagram = package_run(args.diagram, args.experiment, args.duration,
+                                          note=_note)
         if args.values is not None:
             sim = apply_values(sim, args.values)
         result = sensitivity(sim, args.metric, params, mode=args.mode,

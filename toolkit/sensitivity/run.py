@@ -92,38 +92,6 @@ def experiment_run(target: Diagram | FlatDiagram, experiment=None,
     return label, Run.of(system.source, duration=duration, name=label)
 
 
-def glassbox_run(path, duration: float | None, sample_time: float, note=None):
-    """``(label, Run, diagram)`` of a glass-box FMU (``path``) with its exact casadi
-    Functions: the FMU of a diagram runs as that diagram, the FMU of a model alone in its
-    open-loop diagram (block ``plant``) sampled every ``sample_time`` [s], for ``duration``
-    [s]; ``note(text)`` is told how that diagram names the model."""
-    from pathlib import Path
-
-    from toolkit.errors import FmiError
-    from toolkit.fmi.glassbox import load_glassbox
-    from toolkit.model import FinalizedModel
-
-    if not Path(path).is_file():
-        raise SensitivityError(f"{path}: no such FMU")
-    try:
-        loaded = load_glassbox(path)
-    except FmiError as exc:
-        raise SensitivityError(f"{exc} (sensitivity and tune take a glass-box FMU the toolkit "
-                               "exported, or a connection file around any FMU)") from None
-    if isinstance(loaded, FinalizedModel):
-        from toolkit.open_loop import open_loop_diagram
-
-        if note is not None:
-            note(f"note: {Path(path).name} holds model {loaded.name!r}: it runs alone, driven "
-                 "by its inputs, as block 'plant' of an open-loop diagram (parameters "
-                 "plant.NAME, signals plant.out_NAME)")
-        loaded = open_loop_diagram(loaded, sample_time)
-    elif not isinstance(loaded, FlatDiagram):
-        raise SensitivityError(f"{path} was exported from an FmuSystem, not from a model or a "
-                               "diagram; differentiate what it was built from")
-    return (*experiment_run(loaded, None, duration, owner=f"FMU {Path(path).name}"), loaded)
-
-
 # ----------------------------------------------------------------------- parameter selection
 @dataclass(frozen=True)
 class Selection:

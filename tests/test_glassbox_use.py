@@ -1,0 +1,131 @@
+"""Glass-box FMUs taken by every command: ``toolkit.packages.resolve`` loads ``FILE.fmu`` back
+as the model or diagram it was exported from, and ``toolkit cosim`` runs a glass-box FMU of a
+diagram as that diagram (``glassbox = false``: its binary)."""
+
+from __future__ import annotations
+
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from fmu_cases import pendulum_model, servo_diagram
+from toolkit.cli import main
+from toolkit.errors import FmiError
+from toolkit.fmi.connections import load_connections, open_setup, run_master
+from toolkit.fmi.cosim import DiagramParticipant, FmuParticipant
+from toolkit.fmi.export import build_fmu
+from toolkit.packages import resolve
+from toolkit.result import SimResult
+
+REFERENCE_FMUS = Path(__file__).resolve().parents[2] / "shared" / "fmus" / "reference-fmus-v0.0.39"
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory):
+    """FMI 2 and 3 FMUs of the pendulum model and of the servo diagram, and a Python file
+    whose factories return the originals."""
+    out = tmp_path_factory.mktemp("glassuse")
+    source = out / "originals.py"
+    source.write_text("from fmu_cases import pendulum_model, servo_diagram\n\n\n"
+                      "def pendulum():\n    return pendulum_model()\n\n\n"
+                      "def servo():\n    return servo_diagram()\n")
+    built = {(kind, v): build_fmu(make(), v, out / f"{kind}{v}").path
+             for kind, make in (("model", pendulum_model), ("diagram", servo_diagram))
+             for v in (2, 3)}
+    return out, source, built
+
+
+def _simulate(target: str, out: Path, *extra: str) -> SimResult:
+    assert main(["simulate", target, "--duration", "0.5", "--no-progress", "--out", str(out),
+                 *extra]) == 0
+    (npz,) = out.glob("*.npz")
+    return SimResult.load(npz)
+
+
+def _same_runs(a: SimResult, b: SimResult) -> None:
+    assert np.array_equal(a.time, b.time)
+    assert sorted(a.data) == sorted(b.data)
+    for name in a.data:
+        assert np.array_equal(a.data[name], b.data[name]), name
+
+
+@pytest.mark.parametrize("kind,factory,extra", [
+    ("model", "pendulum", ("--set", "tau=0.2")), ("diagram", "servo", ())])
+@pytest.mark.parametrize("version", [2, 3])
+def test_simulate_of_a_glassbox_fmu_equals_simulating_the_original(fmus, tmp_path, kind,
+                                                                   factory, extra, version):
+    out, source, built = fmus
+    original = _simulate(f"{source}:{factory}", tmp_path / "original", *extra)
+    loaded = _simulate(str(built[kind, version]), tmp_path / "loaded", *extra)
+    _same_runs(original, loaded)
+
+
+def test_resolve_names_the_thing_inside_and_refuses_a_kind_it_is_not(fmus):
+    _, _, built = fmus
+    found = resolve(str(built["diagram", 3]))
+    assert (found.kind, found.name, found.ref) == ("diagram", "servo", str(built["diagram", 3]))
+    assert resolve(str(built["model", 2]), ("model",)).build().name == "Pendulum"
+    with pytest.raises(Exception, match="has no diagram 'Pendulum'"):
+        resolve(str(built["model", 2]), ("diagram",))
+
+
+def test_a_plain_fmu_is_refused_in_one_line_naming_toolkit_cosim(fmus, tmp_path, capsys):
+    plain = tmp_path / "plain.fmu"
+    with zipfile.ZipFile(fmus[2]["model", 2]) as src, zipfile.ZipFile(plain, "w") as dst:
+        for item in src.infolist():
+            if "org.toolkit.glassbox" not in item.filename:
+                dst.writestr(item, src.read(item.filename))
+    with pytest.raises(FmiError, match=r"ordinary FMU.*toolkit cosim .*plain\.fmu"):
+        resolve(str(plain))
+    for command in (["simulate", str(plain), "--duration", "0.1"], ["linearize", str(plain)],
+                    ["sensitivity", str(plain), "--metric", "ise(theta)", "--wrt", "L",
+                     "--duration", "0.1"]):
+        assert main(command) == 1, command
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "ordinary FMU" in err[0] and \
+            f"toolkit cosim {plain}" in err[0], err
+
+
+def test_sweep_of_a_glassbox_diagram_fmu_runs(fmus, tmp_path):
+    _, _, built = fmus
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text('duration = 0.5\n[grid]\n"kp.k" = [2.0, 4.0]\n[metrics.final]\n'
+                     'reduce = "final"\nsignal = "angle"\n')
+    out = tmp_path / "out"
+    assert main(["sweep", str(built["diagram", 2]), str(sweep), "--workers", "0", "--out",
+                 str(out)]) == 0
+    rows = pq.read_table(out / "results.parquet").to_pylist()
+    assert [r["kp.k"] for r in rows] == [2.0, 4.0]
+    finals = [r["final"] for r in rows]
+    assert all(np.isfinite(finals)) and finals[0] != finals[1]
+
+
+@pytest.mark.parametrize("kind", ["model", "diagram"])
+def test_export_fmu_of_a_glassbox_fmu_gives_the_same_fmu(fmus, tmp_path, kind):
+    _, _, built = fmus
+    original = built[kind, 3]
+    assert main(["export-fmu", str(original), "--fmi", "3", "--out",
+                 str(tmp_path)]) == 0
+    (again,) = tmp_path.glob("*.fmu")
+    with zipfile.ZipFile(original) as a, zipfile.ZipFile(again) as b:
+        assert a.read("modelDescription.xml") == b.read("modelDescription.xml")
+
+
+def test_a_loaded_model_describes_as_the_original(fmus):
+    """What ``toolkit list --check`` and ``Model.summary`` say: names, units, parameter values,
+    start values, bounds and descriptions, equal to the original's."""
+    _, _, built = fmus
+    want = pendulum_model()
+    for version in (2, 3):
+        got = resolve(str(built["model", version])).build()
+        assert got.summary() == want.summary()
+        for table in ("parameters", "states", "inputs", "outputs"):
+            assert _described(getattr(got, table)) == _described(getattr(want, table)), table
+
+
+def _described(table) -> list[tuple]:
+    rows = table.values() if isinstance(table, dict) else table
+    return [(v.name, v.unit, v.description, v.start, v.value, v.min, v.max) for v in rows]
