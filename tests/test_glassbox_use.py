@@ -129,3 +129,81 @@ def test_a_loaded_model_describes_as_the_original(fmus):
 def _described(table) -> list[tuple]:
     rows = table.values() if isinstance(table, dict) else table
     return [(v.name, v.unit, v.description, v.start, v.value, v.min, v.max) for v in rows]
+
+
+# ------------------------------------------------------------------ cosim: glass-box participants
+def _loop(folder: Path, participant: str, name: str) -> Path:
+    path = folder / name
+    path.write_text('step_size = 0.01\nstop_time = 1.0\n\n[[participant]]\nname = "servo"\n'
+                    + participant, encoding="utf-8")
+    return path
+
+
+def _cosim(path: Path) -> tuple[list, SimResult]:
+    from toolkit.packages import build_diagram
+
+    opened = open_setup(load_connections(path), build_diagram)
+    return opened.participants, run_master(opened, progress=False)
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_cosim_runs_a_glassbox_fmu_of_a_diagram_as_that_diagram(fmus, tmp_path, version):
+    _, source, built = fmus
+    fmu = built["diagram", version]
+    held = '[participant.{}]\nsetpoint = 0.4\n'
+    glass, got = _cosim(_loop(tmp_path, f'fmu = "{fmu}"\n' + held.format("start"), "glass.toml"))
+    original, want = _cosim(_loop(tmp_path, f'diagram = "{source}:servo"\n'
+                                  + held.format("inputs"), "original.toml"))
+    binary, stepped = _cosim(_loop(tmp_path, f'fmu = "{fmu}"\nglassbox = false\n'
+                                   + held.format("start"), "bin.toml"))
+    assert isinstance(glass[0], DiagramParticipant) and isinstance(original[0],
+                                                                   DiagramParticipant)
+    assert isinstance(binary[0], FmuParticipant)
+    _same_runs(got, want)
+    assert np.ptp(got.data["servo.angle"]) > 0.1
+    assert sorted(stepped.data) == sorted(got.data)
+    worst = max(float(np.max(np.abs(stepped.data[k] - got.data[k]))) for k in got.data)
+    print(f"FMI {version}: max |binary FMU - glass-box| = {worst:.1e}")
+    assert worst < 1e-12
+
+
+def test_cosim_of_a_glassbox_fmu_alone_takes_its_start_values(fmus, tmp_path):
+    from toolkit.fmi.connections import fmu_setup
+
+    _, source, built = fmus
+    alone = open_setup(fmu_setup(built["diagram", 3]))
+    assert isinstance(alone.participants[0], DiagramParticipant)
+    start = ('[participant.start]\n"setpoint" = 0.5\n"kp.k" = 2.0\n"hold.x" = 0.1\n')
+    glass, got = _cosim(_loop(tmp_path, f'fmu = "{built["diagram", 3]}"\n' + start, "g.toml"))
+    p = glass[0]
+    assert p.u0.tolist() == [0.5] and 2.0 in p.p.tolist() and 0.1 in p.x0.tolist()
+    _, stepped = _cosim(_loop(tmp_path, f'fmu = "{built["diagram", 3]}"\nglassbox = false\n'
+                              + start, "b.toml"))
+    assert max(float(np.max(np.abs(stepped.data[k] - got.data[k]))) for k in got.data) < 1e-12
+
+
+def test_glassbox_is_a_key_of_fmu_participants_only(fmus, tmp_path):
+    _, source, _ = fmus
+    with pytest.raises(FmiError, match="glassbox applies to FMU participants"):
+        _cosim(_loop(tmp_path, f'diagram = "{source}:servo"\nglassbox = false\n', "d.toml"))
+
+
+def test_a_glassbox_fmu_of_a_model_is_still_stepped_as_its_binary(fmus, tmp_path):
+    _, _, built = fmus
+    participants, _ = _cosim(_loop(tmp_path, f'fmu = "{built["model", 2]}"\n'
+                                   '[participant.start]\ntau = 0.0\n', "m.toml"))
+    assert isinstance(participants[0], FmuParticipant)
+
+
+def test_toolkit_cosim_of_a_glassbox_fmu_says_how_it_ran(fmus, tmp_path, capsys):
+    _, _, built = fmus
+    fmu = built["diagram", 2]
+    assert main(["cosim", str(fmu), "--duration", "0.5", "--no-progress", "--out",
+                 str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert f"{fmu.stem} (glass-box FMU)" in out
+    assert "runs as the diagram in its glass-box FMU" in out and "glassbox = false" in out
+    (npz,) = tmp_path.glob("*.npz")
+    result = SimResult.load(npz)
+    angle = result.data[f"{fmu.stem}.angle"]
+    assert np.ptp(angle) > 0.1   # the loop moves the pendulum towards its set-point

@@ -82,6 +82,7 @@ class ParticipantSpec:
     substeps: int = 1
     feedthrough: bool | None = None
     validate: bool = True
+    glassbox: bool = True
     start: Mapping[str, float] = field(default_factory=dict)
     parameters: Mapping[str, float] = field(default_factory=dict)
     inputs: Mapping[str, float] = field(default_factory=dict)
@@ -135,6 +136,8 @@ PARTICIPANT = Table("[[participant]]", (
           doc="RK4 steps per macro step for a Model Exchange FMU"),
     Field("feedthrough", bool, doc="only for an FMU that declares no output dependencies"),
     Field("validate", bool, default=True, doc="fmpy's validator must pass"),
+    Field("glassbox", bool, default=True,
+          doc="a glass-box FMU of a diagram runs as that diagram; false: step its binary"),
     _values("start", "start values (parameters, states, inputs), by name"),
     _values("parameters", "diagram parameters, \"block.param\" = value"),
     _values("inputs", "values of a diagram's Inports nobody drives (held)"),
@@ -216,7 +219,7 @@ def load_connections(path: Path | str) -> CosimSetup:
         parts.append(ParticipantSpec(name, doc.line("participant", i) or 0, fmu, diagram,
                                      raw.get("experiment"), raw["interface"], raw["substeps"],
                                      raw.get("feedthrough"), raw["validate"],
-                                     **{t: raw[t] for t in _TABLES}))
+                                     raw["glassbox"], **{t: raw[t] for t in _TABLES}))
     aliases = {p.name: p.name for p in parts}
     aliases.update({p.fmu.name: p.name for p in parts if p.fmu is not None})
     conns = [ConnectionSpec(_endpoint(doc, i, "from", aliases), _endpoint(doc, i, "to", aliases),
@@ -295,12 +298,17 @@ def _participant(setup: CosimSetup, spec: ParticipantSpec,
 
     where = setup.where(spec.line)
     try:
+        glass = _glassbox_diagram(spec)
+        if glass is not None:
+            p = _glassbox_participant(spec, glass)
+            p.check_step(setup.step_size)
+            return p, None
         if spec.fmu is not None:
             start = {**spec.parameters, **spec.start, **spec.inputs}
             return open_fmu(spec.name, spec.fmu, interface=spec.interface, start=start,
                             substeps=spec.substeps, feedthrough=spec.feedthrough,
                             validate=spec.validate), None
-        for key in ("interface", "substeps", "feedthrough", "validate"):
+        for key in ("interface", "substeps", "feedthrough", "validate", "glassbox"):
             if getattr(spec, key) != ParticipantSpec.__dataclass_fields__[key].default:
                 raise FmiError(f"{key} applies to FMU participants, not to diagram "
                                f"{spec.diagram!r}")
@@ -312,6 +320,36 @@ def _participant(setup: CosimSetup, spec: ParticipantSpec,
     except FmiError as exc:
         text = str(exc)
         raise FmiError(text if text.startswith(str(setup.path)) else f"{where}: {text}") from None
+
+
+def _glassbox_diagram(spec: ParticipantSpec):
+    """The FlatDiagram an FMU participant's glass-box FMU was exported from (its exact
+    Functions), or None: not an FMU, ``glassbox = false``, an FMU of another tool, or of a
+    model or an FmuSystem (their binary is stepped)."""
+    from toolkit.diagram import FlatDiagram
+    from toolkit.fmi.glassbox import is_glassbox, load_glassbox
+
+    if spec.fmu is None or not spec.glassbox or not is_glassbox(spec.fmu):
+        return None
+    flat = load_glassbox(spec.fmu)
+    return flat if isinstance(flat, FlatDiagram) else None
+
+
+def _glassbox_participant(spec: ParticipantSpec, flat) -> DiagramParticipant:
+    """The diagram of a glass-box FMU as a participant, its FMU start values (by the FMU's
+    variable names: ``block.param``, Inport and state components) split into parameters,
+    inputs and start states."""
+    values = {**spec.parameters, **spec.start, **spec.inputs}
+    roles = {"p": flat.params, "u": flat.inputs}
+    split: dict[str, dict] = {"p": {}, "u": {}, "x0": {}}
+    for key, value in values.items():
+        role = next((r for r, layout in roles.items()
+                     if key in layout.names() or key in layout.component_names()), "x0")
+        split[role][key] = value
+    participant = DiagramParticipant(spec.name, flat,
+                                     **{k: v or None for k, v in split.items()})
+    participant.kind = "glass-box FMU"   # what the command lists: not the FMU's binary
+    return participant
 
 
 def _resolve(setup: CosimSetup, p: Participant, var: str, role: str, line: int) -> list[str]:
@@ -415,6 +453,11 @@ def container_obstacle(opened: OpenSetup) -> str | None:
             return (f"participant {p.name!r} is a Model Exchange FMU; fmucontainer embeds "
                     "Co-Simulation FMUs only")
         if isinstance(p, DiagramParticipant):
+            spec = next((x for x in opened.setup.participants if x.name == p.name), None)
+            if spec is not None and spec.fmu is not None:
+                return (f"participant {p.name!r} runs as the diagram in its glass-box FMU "
+                        f"{spec.fmu.name}; give it glassbox = false in a connection file to pack "
+                        "the FMU itself")
             if opened.diagrams.get(p.name) is None:
                 return (f"diagram participant {p.name!r} is a FlatDiagram; its held outputs "
                         "need the Diagram")
