@@ -207,3 +207,15 @@ def test_toolkit_cosim_of_a_glassbox_fmu_says_how_it_ran(fmus, tmp_path, capsys)
     result = SimResult.load(npz)
     angle = result.data[f"{fmu.stem}.angle"]
     assert np.ptp(angle) > 0.1   # the loop moves the pendulum towards its set-point
+
+
+def test_build_of_a_glassbox_model_fmu_generates_the_originals_c(fmus, tmp_path, capsys):
+    _, source, built = fmus
+    assert main(["build", f"{source}:pendulum", "--out", str(tmp_path / "original")]) == 0
+    assert main(["build", str(built["model", 3]), "--out", str(tmp_path / "loaded")]) == 0
+    (c,) = (tmp_path / "original").glob("*.c")
+    assert (tmp_path / "loaded" / c.name).read_bytes() == c.read_bytes()
+    capsys.readouterr()
+    assert main(["build", str(built["diagram", 2])]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is a diagram, not a model" in err[0]
