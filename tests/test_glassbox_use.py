@@ -89,6 +89,17 @@ def test_a_plain_fmu_is_refused_in_one_line_naming_toolkit_cosim(fmus, tmp_path,
             f"toolkit cosim {plain}" in err[0], err
 
 
+def test_an_fmu_of_an_fmusystem_is_refused_naming_what_to_give(tmp_path, capsys):
+    from toolkit.fmi.description import system_from_diagram
+
+    path = build_fmu(system_from_diagram(servo_diagram()), 2, tmp_path).path
+    with pytest.raises(FmiError, match=r"exported from an FmuSystem .*toolkit cosim"):
+        resolve(str(path))
+    assert main(["simulate", str(path), "--duration", "0.1"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "give the command what it was built from" in err[0]
+
+
 def test_sweep_of_a_glassbox_diagram_fmu_runs(fmus, tmp_path):
     _, _, built = fmus
     sweep = tmp_path / "sweep.toml"

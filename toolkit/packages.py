@@ -593,10 +593,9 @@ def load_fmu(spec: str) -> ModelPackage:
     if isinstance(made, FlatDiagram):
         return ModelPackage(path.stem, f"glass-box FMU {source}",
                             diagrams={made.name: lambda experiment=None: made}, source=source)
-    raise FmiError(f"{spec} was exported from a {type(made).__name__} (a sampled system or one "
-                   "of MX Functions), not from a model or a diagram: no command takes it by "
-                   "name; give the command what it was built from, or co-simulate it with "
-                   f"`toolkit cosim {spec}`")
+    raise FmiError(f"{spec} was exported from an FmuSystem (sampled, or of MX Functions), not "
+                   "from a model or a diagram: no command takes it as one; give the command "
+                   f"what it was built from, or co-simulate it with `toolkit cosim {spec}`")
 
 
 @dataclass(frozen=True)
