@@ -199,11 +199,37 @@ def test_glassbox_is_a_key_of_fmu_participants_only(fmus, tmp_path):
         _cosim(_loop(tmp_path, f'diagram = "{source}:servo"\nglassbox = false\n', "d.toml"))
 
 
-def test_a_glassbox_fmu_of_a_model_is_still_stepped_as_its_binary(fmus, tmp_path):
-    _, _, built = fmus
-    participants, _ = _cosim(_loop(tmp_path, f'fmu = "{built["model", 2]}"\n'
-                                   '[participant.start]\ntau = 0.0\n', "m.toml"))
-    assert isinstance(participants[0], FmuParticipant)
+@pytest.mark.parametrize("version", [2, 3])
+def test_cosim_runs_a_glassbox_fmu_of_a_model_as_that_model(fmus, tmp_path, version):
+    """The model in the diagram that steps it as its FMU does (RK4 steps of fixed_step = 1 ms
+    per 10 ms macro step; Model Exchange: ``substeps``), start values by the FMU's names."""
+    _, source, built = fmus
+    fmu = built["model", version]
+    (tmp_path / "wrapped.py").write_text(
+        "from fmu_cases import pendulum_model\nfrom toolkit.fmi.glassbox import model_diagram"
+        "\n\n\ndef pendulum():\n    return model_diagram(pendulum_model(), 0.01, 10)\n")
+    start = '[participant.start]\ntau = 0.3\nL = 1.3\ntheta = 0.2\n'
+    glass, got = _cosim(_loop(tmp_path, f'fmu = "{fmu}"\n' + start, "glass.toml"))
+    original, want = _cosim(_loop(
+        tmp_path, f'diagram = "{tmp_path / "wrapped.py"}:pendulum"\n[participant.inputs]\n'
+        'tau = 0.3\n[participant.parameters]\n"model.L" = 1.3\n[participant.start]\n'
+        '"model.x.theta" = 0.2\n', "original.toml"))
+    binary, stepped = _cosim(_loop(tmp_path, f'fmu = "{fmu}"\nglassbox = false\n' + start,
+                                   "bin.toml"))
+    assert isinstance(glass[0], DiagramParticipant) and isinstance(binary[0], FmuParticipant)
+    _same_runs(got, want)
+    assert np.ptp(got.data["servo.theta_deg"]) > 1.0
+    worst = max(float(np.max(np.abs(stepped.data[k] - got.data[k]))) for k in got.data)
+    print(f"FMI {version} model, CS: max |binary FMU - glass-box| = {worst:.1e}")
+    assert worst < 1e-9
+    me = 'interface = "ME"\nsubsteps = 4\n'
+    _, glass_me = _cosim(_loop(tmp_path, f'fmu = "{fmu}"\n{me}' + start, "gme.toml"))
+    _, binary_me = _cosim(_loop(tmp_path, f'fmu = "{fmu}"\nglassbox = false\n{me}' + start,
+                                "bme.toml"))
+    worst = max(float(np.max(np.abs(binary_me.data[k] - glass_me.data[k]))) for k in glass_me.data)
+    print(f"FMI {version} model, ME: max |binary FMU - glass-box| = {worst:.1e}")
+    assert worst < 1e-9 and not np.array_equal(glass_me.data["servo.theta_deg"],
+                                                got.data["servo.theta_deg"])
 
 
 def test_toolkit_cosim_of_a_glassbox_fmu_says_how_it_ran(fmus, tmp_path, capsys):
@@ -213,7 +239,7 @@ def test_toolkit_cosim_of_a_glassbox_fmu_says_how_it_ran(fmus, tmp_path, capsys)
                  str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert f"{fmu.stem} (glass-box FMU)" in out
-    assert "runs as the diagram in its glass-box FMU" in out and "glassbox = false" in out
+    assert "fmucontainer: not run: input 'setpoint'" in out   # held, as for its binary
     (npz,) = tmp_path.glob("*.npz")
     result = SimResult.load(npz)
     angle = result.data[f"{fmu.stem}.angle"]
@@ -230,3 +256,44 @@ def test_build_of_a_glassbox_model_fmu_generates_the_originals_c(fmus, tmp_path,
     assert main(["build", str(built["diagram", 2])]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "is a diagram, not a model" in err[0]
+
+
+CONTROLLER = """from toolkit.blocks.library import Gain, Inport, Outport
+from toolkit.diagram import Diagram
+
+
+def ctrl():
+    d = Diagram("ctrl", sample_time=0.01)
+    d.add(Inport("y", unit="deg"), Gain("k", -0.05), Outport("u", unit="N*m"))
+    d.connect("y.y", "k.u")
+    d.connect("k.y", "u.u")
+    return d
+"""
+
+
+def test_fmucontainer_packs_a_glassbox_participants_fmu_and_agrees(fmus, tmp_path):
+    from toolkit.fmi.connections import agreement, run_container
+    from toolkit.packages import build_diagram
+
+    _, _, built = fmus
+    (tmp_path / "ctrl.py").write_text(CONTROLLER)
+    results = {}
+    for glassbox in ("true", "false"):
+        path = tmp_path / f"loop_{glassbox}.toml"
+        path.write_text(
+            'step_size = 0.01\nstop_time = 1.0\n\n[[participant]]\nname = "ctrl"\n'
+            f'diagram = "{tmp_path / "ctrl.py"}:ctrl"\n\n[[participant]]\nname = "plant"\n'
+            f'fmu = "{built["model", 2]}"\nglassbox = {glassbox}\n[participant.start]\n'
+            'theta = 0.5\n\n[[connection]]\nfrom = "plant:theta_deg"\nto = "ctrl:y"\n'
+            '[[connection]]\nfrom = "ctrl:u"\nto = "plant:tau"\n', encoding="utf-8")
+        opened = open_setup(load_connections(path), build_diagram)
+        master = run_master(opened, progress=False)
+        container = run_container(open_setup(load_connections(path), build_diagram),
+                                  tmp_path / glassbox)
+        results[glassbox] = master, container
+        worst = max(agreement(master, container).values())
+        print(f"glassbox = {glassbox}: max |master - fmucontainer| = {worst:.1e}")
+        assert worst < 1e-9
+    _same_runs(results["true"][1], results["false"][1])
+    theta = results["true"][0].data["plant.theta_deg"]
+    assert abs(theta[-1]) < abs(theta[0])   # the loop pulls the pendulum in

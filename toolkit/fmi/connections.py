@@ -48,6 +48,7 @@ fmucontainer and simulates it with fmpy, and :func:`agreement` compares the two.
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -137,7 +138,8 @@ PARTICIPANT = Table("[[participant]]", (
     Field("feedthrough", bool, doc="only for an FMU that declares no output dependencies"),
     Field("validate", bool, default=True, doc="fmpy's validator must pass"),
     Field("glassbox", bool, default=True,
-          doc="a glass-box FMU of a diagram runs as that diagram; false: step its binary"),
+          doc="a glass-box FMU runs as the model or diagram it came from; false: step its "
+              "binary"),
     _values("start", "start values (parameters, states, inputs), by name"),
     _values("parameters", "diagram parameters, \"block.param\" = value"),
     _values("inputs", "values of a diagram's Inports nobody drives (held)"),
@@ -298,11 +300,10 @@ def _participant(setup: CosimSetup, spec: ParticipantSpec,
 
     where = setup.where(spec.line)
     try:
-        glass = _glassbox_diagram(spec)
+        glass = _glassbox_participant(spec, setup.step_size)
         if glass is not None:
-            p = _glassbox_participant(spec, glass)
-            p.check_step(setup.step_size)
-            return p, None
+            glass.check_step(setup.step_size)
+            return glass, None
         if spec.fmu is not None:
             start = {**spec.parameters, **spec.start, **spec.inputs}
             return open_fmu(spec.name, spec.fmu, interface=spec.interface, start=start,
@@ -322,34 +323,55 @@ def _participant(setup: CosimSetup, spec: ParticipantSpec,
         raise FmiError(text if text.startswith(str(setup.path)) else f"{where}: {text}") from None
 
 
-def _glassbox_diagram(spec: ParticipantSpec):
-    """The FlatDiagram an FMU participant's glass-box FMU was exported from (its exact
-    Functions), or None: not an FMU, ``glassbox = false``, an FMU of another tool, or of a
-    model or an FmuSystem (their binary is stepped)."""
+def _glassbox_participant(spec: ParticipantSpec, step_size: float):
+    """The participant that runs what an FMU participant's glass-box FMU was exported from
+    (its exact Functions), or None: not an FMU, ``glassbox = false``, an FMU of another tool
+    or of an FmuSystem, or of a model with names no diagram block takes (their binary is
+    stepped). A diagram runs as itself; a model in :func:`~toolkit.fmi.glassbox.model_diagram`,
+    stepped as the FMU steps it (Co-Simulation: RK4 steps of ``fixed_step``; Model Exchange:
+    ``substeps`` RK4 steps per macro step). The FMU's start values (by its variable names) go
+    to the diagram's parameters, Inport values and start states."""
     from toolkit.diagram import FlatDiagram
-    from toolkit.fmi.glassbox import is_glassbox, load_glassbox
+    from toolkit.fmi.glassbox import MODEL_BLOCK, is_glassbox, load_glassbox, model_diagram
+    from toolkit.model import FinalizedModel
 
     if spec.fmu is None or not spec.glassbox or not is_glassbox(spec.fmu):
         return None
-    flat = load_glassbox(spec.fmu)
-    return flat if isinstance(flat, FlatDiagram) else None
-
-
-def _glassbox_participant(spec: ParticipantSpec, flat) -> DiagramParticipant:
-    """The diagram of a glass-box FMU as a participant, its FMU start values (by the FMU's
-    variable names: ``block.param``, Inport and state components) split into parameters,
-    inputs and start states."""
+    loaded = load_glassbox(spec.fmu)
     values = {**spec.parameters, **spec.start, **spec.inputs}
-    roles = {"p": flat.params, "u": flat.inputs}
+    if isinstance(loaded, FinalizedModel):
+        if spec.interface == "ME":
+            substeps = spec.substeps
+        else:   # as fmu_do_step: ceil(H / fixed_step) equal steps
+            fixed = values.pop("fixed_step", None) or _fixed_step(spec.fmu)
+            substeps = max(1, math.ceil(step_size / fixed * (1.0 - 1e-9)))
+        diagram = model_diagram(loaded, step_size, substeps)
+        if diagram is None:
+            return None
+        renamed = {**{n: f"{MODEL_BLOCK}.{n}" for n in loaded.parameters},
+                   **{v.name: f"{MODEL_BLOCK}.x.{v.name}" for v in loaded.states}}
+        values = {renamed.get(k, k): v for k, v in values.items()}
+        loaded = diagram.flatten()
+    elif not isinstance(loaded, FlatDiagram):
+        return None
+    roles = {"p": loaded.params, "u": loaded.inputs}
     split: dict[str, dict] = {"p": {}, "u": {}, "x0": {}}
     for key, value in values.items():
         role = next((r for r, layout in roles.items()
                      if key in layout.names() or key in layout.component_names()), "x0")
         split[role][key] = value
-    participant = DiagramParticipant(spec.name, flat,
+    participant = DiagramParticipant(spec.name, loaded,
                                      **{k: v or None for k, v in split.items()})
     participant.kind = "glass-box FMU"   # what the command lists: not the FMU's binary
     return participant
+
+
+def _fixed_step(fmu: Path) -> float:
+    """The start value of a continuous-time FMU's ``fixed_step`` parameter [s]."""
+    from fmpy import read_model_description
+
+    md = read_model_description(str(fmu), validate=False)
+    return float(next(v.start for v in md.modelVariables if v.name == "fixed_step"))
 
 
 def _resolve(setup: CosimSetup, p: Participant, var: str, role: str, line: int) -> list[str]:
@@ -448,16 +470,13 @@ def container_obstacle(opened: OpenSetup) -> str | None:
     from toolkit.fmi.foreign import ModelExchangeParticipant
 
     plain = set()
+    glass = _glassbox_specs(opened)
     for p in opened.participants:
-        if isinstance(p, ModelExchangeParticipant):
+        if isinstance(p, ModelExchangeParticipant) or (
+                p.name in glass and glass[p.name].interface == "ME"):
             return (f"participant {p.name!r} is a Model Exchange FMU; fmucontainer embeds "
                     "Co-Simulation FMUs only")
-        if isinstance(p, DiagramParticipant):
-            spec = next((x for x in opened.setup.participants if x.name == p.name), None)
-            if spec is not None and spec.fmu is not None:
-                return (f"participant {p.name!r} runs as the diagram in its glass-box FMU "
-                        f"{spec.fmu.name}; give it glassbox = false in a connection file to pack "
-                        "the FMU itself")
+        if isinstance(p, DiagramParticipant) and p.name not in glass:
             if opened.diagrams.get(p.name) is None:
                 return (f"diagram participant {p.name!r} is a FlatDiagram; its held outputs "
                         "need the Diagram")
@@ -488,6 +507,21 @@ def container_obstacle(opened: OpenSetup) -> str | None:
             return f"FMUs without feedthrough feed one another ({a} -> {b}); the container would "\
                    "hand over the value after the source's step"
     return None
+
+
+def _glassbox_specs(opened: OpenSetup) -> dict[str, ParticipantSpec]:
+    """The specs of the participants that run a glass-box FMU's Functions, by name: the
+    container packs their FMU itself (its binary steps them alike)."""
+    specs = {s.name: s for s in opened.setup.participants}
+    return {p.name: specs[p.name] for p in opened.participants
+            if isinstance(p, DiagramParticipant) and p.name in specs
+            and specs[p.name].fmu is not None}
+
+
+def _fmi_version(path: Path) -> int:
+    from fmpy import read_model_description
+
+    return int(str(read_model_description(str(path), validate=False).fmiVersion)[0])
 
 
 def _has_resources(path: Path) -> bool:
@@ -537,12 +571,14 @@ def run_container(opened: OpenSetup, out_dir: Path, *, fmi_version: int | None =
     if why:
         raise FmiError(f"cannot run {opened.setup.path.name} in fmucontainer: {why}")
     s = opened.setup
+    glass = _glassbox_specs(opened)
     versions = [int(p.model_description.fmiMajorVersion) for p in opened.participants
-                if isinstance(p, FmuParticipant)]
+                if isinstance(p, FmuParticipant)] + [_fmi_version(g.fmu) for g in glass.values()]
     version = fmi_version or min(versions or [3])
     out_dir = Path(out_dir)
     fmus, start, held = [], {}, {}
-    diagrams = [p for p in opened.participants if isinstance(p, DiagramParticipant)]
+    diagrams = [p for p in opened.participants
+                if isinstance(p, DiagramParticipant) and p.name not in glass]
     for p in diagrams:
         spec = next(x for x in s.participants if x.name == p.name)
         # A fresh copy of the diagram (the factory runs again): held ports are added to it.
@@ -563,6 +599,11 @@ def run_container(opened: OpenSetup, out_dir: Path, *, fmi_version: int | None =
         if isinstance(p, FmuParticipant):
             fmus.append((p.name, p.path))
             start.update({f"{p.name}.{k}": v for k, v in p.start.items()})
+        elif p.name in glass:
+            g = glass[p.name]
+            fmus.append((p.name, g.fmu))
+            start.update({f"{p.name}.{k}": v for k, v in
+                          {**g.parameters, **g.start, **g.inputs}.items()})
 
     def source(who: str, var: str) -> str:
         return f"{who}.{held[who][var]}" if who in held else f"{who}.{var}"

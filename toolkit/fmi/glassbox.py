@@ -39,7 +39,7 @@ import casadi as ca
 import numpy as np
 
 from toolkit import __version__
-from toolkit.errors import FmiError, ToolkitError
+from toolkit.errors import DiagramError, FmiError, ToolkitError
 from toolkit.fmi.description import FmuSystem, ModelDescription, sampled_system
 from toolkit.model import FinalizedModel, Model, Variable
 
@@ -329,6 +329,41 @@ def model_from_system(system: FmuSystem) -> FinalizedModel:
     return m.finalize()
 
 
+#: The block of :func:`model_diagram` that holds the model.
+MODEL_BLOCK = "model"
+
+
+def model_diagram(model: FinalizedModel, step_size: float, substeps: int = 1):
+    """The diagram that steps ``model`` as its FMU's Co-Simulation interface does: every
+    ``step_size`` [s] ``substeps`` RK4 steps with the inputs held, one Inport per input and one
+    Outport per output, named as the FMU's variables (block :data:`MODEL_BLOCK` holds the
+    model: its parameters are ``model.NAME``, its states ``model.x.NAME``). None when a name
+    of the model is no block name (a hierarchical ``a.b``) or clashes with
+    :data:`MODEL_BLOCK` or a port of the block."""
+    from toolkit.blocks.library import Inport, Outport
+    from toolkit.blocks.plant import PlantBlock
+    from toolkit.diagram import Diagram
+
+    names = [v.name for v in (*model.inputs, *model.outputs)]
+    if any(not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", n) or n == MODEL_BLOCK for n in names) \
+            or len(set(names)) != len(names):
+        return None
+    d = Diagram(f"{model.name}_model", sample_time=step_size, substeps=int(substeps),
+                description=model.description)
+    try:
+        d.add(PlantBlock(MODEL_BLOCK, model, inputs={v.name: [v.name] for v in model.inputs},
+                         outputs={v.name: [v.name] for v in model.outputs}))
+        for v in model.inputs:
+            d.add(Inport(v.name, default=v.start, unit=v.unit, description=v.description))
+            d.connect(f"{v.name}.y", f"{MODEL_BLOCK}.{v.name}")
+        for v in model.outputs:
+            d.add(Outport(v.name, unit=v.unit, description=v.description))
+            d.connect(f"{MODEL_BLOCK}.{v.name}", f"{v.name}.u")
+    except DiagramError:   # a port name the block has already (a state "x", an output "x")
+        return None
+    return d
+
+
 def load_glassbox(path: Path | str):
     """The model a glass-box FMU was exported from, with its exact casadi Functions.
 
@@ -361,4 +396,4 @@ def load_glassbox(path: Path | str):
 
 
 __all__ = ["FOLDER", "MANIFEST", "glassbox_entries", "is_glassbox", "load_glassbox",
-           "load_glassbox_system", "model_from_system", "read_glassbox"]
+           "load_glassbox_system", "model_diagram", "model_from_system", "read_glassbox"]
