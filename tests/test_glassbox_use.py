@@ -297,3 +297,28 @@ def test_fmucontainer_packs_a_glassbox_participants_fmu_and_agrees(fmus, tmp_pat
     _same_runs(results["true"][1], results["false"][1])
     theta = results["true"][0].data["plant.theta_deg"]
     assert abs(theta[-1]) < abs(theta[0])   # the loop pulls the pendulum in
+
+
+def test_gradients_of_a_glassbox_plant_agree_as_a_diagram_and_through_its_functions(tmp_path):
+    """A glass-box ME plant FMU under a PI controller: run as the model it came from (a diagram
+    participant) and, with glassbox = false, through the FMU's own CasADi J·v products; the
+    gradient of the ISE by the gains is the same."""
+    from foreign_fmus import controller_file, loop_file
+    from test_cosim_gradients import GAINS, METRIC, WIRING, msd_plant
+    from toolkit.fmi.export import export_fmu
+    from toolkit.fmi.gradients import cosim_sensitivity
+    from toolkit.packages import build_diagram
+
+    controller_file(tmp_path)
+    fmu = export_fmu(msd_plant(), fmi_version=3, out_dir=tmp_path)
+    grads, costs = {}, {}
+    for glassbox in ("true", "false"):
+        loop = loop_file(tmp_path, fmu, extra=f'interface = "ME"\nsubsteps = 2\n'
+                         f'glassbox = {glassbox}\n', name=f"loop_{glassbox}.toml",
+                         stop_time=1.0, connections=WIRING)
+        opened = open_setup(load_connections(loop), build_diagram)
+        sens = cosim_sensitivity(opened, [METRIC], list(GAINS))
+        grads[glassbox], costs[glassbox] = sens.gradient, sens.cost
+    assert costs["true"].casadi_products == 0 and costs["false"].casadi_products > 0
+    print(f"gradient as a diagram {grads['true']}, through the FMU's Functions {grads['false']}")
+    np.testing.assert_allclose(grads["true"], grads["false"], rtol=1e-10)
