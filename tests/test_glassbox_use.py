@@ -167,8 +167,8 @@ def test_cosim_runs_a_glassbox_fmu_of_a_diagram_as_that_diagram(fmus, tmp_path, 
                                   + held.format("inputs"), "original.toml"))
     binary, stepped = _cosim(_loop(tmp_path, f'fmu = "{fmu}"\nglassbox = false\n'
                                    + held.format("start"), "bin.toml"))
-    assert isinstance(glass[0], DiagramParticipant) and isinstance(original[0],
-                                                                   DiagramParticipant)
+    assert isinstance(glass[0], DiagramParticipant) and glass[0].glassbox
+    assert isinstance(original[0], DiagramParticipant)
     assert isinstance(binary[0], FmuParticipant)
     _same_runs(got, want)
     assert np.ptp(got.data["servo.angle"]) > 0.1
@@ -238,7 +238,7 @@ def test_toolkit_cosim_of_a_glassbox_fmu_says_how_it_ran(fmus, tmp_path, capsys)
     assert main(["cosim", str(fmu), "--duration", "0.5", "--no-progress", "--out",
                  str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    assert f"{fmu.stem} (glass-box FMU)" in out
+    assert f"{fmu.stem} (fmu)" in out   # listed as any FMU participant
     assert "fmucontainer: not run: input 'setpoint'" in out   # held, as for its binary
     (npz,) = tmp_path.glob("*.npz")
     result = SimResult.load(npz)

@@ -362,7 +362,8 @@ def _glassbox_participant(spec: ParticipantSpec, step_size: float):
         split[role][key] = value
     participant = DiagramParticipant(spec.name, loaded,
                                      **{k: v or None for k, v in split.items()})
-    participant.kind = "glass-box FMU"   # what the command lists: not the FMU's binary
+    participant.kind = "fmu"   # listed as any FMU participant is (the output stays as it was)
+    participant.glassbox = True
     return participant
 
 
@@ -514,8 +515,7 @@ def _glassbox_specs(opened: OpenSetup) -> dict[str, ParticipantSpec]:
     container packs their FMU itself (its binary steps them alike)."""
     specs = {s.name: s for s in opened.setup.participants}
     return {p.name: specs[p.name] for p in opened.participants
-            if isinstance(p, DiagramParticipant) and p.name in specs
-            and specs[p.name].fmu is not None}
+            if getattr(p, "glassbox", False) and p.name in specs}
 
 
 def _fmi_version(path: Path) -> int:
