@@ -73,8 +73,11 @@ def folder(tmp_path_factory):
 
 def _opened(folder, fmu, interface="ME", name=None):
     path, _ = folder
+    # a glass-box FMU is stepped as its binary here (glassbox = false): the derivatives then
+    # come from the FMU's own CasADi Functions (run as a diagram it would be a diagram's)
     loop = loop_file(path, fmu, extra=f'interface = "{interface}"\n'
-                     + ("substeps = 2\n" if interface == "ME" else ""),
+                     + ("substeps = 2\n" if interface == "ME" else "")
+                     + ("glassbox = false\n" if is_glassbox(fmu) else ""),
                      name=name or f"{fmu.stem}_{interface}.toml", stop_time=1.0,
                      connections=WIRING)
     return open_setup(load_connections(loop), build_diagram), loop
