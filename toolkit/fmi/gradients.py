@@ -26,9 +26,10 @@ tangent direction per parameter:
   where ``J·v`` is one ``fmi2GetDirectionalDerivative`` / ``fmi3GetDirectionalDerivative``
   call (unknowns: the state derivatives, knowns: the states and the inputs) at the stage's
   time and states, per direction. Outputs: ``dy = ∂y/∂(x, u)·(dx, du)``, one call each;
-* a **glass-box FMU** (:mod:`toolkit.fmi.glassbox`) is stepped the same way, its J·v products
-  from the exact CasADi Functions it carries (with the parameter values the FMU holds), not
-  from the FMU's C code.
+* a **glass-box FMU** (:mod:`toolkit.fmi.glassbox`) runs as the diagram or model it came from
+  (a diagram participant, above); with ``glassbox = false`` in the connection file it is
+  stepped as its binary, its J·v products from the exact CasADi Functions it carries (with
+  the parameter values the FMU holds), not from the FMU's C code.
 
 Connections copy tangents as they copy values. The gradient of a metric J = Σ_k w(s_k) is then
 ``Σ_k ∂J/∂s_k · ds_k`` (the metric's seed, :class:`toolkit.sensitivity.Metric`). The cost is one
