@@ -87,6 +87,12 @@ OPTIONS: dict[str, Meaning] = {m.flag: m for m in (
             "[parameters] table", type=Path, metavar="FILE.toml"),
     Meaning("--option", "a diagram option its package declares, NAME=VALUE (repeatable), "
             "e.g. controller=pd", type=parse_setting, metavar="NAME=VALUE", action="append"),
+    Meaning("--solver", "how the continuous states are integrated: rk4 (fixed step), dopri5 "
+            "(adaptive) or rodas4 (stiff), see docs/solvers.md"),
+    Meaning("--rtol", "relative tolerance of a variable-step solver", type=float,
+            metavar="TOL"),
+    Meaning("--atol", "absolute tolerance of a variable-step solver", type=float,
+            metavar="TOL"),
 )}
 
 
@@ -103,10 +109,12 @@ def option_help(flag: str, detail: str = "") -> str:
     return f"{meaning}; {detail}" if detail else meaning
 
 
-def add_option(p, flag: str, detail: str = "", *, default=None, action: str | None = None):
+def add_option(p, flag: str, detail: str = "", *, default=None, action: str | None = None,
+               choices: tuple[str, ...] | None = None):
     """Add the shared option ``flag`` (:data:`OPTIONS`) to ``p`` with its one meaning;
     ``detail`` says what it does in this command (its default, where it applies); ``action``
-    may make a value option repeatable (``append``)."""
+    may make a value option repeatable (``append``); ``choices`` narrows the values this
+    command takes."""
     m = OPTIONS[flag]
     kwargs: dict[str, Any] = {"help": option_help(flag, detail)}
     action = action or m.action
@@ -116,8 +124,8 @@ def add_option(p, flag: str, detail: str = "", *, default=None, action: str | No
         kwargs.update(default=default, metavar=m.metavar)
         if m.type is not None:
             kwargs["type"] = m.type
-        if m.choices is not None:
-            kwargs["choices"] = m.choices
+        if (choices or m.choices) is not None:
+            kwargs["choices"] = choices or m.choices
     return p.add_argument(flag, **kwargs)
 
 

@@ -119,7 +119,8 @@ def register(subparsers) -> None:
         "compile it into a shared library (cached by content hash), export it as an FMI 2.0 and "
         "an FMI 3.0 FMU (Model Exchange and Co-Simulation) and write manifest.json. MODEL is a "
         "model of an installed package (toolkit list), PACKAGE:NAME or FILE.py:FACTORY.")
-    p.add_argument("model", metavar="MODEL", help="NAME, PACKAGE:NAME or FILE.py:FACTORY")
+    p.add_argument("model", metavar="MODEL",
+                   help="NAME, PACKAGE:NAME, FILE.py:FACTORY or a glass-box FILE.fmu")
     add_option(p, "--params", "a set the model registers, or a TOML file of its parameters")
     add_option(p, "--experiment", "build with its parameters")
     add_option(p, "--out", "default: build/models/PACKAGE/MODEL")

@@ -225,8 +225,9 @@ def register(subparsers) -> None:
         "diagram (sampled: Co-Simulation) as an FMI 2.0 / 3.0 FMU with sources/ and a linux64 "
         "binary, checked by fmpy's validator. See fmu/README.md for the semantics.")
     p.add_argument("model", metavar="MODEL",
-                   help="NAME or PACKAGE:NAME of a packaged model or diagram (toolkit list), or "
-                   "FILE.py:FACTORY returning a FinalizedModel or Diagram")
+                   help="NAME or PACKAGE:NAME of a packaged model or diagram (toolkit list), "
+                   "FILE.py:FACTORY returning a FinalizedModel or Diagram, or a glass-box "
+                   "FILE.fmu the toolkit exported")
     add_option(p, "--fmi", "repeat for both (default: both)", action="append")
     add_option(p, "--out", "default: build/fmu")
     add_params_argument(p, PARAMS_DETAIL + ": the FMU's default parameter values (default: the "
@@ -234,14 +235,11 @@ def register(subparsers) -> None:
     p.add_argument("--fixed-step", type=float, default=None, metavar="SECONDS",
                    help="continuous-time models: default RK4 step of Co-Simulation, a parameter "
                    "of the FMU, at most the stop time (default: 1e-3)")
-    p.add_argument("--solver", default=None, choices=("dopri5", "rodas4"),
-                   help="a model with events (Model.when): the variable-step solver its "
-                   "Co-Simulation integrates with, handling the events inside each doStep "
-                   "(default: dopri5; rodas4 for stiff models)")
-    p.add_argument("--rtol", type=float, default=None, metavar="TOL",
-                   help="a model with events: the solver's relative tolerance (default: 1e-6)")
-    p.add_argument("--atol", type=float, default=None, metavar="TOL",
-                   help="a model with events: the solver's absolute tolerance (default: 1e-9)")
+    add_option(p, "--solver", "a model with events (Model.when): its Co-Simulation integrates "
+               "with it, the events handled inside each doStep (default dopri5)",
+               choices=("dopri5", "rodas4"))
+    add_option(p, "--rtol", "a model with events (default 1e-6)")
+    add_option(p, "--atol", "a model with events (default 1e-9)")
     p.add_argument("--stop-time", type=float, default=10.0, metavar="SECONDS",
                    help="stop time of the default experiment (default: 10)")
     p.add_argument("--identifier", default=None, metavar="NAME",

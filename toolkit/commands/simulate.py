@@ -277,14 +277,11 @@ def run(args: argparse.Namespace) -> int:
 
 def add_solver_arguments(p) -> None:
     """``--solver``, ``--rtol``, ``--atol``: how the continuous states are integrated."""
-    p.add_argument("--solver", choices=SOLVERS, default="rk4",
-                   help="rk4 (default): the diagram's fixed-step integrator at its sample time; "
-                   "dopri5 (adaptive) or rodas4 (stiff): a variable-step solver between the "
-                   "sample instants (docs/solvers.md)")
-    p.add_argument("--rtol", type=float, default=1e-6,
-                   help="relative tolerance of a variable-step solver (default 1e-6)")
-    p.add_argument("--atol", type=float, default=1e-9,
-                   help="absolute tolerance of a variable-step solver (default 1e-9)")
+    add_option(p, "--solver", "default rk4, the diagram's integrator at its sample time; "
+               "dopri5 and rodas4 integrate between the sample instants", default="rk4",
+               choices=SOLVERS)
+    add_option(p, "--rtol", "default 1e-6", default=1e-6)
+    add_option(p, "--atol", "default 1e-9", default=1e-9)
 
 
 def _solver_options(args) -> dict:
@@ -307,8 +304,8 @@ def register(subparsers) -> None:
     own = "; ".join(f"{pkg.name}: {', '.join(hook.names)}" for pkg, hook in hooks_of("simulate")
                     if hook.names)
     p.add_argument("target", metavar="DIAGRAM_OR_MODEL",
-                   help="NAME, PACKAGE:NAME or FILE.py:FACTORY of a diagram or model, or a "
-                   "package's own spelling" + (f" ({own})" if own else ""))
+                   help="NAME, PACKAGE:NAME, FILE.py:FACTORY or glass-box FILE.fmu of a diagram "
+                   "or model, or a package's own spelling" + (f" ({own})" if own else ""))
     add_experiment(p, "a diagram is built for it, a model alone runs with its duration, "
                    "inputs and start values")
     add_run_arguments(p, set_help="a diagram parameter or state (block.name=VALUE) or "

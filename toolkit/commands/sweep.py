@@ -41,7 +41,8 @@ def register(sub) -> None:
                        description="Many runs of one package diagram, batched, on dask, into a "
                        "Parquet table (one row per run), with figures and a summary.")
     p.add_argument("names", nargs="+", metavar="DIAGRAM [EXPERIMENT] SWEEP.toml",
-                   help="the diagram (NAME, PACKAGE:NAME or FILE.py:FACTORY; a model runs "
+                   help="the diagram (NAME, PACKAGE:NAME, FILE.py:FACTORY or glass-box "
+                   "FILE.fmu; a model runs "
                    "alone, driven by its inputs, as block 'plant'), optionally one of its "
                    "package's experiments, and the sweep file")
     add_experiment(p, positional=False)
