@@ -1,5 +1,5 @@
-"""The generic commands (simulate, export-fmu, report, view) on a user's package, and the robot's
-spellings of them, which its package declares (nothing under toolkit/ knows the robot).
+"""The generic commands (simulate, export-fmu, report, view) on a user's package (nothing under
+toolkit/ knows the robot; its own spellings of them are tested in test_wr_generic_commands.py).
 
 The user's package is one Python file in a temporary folder: the servo model and PI loop of
 ``test_user_package``, an experiment folder, a metrics hook and a report hook. It is reached as FILE.py:FACTORY
@@ -260,26 +260,3 @@ def test_a_user_diagram_recording_is_viewable(rig, tmp_path, capsys):
     code, out, err = _run(capsys, "view", rrd, "--verify")
     assert code == 0, err
     assert "rerun rrd verify accepts the file" in out
-
-
-# ------------------------------------------------------------------------- robot spellings
-def test_the_robot_spellings_are_its_package_hooks(tmp_path, capsys):
-    code, out, err = _run(capsys, "simulate", "fig1", "E3", "--controller", "pd", "--duration",
-                          "0.01", "--out", tmp_path / "a", "--no-progress")
-    assert code == 0, err
-    assert out.startswith("E3, pd: ")
-    code, out, err = _run(capsys, "simulate", "E3", "--controller", "pd", "--duration",
-                          "0.01", "--out", tmp_path / "b", "--no-progress")
-    assert code == 0, err
-    a, b = (SimResult.load(tmp_path / d / "E3_pd.npz") for d in "ab")
-    assert a.names == b.names and np.array_equal(a["Z"], b["Z"])
-    code, out, err = _run(capsys, "simulate", "E3", "E4", "--out", tmp_path / "c")
-    assert code == 1 and "toolkit simulate fig1 E4" in err
-    # The helpers code imported from the toolkit's command modules are the package's.
-    from toolkit.commands import build_plant, simulate
-    from toolkit.models.wheeled_robot import commands
-
-    assert simulate.metrics_text is commands.metrics_text
-    assert build_plant.build_plant is commands.build_plant
-    with pytest.raises(AttributeError, match="has no attribute 'no_such_name'"):
-        simulate.no_such_name
