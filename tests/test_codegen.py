@@ -9,12 +9,12 @@ import pytest
 from toolkit.codegen import (DEFAULT_OPT_FLAGS, compile_functions, compile_shared, generate_c,
                              load_functions)
 from toolkit.errors import CodegenError
-from toolkit.models.wheeled_robot.model.plant import VARIANTS, wheeled_robot_plant
+from toolkit.models.cart_pole.plant import cart_pole_plant
 
 
-@pytest.fixture(scope="module", params=VARIANTS)
-def compiled(request):
-    plant = wheeled_robot_plant(request.param)
+@pytest.fixture(scope="module")
+def compiled():
+    plant = cart_pole_plant()
     return plant, compile_functions(list(plant.functions().values()), plant.name)
 
 
@@ -30,7 +30,7 @@ def test_compiled_C_equals_symbolic_for_every_function(compiled):
         c_fn = lib[symbolic.name()]
         for _ in range(5):
             args = random_args(symbolic, rng)
-            args[3] = plant.p * rng.uniform(0.5, 1.5, plant.p.size)  # keep D invertible
+            args[3] = plant.p * rng.uniform(0.5, 1.5, plant.p.size)  # keep the masses positive
             want = symbolic(*args)
             got = c_fn(*args)
             want, got = (want,) if symbolic.n_out() == 1 else want, \
@@ -51,15 +51,15 @@ def test_second_build_is_a_cache_hit(compiled):
 
 
 def test_other_flags_are_another_cache_entry(tmp_path):
-    fn = wheeled_robot_plant().ode
+    fn = cart_pole_plant().ode
     code = generate_c([fn], "flags_probe", tmp_path)
     o1 = compile_shared([code.c_file], "flags_probe", opt_flags=("-O1",), cache_dir=tmp_path)
     o0 = compile_shared([code.c_file], "flags_probe", opt_flags=("-O0",), cache_dir=tmp_path)
     assert not o1.cache_hit and not o0.cache_hit and o0.path != o1.path
     assert compile_shared([code.c_file], "flags_probe", opt_flags=("-O0",),
                           cache_dir=tmp_path).cache_hit
-    x = np.linspace(0.1, 0.7, 7)
-    p = wheeled_robot_plant().p
+    x = np.linspace(0.1, 0.7, 4)
+    p = cart_pole_plant().p
     ext0, ext1 = (load_functions(lib, [fn.name()])[fn.name()] for lib in (o0, o1))
     np.testing.assert_allclose(np.array(ext0(0, x, [0.5, 0.2], p)),
                                np.array(ext1(0, x, [0.5, 0.2], p)), rtol=0, atol=1e-14)
@@ -68,15 +68,15 @@ def test_other_flags_are_another_cache_entry(tmp_path):
 def test_generated_C_is_byte_identical_across_generations(tmp_path):
     files = []
     for run in ("a", "b"):
-        plant = wheeled_robot_plant()  # fresh symbols each time
+        plant = cart_pole_plant()  # fresh symbols each time
         code = generate_c(list(plant.functions().values()), plant.name, tmp_path / run)
         files.append((code.c_file.read_bytes(), code.h_file.read_bytes(), code.digest))
     assert files[0] == files[1]
-    assert b"WheeledRobot_ode_adj" in files[0][0]
+    assert b"CartPole_ode_adj" in files[0][0]
 
 
 def test_unchanged_file_is_not_rewritten(tmp_path):
-    fn = wheeled_robot_plant().out
+    fn = cart_pole_plant().out
     code = generate_c([fn], "stable", tmp_path)
     before = code.c_file.stat().st_mtime_ns
     generate_c([fn], "stable", tmp_path)
