@@ -24,7 +24,11 @@ def random_args(fn, rng):
 
 
 def test_compiled_C_equals_symbolic_for_every_function(compiled):
-    plant, lib = compiled
+    assert_compiled_equals_symbolic(*compiled)
+
+
+def assert_compiled_equals_symbolic(plant, lib):
+    """Every function of ``plant`` compiled in ``lib`` gives its symbolic values to 1e-12."""
     rng = np.random.default_rng(7)
     for kind, symbolic in plant.functions().items():
         c_fn = lib[symbolic.name()]
