@@ -9,7 +9,7 @@ the order of the description, each after the outputs of the previous ones were c
 Packed in sequential mode, controller first, with the plant fed from the controller's held
 outputs (their value after the controller's step from t_k is τ_k), the container applies τ_k
 over [t_k, t_k+1] like the monolithic diagram: no delay in the loop, so the comparison with
-``fig1.run`` uses the co-simulation tolerance of ``test_cosim.py`` (round-off; measured 0.0).
+``fig1.run`` uses the co-simulation tolerance of ``test_wr_cosim.py`` (round-off; measured 0.0).
 Packed in parallel mode it feeds the plant τ_k-1: one sample of delay. That run is compared with
 the toolkit's master wired the same way (plant fed from the held output), which makes the same
 delay, and must differ from the monolithic run beyond the tolerance.
@@ -28,8 +28,8 @@ from toolkit.fmi.export import validate_fmu
 from toolkit.models.wheeled_robot.control import cosim
 from toolkit.models.wheeled_robot.control import fig1
 
-from test_cosim import (CONTROLLER, DT, DURATION, SCENARIO, delayed_by_one_sample,
-                        within_round_off)
+from test_wr_cosim import (CONTROLLER, DT, DURATION, SCENARIO, delayed_by_one_sample,
+                           within_round_off)
 
 VERSION = 3
 
