@@ -93,7 +93,15 @@ def plant():
     return wheeled_robot_plant()
 
 
-CASES = {"pendulum": forced_pendulum, "plant": plant, "servo": servo_diagram}
+def cart_pole():
+    """The cart-pole plant of the template package (4 states, force inputs F and F_dist)."""
+    from toolkit.models.cart_pole.plant import cart_pole_plant
+
+    return cart_pole_plant()
+
+
+CASES = {"pendulum": forced_pendulum, "plant": plant, "cart_pole": cart_pole,
+         "servo": servo_diagram}
 
 
 @functools.lru_cache(maxsize=None)
@@ -104,7 +112,8 @@ def source(case: str):
 
 @functools.lru_cache(maxsize=None)
 def built(case: str, version: int) -> FmuBuild:
-    """The FMU of a test case (``pendulum``, ``plant``, ``servo``) for FMI ``version``."""
+    """The FMU of a test case (``pendulum``, ``plant``, ``cart_pole``, ``servo``) for FMI
+    ``version``."""
     return build_fmu(source(case), version)
 
 

@@ -1,10 +1,11 @@
 """Our FMUs in tools nobody here wrote: fmpy's validator and simulator (Co-Simulation and Model
-Exchange, FMI 2.0 and 3.0) and CasADi's FMU import (DaeBuilder calling the binary)."""
+Exchange, FMI 2.0 and 3.0) and CasADi's FMU import (DaeBuilder calling the binary), on the
+small systems of fmu_cases.py (the cart-pole plant, a forced pendulum, a sampled servo loop). The
+robot's Fig. 1 closed loop as an FMU is tested in test_wr_fmi_tools.py."""
 
 import shutil
 
 import casadi as ca
-import fmpy
 import numpy as np
 import pytest
 from fmpy import simulate_fmu
@@ -17,7 +18,7 @@ VERSIONS = pytest.mark.parametrize("version", [2, 3])
 H = 1e-3
 
 
-@pytest.mark.parametrize("case", ["pendulum", "plant", "servo"])
+@pytest.mark.parametrize("case", ["pendulum", "cart_pole", "servo"])
 @VERSIONS
 def test_fmpy_validator_finds_no_problem(case, version):
     assert validate_fmu(str(built(case, version).path)) == []
@@ -30,22 +31,22 @@ def _plant_inputs(n):
 
 @VERSIONS
 def test_fmpy_cosimulation_matches_rk4_of_the_plant(version):
-    plant = source("plant")
+    plant = source("cart_pole")
     n = 2000
-    t, taus = _plant_inputs(n)
-    signals = np.array(list(zip(t, taus[:, 0], taus[:, 1])),
-                       dtype=[("time", float), ("tau_R", float), ("tau_L", float)])
+    t, forces = _plant_inputs(n)
+    signals = np.array(list(zip(t, forces[:, 0], forces[:, 1])),
+                       dtype=[("time", float), ("F", float), ("F_dist", float)])
     names = [v.name for v in plant.states]
-    res = simulate_fmu(str(built("plant", version).path), stop_time=n * H, output_interval=H,
-                       input=signals, output=names + ["kinetic_energy"])
+    res = simulate_fmu(str(built("cart_pole", version).path), stop_time=n * H,
+                       output_interval=H, input=signals, output=names + ["energy"])
     assert len(res) == n + 1 and np.allclose(res["time"], t, rtol=0, atol=1e-12)
     # fmpy applies the input at each communication point; the FMU holds it over the step.
-    ref = rk4_reference(plant.ode, plant.x0, taus[:n], plant.p, H)
+    ref = rk4_reference(plant.ode, plant.x0, forces[:n], plant.p, H)
     got = np.column_stack([res[name] for name in names])
     assert np.max(np.abs(got - ref)) <= 1e-12
-    energy = [float(plant.out(0, x, u, plant.p)[plant.index("kinetic_energy")])
-              for x, u in zip(ref, taus)]
-    assert np.max(np.abs(res["kinetic_energy"] - energy)) <= 1e-12
+    energy = [float(plant.out(0, x, u, plant.p)[plant.index("energy")])
+              for x, u in zip(ref, forces)]
+    assert np.max(np.abs(res["energy"] - energy)) <= 1e-12
 
 
 @VERSIONS
@@ -61,12 +62,12 @@ def test_fmpy_cosimulation_of_a_time_dependent_system(version):
 
 @VERSIONS
 def test_fmpy_model_exchange_with_cvode_matches_within_tolerance(version):
-    plant = source("plant")
+    plant = source("cart_pole")
     n = 2000
     constant = np.array([(0.0, 0.5, 0.2), (n * H, 0.5, 0.2)],
-                        dtype=[("time", float), ("tau_R", float), ("tau_L", float)])
+                        dtype=[("time", float), ("F", float), ("F_dist", float)])
     names = [v.name for v in plant.states]
-    res = simulate_fmu(str(built("plant", version).path), fmi_type="ModelExchange",
+    res = simulate_fmu(str(built("cart_pole", version).path), fmi_type="ModelExchange",
                        solver="CVode", relative_tolerance=1e-9, stop_time=n * H,
                        output_interval=10 * H, input=constant, output=names)
     # RK4 with 1 ms steps is accurate to ~1e-13 here: a reference for CVode's tolerance.
@@ -119,14 +120,14 @@ def _casadi_import(version, tmp_path):
     ``debug`` makes CasADi instantiate with loggingOn, so the FMU's call trace (category
     logCalls) shows which FMI functions CasADi uses.
     """
-    folder = unpack_fmu(built("plant", version).path, tmp_path / f"plant{version}")
+    folder = unpack_fmu(built("cart_pole", version).path, tmp_path / f"cart_pole{version}")
     shutil.rmtree(folder / "sources")
     return ca.DaeBuilder("plant", str(folder), {"debug": True})
 
 
 @VERSIONS
 def test_casadi_import_gives_the_symbolic_rhs_and_jacobian(version, tmp_path, capfd):
-    plant = source("plant")
+    plant = source("cart_pole")
     dae = _casadi_import(version, tmp_path)
     assert dae.x() == [v.name for v in plant.states]
     assert dae.u() == [v.name for v in plant.inputs]
@@ -150,7 +151,7 @@ def test_casadi_import_gives_the_symbolic_rhs_and_jacobian(version, tmp_path, ca
 
 
 def test_casadi_import_uses_the_fmi3_adjoint(tmp_path, capfd):
-    plant = source("plant")
+    plant = source("cart_pole")
     dae = _casadi_import(3, tmp_path)
     f = dae.create("f", ["x", "u", "p"], ["ode"])
     rev = f.reverse(1)
@@ -164,41 +165,3 @@ def test_casadi_import_uses_the_fmi3_adjoint(tmp_path, capfd):
     assert np.allclose(np.asarray(u_bar).ravel(), np.asarray(want_u).ravel(), rtol=1e-12,
                        atol=1e-12)
     assert "fmi3GetAdjointDerivative(" in capfd.readouterr().out
-
-
-def test_fig1_closed_loop_exports_validates_and_cosimulates(tmp_path, capsys):
-    """The paper's whole Fig. 1 controller as a sampled FMU (324 states), via the command."""
-    from toolkit.cli import main
-    from toolkit.models.wheeled_robot.control.fig1 import build_diagram
-
-    from toolkit.models.wheeled_robot.control.fig1 import run
-
-    assert main(["export-fmu", "fig1", "--experiment", "E4", "--controller", "enn_fpd",
-                 "--fmi", "3", "--out", str(tmp_path)]) == 0
-    # outputs: every recorded signal component (pose, reference, forces, torques, S, ...)
-    assert "CoSimulation, 324 states, 0 inputs, 48 outputs" in capsys.readouterr().out
-    path = tmp_path / "fig1_E4_fmi3.fmu"
-    assert validate_fmu(str(path)) == []
-    flat = build_diagram("E4", "enn_fpd").flatten()
-    names = ["plant.x.x", "plant.x.y", "plant.x.phi", "enn_position.w[0]", "enn_force.c[3]"]
-    columns = [flat.states.component_names().index(n) for n in names]
-    n = 150
-    outputs = [v.name for v in fmpy.read_model_description(str(path)).modelVariables
-               if v.causality == "output"]
-    res = simulate_fmu(str(path), stop_time=n * flat.sample_time,
-                       output_interval=flat.sample_time, output=names + outputs)
-    x, expected = flat.x0, []
-    for k in range(n + 1):
-        expected.append(x[columns])
-        x = flat.evaluate(k * flat.sample_time, x)[0]
-    got = np.column_stack([res[name] for name in names])
-    assert np.max(np.abs(got - np.array(expected))) <= 1e-12
-    assert np.ptp(got[:, 0]) > 0  # the robot moves
-    # The outputs at t_k are the signals the toolkit's own (compiled) run records at t_k.
-    ran = run("E4", "enn_fpd", duration=n * flat.sample_time, progress=False)
-    want = np.column_stack([ran.data[name] for name in flat.recorded])
-    fmu = np.column_stack([res[name] for name in outputs])[:n]
-    assert outputs[:3] == ["Z.x", "Z.y", "Z.phi"] and "S" in outputs and "clearance.o1" in outputs
-    assert want.shape == fmu.shape == (n, 48)
-    # measured: identical (0.0); the band allows for round-off of another compiler
-    assert np.max(np.abs(fmu - want) / np.maximum(1.0, np.abs(want))) <= 1e-12
