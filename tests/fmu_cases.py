@@ -71,11 +71,14 @@ def pendulum_model():
     return m.finalize()
 
 
-def servo_diagram() -> Diagram:
-    """A closed sampled loop: set-point in, P controller, unit delay, pendulum plant, angle out."""
-    d = Diagram("servo", sample_time=1e-2, description="P control of a pendulum angle")
+def servo_diagram(kp: float = 4.0, name: str = "servo") -> Diagram:
+    """A closed sampled loop: set-point in, P controller (``kp`` from the angle error [rad] to
+    the torque per inertia [rad/s2]), unit delay, pendulum plant, angle out. Another ``kp`` is
+    the same structure with other numbers (and the same C: the code is named ``servo``)."""
+    d = Diagram(name, sample_time=1e-2, description="P control of a pendulum angle",
+                code_name="servo")
     d.add(Inport("setpoint", unit="rad", default=0.3), Sum("err", "+-", unit="rad"),
-          Gain("kp", 4.0), UnitDelay("hold", 0.0), PlantBlock("plant", pendulum_model()),
+          Gain("kp", kp), UnitDelay("hold", 0.0), PlantBlock("plant", pendulum_model()),
           Outport("angle", unit="rad"))
     d.connect("setpoint.y", "err.u1")
     d.connect("plant.y[0]", "err.u2")

@@ -1,9 +1,10 @@
 """The FMU export compiles the model code once per structure (issue 11, item 3).
 
-FMI 2.0 and 3.0 of one structure share the compiled model code, and an FMU of another placement
-of the obstacles compiles none of it: only ``fmu_core.c`` (this FMU's values and tables) is
-compiled and linked with cached objects. One FMU, given another experiment's numbers as
-parameter and start values, reproduces that experiment's toolkit run.
+FMI 2.0 and 3.0 of one structure share the compiled model code, and an FMU of the same structure
+with other numbers (a servo loop with another gain) compiles none of it: only ``fmu_core.c``
+(this FMU's values and tables) is compiled and linked with cached objects. One FMU, given
+another diagram's numbers as parameter start values, reproduces that diagram's toolkit run.
+The robot's cases (another placement of the obstacles) are in test_wr_fmu_export_cache.py.
 """
 
 import subprocess
@@ -14,9 +15,8 @@ import pytest
 from fmpy import read_model_description, simulate_fmu
 
 import toolkit.codegen
-from test_runtime_parameters import _moved_e4
+from fmu_cases import servo_diagram
 from toolkit.fmi.export import DERIVATIVE_OPT_FLAGS, build_fmu, validate_fmu
-from toolkit.models.wheeled_robot.control import fig1
 from toolkit.simulation import simulate
 
 STEPS = 300
@@ -41,25 +41,31 @@ def _compiled_files(monkeypatch, allowed=("fmu_core.c",)):
     return calls
 
 
-def test_another_placement_compiles_no_model_code(tmp_path, monkeypatch):
-    fig1._FLAT_CACHE.clear()
-    e4 = build_fmu(fig1.build_diagram("E4"), 2, tmp_path / "e4")
-    fig1._FLAT_CACHE.clear()   # as a fresh process: flattened again, C generated again
-    moved_diagram = fig1.build_diagram(_moved_e4())
+def test_another_gain_compiles_no_model_code(tmp_path, monkeypatch):
+    """The servo loop with another gain is the same structure: its FMU is fmu_core.c (this FMU's
+    values and tables) linked with the cached model objects."""
+    first = build_fmu(servo_diagram(), 2, tmp_path / "first")
+    other_diagram = servo_diagram(kp=9.0, name="servo_kp9")
     calls = _compiled_files(monkeypatch)
-    moved = build_fmu(moved_diagram, 2, tmp_path / "moved")
+    other = build_fmu(other_diagram, 2, tmp_path / "other")
+    assert other.description.model_identifier == "servo_kp9"
+    start = assert_linked_from_cached_code(calls, first, other)
+    # the values differ: the other gain is a parameter start value of the new FMU
+    assert (float(start[first]["kp.k"]), float(start[other]["kp.k"])) == (4.0, 9.0)
+
+
+def assert_linked_from_cached_code(calls, first, other) -> dict:
+    """``other`` (an FMU of ``first``'s structure) compiled only fmu_core.c, validates and holds
+    ``first``'s model code under its own file names; returns both FMUs' start values by name."""
     assert calls == [["fmu_core.c"]]   # the link: no model code, no FMI layer
-    assert moved.description.model_identifier == "fig1_E4_moved"
-    assert validate_fmu(moved.path) == []
-    ident = {b: b.description.model_identifier for b in (e4, moved)}
+    assert validate_fmu(other.path) == []
+    ident = {b: b.description.model_identifier for b in (first, other)}
     for unit in ("functions", "derivatives"):
         # the same model code in both archives, under each FMU's own file names
         code = {b: zipfile.ZipFile(b.path).read(f"sources/{ident[b]}_{unit}.c") for b in ident}
-        assert code[e4] == code[moved]
-    # the values differ: the moved obstacle is a parameter start value of the new FMU
-    start = {b: {v.name: v.start for v in read_model_description(str(b.path)).modelVariables}
-             for b in ident}
-    assert start[e4]["force_field.obstacles[0]"] != start[moved]["force_field.obstacles[0]"]
+        assert code[first] == code[other]
+    return {b: {v.name: v.start for v in read_model_description(str(b.path)).modelVariables}
+            for b in ident}
 
 
 def test_fmi2_and_fmi3_of_one_structure_compile_the_model_code_once(tmp_path, monkeypatch):
@@ -95,28 +101,19 @@ def test_derivatives_are_compiled_at_their_own_level(tmp_path, monkeypatch):
     assert levels["pendulum_levels_functions.c"] == list(toolkit.codegen.DEFAULT_OPT_FLAGS)
 
 
-def test_one_fmu_reproduces_another_experiments_run(tmp_path):
-    """The E4 FMU (FMI 3.0) given E4_moved's start values gives E4_moved's recorded signals,
-    as the toolkit's compiled run records them."""
-    fig1._FLAT_CACHE.clear()
-    e4, moved = fig1.experiment("E4"), fig1.experiment(_moved_e4())
-    assert e4.structure == moved.structure
-    fmu = build_fmu(e4.build.diagram, 3, tmp_path).path
-    md = read_model_description(str(fmu))
-    outputs = [v.name for v in md.modelVariables if v.causality == "output"]
-    dt = moved.flat.sample_time
+def test_one_fmu_reproduces_another_diagrams_run(tmp_path):
+    """The servo FMU (FMI 3.0, kp = 4) given kp = 9 as a start value gives the angle of the
+    kp = 9 diagram's toolkit run, sample for sample, and not its own."""
+    fmu = build_fmu(servo_diagram(), 3, tmp_path).path
+    runs = {kp: servo_diagram(kp=kp).flatten() for kp in (4.0, 9.0)}
+    dt = runs[9.0].sample_time
     got = simulate_fmu(str(fmu), stop_time=(STEPS - 1) * dt, output_interval=dt,
-                       output=outputs, start_values=moved.start_values())
-    run = simulate(moved.flat, STEPS, x0=moved.x0, p=moved.p, record=moved.flat.recorded,
-                   progress=False)
-    expected = np.column_stack([run[name].reshape(STEPS, -1) for name in moved.flat.recorded])
-    fmu_values = np.column_stack([got[name] for name in outputs])
-    assert fmu_values.shape == expected.shape == (STEPS, len(outputs))
-    scale = np.maximum(1.0, np.abs(expected))
-    assert np.max(np.abs(fmu_values - expected) / scale) <= 1e-12
-    # and it is not E4's run
-    own = simulate(e4.flat, STEPS, x0=e4.x0, p=e4.p, record=e4.flat.recorded, progress=False)
-    assert np.max(np.abs(own["Z"] - run["Z"])) > 1e-3
+                       output=["angle"], start_values={"kp.k": 9.0})
+    angle = {kp: simulate(flat, STEPS, progress=False, record={"angle": "angle"})["angle"]
+             for kp, flat in runs.items()}
+    assert got["angle"].shape == (STEPS,) and angle[9.0].shape[0] == STEPS
+    assert np.max(np.abs(got["angle"] - angle[9.0].ravel())) <= 1e-12
+    assert np.max(np.abs(angle[4.0] - angle[9.0])) > 1e-3   # and it is not kp = 4's run
 
 
 @pytest.mark.parametrize("version", [2, 3])
@@ -127,8 +124,6 @@ def test_tunable_parameter_changed_between_steps(version, tmp_path):
     from fmpy import extract
     from fmpy.fmi2 import FMU2Slave
     from fmpy.fmi3 import FMU3Slave
-
-    from fmu_cases import servo_diagram
 
     b = build_fmu(servo_diagram(), version, tmp_path)
     md = read_model_description(str(b.path))
