@@ -17,7 +17,7 @@ import pytest
 
 from toolkit.blocks import Gain, Inport, Outport, PlantBlock
 from toolkit.diagram import Diagram
-from toolkit.errors import FmiError
+from toolkit.errors import DiagramError, FmiError
 from toolkit.fmi.cosim import (DiagramParticipant, FmuParticipant, SampledSource, cosimulate,
                                evaluation_order)
 from toolkit.fmi.export import build_fmu
@@ -239,3 +239,17 @@ def test_failed_step_keeps_the_samples_before_it(plant_fmus):
     assert len(partial) == 20 and np.all(np.isfinite(partial["x"]))
 
 
+
+
+def test_plant_block_names_the_variables_behind_its_ports(plant):
+    """What the co-simulation wires a plant FMU by: the model variable behind each component."""
+    block = PlantBlock("plant", plant, inputs={"force": ["F", "F_dist"]},
+                       outputs={"tip": ["tip_x", "tip_y"], "pose": ["x", "theta"]})
+    assert block.output_variables("tip") == ("tip_x", "tip_y")
+    assert block.output_variables("pose") == ("x", "theta")   # states behind an output port
+    assert block.input_variables("force") == ("F", "F_dist")
+    with pytest.raises(DiagramError, match="block 'plant' has no output 'tipp'.*did you mean "
+                                           "'tip'"):
+        block.output_variables("tipp")
+    with pytest.raises(DiagramError, match="block 'plant' has no input 'torque'"):
+        block.input_variables("torque")
