@@ -89,13 +89,6 @@ def servo_diagram(kp: float = 4.0, name: str = "servo") -> Diagram:
     return d
 
 
-def plant():
-    """The wheeled-robot plant (derived variant, consistent parameters)."""
-    from toolkit.models.wheeled_robot.model.plant import wheeled_robot_plant
-
-    return wheeled_robot_plant()
-
-
 def cart_pole():
     """The cart-pole plant of the template package (4 states, force inputs F and F_dist)."""
     from toolkit.models.cart_pole.plant import cart_pole_plant
@@ -103,8 +96,7 @@ def cart_pole():
     return cart_pole_plant()
 
 
-CASES = {"pendulum": forced_pendulum, "plant": plant, "cart_pole": cart_pole,
-         "servo": servo_diagram}
+CASES = {"pendulum": forced_pendulum, "cart_pole": cart_pole, "servo": servo_diagram}
 
 
 @functools.lru_cache(maxsize=None)
@@ -115,8 +107,7 @@ def source(case: str):
 
 @functools.lru_cache(maxsize=None)
 def built(case: str, version: int) -> FmuBuild:
-    """The FMU of a test case (``pendulum``, ``plant``, ``cart_pole``, ``servo``) for FMI
-    ``version``."""
+    """The FMU of a test case (``pendulum``, ``cart_pole``, ``servo``) for FMI ``version``."""
     return build_fmu(source(case), version)
 
 

@@ -29,7 +29,7 @@ def _header_functions(version: int) -> set[str]:
                           text))
 
 
-@pytest.mark.parametrize("case", ["pendulum", "servo", "plant"])
+@pytest.mark.parametrize("case", ["pendulum", "servo", "cart_pole"])
 @pytest.mark.parametrize("version", [2, 3])
 def test_archive_layout(case, version):
     b = built(case, version)
@@ -60,7 +60,7 @@ def test_archive_layout(case, version):
 
 @pytest.mark.parametrize("version", [2, 3])
 def test_binary_exports_exactly_the_fmi_api(version):
-    b = built("plant", version)
+    b = built("cart_pole", version)
     res = subprocess.run(["nm", "-D", "--defined-only", str(b.library)], capture_output=True,
                          text=True, check=True)
     exported = {line.split()[-1] for line in res.stdout.splitlines() if line.strip()}
