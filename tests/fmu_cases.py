@@ -71,11 +71,14 @@ def pendulum_model():
     return m.finalize()
 
 
-def servo_diagram() -> Diagram:
-    """A closed sampled loop: set-point in, P controller, unit delay, pendulum plant, angle out."""
-    d = Diagram("servo", sample_time=1e-2, description="P control of a pendulum angle")
+def servo_diagram(kp: float = 4.0, name: str = "servo") -> Diagram:
+    """A closed sampled loop: set-point in, P controller (``kp`` from the angle error [rad] to
+    the torque per inertia [rad/s2]), unit delay, pendulum plant, angle out. Another ``kp`` is
+    the same structure with other numbers (and the same C: the code is named ``servo``)."""
+    d = Diagram(name, sample_time=1e-2, description="P control of a pendulum angle",
+                code_name="servo")
     d.add(Inport("setpoint", unit="rad", default=0.3), Sum("err", "+-", unit="rad"),
-          Gain("kp", 4.0), UnitDelay("hold", 0.0), PlantBlock("plant", pendulum_model()),
+          Gain("kp", kp), UnitDelay("hold", 0.0), PlantBlock("plant", pendulum_model()),
           Outport("angle", unit="rad"))
     d.connect("setpoint.y", "err.u1")
     d.connect("plant.y[0]", "err.u2")
@@ -86,14 +89,14 @@ def servo_diagram() -> Diagram:
     return d
 
 
-def plant():
-    """The wheeled-robot plant (derived variant, consistent parameters)."""
-    from toolkit.models.wheeled_robot.model.plant import wheeled_robot_plant
+def cart_pole():
+    """The cart-pole plant of the template package (4 states, force inputs F and F_dist)."""
+    from toolkit.models.cart_pole.plant import cart_pole_plant
 
-    return wheeled_robot_plant()
+    return cart_pole_plant()
 
 
-CASES = {"pendulum": forced_pendulum, "plant": plant, "servo": servo_diagram}
+CASES = {"pendulum": forced_pendulum, "cart_pole": cart_pole, "servo": servo_diagram}
 
 
 @functools.lru_cache(maxsize=None)
@@ -104,7 +107,7 @@ def source(case: str):
 
 @functools.lru_cache(maxsize=None)
 def built(case: str, version: int) -> FmuBuild:
-    """The FMU of a test case (``pendulum``, ``plant``, ``servo``) for FMI ``version``."""
+    """The FMU of a test case (``pendulum``, ``cart_pole``, ``servo``) for FMI ``version``."""
     return build_fmu(source(case), version)
 
 
