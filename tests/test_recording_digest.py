@@ -4,20 +4,20 @@ import dataclasses
 
 import numpy as np
 import pytest
-from test_rerun import arc_run
+from small_models import tracking_run
 
-from toolkit.models.wheeled_robot.reproduction.rerun_layout import LAYOUT
-from toolkit.viz.rerun import RerunError, log_results, recording_digest
+from toolkit.viz.rerun import RerunError, default_layout, log_results, recording_digest
 
 
-def record(path, runs, layout=LAYOUT):
+def record(path, runs, layout=None):
+    layout = default_layout(list(runs.values())) if layout is None else layout
     return log_results(runs, path, layout=layout, application_id="toolkit_E3",
                        recording_name="E3, two controllers")
 
 
 @pytest.fixture(scope="module")
 def runs():
-    return {"PD": arc_run("pd"), "ENN+fuzzy": arc_run("enn_fpd", wobble=0.01)}
+    return {"PD": tracking_run("pd"), "ENN+fuzzy": tracking_run("enn_fpd", wobble=0.01)}
 
 
 def test_the_same_runs_recorded_twice_differ_in_bytes_but_not_in_digest(runs, tmp_path):
@@ -32,22 +32,23 @@ def test_the_digest_follows_the_data_and_the_blueprint(runs, tmp_path):
     reference = recording_digest(record(tmp_path / "a.rrd", runs))
     moved = dict(runs)
     pd = runs["PD"]
-    z = pd["Z"].copy()
+    z = pd["plant.pos"].copy()
     z[500, 0] += 1e-3                                      # one sample 1 mm elsewhere
-    moved["PD"] = dataclasses.replace(pd, data={**pd.data, "Z": z})
+    moved["PD"] = dataclasses.replace(pd, data={**pd.data, "plant.pos": z})
     assert recording_digest(record(tmp_path / "moved.rrd", moved)) != reference
     # Another title of one panel changes only the blueprint.
-    retitled = dataclasses.replace(LAYOUT, panels=(dataclasses.replace(
-        LAYOUT.panels[0], title=LAYOUT.panels[0].title + " (renamed)"),) + LAYOUT.panels[1:])
+    layout = default_layout(list(runs.values()))
+    retitled = dataclasses.replace(layout, panels=(dataclasses.replace(
+        layout.panels[0], title=layout.panels[0].title + " (renamed)"),) + layout.panels[1:])
     assert recording_digest(record(tmp_path / "retitled.rrd", runs, retitled)) != reference
 
 
 def test_a_last_bit_difference_between_machines_keeps_the_digest(runs, tmp_path):
     reference = recording_digest(record(tmp_path / "a.rrd", runs))
     pd = runs["PD"]
-    z = pd["Z"].copy()
+    z = pd["plant.pos"].copy()
     z[::7] = np.nextafter(z[::7], np.inf)                 # one ulp on every 7th sample
-    other = {**runs, "PD": dataclasses.replace(pd, data={**pd.data, "Z": z})}
+    other = {**runs, "PD": dataclasses.replace(pd, data={**pd.data, "plant.pos": z})}
     assert recording_digest(record(tmp_path / "other.rrd", other)) == reference
 
 

@@ -6,20 +6,18 @@ obstacle, dips into its influence zone (so S switches to force control and back)
 
 import argparse
 import functools
-import io
 import signal
 import socket
 import subprocess
 import sys
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
 import pytest
 from PIL import Image
 from rerun.chunk import RrdReader
+from test_rerun import chunks_of, read_recording, scalars, single
 
 from toolkit.cli import main as cli_main
 from toolkit.models.wheeled_robot.control import fig1
@@ -79,58 +77,6 @@ def arc_run(controller: str, duration: float = 2.0, dt: float = 1e-3, wobble: fl
         "path": [[float(a), float(b)] for a, b in zip(zx[::100], zy[::100])],
     }
     return SimResult(t, signals, info, metadata)
-
-
-def chunks_of(result: SimResult, sizes) -> list[SimResult]:
-    """Split a result into consecutive chunks of the given sizes (the last takes the rest)."""
-    edges = np.cumsum([0, *sizes])
-    edges = [int(e) for e in edges if e < len(result)] + [len(result)]
-    return [SimResult(result.time[a:b], {k: result[k][a:b] for k in result.names},
-                      dict(result.info), dict(result.metadata))
-            for a, b in zip(edges[:-1], edges[1:])]
-
-
-def read_recording(path, footer: bool = True) -> dict:
-    """{entity path: {"static": {column: value}, "rows": {column: list}}}, temporal rows by step.
-
-    ``footer=False`` reads a stream a gRPC server wrote without a closing manifest.
-    """
-    entities: dict = {}
-    with warnings.catch_warnings():
-        if not footer:
-            warnings.filterwarnings("ignore", message="RRD file has no footer")
-        reader = RrdReader(path)
-    for chunk in reader.stream():
-        batch = chunk.to_record_batch()
-        entry = entities.setdefault(chunk.entity_path, {"static": {}, "rows": {}})
-        columns = {}
-        for name in batch.schema.names:
-            if name == "rerun.controls.RowId":
-                continue
-            column = batch.column(name)
-            if pa.types.is_duration(column.type):
-                column = column.cast(pa.int64())  # nanoseconds, exactly
-            columns[name] = column.to_pylist()
-        if chunk.is_static:
-            entry["static"].update({k: v[-1] for k, v in columns.items()})
-        else:
-            for k, v in columns.items():
-                entry["rows"].setdefault(k, []).extend(v)
-    for entry in entities.values():
-        rows = entry["rows"]
-        if "step" in rows:
-            order = np.argsort(rows["step"], kind="stable")
-            entry["rows"] = {k: [v[i] for i in order] for k, v in rows.items()}
-    return entities
-
-
-def single(rows: dict, column: str) -> list:
-    """The one value each row holds of a component column."""
-    return [v[0] for v in rows[column]]
-
-
-def scalars(entity) -> np.ndarray:
-    return np.array(entity["rows"]["Scalars:scalars"], dtype=float)
 
 
 @pytest.fixture(scope="module")
@@ -478,29 +424,6 @@ def test_ctrl_c_with_rerun_save_tells_one_story(runs, tmp_path, monkeypatch, cap
 # ------------------------------------------------------------------------------- command line
 
 
-def test_rerun_argument_parses_every_target():
-    parser = argparse.ArgumentParser()
-    tvr.add_rerun_arguments(parser)
-    assert parser.parse_args([]).rerun is None
-    assert parser.parse_args(["--rerun", "save"]).rerun == tvr.RerunTarget("save")
-    assert parser.parse_args(["--rerun", "spawn"]).rerun == tvr.RerunTarget("spawn")
-    assert parser.parse_args(["--rerun", "connect"]).rerun == \
-        tvr.RerunTarget("connect", tvr.DEFAULT_URL)
-    assert parser.parse_args(["--rerun", "connect=9999"]).rerun.url == \
-        "rerun+http://127.0.0.1:9999/proxy"
-    assert parser.parse_args(["--rerun", "connect=rerun+http://host:1234/proxy"]).rerun.url == \
-        "rerun+http://host:1234/proxy"
-    assert tvr.sink_from_args(parser.parse_args([]), "x.rrd") is None
-
-
-def test_rerun_argument_rejects_an_unknown_target(capsys):
-    parser = argparse.ArgumentParser(prog="toolkit simulate")
-    tvr.add_rerun_arguments(parser)
-    with pytest.raises(SystemExit):
-        parser.parse_args(["--rerun", "stream"])
-    assert "choose one of save, spawn, connect, connect=URL" in capsys.readouterr().err
-
-
 def test_sink_from_args_writes_the_commands_file(runs, tmp_path):
     parser = argparse.ArgumentParser()
     tvr.add_rerun_arguments(parser)
@@ -540,26 +463,6 @@ def test_a_screenshot_like_the_previous_one_keeps_its_bytes(bulk, tmp_path):
     new = tvr.screenshot(bulk[0], tmp_path / "new.png", size=(800, 600), like=other_machine)
     assert new.read_bytes() != other_machine.read_bytes()
     assert tvr.same_picture(new.read_bytes(), first.read_bytes())
-
-
-def _png(pixels: np.ndarray) -> bytes:
-    out = io.BytesIO()
-    Image.fromarray(pixels.astype(np.uint8)).save(out, format="PNG")
-    return out.getvalue()
-
-
-def test_same_picture_tolerates_renderer_noise_only():
-    rng = np.random.default_rng(1)
-    picture = rng.integers(0, 256, size=(300, 400, 3))
-    noisy = picture.copy()
-    noisy[rng.integers(0, 300, 60), rng.integers(0, 400, 60)] = 0    # 60 stray pixels: 0.05 %
-    assert tvr.same_picture(_png(picture), _png(noisy))
-    moved = picture.copy()
-    moved[100:140, :] = picture[110:150, :]                           # a band changed: 13 %
-    assert not tvr.same_picture(_png(picture), _png(moved))
-    assert not tvr.same_picture(_png(picture), _png(np.clip(picture + 40, 0, 255)))
-    assert not tvr.same_picture(_png(picture), _png(picture[:, :399]))  # another size
-    assert not tvr.same_picture(_png(picture), b"not a picture")
 
 
 def test_screenshot_without_vulkan_names_the_driver_to_install(bulk, tmp_path, monkeypatch,
@@ -625,11 +528,6 @@ def test_view_without_a_display_says_how_to_look_instead(bulk, monkeypatch, caps
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     assert cli_main(["view", str(bulk[0])]) == 1
     assert "no display" in capsys.readouterr().err
-
-
-def test_view_names_a_missing_recording(tmp_path, capsys):
-    assert cli_main(["view", str(tmp_path / "nope.rrd")]) == 1
-    assert "nope.rrd: no such recording" in capsys.readouterr().err
 
 
 def test_view_screenshot_into_an_unusable_folder_fails_before_the_viewer_starts(bulk, tmp_path,
@@ -723,38 +621,6 @@ def test_a_closed_sink_refuses_more_chunks(runs, tmp_path):
     sink.close()
     with pytest.raises(RerunError, match="sink is closed"):
         sink.on_chunk(runs["PD"])
-
-
-@pytest.mark.parametrize("url, message", [
-    ("http://127.0.0.1:9876/proxy", "expected rerun\\+http://HOST:PORT/proxy"),
-    ("rerun+http://127.0.0.1:9876/other", "the path must be /proxy"),
-    ("127.0.0.1:port", "the port is not a number"),
-])
-def test_bad_viewer_urls_are_refused_with_the_expected_form(url, message):
-    with pytest.raises(RerunError, match=message):
-        tvr.normalise_url(url)
-
-
-@pytest.mark.parametrize("text, message", [
-    ("stream", "choose one of save, spawn, connect"),
-    ("save=1234", "only connect takes a URL"),
-])
-def test_bad_targets_are_refused(text, message):
-    with pytest.raises(RerunError, match=message):
-        tvr.parse_target(text)
-
-
-def test_verify_rejects_a_file_that_is_not_a_recording(tmp_path):
-    bad = tmp_path / "bad.rrd"
-    bad.write_bytes(b"not a recording")
-    with pytest.raises(RerunError, match="bad.rrd: not a complete recording"):
-        tvr.verify(bad)
-
-
-def test_screenshot_needs_a_recording_file(tmp_path):
-    (tmp_path / "run.npz").write_bytes(b"")
-    with pytest.raises(RerunError, match=r"run.npz: not a Rerun recording \(expected a .rrd"):
-        tvr.screenshot(tmp_path / "run.npz", tmp_path / "x.png")
 
 
 def test_a_malformed_planned_path_names_the_point(runs, tmp_path):

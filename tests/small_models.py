@@ -1,0 +1,26 @@
+"""Small models and diagrams of the toolkit's own for engine tests (the robot's tests use the
+robot; engine features are proved here on systems small enough to check by hand)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from toolkit.result import SignalInfo, SimResult
+
+
+def tracking_run(controller: str, duration: float = 2.0, dt: float = 1e-3,
+                 wobble: float = 0.0) -> SimResult:
+    """A synthetic run of a point tracking a circle: ``plant.pos`` (x, y) [m] follows
+    ``reference.pos`` with a lag, driven by ``controller.force`` [N]; ``wobble`` [m] adds a
+    40 rad/s ripple to the position. Its signals have the ``block.port`` names of a diagram's."""
+    n = int(round(duration / dt)) + 1
+    t = np.arange(n) * dt
+    ref = np.column_stack([np.cos(t), np.sin(t)])
+    pos = np.column_stack([np.cos(t - 0.1), np.sin(t - 0.1)]) + wobble * np.sin(40 * t)[:, None]
+    data = {"reference.pos": ref, "plant.pos": pos, "controller.force": 50.0 * (ref - pos)}
+    info = {"reference.pos": SignalInfo("reference.pos", ("x", "y"), ("m", "m"), "set point"),
+            "plant.pos": SignalInfo("plant.pos", ("x", "y"), ("m", "m"), "position"),
+            "controller.force": SignalInfo("controller.force", ("x", "y"), ("N", "N"),
+                                           "actuator force")}
+    return SimResult(t, data, info, {"controller": controller, "sample_time": dt,
+                                     "diagram": "tracking"})
