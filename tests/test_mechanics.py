@@ -1,5 +1,5 @@
 """toolkit.mechanics: Lagrange's equations, constraints and null-space reduction, checked against
-closed forms and against the robot's own derivation in models/wheeled_robot/model/plant.py."""
+closed forms (the robot's own derivation is checked in test_wr_mechanics.py)."""
 
 import casadi as ca
 import numpy as np
@@ -7,7 +7,6 @@ import pytest
 
 from toolkit.errors import ModelError
 from toolkit.mechanics import constrained_accelerations, lagrange_equations, reduce_to_null_space
-from toolkit.models.wheeled_robot.model import plant as robot
 
 RNG = np.random.default_rng(7)
 
@@ -23,63 +22,6 @@ def test_a_pendulum_gets_its_textbook_equation_and_energy():
         assert abs(acc - expected) <= 1e-12 * max(1, abs(expected))
         assert abs(energy - (0.5 * m * l**2 * omega**2 - m * g * l * np.cos(theta))) <= 1e-12
         assert abs(mass - m * l**2) <= 1e-12
-
-
-def _robot_symbols():
-    par = robot.parameter_symbols()
-    q, qdot, tau = ca.SX.sym("q", 5), ca.SX.sym("qdot", 5), ca.SX.sym("tau", 2)
-    return par, q, qdot, tau
-
-
-def _random_parameters() -> np.ndarray:
-    values = RNG.uniform(0.05, 1.5, len(robot.PARAMETER_NAMES))
-    values[robot.PARAMETER_NAMES.index("m")] += values[robot.PARAMETER_NAMES.index("m_c")]
-    return values
-
-
-@pytest.mark.parametrize("variant", robot.VARIANTS)
-def test_the_robots_reduced_dynamics_follow_from_its_kinetic_energy(variant):
-    # The robot states M and C; the toolkit derives C and the reduced D, n from L = ½ q̇ᵀMq̇.
-    par, q, qdot, _ = _robot_symbols()
-    lag = robot.lagrangian(variant, q, qdot, par)
-    eom = lagrange_equations(0.5 * qdot.T @ lag["M"] @ qdot, q, qdot)
-    vdot = ca.SX.sym("vdot", 2)
-    reduced = reduce_to_null_space(eom, lag["W"], vdot)
-    theirs = robot.reduced_dynamics(variant, q, vdot, par)
-    p = robot.parameter_vector(par)
-    f = ca.Function("f", [q, qdot, vdot, p],
-                    [eom.bias - lag["C"], reduced.D - theirs["D"], reduced.n - theirs["n"],
-                     reduced.D, reduced.energy - theirs["kinetic_energy"]])
-    for _ in range(50):
-        args = (RNG.uniform(-3, 3, 5), RNG.uniform(-3, 3, 5), RNG.uniform(-3, 3, 2),
-                _random_parameters())
-        d_bias, d_D, d_n, D, d_energy = (np.array(v, dtype=float) for v in f(*args))
-        scale = max(1.0, np.max(np.abs(D)))
-        assert np.max(np.abs(d_bias)) <= 1e-12 * scale
-        assert np.max(np.abs(d_D)) <= 1e-12 * scale and np.max(np.abs(d_n)) <= 1e-12 * scale
-        assert np.max(np.abs(d_energy)) <= 1e-12 * scale
-
-
-def test_the_kkt_form_equals_the_robots_constrained_model():
-    variant = "derived"
-    par, q, qdot, tau = _robot_symbols()
-    lag = robot.lagrangian(variant, q, qdot, par)
-    h = ca.vertcat(par["f1"], par["f2"], par["u_h"])
-    load = ca.jacobian(robot.task_pose(variant, q, par), q).T @ h
-    eom = lagrange_equations(0.5 * qdot.T @ lag["M"] @ qdot, q, qdot, lag["P"] @ tau - load)
-    qddot, lam = constrained_accelerations(eom, lag["A"])
-    p = robot.parameter_vector(par)
-    ours = ca.Function("ours", [q, qdot, tau, p], [qddot, lam])
-    theirs = robot.full_constrained_model(variant).accel
-    for _ in range(30):
-        pv = _random_parameters()
-        qv = RNG.uniform(-3, 3, 5)
-        W = np.array(robot.full_constrained_model(variant).null_space(qv, pv))
-        qdv = W @ RNG.uniform(-3, 3, 2)          # on the constraint manifold
-        tv = RNG.uniform(-2, 2, 2)
-        for a, b in zip(ours(qv, qdv, tv, pv), theirs(qv, qdv, tv, pv)):
-            a, b = np.array(a, dtype=float), np.array(b, dtype=float)
-            assert np.max(np.abs(a - b)) <= 1e-10 * max(1.0, np.max(np.abs(b)))
 
 
 def test_bad_input_is_named():
@@ -103,3 +45,62 @@ def test_bad_input_is_named():
         reduce_to_null_space(eom, ca.vertcat(qd[0], 1), ca.SX.sym("v", 1))
     with pytest.raises(ModelError, match="constraint matrix A has 3 columns for 2 coordinates"):
         constrained_accelerations(eom, ca.SX.ones(1, 3))
+
+
+def _unicycle():
+    """A unicycle whose centre of mass lies d ahead of its axle: q = (x, y, θ) of the axle, no
+    sideways slip (ẋ sin θ − ẏ cos θ = 0), a force F along the heading and a torque τ."""
+    q, qdot = ca.SX.sym("q", 3), ca.SX.sym("qdot", 3)
+    p = ca.SX.sym("p", 3)                       # m [kg], J [kg m²] about the centre, d [m]
+    m, J, d = p[0], p[1], p[2]
+    theta, omega = q[2], qdot[2]
+    vc = ca.vertcat(qdot[0] - d * ca.sin(theta) * omega, qdot[1] + d * ca.cos(theta) * omega)
+    lag = 0.5 * m * ca.dot(vc, vc) + 0.5 * J * omega**2
+    u = ca.SX.sym("u", 2)                       # F [N], τ [N m]
+    forces = ca.vertcat(u[0] * ca.cos(theta), u[0] * ca.sin(theta), u[1])
+    W = ca.vertcat(ca.horzcat(ca.cos(theta), 0), ca.horzcat(ca.sin(theta), 0), ca.horzcat(0, 1))
+    A = ca.horzcat(ca.sin(theta), -ca.cos(theta), 0)
+    return q, qdot, p, u, lagrange_equations(lag, q, qdot, forces), W, A
+
+
+def _unicycle_closed_form(s, omega, u, p):
+    """Its reduced dynamics by hand: m ṡ − m d ω² = F, (J + m d²) ω̇ + m d s ω = τ."""
+    m, J, d = p
+    D = np.diag([m, J + m * d**2])
+    n = np.array([-m * d * omega**2, m * d * s * omega])
+    energy = 0.5 * m * (s**2 + d**2 * omega**2) + 0.5 * J * omega**2
+    return D, n, np.linalg.solve(D, np.asarray(u) - n), energy
+
+
+def test_the_null_space_reduction_of_a_unicycle_is_its_textbook_form():
+    q, qdot, p, u, eom, W, _ = _unicycle()
+    v = ca.SX.sym("v", 2)
+    reduced = reduce_to_null_space(eom, W, v)
+    f = ca.Function("f", [q, v, u, p], [reduced.D, reduced.n, reduced.forces, reduced.energy])
+    for _ in range(30):
+        qv, vv, uv = RNG.uniform(-3, 3, 3), RNG.uniform(-3, 3, 2), RNG.uniform(-2, 2, 2)
+        pv = RNG.uniform(0.1, 2.0, 3)
+        D, n, forces, energy = (np.array(x, dtype=float) for x in f(qv, vv, uv, pv))
+        D_ref, n_ref, _, energy_ref = _unicycle_closed_form(*vv, uv, pv)
+        np.testing.assert_allclose(D, D_ref, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(n.ravel(), n_ref, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(forces.ravel(), uv, rtol=0, atol=1e-12)
+        assert abs(energy.item() - energy_ref) <= 1e-12
+
+
+def test_the_kkt_accelerations_of_a_unicycle_keep_it_rolling_as_the_textbook_says():
+    q, qdot, p, u, eom, W, A = _unicycle()
+    qddot, lam = constrained_accelerations(eom, A)
+    f = ca.Function("f", [q, qdot, u, p], [qddot, lam])
+    for _ in range(30):
+        qv, vv, uv = RNG.uniform(-3, 3, 3), RNG.uniform(-3, 3, 2), RNG.uniform(-2, 2, 2)
+        pv = RNG.uniform(0.1, 2.0, 3)
+        qdv = np.array(ca.Function("w", [q], [W])(qv), dtype=float) @ vv   # no sideways slip
+        acc = np.array(f(qv, qdv, uv, pv)[0], dtype=float).ravel()
+        theta, (s, omega) = qv[2], vv
+        s_dot = acc[0] * np.cos(theta) + acc[1] * np.sin(theta)
+        # the sideways acceleration the constraint enforces: d/dt(ẋ sin θ − ẏ cos θ) = 0
+        side = acc[0] * np.sin(theta) - acc[1] * np.cos(theta) + s * omega
+        _, _, vdot, _ = _unicycle_closed_form(s, omega, uv, pv)
+        np.testing.assert_allclose([s_dot, acc[2]], vdot, rtol=0, atol=1e-10)
+        assert abs(side) <= 1e-10
