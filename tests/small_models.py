@@ -24,3 +24,16 @@ def tracking_run(controller: str, duration: float = 2.0, dt: float = 1e-3,
                                            "actuator force")}
     return SimResult(t, data, info, {"controller": controller, "sample_time": dt,
                                      "diagram": "tracking"})
+
+
+def cart_pole_with_sets():
+    """The cart–pole plant with two registered parameter sets (``heavy_pole``: m_pole = 0.5 kg,
+    ``long_pole``: l = 1 m) and a plausibility check that warns when the pole outweighs the cart."""
+    from toolkit.models.cart_pole.plant import build_model
+
+    m = build_model()
+    m.parameter_set("heavy_pole", {"m_pole": 0.5})
+    m.parameter_set("long_pole", {"l": 1.0})
+    m.validator(lambda v: [f"pole heavier than the cart (m_pole = {v['m_pole']:g} kg > m_cart = "
+                           f"{v['m_cart']:g} kg)"] if v["m_pole"] > v["m_cart"] else [])
+    return m.finalize()
