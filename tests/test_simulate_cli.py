@@ -1,15 +1,19 @@
-"""``toolkit simulate``: files written, metrics printed, errors reported with exit code 1."""
+"""``toolkit simulate``: files written, metrics printed, errors reported with exit code 1, on the
+cart-pole's balance diagram (the robot's scenarios are in test_wr_simulate_cli.py)."""
 
 import argparse
+import os
+import signal
 
 import numpy as np
 import pytest
 
 from toolkit.cli import main
-from toolkit.commands.simulate import metrics_text, output_stem, parse_setting
-from toolkit.models.wheeled_robot.model.scenario import SCENARIO_DIR
-from toolkit.models.wheeled_robot.control import fig1
+from toolkit.commands.simulate import output_stem, parse_setting
 from toolkit.result import SimResult
+
+#: the cart-pole's balance diagram in its initial-tilt experiment (1 ms samples)
+BALANCE = ("cart_pole:balance", "initial_tilt")
 
 
 def _simulate(capsys, *args):
@@ -18,94 +22,87 @@ def _simulate(capsys, *args):
     return code, out, err
 
 
-def test_writes_npz_and_documented_csv_and_prints_metrics(tmp_path, capsys):
-    code, out, err = _simulate(capsys, "E4", "--controller", "enn-fpd", "--duration", "1.5",
-                               "--out", tmp_path, "--set", "enn_learning_rate=0.005")
+def test_writes_npz_and_documented_csv_and_prints_the_signal_summary(tmp_path, capsys):
+    code, out, err = _simulate(capsys, *BALANCE, "--duration", "0.05", "--out", tmp_path,
+                               "--set", "push.value=1.5")
     assert code == 0, err
-    npz, csv = tmp_path / "E4_enn_fpd.npz", tmp_path / "E4_enn_fpd.csv"
+    npz, csv = tmp_path / "balance_initial_tilt.npz", tmp_path / "balance_initial_tilt.csv"
     result = SimResult.load(npz)
-    assert len(result) == 1500
-    assert result.info == fig1.build_diagram("E4", "enn_fpd").recorded_info()
-    assert result.metadata["controller"] == "enn_fpd"
-    assert result.metadata["scenario"]["options"]["enn_learning_rate"] == 0.005
-    assert result.metadata["parameters"]["enn_position.eta"] == 0.005
+    assert len(result) == 50
+    assert result.metadata["target"] == "cart_pole:balance"
+    assert result.metadata["experiment"] == "initial_tilt"
+    assert result.metadata["parameters"]["push.value"] == 1.5
+    np.testing.assert_array_equal(result["push.y"], np.full((50, 1), 1.5))
 
     lines = csv.read_text().splitlines()
     docs = [line for line in lines if line.startswith("#")]
     header = lines[len(docs)].split(",")
-    assert header[:4] == ["time", "Z.x", "Z.y", "Z.phi"]
+    assert header[:3] == ["time", "plant.state.x", "plant.state.theta"]
     assert len(header) == 1 + sum(i.width for i in result.info.values())
-    assert "# Z.x: task-point pose (point P_d, or P0 with option task_point, and heading) [m]" in docs
-    assert "# tau.R: wheel torques [N.m]" in docs
-    assert "# clearance.o1: clearance of the task point to each obstacle surface [m]" in docs
-    assert "# scenario_name = E4" in docs and "# controller = enn_fpd" in docs
+    assert "# plant.state.theta: cart–pole state [rad]" in docs
+    assert "# state_feedback.y: LQR force K e [N]" in docs
     documented = {d[2:].split(":")[0] for d in docs if ":" in d}
     assert set(header) <= documented  # every column is explained
     table = np.loadtxt(csv, delimiter=",", comments="#", skiprows=len(docs) + 1)
-    assert table.shape == (1500, len(header))
-    assert np.array_equal(table[:, header.index("tau.L")], result["tau"][:, 1])
+    assert table.shape == (50, len(header))
+    assert np.array_equal(table[:, header.index("plant.state.theta")],
+                          result["plant.state"][:, 1])
 
-    assert "E4, enn_fpd:" in out and "1.5 s at 1 ms" in out
-    for key in ("IAE_x", "ess_norm", "tau_max", "rho_min", "switches", "e_final_xy"):
-        assert f"  {key} " in out, key
+    assert "cart_pole:balance, experiment initial_tilt" in out and "0.05 s at 1 ms" in out
+    assert "  max_abs_theta " in out and "  pole_band " in out   # the package's metrics
     assert f"wrote {npz}, {csv}" in out
     assert "samples" in err  # the progress line
 
 
-def test_printed_metrics_are_the_summary(tmp_path, capsys):
-    code, out, _ = _simulate(capsys, "E3", "--controller", "pd", "--duration", "1",
-                             "--out", tmp_path, "--no-progress")
-    assert code == 0
-    result = SimResult.load(tmp_path / "E3_pd.npz")
-    assert metrics_text(result) in out
-    tau_line = next(line for line in out.splitlines() if line.strip().startswith("tau_max"))
-    assert float(tau_line.split()[1]) == pytest.approx(np.abs(result["tau"]).max(), rel=1e-3)
-
-
 def test_rerun_option_streams_a_recording(tmp_path, capsys):
-    code, out, err = _simulate(capsys, "E3", "--controller", "fpd", "--duration", "0.5",
-                               "--out", tmp_path, "--rerun", "save", "--no-progress")
+    code, out, err = _simulate(capsys, *BALANCE, "--duration", "0.05", "--out", tmp_path,
+                               "--rerun", "save", "--no-progress")
     assert code == 0, err
-    rrd = tmp_path / "E3_fpd.rrd"
+    rrd = tmp_path / "balance_initial_tilt.rrd"
     assert rrd.is_file() and rrd.stat().st_size > 1000
     assert str(rrd) in out
 
 
-def test_bad_scenario_file_exits_1_naming_key_and_line(tmp_path, capsys):
-    text = (SCENARIO_DIR / "E3.toml").read_text().replace("ramp_time = 5.0", "rampp_time = 5.0")
-    bad = tmp_path / "bad.toml"
-    bad.write_text(text)
-    line = text.splitlines().index("rampp_time = 5.0") + 1
-    code, out, err = _simulate(capsys, bad, "--out", tmp_path / "runs")
-    assert code == 1
-    assert f"bad.toml:{line}: field 'reference.rampp_time': unknown key in [reference]" in err
-    assert "did you mean 'ramp_time'" in err and "Traceback" not in err
-    assert not (tmp_path / "runs").exists()  # nothing written
+def interrupted_after_first_chunk(run):
+    """``run`` whose ``on_chunk`` sends this process a SIGINT (Ctrl-C) after the first chunk."""
+    def interrupted(*args, **kwargs):
+        kwargs["on_chunk"] = lambda part: os.kill(os.getpid(), signal.SIGINT)
+        return run(*args, **kwargs)
+    return interrupted
 
 
-def test_bad_option_value_in_file_exits_1_with_line(tmp_path, capsys):
-    text = (SCENARIO_DIR / "E3.toml").read_text() + '\n[options]\nenn_out = "both"\n'
-    bad = tmp_path / "opt.toml"
-    bad.write_text(text)
-    line = text.splitlines().index('enn_out = "both"') + 1
-    code, _, err = _simulate(capsys, bad, "--out", tmp_path)
-    assert code == 1
-    assert f"opt.toml:{line}: option enn_out = 'both' is not one of per_axis, broadcast" in err
+def test_ctrl_c_stops_the_run_and_writes_nothing(tmp_path, capsys, monkeypatch):
+    import toolkit.simulation
 
-
-def test_unknown_controller_exits_1_with_suggestion(tmp_path, capsys):
-    code, out, err = _simulate(capsys, "E4", "--controller", "enn-fdp", "--out", tmp_path)
-    assert code == 1
-    assert "unknown controller 'enn-fdp' (did you mean 'enn_fpd'?)" in err
+    monkeypatch.setattr(toolkit.simulation, "simulate",
+                        interrupted_after_first_chunk(toolkit.simulation.simulate))
+    code, out, err = _simulate(capsys, *BALANCE, "--duration", "30", "--out", tmp_path)
+    assert code == 130 and "interrupted" in err
     assert list(tmp_path.iterdir()) == []
 
 
-def test_unknown_setting_exits_1_with_suggestion(tmp_path, capsys):
-    code, _, err = _simulate(capsys, "E4", "--set", "h_f=false", "--out", tmp_path)
-    assert code == 1 and "override 'h_f' is not a scenario option (did you mean 'h_ff'?)" in err
-    code, _, err = _simulate(capsys, "E4", "--set", "h_ff=false", "--set", "h_ff=true",
-                             "--out", tmp_path)
-    assert code == 1 and "--set h_ff is given twice" in err
+def test_duration_not_a_whole_number_of_samples_fails_before_running(tmp_path, capsys):
+    code, out, err = _simulate(capsys, *BALANCE, "--duration", "0.0005", "--out", str(tmp_path))
+    assert code == 1 and out == ""
+    assert "duration 0.0005 s is not a whole number of samples of 0.001 s" in err
+    assert not any(tmp_path.iterdir())
+
+
+def refuses_an_unusable_output_folder(argv, tmp_path, capsys):
+    """``toolkit ARGV --out FILE`` fails before running, naming the folder, and keeps the file."""
+    not_a_folder = tmp_path / "taken"
+    not_a_folder.write_text("a file, not a folder")
+    code = main([*argv, "--out", str(not_a_folder)])
+    out, err = capsys.readouterr()
+    assert code == 1 and out == ""
+    assert f"cannot write into the output folder {not_a_folder}: it is a file" in err
+    assert "--out" in err
+    assert not_a_folder.read_text() == "a file, not a folder"
+
+
+def test_unusable_output_folder_fails_before_running(tmp_path, capsys):
+    refuses_an_unusable_output_folder(["simulate", *BALANCE, "--duration", "0.01",
+                                       "--no-progress"], tmp_path, capsys)
 
 
 def test_settings_are_read_as_toml_values():
@@ -123,53 +120,13 @@ def test_output_names_are_file_safe(tmp_path):
     assert output_stem(tmp_path, "my run/2", "enn_fpd") == tmp_path / "my_run_2_enn_fpd"
 
 
-def test_ctrl_c_stops_the_run_and_writes_nothing(tmp_path, capsys, monkeypatch):
-    import os
-    import signal
-
-    from toolkit.commands import simulate as command
-
-    real_run = command.fig1.run
-
-    def run_interrupted_after_first_chunk(*args, **kwargs):
-        kwargs["on_chunk"] = lambda part: os.kill(os.getpid(), signal.SIGINT)
-        return real_run(*args, **kwargs)
-
-    monkeypatch.setattr(command.fig1, "run", run_interrupted_after_first_chunk)
-    code, out, err = _simulate(capsys, "E3", "--controller", "pd", "--duration", "3",
-                               "--out", tmp_path)
-    assert code == 130 and "interrupted" in err
-    assert list(tmp_path.iterdir()) == []
-
-
 @pytest.mark.parametrize("value", ["-3", "0", "nan", "inf", "abc"])
 def test_duration_must_be_positive_finite_seconds(value, tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_info:
-        _simulate(capsys, "E3", "--controller", "pd", "--duration", value, "--out", str(tmp_path))
+        _simulate(capsys, *BALANCE, "--duration", value, "--out", str(tmp_path))
     assert exit_info.value.code == 2
     assert "argument --duration" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())
-
-
-def test_duration_not_a_whole_number_of_samples_fails_before_running(tmp_path, capsys):
-    code, out, err = _simulate(capsys, "E3", "--controller", "pd", "--duration", "0.0005",
-                               "--out", str(tmp_path))
-    assert code == 1 and out == ""
-    assert "duration 0.0005 s is not a whole number of samples of 0.001 s" in err
-    assert not any(tmp_path.iterdir())
-
-
-@pytest.mark.parametrize("command", ["simulate", "cosim"])
-def test_unusable_output_folder_fails_before_running(command, tmp_path, capsys):
-    not_a_folder = tmp_path / "taken"
-    not_a_folder.write_text("a file, not a folder")
-    code = main([command, "E3", "--controller", "pd", "--duration", "0.01", "--no-progress",
-                 "--out", str(not_a_folder)])
-    out, err = capsys.readouterr()
-    assert code == 1 and out == ""
-    assert f"cannot write into the output folder {not_a_folder}: it is a file" in err
-    assert "--out" in err
-    assert not_a_folder.read_text() == "a file, not a folder"
 
 
 def test_writable_dir_creates_missing_folders_and_names_a_bad_one(tmp_path):
@@ -192,7 +149,7 @@ def test_an_unforeseen_filesystem_error_is_one_line_naming_the_file(tmp_path, ca
         raise OSError(28, "No space left on device", str(tmp_path / "E3_pd.npz"))
 
     monkeypatch.setattr(simulate_command, "run", disk_full)
-    assert main(["simulate", "E3", "--out", str(tmp_path)]) == 1
+    assert main(["simulate", *BALANCE, "--out", str(tmp_path)]) == 1
     err = capsys.readouterr().err
     assert err == (f"toolkit simulate: error: {tmp_path / 'E3_pd.npz'}: No space left on device; "
                    "check the path, its permissions and the free disk space\n")
