@@ -37,3 +37,18 @@ def cart_pole_with_sets():
     m.validator(lambda v: [f"pole heavier than the cart (m_pole = {v['m_pole']:g} kg > m_cart = "
                            f"{v['m_cart']:g} kg)"] if v["m_pole"] > v["m_cart"] else [])
     return m.finalize()
+
+
+def ramp_diagram(slope: float = 2.0, start: float = 0.0, sample_time: float = 1e-2):
+    """``x' = slope · 1`` from ``x(0) = start``: a Constant through a Gain into an Integrator,
+    so ``x(t) = start + slope · t`` exactly. Diagrams with other numbers share its structure."""
+    from toolkit.blocks import Constant, Gain, Integrator
+    from toolkit.diagram import Diagram
+
+    d = Diagram("ramp", sample_time=sample_time)
+    d.add(Constant("one", 1.0, unit="1"), Gain("slope", slope, unit="m/s"),
+          Integrator("x", start, unit="m"))
+    d.connect("one.y", "slope.u")
+    d.connect("slope.y", "x.u")
+    d.record("x", "x.y")
+    return d

@@ -6,14 +6,13 @@ initial state x0 of a run, never the generated C: the second experiment is a com
 """
 
 import math
-import subprocess
 from dataclasses import replace
 
 import casadi as ca
 import numpy as np
 import pytest
+from test_runtime_parameters import forbid_the_compiler
 
-import toolkit.codegen
 from toolkit.errors import ScenarioError
 from toolkit.models.wheeled_robot.control import fig1
 from toolkit.models.wheeled_robot.model.force_field import (INLINE_OBSTACLES, desired_clearance,
@@ -66,13 +65,7 @@ def test_experiments_differing_in_numbers_share_one_compiled_library(monkeypatch
             "enn_position.eta"} <= changed
     assert not np.array_equal(a.x0, b.x0)   # start pose and feasible heading
 
-    def no_compiler(argv, *args, **kwargs):
-        if "--version" not in argv:
-            raise AssertionError(f"the compiler was called: {argv}")
-        return real_run(argv, *args, **kwargs)
-
-    real_run = subprocess.run
-    monkeypatch.setattr(toolkit.codegen.subprocess, "run", no_compiler)
+    forbid_the_compiler(monkeypatch)
     compiled_b = compile_step(b.flat)
     assert compiled_b.code.digest == compiled_a.code.digest
     assert compiled_b.library.cache_hit and compiled_b.library.path == compiled_a.library.path
