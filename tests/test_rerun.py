@@ -11,6 +11,7 @@ import pyarrow as pa
 import pytest
 from PIL import Image
 from rerun.chunk import RrdReader
+from small_models import tracking_run
 
 from toolkit.cli import main as cli_main
 from toolkit.result import SimResult
@@ -151,3 +152,53 @@ def test_screenshot_needs_a_recording_file(tmp_path):
     (tmp_path / "run.npz").write_bytes(b"")
     with pytest.raises(RerunError, match=r"run.npz: not a Rerun recording \(expected a .rrd"):
         tvr.screenshot(tmp_path / "run.npz", tmp_path / "x.png")
+
+
+# ------------------------------------------------------- bulk and live, on the default layout
+@pytest.fixture(scope="module")
+def tracking():
+    return {"PD": tracking_run("pd"), "ENN+fuzzy": tracking_run("enn_fpd", wobble=0.01)}
+
+
+def test_live_chunks_of_a_diagrams_runs_give_the_same_rows_as_bulk(tracking, tmp_path):
+    whole = read_recording(tvr.log_results(tracking, tmp_path / "bulk.rrd"))
+    notices = []
+    with tvr.LiveSink("save", path=tmp_path / "live.rrd", notify=notices.append) as sink:
+        for part in chunks_of(tracking["PD"], [1, 299, 700, 250]):
+            sink.on_chunk(part, label="PD")
+        for part in chunks_of(tracking["ENN+fuzzy"], [1000]):
+            sink.for_run("ENN+fuzzy")(part)
+    assert notices == []
+    live = read_recording(sink.path)
+    assert set(live) == set(whole) and len(whole) > 2
+    for entity, data in whole.items():
+        assert live[entity]["rows"] == data["rows"], entity
+    tvr.verify(sink.path)
+
+
+def test_a_failed_live_run_keeps_what_was_streamed_as_a_partial_recording(tracking, tmp_path):
+    notices = []
+    with pytest.raises(RuntimeError, match="diverged"):
+        with tvr.LiveSink(path=tmp_path / "run.rrd", notify=notices.append) as sink:
+            sink.on_chunk(chunks_of(tracking["PD"], [500])[0], label="PD")
+            raise RuntimeError("diverged")
+    partial = tmp_path / "run.partial.rrd"
+    assert sink.path == partial and not (tmp_path / "run.rrd").exists()
+    assert notices == [f"run failed; what was recorded so far is kept in {partial}"]
+    # the default layout: one entity per block and unit
+    assert read_recording(partial)["/signals/plant/m/PD"]["rows"]["step"] == list(range(500))
+    assert [p.name for p in tmp_path.iterdir()] == ["run.partial.rrd"]
+
+
+def test_a_live_sink_refuses_a_changed_chunk_and_chunks_after_closing(tracking, tmp_path):
+    first, second = chunks_of(tracking["PD"], [100, 100])[:2]
+    with tvr.LiveSink(path=tmp_path / "x.rrd", notify=lambda m: None) as sink:
+        sink.on_chunk(first, label="PD")
+        with pytest.raises(RerunError, match="every chunk of a run must hold the same signals"):
+            sink.on_chunk(second.select(["plant.pos"]), label="PD")
+    with pytest.raises(RerunError, match="sink is closed"):
+        sink.on_chunk(second, label="PD")
+    with pytest.raises(RerunError, match="no results to log"):
+        tvr.log_results({})
+    with pytest.raises(RerunError, match="spawn=True or connect=URL, not both"):
+        tvr.log_results(tracking, spawn=True, connect="9876")
