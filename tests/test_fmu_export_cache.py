@@ -14,7 +14,7 @@ import pytest
 from fmpy import read_model_description, simulate_fmu
 
 import toolkit.codegen
-from test_runtime_parameters import _moved_e4
+from test_wr_runtime_parameters import _moved_e4
 from toolkit.fmi.export import DERIVATIVE_OPT_FLAGS, build_fmu, validate_fmu
 from toolkit.models.wheeled_robot.control import fig1
 from toolkit.simulation import simulate
