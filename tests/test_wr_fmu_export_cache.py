@@ -8,7 +8,7 @@ import numpy as np
 from fmpy import read_model_description, simulate_fmu
 
 from test_fmu_export_cache import STEPS, _compiled_files, assert_linked_from_cached_code
-from test_runtime_parameters import _moved_e4
+from test_wr_runtime_parameters import _moved_e4
 from toolkit.fmi.export import build_fmu
 from toolkit.models.wheeled_robot.control import fig1
 from toolkit.simulation import simulate
