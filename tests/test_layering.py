@@ -503,3 +503,33 @@ def test_only_their_owner_modules_import_matplotlib_rerun_fmpy_and_dask():
                         strays.append(f"{rel}:{node.lineno} imports {top} (only "
                                       f"{', '.join(OWNERS[top])} may)")
     assert not strays, "\n".join(strays)
+
+
+#: Test files outside the robot's own (``test_wr_*``) that may use the robot, and why: every
+#: other engine test runs on the toolkit's own small models (issue 19: "engine tests on the
+#: toolkit's own small models, not the robot").
+ROBOT_USERS = {
+    "test_plant.py": "the robot's plant tests, named by their path in its report",
+    "test_report.py": "the main job: the robot's paper reproduction",
+    "test_report_claims.py": "the main job's claims",
+    "test_report_fresh.py": "the main job from a fresh build folder",
+    "test_benchmarks.py": "runs the benchmark scripts, whose subject is the robot's E4",
+    "test_diagram_solvers.py": "rk4 bit for bit on the robot's E1, the issue's check",
+    "test_hooks.py": "the robot's hooks are the typed hooks' real users",
+    "test_layering.py": "checks the robot's layers",
+    "test_registry.py": "lists every shipped package",
+    "test_rough_edges.py": "CLI refusals of the robot's own spellings",
+    "test_schema.py": "reads every shipped TOML file, the robot's scenarios too",
+    "test_startup.py": "checks that a command does not import the robot",
+}
+
+
+def test_engine_tests_do_not_use_the_robot():
+    robot = "toolkit.models.wheeled_robot"
+    users = sorted(f.name for f in (ROOT / "tests").glob("test_*.py")
+                   if not f.name.startswith("test_wr_") and robot in f.read_text())
+    assert [u for u in users if u not in ROBOT_USERS] == [], (
+        "these engine test files use the robot: run them on a small model of the toolkit's "
+        "own (the cart-pole, tests/fmu_cases.py, tests/small_models.py), or move robot "
+        "tests to a test_wr_ file")
+    assert set(ROBOT_USERS) - set(users) == set(), "stale entries in ROBOT_USERS"
