@@ -994,9 +994,13 @@ fmu_status fmu_get_nominals(fmu_instance *inst, const char *function, double nom
 
 fmu_status fmu_get_event_indicators(fmu_instance *inst, const char *function,
                                     double indicators[], size_t n) {
-    if (n != FMU_NEV)
+    if (n != FMU_NEV) {
+        if (FMU_NEV == 0)
+            return fmu_error(inst, "%s: asked for %lu event indicators but this FMU has none",
+                             function, (unsigned long)n);
         return fmu_error(inst, "%s: asked for %lu event indicators but this FMU has %d",
                          function, (unsigned long)n, FMU_NEV);
+    }
 #if FMU_NEV > 0
     if (!indicators) return fmu_error(inst, "%s: eventIndicators is NULL", function);
     if (ensure_indicators(inst, function) != FMU_OK) return FMU_ERROR;
