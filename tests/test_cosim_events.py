@@ -10,15 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from reference_fmus import REFERENCE, needs_reference_fmus
 from toolkit.cli import main
 from toolkit.errors import FmiError
 from toolkit.fmi.cosim import CosimSettings, SampledSource, cosimulate
 from toolkit.fmi.foreign import MAX_EVENT_ITERATIONS, MAX_EVENTS_PER_STEP, open_fmu
 
-REFERENCE = Path(__file__).resolve().parents[1].parent / "shared" / "fmus" / "reference-fmus-v0.0.39"
-pytestmark = pytest.mark.skipif(not REFERENCE.is_dir(),
-                                reason=f"the Reference FMUs are not at {REFERENCE} "
-                                       "(../shared/fmus/ beside the checkout)")
+pytestmark = needs_reference_fmus
 VERSIONS = [2, 3]
 
 

@@ -5,12 +5,12 @@ derivatives (or a glass-box FMU's CasADi Functions), checked against central dif
 from __future__ import annotations
 
 import zipfile
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from foreign_fmus import DAMPING, MASS, STIFFNESS, X0, controller_file, loop_file
+from reference_fmus import REFERENCE, needs_reference_fmus
 from toolkit.cli import main
 from toolkit.errors import SensitivityError
 from toolkit.fmi.connections import load_connections, open_setup
@@ -281,9 +281,9 @@ def test_a_controller_without_feedthrough_sees_its_inputs_in_its_tangent(folder,
     assert np.max(np.abs(sens.gradient[0] - reference) / np.abs(reference)) <= 1e-6
 
 
-REFERENCE_FMUS = Path(__file__).resolve().parents[2] / "shared" / "fmus" / "reference-fmus-v0.0.39"
 
 
+@needs_reference_fmus
 @pytest.mark.parametrize("version, fmu, output, why", [
     (2, "Dahlquist", "x", r"\(Dahlquist.fmu\) has no derivatives: .*providesDirectionalDerivative="),
     (3, "Dahlquist", "x", r"\(Dahlquist.fmu\) has no derivatives: .*providesDirectionalDerivatives="),
@@ -292,7 +292,7 @@ REFERENCE_FMUS = Path(__file__).resolve().parents[2] / "shared" / "fmus" / "refe
 def test_reference_fmus_without_derivatives_are_named_and_refused(folder, tmp_path, version, fmu,
                                                                   output, why):
     path, _ = folder
-    source = REFERENCE_FMUS / f"fmi{version}" / f"{fmu}.fmu"
+    source = REFERENCE / f"fmi{version}" / f"{fmu}.fmu"
     (tmp_path / "pi.py").write_bytes((path / "pi.py").read_bytes())
     (tmp_path / source.name).write_bytes(source.read_bytes())
     loop = tmp_path / "reference.toml"

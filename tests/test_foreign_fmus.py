@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from reference_fmus import REFERENCE, needs_reference_fmus
 from toolkit.cli import main
 from toolkit.errors import FmiError
 from toolkit.fmi.connections import load_connections, open_setup, run_master
@@ -18,10 +19,7 @@ from toolkit.fmi.foreign import interfaces_of, open_fmu
 from toolkit.fmi.participants import kind_of_type
 from toolkit.result import SimResult
 
-REFERENCE = Path(__file__).resolve().parents[1].parent / "shared" / "fmus" / "reference-fmus-v0.0.39"
-pytestmark = pytest.mark.skipif(not REFERENCE.is_dir(),
-                                reason=f"the Reference FMUs are not at {REFERENCE} "
-                                       "(../shared/fmus/ beside the checkout)")
+pytestmark = needs_reference_fmus
 
 
 def fmu(version: int, model: str) -> Path:

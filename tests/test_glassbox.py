@@ -14,6 +14,7 @@ import pytest
 from fmpy.validation import validate_fmu
 
 from fmu_cases import forced_pendulum, pendulum_model, servo_diagram
+from reference_fmus import REFERENCE, needs_reference_fmus
 from toolkit.cli import main
 from toolkit.diagram import FlatDiagram
 from toolkit.errors import FmiError
@@ -24,7 +25,6 @@ from toolkit.linearization import linearize
 from toolkit.model import FinalizedModel
 from toolkit.system import System
 
-REFERENCE_FMUS = Path(__file__).resolve().parents[2] / "shared" / "fmus" / "reference-fmus-v0.0.39"
 
 
 @pytest.fixture(scope="module")
@@ -158,9 +158,9 @@ def _manifest_edit(edit):
     return change
 
 
-@pytest.mark.skipif(not REFERENCE_FMUS.is_dir(), reason=f"needs {REFERENCE_FMUS}")
+@needs_reference_fmus
 def test_an_fmu_of_another_tool_is_not_a_glassbox_fmu():
-    fmu = REFERENCE_FMUS / "fmi3" / "Dahlquist.fmu"
+    fmu = REFERENCE / "fmi3" / "Dahlquist.fmu"
     assert not is_glassbox(fmu)
     with pytest.raises(FmiError, match=r"Dahlquist.fmu is not a glass-box FMU: it carries no "
                        r"extra/org.toolkit.glassbox/manifest.json"):

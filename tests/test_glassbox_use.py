@@ -20,7 +20,6 @@ from toolkit.fmi.export import build_fmu
 from toolkit.packages import resolve
 from toolkit.result import SimResult
 
-REFERENCE_FMUS = Path(__file__).resolve().parents[2] / "shared" / "fmus" / "reference-fmus-v0.0.39"
 
 
 @pytest.fixture(scope="module")
