@@ -120,6 +120,9 @@ def glassbox_entries(system: FmuSystem, md: ModelDescription, fmi_version: int,
     }
     if flat is not None:
         manifest["diagram"] = _diagram_json(flat)
+    events = [e.name for e in getattr(system.source, "events", ())]
+    if events:   # the Functions above are the continuous part only: say so, loading refuses
+        manifest["events"] = events
     entries[f"{folder}/{MANIFEST}"] = (json.dumps(manifest, indent=1, sort_keys=True)
                                        + "\n").encode()
     return entries
@@ -377,6 +380,11 @@ def load_glassbox(path: Path | str):
     by a newer casadi than the installed one.
     """
     manifest, functions = read_glassbox(path)
+    if manifest.get("events"):
+        raise FmiError(f"{path}: model {manifest['model_name']} has events "
+                       f"({', '.join(manifest['events'])}), which its glass-box Functions do not "
+                       "carry; give the command the model it came from (FILE.py:FACTORY), or "
+                       f"co-simulate the FMU itself with `toolkit cosim {path}`")
     if "diagram" in manifest:
         try:
             return flat_diagram_from_manifest(manifest, functions["diagram_step"])
