@@ -13,10 +13,12 @@ import pytest
 
 from fmu_cases import pendulum_model, servo_diagram
 from toolkit.cli import main
+from toolkit.diagram import FlatDiagram
 from toolkit.errors import FmiError
 from toolkit.fmi.connections import load_connections, open_setup, run_master
 from toolkit.fmi.cosim import DiagramParticipant, FmuParticipant
 from toolkit.fmi.export import build_fmu
+from toolkit.fmi.glassbox import load_glassbox
 from toolkit.packages import resolve
 from toolkit.result import SimResult
 
@@ -321,3 +323,31 @@ def test_gradients_of_a_glassbox_plant_agree_as_a_diagram_and_through_its_functi
     assert costs["true"].casadi_products == 0 and costs["false"].casadi_products > 0
     print(f"gradient as a diagram {grads['true']}, through the FMU's Functions {grads['false']}")
     np.testing.assert_allclose(grads["true"], grads["false"], rtol=1e-10)
+
+
+def test_a_glassbox_fmu_of_a_model_with_events_is_refused_not_run_without_them(tmp_path):
+    """Its glass-box Functions hold the continuous part only: running them would drop the
+    events silently."""
+    from toolkit import Model
+
+    m = Model("thermo")
+    T = m.state("T", start=15.0)
+    on = m.discrete("on", start=1.0)
+    m.der(T, 5.0 * on - 0.1 * (T - 10.0))
+    m.when(T - 21.0, direction="rising", reinit={on: 0.0}, name="off")
+    fmu = build_fmu(m.finalize(), 3, tmp_path).path
+    with pytest.raises(FmiError, match=r"model thermo has events \(off\), which its glass-box "
+                                       r"Functions do not carry"):
+        load_glassbox(fmu)
+    assert main(["simulate", str(fmu), "--solver", "dopri5"]) == 1
+
+
+def test_the_cli_exports_a_diagram_fmu_that_loads_back_as_the_diagram(tmp_path, capsys):
+    """``toolkit export-fmu`` hands the flattened diagram to the export, so the FMU's glass-box
+    files hold the diagram (not only the FmuSystem made from it)."""
+    script = tmp_path / "loop.py"
+    script.write_text("from fmu_cases import servo_diagram\n\ndef loop():\n"
+                      "    return servo_diagram()\n")
+    assert main(["export-fmu", f"{script}:loop", "--fmi", "2", "--out", str(tmp_path)]) == 0
+    (fmu,) = tmp_path.glob("*_fmi2.fmu")
+    assert isinstance(load_glassbox(fmu), FlatDiagram)

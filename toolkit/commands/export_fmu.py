@@ -185,15 +185,16 @@ def _check_times(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``toolkit export-fmu`` with parsed ``args``."""
-    from toolkit.fmi.description import as_system
+    from toolkit.diagram import Diagram
     from toolkit.fmi.export import (DEFAULT_ATOL, DEFAULT_RTOL, DEFAULT_SOLVER, build_fmu,
                                     validate_fmu, warn_idle_inports)
 
     _check_times(args)
     model = resolve_model(args)
     warn_idle_inports(model)
-    # Converted (a diagram flattened, its warnings given) once for every FMI version.
-    source = as_system(model)
+    # A diagram flattened (its warnings given) once for every FMI version; build_fmu makes its
+    # FmuSystem and, from the flat diagram, the glass-box files that load back as the diagram.
+    source = model.flatten() if isinstance(model, Diagram) else model
     versions = sorted({int(v) for v in (args.fmi or ["2", "3"])})
     solver, rtol, atol = (getattr(args, k, None) for k in EVENT_OPTIONS)
     solver, rtol, atol = (solver or DEFAULT_SOLVER, DEFAULT_RTOL if rtol is None else rtol,
