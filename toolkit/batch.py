@@ -28,7 +28,6 @@ and loads them, so a dask worker never compiles.
 
 from __future__ import annotations
 
-import ctypes
 import hashlib
 import os
 from dataclasses import dataclass
@@ -39,7 +38,7 @@ import numpy as np
 
 from toolkit.codegen import compile_loop, load_loop
 from toolkit.diagram import FlatDiagram
-from toolkit.drivers import Status, render
+from toolkit.drivers import Status, doubles, ints, longs, render
 from toolkit.errors import SimulationError
 from toolkit.paths import build_dir, current_umask, write_if_changed
 
@@ -154,16 +153,9 @@ def run_batch(lib: BatchLibrary, x0, p, u, n_steps: int, columns: Sequence[int] 
     status = np.empty(k, dtype=np.intc)
     bad = np.empty(k, dtype=np.int64)
     seconds = np.empty(k)
-    spare = np.zeros(1)
-
-    def dbl(a: np.ndarray):
-        return (a if a.size else spare).ctypes.data_as(ctypes.POINTER(ctypes.c_double))
     load_loop(lib.path(), "batch", lib.name)["batch"](
-        k, dbl(x0), t0, lib.sample_time, dbl(p), dbl(u), n, cols.size,
-        (cols if cols.size else np.zeros(1, dtype=np.int64)).ctypes.data_as(
-            ctypes.POINTER(ctypes.c_long)),
-        dbl(x_last), dbl(rec), status.ctypes.data_as(ctypes.POINTER(ctypes.c_int)),
-        bad.ctypes.data_as(ctypes.POINTER(ctypes.c_long)), dbl(seconds))
+        k, doubles(x0), t0, lib.sample_time, doubles(p), doubles(u), n, cols.size, longs(cols),
+        doubles(x_last), doubles(rec), ints(status), longs(bad), doubles(seconds))
     outcome = BatchOutcome(status.astype(int), bad, x_last[:, :lib.nx], seconds, rec)
     for r in np.flatnonzero(outcome.status != STATUS_OK):
         rec[r, outcome.rows(r):] = np.nan   # the samples a failed run never reached

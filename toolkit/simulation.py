@@ -41,6 +41,7 @@ import casadi as ca
 import numpy as np
 
 from toolkit import drivers
+from toolkit.drivers import doubles, ints, longs
 from toolkit.codegen import (GeneratedCode, LoopLibrary, SharedLibrary, compile_loop,
                              load_functions)
 from toolkit.diagram import ContinuousPart, FlatDiagram
@@ -101,13 +102,10 @@ class CompiledStep:
             raise SimulationError("signals buffer must be a C-contiguous float64 array")
         x_last = np.empty(max(self.flat.nx, 1))
         bad = ctypes.c_long(-1)
-        ptr = lambda a: a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))  # noqa: E731
-        status = self.loop["run"](ptr(x0) if x0.size else ptr(x_last), ctypes.c_double(t0),
+        status = self.loop["run"](doubles(x0), ctypes.c_double(t0),
                                   ctypes.c_long(k0), ctypes.c_double(self.flat.sample_time),
-                                  ptr(p) if p.size else ptr(x_last),
-                                  ptr(u_rows) if u_rows.size else ptr(x_last), ctypes.c_long(n),
-                                  ptr(x_last),
-                                  ptr(signals_out) if signals_out.size else ptr(x_last),
+                                  doubles(p), doubles(u_rows), ctypes.c_long(n),
+                                  doubles(x_last), doubles(signals_out),
                                   ctypes.byref(bad))
         return int(status), x_last[:self.flat.nx].copy(), int(bad.value)
 
@@ -182,33 +180,26 @@ class CompiledHybrid:
         from toolkit.solvers import RECORDED_EVENTS, STATS, SolverSettings
 
         n = signals_out.shape[0]
-        keep = np.zeros(1)
         x0 = np.ascontiguousarray(x0, dtype=float)
         p = np.ascontiguousarray(p, dtype=float)
         u_rows = np.ascontiguousarray(u_rows, dtype=float)
         x_last = np.empty(max(self.flat.nx, 1))
         stats = np.zeros(len(STATS))
         bad = ctypes.c_long(-1)
-        ptr = lambda a: a.ctypes.data_as(ctypes.POINTER(ctypes.c_double)) \
-            if a.size else keep.ctypes.data_as(ctypes.POINTER(ctypes.c_double))  # noqa: E731
         part = self.part
-        cont = part.continuous if part.continuous.size else np.zeros(1, dtype=np.int_)
-        ints = lambda v: np.array(v or [0], dtype=np.intc)  # noqa: E731
-        directions, terminate = ints(part.directions), ints(part.terminate)
+        directions, terminate = (np.array(v or [0], dtype=np.intc)
+                                 for v in (part.directions, part.terminate))
         rules = SolverSettings()
         capacity = RECORDED_EVENTS if part.events else 0
         rec_t, rec_i = np.zeros(max(capacity, 1)), np.zeros(max(capacity, 1), dtype=np.int_)
         rec_x = np.zeros((max(capacity, 1), 2 * max(part.continuous.size, 1)))
         status = self.loop["hybrid"](
-            self.method, ptr(x0), t0, k0, self.flat.sample_time, ptr(p), ptr(u_rows), n,
-            part.continuous.size, cont.ctypes.data_as(ctypes.POINTER(ctypes.c_long)),
-            self.rtol, self.atol, ptr(self.carry), 1e300, 1_000_000_000,
-            directions.ctypes.data_as(ctypes.POINTER(ctypes.c_int)),
-            terminate.ctypes.data_as(ctypes.POINTER(ctypes.c_int)), rules.min_event_interval,
-            rules.max_events, capacity, ptr(rec_t),
-            rec_i.ctypes.data_as(ctypes.POINTER(ctypes.c_long)), ptr(rec_x), ptr(x_last),
-            ptr(signals_out),
-            stats.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), ctypes.byref(bad))
+            self.method, doubles(x0), t0, k0, self.flat.sample_time, doubles(p),
+            doubles(u_rows), n, part.continuous.size, longs(part.continuous), self.rtol,
+            self.atol, doubles(self.carry), 1e300, 1_000_000_000, ints(directions),
+            ints(terminate), rules.min_event_interval, rules.max_events, capacity,
+            doubles(rec_t), longs(rec_i), doubles(rec_x), doubles(x_last), doubles(signals_out),
+            doubles(stats), ctypes.byref(bad))
         self.events += [(float(rec_t[r]), part.events[int(rec_i[r])])
                         for r in range(min(int(stats[8]), capacity))]
         for key, value in zip(STATS, stats):

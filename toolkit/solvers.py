@@ -35,6 +35,7 @@ from typing import Mapping, Sequence
 import casadi as ca
 import numpy as np
 
+from toolkit.drivers import doubles, ints, longs
 from toolkit.errors import SimulationError
 from toolkit.model import FinalizedModel, Hybrid
 from toolkit.names import did_you_mean
@@ -235,18 +236,13 @@ class CompiledOde:
         rec_t, rec_i = np.zeros(max(n_rec, 1)), np.zeros(max(n_rec, 1), dtype=np.int_)
         rec_x = np.zeros((max(n_rec, 1), 2 * max(nz, 1)))
         bad = ctypes.c_long(-1)
-        ptr = lambda a: a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))  # noqa: E731
-        iptr = lambda a: a.ctypes.data_as(ctypes.POINTER(ctypes.c_int))  # noqa: E731
-        keep = np.zeros(1)
         status = self.loop["ode"](
-            METHODS[settings.method], u_rows, ptr(z0 if z0.size else keep),
-            ptr(p if p.size else keep), ptr(u if u.size else keep), t.size, ptr(t),
-            settings.rtol, settings.atol, settings.first_step,
+            METHODS[settings.method], u_rows, doubles(z0), doubles(p), doubles(u), t.size,
+            doubles(t), settings.rtol, settings.atol, settings.first_step,
             settings.max_step if math.isfinite(settings.max_step) else 1e300,
-            int(settings.max_steps), iptr(self._dir), iptr(self._terminate),
-            settings.min_event_interval, int(settings.max_events), n_rec, ptr(rec_t),
-            rec_i.ctypes.data_as(ctypes.POINTER(ctypes.c_long)), ptr(rec_x),
-            ptr(x_out if x_out.size else keep), ptr(stats), ctypes.byref(bad))
+            int(settings.max_steps), ints(self._dir), ints(self._terminate),
+            settings.min_event_interval, int(settings.max_events), n_rec, doubles(rec_t),
+            longs(rec_i), doubles(rec_x), doubles(x_out), doubles(stats), ctypes.byref(bad))
         info = {k: (float(v) if k in ("t_reached", "last_step") else int(v))
                 for k, v in zip(STATS, stats)}
         records = tuple(EventRecord(float(rec_t[r]), self.events[int(rec_i[r])].name,

@@ -155,6 +155,23 @@ def render(template: str, prefix: str, header: str, functions: Mapping[str, str]
         template_text(part) for part in ("common", *CORES.get(template, ()), template))
 
 
+def _pointer(kind, dtype):
+    def pointer(a):
+        """The address of the array ``a``'s elements for a loop's argument (an empty array
+        gets a one-element spare: a loop never receives a null pointer). The pointer keeps
+        its array alive."""
+        import numpy as np
+
+        return (a if a.size else np.zeros(1, dtype=dtype)).ctypes.data_as(kind)
+    return pointer
+
+
+#: Pointers to numpy arrays of float64, C long (int64 here) and C int: the arguments of the
+#: entry points in :data:`ENTRY_POINTS`, written once for every caller.
+doubles, longs, ints = (_pointer(_DBL, "float64"), _pointer(_LONGS, "int64"),
+                        _pointer(_INTS, "intc"))
+
+
 def bind(lib: ctypes.CDLL, template: str, prefix: str) -> dict[str, ctypes._CFuncPtr]:
     """The entry points of loop ``template`` in ``lib``, with their ctypes signatures set."""
     _check_template(template)
@@ -166,4 +183,5 @@ def bind(lib: ctypes.CDLL, template: str, prefix: str) -> dict[str, ctypes._CFun
     return out
 
 
-__all__ = ["Status", "ENTRY_POINTS", "CORES", "ROLES", "render", "bind", "template_text"]
+__all__ = ["Status", "ENTRY_POINTS", "CORES", "ROLES", "render", "bind", "template_text",
+           "doubles", "longs", "ints"]

@@ -4,26 +4,17 @@ Functions built for a flattened diagram and compiled with the loop templates of
 
 from __future__ import annotations
 
-import ctypes
 import hashlib
 from dataclasses import dataclass
 
 import casadi as ca
-import numpy as np
 
+from toolkit.drivers import doubles, longs
 from toolkit.codegen import DEFAULT_OPT_FLAGS, LoopLibrary, compile_loop
 from toolkit.diagram import FlatDiagram
 
-_DBL = ctypes.POINTER(ctypes.c_double)
-_LONG = ctypes.POINTER(ctypes.c_long)
-
-
-def _ptr(a: np.ndarray):
-    return a.ctypes.data_as(_DBL)
-
-
-def _lptr(a: np.ndarray):
-    return a.ctypes.data_as(_LONG)
+#: The loops' array arguments (toolkit.drivers' pointers, under the names the engine uses).
+_ptr, _lptr = doubles, longs
 
 
 def _symbols(flat: FlatDiagram):
