@@ -382,3 +382,18 @@ def test_fmpy_reads_an_inline_binding_but_does_not_apply_it(handwritten):
                          ("control.pi.F", "control_pi.F")):
         difference = np.abs(given[theirs] - ours[name].ravel())[5:]
         assert difference.max() < FMPY_TOLERANCE.get(name, FMPY_TOLERANCE["ctrl.F"]), name
+
+
+def test_a_glassbox_model_fmu_participant_exports_as_an_fmu_component(tmp_path):
+    """A connection file's glass-box FMU of a model runs as a diagram in the master; in the
+    SSP it stays the FMU component it was, and the SSP runs like the file."""
+    from fmu_cases import pendulum_model
+    from toolkit.fmi.export import build_fmu
+
+    fmu = build_fmu(pendulum_model(), 2, tmp_path).path
+    loop = tmp_path / "alone.toml"
+    loop.write_text(f'step_size = 0.01\nstop_time = 0.5\n\n[[participant]]\nname = "plant"\n'
+                    f'fmu = "{fmu.name}"\ninterface = "CS"\n\n[participant.start]\ntau = 0.2\n')
+    assert main(["export-ssp", str(loop), "--out", str(tmp_path / "ssp")]) == 0
+    assert main(["cosim", str(tmp_path / "ssp" / "alone.ssp"), "--out",
+                 str(tmp_path / "runs")]) == 0

@@ -96,7 +96,9 @@ def ssd_document(opened: OpenSetup, fmus: dict[str, Path]):
     elements = _e(system, "ssd", "Elements")
     for spec, p in zip(s.participants, opened.participants):
         variables = _variables(fmus[p.name])
-        diagram = isinstance(p, DiagramParticipant)
+        # a diagram of ours runs as that diagram again; a participant given as an FMU file (a
+        # glass-box one runs as a diagram here) stays the FMU component it was
+        diagram = isinstance(p, DiagramParticipant) and spec.fmu is None
         given = {**spec.parameters, **spec.start, **spec.inputs}
         comp = _e(elements, "ssd", "Component", name=p.name, type="application/x-fmu-sharedlibrary",
                   source=f"resources/{p.name}.fmu",
