@@ -186,15 +186,17 @@ def _check_times(args: argparse.Namespace) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run ``toolkit export-fmu`` with parsed ``args``."""
     from toolkit.diagram import Diagram
+    from toolkit.fmi.description import as_system
     from toolkit.fmi.export import (DEFAULT_ATOL, DEFAULT_RTOL, DEFAULT_SOLVER, build_fmu,
                                     validate_fmu, warn_idle_inports)
 
     _check_times(args)
     model = resolve_model(args)
     warn_idle_inports(model)
-    # A diagram flattened (its warnings given) once for every FMI version; build_fmu makes its
-    # FmuSystem and, from the flat diagram, the glass-box files that load back as the diagram.
-    source = model.flatten() if isinstance(model, Diagram) else model
+    # Converted (a diagram flattened, its warnings given) once for every FMI version; the flat
+    # diagram goes along for the glass-box files, so the FMU loads back as the diagram.
+    flat = model.flatten() if isinstance(model, Diagram) else None
+    source = as_system(flat if flat is not None else model)
     versions = sorted({int(v) for v in (args.fmi or ["2", "3"])})
     solver, rtol, atol = (getattr(args, k, None) for k in EVENT_OPTIONS)
     solver, rtol, atol = (solver or DEFAULT_SOLVER, DEFAULT_RTOL if rtol is None else rtol,
@@ -202,6 +204,7 @@ def run(args: argparse.Namespace) -> int:
     for version in versions:
         build = build_fmu(source, version, args.out, fixed_step=_fixed_step(args),
                           stop_time=args.stop_time, model_identifier=args.identifier, cc=args.cc,
+                          diagram=flat,
                           **{k: getattr(args, k) for k in EVENT_OPTIONS
                              if getattr(args, k, None) is not None})
         problems = validate_fmu(build.path)

@@ -346,8 +346,10 @@ def build_fmu(source, fmi_version: int = 3, out_dir: Path | str | None = None, *
               fixed_step: float = 1e-3, stop_time: float = 10.0, tolerance: float = 1e-6,
               model_identifier: str | None = None, cc: str | None = None,
               solver: str = DEFAULT_SOLVER, rtol: float = DEFAULT_RTOL,
-              atol: float = DEFAULT_ATOL) -> FmuBuild:
-    """Build the FMU of ``source`` and return the :class:`FmuBuild`; see :func:`export_fmu`."""
+              atol: float = DEFAULT_ATOL, diagram=None) -> FmuBuild:
+    """Build the FMU of ``source`` and return the :class:`FmuBuild`; see :func:`export_fmu`.
+    ``diagram``: the FlatDiagram a ``source`` System was made from, for the glass-box files
+    (a Diagram or FlatDiagram source is its own)."""
     from toolkit.diagram import Diagram, FlatDiagram
     from toolkit.solvers import METHODS
 
@@ -423,7 +425,7 @@ def build_fmu(source, fmi_version: int = 3, out_dir: Path | str | None = None, *
     for path in sorted(sources.iterdir()):
         entries[f"sources/{path.name}"] = path.read_bytes()
     entries.update(glassbox_entries(system, md, version,
-                                    flat if isinstance(flat, FlatDiagram) else None))
+                                    flat if isinstance(flat, FlatDiagram) else diagram))
 
     target = out_dir / f"{ident}_fmi{version}.fmu"
     # atomic_write, not a bare mkstemp: the archive gets the usual permissions, not 0600.
